@@ -1,0 +1,1 @@
+"""The controller ECU node: Kalman filter and control laws."""

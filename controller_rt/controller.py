@@ -1,0 +1,171 @@
+"""The controller ECU's computation: Kalman filter + a control law + the force limit.
+
+`ControllerConfig` is the controller's section of a scenario; `build_controller` turns it into
+a `Controller`, whose `step(y)` is everything one cycle computes. The same object runs in the
+offline lockstep simulation and (later) inside the real-time node.
+
+Timing convention: y[k] is sampled while the previous command acts, and the command computed
+now takes effect on the plant's next cycle. So each step updates the filter with y[k] and that
+previous force, predicts one step ahead, and gives the law the state it will act on.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controller_rt import design
+from controller_rt.kalman import KalmanFilter, process_noise
+from controller_rt.laws import AdaptationConfig, Fapismc, Passive, Skyhook, StateFeedback
+from ecu.config import finite, require
+from vehicle.iso8608 import road_velocity_intensity
+from vehicle.model import QuarterCarParams, continuous_model, discretise
+
+LAWS = ("passive", "lqr", "lqr-comfort", "skyhook", "fapismc-paper", "fapismc-designed")
+
+PAPER_ALPHA1 = (5.0, 0.1, 0.1, 0.01)
+PAPER_ALPHA2 = (0.2, 0.01, 0.2, 0.01)
+PAPER_PHI = 0.09
+PAPER_W = 1.0
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """What the filter assumes: a design road, unknown force, and the sensors' datasheet noise."""
+
+    road_class: str = "C"
+    speed_kmh: float = 50.0
+    force_std_n: float = 50.0
+    # std per sample incl. quantization (body acc m/s^2, travel m, tyre m); the rig fills
+    # these in from the plant's sensor model when a scenario leaves them out.
+    measurement_std: tuple[float, ...] = (0.05, 5e-4, 2e-4)
+
+    def __post_init__(self):
+        road_velocity_intensity(self.road_class, 1.0)
+        finite("speed_kmh", self.speed_kmh, positive=True)
+        finite("force_std_n", self.force_std_n, nonneg=True)
+        require(len(self.measurement_std) == 3, "measurement_std", self.measurement_std,
+                "needs three values (body acc, travel, tyre)")
+        for i, s in enumerate(self.measurement_std):
+            finite(f"measurement_std[{i}]", s, positive=True)
+
+
+@dataclass(frozen=True)
+class SmcConfig:
+    """Boundary layer phi and fuzzy output W of a FAPISMC preset, and its adaptation."""
+
+    phi: float = PAPER_PHI
+    w: float = PAPER_W
+    adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)
+    # eq 19's measured term alpha1 L (y - D u - C x); the designed preset leaves it out.
+    innovation_term: bool = True
+
+    def __post_init__(self):
+        finite("phi", self.phi, positive=True)
+        finite("w", self.w, positive=True)
+
+
+@dataclass(frozen=True)
+class DesignedAdaptationConfig(AdaptationConfig):
+    """The designed surface's sigma is in N s and k_hat in N, so its numbers differ."""
+
+    gamma: float = 0.01
+    k0: float = 200.0
+    k_max: float = 1000.0
+
+
+@dataclass(frozen=True)
+class DesignedSmcConfig(SmcConfig):
+    """Boundary layer 4 N s: with k_hat = 200 N the layer's bandwidth is 50 rad/s."""
+
+    phi: float = 4.0
+    w: float = 1.0
+    adaptation: DesignedAdaptationConfig = field(default_factory=DesignedAdaptationConfig)
+    innovation_term: bool = False
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    law: str = "fapismc-paper"
+    rate_hz: float = 1000.0
+    params: QuarterCarParams = field(default_factory=QuarterCarParams)  # nominal model
+    force_limit_n: float = 3000.0
+    kalman: KalmanConfig = field(default_factory=KalmanConfig)
+    skyhook_c_n_s_per_m: float = 2500.0
+    comfort: design.ComfortWeights = field(default_factory=design.ComfortWeights)
+    fapismc_paper: SmcConfig = field(default_factory=SmcConfig)
+    fapismc_designed: DesignedSmcConfig = field(default_factory=DesignedSmcConfig)
+
+    def __post_init__(self):
+        require(self.law in LAWS, "law", self.law, f"unknown controller; known: {', '.join(LAWS)}")
+        finite("rate_hz", self.rate_hz)
+        require(self.rate_hz >= 1.0, "rate_hz", self.rate_hz, "must be at least 1 Hz")
+        finite("force_limit_n", self.force_limit_n, positive=True)
+        finite("skyhook_c_n_s_per_m", self.skyhook_c_n_s_per_m, nonneg=True)
+
+
+class Controller:
+    """One cycle: filter update with y (None if missing), one-step prediction, law, limit."""
+
+    def __init__(self, kf: KalmanFilter, law, force_limit_n: float):
+        self.kf, self.law, self.limit = kf, law, force_limit_n
+        self.force = 0.0   # the command now acting on the plant
+
+    def reset(self) -> None:
+        self.kf.reset()
+        self.law.reset()
+        self.force = 0.0
+
+    @property
+    def estimate(self) -> np.ndarray:
+        """x[k|k] of the last step (before the one-step prediction)."""
+        return self._x_post
+
+    def step(self, y: np.ndarray | None) -> float:
+        kf = self.kf
+        self._x_post = kf.update(y, self.force).copy()
+        x_next = kf.predict(self.force)
+        u = self.law.step(x_next, kf.innovation)
+        if not math.isfinite(u):
+            u = 0.0
+        self.force = min(max(u, -self.limit), self.limit)
+        return self.force
+
+
+def build_controller(cfg: ControllerConfig) -> Controller:
+    """Design everything the law needs from the nominal model; no work is left for the loop."""
+    dt = 1.0 / cfg.rate_hz
+    ss = continuous_model(cfg.params)
+    model = discretise(ss, dt)
+    kc = cfg.kalman
+    q_road = road_velocity_intensity(kc.road_class, kc.speed_kmh / 3.6)
+    R = np.diag(np.square(kc.measurement_std))
+    Qd = process_noise(ss, dt, q_road, kc.force_std_n, model.Bd)
+    kf = KalmanFilter(model, Qd, R)
+
+    def innovation_gain(s: SmcConfig):
+        if not s.innovation_term:
+            return None
+        return design.continuous_kalman_gain(ss, q_road, kc.force_std_n, dt, R)
+
+    law = cfg.law
+    if law == "passive":
+        impl = Passive()
+    elif law == "lqr":
+        impl = StateFeedback(design.paper_lqr_gain(ss))
+    elif law == "lqr-comfort":
+        impl = StateFeedback(design.comfort_lqr_gain(model, cfg.params, cfg.comfort))
+    elif law == "skyhook":
+        impl = Skyhook(cfg.skyhook_c_n_s_per_m)
+    elif law == "fapismc-paper":
+        s = cfg.fapismc_paper
+        impl = Fapismc(PAPER_ALPHA1, PAPER_ALPHA2, model.Ad, model.Bd, dt, s.phi, s.w,
+                       s.adaptation, innovation_gain=innovation_gain(s))
+    else:  # fapismc-designed
+        s = cfg.fapismc_designed
+        K = design.comfort_lqr_gain(model, cfg.params, cfg.comfort)
+        a1, a2 = design.integral_sliding_surface(model, ss, K)
+        impl = Fapismc(a1, a2, model.Ad, model.Bd, dt, s.phi, s.w, s.adaptation,
+                       innovation_gain=innovation_gain(s))
+    return Controller(kf, impl, cfg.force_limit_n)

@@ -1,0 +1,137 @@
+"""Control laws as pure objects: `step(x, innovation) -> force` with no I/O and no clock.
+
+`x` is the Kalman estimate of the state at the instant the command will take effect (one
+sample ahead: the plant applies a command on its next cycle); `innovation` is the filter's
+y - C x[k|k-1] - D u, the measured part eq 19 needs. Laws that adapt or integrate keep that
+state themselves and expose `sigma` and `k_hat` for traces (NaN where they have none).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller_rt.fuzzy import FuzzySwitching
+from ecu.config import finite, require
+
+
+class Passive:
+    """No actuator force: the passive spring and damper alone."""
+
+    sigma = math.nan
+    k_hat = math.nan
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, x: np.ndarray, innovation: np.ndarray) -> float:
+        return 0.0
+
+
+class StateFeedback:
+    """u = -K x (LQR and its comfort-weighted variant)."""
+
+    sigma = math.nan
+    k_hat = math.nan
+
+    def __init__(self, K: np.ndarray):
+        self.K = np.asarray(K, float).ravel()
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, x: np.ndarray, innovation: np.ndarray) -> float:
+        return -float(self.K @ x)
+
+
+class Skyhook:
+    """u = -c_sky * body velocity: a damper to an inertial reference."""
+
+    sigma = math.nan
+    k_hat = math.nan
+
+    def __init__(self, c_sky_n_s_per_m: float):
+        self.c_sky = c_sky_n_s_per_m
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, x: np.ndarray, innovation: np.ndarray) -> float:
+        return -self.c_sky * float(x[1])
+
+
+@dataclass(frozen=True)
+class AdaptationConfig:
+    """The adaptive gain k_hat of eq 24, literal or bounded.
+
+    Literal (bounded = false): dk/dt = |sigma|/gamma, which only grows. Bounded: no growth
+    inside a dead zone |sigma| < dead_zone * phi, leakage pulling k_hat back to k0, and a cap.
+    """
+
+    gamma: float = 1.0
+    k0: float = 0.05
+    bounded: bool = False
+    dead_zone: float = 0.5        # fraction of the boundary layer phi
+    leakage_per_s: float = 0.5
+    k_max: float = 1.0
+
+    def __post_init__(self):
+        finite("gamma", self.gamma, positive=True)
+        finite("k0", self.k0, nonneg=True)
+        finite("dead_zone", self.dead_zone, nonneg=True)
+        finite("leakage_per_s", self.leakage_per_s, nonneg=True)
+        finite("k_max", self.k_max, positive=True)
+        require(self.k_max >= self.k0, "k_max", self.k_max, f"must be >= k0 ({self.k0})")
+
+
+class Fapismc:
+    """Fuzzy adaptive PI sliding-mode control, eqs 13, 19, 24, 25-28, in discrete time.
+
+    sigma = alpha1 x + alpha2 I, with I += dt x (eq 13). The equivalent control makes the
+    predicted sigma stand still: alpha1 (Ad - I4) x + dt alpha2 x + alpha1 Bd u_eq = -c, where c is
+    the innovation term dt alpha1 L (y - D u - C x) of eq 19 (its unmeasurable alpha1 L C x
+    replaced by the measured y - D u) when `innovation_gain` is given, else 0. The switching
+    part (alpha1 Bd)^-1 dt k_hat u_fs (eq 25) then moves sigma by dt k_hat u_fs per step.
+    """
+
+    def __init__(self, alpha1, alpha2, Ad, Bd, dt: float, phi: float, w: float,
+                 adaptation: AdaptationConfig, innovation_gain: np.ndarray | None = None):
+        self.alpha1 = np.asarray(alpha1, float)
+        self.alpha2 = np.asarray(alpha2, float)
+        self.dt = dt
+        self.phi = phi
+        self.adapt = adaptation
+        self.fuzzy = FuzzySwitching(phi, w)
+        a1b = float(self.alpha1 @ Bd)
+        require(abs(a1b) > 1e-12, "alpha1", list(alpha1), "alpha1 * B must be invertible")
+        self._inv_a1b = 1.0 / a1b
+        # Row vector acting on x in the equivalent control, precomputed.
+        self._eq_row = self.alpha1 @ (Ad - np.eye(len(Bd))) + dt * self.alpha2
+        self._innov_row = None if innovation_gain is None else dt * (self.alpha1 @ innovation_gain)
+        self.reset()
+
+    def reset(self) -> None:
+        self.integral = np.zeros_like(self.alpha1)
+        self.k_hat = self.adapt.k0
+        self.sigma = 0.0
+
+    def step(self, x: np.ndarray, innovation: np.ndarray) -> float:
+        sigma = float(self.alpha1 @ x + self.alpha2 @ self.integral)
+        self.sigma = sigma
+        c = float(self._eq_row @ x)
+        if self._innov_row is not None:
+            c += float(self._innov_row @ innovation)
+        u = self._inv_a1b * (-c + self.dt * self.k_hat * self.fuzzy(sigma))
+        self._adapt(sigma)
+        self.integral = self.integral + self.dt * x
+        return u
+
+    def _adapt(self, sigma: float) -> None:
+        a = self.adapt
+        if not a.bounded:
+            self.k_hat += self.dt * abs(sigma) / a.gamma
+            return
+        grow = abs(sigma) / a.gamma if abs(sigma) > a.dead_zone * self.phi else 0.0
+        self.k_hat += self.dt * (grow - a.leakage_per_s * (self.k_hat - a.k0))
+        self.k_hat = min(max(self.k_hat, 0.0), a.k_max)

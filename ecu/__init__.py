@@ -1,0 +1,1 @@
+"""What any node on a CAN bus needs; knows nothing of suspensions."""

@@ -1,0 +1,1 @@
+"""The plant emulator node: quarter car, roads, sensors, actuator."""

@@ -1,0 +1,76 @@
+"""Sensor model: the paper's three outputs through noise, bias, ADC range and resolution.
+
+Noise is white and Gaussian per sample (seeded); the ADC clips to +-full scale (and flags it)
+and rounds to its resolution. The same standard deviations and resolutions are what the
+controller's Kalman filter takes as its measurement noise R.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ecu.config import finite, require
+
+CHANNELS = ("body_acc", "susp_travel", "tyre_defl")
+UNITS = ("m/s^2", "m", "m")
+
+
+@dataclass(frozen=True)
+class ChannelConfig:
+    noise_std: float   # white noise standard deviation per sample, channel unit
+    bias: float        # constant offset, channel unit
+    full_scale: float  # ADC range is +-full_scale, channel unit
+    bits: int          # ADC resolution
+
+    def __post_init__(self):
+        finite("noise_std", self.noise_std, nonneg=True)
+        finite("bias", self.bias)
+        finite("full_scale", self.full_scale, positive=True)
+        require(isinstance(self.bits, int) and 2 <= self.bits <= 32, "bits", self.bits,
+                "must be an integer from 2 to 32")
+
+    @property
+    def lsb(self) -> float:
+        """One ADC step in the channel's unit."""
+        return 2.0 * self.full_scale / 2 ** self.bits
+
+    @property
+    def variance(self) -> float:
+        """Noise variance plus the quantization's lsb^2/12, for the Kalman filter's R."""
+        return self.noise_std ** 2 + self.lsb ** 2 / 12.0
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    body_acc: ChannelConfig = field(default_factory=lambda: ChannelConfig(0.05, 0.0, 50.0, 16))
+    susp_travel: ChannelConfig = field(default_factory=lambda: ChannelConfig(5e-4, 0.0, 0.2, 16))
+    tyre_defl: ChannelConfig = field(default_factory=lambda: ChannelConfig(2e-4, 0.0, 0.1, 16))
+
+    def channels(self) -> tuple[ChannelConfig, ChannelConfig, ChannelConfig]:
+        return self.body_acc, self.susp_travel, self.tyre_defl
+
+    def variances(self) -> np.ndarray:
+        return np.array([c.variance for c in self.channels()])
+
+
+class Sensors:
+    """Turns the true outputs into what the ADCs read; counts clipped samples per channel."""
+
+    def __init__(self, config: SensorConfig, seed: int):
+        self.config = config
+        ch = config.channels()
+        self._std = np.array([c.noise_std for c in ch])
+        self._bias = np.array([c.bias for c in ch])
+        self._fs = np.array([c.full_scale for c in ch])
+        self._lsb = np.array([c.lsb for c in ch])
+        self._rng = np.random.default_rng(seed)
+        self.clipped = np.zeros(3, dtype=np.int64)
+
+    def measure(self, y_true: np.ndarray) -> np.ndarray:
+        y = y_true + self._bias + self._std * self._rng.standard_normal(3)
+        over = np.abs(y) > self._fs
+        if over.any():
+            self.clipped += over
+            y = np.clip(y, -self._fs, self._fs)
+        return np.round(y / self._lsb) * self._lsb

@@ -1,0 +1,1 @@
+"""The only code that knows both nodes: scenarios, lockstep simulation, metrics, reports, CLI."""

@@ -1,0 +1,115 @@
+"""`hil`: the rig's command line. `hil sim`, `hil reproduce`, `hil bench`."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from controller_rt.controller import LAWS
+from ecu.config import ConfigError, load_toml
+from plant_rt.roads import ROAD_HELP
+
+
+def _sim_overrides(a: argparse.Namespace) -> dict:
+    """Only what was given on the command line overrides the scenario file."""
+    run, plant, ctrl = {}, {}, {}
+    if a.duration is not None:
+        run["duration_s"] = a.duration
+    if a.seed is not None:
+        run["seed"] = a.seed
+    if a.road is not None:
+        plant["road"] = a.road
+    if a.speed is not None:
+        plant["speed_kmh"] = a.speed
+    if a.rate is not None:
+        plant["rate_hz"] = a.rate
+        ctrl["rate_hz"] = a.rate
+    if a.sprung_mass_scale is not None:
+        plant["sprung_mass_scale"] = a.sprung_mass_scale
+    if a.controller is not None:
+        ctrl["law"] = a.controller
+    if a.adaptation is not None:
+        bounded = a.adaptation == "bounded"
+        for preset in ("fapismc_paper", "fapismc_designed"):
+            ctrl[preset] = {"adaptation": {"bounded": bounded}}
+    return {"run": run, "plant": plant, "controller": ctrl}
+
+
+def add_scenario_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", type=Path, help="scenario TOML file (options below override it)")
+    p.add_argument("--road", help=ROAD_HELP)
+    p.add_argument("--controller", help=" | ".join(LAWS))
+    p.add_argument("--duration", type=float, help="seconds of simulated time")
+    p.add_argument("--seed", type=int, help="seed of the road and the sensor noise")
+    p.add_argument("--rate", type=float, help="plant and control rate, Hz")
+    p.add_argument("--speed", type=float, help="vehicle speed, km/h")
+    p.add_argument("--sprung-mass-scale", type=float,
+                   help="payload the controller does not know: plant ms times this")
+    p.add_argument("--adaptation", choices=("literal", "bounded"),
+                   help="adaptive law of both FAPISMC presets")
+
+
+def scenario_from_args(a: argparse.Namespace):
+    from rig.scenario import resolve
+    data = load_toml(a.scenario) if a.scenario else {}
+    return resolve(data, _sim_overrides(a))
+
+
+def cmd_sim(a: argparse.Namespace) -> int:
+    from rig.metrics import physical_metrics
+    from rig.runfolder import dumps_json, write_run
+    from rig.sim import simulate
+    s = scenario_from_args(a)
+    trace = simulate(s)
+    result = {"metrics": physical_metrics(trace, s.plant.rate_hz), "scenario": s.to_dict()}
+    if a.out:
+        write_run(a.out, s.to_dict(), result["metrics"], trace)
+    if a.json:
+        print(dumps_json(result))
+    else:
+        for k, v in result["metrics"].items():
+            print(f"{k:22s} {v:.6g}")
+        if a.out:
+            print(f"run folder: {a.out}")
+    return 0
+
+
+def cmd_reproduce(a: argparse.Namespace) -> int:
+    from rig.reproduce import reproduce
+    path = reproduce(a.out, seed=a.seed, quick=a.quick)
+    print(f"report: {path}")
+    return 0
+
+
+def cmd_bench(a: argparse.Namespace) -> int:
+    from rig.bench import run_bench
+    run_bench(quick=a.quick)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="hil", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("sim", help="offline lockstep simulation (no bus, no clock)")
+    add_scenario_options(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", type=Path, help="write the run folder here")
+    p.set_defaults(func=cmd_sim)
+    p = sub.add_parser("reproduce", help="every preset on the paper's roads, with report.md")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--quick", action="store_true", help="shorter runs (for tests)")
+    p.set_defaults(func=cmd_reproduce)
+    p = sub.add_parser("bench", help="speed of the offline simulation and the controller step")
+    p.add_argument("--quick", action="store_true")
+    p.set_defaults(func=cmd_bench)
+    a = ap.parse_args(argv)
+    try:
+        return a.func(a)
+    except ConfigError as err:
+        print(f"hil: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,74 @@
+"""PNG figures of runs (matplotlib, headless)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+STATE_LABELS = ("suspension deflection (m)", "body velocity (m/s)", "tyre deflection (m)",
+                "wheel velocity (m/s)")
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def kf_vs_truth(trace, path: Path, title: str = "") -> Path:
+    """Fig 7: each state, truth and Kalman estimate."""
+    fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
+    for i, ax in enumerate(axes):
+        ax.plot(trace.t, trace.x[:, i], label="truth", lw=1.2)
+        ax.plot(trace.t, trace.x_hat[:, i], "--", label="KF estimate", lw=1.0)
+        ax.set_ylabel(STATE_LABELS[i], fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("time (s)")
+    return _save(fig, path)
+
+
+def adaptive_gain(traces: dict, path: Path, title: str = "") -> Path:
+    """Figs 8 and 11: k_hat over time for each adaptive law."""
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    for name, tr in traces.items():
+        ax.plot(tr.t, tr.k_hat, label=name)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("adaptive gain k_hat")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    return _save(fig, path)
+
+
+def comparison(traces: dict, path: Path, title: str = "") -> Path:
+    """Figs 9 and 10: body acceleration, suspension and tyre deflection, force per controller."""
+    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    rows = (("body acceleration (m/s²)", lambda tr: tr.y_true[:, 0]),
+            ("suspension deflection (m)", lambda tr: tr.x[:, 0]),
+            ("tyre deflection (m)", lambda tr: tr.x[:, 2]),
+            ("actuator force (N)", lambda tr: tr.force))
+    for ax, (label, get) in zip(axes, rows):
+        for name, tr in traces.items():
+            ax.plot(tr.t, get(tr), label=name, lw=0.9)
+        ax.set_ylabel(label, fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=3, loc="upper right")
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("time (s)")
+    return _save(fig, path)
+
+
+def run_plots(trace, folder: Path) -> list[Path]:
+    """The plots of a single run."""
+    folder = Path(folder)
+    out = [kf_vs_truth(trace, folder / "kf_estimate.png", "Kalman estimate vs truth"),
+           comparison({"run": trace}, folder / "signals.png", "body, suspension, tyre, force")]
+    return out

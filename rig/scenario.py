@@ -1,0 +1,77 @@
+"""A scenario: the run, plant and controller sections, read once, validated and frozen.
+
+One TOML file can hold every section; each node reads its own. `resolve` fills what the rig
+knows and a node cannot: the controller's sample rate and its Kalman R from the plant's sensor
+model (unless the file sets them), so both nodes agree.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from controller_rt.controller import ControllerConfig
+from ecu.config import ConfigError, as_dict, build, finite, require
+from plant_rt.plant import PlantConfig
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    duration_s: float = 3.0
+    seed: int = 1
+
+    def __post_init__(self):
+        finite("duration_s", self.duration_s, positive=True)
+        require(isinstance(self.seed, int) and self.seed >= 0, "seed", self.seed,
+                "must be a non-negative integer")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    run: RunConfig = field(default_factory=RunConfig)
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.run.duration_s * self.plant.rate_hz))
+
+    def to_dict(self) -> dict:
+        return as_dict(self)
+
+
+SECTIONS = ("run", "plant", "controller")
+
+
+def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def resolve(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Build a Scenario from plain data plus command-line overrides (same nested shape)."""
+    merged = _merge(data, overrides or {})
+    for key in merged:
+        require(key in SECTIONS, key, merged[key], f"unknown section (known: {', '.join(SECTIONS)})")
+    run = build(RunConfig, merged.get("run"), "run")
+    plant = build(PlantConfig, merged.get("plant"), "plant")
+    ctrl = dict(merged.get("controller") or {})
+    ctrl.setdefault("rate_hz", plant.rate_hz)
+    kalman = dict(ctrl.get("kalman") or {})
+    kalman.setdefault("measurement_std", [c.variance ** 0.5 for c in plant.sensors.channels()])
+    ctrl["kalman"] = kalman
+    controller = build(ControllerConfig, ctrl, "controller")
+    if controller.rate_hz != plant.rate_hz:
+        raise ConfigError("controller.rate_hz", controller.rate_hz,
+                          f"must equal plant.rate_hz ({plant.rate_hz}) in lockstep")
+    return Scenario(run, plant, controller)
+
+
+def replace_law(s: Scenario, law: str) -> Scenario:
+    """The same scenario with another control law."""
+    return dataclasses.replace(s, controller=dataclasses.replace(s.controller, law=law))
