@@ -42,10 +42,40 @@ class ChannelConfig:
 
 
 @dataclass(frozen=True)
+class BodyAccChannel(ChannelConfig):
+    """MEMS accelerometer on the body: +-50 m/s^2 (about 5 g), 16 bit."""
+
+    noise_std: float = 0.05
+    bias: float = 0.0
+    full_scale: float = 50.0
+    bits: int = 16
+
+
+@dataclass(frozen=True)
+class TravelChannel(ChannelConfig):
+    """Suspension stroke sensor: +-0.2 m, 16 bit."""
+
+    noise_std: float = 5e-4
+    bias: float = 0.0
+    full_scale: float = 0.2
+    bits: int = 16
+
+
+@dataclass(frozen=True)
+class TyreChannel(ChannelConfig):
+    """Tyre deflection (the paper measures it; on a car it is estimated): +-0.1 m, 16 bit."""
+
+    noise_std: float = 2e-4
+    bias: float = 0.0
+    full_scale: float = 0.1
+    bits: int = 16
+
+
+@dataclass(frozen=True)
 class SensorConfig:
-    body_acc: ChannelConfig = field(default_factory=lambda: ChannelConfig(0.05, 0.0, 50.0, 16))
-    susp_travel: ChannelConfig = field(default_factory=lambda: ChannelConfig(5e-4, 0.0, 0.2, 16))
-    tyre_defl: ChannelConfig = field(default_factory=lambda: ChannelConfig(2e-4, 0.0, 0.1, 16))
+    body_acc: BodyAccChannel = field(default_factory=BodyAccChannel)
+    susp_travel: TravelChannel = field(default_factory=TravelChannel)
+    tyre_defl: TyreChannel = field(default_factory=TyreChannel)
 
     def channels(self) -> tuple[ChannelConfig, ChannelConfig, ChannelConfig]:
         return self.body_acc, self.susp_travel, self.tyre_defl

@@ -1,0 +1,93 @@
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from plant_rt.actuator import Actuator, ActuatorConfig
+from plant_rt.quarter_car import QuarterCar
+from plant_rt.roads import parse_road
+from plant_rt.sensors import SensorConfig, Sensors
+from vehicle.model import QuarterCarParams, continuous_model, tyre_load_ratio
+
+
+def test_discrete_plant_matches_scipy_continuous_simulation():
+    """ZOH-discretised plant vs solve_ivp on eq (2), bump road and a held force signal."""
+    p = QuarterCarParams(ct_n_s_per_m=50.0)  # ct != 0 exercises B1's second entry
+    dt, n = 1e-3, 1500
+    road = parse_road("bump", 50.0, 0)
+    t = np.arange(n + 1) * dt
+    zr = road.heights(t)
+    force = 400 * np.sign(np.sin(2 * np.pi * 3 * t[:-1]))  # piecewise constant over steps
+    car = QuarterCar(p, dt)
+    xs = [car.x.copy()]
+    for k in range(n):
+        xs.append(car.step(force[k], (zr[k + 1] - zr[k]) / dt).copy())
+    xs = np.array(xs)
+
+    ss = continuous_model(p)
+    V, L, A, t0 = road.speed_mps, road.length_m, road.height_m, road.start_s
+    t1 = t0 + L / V
+
+    def zr_dot(tt):
+        if t0 <= tt <= t1:
+            return 0.5 * A * (2 * np.pi * V / L) * np.sin(2 * np.pi * V / L * (tt - t0))
+        return 0.0
+
+    def f(tt, x):
+        k = min(int(tt / dt), n - 1)
+        return ss.A @ x + ss.B * force[k] + ss.B1 * zr_dot(tt)
+
+    sol = solve_ivp(f, (0, t[-1]), np.zeros(4), t_eval=t, rtol=1e-9, atol=1e-12,
+                    max_step=dt / 4)
+    ref = sol.y.T
+    scale = np.max(np.abs(ref), axis=0)
+    err = np.max(np.abs(xs - ref), axis=0) / scale
+    # The only approximation is the road's mean velocity per step (exact in height).
+    assert np.all(err < 5e-3), err
+    assert np.max(np.abs(xs[:, 2] - ref[:, 2])) < 1e-4
+
+
+def test_output_matrix_is_body_acceleration():
+    p = QuarterCarParams()
+    car = QuarterCar(p, 1e-3)
+    car.reset(np.array([0.01, 0.2, -0.003, -0.5]))
+    f = 300.0
+    y = car.outputs(f)
+    ss = continuous_model(p)
+    xdot = ss.A @ car.x + ss.B * f
+    assert y[0] == pytest.approx(xdot[1])          # body acceleration
+    assert y[1] == pytest.approx(0.01) and y[2] == pytest.approx(-0.003)
+
+
+def test_tyre_load_ratio_is_one_when_static_load_is_lost():
+    p = QuarterCarParams()
+    static = (p.ms_kg + p.mu_kg) * 9.81 / p.kt_n_per_m
+    assert tyre_load_ratio(p, np.array([static]))[0] == pytest.approx(1.0)
+
+
+def test_sensors_quantize_clip_and_flag():
+    cfg = SensorConfig()
+    s = Sensors(cfg, seed=3)
+    y = s.measure(np.array([100.0, 0.01, 0.0]))       # acc beyond 50 m/s^2 full scale
+    assert y[0] == pytest.approx(50.0, abs=cfg.body_acc.lsb)
+    assert s.clipped.tolist() == [1, 0, 0]
+    lsb = np.array([c.lsb for c in cfg.channels()])
+    assert np.allclose(np.round(y / lsb) * lsb, y)
+
+
+def test_sensor_noise_is_seeded_and_has_the_configured_std():
+    a = Sensors(SensorConfig(), seed=5)
+    b = Sensors(SensorConfig(), seed=5)
+    ya = np.array([a.measure(np.zeros(3)) for _ in range(4000)])
+    yb = np.array([b.measure(np.zeros(3)) for _ in range(4000)])
+    assert np.array_equal(ya, yb)
+    assert np.std(ya[:, 0]) == pytest.approx(0.05, rel=0.08)
+
+
+def test_actuator_limits_force_and_rate_and_lags():
+    act = Actuator(ActuatorConfig(force_limit_n=1000, rate_limit_n_per_s=1e5), 1e-3)
+    forces = [act.step(5000.0) for _ in range(20)]
+    assert forces[0] == pytest.approx(100.0)           # 1e5 N/s * 1 ms
+    assert max(forces) == 1000.0 and act.saturated > 0
+    lag = Actuator(ActuatorConfig(lag_s=0.01, rate_limit_n_per_s=1e9), 1e-3)
+    f = [lag.step(100.0) for _ in range(10)]
+    assert f[-1] == pytest.approx(100 * (1 - np.exp(-0.01 / 0.01)), rel=1e-6)

@@ -1,0 +1,90 @@
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rig.cli import main
+from rig.regression import regression_metrics
+from rig.sim import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+REQUIRED = ("body_acc_rms", "body_acc_peak", "body_acc_wk_rms", "susp_travel_max",
+            "susp_travel_rms", "tyre_load_ratio_rms", "tyre_load_ratio_max", "force_rms",
+            "force_peak")
+
+
+def test_seeded_closed_loop_regression():
+    stored = json.loads((ROOT / "tests/data/closed_loop_regression.json").read_text())
+    fresh = regression_metrics()
+    assert fresh["scenario"] == stored["scenario"]
+    for law, metrics in stored["metrics"].items():
+        for key, value in metrics.items():
+            assert fresh["metrics"][law][key] == pytest.approx(value, rel=1e-6, abs=1e-12), \
+                (law, key)
+
+
+def test_lockstep_simulation_is_deterministic(scenario):
+    a = simulate(scenario(law="fapismc-designed", seed=9))
+    b = simulate(scenario(law="fapismc-designed", seed=9))
+    c = simulate(scenario(law="fapismc-designed", seed=10))
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.force, b.force)
+    assert not np.array_equal(a.x, c.x)
+
+
+def test_command_acts_one_cycle_later(scenario):
+    tr = simulate(scenario(law="lqr-comfort", duration=0.2,
+                           plant={"actuator": {"rate_limit_n_per_s": 1e12}}))
+    assert tr.force[0] == 0.0
+    assert np.allclose(tr.force[1:], tr.force_cmd[:-1])
+
+
+def test_sim_json_has_the_metrics_and_the_resolved_configuration(capsys):
+    assert main(["sim", "--road", "iso8608:C", "--controller", "skyhook", "--duration", "0.5",
+                 "--seed", "3", "--rate", "500", "--speed", "40", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in REQUIRED:
+        assert isinstance(out["metrics"][key], float)
+    sc = out["scenario"]
+    assert sc["plant"]["road"] == "iso8608:C" and sc["plant"]["speed_kmh"] == 40.0
+    assert sc["controller"]["law"] == "skyhook" and sc["controller"]["rate_hz"] == 500.0
+    assert sc["run"] == {"duration_s": 0.5, "seed": 3}
+
+
+def test_run_folder_repeats_from_its_own_scenario(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["sim", "--road", "bump", "--controller", "fapismc-paper", "--duration", "1",
+                 "--out", str(out), "--json"]) == 0
+    first = json.loads(capsys.readouterr().out)["metrics"]
+    for name in ("scenario.toml", "metrics.json", "traces.npz", "plots/kf_estimate.png",
+                 "plots/signals.png"):
+        assert (out / name).is_file(), name
+    traces = np.load(out / "traces.npz")
+    assert len(traces["t"]) == 1000 and "sigma" in traces and "xhat_body_vel" in traces
+    assert main(["sim", "--scenario", str(out / "scenario.toml"), "--json"]) == 0
+    again = json.loads(capsys.readouterr().out)["metrics"]
+    assert again == first
+
+
+def test_reproduce_writes_the_report_with_tables_and_figures(tmp_path):
+    from rig.reproduce import reproduce
+    report = reproduce(tmp_path, quick=True)
+    text = report.read_text()
+    for needle in ("Table 3", "MAE exceeds √MSE", "fapismc-designed (ms×1.3)", "k4",
+                   "| fapismc-paper |"):
+        assert needle in text, needle
+    for fig in ("fig7_kf_iso", "fig8_gain_iso", "fig9_iso", "fig10_bump", "fig11_gain_bump"):
+        assert (tmp_path / "figures" / f"{fig}.png").stat().st_size > 10_000
+
+
+def test_readme_main_command_runs(tmp_path):
+    """The README's main command, with this interpreter's environment as the venv."""
+    env = {**os.environ, "HIL_VENV": sys.prefix}
+    r = subprocess.run(["bash", str(ROOT / "tools/run.sh"), "reproduce", "--quick", "--out",
+                        str(tmp_path / "repro")], env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "repro/report.md").is_file()

@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# Set up the project's virtual environment on a fresh machine: .venv (or $HIL_VENV) with the
+# package and its dev tools installed editable. Safe to run again.
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+venv=${HIL_VENV:-$root/.venv}
+python=${PYTHON:-python3}
+if [ ! -x "$venv/bin/python" ]; then
+  "$python" -m venv "$venv"
+fi
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$root[dev]"
+echo "environment ready: $venv"
