@@ -124,7 +124,7 @@ class Controller:
 
     def step(self, y: np.ndarray | None) -> float:
         kf = self.kf
-        self._x_post = kf.update(y, self.force).copy()
+        self._x_post = kf.update(y, self.force)   # predict() makes a new array
         x_next = kf.predict(self.force)
         u = self.law.step(x_next, kf.innovation)
         if not math.isfinite(u):

@@ -106,25 +106,28 @@ class Fapismc:
         a1b = float(self.alpha1 @ Bd)
         require(abs(a1b) > 1e-12, "alpha1", list(alpha1), "alpha1 * B must be invertible")
         self._inv_a1b = 1.0 / a1b
-        # Row vector acting on x in the equivalent control, precomputed.
-        self._eq_row = self.alpha1 @ (Ad - np.eye(len(Bd))) + dt * self.alpha2
+        # One product gives the three numbers a step needs: alpha1 x, dt alpha2 x (the
+        # integral's increment, kept only as its projection alpha2 I) and the row of the
+        # equivalent control alpha1 (Ad - I) x + dt alpha2 x.
+        eq_row = self.alpha1 @ (Ad - np.eye(len(Bd))) + dt * self.alpha2
+        self._rows = np.vstack([self.alpha1, dt * self.alpha2, eq_row])
         self._innov_row = None if innovation_gain is None else dt * (self.alpha1 @ innovation_gain)
         self.reset()
 
     def reset(self) -> None:
-        self.integral = np.zeros_like(self.alpha1)
+        self.integral_term = 0.0   # alpha2 * integral of x
         self.k_hat = self.adapt.k0
         self.sigma = 0.0
 
     def step(self, x: np.ndarray, innovation: np.ndarray) -> float:
-        sigma = float(self.alpha1 @ x + self.alpha2 @ self.integral)
+        a1x, d_integral, c = (self._rows @ x).tolist()
+        sigma = a1x + self.integral_term
         self.sigma = sigma
-        c = float(self._eq_row @ x)
         if self._innov_row is not None:
             c += float(self._innov_row @ innovation)
         u = self._inv_a1b * (-c + self.dt * self.k_hat * self.fuzzy(sigma))
         self._adapt(sigma)
-        self.integral = self.integral + self.dt * x
+        self.integral_term += d_integral
         return u
 
     def _adapt(self, sigma: float) -> None:

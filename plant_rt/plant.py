@@ -69,7 +69,7 @@ class Plant:
         self.force = self.actuator.step(command)
         self.y_true = self.car.outputs(self.force)
         y = self.sensors.measure(self.y_true)
-        self.state = self.car.x.copy()
+        self.state = self.car.x   # step() makes a new array, so this one stays as it was
         self.car.step(self.force, self._road_velocity[k])
         self.k += 1
         return y

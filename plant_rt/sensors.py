@@ -85,22 +85,39 @@ class SensorConfig:
 
 
 class Sensors:
-    """Turns the true outputs into what the ADCs read; counts clipped samples per channel."""
+    """Turns the true outputs into what the ADCs read; counts clipped samples per channel.
+
+    Noise is drawn in blocks (the same sequence as one draw per sample) so the per-sample
+    work is a few float operations.
+    """
+
+    BLOCK = 4096
 
     def __init__(self, config: SensorConfig, seed: int):
         self.config = config
         ch = config.channels()
         self._std = np.array([c.noise_std for c in ch])
-        self._bias = np.array([c.bias for c in ch])
-        self._fs = np.array([c.full_scale for c in ch])
-        self._lsb = np.array([c.lsb for c in ch])
+        self._bias = [c.bias for c in ch]
+        self._fs = [c.full_scale for c in ch]
+        self._lsb = [c.lsb for c in ch]
         self._rng = np.random.default_rng(seed)
+        self._noise: list = []
+        self._next = 0
         self.clipped = np.zeros(3, dtype=np.int64)
 
-    def measure(self, y_true: np.ndarray) -> np.ndarray:
-        y = y_true + self._bias + self._std * self._rng.standard_normal(3)
-        over = np.abs(y) > self._fs
-        if over.any():
-            self.clipped += over
-            y = np.clip(y, -self._fs, self._fs)
-        return np.round(y / self._lsb) * self._lsb
+    def measure(self, y_true) -> np.ndarray:
+        if self._next == len(self._noise):
+            self._noise = (self._rng.standard_normal((self.BLOCK, 3)) * self._std).tolist()
+            self._next = 0
+        noise = self._noise[self._next]
+        self._next += 1
+        y_true = y_true.tolist() if isinstance(y_true, np.ndarray) else y_true
+        out = [0.0, 0.0, 0.0]
+        for i in range(3):
+            y = y_true[i] + self._bias[i] + noise[i]
+            fs = self._fs[i]
+            if y > fs or y < -fs:
+                self.clipped[i] += 1
+                y = fs if y > 0 else -fs
+            out[i] = round(y / self._lsb[i]) * self._lsb[i]
+        return np.array(out)

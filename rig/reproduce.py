@@ -81,6 +81,32 @@ def _table(rows: dict[str, dict], columns=METRIC_COLUMNS) -> str:
     return "\n".join(lines)
 
 
+def _findings(traces: dict, metrics: dict) -> list[str]:
+    """Sentences computed from the runs, so the report says what the numbers say."""
+    out = []
+    for key, title in (("bump", "bump"), ("iso", "ISO 8608 C road")):
+        m = metrics[key]
+        best = min(m, key=lambda law: m[law]["body_acc_wk_rms"])
+        ref = m["passive"]["body_acc_wk_rms"]
+        ranking = ", ".join(f"{law} {100 * (m[law]['body_acc_wk_rms'] / ref - 1):+.0f} %"
+                            for law in m if law != "passive")
+        out.append(f"- **{title}:** Wk-weighted RMS body acceleration against passive: "
+                   f"{ranking}. Lowest: `{best}`.")
+    for key, title in (("bump", "bump"), ("iso", "ISO road")):
+        tr = traces[key]["fapismc-paper"]
+        limit = 3000.0
+        at_limit = 100 * float(np.mean(np.abs(tr.force_cmd) >= limit - 1e-9))
+        flips = 100 * float(np.mean(np.sign(tr.force_cmd[1:]) != np.sign(tr.force_cmd[:-1])))
+        inside = 100 * float(np.mean(np.abs(tr.sigma) < 0.09))
+        out.append(f"- **fapismc-paper on the {title}:** its command sits at the ±3000 N limit "
+                   f"{at_limit:.0f} % of the steps and changes sign on {flips:.0f} % of them "
+                   f"(chattering); σ is inside its boundary layer Φ = 0.09 for {inside:.0f} % "
+                   f"of the run; the Kalman estimate's body-velocity RMS error is "
+                   f"{metrics[key]['fapismc-paper']['kf_rmse_body_vel']:.3g} m/s, because "
+                   "the rate-limited actuator does not deliver the force the filter is told.")
+    return out
+
+
 def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
     out = Path(out)
     fig = out / "figures"
@@ -182,6 +208,7 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
         lines.append(f"| {name} | {100 * (1 - m['body_acc_wk_rms'] / ref):.1f} % | "
                      f"{'yes' if m['susp_travel_max'] <= 0.08 else 'no'} | "
                      f"{'yes' if m['tyre_load_ratio_max'] < 1 else 'no'} |")
+    lines += ["", "## What the runs show", ""] + _findings(traces, metrics)
     lines += [
         "",
         "## Figures", "",

@@ -48,27 +48,23 @@ def simulate(s: Scenario) -> Trace:
     n = s.steps
     plant = Plant(s.plant, s.run.seed, n)
     ctrl = build_controller(s.controller)
-    x = np.empty((n, 4))
-    y_true = np.empty((n, 3))
-    y_meas = np.empty((n, 3))
-    x_hat = np.empty((n, 4))
-    cmd = np.empty(n)
-    force = np.empty(n)
-    sigma = np.empty(n)
-    k_hat = np.empty(n)
-    command = 0.0
     law = ctrl.law
-    for k in range(n):
+    # Appending to lists and stacking once is cheaper than writing rows into arrays.
+    x, y_true, y_meas, x_hat, cmd, force, sigma, k_hat = ([] for _ in range(8))
+    command = 0.0
+    for _ in range(n):
         y = plant.cycle(command)
         command = ctrl.step(y)
-        x[k] = plant.state
-        y_true[k] = plant.y_true
-        y_meas[k] = y
-        x_hat[k] = ctrl.estimate
-        cmd[k] = command
-        force[k] = plant.force
-        sigma[k] = law.sigma
-        k_hat[k] = law.k_hat
+        x.append(plant.state)
+        y_true.append(plant.y_true)
+        y_meas.append(y)
+        x_hat.append(ctrl.estimate)
+        cmd.append(command)
+        force.append(plant.force)
+        sigma.append(law.sigma)
+        k_hat.append(law.k_hat)
+    x = np.array(x)
     t = np.arange(n) / s.plant.rate_hz
-    return Trace(t, plant.road[:n], x, y_true, y_meas, x_hat, cmd, force, sigma, k_hat,
+    return Trace(t, plant.road[:n], x, np.array(y_true), np.array(y_meas), np.array(x_hat),
+                 np.array(cmd), np.array(force), np.array(sigma), np.array(k_hat),
                  plant.tyre_load_ratio(x[:, 2]))

@@ -1,0 +1,74 @@
+"""`hil bench`: how fast the offline simulation and one controller step run on this machine.
+
+Speed is printed, never asserted: ×real time of the lockstep simulation (1 kHz, 10 s) per law
+(median of repeats), and per-step time of the controller (KF + law) fed a recorded run's
+measurements, as percentiles of perf_counter_ns samples. The machine's load is printed beside.
+"""
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+
+from controller_rt.controller import build_controller
+from rig.scenario import resolve
+from rig.sim import simulate
+
+SIM_LAWS = ("passive", "lqr", "fapismc-paper", "fapismc-designed")
+
+
+def _scenario(law: str, duration: float):
+    return resolve({"run": {"duration_s": duration, "seed": 1},
+                    "plant": {"road": "iso8608:C", "rate_hz": 1000.0},
+                    "controller": {"law": law}})
+
+
+def sim_speed(law: str, duration: float, repeats: int) -> float:
+    """Median ×real time of `simulate` for `law`."""
+    s = _scenario(law, duration)
+    simulate(s)  # warm: road synthesis is cached, imports done
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        simulate(s)
+        walls.append(time.perf_counter() - t0)
+    return duration / statistics.median(walls)
+
+
+def controller_step_us(law: str, steps: int) -> dict[str, float]:
+    """Percentiles (µs) of one Controller.step on a recorded run's measurements."""
+    s = _scenario(law, steps / 1000.0)
+    ys = simulate(s).y_meas
+    ctrl = build_controller(s.controller)
+    clock = time.perf_counter_ns
+    samples = np.empty(len(ys))
+    for i, y in enumerate(ys):
+        t0 = clock()
+        ctrl.step(y)
+        samples[i] = clock() - t0
+    us = samples / 1000.0
+    return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
+            "max": float(us.max())}
+
+
+def run_bench(quick: bool = False) -> dict:
+    duration, repeats, steps = (2.0, 1, 2000) if quick else (10.0, 3, 10000)
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, load average "
+          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}; Python {platform.python_version()}, "
+          f"numpy {np.__version__}")
+    out = {"sim_x_realtime": {}, "controller_step_us": {}}
+    print(f"offline lockstep simulation, 1 kHz, {duration:g} s, ISO 8608 C "
+          f"(median of {repeats}):")
+    for law in SIM_LAWS:
+        x = sim_speed(law, duration, repeats)
+        out["sim_x_realtime"][law] = x
+        print(f"  {law:18s} {x:8.1f} x real time  ({1e6 / (x * 1000):.1f} µs per step)")
+    print(f"controller step (KF + law), {steps} steps:")
+    for law in ("lqr", "fapismc-paper", "fapismc-designed"):
+        p = controller_step_us(law, steps)
+        out["controller_step_us"][law] = p
+        print(f"  {law:18s} p50 {p['p50']:6.2f} µs   p99 {p['p99']:6.2f} µs   max {p['max']:7.1f} µs")
+    return out
