@@ -10,29 +10,31 @@ from ecu.config import ConfigError, load_toml
 from plant_rt.roads import ROAD_HELP
 
 
+# Command-line option -> where it goes in the scenario (an option may set several places).
+OPTION_PATHS = {
+    "duration": [("run", "duration_s")],
+    "seed": [("run", "seed")],
+    "road": [("plant", "road")],
+    "speed": [("plant", "speed_kmh")],
+    "rate": [("plant", "rate_hz"), ("controller", "rate_hz")],
+    "sprung_mass_scale": [("plant", "sprung_mass_scale")],
+    "controller": [("controller", "law")],
+}
+
+
 def _sim_overrides(a: argparse.Namespace) -> dict:
     """Only what was given on the command line overrides the scenario file."""
-    run, plant, ctrl = {}, {}, {}
-    if a.duration is not None:
-        run["duration_s"] = a.duration
-    if a.seed is not None:
-        run["seed"] = a.seed
-    if a.road is not None:
-        plant["road"] = a.road
-    if a.speed is not None:
-        plant["speed_kmh"] = a.speed
-    if a.rate is not None:
-        plant["rate_hz"] = a.rate
-        ctrl["rate_hz"] = a.rate
-    if a.sprung_mass_scale is not None:
-        plant["sprung_mass_scale"] = a.sprung_mass_scale
-    if a.controller is not None:
-        ctrl["law"] = a.controller
+    out: dict = {"run": {}, "plant": {}, "controller": {}}
+    for option, paths in OPTION_PATHS.items():
+        value = getattr(a, option)
+        if value is not None:
+            for section, key in paths:
+                out[section][key] = value
     if a.adaptation is not None:
         bounded = a.adaptation == "bounded"
         for preset in ("fapismc_paper", "fapismc_designed"):
-            ctrl[preset] = {"adaptation": {"bounded": bounded}}
-    return {"run": run, "plant": plant, "controller": ctrl}
+            out["controller"][preset] = {"adaptation": {"bounded": bounded}}
+    return out
 
 
 def add_scenario_options(p: argparse.ArgumentParser) -> None:

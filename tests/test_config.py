@@ -2,7 +2,9 @@ import math
 
 import pytest
 
-from ecu.config import ConfigError
+from pathlib import Path
+
+from ecu.config import ConfigError, load_toml
 from rig.cli import main
 from rig.scenario import resolve
 
@@ -48,3 +50,9 @@ def test_unreadable_scenario_file_is_named(tmp_path, capsys):
     bad.write_text("[plant\nroad = 1")
     assert main(["sim", "--scenario", str(bad)]) == 2
     assert "not valid TOML" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).parents[1] / "scenarios").glob("*.toml")))
+def test_shipped_scenarios_load(path):
+    s = resolve(load_toml(path))
+    assert s.steps > 0
