@@ -18,7 +18,7 @@ import numpy as np
 from controller_rt import design
 from controller_rt.kalman import KalmanFilter, process_noise
 from controller_rt.laws import AdaptationConfig, Fapismc, Passive, Skyhook, StateFeedback
-from ecu.config import finite, require
+from ecu.config import finite, loop_rate, require
 from vehicle.iso8608 import road_velocity_intensity
 from vehicle.model import QuarterCarParams, continuous_model, discretise
 
@@ -99,8 +99,7 @@ class ControllerConfig:
 
     def __post_init__(self):
         require(self.law in LAWS, "law", self.law, f"unknown controller; known: {', '.join(LAWS)}")
-        finite("rate_hz", self.rate_hz)
-        require(self.rate_hz >= 1.0, "rate_hz", self.rate_hz, "must be at least 1 Hz")
+        loop_rate("rate_hz", self.rate_hz)
         finite("force_limit_n", self.force_limit_n, positive=True)
         finite("skyhook_c_n_s_per_m", self.skyhook_c_n_s_per_m, nonneg=True)
 

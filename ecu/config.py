@@ -41,6 +41,12 @@ def finite(field: str, value: float, *, positive: bool = False, nonneg: bool = F
         require(value >= 0, field, value, "must be >= 0")
 
 
+def loop_rate(field: str, rate_hz: float) -> None:
+    """A loop rate must be a finite number of at least 1 Hz."""
+    finite(field, rate_hz)
+    require(rate_hz >= 1.0, field, rate_hz, "must be at least 1 Hz")
+
+
 def _coerce(tp: Any, value: Any, field: str) -> Any:
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):

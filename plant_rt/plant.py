@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ecu.config import finite, require
+from ecu.config import finite, loop_rate
 from plant_rt.actuator import Actuator, ActuatorConfig
 from plant_rt.quarter_car import QuarterCar
 from plant_rt.roads import RoadSpec, parse_road
@@ -29,8 +29,7 @@ class PlantConfig:
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
 
     def __post_init__(self):
-        finite("rate_hz", self.rate_hz)
-        require(self.rate_hz >= 1.0, "rate_hz", self.rate_hz, "must be at least 1 Hz")
+        loop_rate("rate_hz", self.rate_hz)
         finite("sprung_mass_scale", self.sprung_mass_scale, positive=True)
         parse_road(self.road, self.speed_kmh, 0)  # validates road and speed
 

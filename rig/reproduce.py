@@ -14,7 +14,7 @@ from controller_rt.controller import LAWS
 from rig import plots
 from rig.metrics import error_criteria, physical_metrics
 from rig.runfolder import dumps_json
-from rig.scenario import Scenario, replace_law, resolve
+from rig.scenario import Scenario, resolve
 from rig.sim import simulate
 from vehicle.model import continuous_model
 
@@ -81,7 +81,7 @@ def _table(rows: dict[str, dict], columns=METRIC_COLUMNS) -> str:
     return "\n".join(lines)
 
 
-def _findings(traces: dict, metrics: dict) -> list[str]:
+def _findings(traces: dict, metrics: dict, limit: float, phi: float) -> list[str]:
     """Sentences computed from the runs, so the report says what the numbers say."""
     out = []
     for key, title in (("bump", "bump"), ("iso", "ISO 8608 C road")):
@@ -94,13 +94,12 @@ def _findings(traces: dict, metrics: dict) -> list[str]:
                    f"{ranking}. Lowest: `{best}`.")
     for key, title in (("bump", "bump"), ("iso", "ISO road")):
         tr = traces[key]["fapismc-paper"]
-        limit = 3000.0
         at_limit = 100 * float(np.mean(np.abs(tr.force_cmd) >= limit - 1e-9))
         flips = 100 * float(np.mean(np.sign(tr.force_cmd[1:]) != np.sign(tr.force_cmd[:-1])))
-        inside = 100 * float(np.mean(np.abs(tr.sigma) < 0.09))
-        out.append(f"- **fapismc-paper on the {title}:** its command sits at the ±3000 N limit "
+        inside = 100 * float(np.mean(np.abs(tr.sigma) < phi))
+        out.append(f"- **fapismc-paper on the {title}:** its command sits at the ±{limit:g} N limit "
                    f"{at_limit:.0f} % of the steps and changes sign on {flips:.0f} % of them "
-                   f"(chattering); σ is inside its boundary layer Φ = 0.09 for {inside:.0f} % "
+                   f"(chattering); σ is inside its boundary layer Φ = {phi:g} for {inside:.0f} % "
                    f"of the run; the Kalman estimate's body-velocity RMS error is "
                    f"{metrics[key]['fapismc-paper']['kf_rmse_body_vel']:.3g} m/s, because "
                    "the rate-limited actuator does not deliver the force the filter is told.")
@@ -146,7 +145,8 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
 
     criteria = {key: {law: error_criteria(traces[key][law].y_true[:, 0]) for law in LAWS}
                 for key in traces}
-    ss = continuous_model(_scenario("bump", 1.0, seed, "lqr").controller.params)
+    base = _scenario("bump", 1.0, seed, "lqr")
+    ss = continuous_model(base.controller.params)
     k = design.paper_lqr_gain(ss)
     printed = np.array(design.PAPER_PRINTED_GAIN)
     poles = np.linalg.eigvals(ss.A - np.outer(ss.B, printed))
@@ -208,7 +208,8 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
         lines.append(f"| {name} | {100 * (1 - m['body_acc_wk_rms'] / ref):.1f} % | "
                      f"{'yes' if m['susp_travel_max'] <= 0.08 else 'no'} | "
                      f"{'yes' if m['tyre_load_ratio_max'] < 1 else 'no'} |")
-    lines += ["", "## What the runs show", ""] + _findings(traces, metrics)
+    lines += ["", "## What the runs show", ""] + _findings(
+        traces, metrics, base.controller.force_limit_n, base.controller.fapismc_paper.phi)
     lines += [
         "",
         "## Figures", "",

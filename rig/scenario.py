@@ -6,7 +6,6 @@ model (unless the file sets them), so both nodes agree.
 """
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -70,8 +69,3 @@ def resolve(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         raise ConfigError("controller.rate_hz", controller.rate_hz,
                           f"must equal plant.rate_hz ({plant.rate_hz}) in lockstep")
     return Scenario(run, plant, controller)
-
-
-def replace_law(s: Scenario, law: str) -> Scenario:
-    """The same scenario with another control law."""
-    return dataclasses.replace(s, controller=dataclasses.replace(s.controller, law=law))

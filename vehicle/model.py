@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.linalg import expm
 
-from ecu.config import finite, require
+from ecu.config import finite
 
 GRAVITY = 9.81  # m/s^2
 
@@ -98,9 +98,3 @@ def discretise(ss: StateSpace, dt: float) -> DiscreteModel:
     M[:n, n + 1] = ss.B1
     E = expm(M * dt)
     return DiscreteModel(dt, E[:n, :n], E[:n, n].copy(), E[:n, n + 1].copy(), ss.C, ss.D)
-
-
-def require_rate(field: str, rate_hz: float) -> None:
-    """A loop rate must be a finite number of at least 1 Hz."""
-    finite(field, rate_hz)
-    require(rate_hz >= 1.0, field, rate_hz, "must be at least 1 Hz")
