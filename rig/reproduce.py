@@ -134,6 +134,8 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
     compared = ("passive", "lqr", "fapismc-paper", "fapismc-designed")
     plots.kf_vs_truth(iso["fapismc-paper"], fig / "fig7_kf_iso.png",
                       "Fig 7: KF estimate vs truth, fapismc-paper, ISO 8608 C")
+    plots.kf_vs_truth(iso["fapismc-designed"], fig / "fig7b_kf_iso_designed.png",
+                      "Fig 7b: KF estimate vs truth, fapismc-designed, ISO 8608 C")
     plots.adaptive_gain({k: iso[k] for k in adaptive}, fig / "fig8_gain_iso.png",
                         "Fig 8: adaptive gain, ISO 8608 C")
     plots.comparison({k: iso[k] for k in compared}, fig / "fig9_iso.png",
@@ -213,7 +215,9 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
     lines += [
         "",
         "## Figures", "",
-        "![Fig 7](figures/fig7_kf_iso.png)", "", "![Fig 8](figures/fig8_gain_iso.png)", "",
+        "![Fig 7](figures/fig7_kf_iso.png)", "",
+        "The same filter under `fapismc-designed`, whose commands the actuator can follow:", "",
+        "![Fig 7b](figures/fig7b_kf_iso_designed.png)", "", "![Fig 8](figures/fig8_gain_iso.png)", "",
         "![Fig 9](figures/fig9_iso.png)", "", "![Fig 10](figures/fig10_bump.png)", "",
         "![Fig 11](figures/fig11_gain_bump.png)", "",
         "## Gaps in the paper and how we resolved them", "", gaps,

@@ -76,7 +76,7 @@ def test_reproduce_writes_the_report_with_tables_and_figures(tmp_path):
     for needle in ("Table 3", "MAE exceeds √MSE", "fapismc-designed (ms×1.3)", "k4",
                    "| fapismc-paper |"):
         assert needle in text, needle
-    for fig in ("fig7_kf_iso", "fig8_gain_iso", "fig9_iso", "fig10_bump", "fig11_gain_bump"):
+    for fig in ("fig7_kf_iso", "fig7b_kf_iso_designed", "fig8_gain_iso", "fig9_iso", "fig10_bump", "fig11_gain_bump"):
         assert (tmp_path / "figures" / f"{fig}.png").stat().st_size > 10_000
 
 
