@@ -54,6 +54,35 @@ def controller_step_us(law: str, steps: int) -> dict[str, float]:
             "max": float(us.max())}
 
 
+def codec_frame_us(frames: int) -> dict[str, float]:
+    """Per sensor frame: encode + E2E protect + decode + E2E check, and raw cantools alone."""
+    from pathlib import Path
+
+    from ecu.codec import Codec
+    codec = Codec.from_file(Path(__file__).resolve().parents[1] / "dbc" / "suspension.dbc")
+    msg = codec.message("SensorFrame")
+    values = {"BodyAcc": 1.234, "SuspTravel": -0.0123, "TyreDefl": 0.0021}
+    raw_values = {**values, "SensorCRC": 0, "SensorCounter": 0, "SensorClipFlags": 0}
+    clock = time.perf_counter_ns
+
+    def ours():
+        enc = codec.encode("SensorFrame", values)
+        codec.decode(enc.frame_id, enc.data)
+
+    def raw():
+        msg.decode(msg.encode(raw_values, strict=False))
+
+    out = {}
+    for label, fn in (("codec", ours), ("raw_cantools", raw)):
+        samples = np.empty(frames)
+        for i in range(frames):
+            t0 = clock()
+            fn()
+            samples[i] = clock() - t0
+        out[label] = float(np.percentile(samples, 50)) / 1000.0
+    return out
+
+
 def run_bench(quick: bool = False) -> dict:
     duration, repeats, steps = (2.0, 1, 2000) if quick else (10.0, 3, 10000)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, load average "
@@ -71,4 +100,8 @@ def run_bench(quick: bool = False) -> dict:
         p = controller_step_us(law, steps)
         out["controller_step_us"][law] = p
         print(f"  {law:18s} p50 {p['p50']:6.2f} µs   p99 {p['p99']:6.2f} µs   max {p['max']:7.1f} µs")
+    c = codec_frame_us(steps)
+    out["codec_frame_us"] = c
+    print(f"sensor frame, encode + E2E + decode + check: p50 {c['codec']:.2f} µs "
+          f"(raw cantools encode(strict=False) + decode: {c['raw_cantools']:.2f} µs)")
     return out

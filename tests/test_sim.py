@@ -88,3 +88,12 @@ def test_readme_main_command_runs(tmp_path):
                        timeout=600)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "repro/report.md").is_file()
+
+
+def test_bench_command_runs_and_measures(capsys):
+    from rig.bench import run_bench
+    out = run_bench(quick=True)
+    assert all(v > 0 for v in out["sim_x_realtime"].values())
+    assert out["controller_step_us"]["fapismc-paper"]["p50"] > 0
+    assert out["codec_frame_us"]["codec"] > 0
+    assert "x real time" in capsys.readouterr().out

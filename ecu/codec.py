@@ -1,0 +1,107 @@
+"""The only module that imports cantools: typed values in, CAN payloads out, and back.
+
+A message is end-to-end protected when its DBC has a `...CRC` signal at bits 0-7 and a
+`...Counter` signal at bits 8-11 (ecu.e2e). Encoding clamps every value to its signal's DBC
+range and reports which were clamped (never wrapped); the counter of each protected message is
+kept here, so a sender only gives the physical values. Decoding never raises: malformed input
+comes back as a `Decoded` with a status saying what was wrong.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cantools
+
+from ecu import e2e
+
+OK, UNKNOWN_ID, BAD_LENGTH, BAD_CRC, UNDECODABLE = (
+    "ok", "unknown_id", "bad_length", "bad_crc", "undecodable")
+
+
+@dataclass(frozen=True)
+class Encoded:
+    frame_id: int
+    data: bytes
+    clamped: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Decoded:
+    status: str
+    frame_id: int
+    name: str = ""
+    values: dict = field(default_factory=dict)
+    counter: int | None = None
+
+
+class _Message:
+    """What the codec needs of one DBC message, worked out once."""
+
+    def __init__(self, msg):
+        self.msg = msg
+        by_start = {s.start: s for s in msg.signals}
+        crc, ctr = by_start.get(0), by_start.get(8)
+        self.protected = (crc is not None and crc.name.endswith("CRC") and crc.length == 8
+                          and ctr is not None and ctr.name.endswith("Counter")
+                          and ctr.length == 4)
+        self.crc_name = crc.name if self.protected else None
+        self.counter_name = ctr.name if self.protected else None
+        self.ranges = {s.name: (s.minimum, s.maximum) for s in msg.signals}
+        self.counter = 0
+
+
+class Codec:
+    def __init__(self, db):
+        self.db = db
+        self._by_name = {m.name: _Message(m) for m in db.messages}
+        self._by_id = {m.msg.frame_id: m for m in self._by_name.values()}
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> "Codec":
+        """Load a DBC with cantools' strict checks (overlapping signals, ranges)."""
+        return cls(cantools.database.load_file(str(path), strict=True))
+
+    def message(self, name: str):
+        return self._by_name[name].msg
+
+    def protected(self, name: str) -> bool:
+        return self._by_name[name].protected
+
+    def encode(self, name: str, values: dict) -> Encoded:
+        """Payload of `name` from physical values; missing signals are 0, E2E applied."""
+        m = self._by_name[name]
+        out, clamped = {}, []
+        for sig, (lo, hi) in m.ranges.items():
+            v = values.get(sig, 0)
+            if isinstance(v, float) and math.isnan(v):
+                v, flagged = 0.0, True
+            else:
+                flagged = (lo is not None and v < lo) or (hi is not None and v > hi)
+                if flagged:
+                    v = lo if v < lo else hi
+            if flagged and sig in values:
+                clamped.append(sig)
+            out[sig] = v
+        data = bytearray(m.msg.encode(out, scaling=True, strict=False))
+        if m.protected:
+            e2e.protect(data, m.msg.frame_id, m.counter)
+            m.counter = (m.counter + 1) % e2e.COUNTER_MODULO
+        return Encoded(m.msg.frame_id, bytes(data), tuple(clamped))
+
+    def decode(self, frame_id: int, data: bytes) -> Decoded:
+        """Physical values of a received payload, or a status naming what was wrong."""
+        m = self._by_id.get(frame_id)
+        if m is None:
+            return Decoded(UNKNOWN_ID, frame_id)
+        if len(data) != m.msg.length:
+            return Decoded(BAD_LENGTH, frame_id, m.msg.name)
+        counter = e2e.counter_of(data) if m.protected else None
+        if m.protected and not e2e.check(data, frame_id):
+            return Decoded(BAD_CRC, frame_id, m.msg.name, counter=counter)
+        try:
+            values = m.msg.decode(bytes(data), decode_choices=False, scaling=True)
+        except Exception:  # cantools raises several types; a bad payload must not escape
+            return Decoded(UNDECODABLE, frame_id, m.msg.name, counter=counter)
+        return Decoded(OK, frame_id, m.msg.name, values, counter)

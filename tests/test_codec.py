@@ -1,0 +1,100 @@
+from pathlib import Path
+
+import pytest
+from e2e.crc import calculate_crc8
+from hypothesis import given, settings, strategies as st
+
+from ecu import e2e
+from ecu.codec import BAD_CRC, BAD_LENGTH, OK, UNKNOWN_ID, Codec
+
+DBC = Path(__file__).resolve().parents[1] / "dbc" / "suspension.dbc"
+CODEC = Codec.from_file(DBC)
+CONTROL_FRAMES = ("SensorFrame", "ForceCommand")
+
+
+def physical_signals(name):
+    m = CODEC.message(name)
+    return [s for s in m.signals if s.scale != 1 or s.is_signed]
+
+
+# AUTOSAR SWS CRC Library, CRC8 (SAE J1850) check values.
+AUTOSAR_CRC8 = [("00000000", 0x59), ("F20183", 0x37), ("0FAA0055", 0x79), ("00FF5511", 0xB8),
+                ("332255AABBCCDDEEFF", 0xCB), ("926B55", 0x8C), ("FFFFFFFF", 0x74),
+                ("313233343536373839", 0x4B)]
+
+
+@pytest.mark.parametrize("hexdata, crc", AUTOSAR_CRC8)
+def test_crc8_known_answers(hexdata, crc):
+    assert calculate_crc8(bytes.fromhex(hexdata)) == crc
+
+
+def test_contract_loads_strictly_with_cycle_times_and_protection():
+    for m in CODEC.db.messages:
+        assert m.cycle_time and m.cycle_time > 0, m.name
+        assert m.length <= 8                     # classic CAN
+    for name in CONTROL_FRAMES:
+        assert CODEC.protected(name)
+        assert CODEC.message(name).cycle_time == 1
+    assert not CODEC.protected("PlantStatus")
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.data())
+def test_round_trip_within_one_quantization_step_and_clamped_beyond(data):
+    for name in CONTROL_FRAMES:
+        values, expected = {}, {}
+        for s in physical_signals(name):
+            wide = (s.maximum - s.minimum)
+            v = data.draw(st.floats(s.minimum - wide, s.maximum + wide, allow_nan=False),
+                          label=s.name)
+            values[s.name] = v
+            expected[s.name] = min(max(v, s.minimum), s.maximum)
+        enc = CODEC.encode(name, values)
+        dec = CODEC.decode(enc.frame_id, enc.data)
+        assert dec.status == OK
+        for s in physical_signals(name):
+            assert abs(dec.values[s.name] - expected[s.name]) <= s.scale / 2 + 1e-12, s.name
+            outside = not (s.minimum <= values[s.name] <= s.maximum)
+            assert (s.name in enc.clamped) == outside, s.name
+
+
+def test_every_single_bit_corruption_is_rejected():
+    for name in CONTROL_FRAMES:
+        enc = CODEC.encode(name, {s.name: 0.3 * s.maximum for s in physical_signals(name)})
+        assert CODEC.decode(enc.frame_id, enc.data).status == OK
+        for bit in range(8 * len(enc.data)):
+            bad = bytearray(enc.data)
+            bad[bit // 8] ^= 1 << (bit % 8)
+            assert CODEC.decode(enc.frame_id, bytes(bad)).status == BAD_CRC, (name, bit)
+
+
+def test_frame_on_another_id_fails_its_check():
+    enc = CODEC.encode("SensorFrame", {"BodyAcc": 1.0})
+    assert CODEC.decode(CODEC.message("ForceCommand").frame_id, enc.data).status == BAD_CRC
+
+
+def test_counters_run_0_to_14_and_gaps_are_measured():
+    codec = Codec.from_file(DBC)
+    counters = [CODEC.decode(e.frame_id, e.data).counter
+                for e in (codec.encode("SensorFrame", {}) for _ in range(32))]
+    assert counters[:16] == list(range(15)) + [0]
+    assert e2e.counter_gap(14, 0) == 1 and e2e.counter_gap(3, 3) == 0
+    assert e2e.counter_gap(3, 6) == 3
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 0x7FF), st.binary(min_size=0, max_size=8))
+def test_malformed_input_never_raises(frame_id, payload):
+    d = CODEC.decode(frame_id, payload)
+    if frame_id not in {m.frame_id for m in CODEC.db.messages}:
+        assert d.status == UNKNOWN_ID
+    elif len(payload) != 8:
+        assert d.status == BAD_LENGTH
+    else:
+        assert d.status in (OK, BAD_CRC)
+
+
+def test_nan_is_sent_as_zero_and_flagged():
+    enc = CODEC.encode("ForceCommand", {"Force": float("nan")})
+    assert "Force" in enc.clamped
+    assert CODEC.decode(enc.frame_id, enc.data).values["Force"] == 0.0
