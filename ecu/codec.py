@@ -46,8 +46,6 @@ class _Message:
         self.protected = (crc is not None and crc.name.endswith("CRC") and crc.length == 8
                           and ctr is not None and ctr.name.endswith("Counter")
                           and ctr.length == 4)
-        self.crc_name = crc.name if self.protected else None
-        self.counter_name = ctr.name if self.protected else None
         self.ranges = {s.name: (s.minimum, s.maximum) for s in msg.signals}
         self.counter = 0
 

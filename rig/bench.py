@@ -38,49 +38,44 @@ def sim_speed(law: str, duration: float, repeats: int) -> float:
     return duration / statistics.median(walls)
 
 
-def controller_step_us(law: str, steps: int) -> dict[str, float]:
-    """Percentiles (µs) of one Controller.step on a recorded run's measurements."""
-    s = _scenario(law, steps / 1000.0)
-    ys = simulate(s).y_meas
-    ctrl = build_controller(s.controller)
+def time_calls_us(fn, args) -> dict[str, float]:
+    """p50, p99 and max (µs) of `fn(a)` for each `a` in `args`, one perf_counter_ns pair each."""
     clock = time.perf_counter_ns
-    samples = np.empty(len(ys))
-    for i, y in enumerate(ys):
+    samples = np.empty(len(args))
+    for i, a in enumerate(args):
         t0 = clock()
-        ctrl.step(y)
+        fn(a)
         samples[i] = clock() - t0
     us = samples / 1000.0
     return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
             "max": float(us.max())}
 
 
-def codec_frame_us(frames: int) -> dict[str, float]:
-    """Per sensor frame: encode + E2E protect + decode + E2E check, and raw cantools alone."""
-    from pathlib import Path
+def controller_step_us(law: str, steps: int) -> dict[str, float]:
+    """Percentiles (µs) of one Controller.step on a recorded run's measurements."""
+    s = _scenario(law, steps / 1000.0)
+    ys = simulate(s).y_meas
+    return time_calls_us(build_controller(s.controller).step, ys)
 
+
+def codec_frame_us(frames: int) -> dict[str, float]:
+    """Median µs per sensor frame: encode + E2E + decode + check, and raw cantools alone."""
+    from dbc import SUSPENSION_DBC
     from ecu.codec import Codec
-    codec = Codec.from_file(Path(__file__).resolve().parents[1] / "dbc" / "suspension.dbc")
+    codec = Codec.from_file(SUSPENSION_DBC)
     msg = codec.message("SensorFrame")
     values = {"BodyAcc": 1.234, "SuspTravel": -0.0123, "TyreDefl": 0.0021}
     raw_values = {**values, "SensorCRC": 0, "SensorCounter": 0, "SensorClipFlags": 0}
-    clock = time.perf_counter_ns
 
-    def ours():
+    def ours(_):
         enc = codec.encode("SensorFrame", values)
         codec.decode(enc.frame_id, enc.data)
 
-    def raw():
+    def raw(_):
         msg.decode(msg.encode(raw_values, strict=False))
 
-    out = {}
-    for label, fn in (("codec", ours), ("raw_cantools", raw)):
-        samples = np.empty(frames)
-        for i in range(frames):
-            t0 = clock()
-            fn()
-            samples[i] = clock() - t0
-        out[label] = float(np.percentile(samples, 50)) / 1000.0
-    return out
+    return {label: time_calls_us(fn, range(frames))["p50"]
+            for label, fn in (("codec", ours), ("raw_cantools", raw))}
 
 
 def run_bench(quick: bool = False) -> dict:

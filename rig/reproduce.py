@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from controller_rt import design
-from controller_rt.controller import LAWS
+from controller_rt.controller import LAWS, PAPER_ALPHA1
 from rig import plots
 from rig.metrics import error_criteria, physical_metrics
 from rig.runfolder import dumps_json
@@ -152,7 +152,6 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
     k = design.paper_lqr_gain(ss)
     printed = np.array(design.PAPER_PRINTED_GAIN)
     poles = np.linalg.eigvals(ss.A - np.outer(ss.B, printed))
-    from controller_rt.controller import PAPER_ALPHA1
     inv_a1b = 1.0 / float(np.array(PAPER_ALPHA1) @ ss.B)
     paper_n = ", ".join(f"{n}: {sse / mse:.0f}" for n, (sse, _, mse) in PAPER_TABLE3.items())
     gaps = GAPS.format(

@@ -1,5 +1,3 @@
-from pathlib import Path
-
 import pytest
 from e2e.crc import calculate_crc8
 from hypothesis import given, settings, strategies as st
@@ -7,7 +5,7 @@ from hypothesis import given, settings, strategies as st
 from ecu import e2e
 from ecu.codec import BAD_CRC, BAD_LENGTH, OK, UNKNOWN_ID, Codec
 
-DBC = Path(__file__).resolve().parents[1] / "dbc" / "suspension.dbc"
+from dbc import SUSPENSION_DBC as DBC
 CODEC = Codec.from_file(DBC)
 CONTROL_FRAMES = ("SensorFrame", "ForceCommand")
 
