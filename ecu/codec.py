@@ -8,9 +8,8 @@ comes back as a `Decoded` with a status saying what was wrong.
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import cantools
 
@@ -20,19 +19,17 @@ OK, UNKNOWN_ID, BAD_LENGTH, BAD_CRC, UNDECODABLE = (
     "ok", "unknown_id", "bad_length", "bad_crc", "undecodable")
 
 
-@dataclass(frozen=True)
-class Encoded:
+class Encoded(NamedTuple):
     frame_id: int
     data: bytes
     clamped: tuple[str, ...] = ()
 
 
-@dataclass(frozen=True)
-class Decoded:
+class Decoded(NamedTuple):
     status: str
     frame_id: int
     name: str = ""
-    values: dict = field(default_factory=dict)
+    values: dict | None = None
     counter: int | None = None
 
 
@@ -46,7 +43,10 @@ class _Message:
         self.protected = (crc is not None and crc.name.endswith("CRC") and crc.length == 8
                           and ctr is not None and ctr.name.endswith("Counter")
                           and ctr.length == 4)
-        self.ranges = {s.name: (s.minimum, s.maximum) for s in msg.signals}
+        e2e_signals = {crc.name, ctr.name} if self.protected else set()
+        self.ranges = [(s.name, s.minimum, s.maximum) for s in msg.signals
+                       if s.name not in e2e_signals]
+        self.template = {s.name: 0 for s in msg.signals}
         self.counter = 0
 
 
@@ -70,17 +70,19 @@ class Codec:
     def encode(self, name: str, values: dict) -> Encoded:
         """Payload of `name` from physical values; missing signals are 0, E2E applied."""
         m = self._by_name[name]
-        out, clamped = {}, []
-        for sig, (lo, hi) in m.ranges.items():
-            v = values.get(sig, 0)
-            if isinstance(v, float) and math.isnan(v):
-                v, flagged = 0.0, True
+        out, clamped = dict(m.template), []
+        for sig, lo, hi in m.ranges:
+            v = values.get(sig)
+            if v is None:
+                continue
+            if v != v:                          # NaN: no number to send
+                v = 0
+            elif (lo is None or v >= lo) and (hi is None or v <= hi):
+                out[sig] = v
+                continue
             else:
-                flagged = (lo is not None and v < lo) or (hi is not None and v > hi)
-                if flagged:
-                    v = lo if v < lo else hi
-            if flagged and sig in values:
-                clamped.append(sig)
+                v = lo if v < lo else hi
+            clamped.append(sig)
             out[sig] = v
         data = bytearray(m.msg.encode(out, scaling=True, strict=False))
         if m.protected:
@@ -95,11 +97,13 @@ class Codec:
             return Decoded(UNKNOWN_ID, frame_id)
         if len(data) != m.msg.length:
             return Decoded(BAD_LENGTH, frame_id, m.msg.name)
-        counter = e2e.counter_of(data) if m.protected else None
-        if m.protected and not e2e.check(data, frame_id):
-            return Decoded(BAD_CRC, frame_id, m.msg.name, counter=counter)
+        counter = None
+        if m.protected:
+            counter = e2e.counter_of(data)
+            if not e2e.check(data, frame_id):
+                return Decoded(BAD_CRC, frame_id, m.msg.name, counter=counter)
         try:
-            values = m.msg.decode(bytes(data), decode_choices=False, scaling=True)
+            values = m.msg.decode(data, decode_choices=False, scaling=True)
         except Exception:  # cantools raises several types; a bad payload must not escape
             return Decoded(UNDECODABLE, frame_id, m.msg.name, counter=counter)
         return Decoded(OK, frame_id, m.msg.name, values, counter)

@@ -66,6 +66,22 @@ def test_every_single_bit_corruption_is_rejected():
             assert CODEC.decode(enc.frame_id, bytes(bad)).status == BAD_CRC, (name, bit)
 
 
+def test_every_double_bit_corruption_is_rejected_but_not_every_triple():
+    """CRC8 SAE J1850 has Hamming distance 3 at this frame length: all 1- and 2-bit errors
+    are caught, about 0.5 % of 3-bit errors are not. The README says so."""
+    import itertools
+    enc = CODEC.encode("SensorFrame", {"BodyAcc": 1.0, "SuspTravel": -0.01})
+
+    def passes(bits):
+        bad = bytearray(enc.data)
+        for bit in bits:
+            bad[bit // 8] ^= 1 << (bit % 8)
+        return e2e.check(bytes(bad), enc.frame_id)
+    assert not any(passes(b) for b in itertools.combinations(range(64), 2))
+    missed = sum(passes(b) for b in itertools.combinations(range(64), 3))
+    assert 0 < missed / 41664 < 0.01
+
+
 def test_frame_on_another_id_fails_its_check():
     enc = CODEC.encode("SensorFrame", {"BodyAcc": 1.0})
     assert CODEC.decode(CODEC.message("ForceCommand").frame_id, enc.data).status == BAD_CRC

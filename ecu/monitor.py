@@ -1,0 +1,202 @@
+"""Receive validity per message: freshness, counter continuity, CRC, with hysteresis.
+
+In the manner of opendbc's CAN parser: a monitor never raises, it keeps flags and counters, and
+time is passed in. A frame's counter is compared with the last accepted one; the elapsed time
+since then resolves what a 4-bit counter alone cannot (a burst of more than 7 lost frames, or a
+frame from the past), so that with a regular sender every fault lands in its own counter:
+
+- lost:         frames that never arrived (counter gap), corrected when a late one turns up
+- duplicated:   the same payload again with the same counter
+- frozen:       a new payload with the previous counter (the sender's counter is stuck)
+- out_of_order: a frame older than the last accepted one that had been counted lost
+- stale:        a frame older than the last accepted one that had arrived before (a replay)
+- bad_crc, bad_length, undecodable: failed the codec's checks
+- timeouts:     no accepted frame for `timeout_cycles` cycles
+
+A frozen or failed frame stands in for one the sender sent, so it is not counted as lost too.
+
+A frame with the counter of the last accepted one is never accepted, so when a freeze lasts a
+multiple of 15 frames the first frame after it is counted frozen too (the safe side).
+
+Only accepted frames carry new data. `valid` needs a fresh frame and, after any loss of
+validity, `recover_frames` accepted frames in a row; it drops when a timeout occurs or when the
+leaky error budget (each fault +1, each accepted frame -1) reaches `max_errors`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ecu import e2e
+from ecu.codec import BAD_CRC, BAD_LENGTH, OK, UNDECODABLE, UNKNOWN_ID, Codec, Decoded
+from ecu.config import require
+
+FAULT_COUNTS = ("lost", "duplicated", "frozen", "out_of_order", "stale", "bad_crc",
+                "bad_length", "undecodable", "timeouts")
+_REMEMBERED = e2e.COUNTER_MODULO - 1   # how far back a late frame can be told from a replay
+_STATUS_COUNT = {BAD_CRC: "bad_crc", BAD_LENGTH: "bad_length", UNDECODABLE: "undecodable"}
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    timeout_cycles: float = 3.0   # freshness limit, in cycle times of the message
+    recover_frames: int = 3       # accepted frames in a row to regain validity
+    max_errors: int = 5           # leaky error budget that drops validity
+
+    def __post_init__(self):
+        require(self.timeout_cycles > 1, "timeout_cycles", self.timeout_cycles,
+                "must exceed 1 cycle")
+        require(self.recover_frames >= 1, "recover_frames", self.recover_frames,
+                "must be at least 1")
+        require(self.max_errors >= 1, "max_errors", self.max_errors,
+                "must be at least 1")
+
+
+class MessageMonitor:
+    """Validity of one cyclic message; feed it every decoded frame and poll it each cycle."""
+
+    def __init__(self, name: str, cycle_s: float, protected: bool,
+                 config: MonitorConfig = MonitorConfig()):
+        require(cycle_s > 0, f"{name}.cycle_s", cycle_s, "must be positive")
+        self.name, self.cycle_s, self.protected, self.config = name, cycle_s, protected, config
+        self.timeout_s = config.timeout_cycles * cycle_s
+        self.counts = dict.fromkeys(("frames", "accepted", "invalid_episodes") + FAULT_COUNTS, 0)
+        self.valid = False
+        self.last_time: float | None = None      # arrival time of the last accepted frame
+        self._last_counter: int | None = None
+        self._last_data: bytes | None = None
+        self._index = 0                          # sequence number of the last accepted frame
+        self._missing: set[int] = set()          # sequence numbers counted lost, recent ones
+        self._stand_ins = 0
+        self._errors = 0
+        self._good_run = 0
+        self._timed_out = False
+
+    def poll(self, now: float) -> bool:
+        """Check freshness at `now`; returns `valid`."""
+        if (self.last_time is not None and not self._timed_out
+                and now - self.last_time > self.timeout_s):
+            self._timed_out = True
+            self.counts["timeouts"] += 1
+            self._invalidate()
+        return self.valid
+
+    def on_frame(self, frame: Decoded, data: bytes, now: float) -> bool:
+        """Judge one received frame of this message; True if it carries new, intact data."""
+        self.counts["frames"] += 1
+        self.poll(now)
+        if frame.status != OK:
+            self._fault(_STATUS_COUNT.get(frame.status, "undecodable"))
+            self._stand_ins += 1
+            return False
+        if not self.protected or self._last_counter is None:
+            self._accept(frame.counter, data, now, lost=0)
+            return True
+        gap = e2e.counter_gap(self._last_counter, frame.counter)
+        repeat = data == self._last_data
+        # the same counter is a repeat, unless nothing came for about 15k cycles (a long loss)
+        ahead = 0 if gap == 0 and (repeat or self._stand_ins) else self._frames_ahead(gap, now)
+        if ahead == 0:
+            self._fault("duplicated" if repeat else "frozen")
+            self._stand_ins += not repeat
+            return False
+        if ahead < 0:
+            index = self._index + ahead
+            if index in self._missing:
+                self._missing.discard(index)
+                self.counts["lost"] = max(self.counts["lost"] - 1, 0)
+                self._fault("out_of_order")
+            else:
+                self._fault("stale")
+            return False
+        lost = max(ahead - 1 - self._stand_ins, 0)
+        self._missing.update(range(self._index + max(1, ahead - _REMEMBERED), self._index + ahead))
+        self._index += ahead
+        if self._missing:
+            self._missing = {i for i in self._missing if i > self._index - _REMEMBERED}
+        self._accept(frame.counter, data, now, lost)
+        return True
+
+    def _frames_ahead(self, gap: int, now: float) -> int:
+        """How many frames past the last accepted one this is; <= 0 for one from the past.
+
+        The counter gives the answer modulo 15; the time since the last accepted frame picks
+        the candidate (gap - 15, gap, gap + 15, ...) nearest to the elapsed cycles."""
+        elapsed = (now - self.last_time) / self.cycle_s
+        candidates = [gap - e2e.COUNTER_MODULO, gap]
+        while candidates[-1] < elapsed:
+            candidates.append(candidates[-1] + e2e.COUNTER_MODULO)
+        return min(candidates, key=lambda n: abs(n - elapsed))
+
+    def _accept(self, counter, data, now, lost):
+        self.counts["accepted"] += 1
+        if lost:
+            self.counts["lost"] += lost
+            self._errors += lost
+            self._good_run = 0
+            self._check_budget()
+        self._errors = max(self._errors - 1, 0)
+        self._last_counter, self._last_data, self.last_time = counter, data, now
+        self._stand_ins = 0
+        self._timed_out = False
+        self._good_run += 1
+        if not self.valid and self._good_run >= self.config.recover_frames and not self._errors:
+            self.valid = True
+
+    def _fault(self, kind: str):
+        self.counts[kind] += 1
+        self._errors += 1
+        self._good_run = 0
+        self._check_budget()
+
+    def _check_budget(self):
+        if self._errors >= self.config.max_errors:
+            self._invalidate()
+
+    def _invalidate(self):
+        if self.valid:
+            self.counts["invalid_episodes"] += 1
+        self.valid = False
+        self._good_run = 0
+
+
+class Receiver:
+    """The receive side of a node: decodes every frame, counts what is malformed or foreign,
+    and routes the rest to the monitor of its message. Nothing here raises."""
+
+    def __init__(self, codec: Codec, cycles_s: dict[str, float],
+                 config: MonitorConfig = MonitorConfig()):
+        self.codec = codec
+        self.monitors = {name: MessageMonitor(name, cycle, codec.protected(name), config)
+                         for name, cycle in cycles_s.items()}
+        self.counts = dict.fromkeys(("error_frames", "remote_frames", "unknown_id",
+                                     "unmonitored", "malformed"), 0)
+
+    def receive(self, msg, now: float) -> Decoded | None:
+        """The decoded frame if it carries new, intact data of a monitored message, else None."""
+        try:
+            if msg.is_error_frame:
+                self.counts["error_frames"] += 1
+                return None
+            if msg.is_remote_frame:
+                self.counts["remote_frames"] += 1
+                return None
+            data = bytes(msg.data)
+            frame = self.codec.decode(msg.arbitration_id, data)
+        except Exception:  # not a can.Message at all: count it, never stop the loop
+            self.counts["malformed"] += 1
+            return None
+        if frame.status == UNKNOWN_ID:
+            self.counts["unknown_id"] += 1
+            return None
+        monitor = self.monitors.get(frame.name)
+        if monitor is None:
+            self.counts["unmonitored"] += 1
+            return None
+        return frame if monitor.on_frame(frame, data, now) else None
+
+    def poll(self, now: float) -> dict[str, bool]:
+        return {name: m.poll(now) for name, m in self.monitors.items()}
+
+    def report(self) -> dict:
+        return {"receiver": dict(self.counts),
+                **{name: {**m.counts, "valid": m.valid} for name, m in self.monitors.items()}}

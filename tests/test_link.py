@@ -1,0 +1,242 @@
+"""Receive monitors driven by the fault-injection bus over python-can's virtual bus.
+
+Time is a fake clock advanced one cycle per frame, so every count is exact: each fault the bus
+injects must be detected as its own kind, and no faulty frame may be accepted."""
+import math
+import uuid
+
+import can
+import pytest
+
+from dbc import SUSPENSION_DBC
+from ecu.codec import Codec
+from ecu.config import ConfigError
+from ecu.faults import FaultBus, FaultRule, parse_rules
+from ecu.monitor import FAULT_COUNTS, MonitorConfig, Receiver
+
+CYCLE = 0.001
+SENSOR = 0x100
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+class Link:
+    """A sender with a fault bus, a receiver with a monitor, on one virtual channel."""
+
+    def __init__(self, rules, seed=7, config=MonitorConfig()):
+        channel = uuid.uuid4().hex
+        self.clock = FakeClock()
+        self.codec = Codec.from_file(SUSPENSION_DBC)
+        self.rx_codec = Codec.from_file(SUSPENSION_DBC)
+        self.faults = FaultBus(can.Bus(interface="virtual", channel=channel), rules, seed,
+                               protected_ids=[SENSOR, 0x101], clock=self.clock)
+        self.rx = can.Bus(interface="virtual", channel=channel)
+        self.receiver = Receiver(self.rx_codec, {"SensorFrame": CYCLE}, config)
+        self.accepted, self.sent_payloads = [], set()
+
+    def run(self, frames):
+        for k in range(frames):
+            self.clock.t = k * CYCLE
+            enc = self.codec.encode("SensorFrame", {"BodyAcc": math.sin(k / 7.0),
+                                                    "SuspTravel": 1e-5 * k})   # unique
+            self.sent_payloads.add(enc.data)
+            self.faults.send(can.Message(arbitration_id=enc.frame_id, data=enc.data,
+                                         is_extended_id=False))
+            self.drain()
+        self.faults.shutdown()                 # releases what is still held
+        self.drain()
+        self.rx.shutdown()
+        return self
+
+    def drain(self):
+        while (msg := self.rx.recv(0)) is not None:
+            frame = self.receiver.receive(msg, self.clock.t)
+            if frame is not None:
+                self.accepted.append(bytes(msg.data))
+            self.receiver.poll(self.clock.t)
+
+    @property
+    def counts(self):
+        return self.receiver.monitors["SensorFrame"].counts
+
+    def injected(self, kind):
+        return self.faults.total(kind, SENSOR)
+
+
+def assert_only(counts, **expected):
+    for kind in FAULT_COUNTS:
+        if kind != "timeouts":
+            assert counts[kind] == expected.get(kind, 0), (kind, counts)
+
+
+def test_clean_link_accepts_every_frame_and_becomes_valid():
+    link = Link([]).run(500)
+    assert link.counts["accepted"] == 500 and link.counts["frames"] == 500
+    assert_only(link.counts)
+    assert link.counts["timeouts"] == 0
+    assert link.receiver.monitors["SensorFrame"].valid
+
+
+@pytest.mark.parametrize("rules, kind, detected", [
+    ([FaultRule("drop", ids=(SENSOR,), probability=0.1)], "drop", "lost"),
+    ([FaultRule("burst", ids=(SENSOR,), p_enter=0.01, p_exit=0.05)], "burst", "lost"),
+    ([FaultRule("duplicate", probability=0.1)], "duplicate", "duplicated"),
+    ([FaultRule("corrupt", probability=0.1, bits=1)], "corrupt", "bad_crc"),
+    ([FaultRule("corrupt", probability=0.1, bits=2)], "corrupt", "bad_crc"),
+    ([FaultRule("stale", probability=0.05, age_frames=3)], "stale", "stale"),
+    ([FaultRule("reorder", probability=0.05)], "reorder", "out_of_order"),
+    ([FaultRule("freeze_counter", ids=(SENSOR,), start_s=0.5, stop_s=0.537)],
+     "freeze_counter", "frozen"),
+])
+def test_every_injected_fault_is_detected_as_such(rules, kind, detected):
+    link = Link(rules).run(3000)
+    n = link.injected(kind)
+    assert n > 5, "the rule must have fired for the test to mean anything"
+    assert_only(link.counts, **{detected: n})
+    # nothing faulty was accepted: every accepted payload is one the sender made, once each
+    assert len(set(link.accepted)) == len(link.accepted)
+    assert set(link.accepted) <= link.sent_payloads
+    unusable = sum(link.counts[k] for k in ("lost", "frozen", "bad_crc", "out_of_order"))
+    assert link.counts["accepted"] == 3000 - unusable
+
+
+def test_long_bursts_beyond_the_counter_range_are_counted_exactly_and_time_out():
+    rules = [FaultRule("drop", ids=(SENSOR,), start_s=0.2, stop_s=0.24),       # 40 frames
+             FaultRule("drop", ids=(SENSOR,), start_s=0.5, stop_s=0.508)]      # 8 frames
+    link = Link(rules).run(1000)
+    assert link.injected("drop") == 48
+    assert_only(link.counts, lost=48)
+    assert link.counts["timeouts"] == 2 and link.counts["invalid_episodes"] == 2
+    assert link.receiver.monitors["SensorFrame"].valid      # recovered afterwards
+
+
+def test_combined_faults_are_each_counted_as_their_own_kind():
+    rules = parse_rules([
+        {"kind": "drop", "probability": 0.02},
+        {"kind": "burst", "p_enter": 0.005, "p_exit": 0.2},
+        {"kind": "duplicate", "probability": 0.02},
+        {"kind": "stale", "probability": 0.02},
+        {"kind": "reorder", "probability": 0.02},
+    ])
+    link = Link(rules, seed=11).run(5000)
+    assert all(link.injected(k) > 10 for k in ("drop", "burst", "duplicate", "stale", "reorder"))
+    assert_only(link.counts, lost=link.injected("drop") + link.injected("burst"),
+                duplicated=link.injected("duplicate"), stale=link.injected("stale"),
+                out_of_order=link.injected("reorder"))
+
+
+def test_same_seed_same_faults_other_seed_other_faults():
+    rules = [FaultRule("drop", probability=0.1), FaultRule("corrupt", probability=0.1)]
+    a, b, c = (Link(rules, seed=s).run(1000) for s in (3, 3, 4))
+    assert a.faults.report() == b.faults.report() and a.accepted == b.accepted
+    assert a.faults.report() != c.faults.report()
+
+
+def test_time_windows_and_ids_limit_a_rule():
+    link = Link([FaultRule("drop", start_s=0.1, stop_s=0.2),
+                 FaultRule("corrupt", ids=(0x101,))]).run(400)
+    assert link.injected("drop") == 100
+    assert link.faults.total("corrupt") == 0              # no 0x101 frames on this link
+    assert_only(link.counts, lost=100)
+
+
+def test_validity_drops_on_errors_and_needs_good_frames_in_a_row_to_return():
+    cfg = MonitorConfig(recover_frames=5, max_errors=3)
+    history = []
+    link2 = Link([FaultRule("corrupt", start_s=0.1, stop_s=0.104)], config=cfg)
+    m2 = link2.receiver.monitors["SensorFrame"]
+    orig_drain = link2.drain
+
+    def drain():
+        orig_drain()
+        history.append(m2.valid)
+    link2.drain = drain
+    link2.run(200)
+    assert m2.counts["bad_crc"] == 4 and m2.counts["invalid_episodes"] == 1
+    # valid before the window, invalid from the third bad frame, valid again later
+    assert history[99] and not history[103] and history[-1]
+    back = next(i for i in range(104, 200) if history[i])
+    assert back - 103 >= cfg.recover_frames
+
+
+def test_delay_and_jitter_keep_order_and_add_latency():
+    link = Link([FaultRule("delay", direction="tx", delay_s=0.0025, jitter_s=0.002)])
+    arrivals = []
+    orig = link.receiver.receive
+
+    def receive(msg, now):
+        arrivals.append(now)
+        return orig(msg, now)
+    link.receiver.receive = receive
+    link.run(300)
+    assert link.injected("delay") == 300
+    assert link.counts["accepted"] == 300
+    assert_only(link.counts)                                  # in order: nothing lost
+    # frame k left at k ms and came at the first send at or after its due time
+    lateness = [t - k * CYCLE for k, t in enumerate(arrivals[:290])]   # not those flushed
+    assert min(lateness) >= 0.0025 - 1e-12
+
+
+def test_rx_direction_faults_apply_on_receive():
+    channel = uuid.uuid4().hex
+    sender = can.Bus(interface="virtual", channel=channel)
+    rx = FaultBus(can.Bus(interface="virtual", channel=channel),
+                  [FaultRule("drop", direction="rx", probability=0.5)], seed=1)
+    for k in range(200):
+        sender.send(can.Message(arbitration_id=0x300, data=[k % 256], is_extended_id=False))
+    got = []
+    while (msg := rx.recv(0)) is not None:
+        got.append(msg.data[0])
+    assert len(got) == 200 - rx.total("drop") and 50 < len(got) < 150
+    assert got == sorted(got)
+    sender.shutdown()
+    rx.shutdown()
+
+
+@pytest.mark.parametrize("entry, field", [
+    ({"kind": "explode"}, "faults[0].kind"),
+    ({"kind": "drop", "probability": 1.5}, "faults[0].probability"),
+    ({"kind": "drop", "start_s": 2.0, "stop_s": 1.0}, "faults[0].stop_s"),
+    ({"kind": "drop", "when": 1}, "faults[0].when"),
+    ({"kind": "delay", "delay_s": -1.0}, "faults[0].delay_s"),
+    ({"kind": "corrupt", "bits": 0}, "faults[0].bits"),
+])
+def test_bad_fault_rules_are_rejected_with_the_field_named(entry, field):
+    with pytest.raises(ConfigError) as err:
+        parse_rules([entry])
+    assert err.value.field == field
+
+
+def test_freeze_counter_needs_protected_ids():
+    with pytest.raises(ConfigError, match="protected"):
+        FaultBus(can.Bus(interface="virtual", channel=uuid.uuid4().hex),
+                 [FaultRule("freeze_counter", ids=(0x200,))], seed=1, protected_ids=[0x100])
+
+
+def test_malformed_input_is_counted_and_ignored_never_raised():
+    codec = Codec.from_file(SUSPENSION_DBC)
+    receiver = Receiver(codec, {"SensorFrame": CYCLE})
+    good = codec.encode("SensorFrame", {"BodyAcc": 1.0}).data
+    inputs = [
+        can.Message(arbitration_id=0x7FF, data=good),                     # unknown ID
+        can.Message(arbitration_id=SENSOR, data=good[:5]),                # wrong DLC
+        can.Message(arbitration_id=SENSOR, data=bytes(8)),                # garbage, bad CRC
+        can.Message(arbitration_id=SENSOR, data=b"\xff" * 8),
+        can.Message(arbitration_id=SENSOR, is_remote_frame=True, dlc=8),  # remote frame
+        can.Message(is_error_frame=True),                                 # error frame
+        can.Message(arbitration_id=0x101, data=bytes(8)),                 # known, unmonitored
+        "not a frame", None,
+    ]
+    for i, msg in enumerate(inputs):
+        assert receiver.receive(msg, i * CYCLE) is None
+    report = receiver.report()
+    assert report["receiver"] == {"error_frames": 1, "remote_frames": 1, "unknown_id": 1,
+                                  "unmonitored": 1, "malformed": 2}
+    assert report["SensorFrame"]["bad_length"] == 1 and report["SensorFrame"]["bad_crc"] == 2
+    assert report["SensorFrame"]["accepted"] == 0 and not report["SensorFrame"]["valid"]
