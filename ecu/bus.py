@@ -1,9 +1,9 @@
 """A python-can bus from python-can's own conventions, with an `auto` choice for this project.
 
 Settings come, first found first, from the command line (`-i/--interface`, `-c/--channel`,
-`-b/--bitrate`, as python-can's tools spell them), python-can's environment variables
-(`CAN_INTERFACE`, `CAN_CHANNEL`, `CAN_BITRATE`) and its config file (`can.ini` / `~/.canrc`,
-section `[default]`). When none names an interface, or it is `auto`: `socketcan` on `vcan0` if
+`-b/--bitrate`, as python-can's tools spell them), python-can's `can.rc` dict, its environment
+variables (`CAN_INTERFACE`, `CAN_CHANNEL`, `CAN_BITRATE`, `CAN_CONFIG`) and its config file
+(`~/can.conf`, `/etc/can.conf`, `~/.can`, `~/.canrc`; section `[default]`). When none names an interface, or it is `auto`: `socketcan` on `vcan0` if
 that interface exists, else `udp_multicast` on an interface-local IPv6 group with hop limit 0,
 which the kernel loops back and never sends off the host.
 
@@ -74,9 +74,9 @@ def kernel_has_can() -> bool:
 
 
 def _python_can_settings() -> dict:
-    """What python-can's environment variables and config file say, environment first."""
+    """What python-can's can.rc, environment and config file say, in python-can's order."""
     settings: dict = {}
-    for source in (can.util.load_environment_config(), can.util.load_file_config()):
+    for source in (can.rc, can.util.load_environment_config(), can.util.load_file_config()):
         for key, value in source.items():
             settings.setdefault("interface" if key == "bustype" else key, value)
     return settings

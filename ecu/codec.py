@@ -44,8 +44,10 @@ class _Message:
                           and ctr is not None and ctr.name.endswith("Counter")
                           and ctr.length == 4)
         e2e_signals = {crc.name, ctr.name} if self.protected else set()
-        self.ranges = [(s.name, s.minimum, s.maximum) for s in msg.signals
-                       if s.name not in e2e_signals]
+        inf = float("inf")
+        self.ranges = [(s.name, -inf if s.minimum is None else s.minimum,
+                        inf if s.maximum is None else s.maximum)
+                       for s in msg.signals if s.name not in e2e_signals]
         self.template = {s.name: 0 for s in msg.signals}
         self.counter = 0
 
@@ -70,25 +72,20 @@ class Codec:
     def encode(self, name: str, values: dict) -> Encoded:
         """Payload of `name` from physical values; missing signals are 0, E2E applied."""
         m = self._by_name[name]
-        out, clamped = dict(m.template), []
+        out, clamped = dict(m.template), ()
         for sig, lo, hi in m.ranges:
             v = values.get(sig)
             if v is None:
                 continue
-            if v != v:                          # NaN: no number to send
-                v = 0
-            elif (lo is None or v >= lo) and (hi is None or v <= hi):
-                out[sig] = v
-                continue
-            else:
-                v = lo if v < lo else hi
-            clamped.append(sig)
+            if not lo <= v <= hi:
+                v = 0 if v != v else (lo if v < lo else hi)     # NaN is sent as 0, flagged
+                clamped += (sig,)
             out[sig] = v
         data = bytearray(m.msg.encode(out, scaling=True, strict=False))
         if m.protected:
             e2e.protect(data, m.msg.frame_id, m.counter)
             m.counter = (m.counter + 1) % e2e.COUNTER_MODULO
-        return Encoded(m.msg.frame_id, bytes(data), tuple(clamped))
+        return Encoded(m.msg.frame_id, bytes(data), clamped)
 
     def decode(self, frame_id: int, data: bytes) -> Decoded:
         """Physical values of a received payload, or a status naming what was wrong."""

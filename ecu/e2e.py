@@ -9,20 +9,22 @@ from __future__ import annotations
 
 from e2e import p01
 
+# Keyword arguments cost 0.15 µs a call here, so the calls rely on the package's default data
+# ID mode, DATAID_BOTH (tests/test_codec.py checks that default against the explicit mode).
+
 COUNTER_MODULO = 15  # profile 1 counters run 0..14
 
 
 def protect(data: bytearray, data_id: int, counter: int) -> bytearray:
     """Write `counter` into byte 1's low nibble and the CRC into byte 0, in place."""
     data[1] = (data[1] & 0xF0) | (counter % COUNTER_MODULO)
-    p01.e2e_p01_protect(data, data_id, data_id_mode=p01.E2E_P01_DATAID_BOTH,
-                        increment_counter=False)
+    p01.e2e_p01_protect(data, data_id, increment_counter=False)  # default mode: DATAID_BOTH
     return data
 
 
 def check(data: bytes, data_id: int) -> bool:
     """True if the CRC of `data` is right for `data_id`."""
-    return p01.e2e_p01_check(bytearray(data), data_id, data_id_mode=p01.E2E_P01_DATAID_BOTH)
+    return p01.e2e_p01_check(bytearray(data), data_id)   # default mode: DATAID_BOTH
 
 
 def counter_of(data: bytes) -> int:

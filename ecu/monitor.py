@@ -122,6 +122,8 @@ class MessageMonitor:
         The counter gives the answer modulo 15; the time since the last accepted frame picks
         the candidate (gap - 15, gap, gap + 15, ...) nearest to the elapsed cycles."""
         elapsed = (now - self.last_time) / self.cycle_s
+        if gap == 1 and elapsed < 8:            # the usual case: the next frame
+            return 1
         candidates = [gap - e2e.COUNTER_MODULO, gap]
         while candidates[-1] < elapsed:
             candidates.append(candidates[-1] + e2e.COUNTER_MODULO)

@@ -58,24 +58,40 @@ def controller_step_us(law: str, steps: int) -> dict[str, float]:
     return time_calls_us(build_controller(s.controller).step, ys)
 
 
-def codec_frame_us(frames: int) -> dict[str, float]:
-    """Median µs per sensor frame: encode + E2E + decode + check, and raw cantools alone."""
+def codec_frame_us(frames: int) -> dict[str, dict[str, float]]:
+    """µs per sensor frame: encode + E2E + decode + CRC/counter check, the same plus the
+    receive monitor, and raw cantools encode(strict=False) + decode alone."""
     from dbc import SUSPENSION_DBC
     from ecu.codec import Codec
+    from ecu.monitor import Receiver
     codec = Codec.from_file(SUSPENSION_DBC)
     msg = codec.message("SensorFrame")
     values = {"BodyAcc": 1.234, "SuspTravel": -0.0123, "TyreDefl": 0.0021}
     raw_values = {**values, "SensorCRC": 0, "SensorCounter": 0, "SensorClipFlags": 0}
+    monitor = Receiver(codec, {"SensorFrame": 0.001}).monitors["SensorFrame"]
 
     def ours(_):
         enc = codec.encode("SensorFrame", values)
         codec.decode(enc.frame_id, enc.data)
 
+    def monitored(k):
+        enc = codec.encode("SensorFrame", values)
+        monitor.on_frame(codec.decode(enc.frame_id, enc.data), enc.data, k * 0.001)
+
     def raw(_):
         msg.decode(msg.encode(raw_values, strict=False))
 
-    return {label: time_calls_us(fn, range(frames))["p50"]
-            for label, fn in (("codec", ours), ("raw_cantools", raw))}
+    return {label: time_calls_us(fn, range(frames))
+            for label, fn in (("codec", ours), ("codec_and_monitor", monitored),
+                              ("raw_cantools", raw))}
+
+
+def contract_bus_load(bitrates=(500_000,)) -> dict[int, dict]:
+    from dbc import SUSPENSION_DBC
+    from ecu.busload import bus_load, contract_frames
+    from ecu.codec import Codec
+    frames = contract_frames(Codec.from_file(SUSPENSION_DBC))
+    return {b: bus_load(frames, b) for b in bitrates}
 
 
 def run_bench(quick: bool = False) -> dict:
@@ -97,6 +113,15 @@ def run_bench(quick: bool = False) -> dict:
         print(f"  {law:18s} p50 {p['p50']:6.2f} µs   p99 {p['p99']:6.2f} µs   max {p['max']:7.1f} µs")
     c = codec_frame_us(steps)
     out["codec_frame_us"] = c
-    print(f"sensor frame, encode + E2E + decode + check: p50 {c['codec']:.2f} µs "
-          f"(raw cantools encode(strict=False) + decode: {c['raw_cantools']:.2f} µs)")
+    print(f"sensor frame, {steps} frames:")
+    for label, text in (("codec", "encode + E2E + decode + check"),
+                        ("codec_and_monitor", "the same + receive monitor"),
+                        ("raw_cantools", "raw cantools encode(strict=False) + decode")):
+        print(f"  {text:44s} p50 {c[label]['p50']:6.2f} µs   p99 {c[label]['p99']:6.2f} µs")
+    load = contract_bus_load()[500_000]
+    out["bus_load_500k"] = load
+    print("bus load of the DBC contract at 500 kbit/s, worst-case stuff bits:")
+    for name, f in load["frames"].items():
+        print(f"  {name:18s} {f['bits']:4d} bits x {f['rate_hz']:6.0f} Hz = {100 * f['load']:5.2f} %")
+    print(f"  {'total':18s} {load['bit_s'] / 1000:.1f} kbit/s = {100 * load['load']:.2f} %")
     return out

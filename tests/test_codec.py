@@ -82,6 +82,16 @@ def test_every_double_bit_corruption_is_rejected_but_not_every_triple():
     assert 0 < missed / 41664 < 0.01
 
 
+def test_e2e_uses_data_id_mode_both():
+    from e2e import p01
+    data = bytearray(bytes.fromhex("00 05 11 22 33 44 55 66"))
+    explicit = bytearray(data)
+    e2e.protect(data, 0x101, 5)
+    p01.e2e_p01_protect(explicit, 0x101, data_id_mode=p01.E2E_P01_DATAID_BOTH,
+                        increment_counter=False)
+    assert data == explicit and e2e.check(bytes(data), 0x101)
+
+
 def test_frame_on_another_id_fails_its_check():
     enc = CODEC.encode("SensorFrame", {"BodyAcc": 1.0})
     assert CODEC.decode(CODEC.message("ForceCommand").frame_id, enc.data).status == BAD_CRC

@@ -95,5 +95,7 @@ def test_bench_command_runs_and_measures(capsys):
     out = run_bench(quick=True)
     assert all(v > 0 for v in out["sim_x_realtime"].values())
     assert out["controller_step_us"]["fapismc-paper"]["p50"] > 0
-    assert out["codec_frame_us"]["codec"] > 0
-    assert "x real time" in capsys.readouterr().out
+    assert out["codec_frame_us"]["codec"]["p50"] > 0
+    assert out["bus_load_500k"]["load"] > 0.5        # two 1 kHz frames of 135 bits
+    printed = capsys.readouterr().out
+    assert "x real time" in printed and "bus load" in printed

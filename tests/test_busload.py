@@ -1,0 +1,33 @@
+import pytest
+
+from dbc import SUSPENSION_DBC
+from ecu.busload import CyclicFrame, bus_load, contract_frames, frame_bits
+from ecu.codec import Codec
+
+
+@pytest.mark.parametrize("dlc, extended, bits", [
+    (8, False, 135), (0, False, 55), (1, False, 65),   # Davis et al. 2007: 55 + 10 n
+    (8, True, 160), (0, True, 80),                      # 80 + 10 n with a 29-bit ID
+])
+def test_worst_case_frame_lengths_match_the_published_formula(dlc, extended, bits):
+    assert frame_bits(dlc, extended) == bits
+
+
+def test_dlc_beyond_classic_can_is_refused():
+    with pytest.raises(ValueError, match="dlc = 9"):
+        frame_bits(9)
+
+
+def test_contract_load_at_500_kbit():
+    load = bus_load(contract_frames(Codec.from_file(SUSPENSION_DBC)), 500_000)
+    # two 8-byte frames at 1 kHz and two status frames at 10 Hz, 135 bits each
+    assert load["bit_s"] == pytest.approx(135 * (2 * 1000 + 2 * 10))
+    assert load["load"] == pytest.approx(0.5454)
+    assert load["frames"]["SensorFrame"]["load"] == pytest.approx(0.27)
+
+
+def test_rates_follow_the_control_rate_when_given():
+    frames = contract_frames(Codec.from_file(SUSPENSION_DBC),
+                             {"SensorFrame": 500.0, "ForceCommand": 500.0})
+    assert bus_load(frames, 250_000)["load"] == pytest.approx(135 * 1020 / 250_000)
+    assert bus_load([CyclicFrame("x", 8, 4000.0)], 500_000)["load"] > 1   # overloaded

@@ -1,0 +1,166 @@
+"""One transport contract, run on python-can's `virtual` bus (peer in a thread) and on the
+loopback `udp_multicast` bus (peer in a second process); `socketcan` joins it in the vcan VM.
+
+The contract: frames arrive intact and in order, standard and extended IDs and every DLC
+survive, a node never hears its own frames, recv times out with None, and shutdown is clean."""
+import os
+import subprocess
+import sys
+import threading
+import uuid
+from pathlib import Path
+
+import can
+import pytest
+
+from ecu.bus import LOOPBACK_GROUP, BusConfig, open_bus, resolve
+from helpers.echo_peer import STOP_ID, serve
+
+ROOT = Path(__file__).resolve().parents[1]
+TRANSPORTS = os.environ.get("HIL_TRANSPORTS", "virtual,udp_multicast").split(",")
+
+
+class Peer:
+    """An echo peer on the same bus as the test: a thread for virtual, a process otherwise."""
+
+    def __init__(self, interface):
+        if interface == "virtual":
+            self.config = BusConfig("virtual", channel=uuid.uuid4().hex)
+            far = open_bus(self.config)
+            self.thread = threading.Thread(target=lambda: (serve(far, 5.0), far.shutdown()))
+            self.thread.start()
+            self.proc = None
+        else:
+            channel = LOOPBACK_GROUP if interface == "udp_multicast" else None
+            # a port of its own, so parallel runs on one host do not hear each other
+            self.config = BusConfig(interface, channel=channel, port=40000 + os.getpid() % 20000)
+            cmd = [sys.executable, str(ROOT / "tests/helpers/echo_peer.py"), "-i", interface,
+                   "--port", str(self.config.port)] + (["-c", channel] if channel else [])
+            self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, cwd=ROOT)
+            assert self.proc.stdout.readline().strip() == "ready"
+        self.bus = open_bus(self.config)
+        self._handshake()
+
+    def _handshake(self):
+        """Ping until the peer answers: a multicast join can take a moment."""
+        for _ in range(200):
+            self.bus.send(can.Message(arbitration_id=0x10, data=b"hi", is_extended_id=False))
+            reply = self.bus.recv(0.05)
+            if reply is not None:
+                while self.bus.recv(0.05) is not None:    # answers to earlier pings
+                    pass
+                return
+        raise AssertionError("peer never answered")
+
+    def close(self):
+        self.bus.send(can.Message(arbitration_id=STOP_ID, data=b"", is_extended_id=False))
+        self.bus.recv(1.0)
+        self.bus.shutdown()
+        if self.proc:
+            assert self.proc.wait(10) == 0
+            self.proc.stdout.close()
+        else:
+            self.thread.join(10)
+            assert not self.thread.is_alive()
+
+
+@pytest.fixture(params=TRANSPORTS)
+def peer(request):
+    p = Peer(request.param)
+    yield p
+    p.close()
+
+
+def test_ping_pong_frames_arrive_intact_and_in_order(peer):
+    for k in range(300):
+        data = k.to_bytes(2, "little") + bytes(6)
+        peer.bus.send(can.Message(arbitration_id=0x100, data=data, is_extended_id=False))
+        reply = peer.bus.recv(2.0)
+        assert reply is not None, k
+        assert (reply.arbitration_id, bytes(reply.data)) == (0x101, data)
+
+
+def test_a_burst_arrives_complete_and_in_order(peer):
+    """64 frames back to back: a CAN controller's receive FIFO holds far fewer, and the
+    multicast loopback overflows its socket buffer somewhere above 100 (own frames count)."""
+    for k in range(64):
+        peer.bus.send(can.Message(arbitration_id=0x200, data=k.to_bytes(2, "little"),
+                                  is_extended_id=False))
+    got = []
+    while len(got) < 64 and (reply := peer.bus.recv(2.0)) is not None:
+        got.append(int.from_bytes(reply.data, "little"))
+    assert got == list(range(64))
+
+
+@pytest.mark.parametrize("extended", [False, True])
+def test_ids_and_every_dlc_survive(peer, extended):
+    frame_id = 0x1ABCDE00 if extended else 0x300
+    for dlc in range(9):
+        data = bytes(range(0xA0, 0xA0 + dlc))
+        peer.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=extended))
+        reply = peer.bus.recv(2.0)
+        assert reply is not None
+        assert (reply.arbitration_id, reply.is_extended_id, reply.dlc, bytes(reply.data)) == \
+            (frame_id + 1, extended, dlc, data)
+
+
+def test_a_node_never_hears_itself_and_silence_times_out(peer):
+    peer.bus.send(can.Message(arbitration_id=0x400, data=b"\x01", is_extended_id=False))
+    heard = []
+    while (msg := peer.bus.recv(0.3)) is not None:
+        heard.append(msg.arbitration_id)
+    assert heard == [0x401]
+    assert peer.bus.recv(0.05) is None
+
+
+# -- choosing the bus ---------------------------------------------------------------------------
+
+@pytest.fixture
+def clean_env(monkeypatch, tmp_path):
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))       # no ~/.canrc
+    monkeypatch.setattr("can.rc", {})
+
+
+def test_auto_is_loopback_multicast_without_vcan(clean_env, monkeypatch):
+    monkeypatch.setattr("ecu.bus.has_netdev", lambda name: False)
+    kwargs = resolve(BusConfig())
+    assert kwargs["interface"] == "udp_multicast" and kwargs["channel"] == LOOPBACK_GROUP
+    assert kwargs["hop_limit"] == 0 and LOOPBACK_GROUP.startswith("ff11:")  # scope 1
+
+
+def test_auto_is_socketcan_vcan0_where_it_exists(clean_env, monkeypatch):
+    monkeypatch.setattr("ecu.bus.has_netdev", lambda name: name == "vcan0")
+    monkeypatch.setattr("ecu.bus.kernel_has_can", lambda: True)
+    assert resolve(BusConfig("auto")) == {"interface": "socketcan", "channel": "vcan0"}
+
+
+def test_python_can_environment_and_config_file_are_honoured(clean_env, monkeypatch, tmp_path):
+    (tmp_path / ".canrc").write_text("[default]\ninterface = virtual\nchannel = from-file\n")
+    assert resolve(BusConfig())["channel"] == "from-file"
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", "from-env")
+    assert resolve(BusConfig()) == {"interface": "virtual", "channel": "from-env"}
+    # the command line wins over both
+    assert resolve(BusConfig("virtual", channel="cli"))["channel"] == "cli"
+
+
+def test_asking_for_vcan0_without_it_is_a_clear_error(clean_env, monkeypatch):
+    monkeypatch.setattr("ecu.bus.kernel_has_can", lambda: True)
+    monkeypatch.setattr("ecu.bus.has_netdev", lambda name: False)
+    with pytest.raises(ValueError, match=r"link.bus.channel = 'vcan0'.*ip link add dev vcan0"):
+        resolve(BusConfig("socketcan", channel="vcan0"))
+    monkeypatch.setattr("ecu.bus.kernel_has_can", lambda: False)
+    with pytest.raises(ValueError, match=r"link.bus.interface = 'socketcan'.*no SocketCAN"):
+        resolve(BusConfig("socketcan"))
+
+
+def test_unknown_interface_and_network_multicast_groups_are_refused(clean_env, monkeypatch):
+    with pytest.raises(ValueError, match=r"interface = 'carrier-pigeon'.*unknown"):
+        BusConfig("carrier-pigeon")
+    monkeypatch.setenv("CAN_INTERFACE", "carrier-pigeon")
+    with pytest.raises(ValueError, match=r"link.bus.interface = 'carrier-pigeon'"):
+        resolve(BusConfig())
+    with pytest.raises(ValueError, match="reaches the network"):
+        resolve(BusConfig("udp_multicast", channel="ff15:7079:7468:6f6e:6465:6d6f:6d63:6173"))
