@@ -69,6 +69,10 @@ class Codec:
     def protected(self, name: str) -> bool:
         return self._by_name[name].protected
 
+    def next_counter(self, name: str) -> int:
+        """The E2E counter the next frame of `name` will carry."""
+        return self._by_name[name].counter
+
     def encode(self, name: str, values: dict) -> Encoded:
         """Payload of `name` from physical values; missing signals are 0, E2E applied."""
         m = self._by_name[name]

@@ -193,6 +193,10 @@ class FaultBus(can.BusABC):
         return self.bus.fileno()
 
     # injection ----------------------------------------------------------------------------
+    def start(self) -> None:
+        """Windows count from now (a node calls this when its run begins)."""
+        self._t0 = self._clock()
+
     def report(self) -> dict[str, dict[str, int]]:
         """Injected faults per kind and frame ID (hex), for run folders and tests."""
         return {kind: {f"0x{fid:X}": n for fid, n in sorted(by_id.items()) if n}

@@ -71,6 +71,11 @@ class MessageMonitor:
         self._good_run = 0
         self._timed_out = False
 
+    @property
+    def index(self) -> int:
+        """Sequence number of the last accepted frame (the first is 0), lost ones counted."""
+        return self._index
+
     def poll(self, now: float) -> bool:
         """Check freshness at `now`; returns `valid`."""
         if (self.last_time is not None and not self._timed_out

@@ -1,4 +1,4 @@
-"""`hil`: the rig's command line. `hil sim`, `hil reproduce`, `hil bench`."""
+"""`hil`: the rig's command line. `hil sim`, `hil rig`, `hil reproduce`, `hil bench`."""
 from __future__ import annotations
 
 import argparse
@@ -83,6 +83,26 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_rig(a: argparse.Namespace) -> int:
+    import time
+    from rig.launcher import run_rig
+    from rig.nodes import bus_overrides
+    from rig.scenario import _merge
+    a_overrides = _sim_overrides(a)
+    data = load_toml(a.scenario) if a.scenario else {}
+    if a.faults:
+        faults = load_toml(a.faults)
+        if set(faults) - {"faults"}:
+            raise ConfigError("faults", str(a.faults), "a faults file holds only [[faults]] tables")
+        data = {**data, "faults": faults.get("faults", [])}
+    from rig.scenario import resolve
+    s = resolve(data, _merge(a_overrides, bus_overrides(a)))
+    out = a.out or Path("runs") / time.strftime("rig-%Y%m%d-%H%M%S")
+    code = run_rig(s, out, live=not a.quiet)
+    print(f"run folder: {out}")
+    return code
+
+
 def cmd_bench(a: argparse.Namespace) -> int:
     from rig.bench import run_bench
     run_bench(quick=a.quick)
@@ -102,6 +122,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--quick", action="store_true", help="shorter runs (for tests)")
     p.set_defaults(func=cmd_reproduce)
+    p = sub.add_parser("rig", help="both nodes as real-time processes over CAN")
+    add_scenario_options(p)
+    p.add_argument("--faults", type=Path, help="TOML file of [[faults]] rules (plant's bus)")
+    p.add_argument("--out", type=Path, help="run folder (default runs/rig-<time>)")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    from ecu.bus import add_bus_arguments
+    add_bus_arguments(p)
+    p.set_defaults(func=cmd_rig)
     p = sub.add_parser("bench", help="speed of the offline simulation and the controller step")
     p.add_argument("--quick", action="store_true")
     p.set_defaults(func=cmd_bench)

@@ -51,6 +51,8 @@ def physical_metrics(trace, rate_hz: float) -> dict[str, float]:
     """The metrics table of every run (SI units: m/s^2, m, N; ratios plain)."""
     acc = trace.y_true[:, 0]
     travel = trace.x[:, 0]
+    kf_error = trace.x_hat[:, 1] - trace.x[:, 1]
+    kf_error = kf_error[np.isfinite(kf_error)]     # a rig run has no estimate where lost
     return {
         "body_acc_rms": rms(acc),
         "body_acc_peak": float(np.max(np.abs(acc))),
@@ -61,7 +63,7 @@ def physical_metrics(trace, rate_hz: float) -> dict[str, float]:
         "tyre_load_ratio_max": float(np.max(trace.tyre_load_ratio)),
         "force_rms": rms(trace.force),
         "force_peak": float(np.max(np.abs(trace.force))),
-        "kf_rmse_body_vel": rms(trace.x_hat[:, 1] - trace.x[:, 1]),
+        "kf_rmse_body_vel": rms(kf_error) if kf_error.size else float("nan"),
     }
 
 

@@ -6,11 +6,12 @@ traces.npz (one named column per signal), plots/*.png.
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 import tomli_w
+
+from ecu.record import plain
 
 
 def _toml_safe(obj):
@@ -21,27 +22,22 @@ def _toml_safe(obj):
     return obj
 
 
-def _json_safe(obj):
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, np.generic):
-        return _json_safe(obj.item())
-    return obj
-
-
 def dumps_json(obj) -> str:
-    return json.dumps(_json_safe(obj), indent=2, sort_keys=True)
+    return json.dumps(plain(obj), indent=2, sort_keys=True)
+
+
+def write_scenario(out: Path, scenario_dict: dict) -> Path:
+    """The resolved scenario as TOML: `--scenario` on it repeats the run."""
+    path = Path(out) / "scenario.toml"
+    path.write_text(tomli_w.dumps(_toml_safe(scenario_dict)))
+    return path
 
 
 def write_run(out: Path, scenario_dict: dict, metrics: dict, trace, plots: bool = True) -> Path:
     """Write the run folder at `out` (created) and return it."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "scenario.toml").write_text(tomli_w.dumps(_toml_safe(scenario_dict)))
+    write_scenario(out, scenario_dict)
     (out / "metrics.json").write_text(dumps_json(metrics) + "\n")
     np.savez_compressed(out / "traces.npz", **trace.columns())
     if plots:

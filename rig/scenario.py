@@ -1,6 +1,7 @@
 """A scenario: the run, plant and controller sections, read once, validated and frozen.
 
-One TOML file can hold every section; each node reads its own. `resolve` fills what the rig
+One TOML file can hold every section (run, plant, controller, link, timing, faults); each node
+uses its own. `resolve` fills what the rig
 knows and a node cannot: the controller's sample rate and its Kalman R from the plant's sensor
 model (unless the file sets them), so both nodes agree.
 """
@@ -11,6 +12,9 @@ from typing import Any, Mapping
 
 from controller_rt.controller import ControllerConfig
 from ecu.config import ConfigError, as_dict, build, finite, require
+from ecu.cycle import TimingConfig
+from ecu.faults import FaultRule, parse_rules
+from ecu.link import LinkConfig
 from plant_rt.plant import PlantConfig
 
 
@@ -30,6 +34,9 @@ class Scenario:
     run: RunConfig = field(default_factory=RunConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
+    timing: TimingConfig = field(default_factory=TimingConfig)
+    faults: tuple[FaultRule, ...] = ()     # injected by the plant node's bus (both directions)
 
     @property
     def steps(self) -> int:
@@ -39,7 +46,7 @@ class Scenario:
         return as_dict(self)
 
 
-SECTIONS = ("run", "plant", "controller")
+SECTIONS = ("run", "plant", "controller", "link", "timing", "faults")
 
 
 def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict:
@@ -68,4 +75,9 @@ def resolve(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     if controller.rate_hz != plant.rate_hz:
         raise ConfigError("controller.rate_hz", controller.rate_hz,
                           f"must equal plant.rate_hz ({plant.rate_hz}) in lockstep")
-    return Scenario(run, plant, controller)
+    link = build(LinkConfig, merged.get("link"), "link")
+    timing = build(TimingConfig, merged.get("timing"), "timing")
+    faults = merged.get("faults") or []
+    require(isinstance(faults, (list, tuple)), "faults", faults,
+            "must be an array of tables ([[faults]])")
+    return Scenario(run, plant, controller, link, timing, parse_rules(faults))

@@ -1,0 +1,180 @@
+"""The controller ECU node: answers every sensor frame with a force command.
+
+On a sensor frame: one Kalman prediction for each frame lost since the last (the filter carries
+its prediction forward), then the update with the measurement, the law and the command, which
+echoes the frame's counter. The time from the frame's arrival to the command's send is the
+compute time, checked against `deadline_fraction` of the period.
+
+Lifecycle: configure -> wait (ControllerStatus until sensor frames are valid; frames are filtered
+but answered with zero force) -> active -> degraded (sensor frames stale or invalid: zero force,
+sent on the node's own clock when no frames come; the estimator restarts when they return) ->
+stopped (the plant says so, or is silent for `lost_peer_s`, or a signal).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from controller_rt.controller import LAWS, ControllerConfig, build_controller
+from ecu.cycle import TimingConfig, percentiles_us, realtime_setup
+from ecu.link import Link, LinkConfig, Mode
+from ecu.record import Columns, write_json
+
+TRACE_COLUMNS = ("index", "t_recv", "meas_body_acc", "meas_susp_travel", "meas_tyre_defl",
+                 "xhat_susp_travel", "xhat_body_vel", "xhat_tyre_defl", "xhat_wheel_vel",
+                 "sigma", "k_hat", "force_cmd", "mode", "compute_us")
+FLAG_ESTIMATOR_INITIALISED = 2
+
+
+class ControllerNode:
+    def __init__(self, config: ControllerConfig, link_config: LinkConfig, timing: TimingConfig,
+                 link: Link, capacity: int, clock=time.perf_counter):
+        self.config, self.link_config, self.timing = config, link_config, timing
+        self.link, self.clock = link, clock
+        self.period = 1.0 / config.rate_hz
+        self.deadline_s = timing.deadline_fraction * self.period
+        self.controller = build_controller(config)
+        self.law_index = list(LAWS).index(config.law)
+        self.mode = Mode.CONFIGURE
+        self.trace = Columns(capacity, TRACE_COLUMNS)
+        self.deadline_misses = 0
+        self.predictions_only = 0
+        self.degraded_entered = 0
+        self.recovered = 0
+        self.events: list = []
+        self._last_index: int | None = None
+        self._last_frame_at: float | None = None
+        self._last_echo = 0
+        self._next_status = 0.0
+        self._next_degraded_send = 0.0
+        self._running = False
+        self.stopped_by = ""
+        self.rt_report: dict = {}
+
+    def service(self, timeout: float) -> bool:
+        """Handle at most one frame (waiting up to `timeout`), then the node's own timers;
+        True if a frame came."""
+        came, frame = self.link.receive(timeout, self.clock)
+        now = self.clock()
+        if frame is not None:
+            if frame.name == "SensorFrame":
+                self._on_sensor(frame, now)
+            elif frame.name == "PlantStatus" and frame.values["PlantMode"] == Mode.STOPPED:
+                self.stop("plant stopped")
+        sensors = self.link.monitor("SensorFrame")
+        if not sensors.poll(now) and self.mode == Mode.ACTIVE:
+            self._enter_degraded(now, "sensor frames stale")
+        if self.mode == Mode.DEGRADED and now >= self._next_degraded_send \
+                and (self._last_frame_at is None or now - self._last_frame_at > self.period):
+            self._send_command(0.0, now)
+            self._next_degraded_send = now + self.period
+        if self._last_frame_at is not None and now - self._last_frame_at > self.link_config.lost_peer_s:
+            self.stop("plant silent")
+        self.status(now)
+        return came
+
+    def _on_sensor(self, frame, now: float) -> None:
+        monitor = self.link.monitor("SensorFrame")
+        index = monitor.index
+        skipped = 0 if self._last_index is None else max(index - self._last_index - 1, 0)
+        self._last_index, self._last_frame_at = index, now
+        ctrl = self.controller
+        if self.mode == Mode.DEGRADED and monitor.valid:
+            self.mode = Mode.ACTIVE
+            self.recovered += 1
+            self.events.append((index, "recovered"))
+            ctrl.reset()
+            skipped = 0
+        for _ in range(min(skipped, 1000)):    # carry the prediction across lost frames
+            ctrl.step(None)
+        self.predictions_only += skipped
+        v = frame.values
+        y = np.array([v["BodyAcc"], v["SuspTravel"], v["TyreDefl"]])
+        force = ctrl.step(y)
+        if self.mode in (Mode.CONFIGURE, Mode.WAIT) and monitor.valid:
+            self.mode = Mode.ACTIVE
+            self.events.append((index, "active"))
+        elif self.mode == Mode.ACTIVE and not monitor.valid:
+            self._enter_degraded(now, "sensor frames invalid")
+        sent = force if self.mode == Mode.ACTIVE else 0.0
+        self._last_echo = frame.counter
+        self._send_command(sent, now)
+        compute = self.clock() - now
+        self.deadline_misses += compute > self.deadline_s
+        self._record(index, now, y, sent, compute)
+
+    def _enter_degraded(self, now: float, why: str) -> None:
+        self.mode = Mode.DEGRADED
+        self.degraded_entered += 1
+        self.events.append((self._last_index, f"degraded: {why}"))
+        self._next_degraded_send = now
+
+    def _send_command(self, force: float, now: float) -> None:
+        self.link.send("ForceCommand", {"Force": force, "CmdEchoCounter": self._last_echo,
+                                        "CmdMode": int(self.mode),
+                                        "CmdFlags": FLAG_ESTIMATOR_INITIALISED,
+                                        "CmdLaw": self.law_index})
+
+    def _record(self, index, now, y, force, compute):
+        tr = self.trace
+        r = tr.rows
+        if r >= tr.capacity:
+            return
+        law, x = self.controller.law, self.controller.estimate
+        tr["index"][r], tr["t_recv"][r] = index, now
+        for i, name in enumerate(("body_acc", "susp_travel", "tyre_defl")):
+            tr["meas_" + name][r] = y[i]
+        for i, name in enumerate(("susp_travel", "body_vel", "tyre_defl", "wheel_vel")):
+            tr["xhat_" + name][r] = x[i]
+        tr["sigma"][r], tr["k_hat"][r] = law.sigma, law.k_hat
+        tr["force_cmd"][r], tr["mode"][r] = force, int(self.mode)
+        tr["compute_us"][r] = compute * 1e6
+        tr.rows = r + 1
+
+    def status(self, now: float, force: bool = False) -> None:
+        if now < self._next_status and not force:
+            return
+        self._next_status = now + self.link_config.status_period_s
+        received = self.link.receiver.report()["SensorFrame"]
+        invalid = sum(received[k] for k in ("bad_crc", "bad_length", "undecodable"))
+        k_hat = self.controller.law.k_hat
+        self.link.send("ControllerStatus", {
+            "CtrlMode": int(self.mode), "CtrlDegraded": int(self.mode == Mode.DEGRADED),
+            "CtrlEstimatorValid": int(self._last_index is not None),
+            "CtrlOverruns": 0, "CtrlDeadlineMisses": min(self.deadline_misses, 65535),
+            "CtrlInvalidFrames": min(invalid, 65535),
+            "CtrlAdaptiveGainLog": float(np.log10(k_hat)) if k_hat == k_hat and k_hat > 0
+            else -12.8})
+
+    def run(self) -> dict:
+        self.rt_report = realtime_setup(self.timing)
+        self.mode = Mode.WAIT
+        self._running = True
+        start = self.clock()
+        while self._running:
+            self.service(min(self.period, self.link_config.status_period_s))
+            if self._last_frame_at is None and self.clock() - start > self.link_config.peer_timeout_s:
+                self.stop("plant never appeared")
+        self.mode = Mode.STOPPED
+        for _ in range(3):
+            self.status(self.clock(), force=True)
+        return self.report()
+
+    def stop(self, why: str = "signal") -> None:
+        self.stopped_by = self.stopped_by or why
+        self._running = False
+
+    def report(self) -> dict:
+        n = self.trace.rows
+        return {"node": "controller", "law": self.config.law, "frames_answered": n,
+                "stopped_by": self.stopped_by, "realtime": self.rt_report,
+                "compute_us": percentiles_us(self.trace["compute_us"][:n]),
+                "deadline_s": self.deadline_s, "deadline_misses": self.deadline_misses,
+                "predictions_only": self.predictions_only,
+                "degraded_entered": self.degraded_entered, "recovered": self.recovered,
+                "events": self.events, "link": self.link.report()}
+
+    def save(self, out) -> None:
+        self.trace.save(out / "controller_trace.npz")
+        write_json(out / "controller.json", self.report())

@@ -1,0 +1,52 @@
+"""Per-cycle records of a node: named columns preallocated once, written once at the end.
+
+The loop only stores floats into arrays it already has (no allocation, no I/O); `save` writes
+the rows filled so far, through a temporary file and a rename, so a reader never sees half a
+file, whether the run ended normally or by a signal."""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+
+class Columns:
+    def __init__(self, capacity: int, names: tuple[str, ...]):
+        self.capacity = capacity
+        self.arrays = {name: np.full(capacity, np.nan) for name in names}
+        self.rows = 0
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.arrays[name]
+
+    def save(self, path: Path) -> Path:
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez_compressed(tmp, **{k: v[:self.rows] for k, v in self.arrays.items()})
+        os.replace(tmp, path)
+        return path
+
+
+def plain(obj):
+    """Plain JSON data: NumPy scalars unwrapped, NaN and inf as None."""
+    if isinstance(obj, dict):
+        return {str(k): plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [plain(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def write_json(path: Path, obj) -> Path:
+    """JSON with NaN/inf as null, written atomically."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(plain(obj), indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,214 @@
+"""The plant emulator node: the time master of the rig.
+
+Each cycle: take the newest valid force command (the command monitor decides), apply it through
+the actuator, step the plant, send the sensor frame. Between cycles the node waits on the bus,
+so a command is judged the moment it arrives (its latency is measured from the send time of the
+sensor frame whose counter it echoes). At the start of cycle k the command answering frame k-1
+must be there, else it is a deadline miss and the last command is held; once the monitor times
+out, the fail-safe (zero force) engages until valid commands return.
+
+Lifecycle: configure -> wait (PlantStatus until the controller's status is heard) -> active
+(degraded while the fail-safe is engaged) -> stopped. No force is applied before the command
+monitor is valid the first time.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ecu.cycle import PeriodicLoop, TimingConfig, percentiles_us, realtime_setup
+from ecu.link import Link, LinkConfig, Mode
+from ecu.record import Columns, write_json
+from plant_rt.plant import Plant, PlantConfig
+
+TRACE_COLUMNS = ("t", "road", "x_susp_travel", "x_body_vel", "x_tyre_defl", "x_wheel_vel",
+                 "y_body_acc", "y_susp_travel", "y_tyre_defl", "meas_body_acc",
+                 "meas_susp_travel", "meas_tyre_defl", "force_cmd", "force", "fail_safe",
+                 "deadline_miss", "latency_us")
+
+
+@dataclass
+class PlantEvents:
+    fail_safe_engaged: int = 0
+    fail_safe_released: int = 0
+    deadline_misses: int = 0
+    commands_applied: int = 0
+    link_clamped: int = 0                       # sensor frames with a value beyond the DBC
+    log: list = field(default_factory=list)     # (cycle, what)
+
+
+class PlantNode:
+    def __init__(self, config: PlantConfig, link_config: LinkConfig, timing: TimingConfig,
+                 link: Link, seed: int, steps: int, clock=time.perf_counter, faults=None):
+        self.config, self.link_config, self.timing = config, link_config, timing
+        self.link, self.clock, self.steps = link, clock, steps
+        self.faults = faults                       # the FaultBus under `link`, if any
+        self.period = 1.0 / config.rate_hz
+        self.plant = Plant(config, seed, steps)
+        self.mode = Mode.CONFIGURE
+        self.events = PlantEvents()
+        self.trace = Columns(steps, TRACE_COLUMNS)
+        self.latency_us = np.full(steps, np.nan)
+        self._latencies = 0
+        self._sent_at: dict[int, float] = {}       # sensor counter -> send time
+        self._counter_of_cycle: list[int] = []
+        self._command = 0.0
+        self._command_echo: int | None = None
+        self._ever_valid = False
+        self.fail_safe = False
+        self.peer_seen = False
+        self.loop: PeriodicLoop | None = None
+        self._next_status = 0.0
+        self.rt_report: dict = {}
+        self.stopped_by = ""
+
+    # frames ----------------------------------------------------------------------------
+    def handle(self, timeout: float) -> bool:
+        """Receive and act on at most one frame within `timeout` (the loop's wait)."""
+        came, frame = self.link.receive(timeout, self.clock)
+        if frame is None:
+            return came
+        if frame.name == "ForceCommand":
+            now = self.clock()
+            v = frame.values
+            self._command, self._command_echo = float(v["Force"]), int(v["CmdEchoCounter"])
+            sent = self._sent_at.get(self._command_echo)
+            if sent is not None and self._latencies < self.latency_us.size:
+                self.latency_us[self._latencies] = (now - sent) * 1e6
+                self._latencies += 1
+        elif frame.name == "ControllerStatus":
+            self.peer_seen = True
+        return True
+
+    def drain(self) -> None:
+        """Everything already waiting on the bus (used when stepping without a loop)."""
+        while self.handle(0.0):
+            pass
+
+    # one cycle -------------------------------------------------------------------------
+    def cycle(self, k: int, _due: float = 0.0) -> None:
+        now = self.clock()
+        command_monitor = self.link.monitor("ForceCommand")
+        valid = command_monitor.poll(now)
+        miss = False
+        if valid:
+            self._ever_valid = True
+            if self.fail_safe:
+                self.fail_safe = False
+                self.events.fail_safe_released += 1
+                self.events.log.append((k, "fail-safe released"))
+            if k > 0 and self._command_echo != self._counter_of_cycle[k - 1]:
+                miss = True
+        elif self._ever_valid and not self.fail_safe:
+            self.fail_safe = True
+            self.events.fail_safe_engaged += 1
+            self.events.log.append((k, "fail-safe engaged"))
+        if self._ever_valid and not valid:
+            miss = True
+        self.events.deadline_misses += miss
+        force_cmd = self._command if valid else 0.0
+        self.events.commands_applied += valid
+        self.mode = Mode.DEGRADED if self.fail_safe else Mode.ACTIVE
+        clipped_before = self.plant.sensors.clipped.copy()
+        y = self.plant.cycle(force_cmd)
+        flags = int(sum(1 << i for i in range(3)
+                        if self.plant.sensors.clipped[i] != clipped_before[i]))
+        counter = self.link.codec.next_counter("SensorFrame")
+        clamped = self.link.send("SensorFrame", {"BodyAcc": y[0], "SuspTravel": y[1],
+                                                 "TyreDefl": y[2], "SensorClipFlags": flags})
+        self.events.link_clamped += bool(clamped)
+        self._sent_at[counter] = self.clock()
+        self._counter_of_cycle.append(counter)
+        self._record(k, force_cmd, y, miss)
+        self.status(now)
+
+    def _record(self, k, force_cmd, y, miss):
+        tr, p = self.trace, self.plant
+        tr["t"][k] = k * self.period
+        tr["road"][k] = p.road[k]
+        for i, name in enumerate(("x_susp_travel", "x_body_vel", "x_tyre_defl", "x_wheel_vel")):
+            tr[name][k] = p.state[i]
+        for i, name in enumerate(("body_acc", "susp_travel", "tyre_defl")):
+            tr["y_" + name][k] = p.y_true[i]
+            tr["meas_" + name][k] = y[i]
+        tr["force_cmd"][k] = force_cmd
+        tr["force"][k] = p.force
+        tr["fail_safe"][k] = self.fail_safe
+        tr["deadline_miss"][k] = miss
+        tr.rows = k + 1
+
+    def status(self, now: float, mode: Mode | None = None) -> None:
+        if now < self._next_status and mode is None:
+            return
+        self._next_status = now + self.link_config.status_period_s
+        stats = self.loop.stats if self.loop else None
+        received = self.link.receiver.report()
+        invalid = sum(received["ForceCommand"][k] for k in ("bad_crc", "bad_length",
+                                                              "undecodable"))
+        self.link.send("PlantStatus", {
+            "PlantMode": int(mode if mode is not None else self.mode),
+            "PlantFailSafe": int(self.fail_safe),
+            "PlantActuatorSaturated": int(abs(self.plant.force) >= self.config.actuator.force_limit_n),
+            "PlantOverruns": min(stats.overruns if stats else 0, 65535),
+            "PlantDeadlineMisses": min(self.events.deadline_misses, 65535),
+            "PlantInvalidFrames": min(invalid, 65535),
+            "PlantStatusCounter": self.link.sent.get("PlantStatus", 0) % 256})
+
+    # the run ---------------------------------------------------------------------------
+    def wait_for_peer(self) -> bool:
+        """Send PlantStatus (wait) until the controller's status is heard or time runs out."""
+        self.mode = Mode.WAIT
+        start = self.clock()
+        while not self.peer_seen and self.clock() - start < self.link_config.peer_timeout_s:
+            if self.stopped_by:
+                return False
+            self.status(self.clock(), Mode.WAIT)
+            self.handle(self.link_config.status_period_s / 2)
+        return self.peer_seen
+
+    def run(self) -> dict:
+        self.rt_report = realtime_setup(self.timing)
+        if not self.wait_for_peer():
+            self.stopped_by = self.stopped_by or "controller never appeared"
+            return self.finish()
+        self.loop = PeriodicLoop(self.period, self.timing, self.steps, wait=self.handle,
+                                 clock=self.clock)
+        if self.stopped_by:
+            return self.finish()
+        if self.faults is not None:
+            self.faults.start()                    # fault windows count from cycle 0
+        self.loop.run(self.cycle)
+        if self.loop.stats.halted:
+            self.stopped_by = self.loop.stats.halted
+        return self.finish()
+
+    def stop(self, why: str = "signal") -> None:
+        self.stopped_by = self.stopped_by or why
+        if self.loop:
+            self.loop.stop()
+
+    def finish(self) -> dict:
+        self.mode = Mode.STOPPED
+        for _ in range(3):
+            self.status(self.clock(), Mode.STOPPED)
+        return self.report()
+
+    def report(self) -> dict:
+        e = self.events
+        loop = self.loop.stats.summary() if self.loop else None
+        return {"node": "plant", "cycles": self.trace.rows, "steps_planned": self.steps,
+                "stopped_by": self.stopped_by or "end of run", "realtime": self.rt_report,
+                "loop": loop, "latency_us": percentiles_us(self.latency_us[:self._latencies]),
+                "deadline_misses": e.deadline_misses, "fail_safe_engaged": e.fail_safe_engaged,
+                "fail_safe_released": e.fail_safe_released,
+                "commands_applied": e.commands_applied, "link_clamped": e.link_clamped,
+                "events": e.log,
+                "sensor_clipped": self.plant.sensors.clipped.tolist(),
+                "link": self.link.report(),
+                "faults": self.faults.report() if self.faults is not None else {}}
+
+    def save(self, out) -> None:
+        self.trace.save(out / "plant_trace.npz")
+        write_json(out / "plant.json", self.report())

@@ -1,0 +1,128 @@
+"""Both real-time nodes in one process on python-can's virtual bus, stepped in lockstep by a fake
+clock: the node logic (lifecycle, monitors, fail-safe, degraded mode, counts) without the
+scheduler's noise, and its physics against `hil sim` on the same scenario."""
+import uuid
+
+import can
+import numpy as np
+import pytest
+
+from ecu.link import Mode
+from rig.metrics import physical_metrics
+from rig.nodes import build_controller_node, build_plant
+from rig.rigreport import merged_trace
+from rig.scenario import resolve
+from rig.sim import simulate
+
+
+class FakeClock:
+    t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def lockstep(scenario, answer_at=0.5):
+    """Plant cycle k at k·dt, the controller answers at (k + answer_at)·dt."""
+    channel, clock = uuid.uuid4().hex, FakeClock()
+    plant_bus = can.Bus(interface="virtual", channel=channel)
+    ctrl_bus = can.Bus(interface="virtual", channel=channel)
+    plant = build_plant(scenario, plant_bus, clock)
+    ctrl = build_controller_node(scenario, ctrl_bus, clock)
+    ctrl.mode = Mode.WAIT
+    ctrl.service(0)                       # its status frame announces it
+    plant.drain()
+    assert plant.peer_seen
+    if plant.faults is not None:
+        plant.faults.start()
+    dt = 1 / scenario.plant.rate_hz
+    for k in range(scenario.steps):
+        clock.t = k * dt
+        plant.drain()
+        plant.cycle(k)
+        clock.t = (k + answer_at) * dt
+        while ctrl.service(0):
+            pass
+    plant_bus.shutdown()
+    ctrl_bus.shutdown()
+    return plant, ctrl
+
+
+def metrics_of(plant, ctrl, scenario):
+    tr = merged_trace({k: v[:plant.trace.rows] for k, v in plant.trace.arrays.items()},
+                      {k: v[:ctrl.trace.rows] for k, v in ctrl.trace.arrays.items()},
+                      scenario.plant.rate_hz, plant.plant.tyre_load_ratio)
+    return physical_metrics(tr, scenario.plant.rate_hz)
+
+
+@pytest.mark.parametrize("law, road", [("fapismc-designed", "bump"), ("lqr-comfort", "iso8608:C"),
+                                       ("passive", "bump")])
+def test_nodes_on_the_virtual_bus_match_hil_sim(law, road):
+    s = resolve({"run": {"duration_s": 2.0}, "plant": {"road": road},
+                 "controller": {"law": law}})
+    plant, ctrl = lockstep(s)
+    rig, sim = metrics_of(plant, ctrl, s), physical_metrics(simulate(s), s.plant.rate_hz)
+    # differences: the link's quantization and the first frames before both monitors are valid
+    for key in ("body_acc_rms", "body_acc_wk_rms", "susp_travel_max", "tyre_load_ratio_max"):
+        assert rig[key] == pytest.approx(sim[key], rel=0.01), key
+    assert plant.events.deadline_misses == 0 and ctrl.deadline_misses == 0
+    assert plant.events.fail_safe_engaged == 0 and ctrl.degraded_entered == 0
+    assert ctrl.mode == Mode.ACTIVE and plant.mode == Mode.ACTIVE
+
+
+def test_no_force_before_both_monitors_are_valid():
+    s = resolve({"run": {"duration_s": 0.05}, "plant": {"road": "step:0.05"},
+                 "controller": {"law": "lqr"}})
+    plant, ctrl = lockstep(s)
+    recover = s.link.monitor.recover_frames
+    assert np.all(plant.trace["force_cmd"][:recover] == 0)
+    assert np.all(ctrl.trace["force_cmd"][:recover - 1] == 0)
+    assert np.any(plant.trace["force_cmd"][recover + 2:] != 0)
+
+
+def test_command_drops_engage_and_release_the_fail_safe_with_exact_counts():
+    faults = [{"kind": "drop", "ids": [0x101], "direction": "rx", "start_s": 0.5, "stop_s": 0.55},
+              {"kind": "drop", "ids": [0x101], "direction": "rx", "start_s": 1.2, "stop_s": 1.21}]
+    s = resolve({"run": {"duration_s": 2.0}, "plant": {"road": "iso8608:C"},
+                 "controller": {"law": "fapismc-designed"}, "faults": faults})
+    plant, ctrl = lockstep(s)
+    monitor = plant.link.monitor("ForceCommand")
+    assert plant.faults.total("drop", 0x101) == 60
+    assert monitor.counts["lost"] == 60 and monitor.counts["timeouts"] == 2
+    assert plant.events.fail_safe_engaged == 2 and plant.events.fail_safe_released == 2
+    fail_safe = plant.trace["fail_safe"][:plant.trace.rows].astype(bool)
+    assert np.all(plant.trace["force_cmd"][fail_safe] == 0)
+    # held while fresh, then fail-safe: misses cover every cycle without its command
+    assert plant.events.deadline_misses >= 60
+    assert ctrl.degraded_entered == 0                 # the controller saw every sensor frame
+
+
+def test_sensor_drops_degrade_the_controller_and_it_recovers():
+    faults = [{"kind": "drop", "ids": [0x100], "direction": "tx", "start_s": 0.8, "stop_s": 0.85}]
+    s = resolve({"run": {"duration_s": 1.5}, "plant": {"road": "iso8608:C"},
+                 "controller": {"law": "fapismc-designed"}, "faults": faults})
+    plant, ctrl = lockstep(s)
+    sensors = ctrl.link.monitor("SensorFrame")
+    assert plant.faults.total("drop", 0x100) == 50 == sensors.counts["lost"]
+    assert ctrl.degraded_entered == 1 and ctrl.recovered == 1
+    assert ctrl.mode == Mode.ACTIVE
+    modes = ctrl.trace["mode"][:ctrl.trace.rows]
+    assert Mode.DEGRADED in modes
+    # both sides time out after the same 3 cycles; the controller's own zero-force commands
+    # then release the plant's fail-safe within a few cycles, long before the frames return
+    assert plant.events.fail_safe_engaged == plant.events.fail_safe_released == 1
+    assert plant.trace["fail_safe"][:plant.trace.rows].sum() < 10
+
+
+def test_corrupted_and_late_commands_are_never_applied():
+    faults = [{"kind": "corrupt", "ids": [0x101], "direction": "rx", "probability": 0.05},
+              {"kind": "delay", "ids": [0x101], "direction": "rx", "start_s": 1.0, "stop_s": 1.1,
+               "delay_s": 0.0008}]
+    s = resolve({"run": {"duration_s": 1.5}, "plant": {"road": "iso8608:C"},
+                 "controller": {"law": "lqr-comfort"}, "faults": faults})
+    plant, ctrl = lockstep(s)
+    monitor = plant.link.monitor("ForceCommand")
+    assert monitor.counts["bad_crc"] == plant.faults.total("corrupt", 0x101) > 20
+    assert plant.faults.total("delay", 0x101) == 100
+    # delayed past the plant's next cycle: each of those cycles misses its deadline
+    assert plant.events.deadline_misses >= 100
