@@ -104,13 +104,13 @@ def as_dict(obj: Any) -> dict:
     return dataclasses.asdict(obj)
 
 
-def load_toml(path: str | Path) -> dict:
+def load_toml(path: str | Path, what: str = "scenario") -> dict:
     """Read a TOML file; an unreadable or malformed file is a `ConfigError` naming it."""
     p = Path(path)
     try:
         with p.open("rb") as fh:
             return tomllib.load(fh)
     except OSError as err:
-        raise ConfigError("scenario", str(p), f"cannot be read ({err.strerror})") from None
+        raise ConfigError(what, str(p), f"cannot be read ({err.strerror})") from None
     except tomllib.TOMLDecodeError as err:
-        raise ConfigError("scenario", str(p), f"is not valid TOML ({err})") from None
+        raise ConfigError(what, str(p), f"is not valid TOML ({err})") from None

@@ -38,7 +38,7 @@ _STATUS_COUNT = {BAD_CRC: "bad_crc", BAD_LENGTH: "bad_length", UNDECODABLE: "und
 
 @dataclass(frozen=True)
 class MonitorConfig:
-    timeout_cycles: float = 3.0   # freshness limit, in cycle times of the message
+    timeout_cycles: float = 5.0   # freshness limit, in cycle times of the message
     recover_frames: int = 3       # accepted frames in a row to regain validity
     max_errors: int = 5           # leaky error budget that drops validity
 

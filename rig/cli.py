@@ -91,9 +91,10 @@ def cmd_rig(a: argparse.Namespace) -> int:
     a_overrides = _sim_overrides(a)
     data = load_toml(a.scenario) if a.scenario else {}
     if a.faults:
-        faults = load_toml(a.faults)
-        if set(faults) - {"faults"}:
-            raise ConfigError("faults", str(a.faults), "a faults file holds only [[faults]] tables")
+        faults = load_toml(a.faults, "faults")
+        if set(faults) != {"faults"}:
+            raise ConfigError("faults", str(a.faults),
+                              "a faults file holds [[faults]] tables and nothing else")
         data = {**data, "faults": faults.get("faults", [])}
     from rig.scenario import resolve
     s = resolve(data, _merge(a_overrides, bus_overrides(a)))
