@@ -125,3 +125,47 @@ def run_bench(quick: bool = False) -> dict:
         print(f"  {name:18s} {f['bits']:4d} bits x {f['rate_hz']:6.0f} Hz = {100 * f['load']:5.2f} %")
     print(f"  {'total':18s} {load['bit_s'] / 1000:.1f} kbit/s = {100 * load['load']:.2f} %")
     return out
+
+
+def _load() -> str:
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, out=None) -> dict:
+    """`hil rig` on the default transport: deadline-miss rate and latency percentiles."""
+    import tempfile
+    from pathlib import Path
+
+    from rig.launcher import run_rig
+    scenario = resolve({"run": {"duration_s": duration_s},
+                        "plant": {"road": "iso8608:C", "rate_hz": rate_hz},
+                        "controller": {"law": "fapismc-designed", "rate_hz": rate_hz}})
+    before = _load()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(out) if out else Path(tmp) / "rig"
+        code = run_rig(scenario, folder, live=False)
+        import json
+        m = json.loads((folder / "metrics.json").read_text())
+    t = m["timing"]
+    cycles = t["plant_loop"]["cycles"]
+    result = {"exit_code": code, "rate_hz": rate_hz, "duration_s": duration_s,
+              "transport": m["transport"]["interface"], "cycles": cycles,
+              "deadline_miss_rate": t["plant_deadline_misses"] / max(cycles, 1),
+              "overruns": t["plant_loop"]["overruns"],
+              "sensor_to_command_us": t["sensor_to_command_us"],
+              "plant_lateness_us": t["plant_loop"]["lateness_us"],
+              "plant_compute_us": t["plant_loop"]["compute_us"],
+              "controller_compute_us": t["controller_compute_us"],
+              "load_before": before, "load_after": _load()}
+    lat = result["sensor_to_command_us"]
+    print(f"rig, {rate_hz:g} Hz for {duration_s:g} s on {result['transport']} "
+          f"(load average {before} -> {result['load_after']}):")
+    print(f"  deadline misses {t['plant_deadline_misses']} of {cycles} cycles "
+          f"= {100 * result['deadline_miss_rate']:.3f} %, overruns {result['overruns']}")
+    for label, d in (("sensor -> command latency", lat),
+                     ("plant wake-up lateness", result["plant_lateness_us"]),
+                     ("plant compute", result["plant_compute_us"]),
+                     ("controller compute", result["controller_compute_us"])):
+        print(f"  {label:26s} p50 {d['p50']:7.0f} µs  p99 {d['p99']:7.0f} µs  "
+              f"p99.9 {d['p99.9']:7.0f} µs  max {d['max']:7.0f} µs")
+    return result

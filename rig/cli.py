@@ -105,7 +105,9 @@ def cmd_rig(a: argparse.Namespace) -> int:
 
 
 def cmd_bench(a: argparse.Namespace) -> int:
-    from rig.bench import run_bench
+    from rig.bench import rig_bench, run_bench
+    if a.rig:
+        return rig_bench(a.rig_duration, a.rate or 1000.0, a.out)["exit_code"]
     run_bench(quick=a.quick)
     return 0
 
@@ -133,6 +135,11 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=cmd_rig)
     p = sub.add_parser("bench", help="speed of the offline simulation and the controller step")
     p.add_argument("--quick", action="store_true")
+    p.add_argument("--rig", action="store_true",
+                   help="instead: hil rig in real time, deadline misses and latency")
+    p.add_argument("--rig-duration", type=float, default=30.0, help="seconds (with --rig)")
+    p.add_argument("--rate", type=float, help="control rate, Hz (with --rig; default 1000)")
+    p.add_argument("--out", type=Path, help="keep the rig's run folder here (with --rig)")
     p.set_defaults(func=cmd_bench)
     a = ap.parse_args(argv)
     try:

@@ -217,3 +217,13 @@ def test_unreadable_files_and_a_faults_file_without_faults_are_rejected(tmp_path
     r, out = rig(tmp_path, "--faults", str(empty), timeout=60)
     assert r.returncode == 2 and "faults" in r.stderr and "[[faults]]" in r.stderr
     assert not out.exists()
+
+
+def test_rig_benchmark_command_runs_and_reports(tmp_path):
+    r = subprocess.run(HIL + ["bench", "--rig", "--rig-duration", "2", "--out",
+                              str(tmp_path / "bench")], cwd=ROOT, capture_output=True,
+                       text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    assert "deadline misses" in r.stdout and "sensor -> command latency" in r.stdout
+    m = json.loads((tmp_path / "bench/metrics.json").read_text())
+    assert m["timing"]["plant_loop"]["cycles"] == 2000
