@@ -46,10 +46,10 @@ class LinkConfig:
 
 class Link:
     def __init__(self, bus: can.BusABC, codec: Codec, listens: dict[str, float],
-                 monitor: MonitorConfig):
+                 monitor: MonitorConfig, frame_timestamps: bool = True):
         self.bus = bus
         self.codec = codec
-        self.receiver = Receiver(self.codec, listens, monitor)
+        self.receiver = Receiver(self.codec, listens, monitor, frame_timestamps)
         self.sent: dict[str, int] = {}
         self.send_errors = 0
 

@@ -20,7 +20,8 @@ multiple of 15 frames the first frame after it is counted frozen too (the safe s
 
 Only accepted frames carry new data. `valid` needs a fresh frame and, after any loss of
 validity, `recover_frames` accepted frames in a row; it drops when a timeout occurs or when the
-leaky error budget (each fault +1, each accepted frame -1) reaches `max_errors`.
+leaky error budget (each fault +1, each accepted frame -1, saturating) reaches `max_errors`;
+so after a burst validity returns within `max(recover_frames, max_errors)` good frames.
 """
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ from ecu.config import require
 
 FAULT_COUNTS = ("lost", "duplicated", "frozen", "out_of_order", "stale", "bad_crc",
                 "bad_length", "undecodable", "timeouts")
+_EARLY = 2.0                          # cycles a frame may come before its slot (jitter)
 _REMEMBERED = e2e.COUNTER_MODULO - 1   # how far back a late frame can be told from a replay
 _STATUS_COUNT = {BAD_CRC: "bad_crc", BAD_LENGTH: "bad_length", UNDECODABLE: "undecodable"}
 
@@ -61,7 +63,8 @@ class MessageMonitor:
         self.timeout_s = config.timeout_cycles * cycle_s
         self.counts = dict.fromkeys(("frames", "accepted", "invalid_episodes") + FAULT_COUNTS, 0)
         self.valid = False
-        self.last_time: float | None = None      # arrival time of the last accepted frame
+        self.last_time: float | None = None      # when the last accepted frame was handled
+        self._last_arrival = 0.0                 # when it arrived (frame timestamp)
         self._last_counter: int | None = None
         self._last_data: bytes | None = None
         self._index = 0                          # sequence number of the last accepted frame
@@ -85,8 +88,13 @@ class MessageMonitor:
             self._invalidate()
         return self.valid
 
-    def on_frame(self, frame: Decoded, data: bytes, now: float) -> bool:
-        """Judge one received frame of this message; True if it carries new, intact data."""
+    def on_frame(self, frame: Decoded, data: bytes, now: float,
+                 arrival: float | None = None) -> bool:
+        """Judge one received frame of this message; True if it carries new, intact data.
+
+        `now` is the node's clock (freshness); `arrival` the frame's own timestamp, which
+        tells the spacing of frames even when the node handles a backlog late."""
+        arrival = now if arrival is None else arrival
         self.counts["frames"] += 1
         self.poll(now)
         if frame.status != OK:
@@ -94,12 +102,12 @@ class MessageMonitor:
             self._stand_ins += 1
             return False
         if not self.protected or self._last_counter is None:
-            self._accept(frame.counter, data, now, lost=0)
+            self._accept(frame.counter, data, now, arrival, lost=0)
             return True
         gap = e2e.counter_gap(self._last_counter, frame.counter)
         repeat = data == self._last_data
         # the same counter is a repeat, unless nothing came for about 15k cycles (a long loss)
-        ahead = 0 if gap == 0 and (repeat or self._stand_ins) else self._frames_ahead(gap, now)
+        ahead = 0 if gap == 0 and (repeat or self._stand_ins) else self._frames_ahead(gap, arrival)
         if ahead == 0:
             self._fault("duplicated" if repeat else "frozen")
             self._stand_ins += not repeat
@@ -118,31 +126,38 @@ class MessageMonitor:
         self._index += ahead
         if self._missing:
             self._missing = {i for i in self._missing if i > self._index - _REMEMBERED}
-        self._accept(frame.counter, data, now, lost)
+        self._accept(frame.counter, data, now, arrival, lost)
         return True
 
-    def _frames_ahead(self, gap: int, now: float) -> int:
+    def _frames_ahead(self, gap: int, arrival: float) -> int:
         """How many frames past the last accepted one this is; <= 0 for one from the past.
 
-        The counter gives the answer modulo 15; the time since the last accepted frame picks
-        the candidate (gap - 15, gap, gap + 15, ...) nearest to the elapsed cycles."""
-        elapsed = (now - self.last_time) / self.cycle_s
+        The counter gives the answer modulo 15; the time since the last accepted frame, in
+        cycles, picks the multiple. A frame is from the past if gap - 15 is nearer the elapsed
+        time than gap. Otherwise it is the largest gap + 15m not beyond the elapsed time plus
+        `_EARLY` cycles: after a real burst of losses the next frame comes on schedule, while
+        a sender that stalled sends late, so a stall of up to 15 - _EARLY cycles is not taken
+        for 15 more lost frames."""
+        elapsed = (arrival - self._last_arrival) / self.cycle_s
         if gap == 1 and elapsed < 8:            # the usual case: the next frame
             return 1
-        candidates = [gap - e2e.COUNTER_MODULO, gap]
-        while candidates[-1] < elapsed:
-            candidates.append(candidates[-1] + e2e.COUNTER_MODULO)
-        return min(candidates, key=lambda n: abs(n - elapsed))
+        if abs(gap - e2e.COUNTER_MODULO - elapsed) < abs(gap - elapsed):
+            return gap - e2e.COUNTER_MODULO
+        ahead = gap if gap else e2e.COUNTER_MODULO
+        while ahead + e2e.COUNTER_MODULO <= elapsed + _EARLY:
+            ahead += e2e.COUNTER_MODULO
+        return ahead if gap or ahead <= elapsed + _EARLY else 0
 
-    def _accept(self, counter, data, now, lost):
+    def _accept(self, counter, data, now, arrival, lost):
         self.counts["accepted"] += 1
         if lost:
             self.counts["lost"] += lost
-            self._errors += lost
+            self._errors = min(self._errors + lost, self.config.max_errors)
             self._good_run = 0
             self._check_budget()
         self._errors = max(self._errors - 1, 0)
         self._last_counter, self._last_data, self.last_time = counter, data, now
+        self._last_arrival = arrival
         self._stand_ins = 0
         self._timed_out = False
         self._good_run += 1
@@ -151,7 +166,7 @@ class MessageMonitor:
 
     def _fault(self, kind: str):
         self.counts[kind] += 1
-        self._errors += 1
+        self._errors = min(self._errors + 1, self.config.max_errors)
         self._good_run = 0
         self._check_budget()
 
@@ -171,8 +186,9 @@ class Receiver:
     and routes the rest to the monitor of its message. Nothing here raises."""
 
     def __init__(self, codec: Codec, cycles_s: dict[str, float],
-                 config: MonitorConfig = MonitorConfig()):
+                 config: MonitorConfig = MonitorConfig(), frame_timestamps: bool = False):
         self.codec = codec
+        self.frame_timestamps = frame_timestamps   # judge spacing by msg.timestamp
         self.monitors = {name: MessageMonitor(name, cycle, codec.protected(name), config)
                          for name, cycle in cycles_s.items()}
         self.counts = dict.fromkeys(("error_frames", "remote_frames", "unknown_id",
@@ -199,7 +215,8 @@ class Receiver:
         if monitor is None:
             self.counts["unmonitored"] += 1
             return None
-        return frame if monitor.on_frame(frame, data, now) else None
+        arrival = msg.timestamp if self.frame_timestamps and msg.timestamp else None
+        return frame if monitor.on_frame(frame, data, now, arrival) else None
 
     def poll(self, now: float) -> dict[str, bool]:
         return {name: m.poll(now) for name, m in self.monitors.items()}

@@ -33,7 +33,10 @@ def status_cycle_s(codec: Codec, name: str) -> float:
     return codec.message(name).cycle_time / 1000.0
 
 
-def build_plant(scenario, bus, clock=time.perf_counter):
+# frame_timestamps: judge frame spacing by each frame's timestamp (kernel or sender time), so a
+# node that handles a backlog late does not mistake it for a burst of losses. Off only when a
+# test drives the nodes with a fake clock.
+def build_plant(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
     from plant_rt.node import PlantNode
     codec = Codec.from_file(SUSPENSION_DBC)
     faults = None
@@ -44,19 +47,19 @@ def build_plant(scenario, bus, clock=time.perf_counter):
     period = 1.0 / scenario.plant.rate_hz
     link = Link(bus, codec, {"ForceCommand": period,
                              "ControllerStatus": status_cycle_s(codec, "ControllerStatus")},
-                scenario.link.monitor)
+                scenario.link.monitor, frame_timestamps)
     node = PlantNode(scenario.plant, scenario.link, scenario.timing, link, scenario.run.seed,
                      scenario.steps, clock=clock, faults=faults)
     return node
 
 
-def build_controller_node(scenario, bus, clock=time.perf_counter):
+def build_controller_node(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
     from controller_rt.node import ControllerNode
     codec = Codec.from_file(SUSPENSION_DBC)
     period = 1.0 / scenario.controller.rate_hz
     link = Link(bus, codec, {"SensorFrame": period,
                              "PlantStatus": status_cycle_s(codec, "PlantStatus")},
-                scenario.link.monitor)
+                scenario.link.monitor, frame_timestamps)
     return ControllerNode(scenario.controller, scenario.link, scenario.timing, link,
                           capacity=scenario.steps + 1000, clock=clock)
 

@@ -240,3 +240,38 @@ def test_malformed_input_is_counted_and_ignored_never_raised():
                                   "unmonitored": 1, "malformed": 2}
     assert report["SensorFrame"]["bad_length"] == 1 and report["SensorFrame"]["bad_crc"] == 2
     assert report["SensorFrame"]["accepted"] == 0 and not report["SensorFrame"]["valid"]
+
+
+def test_a_backlog_handled_late_is_not_mistaken_for_lost_frames():
+    """A node that stalls 20 ms then drains its queue: the frames' own timestamps say they came
+    1 ms apart, so none is counted lost, though each was handled long after the last."""
+    codec = Codec.from_file(SUSPENSION_DBC)
+    receiver = Receiver(Codec.from_file(SUSPENSION_DBC), {"SensorFrame": CYCLE},
+                        frame_timestamps=True)
+    frames = [can.Message(arbitration_id=SENSOR, timestamp=k * CYCLE, is_extended_id=False,
+                          data=codec.encode("SensorFrame", {"SuspTravel": 1e-5 * k}).data)
+              for k in range(60)]
+    for msg in frames[:10]:
+        receiver.receive(msg, msg.timestamp)
+    for msg in frames[10:]:                      # handled in one go, 20 ms late
+        receiver.receive(msg, 0.078)
+    counts = receiver.monitors["SensorFrame"].counts
+    assert counts["accepted"] == 60 and counts["lost"] == 0
+    assert counts["timeouts"] == 1               # it was late, and freshness says so
+
+
+def test_a_stalled_sender_is_not_mistaken_for_fifteen_lost_frames():
+    """After a 12 ms stall of the sender the next frame has counter gap 1: late, not 16 ahead.
+    A burst of 16 lost frames, whose next frame comes on schedule, is still counted as 16."""
+    codec = Codec.from_file(SUSPENSION_DBC)
+    receiver = Receiver(Codec.from_file(SUSPENSION_DBC), {"SensorFrame": CYCLE},
+                        frame_timestamps=True)
+    times = [k * CYCLE for k in range(10)] + [(k + 12) * CYCLE for k in range(10, 70)]
+    frames = [can.Message(arbitration_id=SENSOR, timestamp=t, is_extended_id=False,
+                          data=codec.encode("SensorFrame", {"SuspTravel": 1e-5 * k}).data)
+              for k, t in enumerate(times)]
+    sent = frames[:30] + frames[46:]             # then 16 lost, the rest on schedule
+    for msg in sent:
+        receiver.receive(msg, msg.timestamp)
+    counts = receiver.monitors["SensorFrame"].counts
+    assert counts["lost"] == 16 and counts["accepted"] == len(sent)

@@ -27,8 +27,8 @@ def lockstep(scenario, answer_at=0.5):
     channel, clock = uuid.uuid4().hex, FakeClock()
     plant_bus = can.Bus(interface="virtual", channel=channel)
     ctrl_bus = can.Bus(interface="virtual", channel=channel)
-    plant = build_plant(scenario, plant_bus, clock)
-    ctrl = build_controller_node(scenario, ctrl_bus, clock)
+    plant = build_plant(scenario, plant_bus, clock, frame_timestamps=False)
+    ctrl = build_controller_node(scenario, ctrl_bus, clock, frame_timestamps=False)
     ctrl.mode = Mode.WAIT
     ctrl.service(0)                       # its status frame announces it
     plant.drain()

@@ -127,14 +127,19 @@ stop_s = 1.56
                  "--faults", str(faults))
     assert r.returncode == 0, r.stderr
     m = json.loads((out / "metrics.json").read_text())
+    # windows are wall time from the plant's first cycle, so a skipped cycle can take a
+    # frame out of one: how many were injected varies a little, detected must equal it
     injected = m["faults"]["drop"]
-    assert injected == {"0x100": 60, "0x101": 80}
-    assert m["link"]["plant"]["received"]["ForceCommand"]["lost"] == 80
-    assert m["link"]["controller"]["received"]["SensorFrame"]["lost"] == 60
+    assert injected["0x100"] >= 40 and injected["0x101"] >= 60
     plant, ctrl = m["lifecycle"]["plant"], m["lifecycle"]["controller"]
-    assert plant["fail_safe_engaged"] >= 2 and plant["fail_safe_released"] == plant["fail_safe_engaged"]
+    why = (injected, m["link"], plant, ctrl, m["timing"])
+    assert m["link"]["plant"]["received"]["ForceCommand"]["lost"] == injected["0x101"], why
+    assert m["link"]["controller"]["received"]["SensorFrame"]["lost"] == injected["0x100"], why
+    assert plant["fail_safe_engaged"] >= 2, why
+    assert plant["fail_safe_released"] == plant["fail_safe_engaged"], why
     # a hiccup in the last cycles can degrade the controller with no frames left to recover on
-    assert ctrl["degraded_entered"] >= 1 and ctrl["recovered"] >= ctrl["degraded_entered"] - 1
+    assert ctrl["degraded_entered"] >= 1, why
+    assert ctrl["recovered"] >= ctrl["degraded_entered"] - 1, why
     assert m["complete"]
 
 
