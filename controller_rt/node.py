@@ -17,6 +17,7 @@ import time
 import numpy as np
 
 from controller_rt.controller import LAWS, ControllerConfig, build_controller
+from ecu import e2e
 from ecu.cycle import TimingConfig, percentiles_us, realtime_setup
 from ecu.link import Link, LinkConfig, Mode
 from ecu.record import Columns, write_json
@@ -42,6 +43,7 @@ class ControllerNode:
         self.predictions_only = 0
         self.degraded_entered = 0
         self.recovered = 0
+        self.estimator_resets = 0
         self.events: list = []
         self._last_index: int | None = None
         self._last_frame_at: float | None = None
@@ -86,7 +88,11 @@ class ControllerNode:
             self.events.append((index, "recovered"))
             ctrl.reset()
             skipped = 0
-        for _ in range(min(skipped, 1000)):    # carry the prediction across lost frames
+        if skipped >= e2e.COUNTER_MODULO - 1:  # beyond what the counter proves: start afresh
+            ctrl.reset()
+            self.estimator_resets += 1
+            skipped = 0
+        for _ in range(skipped):               # carry the prediction across lost frames
             ctrl.step(None)
         self.predictions_only += skipped
         v = frame.values
@@ -172,6 +178,7 @@ class ControllerNode:
                 "compute_us": percentiles_us(self.trace["compute_us"][:n]),
                 "deadline_s": self.deadline_s, "deadline_misses": self.deadline_misses,
                 "predictions_only": self.predictions_only,
+                "estimator_resets": self.estimator_resets,
                 "degraded_entered": self.degraded_entered, "recovered": self.recovered,
                 "events": self.events, "link": self.link.report()}
 

@@ -3,9 +3,11 @@
 Deadlines are absolute (`due += period`, as python-can's broadcast manager does), so timing
 errors never accumulate. Waiting is done by a callable the node gives (`wait(timeout_s)`, e.g.
 receiving from the bus until then, so frames are handled the moment they arrive), then a short
-spin for the last `spin_s`. A cycle whose work ends past the next due time is an overrun: `skip`
-drops the cycles it overran and realigns to the grid, `catch_up` runs them back to back; after
-`halt_after` overruns in a row (0 = never) the loop stops and says why.
+spin for the last `spin_s`. A cycle whose work ends past the next due time is an overrun:
+`catch_up` runs the cycles it is behind back to back (up to `catch_up_max`, skipping the rest),
+so simulated time stays on the wall clock and a receiver sees the sender catch up; `skip` drops
+them and realigns to the grid. After `halt_after` overruns in a row (0 = never) the loop stops
+and says why.
 
 Statistics go into preallocated arrays (no allocation in the loop): wake-up lateness (start of
 the cycle after its due time) and compute time, in µs, summarised as percentiles at the end.
@@ -28,7 +30,8 @@ OVERRUN_POLICIES = ("skip", "catch_up")
 @dataclass(frozen=True)
 class TimingConfig:
     spin_us: float = 50.0             # busy-wait this long before each due time
-    overrun: str = "skip"             # skip | catch_up
+    overrun: str = "catch_up"         # catch_up | skip
+    catch_up_max: int = 50            # catch_up: at most this many cycles behind, skip the rest
     halt_after: int = 0               # overruns in a row that stop the node; 0: never
     rt_priority: int = 0              # SCHED_FIFO priority 1..99; 0: leave the scheduler alone
     cpus: tuple[int, ...] = ()        # CPU affinity; empty: any
@@ -40,6 +43,7 @@ class TimingConfig:
         require(self.overrun in OVERRUN_POLICIES, "overrun", self.overrun,
                 f"must be one of {OVERRUN_POLICIES}")
         require(self.halt_after >= 0, "halt_after", self.halt_after, "must be >= 0")
+        require(self.catch_up_max >= 1, "catch_up_max", self.catch_up_max, "must be >= 1")
         require(0 <= self.rt_priority <= 99, "rt_priority", self.rt_priority,
                 "must be within 0..99")
         for c in self.cpus:
@@ -147,10 +151,11 @@ class PeriodicLoop:
                 if self.config.halt_after and in_a_row >= self.config.halt_after:
                     stats.halted = f"{in_a_row} overruns in a row"
                     break
-                if self.config.overrun == "skip":
-                    missed = int((end - due) // period) + 1
-                    stats.skipped += missed
-                    due += missed * period
+                behind = int((end - due) // period) + 1
+                keep = 0 if self.config.overrun == "skip" else self.config.catch_up_max
+                if behind > keep:
+                    stats.skipped += behind - keep
+                    due += (behind - keep) * period
             else:
                 in_a_row = 0
         self._running = False

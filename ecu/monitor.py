@@ -15,6 +15,8 @@ frame from the past), so that with a regular sender every fault lands in its own
 
 A frozen or failed frame stands in for one the sender sent, so it is not counted as lost too.
 
+When a frame taken for one after a long loss is followed within half a cycle by the next, the
+sender was catching up after a stall instead: the loss is taken back (`stalls_reverted`).
 A frame with the counter of the last accepted one is never accepted, so when a freeze lasts a
 multiple of 15 frames the first frame after it is counted frozen too (the safe side).
 
@@ -61,7 +63,8 @@ class MessageMonitor:
         require(cycle_s > 0, f"{name}.cycle_s", cycle_s, "must be positive")
         self.name, self.cycle_s, self.protected, self.config = name, cycle_s, protected, config
         self.timeout_s = config.timeout_cycles * cycle_s
-        self.counts = dict.fromkeys(("frames", "accepted", "invalid_episodes") + FAULT_COUNTS, 0)
+        self.counts = dict.fromkeys(("frames", "accepted", "invalid_episodes", "stalls_reverted")
+                                    + FAULT_COUNTS, 0)
         self.valid = False
         self.last_time: float | None = None      # when the last accepted frame was handled
         self._last_arrival = 0.0                 # when it arrived (frame timestamp)
@@ -70,6 +73,8 @@ class MessageMonitor:
         self._index = 0                          # sequence number of the last accepted frame
         self._missing: set[int] = set()          # sequence numbers counted lost, recent ones
         self._stand_ins = 0
+        self._by_time = 0                        # lost frames the last accept added on time alone
+        self.losses: list[tuple] = []            # first 64: (index, counter gap, lost, elapsed)
         self._errors = 0
         self._good_run = 0
         self._timed_out = False
@@ -121,13 +126,29 @@ class MessageMonitor:
             else:
                 self._fault("stale")
             return False
+        self._revert_if_caught_up(gap, arrival)
         lost = max(ahead - 1 - self._stand_ins, 0)
+        self._by_time = ahead - (gap or e2e.COUNTER_MODULO)   # the part only time suggested
+        if lost and len(self.losses) < 64:     # what the counter and the clock said, for reports
+            self.losses.append((self._index + ahead, gap, lost,
+                                round((arrival - self._last_arrival) / self.cycle_s, 1)))
         self._missing.update(range(self._index + max(1, ahead - _REMEMBERED), self._index + ahead))
         self._index += ahead
         if self._missing:
             self._missing = {i for i in self._missing if i > self._index - _REMEMBERED}
         self._accept(frame.counter, data, now, arrival, lost)
         return True
+
+    def _revert_if_caught_up(self, gap: int, arrival: float) -> None:
+        """The previous frame was taken as 15k frames ahead because it came late. If this one
+        follows it within half a cycle, the sender was catching up after a stall, not resuming
+        after a loss: take those 15k lost frames back."""
+        if self._by_time and gap == 1 and arrival - self._last_arrival < 0.5 * self.cycle_s:
+            self.counts["lost"] = max(self.counts["lost"] - self._by_time, 0)
+            self.counts["stalls_reverted"] += 1
+            self._index -= self._by_time
+            self._missing = {i - self._by_time for i in self._missing}
+        self._by_time = 0
 
     def _frames_ahead(self, gap: int, arrival: float) -> int:
         """How many frames past the last accepted one this is; <= 0 for one from the past.
@@ -223,4 +244,5 @@ class Receiver:
 
     def report(self) -> dict:
         return {"receiver": dict(self.counts),
-                **{name: {**m.counts, "valid": m.valid} for name, m in self.monitors.items()}}
+                **{name: {**m.counts, "valid": m.valid, "losses": m.losses}
+                   for name, m in self.monitors.items()}}

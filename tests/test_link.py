@@ -275,3 +275,20 @@ def test_a_stalled_sender_is_not_mistaken_for_fifteen_lost_frames():
         receiver.receive(msg, msg.timestamp)
     counts = receiver.monitors["SensorFrame"].counts
     assert counts["lost"] == 16 and counts["accepted"] == len(sent)
+
+
+def test_a_sender_catching_up_after_a_stall_takes_the_loss_back():
+    """Gap 1 after 16 ms looks like 15 lost frames, until the next frames come back to back:
+    then it was the sender stalling and catching up, and nothing was lost."""
+    codec = Codec.from_file(SUSPENSION_DBC)
+    receiver = Receiver(Codec.from_file(SUSPENSION_DBC), {"SensorFrame": CYCLE},
+                        frame_timestamps=True)
+    times = [k * CYCLE for k in range(10)] + [0.025 + 0.0001 * j for j in range(16)] \
+        + [(k + 16) * CYCLE for k in range(10, 30)]
+    for k, t in enumerate(times):
+        receiver.receive(can.Message(arbitration_id=SENSOR, timestamp=t, is_extended_id=False,
+                                     data=codec.encode("SensorFrame", {"SuspTravel": 1e-5 * k}).data),
+                         t)
+    m = receiver.monitors["SensorFrame"]
+    assert m.counts["lost"] == 0 and m.counts["stalls_reverted"] == 1
+    assert m.index == len(times) - 1 and m.counts["accepted"] == len(times)
