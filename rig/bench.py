@@ -131,7 +131,8 @@ def _load() -> str:
     return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
-def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, out=None) -> dict:
+def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, out=None,
+              overrun: str = "catch_up") -> dict:
     """`hil rig` on the default transport: deadline-miss rate and latency percentiles."""
     import tempfile
     from pathlib import Path
@@ -139,7 +140,8 @@ def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, out=None) -> di
     from rig.launcher import run_rig
     scenario = resolve({"run": {"duration_s": duration_s},
                         "plant": {"road": "iso8608:C", "rate_hz": rate_hz},
-                        "controller": {"law": "fapismc-designed", "rate_hz": rate_hz}})
+                        "controller": {"law": "fapismc-designed", "rate_hz": rate_hz},
+                        "timing": {"overrun": overrun}})
     before = _load()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(out) if out else Path(tmp) / "rig"
@@ -148,7 +150,8 @@ def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, out=None) -> di
         m = json.loads((folder / "metrics.json").read_text())
     t = m["timing"]
     cycles = t["plant_loop"]["cycles"]
-    result = {"exit_code": code, "rate_hz": rate_hz, "duration_s": duration_s,
+    result = {"exit_code": code, "rate_hz": rate_hz, "duration_s": duration_s, "overrun": overrun,
+              "skipped_cycles": t["plant_loop"]["skipped_cycles"],
               "transport": m["transport"]["interface"], "cycles": cycles,
               "deadline_miss_rate": t["plant_deadline_misses"] / max(cycles, 1),
               "overruns": t["plant_loop"]["overruns"],
@@ -158,10 +161,11 @@ def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, out=None) -> di
               "controller_compute_us": t["controller_compute_us"],
               "load_before": before, "load_after": _load()}
     lat = result["sensor_to_command_us"]
-    print(f"rig, {rate_hz:g} Hz for {duration_s:g} s on {result['transport']} "
+    print(f"rig, {rate_hz:g} Hz for {duration_s:g} s on {result['transport']}, overrun {overrun} "
           f"(load average {before} -> {result['load_after']}):")
     print(f"  deadline misses {t['plant_deadline_misses']} of {cycles} cycles "
-          f"= {100 * result['deadline_miss_rate']:.3f} %, overruns {result['overruns']}")
+          f"= {100 * result['deadline_miss_rate']:.3f} %, overruns {result['overruns']}, "
+          f"skipped cycles {result['skipped_cycles']}")
     for label, d in (("sensor -> command latency", lat),
                      ("plant wake-up lateness", result["plant_lateness_us"]),
                      ("plant compute", result["plant_compute_us"]),

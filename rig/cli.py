@@ -107,7 +107,7 @@ def cmd_rig(a: argparse.Namespace) -> int:
 def cmd_bench(a: argparse.Namespace) -> int:
     from rig.bench import rig_bench, run_bench
     if a.rig:
-        return rig_bench(a.rig_duration, a.rate or 1000.0, a.out)["exit_code"]
+        return rig_bench(a.rig_duration, a.rate or 1000.0, a.out, a.overrun)["exit_code"]
     run_bench(quick=a.quick)
     return 0
 
@@ -140,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rig-duration", type=float, default=30.0, help="seconds (with --rig)")
     p.add_argument("--rate", type=float, help="control rate, Hz (with --rig; default 1000)")
     p.add_argument("--out", type=Path, help="keep the rig's run folder here (with --rig)")
+    p.add_argument("--overrun", choices=("catch_up", "skip"), default="catch_up",
+                   help="the plant loop's overrun policy (with --rig)")
     p.set_defaults(func=cmd_bench)
     a = ap.parse_args(argv)
     try:

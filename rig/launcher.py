@@ -14,6 +14,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import can
@@ -27,12 +28,16 @@ HANG_S = 5.0                        # no frame on the bus this long while runnin
 
 
 class BusWatcher(can.Listener):
-    """Sees every frame (from the logging socket): the live line and the hang detector."""
+    """Sees every frame (from the logging socket): the live line and the hang detector. The
+    live latency is the median, over the last 1000 commands, of bus time from a sensor frame
+    to the command echoing its counter (the run's figures come from the plant's own clock)."""
 
     def __init__(self, rate_hz: float):
         self.rate_hz = rate_hz
         self.sensor_frames = 0
         self.frames = 0
+        self._sensor_at: dict[int, float] = {}      # sensor counter -> bus timestamp
+        self.latencies_us: deque[float] = deque(maxlen=1000)
         self.last_frame = time.monotonic()
         self.status: dict[str, dict] = {}
         from dbc import SUSPENSION_DBC
@@ -45,6 +50,11 @@ class BusWatcher(can.Listener):
         self.last_frame = time.monotonic()
         if msg.arbitration_id == 0x100:
             self.sensor_frames += 1
+            self._sensor_at[msg.data[1] & 0x0F] = msg.timestamp
+        elif msg.arbitration_id == 0x101 and len(msg.data) == 8:
+            sent = self._sensor_at.get(msg.data[1] >> 4)      # CmdEchoCounter, bits 12-15
+            if sent is not None:
+                self.latencies_us.append((msg.timestamp - sent) * 1e6)
         elif msg.arbitration_id in (0x200, 0x201):
             frame = self.codec.decode(msg.arbitration_id, bytes(msg.data))
             if frame.status == "ok":
@@ -57,7 +67,9 @@ class BusWatcher(can.Listener):
             p = self.status.get("PlantStatus", {})
             c = self.status.get("ControllerStatus", {})
         mode = lambda v, key: Mode(int(v[key])).name.lower() if key in v else "-"   # noqa: E731
-        return (f"t {self.sensor_frames / self.rate_hz:6.2f}/{duration:.2f} s  "
+        lat = sorted(self.latencies_us)
+        latency = f"{lat[len(lat) // 2]:5.0f} µs" if lat else "    - µs"
+        return (f"t {self.sensor_frames / self.rate_hz:6.2f}/{duration:.2f} s  latency {latency}  "
                 f"plant {mode(p, 'PlantMode'):8s} misses {int(p.get('PlantDeadlineMisses', 0)):5d} "
                 f"fail-safe {int(p.get('PlantFailSafe', 0))}  controller {mode(c, 'CtrlMode'):8s} "
                 f"misses {int(c.get('CtrlDeadlineMisses', 0)):5d}")
