@@ -81,8 +81,17 @@ def test_reproduce_writes_the_report_with_tables_and_figures(tmp_path):
 
 
 def test_readme_main_command_runs(tmp_path):
-    """The README's main command, with this interpreter's environment as the venv."""
+    """The README's main command as written (2 s instead of 10), this interpreter's environment
+    as the venv; and the reproduction command beside it."""
     env = {**os.environ, "HIL_VENV": sys.prefix}
+    readme = (ROOT / "README.md").read_text()
+    main = "bash tools/run.sh rig --scenario scenarios/rig_iso_c.toml --out runs/rig"
+    assert main in readme
+    r = subprocess.run(main.replace("runs/rig", str(tmp_path / "rig")).split() + ["--duration", "2"],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "rig/metrics.json").read_text())["complete"]
+    assert (tmp_path / "rig/report.md").is_file()
     r = subprocess.run(["bash", str(ROOT / "tools/run.sh"), "reproduce", "--quick", "--out",
                         str(tmp_path / "repro")], env=env, capture_output=True, text=True,
                        timeout=600)

@@ -1,0 +1,91 @@
+"""The periodic loop with a fake clock: absolute deadlines, overrun policies, halting, stats."""
+import subprocess
+import sys
+
+import pytest
+
+from ecu.config import ConfigError, build
+from ecu.cycle import PeriodicLoop, TimingConfig
+
+
+class Clock:
+    """Time moves only when the loop waits or the work says it took time."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        self.t += 1e-9          # spinning terminates
+        return self.t
+
+    def wait(self, seconds):
+        self.t += seconds
+
+
+def run(period, cycles, work_s, **timing):
+    clock = Clock()
+    loop = PeriodicLoop(period, TimingConfig(spin_us=10, gc_freeze=False, **timing), cycles,
+                        wait=clock.wait, clock=clock)
+    starts = []
+
+    def work(k, due):
+        starts.append((k, due, clock.t))
+        clock.t += work_s(k)
+    return loop.run(work), starts
+
+
+def test_deadlines_are_absolute_and_do_not_drift():
+    stats, starts = run(0.001, 1000, lambda k: 0.0004)
+    assert stats.cycles == 1000 and stats.overruns == 0
+    assert starts[-1][1] == pytest.approx(1.0, abs=1e-6)          # due times on the grid
+    assert max(t - due for _, due, t in starts) < 2e-6             # woke on time, every time
+
+
+def test_skip_drops_overrun_cycles_and_realigns():
+    stats, starts = run(0.001, 100, lambda k: 0.0035 if k == 10 else 0.0001, overrun="skip")
+    assert stats.overruns == 1 and stats.skipped == 3
+    due_after = [due for k, due, _ in starts if k == 11][0]
+    assert due_after == pytest.approx(0.015, abs=1e-6)             # cycles at 12..14 ms dropped
+
+
+def test_catch_up_runs_missed_cycles_back_to_back_within_its_bound():
+    stats, starts = run(0.001, 100, lambda k: 0.0035 if k == 10 else 0.0001)
+    assert stats.skipped == 0 and stats.overruns >= 1
+    assert [round(due, 6) for k, due, _ in starts if 11 <= k <= 14] == [0.012, 0.013, 0.014, 0.015]
+    stats, _ = run(0.001, 100, lambda k: 0.0105 if k == 10 else 0.0001, catch_up_max=4)
+    assert stats.skipped == 6                                      # 10 behind, 4 caught up
+
+
+def test_halt_after_n_overruns_in_a_row():
+    stats, _ = run(0.001, 100, lambda k: 0.0012 if k >= 20 else 0.0001, halt_after=5,
+                   overrun="skip")
+    assert stats.halted == "5 overruns in a row" and stats.cycles == 25
+
+
+def test_statistics_are_percentiles_of_what_happened():
+    stats, _ = run(0.001, 200, lambda k: 0.0002)
+    s = stats.summary()
+    assert s["compute_us"]["p50"] == pytest.approx(200, abs=0.01)
+    assert s["lateness_us"]["max"] < 2 and s["cycles"] == 200
+
+
+@pytest.mark.parametrize("entry, field", [({"overrun": "sometimes"}, "timing.overrun"),
+                                          ({"cpus": [99]}, "timing.cpus"),
+                                          ({"rt_priority": 120}, "timing.rt_priority"),
+                                          ({"spin_us": -1.0}, "timing.spin_us")])
+def test_bad_timing_is_rejected(entry, field):
+    with pytest.raises(ConfigError) as err:
+        build(TimingConfig, entry, "timing")
+    assert err.value.field == field
+
+
+def test_realtime_setup_reports_what_it_got_and_never_raises():
+    # in a child process: SCHED_FIFO must not leak into the test runner
+    code = ("from ecu.cycle import TimingConfig, realtime_setup; import json; "
+            "print(json.dumps(realtime_setup(TimingConfig(rt_priority=10, cpus=(0,)))))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    import json
+    report = json.loads(r.stdout)
+    assert report["affinity"] == [0] and report["gc_frozen"] is True
+    assert report["sched_fifo"] or any("SCHED_FIFO" in n for n in report["notes"])
