@@ -10,6 +10,6 @@ COPY vehicle ./vehicle
 COPY plant_rt ./plant_rt
 COPY controller_rt ./controller_rt
 COPY rig ./rig
-RUN pip install --no-cache-dir .
+RUN pip install --no-cache-dir ".[trace]"
 COPY scenarios ./scenarios
 CMD ["hil", "--help"]

@@ -22,7 +22,7 @@ from ecu.cycle import TimingConfig, percentiles_us, realtime_setup
 from ecu.link import Link, LinkConfig, Mode
 from ecu.record import Columns, write_json
 
-TRACE_COLUMNS = ("index", "t_recv", "meas_body_acc", "meas_susp_travel", "meas_tyre_defl",
+TRACE_COLUMNS = ("index", "t", "wall_time", "t_recv", "meas_body_acc", "meas_susp_travel", "meas_tyre_defl",
                  "xhat_susp_travel", "xhat_body_vel", "xhat_tyre_defl", "xhat_wheel_vel",
                  "sigma", "k_hat", "force_cmd", "mode", "compute_us")
 FLAG_ESTIMATOR_INITIALISED = 2
@@ -129,6 +129,7 @@ class ControllerNode:
             return
         law, x = self.controller.law, self.controller.estimate
         tr["index"][r], tr["t_recv"][r] = index, now
+        tr["t"][r], tr["wall_time"][r] = index * self.period, time.time()
         for i, name in enumerate(("body_acc", "susp_travel", "tyre_defl")):
             tr["meas_" + name][r] = y[i]
         for i, name in enumerate(("susp_travel", "body_vel", "tyre_defl", "wheel_vel")):
@@ -137,6 +138,19 @@ class ControllerNode:
         tr["force_cmd"][r], tr["mode"][r] = force, int(self.mode)
         tr["compute_us"][r] = compute * 1e6
         tr.rows = r + 1
+
+    def trace_rows(self) -> int:
+        return self.trace.rows
+
+    def trace_signals(self) -> dict:
+        """Entity path -> per-frame array, for ecu.trace.TraceRecorder."""
+        tr = self.trace
+        names = {"/estimate/body_vel": "xhat_body_vel", "/estimate/wheel_vel": "xhat_wheel_vel",
+                 "/estimate/susp_travel": "xhat_susp_travel",
+                 "/estimate/tyre_defl": "xhat_tyre_defl", "/control/sigma": "sigma",
+                 "/control/k_hat": "k_hat", "/force/commanded": "force_cmd",
+                 "/timing/controller_compute_us": "compute_us", "/link/controller_mode": "mode"}
+        return {e: tr[c] for e, c in names.items()}
 
     def status(self, now: float, force: bool = False) -> None:
         if now < self._next_status and not force:

@@ -26,7 +26,7 @@ from plant_rt.plant import Plant, PlantConfig
 TRACE_COLUMNS = ("t", "road", "x_susp_travel", "x_body_vel", "x_tyre_defl", "x_wheel_vel",
                  "y_body_acc", "y_susp_travel", "y_tyre_defl", "meas_body_acc",
                  "meas_susp_travel", "meas_tyre_defl", "force_cmd", "force", "fail_safe",
-                 "deadline_miss", "latency_us")
+                 "deadline_miss", "latency_us", "tyre_load_ratio", "mode", "wall_time")
 
 
 @dataclass
@@ -59,7 +59,9 @@ class PlantNode:
         self._ever_valid = False
         self.fail_safe = False
         self.peer_seen = False
-        self.loop: PeriodicLoop | None = None
+        self.loop = PeriodicLoop(self.period, timing, steps, wait=self.handle, clock=clock)
+        self._last_latency_us = float("nan")
+        self._tyre_ratio_per_m = float(self.plant.tyre_load_ratio(1.0))   # ratio per metre
         self._next_status = 0.0
         self.rt_report: dict = {}
         self.stopped_by = ""
@@ -76,7 +78,8 @@ class PlantNode:
             self._command, self._command_echo = float(v["Force"]), int(v["CmdEchoCounter"])
             sent = self._sent_at.get(self._command_echo)
             if sent is not None and self._latencies < self.latency_us.size:
-                self.latency_us[self._latencies] = (now - sent) * 1e6
+                self._last_latency_us = (now - sent) * 1e6
+                self.latency_us[self._latencies] = self._last_latency_us
                 self._latencies += 1
         elif frame.name == "ControllerStatus":
             self.peer_seen = True
@@ -137,13 +140,37 @@ class PlantNode:
         tr["force"][k] = p.force
         tr["fail_safe"][k] = self.fail_safe
         tr["deadline_miss"][k] = miss
+        tr["latency_us"][k] = self._last_latency_us
+        tr["tyre_load_ratio"][k] = self._tyre_ratio_per_m * abs(p.state[2])
+        tr["mode"][k] = int(self.mode)
+        tr["wall_time"][k] = time.time()
         tr.rows = k + 1
+
+    def trace_rows(self) -> int:
+        """Rows complete in every traced array (the loop's statistics come last)."""
+        return min(self.trace.rows, self.loop.stats.cycles)
+
+    def trace_signals(self) -> dict:
+        """Entity path -> per-cycle array, for ecu.trace.TraceRecorder."""
+        tr, stats = self.trace, self.loop.stats
+        names = {"/ride/body_acc": "y_body_acc", "/ride/body_acc_measured": "meas_body_acc",
+                 "/road/height": "road", "/suspension/travel": "x_susp_travel",
+                 "/suspension/travel_measured": "meas_susp_travel",
+                 "/tyre/deflection": "x_tyre_defl", "/tyre/load_ratio": "tyre_load_ratio",
+                 "/force/applied": "force", "/force/command_used": "force_cmd",
+                 "/estimate/truth/body_vel": "x_body_vel",
+                 "/estimate/truth/wheel_vel": "x_wheel_vel",
+                 "/timing/latency_us": "latency_us", "/link/plant_fail_safe": "fail_safe",
+                 "/link/plant_deadline_miss": "deadline_miss", "/link/plant_mode": "mode"}
+        return {**{e: tr[c] for e, c in names.items()},
+                "/timing/plant_lateness_us": stats.lateness_us,
+                "/timing/plant_compute_us": stats.compute_us}
 
     def status(self, now: float, mode: Mode | None = None) -> None:
         if now < self._next_status and mode is None:
             return
         self._next_status = now + self.link_config.status_period_s
-        stats = self.loop.stats if self.loop else None
+        stats = self.loop.stats if self.loop.stats.cycles else None
         received = self.link.receiver.report()
         invalid = sum(received["ForceCommand"][k] for k in ("bad_crc", "bad_length",
                                                               "undecodable"))
@@ -173,8 +200,6 @@ class PlantNode:
         if not self.wait_for_peer():
             self.stopped_by = self.stopped_by or "controller never appeared"
             return self.finish()
-        self.loop = PeriodicLoop(self.period, self.timing, self.steps, wait=self.handle,
-                                 clock=self.clock)
         if self.stopped_by:
             return self.finish()
         if self.faults is not None:
@@ -186,8 +211,7 @@ class PlantNode:
 
     def stop(self, why: str = "signal") -> None:
         self.stopped_by = self.stopped_by or why
-        if self.loop:
-            self.loop.stop()
+        self.loop.stop()
 
     def finish(self) -> dict:
         self.mode = Mode.STOPPED
@@ -197,7 +221,7 @@ class PlantNode:
 
     def report(self) -> dict:
         e = self.events
-        loop = self.loop.stats.summary() if self.loop else None
+        loop = self.loop.stats.summary()
         return {"node": "plant", "cycles": self.trace.rows, "steps_planned": self.steps,
                 "stopped_by": self.stopped_by or "end of run", "realtime": self.rt_report,
                 "loop": loop, "latency_us": percentiles_us(self.latency_us[:self._latencies]),

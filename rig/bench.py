@@ -132,7 +132,7 @@ def _load() -> str:
 
 
 def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, out=None,
-              overrun: str = "catch_up") -> dict:
+              overrun: str = "catch_up", trace: bool = True) -> dict:
     """`hil rig` on the default transport: deadline-miss rate and latency percentiles."""
     import tempfile
     from pathlib import Path
@@ -145,7 +145,7 @@ def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, out=None,
     before = _load()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(out) if out else Path(tmp) / "rig"
-        code = run_rig(scenario, folder, live=False)
+        code = run_rig(scenario, folder, live=False, trace=trace)
         import json
         m = json.loads((folder / "metrics.json").read_text())
     t = m["timing"]
@@ -172,4 +172,76 @@ def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, out=None,
                      ("controller compute", result["controller_compute_us"])):
         print(f"  {label:26s} p50 {d['p50']:7.0f} µs  p99 {d['p99']:7.0f} µs  "
               f"p99.9 {d['p99.9']:7.0f} µs  max {d['max']:7.0f} µs")
+    return result
+
+
+def trace_overhead(cycles: int = 5000, repeats: int = 3) -> dict:
+    """Loop time of both nodes stepped in one process on the virtual bus, with and without
+    their Rerun recorders streaming from worker threads (median of `repeats` runs each)."""
+    import tempfile
+    import uuid
+    from pathlib import Path
+
+    import can
+
+    from rig.nodes import build_controller_node, build_plant, start_trace
+    scenario = resolve({"run": {"duration_s": cycles / 1000.0}, "plant": {"road": "iso8608:C"},
+                        "controller": {"law": "fapismc-designed"}})
+
+    def one(traced: bool, folder: Path) -> np.ndarray:
+        channel = uuid.uuid4().hex
+        buses = [can.Bus(interface="virtual", channel=channel) for _ in range(2)]
+        plant = build_plant(scenario, buses[0], frame_timestamps=False)
+        ctrl = build_controller_node(scenario, buses[1], frame_timestamps=False)
+        recorders = [start_trace(n, folder / f"{name}.rrd", "bench", None)
+                     for n, name in ((plant, "plant"), (ctrl, "controller"))] if traced else []
+        ctrl.service(0)
+        plant.drain()
+        times = np.empty(cycles)
+        period, next_due = 0.001, time.perf_counter()
+        for k in range(cycles):
+            next_due += period
+            while time.perf_counter() < next_due:     # paced like the rig, so the worker runs
+                time.sleep(0.0002)
+            t0 = time.perf_counter()
+            plant.drain()
+            plant.cycle(k)
+            while ctrl.service(0):
+                pass
+            times[k] = (time.perf_counter() - t0) * 1e6
+        for r in recorders:
+            r.close()
+        for b in buses:
+            b.shutdown()
+        return times
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for traced in (False, True, False, True)[: 2 * repeats]:
+            t = one(traced, Path(tmp))
+            out.setdefault("traced" if traced else "plain", []).append(t)
+    summary = {}
+    for label, runs in out.items():
+        all_t = np.concatenate(runs)
+        summary[label] = {"mean": float(np.mean(all_t)), "p50": float(np.percentile(all_t, 50)),
+                          "p99": float(np.percentile(all_t, 99)), "max": float(all_t.max())}
+    summary["added_mean_fraction"] = summary["traced"]["mean"] / summary["plain"]["mean"] - 1
+    return summary
+
+
+def trace_bench(cycles: int = 5000, rig_duration_s: float = 20.0) -> dict:
+    print(f"Rerun recorder cost, both nodes in one process, {cycles} cycles at 1 kHz "
+          f"(load average {_load()}):")
+    o = trace_overhead(cycles, repeats=2)
+    for label in ("plain", "traced"):
+        d = o[label]
+        print(f"  {label:7s} loop compute mean {d['mean']:6.1f} µs  p50 {d['p50']:6.1f} µs  "
+              f"p99 {d['p99']:7.1f} µs  max {d['max']:7.0f} µs")
+    print(f"  added by the recorder: {100 * o['added_mean_fraction']:+.1f} % of the loop's "
+          f"mean compute time (target < 5 %)")
+    result = {"in_process": o, "rig": {}}
+    for trace in (False, True):
+        label = "traced" if trace else "plain"
+        print(f"rig {'with' if trace else 'without'} the recorder:")
+        result["rig"][label] = rig_bench(rig_duration_s, 1000.0, trace=trace)
     return result

@@ -1,4 +1,4 @@
-"""`hil`: the rig's command line. `hil sim`, `hil rig`, `hil reproduce`, `hil bench`."""
+"""`hil`: the rig's command line. `hil sim`, `hil rig`, `hil view`, `hil reproduce`, `hil bench`."""
 from __future__ import annotations
 
 import argparse
@@ -66,6 +66,9 @@ def cmd_sim(a: argparse.Namespace) -> int:
     result = {"metrics": physical_metrics(trace, s.plant.rate_hz), "scenario": s.to_dict()}
     if a.out:
         write_run(a.out, s.to_dict(), result["metrics"], trace)
+        if not a.no_trace:
+            from rig.tracing import record_sim
+            record_sim(trace, a.out / "recording.rrd", f"suspension-hil/{a.out.resolve().name}")
     if a.json:
         print(dumps_json(result))
     else:
@@ -99,13 +102,58 @@ def cmd_rig(a: argparse.Namespace) -> int:
     from rig.scenario import resolve
     s = resolve(data, _merge(a_overrides, bus_overrides(a)))
     out = a.out or Path("runs") / time.strftime("rig-%Y%m%d-%H%M%S")
-    code = run_rig(s, out, live=not a.quiet)
-    print(f"run folder: {out}")
+    viewer = None
+    if a.viewer:
+        from rig.viewer import grpc_url, serve, web_url
+        viewer = serve(grpc_port=a.viewer_port, web_port=a.viewer_web_port)
+        print(f"live viewer: {web_url(a.viewer_port, a.viewer_web_port)}", file=sys.stderr)
+    try:
+        code = run_rig(s, out, live=not a.quiet, trace=not a.no_trace,
+                       viewer_url=grpc_url(a.viewer_port) if viewer else None)
+        print(f"run folder: {out}")
+        if viewer:
+            print("viewer still serving the run; Ctrl-C to stop it", file=sys.stderr)
+            _wait_for_interrupt(viewer)
+    finally:
+        if viewer:
+            from rig.viewer import stop
+            stop(viewer)
     return code
 
 
+def _wait_for_interrupt(proc) -> None:
+    """Until Ctrl-C or SIGTERM (either ends the wait; the caller stops the viewer)."""
+    import signal
+
+    def interrupt(_signum, _frame):
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, interrupt)
+    try:
+        proc.wait()
+    except KeyboardInterrupt:
+        pass
+
+
+def cmd_view(a: argparse.Namespace) -> int:
+    from rig.viewer import serve, web_url
+    path = a.run / "recording.rrd" if a.run.is_dir() else a.run
+    if not path.is_file():
+        raise ConfigError("run", str(a.run), "has no recording.rrd (was it run with --no-trace?)")
+    from rig.viewer import stop
+    proc = serve([path], a.port, a.web_port)
+    print(f"viewer: {web_url(a.port, a.web_port)}  (Ctrl-C to stop)", flush=True)
+    try:
+        _wait_for_interrupt(proc)
+    finally:
+        stop(proc)
+    return 0
+
+
 def cmd_bench(a: argparse.Namespace) -> int:
-    from rig.bench import rig_bench, run_bench
+    from rig.bench import rig_bench, run_bench, trace_bench
+    if a.trace:
+        trace_bench(2000 if a.quick else 5000, 3.0 if a.quick else 20.0)
+        return 0
     if a.rig:
         return rig_bench(a.rig_duration, a.rate or 1000.0, a.out, a.overrun)["exit_code"]
     run_bench(quick=a.quick)
@@ -119,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     add_scenario_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", type=Path, help="write the run folder here")
+    p.add_argument("--no-trace", action="store_true", help="no recording.rrd in the run folder")
     p.set_defaults(func=cmd_sim)
     p = sub.add_parser("reproduce", help="every preset on the paper's roads, with report.md")
     p.add_argument("--out", type=Path, required=True)
@@ -130,11 +179,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--faults", type=Path, help="TOML file of [[faults]] rules (plant's bus)")
     p.add_argument("--out", type=Path, help="run folder (default runs/rig-<time>)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--no-trace", action="store_true", help="no Rerun recording")
+    p.add_argument("--viewer", action="store_true",
+                   help="serve Rerun's web viewer on 127.0.0.1 and stream the run into it")
+    p.add_argument("--viewer-port", type=int, default=9876, help="its gRPC port")
+    p.add_argument("--viewer-web-port", type=int, default=9090, help="its HTTP port")
     from ecu.bus import add_bus_arguments
     add_bus_arguments(p)
     p.set_defaults(func=cmd_rig)
+    p = sub.add_parser("view", help="serve a run's recording.rrd in Rerun's web viewer")
+    p.add_argument("run", type=Path, help="run folder (or an .rrd file)")
+    p.add_argument("--port", type=int, default=9876, help="gRPC port")
+    p.add_argument("--web-port", type=int, default=9090, help="HTTP port of the web viewer")
+    p.set_defaults(func=cmd_view)
     p = sub.add_parser("bench", help="speed of the offline simulation and the controller step")
     p.add_argument("--quick", action="store_true")
+    p.add_argument("--trace", action="store_true",
+                   help="instead: what the Rerun recorder adds to the loop and to the rig")
     p.add_argument("--rig", action="store_true",
                    help="instead: hil rig in real time, deadline misses and latency")
     p.add_argument("--rig-duration", type=float, default=30.0, help="seconds (with --rig)")

@@ -75,8 +75,11 @@ class BusWatcher(can.Listener):
                 f"misses {int(c.get('CtrlDeadlineMisses', 0)):5d}")
 
 
-def run_rig(scenario, out: Path, live: bool = True) -> int:
-    """Run both nodes; returns the exit code. `scenario` is already resolved and valid."""
+def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
+            viewer_url: str | None = None) -> int:
+    """Run both nodes; returns the exit code. `scenario` is already resolved and valid.
+    `trace`: each node records Rerun traces, merged into `recording.rrd` at the end;
+    `viewer_url`: the nodes also stream to that live viewer."""
     out.mkdir(parents=True, exist_ok=True)
     bus_kwargs = resolve_bus(scenario.link.bus)        # a bad transport fails before any start
     scenario_file = write_scenario(out, scenario.to_dict())
@@ -99,7 +102,10 @@ def run_rig(scenario, out: Path, live: bool = True) -> int:
             stderr[name] = open(out / f"{name}.stderr.txt", "w")
             procs[name] = subprocess.Popen(
                 [sys.executable, "-m", "rig.nodes", name, "--scenario", str(scenario_file),
-                 "--out", str(out)], stdout=subprocess.DEVNULL, stderr=stderr[name])
+                 "--out", str(out), "--recording-id", recording_id(out)]
+                + ([] if trace else ["--no-trace"])
+                + (["--viewer-url", viewer_url] if viewer_url else []),
+                stdout=subprocess.DEVNULL, stderr=stderr[name])
         limit = scenario.run.duration_s + 2 * scenario.link.peer_timeout_s + 30
         while True:
             time.sleep(0.2)
@@ -136,10 +142,35 @@ def run_rig(scenario, out: Path, live: bool = True) -> int:
         for s, handler in old.items():
             signal.signal(s, handler)
     from rig.rigreport import write_rig_folder
+    if trace:
+        failure = failure or merge_traces(out)
     write_rig_folder(out, scenario, codes, failure, bus_kwargs)
     if interrupted:
         return EXIT_INTERRUPTED
     return EXIT_NODE_FAILED if failure else EXIT_OK
+
+
+def recording_id(out: Path) -> str:
+    """One id for both nodes' recordings, from the run folder, so a rerun of it gets the same."""
+    return f"suspension-hil/{Path(out).resolve().name}"
+
+
+def merge_traces(out: Path) -> str:
+    """The nodes' recordings and the default blueprint into `recording.rrd`; '' if all went
+    well, else what failed (the parts are kept then)."""
+    from ecu.trace import merge, rerun_available
+    from rig.tracing import write_blueprint
+    parts = [out / "plant.rrd", out / "controller.rrd"]
+    if not rerun_available() or not any(p.is_file() for p in parts):
+        return ""
+    try:
+        bp = write_blueprint(out / "blueprint.rbl")
+        merge(parts, bp, out / "recording.rrd")
+    except (subprocess.SubprocessError, OSError) as err:
+        return f"merging the Rerun recordings failed: {err}"
+    for p in parts + [bp]:
+        p.unlink(missing_ok=True)
+    return ""
 
 
 def _stop(procs: dict[str, subprocess.Popen], grace_s: float = 10.0) -> dict[str, int | None]:

@@ -64,12 +64,24 @@ def build_controller_node(scenario, bus, clock=time.perf_counter, frame_timestam
                           capacity=scenario.steps + 1000, clock=clock)
 
 
+def start_trace(node, path: Path, recording_id: str, viewer_url: str | None):
+    """The node's Rerun recorder, reading the node's own per-cycle arrays from a thread."""
+    from ecu.trace import TraceRecorder
+    tr = node.trace
+    recorder = TraceRecorder.create(path, recording_id, node.trace_signals(), tr["t"],
+                                    tr["wall_time"], node.trace_rows, viewer_url=viewer_url)
+    return recorder.start() if recorder is not None else None
+
+
 def node_main(which: str, argv: list[str] | None = None) -> int:
     from rig.scenario import resolve
     ap = argparse.ArgumentParser(prog=f"{which}-rt", description=__doc__)
     ap.add_argument("--scenario", type=Path, required=True, help="scenario TOML file")
     ap.add_argument("--out", type=Path, required=True, help="folder for this node's files")
     ap.add_argument("--duration", type=float, help="override run.duration_s")
+    ap.add_argument("--no-trace", action="store_true", help="write no Rerun recording")
+    ap.add_argument("--recording-id", help="Rerun recording id (both nodes of a run share it)")
+    ap.add_argument("--viewer-url", help="also stream to this Rerun viewer (rerun+http://...)")
     add_bus_arguments(ap)
     a = ap.parse_args(argv)
     try:
@@ -84,9 +96,13 @@ def node_main(which: str, argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     node = (build_plant if which == "plant" else build_controller_node)(scenario, bus)
     on_stop_signals(node.stop)
+    recorder = None if a.no_trace else start_trace(node, a.out / f"{which}.rrd",
+                                                   a.recording_id or a.out.name, a.viewer_url)
     try:
         report = node.run()
     finally:
+        if recorder is not None:
+            recorder.close()
         node.save(a.out)
         bus.shutdown()
     print(f"{which}-rt: {report['stopped_by'] or 'end of run'}", file=sys.stderr)
