@@ -17,6 +17,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Callable, Mapping
 
@@ -97,10 +98,17 @@ class TraceRecorder:
         return self
 
     def _run(self) -> None:
+        """Every period: the new rows, one signal at a time with a pause between, so the GIL
+        is never held for long (a whole flush takes ~1 ms, one signal ~50 µs); at the lowest
+        CPU priority, so the scheduler prefers the loop."""
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+        except (OSError, AttributeError):
+            pass
         while not self._stop.wait(self.period_s):
-            self.flush()
+            self.flush(pause_s=self.period_s / (2 * max(len(self.signals), 1)))
 
-    def flush(self) -> None:
+    def flush(self, pause_s: float = 0.0) -> None:
         """Send the rows added since the last call, one column per signal."""
         n = self.rows()
         lo = self.sent
@@ -114,6 +122,8 @@ class TraceRecorder:
             rr.send_columns(entity, indexes=indexes,
                             columns=rr.Scalars.columns(scalars=values[lo:n]),
                             recording=self.stream)
+            if pause_s and not self._stop.is_set():
+                time.sleep(pause_s)
         self.sent = n
         self.batches += 1
 
