@@ -143,14 +143,16 @@ class ControllerNode:
         return self.trace.rows
 
     def trace_signals(self) -> dict:
-        """Entity path -> per-frame array, for ecu.trace.TraceRecorder."""
+        """Entity -> {series -> per-frame array}, for ecu.trace.TraceRecorder."""
         tr = self.trace
-        names = {"/estimate/body_vel": "xhat_body_vel", "/estimate/wheel_vel": "xhat_wheel_vel",
-                 "/estimate/susp_travel": "xhat_susp_travel",
-                 "/estimate/tyre_defl": "xhat_tyre_defl", "/control/sigma": "sigma",
-                 "/control/k_hat": "k_hat", "/force/commanded": "force_cmd",
-                 "/timing/controller_compute_us": "compute_us", "/link/controller_mode": "mode"}
-        return {e: tr[c] for e, c in names.items()}
+        return {
+            "/estimate/kalman": {"body_vel": tr["xhat_body_vel"], "wheel_vel": tr["xhat_wheel_vel"],
+                                 "susp_travel": tr["xhat_susp_travel"],
+                                 "tyre_defl": tr["xhat_tyre_defl"]},
+            "/control": {"sigma": tr["sigma"], "k_hat": tr["k_hat"]},
+            "/force/controller": {"commanded": tr["force_cmd"]},
+            "/timing/controller": {"compute_us": tr["compute_us"]},
+            "/link/controller": {"mode": tr["mode"]}}
 
     def status(self, now: float, force: bool = False) -> None:
         if now < self._next_status and not force:

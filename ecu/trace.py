@@ -1,8 +1,8 @@
 """Rerun traces of a node, off its hot path.
 
 The loop already writes every cycle into preallocated arrays (ecu.record.Columns); a worker
-thread reads the rows added since its last pass every `period_s` (0.1 s) and sends each signal as
-one column with `send_columns`, on a simulation timeline (`sim_time`) and the wall clock
+thread reads the rows added since its last pass every `period_s` (0.2 s) and sends them with
+`send_columns`, one call per entity (a group of named series, e.g. /ride: true and measured), on a simulation timeline (`sim_time`) and the wall clock
 (`wall_time`, seconds since the epoch; offline runs have none). So the loop pays nothing per sample; what the worker costs it (the GIL) is what
 `hil bench --trace` measures. Both nodes of a run use one recording id, so the viewer merges
 them. Rerun is optional: without rerun-sdk, `TraceRecorder.create` returns None and says why.
@@ -66,13 +66,16 @@ def rerun_command() -> list[str]:
 class TraceRecorder:
     """Streams named arrays (row k = cycle k) to a .rrd file and optionally a live viewer."""
 
-    def __init__(self, path: Path, recording_id: str, signals: Mapping[str, np.ndarray],
+    def __init__(self, path: Path, recording_id: str,
+                 signals: Mapping[str, Mapping[str, np.ndarray]],
                  sim_time: np.ndarray, wall_time: np.ndarray | None, rows: Callable[[], int],
-                 viewer_url: str | None = None, period_s: float = 0.1, blueprint=None):
+                 viewer_url: str | None = None, period_s: float = 0.2, blueprint=None):
         import rerun as rr
         self.rr = rr
         self.path = Path(path)
-        self.signals, self.sim_time, self.wall_time = dict(signals), sim_time, wall_time
+        # entity -> {series name -> array}: one send per entity, its series named in the viewer
+        self.signals = {e: dict(series) for e, series in signals.items()}
+        self.sim_time, self.wall_time = sim_time, wall_time
         self.rows = rows
         self.period_s = period_s
         self.stream = rr.RecordingStream(APP_ID, recording_id=recording_id)
@@ -82,8 +85,20 @@ class TraceRecorder:
         self.stream.set_sinks(*sinks, default_blueprint=blueprint)
         self.sent = 0
         self.batches = 0
+        self.cpu_s = 0.0          # CPU time the worker spent sending (its cost to the node)
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._run, name="rerun-trace", daemon=True)
+        # Name the series, and warm up: the first send of an entity costs ~1 ms (16 ms for a
+        # node's set), paid here, before any loop runs, not by the worker while it does.
+        empty = np.zeros(0)
+        indexes = [rr.TimeColumn("sim_time", duration=empty)]
+        if self.wall_time is not None:
+            indexes.append(rr.TimeColumn("wall_time", timestamp=empty))
+        for entity, series in self.signals.items():
+            rr.log(entity, rr.SeriesLines(names=list(series)), static=True, recording=self.stream)
+            rr.send_columns(entity, indexes=indexes,
+                            columns=rr.Scalars.columns(scalars=np.zeros((0, len(series)))),
+                            recording=self.stream)
 
     @classmethod
     def create(cls, *args, **kwargs) -> "TraceRecorder | None":
@@ -98,18 +113,20 @@ class TraceRecorder:
         return self
 
     def _run(self) -> None:
-        """Every period: the new rows, one signal at a time with a pause between, so the GIL
-        is never held for long (a whole flush takes ~1 ms, one signal ~50 µs); at the lowest
-        CPU priority, so the scheduler prefers the loop."""
+        """Every period: the new rows, one entity at a time with a pause between, so the GIL
+        is never held for long (~50-100 µs a call); at the lowest CPU priority, so the
+        scheduler prefers the loop."""
         try:
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
         except (OSError, AttributeError):
             pass
         while not self._stop.wait(self.period_s):
+            cpu = time.thread_time()
             self.flush(pause_s=self.period_s / (2 * max(len(self.signals), 1)))
+            self.cpu_s += time.thread_time() - cpu
 
     def flush(self, pause_s: float = 0.0) -> None:
-        """Send the rows added since the last call, one column per signal."""
+        """Send the rows added since the last call, one call per entity."""
         n = self.rows()
         lo = self.sent
         if n <= lo:
@@ -118,9 +135,9 @@ class TraceRecorder:
         indexes = [rr.TimeColumn("sim_time", duration=self.sim_time[lo:n])]
         if self.wall_time is not None:
             indexes.append(rr.TimeColumn("wall_time", timestamp=self.wall_time[lo:n]))
-        for entity, values in self.signals.items():
-            rr.send_columns(entity, indexes=indexes,
-                            columns=rr.Scalars.columns(scalars=values[lo:n]),
+        for entity, series in self.signals.items():
+            values = np.column_stack([a[lo:n] for a in series.values()])
+            rr.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values),
                             recording=self.stream)
             if pause_s and not self._stop.is_set():
                 time.sleep(pause_s)

@@ -151,20 +151,20 @@ class PlantNode:
         return min(self.trace.rows, self.loop.stats.cycles)
 
     def trace_signals(self) -> dict:
-        """Entity path -> per-cycle array, for ecu.trace.TraceRecorder."""
+        """Entity -> {series -> per-cycle array}, for ecu.trace.TraceRecorder."""
         tr, stats = self.trace, self.loop.stats
-        names = {"/ride/body_acc": "y_body_acc", "/ride/body_acc_measured": "meas_body_acc",
-                 "/road/height": "road", "/suspension/travel": "x_susp_travel",
-                 "/suspension/travel_measured": "meas_susp_travel",
-                 "/tyre/deflection": "x_tyre_defl", "/tyre/load_ratio": "tyre_load_ratio",
-                 "/force/applied": "force", "/force/command_used": "force_cmd",
-                 "/estimate/truth/body_vel": "x_body_vel",
-                 "/estimate/truth/wheel_vel": "x_wheel_vel",
-                 "/timing/latency_us": "latency_us", "/link/plant_fail_safe": "fail_safe",
-                 "/link/plant_deadline_miss": "deadline_miss", "/link/plant_mode": "mode"}
-        return {**{e: tr[c] for e, c in names.items()},
-                "/timing/plant_lateness_us": stats.lateness_us,
-                "/timing/plant_compute_us": stats.compute_us}
+        return {
+            "/ride": {"body_acc": tr["y_body_acc"], "body_acc_measured": tr["meas_body_acc"]},
+            "/road": {"height": tr["road"]},
+            "/suspension": {"travel": tr["x_susp_travel"],
+                            "travel_measured": tr["meas_susp_travel"]},
+            "/tyre": {"deflection": tr["x_tyre_defl"], "load_ratio": tr["tyre_load_ratio"]},
+            "/force/plant": {"applied": tr["force"], "command_used": tr["force_cmd"]},
+            "/estimate/truth": {"body_vel": tr["x_body_vel"], "wheel_vel": tr["x_wheel_vel"]},
+            "/timing/plant": {"latency_us": tr["latency_us"],
+                              "lateness_us": stats.lateness_us, "compute_us": stats.compute_us},
+            "/link/plant": {"fail_safe": tr["fail_safe"], "deadline_miss": tr["deadline_miss"],
+                            "mode": tr["mode"]}}
 
     def status(self, now: float, mode: Mode | None = None) -> None:
         if now < self._next_status and mode is None:

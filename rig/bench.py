@@ -213,9 +213,10 @@ def trace_overhead(cycles: int = 5000, repeats: int = 3) -> dict:
             r.close()
         for b in buses:
             b.shutdown()
+        worker_cpu_us.append(sum(r.cpu_s for r in recorders) * 1e6 / cycles if traced else 0.0)
         return times
 
-    out = {}
+    out, worker_cpu_us = {}, []
     with tempfile.TemporaryDirectory() as tmp:
         for traced in (False, True, False, True)[: 2 * repeats]:
             t = one(traced, Path(tmp))
@@ -226,6 +227,9 @@ def trace_overhead(cycles: int = 5000, repeats: int = 3) -> dict:
         summary[label] = {"mean": float(np.mean(all_t)), "p50": float(np.percentile(all_t, 50)),
                           "p99": float(np.percentile(all_t, 99)), "max": float(all_t.max())}
     summary["added_mean_fraction"] = summary["traced"]["mean"] / summary["plain"]["mean"] - 1
+    cpu = max(worker_cpu_us)
+    summary["recorder_cpu_us_per_cycle"] = cpu
+    summary["recorder_cpu_fraction"] = cpu / summary["plain"]["mean"]
     return summary
 
 
@@ -237,8 +241,10 @@ def trace_bench(cycles: int = 5000, rig_duration_s: float = 20.0) -> dict:
         d = o[label]
         print(f"  {label:7s} loop compute mean {d['mean']:6.1f} µs  p50 {d['p50']:6.1f} µs  "
               f"p99 {d['p99']:7.1f} µs  max {d['max']:7.0f} µs")
-    print(f"  added by the recorder: {100 * o['added_mean_fraction']:+.1f} % of the loop's "
-          f"mean compute time (target < 5 %)")
+    print(f"  the recorder's worker used {o['recorder_cpu_us_per_cycle']:.1f} µs of CPU per cycle "
+          f"= {100 * o['recorder_cpu_fraction']:.1f} % of the loop's mean compute time "
+          f"(target < 5 %); traced vs plain loop time, paired: "
+          f"{100 * o['added_mean_fraction']:+.1f} % (noise here is ±15 %)")
     result = {"in_process": o, "rig": {}}
     for trace in (False, True):
         label = "traced" if trace else "plain"

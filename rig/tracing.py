@@ -36,18 +36,19 @@ def write_blueprint(path: Path) -> Path:
     return Path(path)
 
 
-def sim_signals(trace) -> dict[str, np.ndarray]:
-    """`hil sim`'s trace under the same entity paths as the rig's nodes."""
+def sim_signals(trace) -> dict[str, dict[str, np.ndarray]]:
+    """`hil sim`'s trace under the same entities and series as the rig's nodes."""
     c = trace.columns()
-    return {"/ride/body_acc": c["y_body_acc"], "/ride/body_acc_measured": c["meas_body_acc"],
-            "/road/height": c["road"], "/suspension/travel": c["x_susp_travel"],
-            "/suspension/travel_measured": c["meas_susp_travel"],
-            "/tyre/deflection": c["x_tyre_defl"], "/tyre/load_ratio": c["tyre_load_ratio"],
-            "/force/applied": c["force"], "/force/commanded": c["force_cmd"],
-            "/control/sigma": c["sigma"], "/control/k_hat": c["k_hat"],
-            "/estimate/body_vel": c["xhat_body_vel"], "/estimate/truth/body_vel": c["x_body_vel"],
-            "/estimate/wheel_vel": c["xhat_wheel_vel"],
-            "/estimate/truth/wheel_vel": c["x_wheel_vel"]}
+    return {
+        "/ride": {"body_acc": c["y_body_acc"], "body_acc_measured": c["meas_body_acc"]},
+        "/road": {"height": c["road"]},
+        "/suspension": {"travel": c["x_susp_travel"], "travel_measured": c["meas_susp_travel"]},
+        "/tyre": {"deflection": c["x_tyre_defl"], "load_ratio": c["tyre_load_ratio"]},
+        "/force/plant": {"applied": c["force"]},
+        "/force/controller": {"commanded": c["force_cmd"]},
+        "/control": {"sigma": c["sigma"], "k_hat": c["k_hat"]},
+        "/estimate/kalman": {"body_vel": c["xhat_body_vel"], "wheel_vel": c["xhat_wheel_vel"]},
+        "/estimate/truth": {"body_vel": c["x_body_vel"], "wheel_vel": c["x_wheel_vel"]}}
 
 
 def record_sim(trace, path: Path, recording_id: str) -> Path | None:

@@ -22,24 +22,28 @@ ARTIFACTS = Path(os.environ.get("HIL_ARTIFACTS", ROOT / "runs" / "test-artifacts
 
 
 def read_rrd(path):
-    """entity -> (sim_time s, values), sorted by sim_time; plus the store entries."""
+    """'entity/series' -> (sim_time s, values, has wall_time), sorted by sim_time; plus the
+    file's recording and blueprint stores. Series names come from the static SeriesLines."""
     from rerun.chunk import RrdReader
     reader = RrdReader(str(path))
-    parts = defaultdict(list)
+    names, parts = {}, defaultdict(list)
     for chunk in reader.stream():
         batch = chunk.to_record_batch()
-        names = batch.schema.names
-        if "sim_time" not in names:
-            continue
-        t = batch.column("sim_time").cast("int64").to_numpy() / 1e9
-        v = np.concatenate(batch.column("Scalars:scalars").to_pylist())
-        parts[str(chunk.entity_path)].append((t, v, "wall_time" in names))
+        cols = batch.schema.names
+        entity = str(chunk.entity_path)
+        if "SeriesLines:names" in cols:
+            names[entity] = batch.column("SeriesLines:names").to_pylist()[-1]
+        if "sim_time" in cols and batch.num_rows:
+            t = batch.column("sim_time").cast("int64").to_numpy() / 1e9
+            v = np.array(batch.column("Scalars:scalars").to_pylist(), dtype=float)
+            parts[entity].append((t, v, "wall_time" in cols))
     out = {}
     for entity, chunks in parts.items():
         t = np.concatenate([c[0] for c in chunks])
         v = np.concatenate([c[1] for c in chunks])
         order = np.argsort(t, kind="stable")
-        out[entity] = (t[order], v[order], all(c[2] for c in chunks))
+        for j, name in enumerate(names[entity]):
+            out[f"{entity}/{name}"] = (t[order], v[order, j], all(c[2] for c in chunks))
     return out, reader.recordings(), reader.blueprints()
 
 
@@ -64,20 +68,23 @@ def test_rig_recording_holds_both_nodes_signals_matching_the_run(rig_run):
     n, m = len(plant["t"]), len(ctrl["t"])
     assert n == 2000 and m >= 2000
     for entity, column in (("/ride/body_acc", "y_body_acc"), ("/suspension/travel", "x_susp_travel"),
-                           ("/force/applied", "force"), ("/tyre/load_ratio", "tyre_load_ratio")):
+                           ("/force/plant/applied", "force"), ("/tyre/load_ratio", "tyre_load_ratio"),
+                           ("/link/plant/fail_safe", "fail_safe")):
         t, v, has_wall = signals[entity]
         assert len(v) == n and has_wall, entity
         np.testing.assert_allclose(t, plant["t"], atol=1e-9)
         np.testing.assert_array_equal(v, plant[column])
-    for entity, column in (("/force/commanded", "force_cmd"), ("/control/sigma", "sigma"),
-                           ("/estimate/body_vel", "xhat_body_vel")):
+    order = np.argsort(ctrl["t"], kind="stable")
+    for entity, column in (("/force/controller/commanded", "force_cmd"), ("/control/sigma", "sigma"),
+                           ("/estimate/kalman/body_vel", "xhat_body_vel")):
         t, v, _ = signals[entity]
         assert len(v) == m, entity
-        np.testing.assert_allclose(t, np.sort(ctrl["t"]), atol=1e-9)
+        np.testing.assert_allclose(t, ctrl["t"][order], atol=1e-9)
+        np.testing.assert_array_equal(v, ctrl[column][order])
     merged = np.load(rig_run / "traces.npz")
     np.testing.assert_array_equal(signals["/ride/body_acc"][1], merged["y_body_acc"])
-    assert len(signals["/timing/plant_lateness_us"][1]) == n
-    assert np.all(np.isfinite(signals["/timing/plant_lateness_us"][1]))
+    lateness = signals["/timing/plant/lateness_us"][1]
+    assert len(lateness) == n and np.all(np.isfinite(lateness))
 
 
 def test_rerun_verifies_every_recording_the_project_writes(rig_run, tmp_path):
