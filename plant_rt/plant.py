@@ -73,5 +73,10 @@ class Plant:
         self.k += 1
         return y
 
+    @property
+    def road_velocity(self) -> np.ndarray:
+        """Mean road velocity over each step, m/s (what the car integrates)."""
+        return self._road_velocity
+
     def tyre_load_ratio(self, tyre_defl: np.ndarray) -> np.ndarray:
         return tyre_load_ratio(self.car.params, tyre_defl)

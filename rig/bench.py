@@ -1,8 +1,7 @@
-"""`hil bench`: how fast the offline simulation and one controller step run on this machine.
-
-Speed is printed, never asserted: ×real time of the lockstep simulation (1 kHz, 10 s) per law
-(median of repeats), and per-step time of the controller (KF + law) fed a recorded run's
-measurements, as percentiles of perf_counter_ns samples. The machine's load is printed beside.
+"""The measurements `hil bench` is made of (rig.benchsuite gathers them with their baselines):
+×real time of the lockstep simulation, per-step time of the controller and the codec as
+percentiles of perf_counter_ns samples, the rig in real time (`--rig`), and what the Rerun
+recorder costs (`--trace`). Speed is printed and recorded, never asserted.
 """
 from __future__ import annotations
 
@@ -92,39 +91,6 @@ def contract_bus_load(bitrates=(500_000,)) -> dict[int, dict]:
     from ecu.codec import Codec
     frames = contract_frames(Codec.from_file(SUSPENSION_DBC))
     return {b: bus_load(frames, b) for b in bitrates}
-
-
-def run_bench(quick: bool = False) -> dict:
-    duration, repeats, steps = (2.0, 1, 2000) if quick else (10.0, 3, 10000)
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, load average "
-          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}; Python {platform.python_version()}, "
-          f"numpy {np.__version__}")
-    out = {"sim_x_realtime": {}, "controller_step_us": {}}
-    print(f"offline lockstep simulation, 1 kHz, {duration:g} s, ISO 8608 C "
-          f"(median of {repeats}):")
-    for law in SIM_LAWS:
-        x = sim_speed(law, duration, repeats)
-        out["sim_x_realtime"][law] = x
-        print(f"  {law:18s} {x:8.1f} x real time  ({1e6 / (x * 1000):.1f} µs per step)")
-    print(f"controller step (KF + law), {steps} steps:")
-    for law in ("lqr", "fapismc-paper", "fapismc-designed"):
-        p = controller_step_us(law, steps)
-        out["controller_step_us"][law] = p
-        print(f"  {law:18s} p50 {p['p50']:6.2f} µs   p99 {p['p99']:6.2f} µs   max {p['max']:7.1f} µs")
-    c = codec_frame_us(steps)
-    out["codec_frame_us"] = c
-    print(f"sensor frame, {steps} frames:")
-    for label, text in (("codec", "encode + E2E + decode + check"),
-                        ("codec_and_monitor", "the same + receive monitor"),
-                        ("raw_cantools", "raw cantools encode(strict=False) + decode")):
-        print(f"  {text:44s} p50 {c[label]['p50']:6.2f} µs   p99 {c[label]['p99']:6.2f} µs")
-    load = contract_bus_load()[500_000]
-    out["bus_load_500k"] = load
-    print("bus load of the DBC contract at 500 kbit/s, worst-case stuff bits:")
-    for name, f in load["frames"].items():
-        print(f"  {name:18s} {f['bits']:4d} bits x {f['rate_hz']:6.0f} Hz = {100 * f['load']:5.2f} %")
-    print(f"  {'total':18s} {load['bit_s'] / 1000:.1f} kbit/s = {100 * load['load']:.2f} %")
-    return out
 
 
 def _load() -> str:

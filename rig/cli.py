@@ -150,13 +150,16 @@ def cmd_view(a: argparse.Namespace) -> int:
 
 
 def cmd_bench(a: argparse.Namespace) -> int:
-    from rig.bench import rig_bench, run_bench, trace_bench
+    from rig.bench import rig_bench, trace_bench
     if a.trace:
         trace_bench(2000 if a.quick else 5000, 3.0 if a.quick else 20.0)
         return 0
     if a.rig:
         return rig_bench(a.rig_duration, a.rate or 1000.0, a.out, a.overrun)["exit_code"]
-    run_bench(quick=a.quick)
+    from rig.benchsuite import run_suite
+    out = a.out or Path("runs/bench")
+    run_suite(a.quick, out)
+    print(f"bench: {out / 'bench.md'} and bench.json")
     return 0
 
 
@@ -192,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--port", type=int, default=9876, help="gRPC port")
     p.add_argument("--web-port", type=int, default=9090, help="HTTP port of the web viewer")
     p.set_defaults(func=cmd_view)
-    p = sub.add_parser("bench", help="speed of the offline simulation and the controller step")
+    p = sub.add_parser("bench", help="every figure beside its baseline: bench.json, bench.md")
     p.add_argument("--quick", action="store_true")
     p.add_argument("--trace", action="store_true",
                    help="instead: what the Rerun recorder adds to the loop and to the rig")
@@ -200,7 +203,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="instead: hil rig in real time, deadline misses and latency")
     p.add_argument("--rig-duration", type=float, default=30.0, help="seconds (with --rig)")
     p.add_argument("--rate", type=float, help="control rate, Hz (with --rig; default 1000)")
-    p.add_argument("--out", type=Path, help="keep the rig's run folder here (with --rig)")
+    p.add_argument("--out", type=Path,
+                   help="where bench.json and bench.md go (default runs/bench); with --rig, "
+                        "the rig's run folder")
     p.add_argument("--overrun", choices=("catch_up", "skip"), default="catch_up",
                    help="the plant loop's overrun policy (with --rig)")
     p.set_defaults(func=cmd_bench)

@@ -14,7 +14,7 @@ import can
 import pytest
 
 from ecu.bus import LOOPBACK_GROUP, BusConfig, open_bus, resolve
-from helpers.echo_peer import STOP_ID, serve
+from ecu.echo import STOP_ID, serve
 
 ROOT = Path(__file__).resolve().parents[1]
 TRANSPORTS = os.environ.get("HIL_TRANSPORTS", "virtual,udp_multicast").split(",")
@@ -34,7 +34,7 @@ class Peer:
             channel = LOOPBACK_GROUP if interface == "udp_multicast" else None
             # a port of its own, so parallel runs on one host do not hear each other
             self.config = BusConfig(interface, channel=channel, port=40000 + os.getpid() % 20000)
-            cmd = [sys.executable, str(ROOT / "tests/helpers/echo_peer.py"), "-i", interface,
+            cmd = [sys.executable, "-m", "ecu.echo", "-i", interface,
                    "--port", str(self.config.port)] + (["-c", channel] if channel else [])
             self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, cwd=ROOT)
             assert self.proc.stdout.readline().strip() == "ready"

@@ -1,7 +1,8 @@
-"""The far end of the transport contract suite: answers every frame with ID + 1, same data.
+"""An echo node: answers every frame with ID + 1 and the same data (transport checks).
 
-Run as a process (`python -m tests.helpers.echo_peer -i udp_multicast -c GROUP --port N`) or in
-a thread (`serve(bus)`). A frame with ID 0x7FE stops it after it answers."""
+The far end of the transport contract suite and of `hil bench`'s round trips. Run it as a
+process (`python -m ecu.echo -i udp_multicast -c GROUP --port N`) or in a thread
+(`serve(bus)`). A frame with ID 0x7FE stops it after it answers."""
 import argparse
 import sys
 
