@@ -1,0 +1,87 @@
+"""The real SocketCAN path, in the VM that tools/vcan-vm boots (this machine's kernel has no
+CAN): `hil rig` on socketcan/vcan0 with `candump -l vcan0` beside it, and the transport contract
+suite on socketcan. The emulated machine is ~13x slower, so the rig runs at 50 Hz there; its
+physics are still checked against `hil sim` at the same rate. Never skipped: when the VM cannot
+be set up, these tests fail with the tool's message."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dbc import SUSPENSION_DBC
+
+ROOT = Path(__file__).resolve().parents[1]
+VM = ROOT / "tools" / "vcan-vm"
+RATE_HZ, DURATION_S = 50, 4
+CONTRACT = "ping_pong or burst or dlc or never_hears"
+
+
+@pytest.fixture(scope="module")
+def vm(tmp_path_factory):
+    share = tmp_path_factory.mktemp("vcan-vm")
+    hil = Path(sys.prefix) / "bin" / "hil"
+    (share / "vm.sh").write_text(f"""
+cd {share}
+candump -l vcan0 & CD=$!
+{hil} rig -i socketcan -c vcan0 --rate {RATE_HZ} --duration {DURATION_S} --controller lqr-comfort \\
+    --road bump --no-trace --quiet --out rig > rig.out 2>&1
+echo $? > rig.status
+sleep 0.5; kill -INT $CD; wait $CD
+cd {ROOT}
+HIL_TRANSPORTS=socketcan {sys.executable} -m pytest -o addopts= -q -p no:cacheprovider tests/test_transport.py \\
+    -k "{CONTRACT}" > {share}/transport.out 2>&1
+echo $? > {share}/transport.status
+""")
+    r = subprocess.run([str(VM), "--share", str(share), "--timeout", "1200", "--",
+                        "sh", str(share / "vm.sh")], capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, f"vcan-vm failed ({r.returncode}):\n{r.stdout}\n{r.stderr}"
+    print(r.stderr.strip().splitlines()[-1])
+    return share
+
+
+def test_rig_on_socketcan_vcan0_matches_hil_sim(vm):
+    assert (vm / "rig.status").read_text().strip() == "0", (vm / "rig.out").read_text()
+    m = json.loads((vm / "rig/metrics.json").read_text())
+    assert m["transport"] == {"interface": "socketcan", "channel": "vcan0"}
+    assert m["complete"] and m["exit_codes"] == {"controller": 0, "plant": 0}
+    t = m["timing"]
+    miss_rate = t["plant_deadline_misses"] / t["plant_loop"]["cycles"]
+    for key, diff in m["rig_vs_sim"].items():
+        assert abs(diff) <= 0.05 + 2 * miss_rate, (key, diff, miss_rate)
+
+
+def test_candump_log_decodes_with_every_frame_type_and_continuous_counters(vm):
+    logs = list(vm.glob("candump-*.log"))
+    assert len(logs) == 1
+    r = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line",
+                        str(SUSPENSION_DBC)], stdin=logs[0].open(), capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    for name in ("SensorFrame(", "ForceCommand(", "PlantStatus(", "ControllerStatus("):
+        assert name in r.stdout, name
+    frames = []
+    for line in logs[0].read_text().splitlines():
+        fid, data = line.split()[2].split("#")
+        frames.append((int(fid, 16), bytes.fromhex(data)))
+    for fid in (0x100, 0x101):
+        counters = [d[1] & 0x0F for f, d in frames if f == fid]
+        assert len(counters) >= RATE_HZ * DURATION_S
+        assert np.all(np.diff(counters) % 15 == 1), hex(fid)
+
+
+def test_transport_contract_suite_passes_on_socketcan(vm):
+    out = (vm / "transport.out").read_text()
+    assert (vm / "transport.status").read_text().strip() == "0", out
+    assert "5 passed" in out, out                      # 4 contract tests, burst x1, dlc x2
+
+
+def test_a_vm_that_cannot_be_set_up_fails_clearly(tmp_path):
+    env = {**os.environ, "VCAN_VM_QEMU": "/nonexistent/qemu-system-x86_64"}
+    r = subprocess.run([str(VM), "--share", str(tmp_path), "--", "true"], env=env,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2
+    assert "cannot set up the VM" in r.stderr and "qemu" in r.stderr
