@@ -92,6 +92,16 @@ def baseline_trajectories(s) -> dict[str, tuple[np.ndarray, float]]:
     return out
 
 
+def paced(n: int, rate_hz: float):
+    """Yield 0..n-1, each at its due time on a `rate_hz` grid (sleep, then a short spin)."""
+    period, due = 1.0 / rate_hz, time.perf_counter()
+    for i in range(n):
+        due += period
+        while time.perf_counter() < due:
+            time.sleep(max(due - time.perf_counter() - 2e-4, 0))
+        yield i
+
+
 # -- a plain UDP ping-pong ---------------------------------------------------------------------
 
 _ECHO = """
@@ -119,11 +129,7 @@ def udp_ping_pong_us(n: int, rate_hz: float = 1000.0) -> np.ndarray:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.settimeout(1.0)
         rtt = np.full(n, np.nan)
-        period, due = 1.0 / rate_hz, time.perf_counter()
-        for i in range(n):
-            due += period
-            while time.perf_counter() < due:
-                time.sleep(max(due - time.perf_counter() - 2e-4, 0))
+        for i in paced(n, rate_hz):
             t0 = time.perf_counter()
             s.sendto(b"12345678", ("127.0.0.1", port))
             try:

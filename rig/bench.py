@@ -150,6 +150,7 @@ def trace_overhead(cycles: int = 5000, repeats: int = 3) -> dict:
 
     import can
 
+    from rig.baselines import paced
     from rig.nodes import build_controller_node, build_plant, start_trace
     scenario = resolve({"run": {"duration_s": cycles / 1000.0}, "plant": {"road": "iso8608:C"},
                         "controller": {"law": "fapismc-designed"}})
@@ -164,11 +165,7 @@ def trace_overhead(cycles: int = 5000, repeats: int = 3) -> dict:
         ctrl.service(0)
         plant.drain()
         times = np.empty(cycles)
-        period, next_due = 0.001, time.perf_counter()
-        for k in range(cycles):
-            next_due += period
-            while time.perf_counter() < next_due:     # paced like the rig, so the worker runs
-                time.sleep(0.0002)
+        for k in paced(cycles, 1000.0):             # paced like the rig, so the worker runs
             t0 = time.perf_counter()
             plant.drain()
             plant.cycle(k)

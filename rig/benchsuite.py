@@ -100,11 +100,7 @@ def _rtt_on(interface: str, n: int, rate_hz: float) -> dict:
     while bus.recv(0.05) is not None:
         pass
     rtt, lost = [], 0
-    period, due = 1.0 / rate_hz, time.perf_counter()
-    for _ in range(n):
-        due += period
-        while time.perf_counter() < due:
-            time.sleep(max(due - time.perf_counter() - 2e-4, 0))
+    for _ in B.paced(n, rate_hz):
         t0 = time.perf_counter()
         bus.send(msg)
         if bus.recv(0.5) is None:
