@@ -26,7 +26,10 @@ AUTO = "auto"
 VCAN = "vcan0"
 LOOPBACK_GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"   # scope 1: interface-local
 LOOPBACK_PORT = 43113
-_NETWORK_GROUPS = {"ff15:7079:7468:6f6e:6465:6d6f:6d63:6173", "239.74.163.2"}  # python-can's
+def _network_groups() -> set[str]:
+    """python-can's default multicast groups, which route through the network: refused."""
+    from can.interfaces.udp_multicast import UdpMulticastBus
+    return {UdpMulticastBus.DEFAULT_GROUP_IPv6, UdpMulticastBus.DEFAULT_GROUP_IPv4}
 _VCAN_HELP = ("create it with: sudo modprobe vcan && sudo ip link add dev vcan0 type vcan "
               "&& sudo ip link set up vcan0")
 
@@ -103,7 +106,7 @@ def resolve(config: BusConfig = BusConfig()) -> dict:
                 else "no such network interface")
     elif interface == "udp_multicast":
         channel = kwargs.setdefault("channel", LOOPBACK_GROUP)
-        require(channel not in _NETWORK_GROUPS, "link.bus.channel", channel,
+        require(channel not in _network_groups(), "link.bus.channel", channel,
                 f"python-can's default group reaches the network; use {LOOPBACK_GROUP}")
         kwargs.setdefault("hop_limit", 0)
         kwargs.setdefault("port", config.port)

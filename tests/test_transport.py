@@ -163,4 +163,7 @@ def test_unknown_interface_and_network_multicast_groups_are_refused(clean_env, m
     with pytest.raises(ValueError, match=r"link.bus.interface = 'carrier-pigeon'"):
         resolve(BusConfig())
     with pytest.raises(ValueError, match="reaches the network"):
-        resolve(BusConfig("udp_multicast", channel="ff15:7079:7468:6f6e:6465:6d6f:6d63:6173"))
+        from can.interfaces.udp_multicast import UdpMulticastBus
+        resolve(BusConfig("udp_multicast", channel=UdpMulticastBus.DEFAULT_GROUP_IPv6))
+    with pytest.raises(ValueError, match="reaches the network"):
+        resolve(BusConfig("udp_multicast", channel=UdpMulticastBus.DEFAULT_GROUP_IPv4))
