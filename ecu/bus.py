@@ -12,6 +12,7 @@ returned here filters them out, so every transport behaves alike.
 """
 from __future__ import annotations
 
+import ipaddress
 import socket
 from collections import deque
 from dataclasses import dataclass
@@ -26,12 +27,18 @@ AUTO = "auto"
 VCAN = "vcan0"
 LOOPBACK_GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"   # scope 1: interface-local
 LOOPBACK_PORT = 43113
-def _network_groups() -> set[str]:
-    """python-can's default multicast groups, which route through the network: refused."""
-    from can.interfaces.udp_multicast import UdpMulticastBus
-    return {UdpMulticastBus.DEFAULT_GROUP_IPv6, UdpMulticastBus.DEFAULT_GROUP_IPv4}
 _VCAN_HELP = ("create it with: sudo modprobe vcan && sudo ip link add dev vcan0 type vcan "
               "&& sudo ip link set up vcan0")
+
+
+def interface_local(group: str) -> bool:
+    """True for an IPv6 multicast group of scope 1 (ffX1::/16): the kernel keeps it on the host.
+    Every other group (python-can's defaults among them: IPv4, or IPv6 scope 5) can leave it."""
+    try:
+        addr = ipaddress.ip_address(group)
+    except ValueError:
+        return False
+    return addr.version == 6 and addr.is_multicast and (addr.packed[1] & 0x0F) == 1
 
 
 @dataclass(frozen=True)
@@ -106,8 +113,9 @@ def resolve(config: BusConfig = BusConfig()) -> dict:
                 else "no such network interface")
     elif interface == "udp_multicast":
         channel = kwargs.setdefault("channel", LOOPBACK_GROUP)
-        require(channel not in _network_groups(), "link.bus.channel", channel,
-                f"python-can's default group reaches the network; use {LOOPBACK_GROUP}")
+        require(interface_local(channel), "link.bus.channel", channel,
+                f"not an interface-local IPv6 multicast group (ffX1::), so frames could reach "
+                f"the network; use {LOOPBACK_GROUP}")
         kwargs.setdefault("hop_limit", 0)
         kwargs.setdefault("port", config.port)
         kwargs.setdefault("fd", False)

@@ -114,10 +114,8 @@ class PlantNode:
         force_cmd = self._command if valid else 0.0
         self.events.commands_applied += valid
         self.mode = Mode.DEGRADED if self.fail_safe else Mode.ACTIVE
-        clipped_before = self.plant.sensors.clipped.copy()
         y = self.plant.cycle(force_cmd)
-        flags = int(sum(1 << i for i in range(3)
-                        if self.plant.sensors.clipped[i] != clipped_before[i]))
+        flags = self.plant.sensors.clip_flags
         counter = self.link.codec.next_counter("SensorFrame")
         clamped = self.link.send("SensorFrame", {"BodyAcc": y[0], "SuspTravel": y[1],
                                                  "TyreDefl": y[2], "SensorClipFlags": flags})

@@ -104,6 +104,7 @@ class Sensors:
         self._noise: list = []
         self._next = 0
         self.clipped = np.zeros(3, dtype=np.int64)
+        self.clip_flags = 0
 
     def measure(self, y_true) -> np.ndarray:
         if self._next == len(self._noise):
@@ -113,11 +114,14 @@ class Sensors:
         self._next += 1
         y_true = y_true.tolist() if isinstance(y_true, np.ndarray) else y_true
         out = [0.0, 0.0, 0.0]
+        flags = 0
         for i in range(3):
             y = y_true[i] + self._bias[i] + noise[i]
             fs = self._fs[i]
             if y > fs or y < -fs:
                 self.clipped[i] += 1
+                flags |= 1 << i
                 y = fs if y > 0 else -fs
             out[i] = round(y / self._lsb[i]) * self._lsb[i]
+        self.clip_flags = flags          # bit i: channel i clipped in this sample
         return np.array(out)

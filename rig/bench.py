@@ -6,7 +6,6 @@ recorder costs (`--trace`). Speed is printed and recorded, never asserted.
 from __future__ import annotations
 
 import os
-import platform
 import statistics
 import time
 

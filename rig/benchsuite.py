@@ -6,7 +6,6 @@ with the machine, its load and the library versions recorded beside them.
 """
 from __future__ import annotations
 
-import json
 import os
 import platform
 import threading

@@ -70,6 +70,9 @@ def test_sensors_quantize_clip_and_flag():
     y = s.measure(np.array([100.0, 0.01, 0.0]))       # acc beyond 50 m/s^2 full scale
     assert y[0] == pytest.approx(50.0, abs=cfg.body_acc.lsb)
     assert s.clipped.tolist() == [1, 0, 0]
+    assert s.clip_flags == 0b001                        # this sample's flags, as sent on CAN
+    s.measure(np.array([0.0, 0.01, 0.0]))
+    assert s.clip_flags == 0 and s.clipped.tolist() == [1, 0, 0]
     lsb = np.array([c.lsb for c in cfg.channels()])
     assert np.allclose(np.round(y / lsb) * lsb, y)
 

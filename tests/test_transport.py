@@ -13,7 +13,7 @@ from pathlib import Path
 import can
 import pytest
 
-from ecu.bus import LOOPBACK_GROUP, BusConfig, open_bus, resolve
+from ecu.bus import LOOPBACK_GROUP, BusConfig, interface_local, open_bus, resolve
 from ecu.echo import STOP_ID, serve
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -162,8 +162,11 @@ def test_unknown_interface_and_network_multicast_groups_are_refused(clean_env, m
     monkeypatch.setenv("CAN_INTERFACE", "carrier-pigeon")
     with pytest.raises(ValueError, match=r"link.bus.interface = 'carrier-pigeon'"):
         resolve(BusConfig())
-    with pytest.raises(ValueError, match="reaches the network"):
-        from can.interfaces.udp_multicast import UdpMulticastBus
-        resolve(BusConfig("udp_multicast", channel=UdpMulticastBus.DEFAULT_GROUP_IPv6))
-    with pytest.raises(ValueError, match="reaches the network"):
-        resolve(BusConfig("udp_multicast", channel=UdpMulticastBus.DEFAULT_GROUP_IPv4))
+    # every group that is not interface-local is refused; python-can's own defaults (read
+    # from the library, IPv4 and IPv6 scope 5) among them
+    from can.interfaces.udp_multicast import UdpMulticastBus
+    defaults = [getattr(UdpMulticastBus, f"DEFAULT_GROUP_IPv{v}") for v in (6, 4)]
+    for group in (*defaults, "ff05::1234", "ff0e::1", "239.1.2.3", "not-an-address"):
+        with pytest.raises(ValueError, match="could reach the network"):
+            resolve(BusConfig("udp_multicast", channel=group))
+    assert interface_local(LOOPBACK_GROUP) and interface_local("ff01::42")
