@@ -67,8 +67,9 @@ def cmd_sim(a: argparse.Namespace) -> int:
     if a.out:
         write_run(a.out, s.to_dict(), result["metrics"], trace)
         if not a.no_trace:
+            from rig.launcher import recording_id
             from rig.tracing import record_sim
-            record_sim(trace, a.out / "recording.rrd", f"suspension-hil/{a.out.resolve().name}")
+            record_sim(trace, a.out / "recording.rrd", recording_id(a.out))
     if a.json:
         print(dumps_json(result))
     else:
