@@ -6,7 +6,9 @@ window relative to the wrapper's start. Frames are judged one at a time: the eve
 tried in order and the first that fires acts (so every frame gets at most one event fault and
 the counts stay comparable with what a receive monitor detects); then every matching `delay`
 rule adds its latency. Delays keep the order of frames of one ID, as a CAN controller's queue
-does. Every random draw comes from a generator seeded from `seed` and the rule's index.
+does. Every random draw comes from a generator seeded from `seed` and the rule's index. A rule with
+`max_frames` acts on at most that many frames per ID, so a burst can be given in frames
+("drop 12 commands from 1 s") and stays the same however the node's loop is scheduled.
 
 Event kinds:
 - drop:            the frame is lost (independent, with `probability`)
@@ -58,6 +60,7 @@ class FaultRule:
     age_frames: int = 2            # stale: how old the replayed frame is
     delay_s: float = 0.0           # delay: fixed latency
     jitter_s: float = 0.0          # delay: plus uniform [0, jitter_s)
+    max_frames: int = 0            # fire on at most this many frames per ID; 0: no limit
 
     def __post_init__(self):
         require(self.kind in KINDS, "kind", self.kind, f"must be one of {KINDS}")
@@ -76,6 +79,8 @@ class FaultRule:
         require(self.age_frames >= 1, "age_frames", self.age_frames, "must be >= 1")
         finite("delay_s", self.delay_s, nonneg=True)
         finite("jitter_s", self.jitter_s, nonneg=True)
+        require(isinstance(self.max_frames, int) and self.max_frames >= 0, "max_frames",
+                self.max_frames, "must be a whole number >= 0 (0: no limit)")
 
     def touches(self, frame_id: int, direction: str, t: float) -> bool:
         return ((not self.ids or frame_id in self.ids)
@@ -102,9 +107,12 @@ class _RuleState:
         self.rng = random.Random(seed * 1_000_003 + index)
         self.bad = defaultdict(bool)           # burst: Gilbert-Elliott state per ID
         self.frozen: dict[int, int] = {}       # freeze_counter: counter held per ID
+        self.fired = defaultdict(int)          # frames acted on, per ID (for max_frames)
 
     def fires(self, frame_id: int) -> bool:
         r = self.rule
+        if r.max_frames and self.fired[frame_id] >= r.max_frames:
+            return False
         if r.kind == "burst":
             bad = self.bad[frame_id]
             bad = (self.rng.random() >= r.p_exit) if bad else (self.rng.random() < r.p_enter)
@@ -243,8 +251,10 @@ class FaultBus(can.BusABC):
                     continue                   # already holding one: let this one swap with it
                 self._held[key] = msg
                 self._history[key].append(msg)
+                state.fired[fid] += 1
                 return []                      # counted when it goes out after the next one
             self.counts[rule.kind][fid] += 1
+            state.fired[fid] += 1
             break
         if out:
             self._history[key].append(msg)     # a stale replay repeats only what went out
@@ -272,6 +282,7 @@ class FaultBus(can.BusABC):
             if rule.touches(msg.arbitration_id, direction, t) and state.fires(msg.arbitration_id):
                 delay += rule.delay_s + rule.jitter_s * state.rng.random()
                 self.counts["delay"][msg.arbitration_id] += 1
+                state.fired[msg.arbitration_id] += 1
         due = max(now + delay, self._last_due[key])
         self._last_due[key] = due
         if due <= now:

@@ -5,7 +5,8 @@ time is passed in. A frame's counter is compared with the last accepted one; the
 since then resolves what a 4-bit counter alone cannot (a burst of more than 7 lost frames, or a
 frame from the past), so that with a regular sender every fault lands in its own counter:
 
-- lost:         frames that never arrived (counter gap), corrected when a late one turns up
+- lost:         frames that never arrived (counter gap), corrected when a late one turns up;
+                `lost_by_time` says how many of them only the elapsed time suggests (below)
 - duplicated:   the same payload again with the same counter
 - frozen:       a new payload with the previous counter (the sender's counter is stuck)
 - out_of_order: a frame older than the last accepted one that had been counted lost
@@ -14,6 +15,13 @@ frame from the past), so that with a regular sender every fault lands in its own
 - timeouts:     no accepted frame for `timeout_cycles` cycles
 
 A frozen or failed frame stands in for one the sender sent, so it is not counted as lost too.
+
+Time alone can call a frame old when it is not: a sender catching up after a stall sends
+frames back to back. So a frame is judged to be from the past only if it can be: its place was
+counted lost, or it repeats the payload of an accepted frame there. Beyond 14 frames a 4-bit
+counter cannot tell a loss from 15 more, and the count rests on arrival times: exact with a
+sender on schedule, off by 15 when the sender stalled during the loss. Those 15s are counted in
+`lost_by_time` as well, so `lost - lost_by_time` is what the counter proves.
 
 When a frame taken for one after a long loss is followed within half a cycle by the next, the
 sender was catching up after a stall instead: the loss is taken back (`stalls_reverted`).
@@ -27,6 +35,7 @@ so after a burst validity returns within `max(recover_frames, max_errors)` good 
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 from ecu import e2e
@@ -63,7 +72,8 @@ class MessageMonitor:
         require(cycle_s > 0, f"{name}.cycle_s", cycle_s, "must be positive")
         self.name, self.cycle_s, self.protected, self.config = name, cycle_s, protected, config
         self.timeout_s = config.timeout_cycles * cycle_s
-        self.counts = dict.fromkeys(("frames", "accepted", "invalid_episodes", "stalls_reverted")
+        self.counts = dict.fromkeys(("frames", "accepted", "invalid_episodes", "stalls_reverted",
+                                     "lost_by_time")
                                     + FAULT_COUNTS, 0)
         self.valid = False
         self.last_time: float | None = None      # when the last accepted frame was handled
@@ -72,6 +82,7 @@ class MessageMonitor:
         self._last_data: bytes | None = None
         self._index = 0                          # sequence number of the last accepted frame
         self._missing: set[int] = set()          # sequence numbers counted lost, recent ones
+        self._recent: deque = deque(maxlen=2 * _REMEMBERED)   # (index, payload) that came lately
         self._stand_ins = 0
         self._by_time = 0                        # lost frames the last accept added on time alone
         self.losses: list[tuple] = []            # first 64: (index, counter gap, lost, elapsed)
@@ -113,6 +124,8 @@ class MessageMonitor:
         repeat = data == self._last_data
         # the same counter is a repeat, unless nothing came for about 15k cycles (a long loss)
         ahead = 0 if gap == 0 and (repeat or self._stand_ins) else self._frames_ahead(gap, arrival)
+        if ahead < 0 and not self._seen_before(self._index + ahead, data):
+            ahead = self._frames_forward(gap, arrival)   # nothing of the past it could be
         if ahead == 0:
             self._fault("duplicated" if repeat else "frozen")
             self._stand_ins += not repeat
@@ -121,6 +134,7 @@ class MessageMonitor:
             index = self._index + ahead
             if index in self._missing:
                 self._missing.discard(index)
+                self._recent.append((index, data))     # it came: a replay of it is stale
                 self.counts["lost"] = max(self.counts["lost"] - 1, 0)
                 self._fault("out_of_order")
             else:
@@ -129,6 +143,7 @@ class MessageMonitor:
         self._revert_if_caught_up(gap, arrival)
         lost = max(ahead - 1 - self._stand_ins, 0)
         self._by_time = ahead - (gap or e2e.COUNTER_MODULO)   # the part only time suggested
+        self.counts["lost_by_time"] += min(self._by_time, lost)
         if lost and len(self.losses) < 64:     # what the counter and the clock said, for reports
             self.losses.append((self._index + ahead, gap, lost,
                                 round((arrival - self._last_arrival) / self.cycle_s, 1)))
@@ -145,9 +160,13 @@ class MessageMonitor:
         after a loss: take those 15k lost frames back."""
         if self._by_time and gap == 1 and arrival - self._last_arrival < 0.5 * self.cycle_s:
             self.counts["lost"] = max(self.counts["lost"] - self._by_time, 0)
+            self.counts["lost_by_time"] = max(self.counts["lost_by_time"] - self._by_time, 0)
             self.counts["stalls_reverted"] += 1
             self._index -= self._by_time
             self._missing = {i - self._by_time for i in self._missing}
+            moved = self._index + self._by_time          # the frame's index before the revert
+            self._recent = deque(((i - self._by_time if i == moved else i, d)
+                                  for i, d in self._recent), maxlen=self._recent.maxlen)
         self._by_time = 0
 
     def _frames_ahead(self, gap: int, arrival: float) -> int:
@@ -164,13 +183,25 @@ class MessageMonitor:
             return 1
         if abs(gap - e2e.COUNTER_MODULO - elapsed) < abs(gap - elapsed):
             return gap - e2e.COUNTER_MODULO
+        return self._frames_forward(gap, arrival)
+
+    def _frames_forward(self, gap: int, arrival: float) -> int:
+        """The largest gap + 15m not beyond the elapsed cycles plus `_EARLY` (0: a repeat)."""
+        elapsed = (arrival - self._last_arrival) / self.cycle_s
         ahead = gap if gap else e2e.COUNTER_MODULO
         while ahead + e2e.COUNTER_MODULO <= elapsed + _EARLY:
             ahead += e2e.COUNTER_MODULO
         return ahead if gap or ahead <= elapsed + _EARLY else 0
 
+    def _seen_before(self, index: int, data: bytes) -> bool:
+        """Whether a frame judged by time to be from the past can be: one counted lost (late),
+        or a repeat of a recent accepted one (a replay). Anything else is a new frame that came
+        early, as frames do when a stalled sender catches up."""
+        return index in self._missing or (index, data) in self._recent
+
     def _accept(self, counter, data, now, arrival, lost):
         self.counts["accepted"] += 1
+        self._recent.append((self._index, data))
         if lost:
             self.counts["lost"] += lost
             self._errors = min(self._errors + lost, self.config.max_errors)

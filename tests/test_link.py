@@ -112,6 +112,7 @@ def test_long_bursts_beyond_the_counter_range_are_counted_exactly_and_time_out()
     link = Link(rules).run(1000)
     assert link.injected("drop") == 48
     assert_only(link.counts, lost=48)
+    assert link.counts["lost_by_time"] == 30     # 40 lost: the counter says 10 (mod 15)
     assert link.counts["timeouts"] == 2 and link.counts["invalid_episodes"] == 2
     assert link.receiver.monitors["SensorFrame"].valid      # recovered afterwards
 
@@ -292,3 +293,34 @@ def test_a_sender_catching_up_after_a_stall_takes_the_loss_back():
     m = receiver.monitors["SensorFrame"]
     assert m.counts["lost"] == 0 and m.counts["stalls_reverted"] == 1
     assert m.index == len(times) - 1 and m.counts["accepted"] == len(times)
+
+
+def test_frames_that_come_back_to_back_after_a_loss_are_not_taken_for_old_ones():
+    """A sender catching up after a stall sends frames together: time alone would call the frame
+    after a 10-frame loss 4 frames old (a replay). It is new, and the loss is counted."""
+    codec, rx_codec = Codec.from_file(SUSPENSION_DBC), Codec.from_file(SUSPENSION_DBC)
+    monitor = Receiver(rx_codec, {"SensorFrame": CYCLE}).monitors["SensorFrame"]
+    accepted = []
+    for k in range(40):
+        enc = codec.encode("SensorFrame", {"BodyAcc": math.sin(k / 7.0)})
+        if 20 <= k < 30:
+            continue                                   # lost
+        t = k * CYCLE if k < 18 else 18 * CYCLE + (k - 18) * 1e-5   # a backlog from 18 on
+        frame = rx_codec.decode(enc.frame_id, enc.data)
+        accepted.append(monitor.on_frame(frame, enc.data, t, arrival=t))
+    assert all(accepted)
+    assert_only(monitor.counts, lost=10)
+    # a real replay in the same backlog is still told apart
+    old = codec.encode("SensorFrame", {"BodyAcc": 0.5})
+    monitor.on_frame(rx_codec.decode(old.frame_id, old.data), old.data, 0.02, arrival=0.02)
+    replay = rx_codec.decode(old.frame_id, old.data)
+    assert not monitor.on_frame(replay, old.data, 0.02, arrival=0.02)
+    assert monitor.counts["duplicated"] == 1
+
+
+def test_max_frames_limits_a_rule_to_a_burst_of_that_many_frames():
+    link = Link([FaultRule("drop", ids=(SENSOR,), start_s=0.1, stop_s=0.5, max_frames=12)]).run(600)
+    assert link.injected("drop") == 12
+    assert_only(link.counts, lost=12)
+    with pytest.raises(ConfigError, match="max_frames"):
+        parse_rules([{"kind": "drop", "max_frames": -1}])

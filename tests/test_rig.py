@@ -106,41 +106,50 @@ def test_can_log_decodes_with_cantools_and_counters_are_continuous(clean_run):
 
 def test_fault_counts_in_metrics_equal_what_the_fault_bus_injected(tmp_path):
     faults = tmp_path / "faults.toml"
+    # bursts in frames, longer than the 5-cycle timeout and short enough for the 4-bit counter
+    # to prove every loss whatever the scheduler does (a longer one is counted by arrival time,
+    # which a stalled sender distorts; tests/test_link.py covers those with a regular sender)
     faults.write_text("""
 [[faults]]
 kind = "drop"
 ids = [0x101]
 direction = "rx"
 start_s = 1.0
-stop_s = 1.05
+stop_s = 1.5
+max_frames = 12
 [[faults]]
 kind = "drop"
 ids = [0x101]
 direction = "rx"
 start_s = 2.0
-stop_s = 2.03
+stop_s = 2.5
+max_frames = 10
 [[faults]]
 kind = "drop"
 ids = [0x100]
 direction = "tx"
 start_s = 1.5
-stop_s = 1.56
+stop_s = 2.0
+max_frames = 13
 """)
     r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path)), "--road", "iso8608:C",
                  "--faults", str(faults))
     assert r.returncode == 0, r.stderr
     m = json.loads((out / "metrics.json").read_text())
-    # windows are wall time from the plant's first cycle, so a skipped cycle can take a
-    # frame out of one: how many were injected varies a little, detected must equal it
     injected = m["faults"]["drop"]
-    assert injected["0x100"] >= 40 and injected["0x101"] >= 60
+    assert injected == {"0x100": 13, "0x101": 22}
     plant, ctrl = m["lifecycle"]["plant"], m["lifecycle"]["controller"]
     why = (injected, m["link"], plant, ctrl, m["timing"])
-    assert m["link"]["plant"]["received"]["ForceCommand"]["lost"] == injected["0x101"], why
-    assert m["link"]["controller"]["received"]["SensorFrame"]["lost"] == injected["0x100"], why
+    # a sender stalled for 15 cycles or more (this machine under load) can add 15s that only
+    # the arrival times suggest: what the counters prove must equal what was injected
+    for node, name, fid in (("plant", "ForceCommand", "0x101"),
+                            ("controller", "SensorFrame", "0x100")):
+        counts = m["link"][node]["received"][name]
+        assert counts["lost"] - counts["lost_by_time"] == injected[fid], (name, why)
+        assert counts["lost_by_time"] % 15 == 0, (name, why)
+    # a hiccup in the last cycles can leave a node degraded with no frames left to recover on
     assert plant["fail_safe_engaged"] >= 2, why
-    assert plant["fail_safe_released"] == plant["fail_safe_engaged"], why
-    # a hiccup in the last cycles can degrade the controller with no frames left to recover on
+    assert plant["fail_safe_released"] >= plant["fail_safe_engaged"] - 1, why
     assert ctrl["degraded_entered"] >= 1, why
     assert ctrl["recovered"] >= ctrl["degraded_entered"] - 1, why
     assert m["complete"]
