@@ -1,7 +1,8 @@
 """What a user would use instead, measured beside the project in the same run.
 
 - The closed loop of python-control (`forced_response` of the discrete interconnection) and
-  scipy's `dlsim`, against `hil sim` on the same road with ideal sensors and actuator (no
+  scipy's `dlsim`, and for the passive plant scipy's `lsim` of the continuous model with the
+  road velocity held over each step, against `hil sim` on the same road with ideal sensors and actuator (no
   noise, 32-bit ADCs, no limits) so that all three compute the same trajectories:
   passive: the plant alone; LQR: plant + steady-state KF + gain + one-step command delay,
   which is exactly what `Controller.step` and `Plant.cycle` do, written as one LTI system.
@@ -74,7 +75,7 @@ def baseline_trajectories(s) -> dict[str, tuple[np.ndarray, float]]:
     """Plant states (N, 4) from `hil sim`, python-control and scipy, with wall seconds each."""
     import control as ct
     from scipy import signal
-    v, _ = road_velocity(s)
+    v, plant = road_velocity(s)
     n = len(v)
     out = {}
     t0 = time.perf_counter()
@@ -89,6 +90,12 @@ def baseline_trajectories(s) -> dict[str, tuple[np.ndarray, float]]:
     t0 = time.perf_counter()
     _, _, xs = signal.dlsim((A, B, C, D, dt), v.reshape(-1, 1))
     out["scipy_dlsim"] = (xs[:, :4], time.perf_counter() - t0)
+    if s.controller.law == "passive":          # the continuous plant, road velocity held (ZOH)
+        cm = plant.car.ss
+        t0 = time.perf_counter()
+        _, _, xc = signal.lsim((cm.A, cm.B1.reshape(4, 1), np.eye(4), np.zeros((4, 1))),
+                               v, np.arange(n) * dt, interp=False)
+        out["scipy_lsim"] = (xc, time.perf_counter() - t0)
     return out
 
 

@@ -210,16 +210,18 @@ def report(r: dict) -> str:
          "Every figure below was measured in this run; regenerate with `hil bench --out DIR`.", ""]
     s = r["simulation"]
     L += ["## Offline simulation, 1 kHz, ISO 8608 C", "",
-          "| closed loop | hil sim ×RT | python-control ×RT | scipy dlsim ×RT | max deviation vs hil sim |",
-          "|---|---|---|---|---|"]
+          "| closed loop | hil sim ×RT | python-control ×RT | scipy dlsim ×RT | scipy lsim ×RT "
+          "| max deviation vs hil sim |",
+          "|---|---|---|---|---|---|"]
     for law, x in s["x_realtime"].items():
         agree = s["agreement"].get(law)
         dev = (f"{max(agree.values()):.1e} (relative)" if agree else "no LTI equivalent")
         L.append(f"| {law} | {_f(x['hil_sim'])} | {_f(x.get('python_control'))} | "
-                 f"{_f(x.get('scipy_dlsim'))} | {dev} |")
+                 f"{_f(x.get('scipy_dlsim'))} | {_f(x.get('scipy_lsim'))} | {dev} |")
     lq = s["x_realtime"]["lqr"]
     L += ["", f"Agreement: passive and LQR (plant + KF + gain + one-step delay written as one LTI "
-          f"system) with ideal sensors and actuator; tolerance stated: 1e-6 relative. "
+          f"system) with ideal sensors and actuator; scipy `lsim` (continuous plant, road velocity "
+          f"held over each step) for the passive plant only; tolerance stated: 1e-6 relative. "
           f"**Behind:** python-control is {lq['python_control'] / lq['hil_sim']:.1f}× and scipy "
           f"{lq['scipy_dlsim'] / lq['hil_sim']:.1f}× faster on LQR, because an LTI interconnection is "
           f"one matrix product per step in a tight loop, while `hil sim` steps the pure objects "

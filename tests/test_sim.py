@@ -106,6 +106,7 @@ def test_bench_suite_writes_its_report_with_every_section(tmp_path):
     b = json.loads((tmp_path / "bench.json").read_text())
     sim = b["simulation"]
     assert all(v < 1e-6 for law in sim["agreement"].values() for v in law.values())
+    assert set(sim["agreement"]["passive"]) == {"python_control", "scipy_dlsim", "scipy_lsim"}
     assert all(v["hil_sim"] > 0 for v in sim["x_realtime"].values())
     assert b["controller_step_us"]["fapismc-designed"]["p50"] > 0
     assert b["codec_frame_us"]["codec"]["p50"] > b["codec_frame_us"]["raw_cantools"]["p50"] * 0
