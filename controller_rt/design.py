@@ -11,12 +11,15 @@
   u = -K x with K the comfort LQR: sigma = G x + alpha2 * sum(dt x) is the integral sliding
   surface of Utkin and Shi in the paper's PI form. On the surface the loop moves as the comfort
   LQR does; the switching term pushes back what the nominal model did not predict (payload).
+
+python-control is imported where a gain is designed: it takes ~0.9 s to import (matplotlib
+among its imports), which the plant node, importing this package for its configuration only,
+should not pay.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
 
 from ecu.config import finite
@@ -28,6 +31,7 @@ PAPER_PRINTED_GAIN = (2750.0, 9720.0, -206400.0, 8240.0)
 
 
 def paper_lqr_gain(ss: StateSpace) -> np.ndarray:
+    import control
     K, _, _ = control.lqr(ss.A, ss.B.reshape(4, 1), PAPER_LQR_Q * np.eye(4), PAPER_LQR_R)
     return np.asarray(K).ravel()
 
@@ -62,6 +66,7 @@ def comfort_lqr_gain(model: DiscreteModel, params: QuarterCarParams,
     R = np.array([[qa * d1 ** 2 + weights.w_force / weights.force_ref_n ** 2]])
     N = (qa * c1 * d1).reshape(4, 1)
     # Q and N are for the sampled cost; at these rates that is the continuous one times dt.
+    import control
     K, _, _ = control.dlqr(model.Ad, model.Bd.reshape(4, 1), Q, R, N)
     return np.asarray(K).ravel()
 
@@ -92,5 +97,6 @@ def continuous_kalman_gain(ss: StateSpace, road_intensity: float, force_std_n: f
     """
     G = np.column_stack([ss.B1, ss.B])
     Qc = np.diag([road_intensity, force_std_n ** 2 * dt])
+    import control
     L, _, _ = control.lqe(ss.A, G, ss.C, Qc, R_discrete * dt)
     return np.asarray(L)

@@ -37,10 +37,11 @@ class LinkConfig:
     status_period_s: float = 0.1             # PlantStatus / ControllerStatus
     peer_timeout_s: float = 15.0             # waiting for the other node to appear
     lost_peer_s: float = 2.0                 # silence after which a node ends its run
+    startup_timeout_s: float = 60.0          # launch to a node's first frame (imports, design)
 
     def __post_init__(self):
         require(self.nominal_bitrate > 0, "nominal_bitrate", self.nominal_bitrate, "must be > 0")
-        for name in ("status_period_s", "peer_timeout_s", "lost_peer_s"):
+        for name in ("status_period_s", "peer_timeout_s", "lost_peer_s", "startup_timeout_s"):
             finite(name, getattr(self, name), positive=True)
 
 

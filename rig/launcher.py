@@ -39,6 +39,7 @@ class BusWatcher(can.Listener):
         self._sensor_at: dict[int, float] = {}      # sensor counter -> bus timestamp
         self.latencies_us: deque[float] = deque(maxlen=1000)
         self.last_frame = time.monotonic()
+        self.first_frame: float | None = None       # when the first node was heard
         self.status: dict[str, dict] = {}
         from dbc import SUSPENSION_DBC
         from ecu.codec import Codec
@@ -48,6 +49,8 @@ class BusWatcher(can.Listener):
     def on_message_received(self, msg: can.Message) -> None:
         self.frames += 1
         self.last_frame = time.monotonic()
+        if self.first_frame is None:
+            self.first_frame = self.last_frame
         if msg.arbitration_id == 0x100:
             self.sensor_frames += 1
             self._sensor_at[msg.data[1] & 0x0F] = msg.timestamp
@@ -106,10 +109,12 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
                 + ([] if trace else ["--no-trace"])
                 + (["--viewer-url", viewer_url] if viewer_url else []),
                 stdout=subprocess.DEVNULL, stderr=stderr[name])
-        limit = scenario.run.duration_s + 2 * scenario.link.peer_timeout_s + 30
+        # starting (imports, design) is timed apart from the run: a slow machine may take long
+        # to start and still run in real time once it has
+        startup_limit = scenario.link.startup_timeout_s
+        run_limit = scenario.run.duration_s + 2 * scenario.link.peer_timeout_s + 30
         while True:
             time.sleep(0.2)
-            elapsed = time.monotonic() - start
             if live:
                 sys.stderr.write("\r" + watcher.line(scenario.run.duration_s))
                 sys.stderr.flush()
@@ -127,8 +132,13 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
                     and any(c is None for c in codes.values()):
                 failure = f"bus silent for {HANG_S:g} s while a node was running (hung)"
                 break
-            if elapsed > limit:
-                failure = f"run took longer than {limit:.0f} s"
+            now = time.monotonic()
+            if watcher.first_frame is None and now - start > startup_limit:
+                failure = (f"no node on the bus within {startup_limit:g} s of starting them "
+                           f"(link.startup_timeout_s)")
+                break
+            if watcher.first_frame is not None and now - watcher.first_frame > run_limit:
+                failure = f"run took longer than {run_limit:.0f} s"
                 break
     finally:
         codes = _stop(procs)

@@ -66,7 +66,7 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
     plant_report, ctrl_report = _load(out / "plant.json"), _load(out / "controller.json")
     plant_trace, ctrl_trace = _load(out / "plant_trace.npz"), _load(out / "controller_trace.npz")
     rate = scenario.plant.rate_hz
-    metrics: dict = {"exit_codes": codes, "failure": failure or None,
+    metrics: dict = {"exit_codes": codes, "failure": failure or None, "complete": False,
                      "transport": {k: str(v) for k, v in bus_kwargs.items()}}
     frames = contract_frames(Codec.from_file(SUSPENSION_DBC),
                              {"SensorFrame": rate, "ForceCommand": rate})

@@ -220,6 +220,8 @@ def _cmdline(pid):
     ("[timing]\noverrun = \"sometimes\"\n", "timing.overrun"),
     ("[link.bus]\ninterface = \"carrier-pigeon\"\n", "link.bus.interface"),
     ("[[faults]]\nkind = \"drop\"\nprobablity = 0.1\n", "faults[0].probablity"),
+    ("[[faults]]\nkind = \"drop\"\nmax_frames = 2.5\n", "max_frames"),
+    ("[link]\nstartup_timeout_s = 0\n", "startup_timeout_s"),
 ])
 def test_bad_scenarios_are_rejected_before_any_process_starts(tmp_path, content, field):
     bad = tmp_path / "bad.toml"
@@ -247,3 +249,11 @@ def test_rig_benchmark_command_runs_and_reports(tmp_path):
     assert "deadline misses" in r.stdout and "sensor -> command latency" in r.stdout
     m = json.loads((tmp_path / "bench/metrics.json").read_text())
     assert m["timing"]["plant_loop"]["cycles"] == 2000
+
+
+def test_nodes_that_never_come_up_fail_the_start_and_name_the_setting(tmp_path):
+    scenario = scenario_file(tmp_path, "[link]\nstartup_timeout_s = 0.001")
+    r, out = rig(tmp_path, "--scenario", str(scenario))
+    assert r.returncode == 1, r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert "link.startup_timeout_s" in m["failure"] and m["complete"] is False

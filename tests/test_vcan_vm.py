@@ -24,10 +24,14 @@ CONTRACT = "ping_pong or burst or dlc or never_hears"
 def vm(tmp_path_factory):
     share = tmp_path_factory.mktemp("vcan-vm")
     hil = Path(sys.prefix) / "bin" / "hil"
+    # the emulated machine starts Python ~13x slower (more when the host is loaded): the nodes
+    # get minutes to come up and meet, then run in real time
+    (share / "slow_start.toml").write_text("[link]\nstartup_timeout_s = 900\npeer_timeout_s = 300\n")
     (share / "vm.sh").write_text(f"""
 cd {share}
 candump -l vcan0 & CD=$!
-{hil} rig -i socketcan -c vcan0 --rate {RATE_HZ} --duration {DURATION_S} --controller lqr-comfort \\
+{hil} rig --scenario slow_start.toml -i socketcan -c vcan0 --rate {RATE_HZ} \\
+    --duration {DURATION_S} --controller lqr-comfort \\
     --road bump --no-trace --quiet --out rig > rig.out 2>&1
 echo $? > rig.status
 sleep 0.5; kill -INT $CD; wait $CD
