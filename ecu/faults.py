@@ -6,8 +6,8 @@ window relative to the wrapper's start. Frames are judged one at a time: the eve
 tried in order and the first that fires acts (so every frame gets at most one event fault and
 the counts stay comparable with what a receive monitor detects); then every matching `delay`
 rule adds its latency. Delays keep the order of frames of one ID, as a CAN controller's queue
-does. Every random draw comes from a generator seeded from `seed` and the rule's index. A rule with
-`max_frames` acts on at most that many frames per ID, so a burst can be given in frames
+does. Every random draw comes from a generator seeded from `seed` and the rule's index. A rule
+with `max_frames` acts on at most that many frames per ID, so a burst can be given in frames
 ("drop 12 commands from 1 s") and stays the same however the node's loop is scheduled.
 
 Event kinds:

@@ -1,9 +1,9 @@
 """What a user would use instead, measured beside the project in the same run.
 
-- The closed loop of python-control (`forced_response` of the discrete interconnection) and
-  scipy's `dlsim`, and for the passive plant scipy's `lsim` of the continuous model with the
-  road velocity held over each step, against `hil sim` on the same road with ideal sensors and actuator (no
-  noise, 32-bit ADCs, no limits) so that all three compute the same trajectories:
+- The closed loop of python-control (`forced_response` of the discrete interconnection),
+  scipy's `dlsim` and, for the passive plant, scipy's `lsim` of the continuous model with the
+  road velocity held over each step, against `hil sim` on the same road with ideal sensors and
+  actuator (no noise, 32-bit ADCs, no limits) so that all compute the same trajectories:
   passive: the plant alone; LQR: plant + steady-state KF + gain + one-step command delay,
   which is exactly what `Controller.step` and `Plant.cycle` do, written as one LTI system.
 - A plain UDP socket ping-pong between two processes on loopback: the floor of any Python
