@@ -25,6 +25,8 @@ from ecu.record import Columns, write_json
 TRACE_COLUMNS = ("index", "t", "wall_time", "t_recv", "meas_body_acc", "meas_susp_travel", "meas_tyre_defl",
                  "xhat_susp_travel", "xhat_body_vel", "xhat_tyre_defl", "xhat_wheel_vel",
                  "sigma", "k_hat", "force_cmd", "mode", "compute_us")
+_MEASURED_COLUMNS = ("meas_body_acc", "meas_susp_travel", "meas_tyre_defl")
+_ESTIMATE_COLUMNS = ("xhat_susp_travel", "xhat_body_vel", "xhat_tyre_defl", "xhat_wheel_vel")
 FLAG_ESTIMATOR_INITIALISED = 2
 
 
@@ -130,10 +132,10 @@ class ControllerNode:
         law, x = self.controller.law, self.controller.estimate
         tr["index"][r], tr["t_recv"][r] = index, now
         tr["t"][r], tr["wall_time"][r] = index * self.period, time.time()
-        for i, name in enumerate(("body_acc", "susp_travel", "tyre_defl")):
-            tr["meas_" + name][r] = y[i]
-        for i, name in enumerate(("susp_travel", "body_vel", "tyre_defl", "wheel_vel")):
-            tr["xhat_" + name][r] = x[i]
+        for i, name in enumerate(_MEASURED_COLUMNS):
+            tr[name][r] = y[i]
+        for i, name in enumerate(_ESTIMATE_COLUMNS):
+            tr[name][r] = x[i]
         tr["sigma"][r], tr["k_hat"][r] = law.sigma, law.k_hat
         tr["force_cmd"][r], tr["mode"][r] = force, int(self.mode)
         tr["compute_us"][r] = compute * 1e6
@@ -158,8 +160,7 @@ class ControllerNode:
         if now < self._next_status and not force:
             return
         self._next_status = now + self.link_config.status_period_s
-        received = self.link.receiver.report()["SensorFrame"]
-        invalid = sum(received[k] for k in ("bad_crc", "bad_length", "undecodable"))
+        invalid = self.link.monitor("SensorFrame").invalid_frames
         k_hat = self.controller.law.k_hat
         self.link.send("ControllerStatus", {
             "CtrlMode": int(self.mode), "CtrlDegraded": int(self.mode == Mode.DEGRADED),

@@ -91,6 +91,12 @@ class MessageMonitor:
         self._timed_out = False
 
     @property
+    def invalid_frames(self) -> int:
+        """Frames that failed the codec's checks (what a status frame reports)."""
+        c = self.counts
+        return c["bad_crc"] + c["bad_length"] + c["undecodable"]
+
+    @property
     def index(self) -> int:
         """Sequence number of the last accepted frame (the first is 0), lost ones counted."""
         return self._index

@@ -27,6 +27,9 @@ TRACE_COLUMNS = ("t", "road", "x_susp_travel", "x_body_vel", "x_tyre_defl", "x_w
                  "y_body_acc", "y_susp_travel", "y_tyre_defl", "meas_body_acc",
                  "meas_susp_travel", "meas_tyre_defl", "force_cmd", "force", "fail_safe",
                  "deadline_miss", "latency_us", "tyre_load_ratio", "mode", "wall_time")
+_STATE_COLUMNS = ("x_susp_travel", "x_body_vel", "x_tyre_defl", "x_wheel_vel")
+_OUTPUT_COLUMNS = (("y_body_acc", "meas_body_acc"), ("y_susp_travel", "meas_susp_travel"),
+                   ("y_tyre_defl", "meas_tyre_defl"))
 
 
 @dataclass
@@ -53,7 +56,7 @@ class PlantNode:
         self.latency_us = np.full(steps, np.nan)
         self._latencies = 0
         self._sent_at: dict[int, float] = {}       # sensor counter -> send time
-        self._counter_of_cycle: list[int] = []
+        self._last_sensor_counter: int | None = None   # of the frame the command must echo
         self._command = 0.0
         self._command_echo: int | None = None
         self._ever_valid = False
@@ -102,7 +105,7 @@ class PlantNode:
                 self.fail_safe = False
                 self.events.fail_safe_released += 1
                 self.events.log.append((k, "fail-safe released"))
-            if k > 0 and self._command_echo != self._counter_of_cycle[k - 1]:
+            if k > 0 and self._command_echo != self._last_sensor_counter:
                 miss = True
         elif self._ever_valid and not self.fail_safe:
             self.fail_safe = True
@@ -121,7 +124,7 @@ class PlantNode:
                                                  "TyreDefl": y[2], "SensorClipFlags": flags})
         self.events.link_clamped += bool(clamped)
         self._sent_at[counter] = self.clock()
-        self._counter_of_cycle.append(counter)
+        self._last_sensor_counter = counter
         self._record(k, force_cmd, y, miss)
         self.status(now)
 
@@ -129,11 +132,11 @@ class PlantNode:
         tr, p = self.trace, self.plant
         tr["t"][k] = k * self.period
         tr["road"][k] = p.road[k]
-        for i, name in enumerate(("x_susp_travel", "x_body_vel", "x_tyre_defl", "x_wheel_vel")):
+        for i, name in enumerate(_STATE_COLUMNS):
             tr[name][k] = p.state[i]
-        for i, name in enumerate(("body_acc", "susp_travel", "tyre_defl")):
-            tr["y_" + name][k] = p.y_true[i]
-            tr["meas_" + name][k] = y[i]
+        for i, (true, measured) in enumerate(_OUTPUT_COLUMNS):
+            tr[true][k] = p.y_true[i]
+            tr[measured][k] = y[i]
         tr["force_cmd"][k] = force_cmd
         tr["force"][k] = p.force
         tr["fail_safe"][k] = self.fail_safe
@@ -169,9 +172,7 @@ class PlantNode:
             return
         self._next_status = now + self.link_config.status_period_s
         stats = self.loop.stats if self.loop.stats.cycles else None
-        received = self.link.receiver.report()
-        invalid = sum(received["ForceCommand"][k] for k in ("bad_crc", "bad_length",
-                                                              "undecodable"))
+        invalid = self.link.monitor("ForceCommand").invalid_frames
         self.link.send("PlantStatus", {
             "PlantMode": int(mode if mode is not None else self.mode),
             "PlantFailSafe": int(self.fail_safe),
