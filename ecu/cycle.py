@@ -77,7 +77,9 @@ def realtime_setup(config: TimingConfig) -> dict:
     return report
 
 
-def percentiles_us(samples: np.ndarray) -> dict[str, float]:
+def percentiles_us(samples) -> dict[str, float]:
+    """n, p50, p99, p99.9 and max of a sequence of µs figures (NaN when empty)."""
+    samples = np.asarray(samples, float)
     if samples.size == 0:
         return {"n": 0, "p50": float("nan"), "p99": float("nan"), "p99.9": float("nan"),
                 "max": float("nan")}

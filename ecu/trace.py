@@ -2,9 +2,10 @@
 
 The loop already writes every cycle into preallocated arrays (ecu.record.Columns); a worker
 thread reads the rows added since its last pass every `period_s` (0.2 s) and sends them with
-`send_columns`, one call per entity (a group of named series, e.g. /ride: true and measured), on a simulation timeline (`sim_time`) and the wall clock
-(`wall_time`, seconds since the epoch; offline runs have none). So the loop pays nothing per sample; what the worker costs it (the GIL) is what
-`hil bench --trace` measures. Both nodes of a run use one recording id, so the viewer merges
+`send_columns`, one call per entity (a group of named series, e.g. /ride: true and measured),
+on a simulation timeline (`sim_time`) and the wall clock (`wall_time`, seconds since the epoch;
+offline runs have none). So the loop pays nothing per sample; what the worker costs it (the
+GIL) is what `hil bench --trace` measures. Both nodes of a run use one recording id, so the viewer merges
 them. Rerun is optional: without rerun-sdk, `TraceRecorder.create` returns None and says why.
 
 Every Rerun process the project starts runs with Rerun's analytics disabled

@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from controller_rt.controller import build_controller
+from ecu.cycle import percentiles_us
 from rig.scenario import resolve
 from rig.sim import simulate
 
@@ -37,16 +38,14 @@ def sim_speed(law: str, duration: float, repeats: int) -> float:
 
 
 def time_calls_us(fn, args) -> dict[str, float]:
-    """p50, p99 and max (µs) of `fn(a)` for each `a` in `args`, one perf_counter_ns pair each."""
+    """Percentiles (µs) of `fn(a)` for each `a` in `args`, one perf_counter_ns pair each."""
     clock = time.perf_counter_ns
     samples = np.empty(len(args))
     for i, a in enumerate(args):
         t0 = clock()
         fn(a)
         samples[i] = clock() - t0
-    us = samples / 1000.0
-    return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
-            "max": float(us.max())}
+    return percentiles_us(samples / 1000.0)
 
 
 def controller_step_us(law: str, steps: int) -> dict[str, float]:
@@ -186,8 +185,7 @@ def trace_overhead(cycles: int = 5000, repeats: int = 3) -> dict:
     summary = {}
     for label, runs in out.items():
         all_t = np.concatenate(runs)
-        summary[label] = {"mean": float(np.mean(all_t)), "p50": float(np.percentile(all_t, 50)),
-                          "p99": float(np.percentile(all_t, 99)), "max": float(all_t.max())}
+        summary[label] = {"mean": float(np.mean(all_t)), **percentiles_us(all_t)}
     summary["added_mean_fraction"] = summary["traced"]["mean"] / summary["plain"]["mean"] - 1
     cpu = max(worker_cpu_us)
     summary["recorder_cpu_us_per_cycle"] = cpu

@@ -16,19 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ecu.cycle import percentiles_us
 from rig import baselines as B
 from rig.bench import codec_frame_us, controller_step_us, rig_bench, sim_speed
 
 LAWS = ("passive", "lqr", "lqr-comfort", "skyhook", "fapismc-paper", "fapismc-designed")
 LIBRARIES = ("numpy", "scipy", "control", "python-can", "cantools", "autosar-e2e", "rerun-sdk")
-
-
-def pct(samples) -> dict[str, float]:
-    a = np.asarray(samples, float)
-    if a.size == 0:
-        return {"n": 0}
-    p50, p99 = np.percentile(a, [50, 99])
-    return {"n": int(a.size), "p50": float(p50), "p99": float(p99), "max": float(a.max())}
 
 
 def machine() -> dict:
@@ -114,12 +107,12 @@ def _rtt_on(interface: str, n: int, rate_hz: float) -> dict:
         proc.stdout.close()
     if thread:
         thread.join(10)
-    return {**pct(rtt), "lost": lost}
+    return {**percentiles_us(rtt), "lost": lost}
 
 
 def transports(n: int) -> dict:
     from ecu.bus import has_netdev, kernel_has_can
-    out = {"rate_hz": 1000.0, "plain_udp": pct(B.udp_ping_pong_us(n))}
+    out = {"rate_hz": 1000.0, "plain_udp": percentiles_us(B.udp_ping_pong_us(n))}
     for interface in ("virtual", "udp_multicast"):
         out[interface] = _rtt_on(interface, n, 1000.0)
     if kernel_has_can() and has_netdev("vcan0"):
@@ -152,8 +145,9 @@ def loop_timing(n: int) -> dict:
         stats = loop.run(work)
         if rec:
             rec.close()
-        return pct(stats.lateness_us[: stats.cycles])
-    return {"sleep_loop": pct(B.sleep_loop_lateness_us(n)), "periodic_loop": periodic(False),
+        return percentiles_us(stats.lateness_us[: stats.cycles])
+    return {"sleep_loop": percentiles_us(B.sleep_loop_lateness_us(n)),
+            "periodic_loop": periodic(False),
             "periodic_loop_with_recorder": periodic(True)}
 
 
