@@ -20,12 +20,12 @@ services:
   controller:
     <<: *node
     depends_on: [rerun]
-    command: ["python", "-m", "rig.nodes", "controller",
+    command: ["python", "-m", "suspension_hil.rig.nodes", "controller",
               "--scenario", "scenarios/rig_iso_c.toml", "--out", "runs/compose",
               "--viewer-url", "rerun+http://127.0.0.1:9876/proxy"]
   plant:
     <<: *node
     depends_on: [controller]
-    command: ["python", "-m", "rig.nodes", "plant",
+    command: ["python", "-m", "suspension_hil.rig.nodes", "plant",
               "--scenario", "scenarios/rig_iso_c.toml", "--out", "runs/compose",
               "--viewer-url", "rerun+http://127.0.0.1:9876/proxy"]

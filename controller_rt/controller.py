@@ -18,9 +18,9 @@ import numpy as np
 from controller_rt import design
 from controller_rt.kalman import KalmanFilter, process_noise
 from controller_rt.laws import AdaptationConfig, Fapismc, Passive, Skyhook, StateFeedback
-from ecu.config import finite, loop_rate, require
-from vehicle.iso8608 import road_velocity_intensity
-from vehicle.model import QuarterCarParams, continuous_model, discretise
+from suspension_hil.config import finite, loop_rate, require
+from suspension_hil.vehicle.iso8608 import road_velocity_intensity
+from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, discretise
 
 LAWS = ("passive", "lqr", "lqr-comfort", "skyhook", "fapismc-paper", "fapismc-designed")
 

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ecu.config import finite
-from vehicle.model import GRAVITY, DiscreteModel, QuarterCarParams, StateSpace
+from suspension_hil.config import finite
+from suspension_hil.vehicle.model import GRAVITY, DiscreteModel, QuarterCarParams, StateSpace
 
 PAPER_LQR_Q = 1e4
 PAPER_LQR_R = 1e-4

@@ -7,7 +7,7 @@ the prediction forward, as filterpy's `update(None)` does.
 
 Noise model (the paper gives neither G, Q nor R; its eq 12 means G Q G^T):
 - Process: G = B1 and w = road velocity, which is white for ISO 8608 roads of waviness 2 with
-  intensity q = 2 pi^2 n0^2 Gd(n0) V (vehicle.iso8608). Qd = int_0^dt e^{A s} B1 q B1^T e^{A^T s} ds
+  intensity q = 2 pi^2 n0^2 Gd(n0) V (suspension_hil.vehicle.iso8608). Qd = int_0^dt e^{A s} B1 q B1^T e^{A^T s} ds
   (Van Loan), plus Bd sigma_F^2 Bd^T for force the model does not know (actuator error, payload).
 - Measurement: R = diag(noise_std^2 + lsb^2/12) from the sensor model's datasheet numbers.
 """
@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm, solve_discrete_are
 
-from vehicle.model import DiscreteModel, StateSpace
+from suspension_hil.vehicle.model import DiscreteModel, StateSpace
 
 
 def process_noise(ss: StateSpace, dt: float, road_intensity: float, force_std_n: float,

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller_rt.fuzzy import FuzzySwitching
-from ecu.config import finite, require
+from suspension_hil.config import finite, require
 
 
 class Passive:

@@ -17,10 +17,10 @@ import time
 import numpy as np
 
 from controller_rt.controller import LAWS, ControllerConfig, build_controller
-from ecu import e2e
-from ecu.cycle import TimingConfig, percentiles_us, realtime_setup
-from ecu.link import Link, LinkConfig, Mode
-from ecu.record import Columns, write_json
+from suspension_hil.can import e2e
+from suspension_hil.runtime.cycle import TimingConfig, percentiles_us, realtime_setup
+from suspension_hil.can.link import Link, LinkConfig, Mode
+from suspension_hil.runtime.record import Columns, write_json
 
 TRACE_COLUMNS = ("index", "t", "wall_time", "t_recv", "meas_body_acc", "meas_susp_travel", "meas_tyre_defl",
                  "xhat_susp_travel", "xhat_body_vel", "xhat_tyre_defl", "xhat_wheel_vel",
@@ -145,7 +145,7 @@ class ControllerNode:
         return self.trace.rows
 
     def trace_signals(self) -> dict:
-        """Entity -> {series -> per-frame array}, for ecu.trace.TraceRecorder."""
+        """Entity -> {series -> per-frame array}, for suspension_hil.runtime.trace.TraceRecorder."""
         tr = self.trace
         return {
             "/estimate/kalman": {"body_vel": tr["xhat_body_vel"], "wheel_vel": tr["xhat_wheel_vel"],

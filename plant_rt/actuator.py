@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ecu.config import finite
+from suspension_hil.config import finite
 
 
 @dataclass(frozen=True)

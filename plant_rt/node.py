@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ecu.cycle import PeriodicLoop, TimingConfig, percentiles_us, realtime_setup
-from ecu.link import Link, LinkConfig, Mode
-from ecu.record import Columns, write_json
+from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig, percentiles_us, realtime_setup
+from suspension_hil.can.link import Link, LinkConfig, Mode
+from suspension_hil.runtime.record import Columns, write_json
 from plant_rt.plant import Plant, PlantConfig
 
 TRACE_COLUMNS = ("t", "road", "x_susp_travel", "x_body_vel", "x_tyre_defl", "x_wheel_vel",
@@ -152,7 +152,7 @@ class PlantNode:
         return min(self.trace.rows, self.loop.stats.cycles)
 
     def trace_signals(self) -> dict:
-        """Entity -> {series -> per-cycle array}, for ecu.trace.TraceRecorder."""
+        """Entity -> {series -> per-cycle array}, for suspension_hil.runtime.trace.TraceRecorder."""
         tr, stats = self.trace, self.loop.stats
         return {
             "/ride": {"body_acc": tr["y_body_acc"], "body_acc_measured": tr["meas_body_acc"]},

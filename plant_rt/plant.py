@@ -10,12 +10,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ecu.config import finite, loop_rate
+from suspension_hil.config import finite, loop_rate
 from plant_rt.actuator import Actuator, ActuatorConfig
 from plant_rt.quarter_car import QuarterCar
 from plant_rt.roads import RoadSpec, parse_road
 from plant_rt.sensors import SensorConfig, Sensors
-from vehicle.model import QuarterCarParams, tyre_load_ratio
+from suspension_hil.vehicle.model import QuarterCarParams, tyre_load_ratio
 
 
 @dataclass(frozen=True)

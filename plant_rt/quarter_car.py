@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vehicle.model import QuarterCarParams, continuous_model, discretise
+from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, discretise
 
 
 class QuarterCar:

@@ -10,8 +10,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from ecu.config import ConfigError, finite, require
-from vehicle.iso8608 import ISO_BAND, iso_gd_n0, iso_psd
+from suspension_hil.config import ConfigError, finite, require
+from suspension_hil.vehicle.iso8608 import ISO_BAND, iso_gd_n0, iso_psd
 
 ISO_DX = 0.01                # spatial grid, m (fixed, so a seed gives one road at any rate)
 ISO_POINTS = 2 ** 20         # 10.5 km of road before it repeats

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ecu.config import finite, require
+from suspension_hil.config import finite, require
 
 CHANNELS = ("body_acc", "susp_travel", "tyre_defl")
 UNITS = ("m/s^2", "m", "m")

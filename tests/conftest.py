@@ -3,7 +3,7 @@ import time
 
 import pytest
 
-from rig.scenario import resolve
+from suspension_hil.scenario import resolve
 
 
 @pytest.fixture

@@ -1,8 +1,8 @@
 import pytest
 
-from dbc import SUSPENSION_DBC
-from ecu.busload import CyclicFrame, bus_load, contract_frames, frame_bits
-from ecu.codec import Codec
+from suspension_hil.dbc import SUSPENSION_DBC
+from suspension_hil.can.busload import CyclicFrame, bus_load, contract_frames, frame_bits
+from suspension_hil.can.codec import Codec
 
 
 @pytest.mark.parametrize("dlc, extended, bits", [

@@ -2,10 +2,10 @@ import pytest
 from e2e.crc import calculate_crc8
 from hypothesis import given, settings, strategies as st
 
-from ecu import e2e
-from ecu.codec import BAD_CRC, BAD_LENGTH, OK, UNKNOWN_ID, Codec
+from suspension_hil.can import e2e
+from suspension_hil.can.codec import BAD_CRC, BAD_LENGTH, OK, UNKNOWN_ID, Codec
 
-from dbc import SUSPENSION_DBC as DBC
+from suspension_hil.dbc import SUSPENSION_DBC as DBC
 CODEC = Codec.from_file(DBC)
 CONTROL_FRAMES = ("SensorFrame", "ForceCommand")
 

@@ -22,7 +22,7 @@ def test_services_share_the_host_network_and_build_this_repository():
     for name, s in services.items():
         assert s["network_mode"] == "host" and s["build"] == "."
     for name in ("plant", "controller"):
-        assert services[name]["command"][:4] == ["python", "-m", "rig.nodes", name]
+        assert services[name]["command"][:4] == ["python", "-m", "suspension_hil.rig.nodes", name]
     viewer = services["rerun"]["command"][-1]
     assert "--bind 127.0.0.1" in viewer and "analytics disable" in viewer
     for line in (ROOT / "Dockerfile").read_text().splitlines():

@@ -4,9 +4,9 @@ import pytest
 
 from pathlib import Path
 
-from ecu.config import ConfigError, load_toml
-from rig.cli import main
-from rig.scenario import resolve
+from suspension_hil.config import ConfigError, load_toml
+from suspension_hil.cli import main
+from suspension_hil.scenario import resolve
 
 
 @pytest.mark.parametrize("data, field, value", [

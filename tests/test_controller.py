@@ -7,8 +7,8 @@ from controller_rt import design
 from controller_rt.controller import ControllerConfig, build_controller
 from controller_rt.fuzzy import FuzzySwitching
 from controller_rt.kalman import KalmanFilter
-from rig.sim import simulate
-from vehicle.model import QuarterCarParams, continuous_model, discretise
+from suspension_hil.sim.lockstep import simulate
+from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, discretise
 
 
 def test_lqr_gain_matches_python_control_and_the_paper_but_k4():

@@ -4,8 +4,8 @@ import sys
 
 import pytest
 
-from ecu.config import ConfigError, build
-from ecu.cycle import PeriodicLoop, TimingConfig
+from suspension_hil.config import ConfigError, build
+from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig
 
 
 class Clock:
@@ -81,7 +81,7 @@ def test_bad_timing_is_rejected(entry, field):
 
 def test_realtime_setup_reports_what_it_got_and_never_raises():
     # in a child process: SCHED_FIFO must not leak into the test runner
-    code = ("from ecu.cycle import TimingConfig, realtime_setup; import json; "
+    code = ("from suspension_hil.runtime.cycle import TimingConfig, realtime_setup; import json; "
             "print(json.dumps(realtime_setup(TimingConfig(rt_priority=10, cpus=(0,)))))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr

@@ -8,11 +8,11 @@ import uuid
 import can
 import pytest
 
-from dbc import SUSPENSION_DBC
-from ecu.codec import Codec
-from ecu.config import ConfigError
-from ecu.faults import FaultBus, FaultRule, parse_rules
-from ecu.monitor import FAULT_COUNTS, MonitorConfig, Receiver
+from suspension_hil.dbc import SUSPENSION_DBC
+from suspension_hil.can.codec import Codec
+from suspension_hil.config import ConfigError
+from suspension_hil.can.faults import FaultBus, FaultRule, parse_rules
+from suspension_hil.can.monitor import FAULT_COUNTS, MonitorConfig, Receiver
 
 CYCLE = 0.001
 SENSOR = 0x100

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from rig.metrics import error_criteria, rms, wk_filter, wk_gain
+from suspension_hil.sim.metrics import error_criteria, rms, wk_filter, wk_gain
 
 # ISO 2631-1:1997 Table 3, Wk weighting factors (x1000) at one-third-octave centres.
 ISO_WK = {0.5: 418, 1.0: 482, 2.0: 531, 4.0: 967, 6.3: 1054, 8.0: 1036, 10.0: 988,

@@ -7,12 +7,12 @@ import can
 import numpy as np
 import pytest
 
-from ecu.link import Mode
-from rig.metrics import physical_metrics
-from rig.nodes import build_controller_node, build_plant
-from rig.rigreport import merged_trace
-from rig.scenario import resolve
-from rig.sim import simulate
+from suspension_hil.can.link import Mode
+from suspension_hil.sim.metrics import physical_metrics
+from suspension_hil.rig.nodes import build_controller_node, build_plant
+from suspension_hil.rig.report import merged_trace
+from suspension_hil.scenario import resolve
+from suspension_hil.sim.lockstep import simulate
 
 
 class FakeClock:

@@ -6,7 +6,7 @@ from plant_rt.actuator import Actuator, ActuatorConfig
 from plant_rt.quarter_car import QuarterCar
 from plant_rt.roads import parse_road
 from plant_rt.sensors import SensorConfig, Sensors
-from vehicle.model import QuarterCarParams, continuous_model, tyre_load_ratio
+from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, tyre_load_ratio
 
 
 def test_discrete_plant_matches_scipy_continuous_simulation():

@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dbc import SUSPENSION_DBC
+from suspension_hil.dbc import SUSPENSION_DBC
 
 ROOT = Path(__file__).resolve().parents[1]
-HIL = [sys.executable, "-m", "rig.cli"]
+HIL = [sys.executable, "-m", "suspension_hil.cli"]
 PORT = 30000 + os.getpid() % 10000       # a port of its own: parallel runs never meet
 TOLERANCE = 0.05          # rig vs hil sim, relative, when no deadline is missed; each missed
 MISS_WEIGHT = 2.0         # deadline holds a command one cycle more, so add 2x the miss rate

@@ -3,7 +3,7 @@ import pytest
 from scipy import signal
 
 from plant_rt.roads import ISO_DX, iso_profile, parse_road
-from vehicle.iso8608 import ISO_N0, iso_gd_n0
+from suspension_hil.vehicle.iso8608 import ISO_N0, iso_gd_n0
 
 
 def test_bump_follows_eq_28_with_corrected_timing():

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig.cli import main
-from rig.regression import regression_metrics
-from rig.sim import simulate
+from suspension_hil.cli import main
+from tests.helpers.regression import regression_metrics
+from suspension_hil.sim.lockstep import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 REQUIRED = ("body_acc_rms", "body_acc_peak", "body_acc_wk_rms", "susp_travel_max",
@@ -70,7 +70,7 @@ def test_run_folder_repeats_from_its_own_scenario(tmp_path, capsys):
 
 
 def test_reproduce_writes_the_report_with_tables_and_figures(tmp_path):
-    from rig.reproduce import reproduce
+    from suspension_hil.reports.reproduce import reproduce
     report = reproduce(tmp_path, quick=True)
     text = report.read_text()
     for needle in ("Table 3", "MAE exceeds √MSE", "fapismc-designed (ms×1.3)", "k4",
@@ -100,7 +100,7 @@ def test_readme_main_command_runs(tmp_path):
 
 
 def test_bench_suite_writes_its_report_with_every_section(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "rig.cli", "bench", "--quick", "--out",
+    r = subprocess.run([sys.executable, "-m", "suspension_hil.cli", "bench", "--quick", "--out",
                         str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr
     b = json.loads((tmp_path / "bench.json").read_text())

@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecu.trace import analytics_disabled, disable_analytics, verify
+from suspension_hil.runtime.trace import analytics_disabled, disable_analytics, verify
 
 ROOT = Path(__file__).resolve().parents[1]
-HIL = [sys.executable, "-m", "rig.cli"]
+HIL = [sys.executable, "-m", "suspension_hil.cli"]
 PORT = 31000 + os.getpid() % 10000
 ARTIFACTS = Path(os.environ.get("HIL_ARTIFACTS", ROOT / "runs" / "test-artifacts"))
 

@@ -13,8 +13,8 @@ from pathlib import Path
 import can
 import pytest
 
-from ecu.bus import LOOPBACK_GROUP, BusConfig, interface_local, open_bus, resolve
-from ecu.echo import STOP_ID, serve
+from suspension_hil.can.bus import LOOPBACK_GROUP, BusConfig, interface_local, open_bus, resolve
+from suspension_hil.bench.echo import STOP_ID, serve
 
 ROOT = Path(__file__).resolve().parents[1]
 TRANSPORTS = os.environ.get("HIL_TRANSPORTS", "virtual,udp_multicast").split(",")
@@ -34,7 +34,7 @@ class Peer:
             channel = LOOPBACK_GROUP if interface == "udp_multicast" else None
             # a port of its own, so parallel runs on one host do not hear each other
             self.config = BusConfig(interface, channel=channel, port=40000 + os.getpid() % 20000)
-            cmd = [sys.executable, "-m", "ecu.echo", "-i", interface,
+            cmd = [sys.executable, "-m", "suspension_hil.bench.echo", "-i", interface,
                    "--port", str(self.config.port)] + (["-c", channel] if channel else [])
             self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, cwd=ROOT)
             assert self.proc.stdout.readline().strip() == "ready"
@@ -124,15 +124,15 @@ def clean_env(monkeypatch, tmp_path):
 
 
 def test_auto_is_loopback_multicast_without_vcan(clean_env, monkeypatch):
-    monkeypatch.setattr("ecu.bus.has_netdev", lambda name: False)
+    monkeypatch.setattr("suspension_hil.can.bus.has_netdev", lambda name: False)
     kwargs = resolve(BusConfig())
     assert kwargs["interface"] == "udp_multicast" and kwargs["channel"] == LOOPBACK_GROUP
     assert kwargs["hop_limit"] == 0 and LOOPBACK_GROUP.startswith("ff11:")  # scope 1
 
 
 def test_auto_is_socketcan_vcan0_where_it_exists(clean_env, monkeypatch):
-    monkeypatch.setattr("ecu.bus.has_netdev", lambda name: name == "vcan0")
-    monkeypatch.setattr("ecu.bus.kernel_has_can", lambda: True)
+    monkeypatch.setattr("suspension_hil.can.bus.has_netdev", lambda name: name == "vcan0")
+    monkeypatch.setattr("suspension_hil.can.bus.kernel_has_can", lambda: True)
     assert resolve(BusConfig("auto")) == {"interface": "socketcan", "channel": "vcan0"}
 
 
@@ -147,11 +147,11 @@ def test_python_can_environment_and_config_file_are_honoured(clean_env, monkeypa
 
 
 def test_asking_for_vcan0_without_it_is_a_clear_error(clean_env, monkeypatch):
-    monkeypatch.setattr("ecu.bus.kernel_has_can", lambda: True)
-    monkeypatch.setattr("ecu.bus.has_netdev", lambda name: False)
+    monkeypatch.setattr("suspension_hil.can.bus.kernel_has_can", lambda: True)
+    monkeypatch.setattr("suspension_hil.can.bus.has_netdev", lambda name: False)
     with pytest.raises(ValueError, match=r"link.bus.channel = 'vcan0'.*ip link add dev vcan0"):
         resolve(BusConfig("socketcan", channel="vcan0"))
-    monkeypatch.setattr("ecu.bus.kernel_has_can", lambda: False)
+    monkeypatch.setattr("suspension_hil.can.bus.kernel_has_can", lambda: False)
     with pytest.raises(ValueError, match=r"link.bus.interface = 'socketcan'.*no SocketCAN"):
         resolve(BusConfig("socketcan"))
 

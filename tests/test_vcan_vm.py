@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dbc import SUSPENSION_DBC
+from suspension_hil.dbc import SUSPENSION_DBC
 
 ROOT = Path(__file__).resolve().parents[1]
 VM = ROOT / "tools" / "vcan-vm"

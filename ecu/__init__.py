@@ -1,1 +1,0 @@
-"""What any node on a CAN bus needs; knows nothing of suspensions."""

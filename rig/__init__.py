@@ -1,1 +1,0 @@
-"""The only code that knows both nodes: scenarios, lockstep simulation, metrics, reports, CLI."""

@@ -1,0 +1,213 @@
+"""The measurements `hil bench` is made of (suspension_hil.bench.suite gathers them with their baselines):
+×real time of the lockstep simulation, per-step time of the controller and the codec as
+percentiles of perf_counter_ns samples, the rig in real time (`--rig`), and what the Rerun
+recorder costs (`--trace`). Speed is printed and recorded, never asserted.
+"""
+from __future__ import annotations
+
+import os
+import statistics
+import time
+
+import numpy as np
+
+from controller_rt.controller import build_controller
+from suspension_hil.runtime.cycle import percentiles_us
+from suspension_hil.scenario import resolve
+from suspension_hil.sim.lockstep import simulate
+
+SIM_LAWS = ("passive", "lqr", "fapismc-paper", "fapismc-designed")
+
+
+def _scenario(law: str, duration: float):
+    return resolve({"run": {"duration_s": duration, "seed": 1},
+                    "plant": {"road": "iso8608:C", "rate_hz": 1000.0},
+                    "controller": {"law": law}})
+
+
+def sim_speed(law: str, duration: float, repeats: int) -> float:
+    """Median ×real time of `simulate` for `law`."""
+    s = _scenario(law, duration)
+    simulate(s)  # warm: road synthesis is cached, imports done
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        simulate(s)
+        walls.append(time.perf_counter() - t0)
+    return duration / statistics.median(walls)
+
+
+def time_calls_us(fn, args) -> dict[str, float]:
+    """Percentiles (µs) of `fn(a)` for each `a` in `args`, one perf_counter_ns pair each."""
+    clock = time.perf_counter_ns
+    samples = np.empty(len(args))
+    for i, a in enumerate(args):
+        t0 = clock()
+        fn(a)
+        samples[i] = clock() - t0
+    return percentiles_us(samples / 1000.0)
+
+
+def controller_step_us(law: str, steps: int) -> dict[str, float]:
+    """Percentiles (µs) of one Controller.step on a recorded run's measurements."""
+    s = _scenario(law, steps / 1000.0)
+    ys = simulate(s).y_meas
+    return time_calls_us(build_controller(s.controller).step, ys)
+
+
+def codec_frame_us(frames: int) -> dict[str, dict[str, float]]:
+    """µs per sensor frame: encode + E2E + decode + CRC/counter check, the same plus the
+    receive monitor, and raw cantools encode(strict=False) + decode alone."""
+    from suspension_hil.dbc import SUSPENSION_DBC
+    from suspension_hil.can.codec import Codec
+    from suspension_hil.can.monitor import Receiver
+    codec = Codec.from_file(SUSPENSION_DBC)
+    msg = codec.message("SensorFrame")
+    values = {"BodyAcc": 1.234, "SuspTravel": -0.0123, "TyreDefl": 0.0021}
+    raw_values = {**values, "SensorCRC": 0, "SensorCounter": 0, "SensorClipFlags": 0}
+    monitor = Receiver(codec, {"SensorFrame": 0.001}).monitors["SensorFrame"]
+
+    def ours(_):
+        enc = codec.encode("SensorFrame", values)
+        codec.decode(enc.frame_id, enc.data)
+
+    def monitored(k):
+        enc = codec.encode("SensorFrame", values)
+        monitor.on_frame(codec.decode(enc.frame_id, enc.data), enc.data, k * 0.001)
+
+    def raw(_):
+        msg.decode(msg.encode(raw_values, strict=False))
+
+    return {label: time_calls_us(fn, range(frames))
+            for label, fn in (("codec", ours), ("codec_and_monitor", monitored),
+                              ("raw_cantools", raw))}
+
+
+def contract_bus_load(bitrates=(500_000,)) -> dict[int, dict]:
+    from suspension_hil.dbc import SUSPENSION_DBC
+    from suspension_hil.can.busload import bus_load, contract_frames
+    from suspension_hil.can.codec import Codec
+    frames = contract_frames(Codec.from_file(SUSPENSION_DBC))
+    return {b: bus_load(frames, b) for b in bitrates}
+
+
+def _load() -> str:
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, out=None,
+              overrun: str = "catch_up", trace: bool = True) -> dict:
+    """`hil rig` on the default transport: deadline-miss rate and latency percentiles."""
+    import tempfile
+    from pathlib import Path
+
+    from suspension_hil.rig.launcher import run_rig
+    scenario = resolve({"run": {"duration_s": duration_s},
+                        "plant": {"road": "iso8608:C", "rate_hz": rate_hz},
+                        "controller": {"law": "fapismc-designed", "rate_hz": rate_hz},
+                        "timing": {"overrun": overrun}})
+    before = _load()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(out) if out else Path(tmp) / "rig"
+        code = run_rig(scenario, folder, live=False, trace=trace)
+        import json
+        m = json.loads((folder / "metrics.json").read_text())
+    t = m["timing"]
+    cycles = t["plant_loop"]["cycles"]
+    result = {"exit_code": code, "rate_hz": rate_hz, "duration_s": duration_s, "overrun": overrun,
+              "skipped_cycles": t["plant_loop"]["skipped_cycles"],
+              "transport": m["transport"]["interface"], "cycles": cycles,
+              "deadline_miss_rate": t["plant_deadline_misses"] / max(cycles, 1),
+              "overruns": t["plant_loop"]["overruns"],
+              "sensor_to_command_us": t["sensor_to_command_us"],
+              "plant_lateness_us": t["plant_loop"]["lateness_us"],
+              "plant_compute_us": t["plant_loop"]["compute_us"],
+              "controller_compute_us": t["controller_compute_us"],
+              "load_before": before, "load_after": _load()}
+    lat = result["sensor_to_command_us"]
+    print(f"rig, {rate_hz:g} Hz for {duration_s:g} s on {result['transport']}, overrun {overrun} "
+          f"(load average {before} -> {result['load_after']}):")
+    print(f"  deadline misses {t['plant_deadline_misses']} of {cycles} cycles "
+          f"= {100 * result['deadline_miss_rate']:.3f} %, overruns {result['overruns']}, "
+          f"skipped cycles {result['skipped_cycles']}")
+    for label, d in (("sensor -> command latency", lat),
+                     ("plant wake-up lateness", result["plant_lateness_us"]),
+                     ("plant compute", result["plant_compute_us"]),
+                     ("controller compute", result["controller_compute_us"])):
+        print(f"  {label:26s} p50 {d['p50']:7.0f} µs  p99 {d['p99']:7.0f} µs  "
+              f"p99.9 {d['p99.9']:7.0f} µs  max {d['max']:7.0f} µs")
+    return result
+
+
+def trace_overhead(cycles: int = 5000, repeats: int = 3) -> dict:
+    """Loop time of both nodes stepped in one process on the virtual bus, with and without
+    their Rerun recorders streaming from worker threads (median of `repeats` runs each)."""
+    import tempfile
+    import uuid
+    from pathlib import Path
+
+    import can
+
+    from suspension_hil.bench.baselines import paced
+    from suspension_hil.rig.nodes import build_controller_node, build_plant, start_trace
+    scenario = resolve({"run": {"duration_s": cycles / 1000.0}, "plant": {"road": "iso8608:C"},
+                        "controller": {"law": "fapismc-designed"}})
+
+    def one(traced: bool, folder: Path) -> np.ndarray:
+        channel = uuid.uuid4().hex
+        buses = [can.Bus(interface="virtual", channel=channel) for _ in range(2)]
+        plant = build_plant(scenario, buses[0], frame_timestamps=False)
+        ctrl = build_controller_node(scenario, buses[1], frame_timestamps=False)
+        recorders = [start_trace(n, folder / f"{name}.rrd", "bench", None)
+                     for n, name in ((plant, "plant"), (ctrl, "controller"))] if traced else []
+        ctrl.service(0)
+        plant.drain()
+        times = np.empty(cycles)
+        for k in paced(cycles, 1000.0):             # paced like the rig, so the worker runs
+            t0 = time.perf_counter()
+            plant.drain()
+            plant.cycle(k)
+            while ctrl.service(0):
+                pass
+            times[k] = (time.perf_counter() - t0) * 1e6
+        for r in recorders:
+            r.close()
+        for b in buses:
+            b.shutdown()
+        worker_cpu_us.append(sum(r.cpu_s for r in recorders) * 1e6 / cycles if traced else 0.0)
+        return times
+
+    out, worker_cpu_us = {}, []
+    with tempfile.TemporaryDirectory() as tmp:
+        for traced in (False, True, False, True)[: 2 * repeats]:
+            t = one(traced, Path(tmp))
+            out.setdefault("traced" if traced else "plain", []).append(t)
+    summary = {}
+    for label, runs in out.items():
+        all_t = np.concatenate(runs)
+        summary[label] = {"mean": float(np.mean(all_t)), **percentiles_us(all_t)}
+    summary["added_mean_fraction"] = summary["traced"]["mean"] / summary["plain"]["mean"] - 1
+    cpu = max(worker_cpu_us)
+    summary["recorder_cpu_us_per_cycle"] = cpu
+    summary["recorder_cpu_fraction"] = cpu / summary["plain"]["mean"]
+    return summary
+
+
+def trace_bench(cycles: int = 5000, rig_duration_s: float = 20.0) -> dict:
+    print(f"Rerun recorder cost, both nodes in one process, {cycles} cycles at 1 kHz "
+          f"(load average {_load()}):")
+    o = trace_overhead(cycles, repeats=2)
+    for label in ("plain", "traced"):
+        d = o[label]
+        print(f"  {label:7s} loop compute mean {d['mean']:6.1f} µs  p50 {d['p50']:6.1f} µs  "
+              f"p99 {d['p99']:7.1f} µs  max {d['max']:7.0f} µs")
+    print(f"  the recorder's worker used {o['recorder_cpu_us_per_cycle']:.1f} µs of CPU per cycle "
+          f"= {100 * o['recorder_cpu_fraction']:.1f} % of the loop's mean compute time "
+          f"(target < 5 %); traced vs plain loop time, paired: "
+          f"{100 * o['added_mean_fraction']:+.1f} % (noise here is ±15 %)")
+    result = {"in_process": o, "rig": {}}
+    for trace in (False, True):
+        label = "traced" if trace else "plain"
+        print(f"rig {'with' if trace else 'without'} the recorder:")
+        result["rig"][label] = rig_bench(rig_duration_s, 1000.0, trace=trace)
+    return result

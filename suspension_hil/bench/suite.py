@@ -1,0 +1,272 @@
+"""`hil bench [--quick] [--out DIR]`: every figure of the project in one run, each beside what a
+user would use instead, measured in the same run; written to bench.json and bench.md.
+
+Nothing is hard-coded: every number is a ratio or a percentile of samples taken here and now,
+with the machine, its load and the library versions recorded beside them.
+"""
+from __future__ import annotations
+
+import os
+import platform
+import threading
+import time
+import uuid
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from suspension_hil.runtime.cycle import percentiles_us
+from suspension_hil.bench import baselines as B
+from suspension_hil.bench.measures import codec_frame_us, controller_step_us, rig_bench, sim_speed
+
+LAWS = ("passive", "lqr", "lqr-comfort", "skyhook", "fapismc-paper", "fapismc-designed")
+LIBRARIES = ("numpy", "scipy", "control", "python-can", "cantools", "autosar-e2e", "rerun-sdk")
+
+
+def machine() -> dict:
+    versions = {}
+    for lib in LIBRARIES:
+        try:
+            versions[lib] = metadata.version(lib)
+        except metadata.PackageNotFoundError:
+            versions[lib] = None
+    return {"machine": platform.machine(), "cores": os.cpu_count(),
+            "kernel": platform.release(), "python": platform.python_version(),
+            "load_average": list(os.getloadavg()), "libraries": versions,
+            "started": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
+
+
+# -- sections ---------------------------------------------------------------------------------
+
+def simulation(duration_s: float, repeats: int) -> dict:
+    out = {"duration_s": duration_s, "agreement": {}, "x_realtime": {}}
+    for law in ("passive", "lqr"):
+        walls = {}
+        for _ in range(repeats):
+            runs = B.baseline_trajectories(B.ideal_scenario(law, duration_s))
+            for name, (_, wall) in runs.items():
+                walls.setdefault(name, []).append(wall)
+        ref = runs["hil_sim"][0]
+        scale = float(np.max(np.abs(ref)))
+        out["agreement"][law] = {name: float(np.max(np.abs(x - ref)) / scale)
+                                 for name, (x, _) in runs.items() if name != "hil_sim"}
+        out["x_realtime"][law] = {name: duration_s / float(np.median(w)) for name, w in walls.items()}
+    for law in ("fapismc-paper", "fapismc-designed"):
+        out["x_realtime"][law] = {"hil_sim": sim_speed(law, duration_s, repeats)}
+    return out
+
+
+def controller_steps(steps: int) -> dict:
+    return {law: controller_step_us(law, steps) for law in LAWS}
+
+
+def _rtt_on(interface: str, n: int, rate_hz: float) -> dict:
+    """Round trips through an echo node on `interface` at `rate_hz`."""
+    import subprocess
+    import sys
+
+    import can
+
+    from suspension_hil.can.bus import LOOPBACK_GROUP, BusConfig, open_bus
+    from suspension_hil.bench.echo import STOP_ID, serve
+    port = 42000 + os.getpid() % 10000
+    proc = thread = None
+    if interface == "virtual":
+        config = BusConfig("virtual", channel=uuid.uuid4().hex)
+        far = open_bus(config)
+        thread = threading.Thread(target=lambda: (serve(far, 5.0), far.shutdown()))
+        thread.start()
+    else:
+        channel = LOOPBACK_GROUP if interface == "udp_multicast" else "vcan0"
+        config = BusConfig(interface, channel=channel, port=port)
+        proc = subprocess.Popen([sys.executable, "-m", "suspension_hil.bench.echo", "-i", interface, "-c", channel,
+                                 "--port", str(port)], stdout=subprocess.PIPE, text=True)
+        proc.stdout.readline()
+    bus = open_bus(config)
+    msg = can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False)
+    for _ in range(100):                         # until the echo answers (multicast join)
+        bus.send(msg)
+        if bus.recv(0.05) is not None:
+            break
+    while bus.recv(0.05) is not None:
+        pass
+    rtt, lost = [], 0
+    for _ in B.paced(n, rate_hz):
+        t0 = time.perf_counter()
+        bus.send(msg)
+        if bus.recv(0.5) is None:
+            lost += 1
+        else:
+            rtt.append((time.perf_counter() - t0) * 1e6)
+    bus.send(can.Message(arbitration_id=STOP_ID, data=b"", is_extended_id=False))
+    bus.recv(1.0)
+    bus.shutdown()
+    if proc:
+        proc.wait(15)
+        proc.stdout.close()
+    if thread:
+        thread.join(10)
+    return {**percentiles_us(rtt), "lost": lost}
+
+
+def transports(n: int) -> dict:
+    from suspension_hil.can.bus import has_netdev, kernel_has_can
+    out = {"rate_hz": 1000.0, "plain_udp": percentiles_us(B.udp_ping_pong_us(n))}
+    for interface in ("virtual", "udp_multicast"):
+        out[interface] = _rtt_on(interface, n, 1000.0)
+    if kernel_has_can() and has_netdev("vcan0"):
+        out["socketcan"] = _rtt_on("socketcan", n, 1000.0)
+    else:
+        out["socketcan"] = {"n": 0, "note": "no SocketCAN in this kernel or no vcan0"}
+    return out
+
+
+def loop_timing(n: int) -> dict:
+    from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig
+    from suspension_hil.runtime.trace import TraceRecorder, rerun_available
+
+    def periodic(recorder: bool) -> dict:
+        arrays = {"/bench": {f"s{i}": np.zeros(n) for i in range(8)}}
+        t = np.arange(n) / 1000.0
+        rows = [0]
+        rec = None
+        if recorder and rerun_available():
+            import tempfile
+            tmp = tempfile.mkdtemp()
+            rec = TraceRecorder.create(Path(tmp) / "b.rrd", "bench", arrays, t, t + time.time(),
+                                       lambda: rows[0]).start()
+        loop = PeriodicLoop(0.001, TimingConfig(gc_freeze=False), n)
+
+        def work(k, _due):
+            for a in arrays["/bench"].values():
+                a[k] = k
+            rows[0] = k + 1
+        stats = loop.run(work)
+        if rec:
+            rec.close()
+        return percentiles_us(stats.lateness_us[: stats.cycles])
+    return {"sleep_loop": percentiles_us(B.sleep_loop_lateness_us(n)),
+            "periodic_loop": periodic(False),
+            "periodic_loop_with_recorder": periodic(True)}
+
+
+def rig_rates(duration_s: float) -> dict:
+    out = {}
+    for rate in (500.0, 1000.0, 2000.0):
+        r = rig_bench(duration_s, rate)
+        out[f"{rate:g}"] = {k: r[k] for k in ("deadline_miss_rate", "overruns", "cycles",
+                                               "sensor_to_command_us", "plant_lateness_us",
+                                               "transport", "load_before", "load_after")}
+    return out
+
+
+def bus_loads() -> dict:
+    from suspension_hil.bench.measures import contract_bus_load
+    return {str(b): {"load": v["load"], "bit_s": v["bit_s"]}
+            for b, v in contract_bus_load((125_000, 250_000, 500_000, 1_000_000)).items()}
+
+
+# -- the run and its report ------------------------------------------------------------------
+
+def run_suite(quick: bool, out: Path) -> dict:
+    n = 500 if quick else 3000
+    res = {"quick": quick, "machine": machine()}
+    steps = [("simulation", lambda: simulation(2.0 if quick else 10.0, 1 if quick else 3)),
+             ("controller_step_us", lambda: controller_steps(2000 if quick else 10000)),
+             ("codec_frame_us", lambda: codec_frame_us(2000 if quick else 10000)),
+             ("transport_rtt_us", lambda: transports(n)),
+             ("loop_lateness_us", lambda: loop_timing(n)),
+             ("rig", lambda: rig_rates(2.0 if quick else 10.0)),
+             ("bus_load", bus_loads)]
+    for name, fn in steps:
+        print(f"bench: {name} ...", flush=True)
+        res[name] = fn()
+    res["machine"]["load_average_end"] = list(os.getloadavg())
+    out.mkdir(parents=True, exist_ok=True)
+    from suspension_hil.runtime.record import write_json
+    write_json(out / "bench.json", res)
+    (out / "bench.md").write_text(report(res))
+    return res
+
+
+def _f(v, spec=".1f"):
+    return "—" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, spec)
+
+
+def report(r: dict) -> str:
+    m = r["machine"]
+    L = [f"# Benchmarks{' (quick)' if r['quick'] else ''}", "",
+         f"{m['started']}; {m['machine']}, {m['cores']} cores, kernel {m['kernel']}, Python "
+         f"{m['python']}; load average {' '.join(f'{x:.2f}' for x in m['load_average'])} at the "
+         f"start, {' '.join(f'{x:.2f}' for x in m['load_average_end'])} at the end.",
+         "Libraries: " + ", ".join(f"{k} {v}" for k, v in m["libraries"].items()) + ".",
+         "Every figure below was measured in this run; regenerate with `hil bench --out DIR`.", ""]
+    s = r["simulation"]
+    L += ["## Offline simulation, 1 kHz, ISO 8608 C", "",
+          "| closed loop | hil sim ×RT | python-control ×RT | scipy dlsim ×RT | scipy lsim ×RT "
+          "| max deviation vs hil sim |",
+          "|---|---|---|---|---|---|"]
+    for law, x in s["x_realtime"].items():
+        agree = s["agreement"].get(law)
+        dev = (f"{max(agree.values()):.1e} (relative)" if agree else "no LTI equivalent")
+        L.append(f"| {law} | {_f(x['hil_sim'])} | {_f(x.get('python_control'))} | "
+                 f"{_f(x.get('scipy_dlsim'))} | {_f(x.get('scipy_lsim'))} | {dev} |")
+    lq = s["x_realtime"]["lqr"]
+    L += ["", f"Agreement: passive and LQR (plant + KF + gain + one-step delay written as one LTI "
+          f"system) with ideal sensors and actuator; scipy `lsim` (continuous plant, road velocity "
+          f"held over each step) for the passive plant only; tolerance stated: 1e-6 relative. "
+          f"**Behind:** python-control is {lq['python_control'] / lq['hil_sim']:.1f}× and scipy "
+          f"{lq['scipy_dlsim'] / lq['hil_sim']:.1f}× faster on LQR, because an LTI interconnection is "
+          f"one matrix product per step in a tight loop, while `hil sim` steps the pure objects "
+          f"the real-time nodes run (sensors with noise, ADC and clipping, actuator limits, the "
+          f"FAPISMC laws, recording), about 25 small numpy calls a step. Neither baseline can "
+          f"express the nonlinear parts; that is what the extra time buys.", ""]
+    L += ["## Controller step (KF + law)", "", "| law | p50 µs | p99 µs | max µs |", "|---|---|---|---|"]
+    for law, p in r["controller_step_us"].items():
+        L.append(f"| {law} | {_f(p['p50'], '.2f')} | {_f(p['p99'], '.2f')} | {_f(p['max'])} |")
+    c = r["codec_frame_us"]
+    L += ["", "## Codec, per sensor frame", "", "| path | p50 µs | p99 µs |", "|---|---|---|"]
+    for k, label in (("codec", "encode + E2E + decode + check (project)"),
+                     ("codec_and_monitor", "the same + receive monitor (project)"),
+                     ("raw_cantools", "raw cantools encode(strict=False) + decode")):
+        L.append(f"| {label} | {_f(c[k]['p50'], '.2f')} | {_f(c[k]['p99'], '.2f')} |")
+    L += ["", f"**Behind** raw cantools by {c['codec']['p50'] / c['raw_cantools']['p50']:.2f}× "
+          f"at the median: clamping and flagging in Python, the AUTOSAR E2E calls and result "
+          f"tuples; raw cantools checks nothing.", ""]
+    t = r["transport_rtt_us"]
+    L += ["## Round trips at 1 kHz", "", "| transport | p50 µs | p99 µs | max µs | lost |",
+          "|---|---|---|---|---|"]
+    for k in ("plain_udp", "virtual", "udp_multicast", "socketcan"):
+        p = t[k]
+        L.append(f"| {k} | {_f(p.get('p50'))} | {_f(p.get('p99'))} | {_f(p.get('max'))} | "
+                 f"{p.get('lost', p.get('note', ''))} |")
+    if t["udp_multicast"].get("p50"):
+        L += ["", f"The loopback multicast bus costs {t['udp_multicast']['p50'] / t['plain_udp']['p50']:.1f}× "
+              f"a plain UDP ping-pong at the median: python-can's Bus layer, msgpack framing and the "
+              f"own-frame filter on top of the same socket calls."]
+    lt = r["loop_lateness_us"]
+    L += ["", "## Loop wake-up lateness at 1 kHz", "", "| loop | p50 µs | p99 µs | max µs |",
+          "|---|---|---|---|"]
+    for k, label in (("sleep_loop", "plain time.sleep(next - now)"),
+                     ("periodic_loop", "suspension_hil.runtime.cycle.PeriodicLoop (sleep, then 50 µs spin)"),
+                     ("periodic_loop_with_recorder", "PeriodicLoop + Rerun recorder thread")):
+        p = lt[k]
+        L.append(f"| {label} | {_f(p.get('p50'))} | {_f(p.get('p99'))} | {_f(p.get('max'))} |")
+    L += ["", f"**Ahead:** the periodic loop wakes {lt['sleep_loop']['p50'] / max(lt['periodic_loop']['p50'], 1e-3):.0f}× "
+          f"closer to its deadline at the median than the plain sleep loop (the kernel's timer "
+          f"slack is spent spinning); the tail (p99, max) is the machine's scheduling, which "
+          f"neither loop controls.", ""]
+    L += ["## The rig", "", "| rate | deadline misses | sensor→command p50 / p99 µs | plant lateness p99 µs |",
+          "|---|---|---|---|"]
+    for rate, g in r["rig"].items():
+        lat, late = g["sensor_to_command_us"], g["plant_lateness_us"]
+        L.append(f"| {rate} Hz | {100 * g['deadline_miss_rate']:.3f} % | {_f(lat['p50'], '.0f')} / "
+                 f"{_f(lat['p99'], '.0f')} | {_f(late['p99'], '.0f')} |")
+    L += ["", "Targets at 1 kHz (idle machine): misses < 0.1 %, p99 < 500 µs. Both nodes, the "
+          "launcher's logger and the OS share 2 cores; every kernel preemption of a few ms costs "
+          "deadlines.", "", "## Bus load of the contract (worst-case stuffing)", "",
+          "| bitrate | load |", "|---|---|"]
+    for b, v in r["bus_load"].items():
+        L.append(f"| {int(b) // 1000} kbit/s | {100 * v['load']:.1f} %{' (overloaded)' if v['load'] > 1 else ''} |")
+    return "\n".join(L) + "\n"

@@ -1,0 +1,171 @@
+"""A python-can bus from python-can's own conventions, with an `auto` choice for this project.
+
+Settings come, first found first, from the command line (`-i/--interface`, `-c/--channel`,
+`-b/--bitrate`, as python-can's tools spell them), python-can's `can.rc` dict, its environment
+variables (`CAN_INTERFACE`, `CAN_CHANNEL`, `CAN_BITRATE`, `CAN_CONFIG`) and its config file
+(`~/can.conf`, `/etc/can.conf`, `~/.can`, `~/.canrc`; section `[default]`). When none names an interface, or it is `auto`: `socketcan` on `vcan0` if
+that interface exists, else `udp_multicast` on an interface-local IPv6 group with hop limit 0,
+which the kernel loops back and never sends off the host.
+
+python-can's multicast bus hears its own frames; SocketCAN and `virtual` do not. The bus
+returned here filters them out, so every transport behaves alike.
+"""
+from __future__ import annotations
+
+import ipaddress
+import socket
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import can.util
+
+from suspension_hil.config import ConfigError, require
+
+AUTO = "auto"
+VCAN = "vcan0"
+LOOPBACK_GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"   # scope 1: interface-local
+LOOPBACK_PORT = 43113
+_VCAN_HELP = ("create it with: sudo modprobe vcan && sudo ip link add dev vcan0 type vcan "
+              "&& sudo ip link set up vcan0")
+
+
+def interface_local(group: str) -> bool:
+    """True for an IPv6 multicast group of scope 1 (ffX1::/16): the kernel keeps it on the host.
+    Every other group (python-can's defaults among them: IPv4, or IPv6 scope 5) can leave it."""
+    try:
+        addr = ipaddress.ip_address(group)
+    except ValueError:
+        return False
+    return addr.version == 6 and addr.is_multicast and (addr.packed[1] & 0x0F) == 1
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    interface: str | None = None   # None: python-can's environment / config file, else auto
+    channel: str | None = None
+    bitrate: int | None = None     # for real adapters; vcan and multicast have none
+    port: int = LOOPBACK_PORT      # udp_multicast only
+
+    def __post_init__(self):
+        if self.interface not in (None, AUTO):
+            require(self.interface in can.VALID_INTERFACES, "interface",
+                    self.interface, f"unknown; use auto or one of {sorted(can.VALID_INTERFACES)}")
+        if self.bitrate is not None:
+            require(self.bitrate > 0, "bitrate", self.bitrate, "must be > 0")
+        require(0 < self.port < 65536, "port", self.port, "must be a UDP port")
+
+
+def add_bus_arguments(parser) -> None:
+    """python-can's bus options (-i/-c/-b) on an argparse parser, with `auto` allowed."""
+    group = parser.add_argument_group("CAN bus (python-can conventions)")
+    group.add_argument("-i", "--interface", choices=[AUTO, *sorted(can.VALID_INTERFACES)],
+                       help="python-can interface; default: CAN_INTERFACE / can.ini, else auto "
+                            "(socketcan:vcan0 if it exists, else loopback udp_multicast)")
+    group.add_argument("-c", "--channel", help="channel, e.g. vcan0 or a multicast group")
+    group.add_argument("-b", "--bitrate", type=int, help="bitrate of a real adapter")
+
+
+def bus_config_from_args(args) -> BusConfig:
+    return BusConfig(interface=args.interface, channel=args.channel, bitrate=args.bitrate)
+
+
+def has_netdev(name: str) -> bool:
+    return Path("/sys/class/net", name).exists()
+
+
+def kernel_has_can() -> bool:
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+        return True
+    except (OSError, AttributeError):
+        return False
+
+
+def _python_can_settings() -> dict:
+    """What python-can's can.rc, environment and config file say, in python-can's order."""
+    settings: dict = {}
+    for source in (can.rc, can.util.load_environment_config(), can.util.load_file_config()):
+        for key, value in source.items():
+            settings.setdefault("interface" if key == "bustype" else key, value)
+    return settings
+
+
+def resolve(config: BusConfig = BusConfig()) -> dict:
+    """The keyword arguments for `can.Bus`, with `auto` decided; raises ConfigError."""
+    given = {k: v for k, v in (("interface", config.interface), ("channel", config.channel),
+                               ("bitrate", config.bitrate)) if v is not None}
+    settings = {**(_python_can_settings() if "interface" not in given else {}), **given}
+    interface = settings.get("interface") or AUTO
+    if interface == AUTO:
+        interface = "socketcan" if has_netdev(VCAN) and kernel_has_can() else "udp_multicast"
+        settings.setdefault("channel", VCAN if interface == "socketcan" else LOOPBACK_GROUP)
+    require(interface in can.VALID_INTERFACES, "link.bus.interface", interface,
+            f"unknown; use auto or one of {sorted(can.VALID_INTERFACES)}")
+    kwargs = {"interface": interface, **{k: v for k, v in settings.items() if k != "interface"}}
+    if interface == "socketcan":
+        channel = kwargs.setdefault("channel", VCAN)
+        require(kernel_has_can(), "link.bus.interface", interface,
+                "this kernel has no SocketCAN (AF_CAN); use auto or udp_multicast")
+        require(has_netdev(channel), "link.bus.channel", channel,
+                f"no such network interface; {_VCAN_HELP}" if channel == VCAN
+                else "no such network interface")
+    elif interface == "udp_multicast":
+        channel = kwargs.setdefault("channel", LOOPBACK_GROUP)
+        require(interface_local(channel), "link.bus.channel", channel,
+                f"not an interface-local IPv6 multicast group (ffX1::), so frames could reach "
+                f"the network; use {LOOPBACK_GROUP}")
+        kwargs.setdefault("hop_limit", 0)
+        kwargs.setdefault("port", config.port)
+        kwargs.setdefault("fd", False)
+        kwargs.pop("bitrate", None)
+    elif interface == "virtual":
+        kwargs.setdefault("channel", "suspension-hil")
+        kwargs.pop("bitrate", None)
+    return kwargs
+
+
+def open_bus(config: BusConfig = BusConfig(), **extra) -> can.BusABC:
+    """A python-can bus for `config`; ConfigError names what is wrong if it cannot open."""
+    kwargs = {**resolve(config), **extra}
+    try:
+        bus = can.Bus(ignore_config=True, **kwargs)
+    except (can.CanError, OSError, ImportError) as exc:
+        raise ConfigError("link.bus", kwargs, f"could not open the bus: {exc}") from exc
+    return OwnFrameFilter(bus) if kwargs["interface"] == "udp_multicast" else bus
+
+
+class OwnFrameFilter(can.BusABC):
+    """Drops the frames a bus hears of its own sending (multicast loops them back)."""
+
+    def __init__(self, bus: can.BusABC, remember: int = 256):
+        self.bus = bus
+        self._sent: deque[tuple[int, bytes]] = deque(maxlen=remember)
+        super().__init__(channel=bus.channel_info)
+        self.channel_info = bus.channel_info
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.bus.send(msg, timeout)
+        self._sent.append((msg.arbitration_id, bytes(msg.data)))
+
+    def _recv_internal(self, timeout: float | None):
+        msg = self.bus.recv(timeout)
+        while msg is not None and self._is_own(msg):
+            msg = self.bus.recv(0)             # drain on without waiting; BusABC waits on
+        return msg, False
+
+    def _is_own(self, msg: can.Message) -> bool:
+        try:
+            self._sent.remove((msg.arbitration_id, bytes(msg.data)))
+            return True
+        except ValueError:
+            return False
+
+    def shutdown(self) -> None:
+        if not self._is_shutdown:
+            super().shutdown()
+            self.bus.shutdown()
+
+    def fileno(self) -> int:
+        return self.bus.fileno()

@@ -1,0 +1,110 @@
+"""The only module that imports cantools: typed values in, CAN payloads out, and back.
+
+A message is end-to-end protected when its DBC has a `...CRC` signal at bits 0-7 and a
+`...Counter` signal at bits 8-11 (suspension_hil.can.e2e). Encoding clamps every value to its signal's DBC
+range and reports which were clamped (never wrapped); the counter of each protected message is
+kept here, so a sender only gives the physical values. Decoding never raises: malformed input
+comes back as a `Decoded` with a status saying what was wrong.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+import cantools
+
+from suspension_hil.can import e2e
+
+OK, UNKNOWN_ID, BAD_LENGTH, BAD_CRC, UNDECODABLE = (
+    "ok", "unknown_id", "bad_length", "bad_crc", "undecodable")
+
+
+class Encoded(NamedTuple):
+    frame_id: int
+    data: bytes
+    clamped: tuple[str, ...] = ()
+
+
+class Decoded(NamedTuple):
+    status: str
+    frame_id: int
+    name: str = ""
+    values: dict | None = None
+    counter: int | None = None
+
+
+class _Message:
+    """What the codec needs of one DBC message, worked out once."""
+
+    def __init__(self, msg):
+        self.msg = msg
+        by_start = {s.start: s for s in msg.signals}
+        crc, ctr = by_start.get(0), by_start.get(8)
+        self.protected = (crc is not None and crc.name.endswith("CRC") and crc.length == 8
+                          and ctr is not None and ctr.name.endswith("Counter")
+                          and ctr.length == 4)
+        e2e_signals = {crc.name, ctr.name} if self.protected else set()
+        inf = float("inf")
+        self.ranges = [(s.name, -inf if s.minimum is None else s.minimum,
+                        inf if s.maximum is None else s.maximum)
+                       for s in msg.signals if s.name not in e2e_signals]
+        self.template = {s.name: 0 for s in msg.signals}
+        self.counter = 0
+
+
+class Codec:
+    def __init__(self, db):
+        self.db = db
+        self._by_name = {m.name: _Message(m) for m in db.messages}
+        self._by_id = {m.msg.frame_id: m for m in self._by_name.values()}
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> "Codec":
+        """Load a DBC with cantools' strict checks (overlapping signals, ranges)."""
+        return cls(cantools.database.load_file(str(path), strict=True))
+
+    def message(self, name: str):
+        return self._by_name[name].msg
+
+    def protected(self, name: str) -> bool:
+        return self._by_name[name].protected
+
+    def next_counter(self, name: str) -> int:
+        """The E2E counter the next frame of `name` will carry."""
+        return self._by_name[name].counter
+
+    def encode(self, name: str, values: dict) -> Encoded:
+        """Payload of `name` from physical values; missing signals are 0, E2E applied."""
+        m = self._by_name[name]
+        out, clamped = dict(m.template), ()
+        for sig, lo, hi in m.ranges:
+            v = values.get(sig)
+            if v is None:
+                continue
+            if not lo <= v <= hi:
+                v = 0 if v != v else (lo if v < lo else hi)     # NaN is sent as 0, flagged
+                clamped += (sig,)
+            out[sig] = v
+        data = bytearray(m.msg.encode(out, scaling=True, strict=False))
+        if m.protected:
+            e2e.protect(data, m.msg.frame_id, m.counter)
+            m.counter = (m.counter + 1) % e2e.COUNTER_MODULO
+        return Encoded(m.msg.frame_id, bytes(data), clamped)
+
+    def decode(self, frame_id: int, data: bytes) -> Decoded:
+        """Physical values of a received payload, or a status naming what was wrong."""
+        m = self._by_id.get(frame_id)
+        if m is None:
+            return Decoded(UNKNOWN_ID, frame_id)
+        if len(data) != m.msg.length:
+            return Decoded(BAD_LENGTH, frame_id, m.msg.name)
+        counter = None
+        if m.protected:
+            counter = e2e.counter_of(data)
+            if not e2e.check(data, frame_id):
+                return Decoded(BAD_CRC, frame_id, m.msg.name, counter=counter)
+        try:
+            values = m.msg.decode(data, decode_choices=False, scaling=True)
+        except Exception:  # cantools raises several types; a bad payload must not escape
+            return Decoded(UNDECODABLE, frame_id, m.msg.name, counter=counter)
+        return Decoded(OK, frame_id, m.msg.name, values, counter)

@@ -1,0 +1,285 @@
+"""Receive validity per message: freshness, counter continuity, CRC, with hysteresis.
+
+In the manner of opendbc's CAN parser: a monitor never raises, it keeps flags and counters, and
+time is passed in. A frame's counter is compared with the last accepted one; the elapsed time
+since then resolves what a 4-bit counter alone cannot (a burst of more than 7 lost frames, or a
+frame from the past), so that with a regular sender every fault lands in its own counter:
+
+- lost:         frames that never arrived (counter gap), corrected when a late one turns up;
+                `lost_by_time` says how many of them only the elapsed time suggests (below)
+- duplicated:   the same payload again with the same counter
+- frozen:       a new payload with the previous counter (the sender's counter is stuck)
+- out_of_order: a frame older than the last accepted one that had been counted lost
+- stale:        a frame older than the last accepted one that had arrived before (a replay)
+- bad_crc, bad_length, undecodable: failed the codec's checks
+- timeouts:     no accepted frame for `timeout_cycles` cycles
+
+A frozen or failed frame stands in for one the sender sent, so it is not counted as lost too.
+
+Time alone can call a frame old when it is not: a sender catching up after a stall sends
+frames back to back. So a frame is judged to be from the past only if it can be: its place was
+counted lost, or it repeats the payload of an accepted frame there. Beyond 14 frames a 4-bit
+counter cannot tell a loss from 15 more, and the count rests on arrival times: exact with a
+sender on schedule, off by 15 when the sender stalled during the loss. Those 15s are counted in
+`lost_by_time` as well, so `lost - lost_by_time` is what the counter proves.
+
+When a frame taken for one after a long loss is followed within half a cycle by the next, the
+sender was catching up after a stall instead: the loss is taken back (`stalls_reverted`).
+A frame with the counter of the last accepted one is never accepted, so when a freeze lasts a
+multiple of 15 frames the first frame after it is counted frozen too (the safe side).
+
+Only accepted frames carry new data. `valid` needs a fresh frame and, after any loss of
+validity, `recover_frames` accepted frames in a row; it drops when a timeout occurs or when the
+leaky error budget (each fault +1, each accepted frame -1, saturating) reaches `max_errors`;
+so after a burst validity returns within `max(recover_frames, max_errors)` good frames.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+from suspension_hil.can import e2e
+from suspension_hil.can.codec import BAD_CRC, BAD_LENGTH, OK, UNDECODABLE, UNKNOWN_ID, Codec, Decoded
+from suspension_hil.config import require
+
+FAULT_COUNTS = ("lost", "duplicated", "frozen", "out_of_order", "stale", "bad_crc",
+                "bad_length", "undecodable", "timeouts")
+_EARLY = 2.0                          # cycles a frame may come before its slot (jitter)
+_REMEMBERED = e2e.COUNTER_MODULO - 1   # how far back a late frame can be told from a replay
+_STATUS_COUNT = {BAD_CRC: "bad_crc", BAD_LENGTH: "bad_length", UNDECODABLE: "undecodable"}
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    timeout_cycles: float = 5.0   # freshness limit, in cycle times of the message
+    recover_frames: int = 3       # accepted frames in a row to regain validity
+    max_errors: int = 5           # leaky error budget that drops validity
+
+    def __post_init__(self):
+        require(self.timeout_cycles > 1, "timeout_cycles", self.timeout_cycles,
+                "must exceed 1 cycle")
+        require(self.recover_frames >= 1, "recover_frames", self.recover_frames,
+                "must be at least 1")
+        require(self.max_errors >= 1, "max_errors", self.max_errors,
+                "must be at least 1")
+
+
+class MessageMonitor:
+    """Validity of one cyclic message; feed it every decoded frame and poll it each cycle."""
+
+    def __init__(self, name: str, cycle_s: float, protected: bool,
+                 config: MonitorConfig = MonitorConfig()):
+        require(cycle_s > 0, f"{name}.cycle_s", cycle_s, "must be positive")
+        self.name, self.cycle_s, self.protected, self.config = name, cycle_s, protected, config
+        self.timeout_s = config.timeout_cycles * cycle_s
+        self.counts = dict.fromkeys(("frames", "accepted", "invalid_episodes", "stalls_reverted",
+                                     "lost_by_time")
+                                    + FAULT_COUNTS, 0)
+        self.valid = False
+        self.last_time: float | None = None      # when the last accepted frame was handled
+        self._last_arrival = 0.0                 # when it arrived (frame timestamp)
+        self._last_counter: int | None = None
+        self._last_data: bytes | None = None
+        self._index = 0                          # sequence number of the last accepted frame
+        self._missing: set[int] = set()          # sequence numbers counted lost, recent ones
+        self._recent: deque = deque(maxlen=2 * _REMEMBERED)   # (index, payload) that came lately
+        self._stand_ins = 0
+        self._by_time = 0                        # lost frames the last accept added on time alone
+        self.losses: list[tuple] = []            # first 64: (index, counter gap, lost, elapsed)
+        self._errors = 0
+        self._good_run = 0
+        self._timed_out = False
+
+    @property
+    def invalid_frames(self) -> int:
+        """Frames that failed the codec's checks (what a status frame reports)."""
+        c = self.counts
+        return c["bad_crc"] + c["bad_length"] + c["undecodable"]
+
+    @property
+    def index(self) -> int:
+        """Sequence number of the last accepted frame (the first is 0), lost ones counted."""
+        return self._index
+
+    def poll(self, now: float) -> bool:
+        """Check freshness at `now`; returns `valid`."""
+        if (self.last_time is not None and not self._timed_out
+                and now - self.last_time > self.timeout_s):
+            self._timed_out = True
+            self.counts["timeouts"] += 1
+            self._invalidate()
+        return self.valid
+
+    def on_frame(self, frame: Decoded, data: bytes, now: float,
+                 arrival: float | None = None) -> bool:
+        """Judge one received frame of this message; True if it carries new, intact data.
+
+        `now` is the node's clock (freshness); `arrival` the frame's own timestamp, which
+        tells the spacing of frames even when the node handles a backlog late."""
+        arrival = now if arrival is None else arrival
+        self.counts["frames"] += 1
+        self.poll(now)
+        if frame.status != OK:
+            self._fault(_STATUS_COUNT.get(frame.status, "undecodable"))
+            self._stand_ins += 1
+            return False
+        if not self.protected or self._last_counter is None:
+            self._accept(frame.counter, data, now, arrival, lost=0)
+            return True
+        gap = e2e.counter_gap(self._last_counter, frame.counter)
+        repeat = data == self._last_data
+        # the same counter is a repeat, unless nothing came for about 15k cycles (a long loss)
+        ahead = 0 if gap == 0 and (repeat or self._stand_ins) else self._frames_ahead(gap, arrival)
+        if ahead < 0 and not self._seen_before(self._index + ahead, data):
+            ahead = self._frames_forward(gap, arrival)   # nothing of the past it could be
+        if ahead == 0:
+            self._fault("duplicated" if repeat else "frozen")
+            self._stand_ins += not repeat
+            return False
+        if ahead < 0:
+            index = self._index + ahead
+            if index in self._missing:
+                self._missing.discard(index)
+                self._recent.append((index, data))     # it came: a replay of it is stale
+                self.counts["lost"] = max(self.counts["lost"] - 1, 0)
+                self._fault("out_of_order")
+            else:
+                self._fault("stale")
+            return False
+        self._revert_if_caught_up(gap, arrival)
+        lost = max(ahead - 1 - self._stand_ins, 0)
+        self._by_time = ahead - (gap or e2e.COUNTER_MODULO)   # the part only time suggested
+        self.counts["lost_by_time"] += min(self._by_time, lost)
+        if lost and len(self.losses) < 64:     # what the counter and the clock said, for reports
+            self.losses.append((self._index + ahead, gap, lost,
+                                round((arrival - self._last_arrival) / self.cycle_s, 1)))
+        self._missing.update(range(self._index + max(1, ahead - _REMEMBERED), self._index + ahead))
+        self._index += ahead
+        if self._missing:
+            self._missing = {i for i in self._missing if i > self._index - _REMEMBERED}
+        self._accept(frame.counter, data, now, arrival, lost)
+        return True
+
+    def _revert_if_caught_up(self, gap: int, arrival: float) -> None:
+        """The previous frame was taken as 15k frames ahead because it came late. If this one
+        follows it within half a cycle, the sender was catching up after a stall, not resuming
+        after a loss: take those 15k lost frames back."""
+        if self._by_time and gap == 1 and arrival - self._last_arrival < 0.5 * self.cycle_s:
+            self.counts["lost"] = max(self.counts["lost"] - self._by_time, 0)
+            self.counts["lost_by_time"] = max(self.counts["lost_by_time"] - self._by_time, 0)
+            self.counts["stalls_reverted"] += 1
+            self._index -= self._by_time
+            self._missing = {i - self._by_time for i in self._missing}
+            moved = self._index + self._by_time          # the frame's index before the revert
+            self._recent = deque(((i - self._by_time if i == moved else i, d)
+                                  for i, d in self._recent), maxlen=self._recent.maxlen)
+        self._by_time = 0
+
+    def _frames_ahead(self, gap: int, arrival: float) -> int:
+        """How many frames past the last accepted one this is; <= 0 for one from the past.
+
+        The counter gives the answer modulo 15; the time since the last accepted frame, in
+        cycles, picks the multiple. A frame is from the past if gap - 15 is nearer the elapsed
+        time than gap. Otherwise it is the largest gap + 15m not beyond the elapsed time plus
+        `_EARLY` cycles: after a real burst of losses the next frame comes on schedule, while
+        a sender that stalled sends late, so a stall of up to 15 - _EARLY cycles is not taken
+        for 15 more lost frames."""
+        elapsed = (arrival - self._last_arrival) / self.cycle_s
+        if gap == 1 and elapsed < 8:            # the usual case: the next frame
+            return 1
+        if abs(gap - e2e.COUNTER_MODULO - elapsed) < abs(gap - elapsed):
+            return gap - e2e.COUNTER_MODULO
+        return self._frames_forward(gap, arrival)
+
+    def _frames_forward(self, gap: int, arrival: float) -> int:
+        """The largest gap + 15m not beyond the elapsed cycles plus `_EARLY` (0: a repeat)."""
+        elapsed = (arrival - self._last_arrival) / self.cycle_s
+        ahead = gap if gap else e2e.COUNTER_MODULO
+        while ahead + e2e.COUNTER_MODULO <= elapsed + _EARLY:
+            ahead += e2e.COUNTER_MODULO
+        return ahead if gap or ahead <= elapsed + _EARLY else 0
+
+    def _seen_before(self, index: int, data: bytes) -> bool:
+        """Whether a frame judged by time to be from the past can be: one counted lost (late),
+        or a repeat of a recent accepted one (a replay). Anything else is a new frame that came
+        early, as frames do when a stalled sender catches up."""
+        return index in self._missing or (index, data) in self._recent
+
+    def _accept(self, counter, data, now, arrival, lost):
+        self.counts["accepted"] += 1
+        self._recent.append((self._index, data))
+        if lost:
+            self.counts["lost"] += lost
+            self._errors = min(self._errors + lost, self.config.max_errors)
+            self._good_run = 0
+            self._check_budget()
+        self._errors = max(self._errors - 1, 0)
+        self._last_counter, self._last_data, self.last_time = counter, data, now
+        self._last_arrival = arrival
+        self._stand_ins = 0
+        self._timed_out = False
+        self._good_run += 1
+        if not self.valid and self._good_run >= self.config.recover_frames and not self._errors:
+            self.valid = True
+
+    def _fault(self, kind: str):
+        self.counts[kind] += 1
+        self._errors = min(self._errors + 1, self.config.max_errors)
+        self._good_run = 0
+        self._check_budget()
+
+    def _check_budget(self):
+        if self._errors >= self.config.max_errors:
+            self._invalidate()
+
+    def _invalidate(self):
+        if self.valid:
+            self.counts["invalid_episodes"] += 1
+        self.valid = False
+        self._good_run = 0
+
+
+class Receiver:
+    """The receive side of a node: decodes every frame, counts what is malformed or foreign,
+    and routes the rest to the monitor of its message. Nothing here raises."""
+
+    def __init__(self, codec: Codec, cycles_s: dict[str, float],
+                 config: MonitorConfig = MonitorConfig(), frame_timestamps: bool = False):
+        self.codec = codec
+        self.frame_timestamps = frame_timestamps   # judge spacing by msg.timestamp
+        self.monitors = {name: MessageMonitor(name, cycle, codec.protected(name), config)
+                         for name, cycle in cycles_s.items()}
+        self.counts = dict.fromkeys(("error_frames", "remote_frames", "unknown_id",
+                                     "unmonitored", "malformed"), 0)
+
+    def receive(self, msg, now: float) -> Decoded | None:
+        """The decoded frame if it carries new, intact data of a monitored message, else None."""
+        try:
+            if msg.is_error_frame:
+                self.counts["error_frames"] += 1
+                return None
+            if msg.is_remote_frame:
+                self.counts["remote_frames"] += 1
+                return None
+            data = bytes(msg.data)
+            frame = self.codec.decode(msg.arbitration_id, data)
+        except Exception:  # not a can.Message at all: count it, never stop the loop
+            self.counts["malformed"] += 1
+            return None
+        if frame.status == UNKNOWN_ID:
+            self.counts["unknown_id"] += 1
+            return None
+        monitor = self.monitors.get(frame.name)
+        if monitor is None:
+            self.counts["unmonitored"] += 1
+            return None
+        arrival = msg.timestamp if self.frame_timestamps and msg.timestamp else None
+        return frame if monitor.on_frame(frame, data, now, arrival) else None
+
+    def poll(self, now: float) -> dict[str, bool]:
+        return {name: m.poll(now) for name, m in self.monitors.items()}
+
+    def report(self) -> dict:
+        return {"receiver": dict(self.counts),
+                **{name: {**m.counts, "valid": m.valid, "losses": m.losses}
+                   for name, m in self.monitors.items()}}

@@ -1,0 +1,222 @@
+"""`hil`: the rig's command line. `hil sim`, `hil rig`, `hil view`, `hil reproduce`, `hil bench`."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from controller_rt.controller import LAWS
+from suspension_hil.config import ConfigError, load_toml
+from plant_rt.roads import ROAD_HELP
+
+
+# Command-line option -> where it goes in the scenario (an option may set several places).
+OPTION_PATHS = {
+    "duration": [("run", "duration_s")],
+    "seed": [("run", "seed")],
+    "road": [("plant", "road")],
+    "speed": [("plant", "speed_kmh")],
+    "rate": [("plant", "rate_hz"), ("controller", "rate_hz")],
+    "sprung_mass_scale": [("plant", "sprung_mass_scale")],
+    "controller": [("controller", "law")],
+}
+
+
+def _sim_overrides(a: argparse.Namespace) -> dict:
+    """Only what was given on the command line overrides the scenario file."""
+    out: dict = {"run": {}, "plant": {}, "controller": {}}
+    for option, paths in OPTION_PATHS.items():
+        value = getattr(a, option)
+        if value is not None:
+            for section, key in paths:
+                out[section][key] = value
+    if a.adaptation is not None:
+        bounded = a.adaptation == "bounded"
+        for preset in ("fapismc_paper", "fapismc_designed"):
+            out["controller"][preset] = {"adaptation": {"bounded": bounded}}
+    return out
+
+
+def add_scenario_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", type=Path, help="scenario TOML file (options below override it)")
+    p.add_argument("--road", help=ROAD_HELP)
+    p.add_argument("--controller", help=" | ".join(LAWS))
+    p.add_argument("--duration", type=float, help="seconds of simulated time")
+    p.add_argument("--seed", type=int, help="seed of the road and the sensor noise")
+    p.add_argument("--rate", type=float, help="plant and control rate, Hz")
+    p.add_argument("--speed", type=float, help="vehicle speed, km/h")
+    p.add_argument("--sprung-mass-scale", type=float,
+                   help="payload the controller does not know: plant ms times this")
+    p.add_argument("--adaptation", choices=("literal", "bounded"),
+                   help="adaptive law of both FAPISMC presets")
+
+
+def scenario_from_args(a: argparse.Namespace):
+    from suspension_hil.scenario import resolve
+    data = load_toml(a.scenario) if a.scenario else {}
+    return resolve(data, _sim_overrides(a))
+
+
+def cmd_sim(a: argparse.Namespace) -> int:
+    from suspension_hil.sim.metrics import physical_metrics
+    from suspension_hil.rig.runfolder import dumps_json, write_run
+    from suspension_hil.sim.lockstep import simulate
+    s = scenario_from_args(a)
+    trace = simulate(s)
+    result = {"metrics": physical_metrics(trace, s.plant.rate_hz), "scenario": s.to_dict()}
+    if a.out:
+        write_run(a.out, s.to_dict(), result["metrics"], trace)
+        if not a.no_trace:
+            from suspension_hil.rig.launcher import recording_id
+            from suspension_hil.signals import record_sim
+            record_sim(trace, a.out / "recording.rrd", recording_id(a.out))
+    if a.json:
+        print(dumps_json(result))
+    else:
+        for k, v in result["metrics"].items():
+            print(f"{k:22s} {v:.6g}")
+        if a.out:
+            print(f"run folder: {a.out}")
+    return 0
+
+
+def cmd_reproduce(a: argparse.Namespace) -> int:
+    from suspension_hil.reports.reproduce import reproduce
+    path = reproduce(a.out, seed=a.seed, quick=a.quick)
+    print(f"report: {path}")
+    return 0
+
+
+def cmd_rig(a: argparse.Namespace) -> int:
+    import time
+    from suspension_hil.rig.launcher import run_rig
+    from suspension_hil.rig.nodes import bus_overrides
+    from suspension_hil.scenario import _merge
+    a_overrides = _sim_overrides(a)
+    data = load_toml(a.scenario) if a.scenario else {}
+    if a.faults:
+        faults = load_toml(a.faults, "faults")
+        if set(faults) != {"faults"}:
+            raise ConfigError("faults", str(a.faults),
+                              "a faults file holds [[faults]] tables and nothing else")
+        data = {**data, "faults": faults.get("faults", [])}
+    from suspension_hil.scenario import resolve
+    s = resolve(data, _merge(a_overrides, bus_overrides(a)))
+    out = a.out or Path("runs") / time.strftime("rig-%Y%m%d-%H%M%S")
+    viewer = None
+    if a.viewer:
+        from suspension_hil.runtime.viewer import grpc_url, serve, web_url
+        viewer = serve(grpc_port=a.viewer_port, web_port=a.viewer_web_port)
+        print(f"live viewer: {web_url(a.viewer_port, a.viewer_web_port)}", file=sys.stderr)
+    try:
+        code = run_rig(s, out, live=not a.quiet, trace=not a.no_trace,
+                       viewer_url=grpc_url(a.viewer_port) if viewer else None)
+        print(f"run folder: {out}")
+        if viewer:
+            print("viewer still serving the run; Ctrl-C to stop it", file=sys.stderr)
+            _wait_for_interrupt(viewer)
+    finally:
+        if viewer:
+            from suspension_hil.runtime.viewer import stop
+            stop(viewer)
+    return code
+
+
+def _wait_for_interrupt(proc) -> None:
+    """Until Ctrl-C or SIGTERM (either ends the wait; the caller stops the viewer)."""
+    import signal
+
+    def interrupt(_signum, _frame):
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, interrupt)
+    try:
+        proc.wait()
+    except KeyboardInterrupt:
+        pass
+
+
+def cmd_view(a: argparse.Namespace) -> int:
+    from suspension_hil.runtime.viewer import serve, web_url
+    path = a.run / "recording.rrd" if a.run.is_dir() else a.run
+    if not path.is_file():
+        raise ConfigError("run", str(a.run), "has no recording.rrd (was it run with --no-trace?)")
+    from suspension_hil.runtime.viewer import stop
+    proc = serve([path], a.port, a.web_port)
+    print(f"viewer: {web_url(a.port, a.web_port)}  (Ctrl-C to stop)", flush=True)
+    try:
+        _wait_for_interrupt(proc)
+    finally:
+        stop(proc)
+    return 0
+
+
+def cmd_bench(a: argparse.Namespace) -> int:
+    from suspension_hil.bench.measures import rig_bench, trace_bench
+    if a.trace:
+        trace_bench(2000 if a.quick else 5000, 3.0 if a.quick else 20.0)
+        return 0
+    if a.rig:
+        return rig_bench(a.rig_duration, a.rate or 1000.0, a.out, a.overrun)["exit_code"]
+    from suspension_hil.bench.suite import run_suite
+    out = a.out or Path("runs/bench")
+    run_suite(a.quick, out)
+    print(f"bench: {out / 'bench.md'} and bench.json")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="hil", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("sim", help="offline lockstep simulation (no bus, no clock)")
+    add_scenario_options(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", type=Path, help="write the run folder here")
+    p.add_argument("--no-trace", action="store_true", help="no recording.rrd in the run folder")
+    p.set_defaults(func=cmd_sim)
+    p = sub.add_parser("reproduce", help="every preset on the paper's roads, with report.md")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--quick", action="store_true", help="shorter runs (for tests)")
+    p.set_defaults(func=cmd_reproduce)
+    p = sub.add_parser("rig", help="both nodes as real-time processes over CAN")
+    add_scenario_options(p)
+    p.add_argument("--faults", type=Path, help="TOML file of [[faults]] rules (plant's bus)")
+    p.add_argument("--out", type=Path, help="run folder (default runs/rig-<time>)")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--no-trace", action="store_true", help="no Rerun recording")
+    p.add_argument("--viewer", action="store_true",
+                   help="serve Rerun's web viewer on 127.0.0.1 and stream the run into it")
+    p.add_argument("--viewer-port", type=int, default=9876, help="its gRPC port")
+    p.add_argument("--viewer-web-port", type=int, default=9090, help="its HTTP port")
+    from suspension_hil.can.bus import add_bus_arguments
+    add_bus_arguments(p)
+    p.set_defaults(func=cmd_rig)
+    p = sub.add_parser("view", help="serve a run's recording.rrd in Rerun's web viewer")
+    p.add_argument("run", type=Path, help="run folder (or an .rrd file)")
+    p.add_argument("--port", type=int, default=9876, help="gRPC port")
+    p.add_argument("--web-port", type=int, default=9090, help="HTTP port of the web viewer")
+    p.set_defaults(func=cmd_view)
+    p = sub.add_parser("bench", help="every figure beside its baseline: bench.json, bench.md")
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--trace", action="store_true",
+                   help="instead: what the Rerun recorder adds to the loop and to the rig")
+    p.add_argument("--rig", action="store_true",
+                   help="instead: hil rig in real time, deadline misses and latency")
+    p.add_argument("--rig-duration", type=float, default=30.0, help="seconds (with --rig)")
+    p.add_argument("--rate", type=float, help="control rate, Hz (with --rig; default 1000)")
+    p.add_argument("--out", type=Path,
+                   help="where bench.json and bench.md go (default runs/bench); with --rig, "
+                        "the rig's run folder")
+    p.add_argument("--overrun", choices=("catch_up", "skip"), default="catch_up",
+                   help="the plant loop's overrun policy (with --rig)")
+    p.set_defaults(func=cmd_bench)
+    a = ap.parse_args(argv)
+    try:
+        return a.func(a)
+    except ConfigError as err:
+        print(f"hil: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Reports: the paper reproduction and the figures of runs."""

@@ -1,0 +1,198 @@
+"""`hil rig`: both nodes as separate processes on one bus, in real time, and their run folder.
+
+The launcher validates the scenario before anything starts, writes it resolved into the run
+folder (both nodes read that file), records the bus into `can.log` (candump -l format) from a
+third socket, shows a live status line, and watches the nodes: a node that exits with an error
+or a bus that goes silent stops the other, and the failure is written to the run folder and
+the exit code. SIGINT/SIGTERM to the launcher stop both nodes cleanly; the folder is written
+whatever ended the run.
+"""
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import can
+
+from suspension_hil.can.bus import open_bus, resolve as resolve_bus
+from suspension_hil.rig.runfolder import write_scenario
+
+EXIT_OK, EXIT_NODE_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+NODES = ("controller", "plant")      # the controller first: the plant waits for it
+HANG_S = 5.0                        # no frame on the bus this long while running: hung
+
+
+class BusWatcher(can.Listener):
+    """Sees every frame (from the logging socket): the live line and the hang detector. The
+    live latency is the median, over the last 1000 commands, of bus time from a sensor frame
+    to the command echoing its counter (the run's figures come from the plant's own clock)."""
+
+    def __init__(self, rate_hz: float):
+        self.rate_hz = rate_hz
+        self.sensor_frames = 0
+        self.frames = 0
+        self._sensor_at: dict[int, float] = {}      # sensor counter -> bus timestamp
+        self.latencies_us: deque[float] = deque(maxlen=1000)
+        self.last_frame = time.monotonic()
+        self.first_frame: float | None = None       # when the first node was heard
+        self.status: dict[str, dict] = {}
+        from suspension_hil.dbc import SUSPENSION_DBC
+        from suspension_hil.can.codec import Codec
+        self.codec = Codec.from_file(SUSPENSION_DBC)
+        self._lock = threading.Lock()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.frames += 1
+        self.last_frame = time.monotonic()
+        if self.first_frame is None:
+            self.first_frame = self.last_frame
+        if msg.arbitration_id == 0x100:
+            self.sensor_frames += 1
+            self._sensor_at[msg.data[1] & 0x0F] = msg.timestamp
+        elif msg.arbitration_id == 0x101 and len(msg.data) == 8:
+            sent = self._sensor_at.get(msg.data[1] >> 4)      # CmdEchoCounter, bits 12-15
+            if sent is not None:
+                self.latencies_us.append((msg.timestamp - sent) * 1e6)
+        elif msg.arbitration_id in (0x200, 0x201):
+            frame = self.codec.decode(msg.arbitration_id, bytes(msg.data))
+            if frame.status == "ok":
+                with self._lock:
+                    self.status[frame.name] = frame.values
+
+    def line(self, duration: float) -> str:
+        from suspension_hil.can.link import Mode
+        with self._lock:
+            p = self.status.get("PlantStatus", {})
+            c = self.status.get("ControllerStatus", {})
+        mode = lambda v, key: Mode(int(v[key])).name.lower() if key in v else "-"   # noqa: E731
+        lat = sorted(self.latencies_us)
+        latency = f"{lat[len(lat) // 2]:5.0f} µs" if lat else "    - µs"
+        return (f"t {self.sensor_frames / self.rate_hz:6.2f}/{duration:.2f} s  latency {latency}  "
+                f"plant {mode(p, 'PlantMode'):8s} misses {int(p.get('PlantDeadlineMisses', 0)):5d} "
+                f"fail-safe {int(p.get('PlantFailSafe', 0))}  controller {mode(c, 'CtrlMode'):8s} "
+                f"misses {int(c.get('CtrlDeadlineMisses', 0)):5d}")
+
+
+def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
+            viewer_url: str | None = None) -> int:
+    """Run both nodes; returns the exit code. `scenario` is already resolved and valid.
+    `trace`: each node records Rerun traces, merged into `recording.rrd` at the end;
+    `viewer_url`: the nodes also stream to that live viewer."""
+    out.mkdir(parents=True, exist_ok=True)
+    bus_kwargs = resolve_bus(scenario.link.bus)        # a bad transport fails before any start
+    scenario_file = write_scenario(out, scenario.to_dict())
+    log_bus = open_bus(scenario.link.bus)
+    channel = "vcan0" if bus_kwargs["interface"] == "socketcan" else "can0"
+    writer = can.CanutilsLogWriter(out / "can.log", channel=channel)
+    watcher = BusWatcher(scenario.plant.rate_hz)
+    notifier = can.Notifier(log_bus, [writer, watcher])
+    procs: dict[str, subprocess.Popen] = {}
+    stderr = {}
+    interrupted = []
+    failure = ""
+
+    def on_signal(signum, _frame):
+        interrupted.append(signal.Signals(signum).name)
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    start = time.monotonic()
+    try:
+        for name in NODES:
+            stderr[name] = open(out / f"{name}.stderr.txt", "w")
+            procs[name] = subprocess.Popen(
+                [sys.executable, "-m", "suspension_hil.rig.nodes", name, "--scenario", str(scenario_file),
+                 "--out", str(out), "--recording-id", recording_id(out)]
+                + ([] if trace else ["--no-trace"])
+                + (["--viewer-url", viewer_url] if viewer_url else []),
+                stdout=subprocess.DEVNULL, stderr=stderr[name])
+        # starting (imports, design) is timed apart from the run: a slow machine may take long
+        # to start and still run in real time once it has
+        startup_limit = scenario.link.startup_timeout_s
+        run_limit = scenario.run.duration_s + 2 * scenario.link.peer_timeout_s + 30
+        while True:
+            time.sleep(0.2)
+            if live:
+                sys.stderr.write("\r" + watcher.line(scenario.run.duration_s))
+                sys.stderr.flush()
+            codes = {n: p.poll() for n, p in procs.items()}
+            if interrupted:
+                failure = f"interrupted by {interrupted[0]}"
+                break
+            bad = [n for n, c in codes.items() if c not in (None, 0)]
+            if bad:
+                failure = f"{bad[0]} node exited with code {codes[bad[0]]}"
+                break
+            if all(c == 0 for c in codes.values()):
+                break
+            if watcher.frames and time.monotonic() - watcher.last_frame > HANG_S \
+                    and any(c is None for c in codes.values()):
+                failure = f"bus silent for {HANG_S:g} s while a node was running (hung)"
+                break
+            now = time.monotonic()
+            if watcher.first_frame is None and now - start > startup_limit:
+                failure = (f"no node on the bus within {startup_limit:g} s of starting them "
+                           f"(link.startup_timeout_s)")
+                break
+            if watcher.first_frame is not None and now - watcher.first_frame > run_limit:
+                failure = f"run took longer than {run_limit:.0f} s"
+                break
+    finally:
+        codes = _stop(procs)
+        for f in stderr.values():
+            f.close()
+        if live:
+            sys.stderr.write("\n")
+        notifier.stop()
+        writer.stop()
+        log_bus.shutdown()
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    from suspension_hil.rig.report import write_rig_folder
+    if trace:
+        failure = failure or merge_traces(out)
+    write_rig_folder(out, scenario, codes, failure, bus_kwargs)
+    if interrupted:
+        return EXIT_INTERRUPTED
+    return EXIT_NODE_FAILED if failure else EXIT_OK
+
+
+def recording_id(out: Path) -> str:
+    """One id for both nodes' recordings, from the run folder, so a rerun of it gets the same."""
+    return f"suspension-hil/{Path(out).resolve().name}"
+
+
+def merge_traces(out: Path) -> str:
+    """The nodes' recordings and the default blueprint into `recording.rrd`; '' if all went
+    well, else what failed (the parts are kept then)."""
+    from suspension_hil.runtime.trace import merge, rerun_available
+    from suspension_hil.signals import write_blueprint
+    parts = [out / "plant.rrd", out / "controller.rrd"]
+    if not rerun_available() or not any(p.is_file() for p in parts):
+        return ""
+    try:
+        bp = write_blueprint(out / "blueprint.rbl")
+        merge(parts, bp, out / "recording.rrd")
+    except (subprocess.SubprocessError, OSError) as err:
+        return f"merging the Rerun recordings failed: {err}"
+    for p in parts + [bp]:
+        p.unlink(missing_ok=True)
+    return ""
+
+
+def _stop(procs: dict[str, subprocess.Popen], grace_s: float = 10.0) -> dict[str, int | None]:
+    """SIGTERM to every node still running, then SIGKILL after `grace_s`."""
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for p in procs.values():
+        try:
+            p.wait(max(deadline - time.monotonic(), 0.1))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+    return {n: p.returncode for n, p in procs.items()}

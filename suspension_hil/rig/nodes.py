@@ -1,0 +1,129 @@
+"""Entry points of the two real-time processes: `plant-rt` and `controller-rt`.
+
+Each reads the whole scenario file and resolves it exactly as `hil` does (so both processes
+agree on every derived value), then builds and runs only its own node. Everything that can be
+wrong with the input is reported here, before any loop starts (exit code 2). A node writes
+`<node>.json` and `<node>_trace.npz` into `--out` however its run ends.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from suspension_hil.dbc import SUSPENSION_DBC
+from suspension_hil.can.bus import add_bus_arguments, open_bus
+from suspension_hil.can.codec import Codec
+from suspension_hil.config import ConfigError, load_toml
+from suspension_hil.can.faults import FaultBus
+from suspension_hil.can.link import Link, on_stop_signals
+
+EXIT_OK, EXIT_BAD_INPUT, EXIT_NO_PEER, EXIT_HALTED = 0, 2, 3, 4
+FAULT_SEED_OFFSET = 0xFA17        # the fault bus's seed is the run seed plus this
+
+
+def bus_overrides(a: argparse.Namespace) -> dict:
+    bus = {k: getattr(a, k) for k in ("interface", "channel", "bitrate")
+           if getattr(a, k, None) is not None}
+    return {"link": {"bus": bus}} if bus else {}
+
+
+def status_cycle_s(codec: Codec, name: str) -> float:
+    return codec.message(name).cycle_time / 1000.0
+
+
+# frame_timestamps: judge frame spacing by each frame's timestamp (kernel or sender time), so a
+# node that handles a backlog late does not mistake it for a burst of losses. Off only when a
+# test drives the nodes with a fake clock.
+def build_plant(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
+    from plant_rt.node import PlantNode
+    codec = Codec.from_file(SUSPENSION_DBC)
+    faults = None
+    if scenario.faults:
+        protected = [m.frame_id for m in codec.db.messages if codec.protected(m.name)]
+        bus = faults = FaultBus(bus, scenario.faults, scenario.run.seed + FAULT_SEED_OFFSET,
+                                protected_ids=protected, clock=clock)
+    period = 1.0 / scenario.plant.rate_hz
+    link = Link(bus, codec, {"ForceCommand": period,
+                             "ControllerStatus": status_cycle_s(codec, "ControllerStatus")},
+                scenario.link.monitor, frame_timestamps)
+    node = PlantNode(scenario.plant, scenario.link, scenario.timing, link, scenario.run.seed,
+                     scenario.steps, clock=clock, faults=faults)
+    return node
+
+
+def build_controller_node(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
+    from controller_rt.node import ControllerNode
+    codec = Codec.from_file(SUSPENSION_DBC)
+    period = 1.0 / scenario.controller.rate_hz
+    link = Link(bus, codec, {"SensorFrame": period,
+                             "PlantStatus": status_cycle_s(codec, "PlantStatus")},
+                scenario.link.monitor, frame_timestamps)
+    return ControllerNode(scenario.controller, scenario.link, scenario.timing, link,
+                          capacity=scenario.steps + 1000, clock=clock)
+
+
+def start_trace(node, path: Path, recording_id: str, viewer_url: str | None):
+    """The node's Rerun recorder, reading the node's own per-cycle arrays from a thread."""
+    from suspension_hil.runtime.trace import TraceRecorder
+    tr = node.trace
+    recorder = TraceRecorder.create(path, recording_id, node.trace_signals(), tr["t"],
+                                    tr["wall_time"], node.trace_rows, viewer_url=viewer_url)
+    return recorder.start() if recorder is not None else None
+
+
+def node_main(which: str, argv: list[str] | None = None) -> int:
+    from suspension_hil.scenario import resolve
+    ap = argparse.ArgumentParser(prog=f"{which}-rt", description=__doc__)
+    ap.add_argument("--scenario", type=Path, required=True, help="scenario TOML file")
+    ap.add_argument("--out", type=Path, required=True, help="folder for this node's files")
+    ap.add_argument("--duration", type=float, help="override run.duration_s")
+    ap.add_argument("--no-trace", action="store_true", help="write no Rerun recording")
+    ap.add_argument("--recording-id", help="Rerun recording id (both nodes of a run share it)")
+    ap.add_argument("--viewer-url", help="also stream to this Rerun viewer (rerun+http://...)")
+    add_bus_arguments(ap)
+    a = ap.parse_args(argv)
+    try:
+        overrides = bus_overrides(a)
+        if a.duration is not None:
+            overrides["run"] = {"duration_s": a.duration}
+        scenario = resolve(load_toml(a.scenario), overrides)
+        a.out.mkdir(parents=True, exist_ok=True)
+        bus = open_bus(scenario.link.bus)
+    except (ConfigError, OSError) as err:
+        print(f"{which}-rt: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    node = (build_plant if which == "plant" else build_controller_node)(scenario, bus)
+    on_stop_signals(node.stop)
+    recorder = None if a.no_trace else start_trace(node, a.out / f"{which}.rrd",
+                                                   a.recording_id or a.out.name, a.viewer_url)
+    try:
+        report = node.run()
+    finally:
+        if recorder is not None:
+            recorder.close()
+        node.save(a.out)
+        bus.shutdown()
+    print(f"{which}-rt: {report['stopped_by'] or 'end of run'}", file=sys.stderr)
+    if "never appeared" in (report["stopped_by"] or ""):
+        return EXIT_NO_PEER
+    if "overruns in a row" in (report["stopped_by"] or ""):
+        return EXIT_HALTED
+    return EXIT_OK
+
+
+def plant_main(argv: list[str] | None = None) -> int:
+    return node_main("plant", argv)
+
+
+def controller_main(argv: list[str] | None = None) -> int:
+    return node_main("controller", argv)
+
+
+if __name__ == "__main__":            # python -m suspension_hil.rig.nodes plant|controller ...
+    if len(sys.argv) < 2 or sys.argv[1] not in ("plant", "controller"):
+        print("usage: python -m suspension_hil.rig.nodes plant|controller --scenario FILE --out DIR",
+              file=sys.stderr)
+        sys.exit(EXIT_BAD_INPUT)
+    sys.exit(node_main(sys.argv[1], sys.argv[2:]))

@@ -1,0 +1,155 @@
+"""The run folder of `hil rig`, from what the two nodes wrote.
+
+metrics.json holds the physical metrics of `hil sim` (from the plant's truth) beside those of
+`hil sim` on the same scenario (`sim_reference`, and the relative difference), `timing`, `link`,
+`faults`, `bus`, the nodes' exit codes and any failure. traces.npz has the merged columns (the
+controller's estimate aligned to the plant cycle it answered; NaN where it answered none).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from suspension_hil.dbc import SUSPENSION_DBC
+from suspension_hil.can.busload import bus_load, contract_frames
+from suspension_hil.can.codec import Codec
+from suspension_hil.runtime.record import write_json
+from suspension_hil.sim.metrics import physical_metrics
+from suspension_hil.sim.lockstep import Trace, simulate
+
+COMPARED = ("body_acc_rms", "body_acc_wk_rms", "susp_travel_max", "tyre_load_ratio_max",
+            "force_rms")
+
+
+def _load(path: Path):
+    if path.suffix == ".json":
+        return json.loads(path.read_text()) if path.is_file() else None
+    return dict(np.load(path)) if path.is_file() else None
+
+
+def merged_trace(plant: dict, ctrl: dict | None, rate_hz: float, tyre_ratio) -> Trace:
+    n = len(plant["t"])
+    x = np.column_stack([plant[f"x_{s}"] for s in ("susp_travel", "body_vel", "tyre_defl",
+                                                   "wheel_vel")])
+    x_hat = np.full((n, 4), np.nan)
+    sigma, k_hat = np.full(n, np.nan), np.full(n, np.nan)
+    if ctrl is not None and len(ctrl["index"]):
+        idx = ctrl["index"].astype(int)
+        keep = (idx >= 0) & (idx < n)
+        for i, s in enumerate(("susp_travel", "body_vel", "tyre_defl", "wheel_vel")):
+            x_hat[idx[keep], i] = ctrl[f"xhat_{s}"][keep]
+        sigma[idx[keep]], k_hat[idx[keep]] = ctrl["sigma"][keep], ctrl["k_hat"][keep]
+    y_true = np.column_stack([plant[f"y_{s}"] for s in ("body_acc", "susp_travel", "tyre_defl")])
+    y_meas = np.column_stack([plant[f"meas_{s}"] for s in ("body_acc", "susp_travel",
+                                                           "tyre_defl")])
+    return Trace(plant["t"], plant["road"], x, y_true, y_meas, x_hat, plant["force_cmd"],
+                 plant["force"], sigma, k_hat, tyre_ratio(x[:, 2]))
+
+
+def log_counts(path: Path) -> dict[str, int]:
+    """Frames per ID in a candump -l log."""
+    counts: dict[str, int] = {}
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            parts = line.split()
+            if len(parts) == 3 and "#" in parts[2]:
+                fid = parts[2].split("#")[0]
+                counts[fid] = counts.get(fid, 0) + 1
+    return counts
+
+
+def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs: dict) -> dict:
+    from plant_rt.plant import Plant
+    from suspension_hil.reports.plots import run_plots
+    plant_report, ctrl_report = _load(out / "plant.json"), _load(out / "controller.json")
+    plant_trace, ctrl_trace = _load(out / "plant_trace.npz"), _load(out / "controller_trace.npz")
+    rate = scenario.plant.rate_hz
+    metrics: dict = {"exit_codes": codes, "failure": failure or None, "complete": False,
+                     "transport": {k: str(v) for k, v in bus_kwargs.items()}}
+    frames = contract_frames(Codec.from_file(SUSPENSION_DBC),
+                             {"SensorFrame": rate, "ForceCommand": rate})
+    metrics["bus"] = {**bus_load(frames, scenario.link.nominal_bitrate),
+                      "observed_frames": log_counts(out / "can.log")}
+    if plant_report:
+        metrics["timing"] = {
+            "plant_loop": plant_report["loop"], "sensor_to_command_us": plant_report["latency_us"],
+            "plant_deadline_misses": plant_report["deadline_misses"],
+            "plant_realtime": plant_report["realtime"],
+            "controller_compute_us": (ctrl_report or {}).get("compute_us"),
+            "controller_deadline_misses": (ctrl_report or {}).get("deadline_misses"),
+            "controller_realtime": (ctrl_report or {}).get("realtime")}
+        metrics["link"] = {"plant": plant_report["link"],
+                           "controller": (ctrl_report or {}).get("link")}
+        metrics["faults"] = plant_report["faults"]
+        metrics["lifecycle"] = {
+            "plant": {k: plant_report[k] for k in ("stopped_by", "fail_safe_engaged",
+                                                   "fail_safe_released", "events", "cycles")},
+            "controller": {k: (ctrl_report or {}).get(k) for k in (
+                "stopped_by", "degraded_entered", "recovered", "events", "frames_answered",
+                "predictions_only")}}
+    if plant_trace is not None and len(plant_trace["t"]) > 10:
+        helper = Plant(scenario.plant, scenario.run.seed, 1)
+        trace = merged_trace(plant_trace, ctrl_trace, rate, helper.tyre_load_ratio)
+        metrics["metrics"] = physical_metrics(trace, rate)
+        complete = len(trace.t) == scenario.steps
+        metrics["complete"] = complete
+        if complete:
+            ref = physical_metrics(simulate(scenario), rate)
+            metrics["sim_reference"] = ref
+            metrics["rig_vs_sim"] = {k: metrics["metrics"][k] / ref[k] - 1 for k in COMPARED
+                                     if ref[k]}
+        np.savez_compressed(out / "traces.npz", **trace.columns())
+        run_plots(trace, out / "plots")
+    write_json(out / "metrics.json", metrics)
+    (out / "report.md").write_text(report_md(scenario, metrics))
+    return metrics
+
+
+def _fmt(v, spec=".4g"):
+    return "—" if v is None else format(v, spec)
+
+
+def report_md(scenario, m: dict) -> str:
+    lines = [f"# Rig run: {scenario.controller.law} on {scenario.plant.road}, "
+             f"{scenario.plant.rate_hz:g} Hz, {scenario.run.duration_s:g} s",
+             "", f"Transport: {m['transport'].get('interface')} {m['transport'].get('channel', '')}."
+             f" Exit codes: {m['exit_codes']}." + (f" **Failure: {m['failure']}.**"
+                                                  if m.get("failure") else ""), ""]
+    if "metrics" in m:
+        lines += ["| metric | rig | hil sim | rig / sim − 1 |", "|---|---|---|---|"]
+        ref, diff = m.get("sim_reference", {}), m.get("rig_vs_sim", {})
+        for k, v in m["metrics"].items():
+            lines.append(f"| {k} | {_fmt(v)} | {_fmt(ref.get(k))} | "
+                         f"{_fmt(diff.get(k), '+.2%') if k in diff else ''} |")
+        lines.append("")
+    t = m.get("timing")
+    if t:
+        lat, loop = t["sensor_to_command_us"], t["plant_loop"] or {}
+        lines += ["| timing | p50 | p99 | p99.9 | max |", "|---|---|---|---|---|"]
+        for label, d in (("sensor → command latency, µs", lat),
+                         ("plant wake-up lateness, µs", loop.get("lateness_us")),
+                         ("plant compute, µs", loop.get("compute_us")),
+                         ("controller compute, µs", t["controller_compute_us"])):
+            if d:
+                lines.append(f"| {label} | {_fmt(d['p50'], '.0f')} | {_fmt(d['p99'], '.0f')} | "
+                             f"{_fmt(d['p99.9'], '.0f')} | {_fmt(d['max'], '.0f')} |")
+        cycles = max(loop.get("cycles", 0), 1)
+        lines += ["", f"Plant deadline misses: {t['plant_deadline_misses']} of {cycles} cycles "
+                  f"({100 * t['plant_deadline_misses'] / cycles:.3f} %); overruns "
+                  f"{loop.get('overruns', 0)}; controller deadline misses "
+                  f"{t['controller_deadline_misses']}.", ""]
+    lc = m.get("lifecycle")
+    if lc:
+        lines += [f"Plant: {lc['plant']['stopped_by']}; fail-safe engaged "
+                  f"{lc['plant']['fail_safe_engaged']}×, released "
+                  f"{lc['plant']['fail_safe_released']}×. Controller: "
+                  f"{lc['controller']['stopped_by']}; degraded {lc['controller']['degraded_entered']}×,"
+                  f" recovered {lc['controller']['recovered']}×.", ""]
+    if m.get("faults"):
+        injected = {k: sum(v.values()) for k, v in m["faults"].items() if v}
+        lines += [f"Faults injected: {injected or 'none'}.", ""]
+    lines += [f"Bus load at {m['bus']['bitrate'] / 1000:g} kbit/s (worst-case stuffing): "
+              f"{100 * m['bus']['load']:.1f} %.", ""]
+    return "\n".join(lines)

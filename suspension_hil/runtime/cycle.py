@@ -1,0 +1,164 @@
+"""The periodic loop of a node: absolute deadlines, sleep-then-spin, overrun policy, statistics.
+
+Deadlines are absolute (`due += period`, as python-can's broadcast manager does), so timing
+errors never accumulate. Waiting is done by a callable the node gives (`wait(timeout_s)`, e.g.
+receiving from the bus until then, so frames are handled the moment they arrive), then a short
+spin for the last `spin_s`. A cycle whose work ends past the next due time is an overrun:
+`catch_up` runs the cycles it is behind back to back (up to `catch_up_max`, skipping the rest),
+so simulated time stays on the wall clock and a receiver sees the sender catch up; `skip` drops
+them and realigns to the grid. After `halt_after` overruns in a row (0 = never) the loop stops
+and says why.
+
+Statistics go into preallocated arrays (no allocation in the loop): wake-up lateness (start of
+the cycle after its due time) and compute time, in µs, summarised as percentiles at the end.
+"""
+from __future__ import annotations
+
+import gc
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from suspension_hil.config import finite, require
+
+OVERRUN_POLICIES = ("skip", "catch_up")
+
+
+@dataclass(frozen=True)
+class TimingConfig:
+    spin_us: float = 50.0             # busy-wait this long before each due time
+    overrun: str = "catch_up"         # catch_up | skip
+    catch_up_max: int = 50            # catch_up: at most this many cycles behind, skip the rest
+    halt_after: int = 0               # overruns in a row that stop the node; 0: never
+    rt_priority: int = 0              # SCHED_FIFO priority 1..99; 0: leave the scheduler alone
+    cpus: tuple[int, ...] = ()        # CPU affinity; empty: any
+    gc_freeze: bool = True            # freeze the heap and disable the collector in the loop
+    deadline_fraction: float = 0.8    # controller: answer within this share of the period
+
+    def __post_init__(self):
+        finite("spin_us", self.spin_us, nonneg=True)
+        require(self.overrun in OVERRUN_POLICIES, "overrun", self.overrun,
+                f"must be one of {OVERRUN_POLICIES}")
+        require(self.halt_after >= 0, "halt_after", self.halt_after, "must be >= 0")
+        require(self.catch_up_max >= 1, "catch_up_max", self.catch_up_max, "must be >= 1")
+        require(0 <= self.rt_priority <= 99, "rt_priority", self.rt_priority,
+                "must be within 0..99")
+        for c in self.cpus:
+            require(0 <= c < (os.cpu_count() or 1), "cpus", c, "no such CPU")
+        finite("deadline_fraction", self.deadline_fraction, positive=True)
+        require(self.deadline_fraction <= 1, "deadline_fraction", self.deadline_fraction,
+                "must be at most 1")
+
+
+def realtime_setup(config: TimingConfig) -> dict:
+    """Ask the OS for what the config wants; report what it granted (never raises)."""
+    report: dict = {"sched_fifo": False, "priority": 0, "affinity": sorted(os.sched_getaffinity(0)),
+                    "gc_frozen": False, "notes": []}
+    if config.rt_priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.rt_priority))
+            report.update(sched_fifo=True, priority=config.rt_priority)
+        except (OSError, AttributeError) as err:
+            report["notes"].append(f"SCHED_FIFO {config.rt_priority} refused: {err}")
+    if config.cpus:
+        try:
+            os.sched_setaffinity(0, config.cpus)
+            report["affinity"] = sorted(os.sched_getaffinity(0))
+        except OSError as err:
+            report["notes"].append(f"affinity {config.cpus} refused: {err}")
+    if config.gc_freeze:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        report["gc_frozen"] = True
+    return report
+
+
+def percentiles_us(samples) -> dict[str, float]:
+    """n, p50, p99, p99.9 and max of a sequence of µs figures (NaN when empty)."""
+    samples = np.asarray(samples, float)
+    if samples.size == 0:
+        return {"n": 0, "p50": float("nan"), "p99": float("nan"), "p99.9": float("nan"),
+                "max": float("nan")}
+    p50, p99, p999 = np.percentile(samples, [50, 99, 99.9])
+    return {"n": int(samples.size), "p50": float(p50), "p99": float(p99),
+            "p99.9": float(p999), "max": float(samples.max())}
+
+
+@dataclass
+class LoopStats:
+    capacity: int
+    lateness_us: np.ndarray = field(init=False)
+    compute_us: np.ndarray = field(init=False)
+    cycles: int = 0
+    overruns: int = 0
+    skipped: int = 0
+    halted: str = ""
+
+    def __post_init__(self):
+        self.lateness_us = np.zeros(self.capacity)
+        self.compute_us = np.zeros(self.capacity)
+
+    def summary(self) -> dict:
+        n = min(self.cycles, self.capacity)
+        return {"cycles": self.cycles, "overruns": self.overruns, "skipped_cycles": self.skipped,
+                "halted": self.halted, "lateness_us": percentiles_us(self.lateness_us[:n]),
+                "compute_us": percentiles_us(self.compute_us[:n])}
+
+
+class PeriodicLoop:
+    """Runs `work(k, due_s)` once per period for `cycles` cycles or until `stop()`."""
+
+    def __init__(self, period_s: float, config: TimingConfig, cycles: int,
+                 wait: Callable[[float], None] | None = None,
+                 clock: Callable[[], float] = time.perf_counter):
+        require(period_s > 0, "period_s", period_s, "must be positive")
+        self.period, self.config, self.cycles = period_s, config, cycles
+        self.spin = config.spin_us * 1e-6
+        self.wait = wait or time.sleep
+        self.clock = clock
+        self.stats = LoopStats(cycles)
+        self._running = False
+
+    def stop(self) -> None:
+        self._running = False
+
+    def run(self, work: Callable[[int, float], None]) -> LoopStats:
+        clock, period, stats = self.clock, self.period, self.stats
+        due = clock() + period
+        k, in_a_row = 0, 0
+        self._running = True
+        while self._running and k < self.cycles:
+            remaining = due - clock() - self.spin
+            while remaining > 0 and self._running:
+                self.wait(remaining)
+                remaining = due - clock() - self.spin
+            while clock() < due:
+                pass
+            start = clock()
+            work(k, due)
+            end = clock()
+            if k < stats.capacity:
+                stats.lateness_us[k] = (start - due) * 1e6
+                stats.compute_us[k] = (end - start) * 1e6
+            stats.cycles = k + 1
+            k += 1
+            due += period
+            if end > due:
+                stats.overruns += 1
+                in_a_row += 1
+                if self.config.halt_after and in_a_row >= self.config.halt_after:
+                    stats.halted = f"{in_a_row} overruns in a row"
+                    break
+                behind = int((end - due) // period) + 1
+                keep = 0 if self.config.overrun == "skip" else self.config.catch_up_max
+                if behind > keep:
+                    stats.skipped += behind - keep
+                    due += (behind - keep) * period
+            else:
+                in_a_row = 0
+        self._running = False
+        return stats

@@ -1,0 +1,1 @@
+"""The offline lockstep simulation and the metrics of a run."""

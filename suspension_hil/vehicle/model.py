@@ -1,0 +1,100 @@
+"""Quarter-car active suspension (paper eq 1-5), continuous and exactly discretised.
+
+State x = [zs - zu, dzs/dt, zu - zr, dzu/dt] (suspension deflection m, body velocity m/s,
+tyre deflection m, wheel velocity m/s); input u = actuator force (N, pushing the body up and
+the wheel down); disturbance w = road velocity dzr/dt (m/s).
+
+The three measured outputs follow eq (4)-(5) with the label corrected: y1 is body
+*acceleration* (C's first row equals A's second row, D = [1/ms, 0, 0]), y2 suspension
+deflection, y3 tyre deflection.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.linalg import expm
+
+from suspension_hil.config import finite
+
+GRAVITY = 9.81  # m/s^2
+
+
+@dataclass(frozen=True)
+class QuarterCarParams:
+    """Physical parameters; defaults are the paper's Table 2 with the unstated ct = 0."""
+
+    ms_kg: float = 290.0       # sprung mass
+    mu_kg: float = 59.0        # unsprung mass
+    ks_n_per_m: float = 16812.0   # suspension spring
+    kt_n_per_m: float = 190000.0  # tyre stiffness
+    cs_n_s_per_m: float = 1000.0  # suspension damper
+    ct_n_s_per_m: float = 0.0     # tyre damping (not in Table 2)
+
+    def __post_init__(self):
+        for name in ("ms_kg", "mu_kg", "ks_n_per_m", "kt_n_per_m"):
+            finite(name, getattr(self, name), positive=True)
+        for name in ("cs_n_s_per_m", "ct_n_s_per_m"):
+            finite(name, getattr(self, name), nonneg=True)
+
+    def with_sprung_mass_scale(self, scale: float) -> "QuarterCarParams":
+        """The same car carrying a payload: ms multiplied by `scale`."""
+        finite("sprung_mass_scale", scale, positive=True)
+        return replace(self, ms_kg=self.ms_kg * scale)
+
+
+@dataclass(frozen=True)
+class StateSpace:
+    """x' = A x + B u + B1 w,  y = C x + D u."""
+
+    A: np.ndarray
+    B: np.ndarray   # (4,)
+    B1: np.ndarray  # (4,)
+    C: np.ndarray   # (3, 4)
+    D: np.ndarray   # (3,)
+
+
+def continuous_model(p: QuarterCarParams) -> StateSpace:
+    """Eq (2)-(5) with B and B1 as eq (1) gives them (the printed B is garbled)."""
+    ms, mu, ks, kt, cs, ct = (p.ms_kg, p.mu_kg, p.ks_n_per_m, p.kt_n_per_m,
+                              p.cs_n_s_per_m, p.ct_n_s_per_m)
+    A = np.array([
+        [0.0, 1.0, 0.0, -1.0],
+        [-ks / ms, -cs / ms, 0.0, cs / ms],
+        [0.0, 0.0, 0.0, 1.0],
+        [ks / mu, cs / mu, -kt / mu, -(cs + ct) / mu],
+    ])
+    B = np.array([0.0, 1.0 / ms, 0.0, -1.0 / mu])
+    B1 = np.array([0.0, 0.0, -1.0, ct / mu])
+    C = np.vstack([A[1], [1.0, 0, 0, 0], [0, 0, 1.0, 0]])
+    D = np.array([1.0 / ms, 0.0, 0.0])
+    return StateSpace(A, B, B1, C, D)
+
+
+def tyre_load_ratio(p: QuarterCarParams, tyre_defl: np.ndarray) -> np.ndarray:
+    """Dynamic tyre load over static load, kt*x3/((ms+mu) g); above 1 the wheel lifts."""
+    return np.abs(p.kt_n_per_m * np.asarray(tyre_defl)) / ((p.ms_kg + p.mu_kg) * GRAVITY)
+
+
+@dataclass(frozen=True)
+class DiscreteModel:
+    """Zero-order-hold discretisation at period dt: x[k+1] = Ad x + Bd u + Ed w."""
+
+    dt: float
+    Ad: np.ndarray
+    Bd: np.ndarray
+    Ed: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+
+
+def discretise(ss: StateSpace, dt: float) -> DiscreteModel:
+    """Exact ZOH of [A | B B1] via one matrix exponential of the augmented system."""
+    finite("dt", dt, positive=True)
+    n = ss.A.shape[0]
+    M = np.zeros((n + 2, n + 2))
+    M[:n, :n] = ss.A
+    M[:n, n] = ss.B
+    M[:n, n + 1] = ss.B1
+    E = expm(M * dt)
+    return DiscreteModel(dt, E[:n, :n], E[:n, n].copy(), E[:n, n + 1].copy(), ss.C, ss.D)

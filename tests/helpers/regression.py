@@ -1,0 +1,29 @@
+"""The seeded closed-loop regression: metrics of every law on a short ISO road, as readable JSON.
+
+`python -m tests.helpers.regression > tests/data/closed_loop_regression.json` regenerates the file after a
+deliberate change of behaviour; the test compares a fresh run against it.
+"""
+from __future__ import annotations
+
+import sys
+
+from controller_rt.controller import LAWS
+from suspension_hil.sim.metrics import physical_metrics
+from suspension_hil.rig.runfolder import dumps_json
+from suspension_hil.scenario import resolve
+from suspension_hil.sim.lockstep import simulate
+
+REGRESSION_SCENARIO = {"run": {"duration_s": 2.0, "seed": 42},
+                       "plant": {"road": "iso8608:D", "speed_kmh": 60.0}}
+
+
+def regression_metrics() -> dict:
+    out = {}
+    for law in LAWS:
+        s = resolve({**REGRESSION_SCENARIO, "controller": {"law": law}})
+        out[law] = physical_metrics(simulate(s), s.plant.rate_hz)
+    return {"scenario": REGRESSION_SCENARIO, "metrics": out}
+
+
+if __name__ == "__main__":
+    sys.stdout.write(dumps_json(regression_metrics()) + "\n")
