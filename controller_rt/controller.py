@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -104,6 +105,16 @@ class ControllerConfig:
         finite("skyhook_c_n_s_per_m", self.skyhook_c_n_s_per_m, nonneg=True)
 
 
+class ControlStep(NamedTuple):
+    """What one control cycle produced."""
+
+    force: float              # the command, within the force limit, N
+    clamped: bool             # the law asked for more than the limit (or for NaN)
+    estimate: np.ndarray      # x[k|k], before the one-step prediction
+    sigma: float              # the law's sliding variable (NaN for laws without)
+    k_hat: float              # its adaptive gain (NaN for laws without)
+
+
 class Controller:
     """One cycle: filter update with y (None if missing), one-step prediction, law, limit."""
 
@@ -116,20 +127,16 @@ class Controller:
         self.law.reset()
         self.force = 0.0
 
-    @property
-    def estimate(self) -> np.ndarray:
-        """x[k|k] of the last step (before the one-step prediction)."""
-        return self._x_post
-
-    def step(self, y: np.ndarray | None) -> float:
-        kf = self.kf
-        self._x_post = kf.update(y, self.force)   # predict() makes a new array
+    def step(self, y) -> ControlStep:
+        kf, law = self.kf, self.law
+        x_post = kf.update(y, self.force)   # predict() makes a new array
         x_next = kf.predict(self.force)
-        u = self.law.step(x_next, kf.innovation)
-        if not math.isfinite(u):
-            u = 0.0
-        self.force = min(max(u, -self.limit), self.limit)
-        return self.force
+        u = law.step(x_next, kf.innovation)
+        clamped = not -self.limit <= u <= self.limit      # NaN and inf included
+        if clamped:
+            u = min(max(u, -self.limit), self.limit) if math.isfinite(u) else 0.0
+        self.force = u
+        return ControlStep(u, clamped, x_post, law.sigma, law.k_hat)
 
 
 def build_controller(cfg: ControllerConfig) -> Controller:

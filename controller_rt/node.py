@@ -12,22 +12,24 @@ stopped (the plant says so, or is silent for `lost_peer_s`, or a signal).
 """
 from __future__ import annotations
 
+import logging
+import math
 import time
 
-import numpy as np
-
-from controller_rt.controller import LAWS, ControllerConfig, build_controller
+from controller_rt.controller import LAWS, ControllerConfig, ControlStep, build_controller
 from suspension_hil.can import e2e
+from suspension_hil.can.link import Link, LinkConfig
 from suspension_hil.runtime.cycle import TimingConfig, percentiles_us, realtime_setup
-from suspension_hil.can.link import Link, LinkConfig, Mode
+from suspension_hil.runtime.lifecycle import Mode, StopReason
 from suspension_hil.runtime.record import Columns, write_json
+from suspension_hil.signals import ESTIMATE_COLUMNS, MEASURED_COLUMNS, rerun_signals
 
-TRACE_COLUMNS = ("index", "t", "wall_time", "t_recv", "meas_body_acc", "meas_susp_travel", "meas_tyre_defl",
-                 "xhat_susp_travel", "xhat_body_vel", "xhat_tyre_defl", "xhat_wheel_vel",
-                 "sigma", "k_hat", "force_cmd", "mode", "compute_us")
-_MEASURED_COLUMNS = ("meas_body_acc", "meas_susp_travel", "meas_tyre_defl")
-_ESTIMATE_COLUMNS = ("xhat_susp_travel", "xhat_body_vel", "xhat_tyre_defl", "xhat_wheel_vel")
-FLAG_ESTIMATOR_INITIALISED = 2
+log = logging.getLogger(__name__)
+
+TRACE_COLUMNS = ("index", "t", "wall_time", "t_recv", *MEASURED_COLUMNS, *ESTIMATE_COLUMNS,
+                 "sigma", "k_hat", "force_cmd", "cmd_flags", "mode", "compute_us")
+FLAG_CLAMPED = 1                 # CmdFlags bit 0: the force was clamped (limit or link range)
+FLAG_ESTIMATOR_INITIALISED = 2   # CmdFlags bit 1: the estimator has a measurement since reset
 
 
 class ControllerNode:
@@ -42,6 +44,8 @@ class ControllerNode:
         self.mode = Mode.CONFIGURE
         self.trace = Columns(capacity, TRACE_COLUMNS)
         self.deadline_misses = 0
+        self.overruns = 0                # frames whose handling took longer than a period
+        self.clamped = 0                 # commands sent with CmdFlags' clamped bit
         self.predictions_only = 0
         self.degraded_entered = 0
         self.recovered = 0
@@ -50,10 +54,13 @@ class ControllerNode:
         self._last_index: int | None = None
         self._last_frame_at: float | None = None
         self._last_echo = 0
+        self._estimator_ready = False
+        self._force_range = link.codec.signal_range("ForceCommand", "Force")
         self._next_status = 0.0
         self._next_degraded_send = 0.0
         self._running = False
-        self.stopped_by = ""
+        self.stopped_by: StopReason | None = None
+        self.stop_detail = ""
         self.rt_report: dict = {}
 
     def service(self, timeout: float) -> bool:
@@ -65,16 +72,16 @@ class ControllerNode:
             if frame.name == "SensorFrame":
                 self._on_sensor(frame, now)
             elif frame.name == "PlantStatus" and frame.values["PlantMode"] == Mode.STOPPED:
-                self.stop("plant stopped")
+                self.stop(StopReason.PEER_STOPPED, "the plant stopped")
         sensors = self.link.monitor("SensorFrame")
         if not sensors.poll(now) and self.mode == Mode.ACTIVE:
             self._enter_degraded(now, "sensor frames stale")
         if self.mode == Mode.DEGRADED and now >= self._next_degraded_send \
                 and (self._last_frame_at is None or now - self._last_frame_at > self.period):
-            self._send_command(0.0, now)
+            self._send_command(0.0, False)
             self._next_degraded_send = now + self.period
         if self._last_frame_at is not None and now - self._last_frame_at > self.link_config.lost_peer_s:
-            self.stop("plant silent")
+            self.stop(StopReason.PEER_SILENT, "the plant went silent")
         self.status(now)
         return came
 
@@ -98,19 +105,21 @@ class ControllerNode:
             ctrl.step(None)
         self.predictions_only += skipped
         v = frame.values
-        y = np.array([v["BodyAcc"], v["SuspTravel"], v["TyreDefl"]])
-        force = ctrl.step(y)
+        y = (v["BodyAcc"], v["SuspTravel"], v["TyreDefl"])
+        step = ctrl.step(y)
+        self._estimator_ready = True
         if self.mode in (Mode.CONFIGURE, Mode.WAIT) and monitor.valid:
             self.mode = Mode.ACTIVE
             self.events.append((index, "active"))
         elif self.mode == Mode.ACTIVE and not monitor.valid:
             self._enter_degraded(now, "sensor frames invalid")
-        sent = force if self.mode == Mode.ACTIVE else 0.0
+        active = self.mode == Mode.ACTIVE
         self._last_echo = frame.counter
-        self._send_command(sent, now)
+        flags = self._send_command(step.force if active else 0.0, active and step.clamped)
         compute = self.clock() - now
         self.deadline_misses += compute > self.deadline_s
-        self._record(index, now, y, sent, compute)
+        self.overruns += compute > self.period
+        self._record(index, now, y, step, flags, compute)
 
     def _enter_degraded(self, now: float, why: str) -> None:
         self.mode = Mode.DEGRADED
@@ -118,26 +127,32 @@ class ControllerNode:
         self.events.append((self._last_index, f"degraded: {why}"))
         self._next_degraded_send = now
 
-    def _send_command(self, force: float, now: float) -> None:
+    def _send_command(self, force: float, clamped: bool) -> int:
+        """Send the command; returns its CmdFlags."""
+        lo, hi = self._force_range
+        clamped = clamped or not lo <= force <= hi
+        flags = (FLAG_CLAMPED if clamped else 0) | (
+            FLAG_ESTIMATOR_INITIALISED if self._estimator_ready else 0)
+        self.clamped += clamped
         self.link.send("ForceCommand", {"Force": force, "CmdEchoCounter": self._last_echo,
-                                        "CmdMode": int(self.mode),
-                                        "CmdFlags": FLAG_ESTIMATOR_INITIALISED,
+                                        "CmdMode": int(self.mode), "CmdFlags": flags,
                                         "CmdLaw": self.law_index})
+        return flags
 
-    def _record(self, index, now, y, force, compute):
+    def _record(self, index, now, y, step: ControlStep, flags: int, compute):
         tr = self.trace
         r = tr.rows
         if r >= tr.capacity:
             return
-        law, x = self.controller.law, self.controller.estimate
         tr["index"][r], tr["t_recv"][r] = index, now
         tr["t"][r], tr["wall_time"][r] = index * self.period, time.time()
-        for i, name in enumerate(_MEASURED_COLUMNS):
+        for i, name in enumerate(MEASURED_COLUMNS):
             tr[name][r] = y[i]
-        for i, name in enumerate(_ESTIMATE_COLUMNS):
-            tr[name][r] = x[i]
-        tr["sigma"][r], tr["k_hat"][r] = law.sigma, law.k_hat
-        tr["force_cmd"][r], tr["mode"][r] = force, int(self.mode)
+        for i, name in enumerate(ESTIMATE_COLUMNS):
+            tr[name][r] = step.estimate[i]
+        tr["sigma"][r], tr["k_hat"][r] = step.sigma, step.k_hat
+        tr["force_cmd"][r] = step.force if self.mode == Mode.ACTIVE else 0.0
+        tr["cmd_flags"][r], tr["mode"][r] = flags, int(self.mode)
         tr["compute_us"][r] = compute * 1e6
         tr.rows = r + 1
 
@@ -145,16 +160,8 @@ class ControllerNode:
         return self.trace.rows
 
     def trace_signals(self) -> dict:
-        """Entity -> {series -> per-frame array}, for suspension_hil.runtime.trace.TraceRecorder."""
-        tr = self.trace
-        return {
-            "/estimate/kalman": {"body_vel": tr["xhat_body_vel"], "wheel_vel": tr["xhat_wheel_vel"],
-                                 "susp_travel": tr["xhat_susp_travel"],
-                                 "tyre_defl": tr["xhat_tyre_defl"]},
-            "/control": {"sigma": tr["sigma"], "k_hat": tr["k_hat"]},
-            "/force/controller": {"commanded": tr["force_cmd"]},
-            "/timing/controller": {"compute_us": tr["compute_us"]},
-            "/link/controller": {"mode": tr["mode"]}}
+        """Entity -> {series -> per-frame array}, for runtime.trace.TraceRecorder."""
+        return rerun_signals(self.trace.arrays, "controller")
 
     def status(self, now: float, force: bool = False) -> None:
         if now < self._next_status and not force:
@@ -164,11 +171,11 @@ class ControllerNode:
         k_hat = self.controller.law.k_hat
         self.link.send("ControllerStatus", {
             "CtrlMode": int(self.mode), "CtrlDegraded": int(self.mode == Mode.DEGRADED),
-            "CtrlEstimatorValid": int(self._last_index is not None),
-            "CtrlOverruns": 0, "CtrlDeadlineMisses": min(self.deadline_misses, 65535),
+            "CtrlEstimatorValid": int(self._estimator_ready),
+            "CtrlOverruns": min(self.overruns, 65535),
+            "CtrlDeadlineMisses": min(self.deadline_misses, 65535),
             "CtrlInvalidFrames": min(invalid, 65535),
-            "CtrlAdaptiveGainLog": float(np.log10(k_hat)) if k_hat == k_hat and k_hat > 0
-            else -12.8})
+            "CtrlAdaptiveGainLog": math.log10(k_hat) if k_hat == k_hat and k_hat > 0 else -12.8})
 
     def run(self) -> dict:
         self.rt_report = realtime_setup(self.timing)
@@ -178,22 +185,27 @@ class ControllerNode:
         while self._running:
             self.service(min(self.period, self.link_config.status_period_s))
             if self._last_frame_at is None and self.clock() - start > self.link_config.peer_timeout_s:
-                self.stop("plant never appeared")
+                self.stop(StopReason.PEER_NEVER_APPEARED, "the plant never appeared")
         self.mode = Mode.STOPPED
         for _ in range(3):
             self.status(self.clock(), force=True)
         return self.report()
 
-    def stop(self, why: str = "signal") -> None:
-        self.stopped_by = self.stopped_by or why
+    def stop(self, why: StopReason = StopReason.SIGNAL, detail: str = "") -> None:
+        """End the run (the first reason given is the one reported)."""
+        if self.stopped_by is None:
+            self.stopped_by, self.stop_detail = why, detail or why.value
+            log.info("controller stopping: %s", self.stop_detail)
         self._running = False
 
     def report(self) -> dict:
         n = self.trace.rows
         return {"node": "controller", "law": self.config.law, "frames_answered": n,
-                "stopped_by": self.stopped_by, "realtime": self.rt_report,
+                "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,
+                "stop_detail": self.stop_detail, "realtime": self.rt_report,
                 "compute_us": percentiles_us(self.trace["compute_us"][:n]),
                 "deadline_s": self.deadline_s, "deadline_misses": self.deadline_misses,
+                "overruns": self.overruns, "commands_clamped": self.clamped,
                 "predictions_only": self.predictions_only,
                 "estimator_resets": self.estimator_resets,
                 "degraded_entered": self.degraded_entered, "recovered": self.recovered,

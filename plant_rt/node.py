@@ -13,23 +13,25 @@ monitor is valid the first time.
 """
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from plant_rt.plant import Plant, PlantConfig, PlantSample
+from suspension_hil.can.link import Link, LinkConfig
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig, percentiles_us, realtime_setup
-from suspension_hil.can.link import Link, LinkConfig, Mode
+from suspension_hil.runtime.lifecycle import Mode, StopReason
 from suspension_hil.runtime.record import Columns, write_json
-from plant_rt.plant import Plant, PlantConfig
+from suspension_hil.signals import MEASURED_COLUMNS, STATE_COLUMNS, TRUE_OUTPUT_COLUMNS, rerun_signals
 
-TRACE_COLUMNS = ("t", "road", "x_susp_travel", "x_body_vel", "x_tyre_defl", "x_wheel_vel",
-                 "y_body_acc", "y_susp_travel", "y_tyre_defl", "meas_body_acc",
-                 "meas_susp_travel", "meas_tyre_defl", "force_cmd", "force", "fail_safe",
-                 "deadline_miss", "latency_us", "tyre_load_ratio", "mode", "wall_time")
-_STATE_COLUMNS = ("x_susp_travel", "x_body_vel", "x_tyre_defl", "x_wheel_vel")
-_OUTPUT_COLUMNS = (("y_body_acc", "meas_body_acc"), ("y_susp_travel", "meas_susp_travel"),
-                   ("y_tyre_defl", "meas_tyre_defl"))
+log = logging.getLogger(__name__)
+
+TRACE_COLUMNS = ("t", "road", *STATE_COLUMNS, *TRUE_OUTPUT_COLUMNS, *MEASURED_COLUMNS,
+                 "force_used", "force", "fail_safe", "deadline_miss", "latency_us",
+                 "tyre_load_ratio", "sensor_flags", "mode", "wall_time")
+SENSOR_SIGNALS = ("BodyAcc", "SuspTravel", "TyreDefl")   # SensorFrame, in the order of y
 
 
 @dataclass
@@ -61,13 +63,15 @@ class PlantNode:
         self._command_echo: int | None = None
         self._ever_valid = False
         self.fail_safe = False
+        self.saturated = False                     # the last applied force at the limit
         self.peer_seen = False
         self.loop = PeriodicLoop(self.period, timing, steps, wait=self.handle, clock=clock)
         self._last_latency_us = float("nan")
-        self._tyre_ratio_per_m = float(self.plant.tyre_load_ratio(1.0))   # ratio per metre
+        self._link_ranges = [link.codec.signal_range("SensorFrame", s) for s in SENSOR_SIGNALS]
         self._next_status = 0.0
         self.rt_report: dict = {}
-        self.stopped_by = ""
+        self.stopped_by: StopReason | None = None
+        self.stop_detail = ""
 
     # frames ----------------------------------------------------------------------------
     def handle(self, timeout: float) -> bool:
@@ -117,32 +121,46 @@ class PlantNode:
         force_cmd = self._command if valid else 0.0
         self.events.commands_applied += valid
         self.mode = Mode.DEGRADED if self.fail_safe else Mode.ACTIVE
-        y = self.plant.cycle(force_cmd)
-        flags = self.plant.sensors.clip_flags
-        counter = self.link.codec.next_counter("SensorFrame")
-        clamped = self.link.send("SensorFrame", {"BodyAcc": y[0], "SuspTravel": y[1],
-                                                 "TyreDefl": y[2], "SensorClipFlags": flags})
-        self.events.link_clamped += bool(clamped)
-        self._sent_at[counter] = self.clock()
-        self._last_sensor_counter = counter
-        self._record(k, force_cmd, y, miss)
+        sample = self.plant.cycle(force_cmd)
+        self.saturated = abs(sample.force) >= self.config.actuator.force_limit_n
+        flags = sample.clip_flags | self._beyond_link(sample.measured)
+        sent = self.link.send("SensorFrame", {"BodyAcc": sample.measured[0],
+                                              "SuspTravel": sample.measured[1],
+                                              "TyreDefl": sample.measured[2],
+                                              "SensorClipFlags": flags})
+        if sent is not None:
+            self.events.link_clamped += bool(sent.clamped)
+            self._sent_at[sent.counter] = self.clock()
+        # a frame the bus refused cannot be answered: the next command is a miss whatever it echoes
+        self._last_sensor_counter = None if sent is None else sent.counter
+        self._record(k, force_cmd, sample, flags, miss)
         self.status(now)
 
-    def _record(self, k, force_cmd, y, miss):
-        tr, p = self.trace, self.plant
+    def _beyond_link(self, measured) -> int:
+        """SensorClipFlags bits of the values the link's range clamps (DBC: "clipped by the ADC
+        or the link range")."""
+        flags = 0
+        for i, (v, (lo, hi)) in enumerate(zip(measured, self._link_ranges)):
+            if not lo <= v <= hi:
+                flags |= 1 << i
+        return flags
+
+    def _record(self, k: int, force_used: float, s: PlantSample, flags: int, miss: bool):
+        tr = self.trace
         tr["t"][k] = k * self.period
-        tr["road"][k] = p.road[k]
-        for i, name in enumerate(_STATE_COLUMNS):
-            tr[name][k] = p.state[i]
-        for i, (true, measured) in enumerate(_OUTPUT_COLUMNS):
-            tr[true][k] = p.y_true[i]
-            tr[measured][k] = y[i]
-        tr["force_cmd"][k] = force_cmd
-        tr["force"][k] = p.force
+        tr["road"][k] = self.plant.road[k]
+        for i, name in enumerate(STATE_COLUMNS):
+            tr[name][k] = s.state[i]
+        for i, (true, measured) in enumerate(zip(TRUE_OUTPUT_COLUMNS, MEASURED_COLUMNS)):
+            tr[true][k] = s.y_true[i]
+            tr[measured][k] = s.measured[i]
+        tr["force_used"][k] = force_used
+        tr["force"][k] = s.force
         tr["fail_safe"][k] = self.fail_safe
         tr["deadline_miss"][k] = miss
         tr["latency_us"][k] = self._last_latency_us
-        tr["tyre_load_ratio"][k] = self._tyre_ratio_per_m * abs(p.state[2])
+        tr["tyre_load_ratio"][k] = s.tyre_load_ratio
+        tr["sensor_flags"][k] = flags
         tr["mode"][k] = int(self.mode)
         tr["wall_time"][k] = time.time()
         tr.rows = k + 1
@@ -152,20 +170,11 @@ class PlantNode:
         return min(self.trace.rows, self.loop.stats.cycles)
 
     def trace_signals(self) -> dict:
-        """Entity -> {series -> per-cycle array}, for suspension_hil.runtime.trace.TraceRecorder."""
-        tr, stats = self.trace, self.loop.stats
-        return {
-            "/ride": {"body_acc": tr["y_body_acc"], "body_acc_measured": tr["meas_body_acc"]},
-            "/road": {"height": tr["road"]},
-            "/suspension": {"travel": tr["x_susp_travel"],
-                            "travel_measured": tr["meas_susp_travel"]},
-            "/tyre": {"deflection": tr["x_tyre_defl"], "load_ratio": tr["tyre_load_ratio"]},
-            "/force/plant": {"applied": tr["force"], "command_used": tr["force_cmd"]},
-            "/estimate/truth": {"body_vel": tr["x_body_vel"], "wheel_vel": tr["x_wheel_vel"]},
-            "/timing/plant": {"latency_us": tr["latency_us"],
-                              "lateness_us": stats.lateness_us, "compute_us": stats.compute_us},
-            "/link/plant": {"fail_safe": tr["fail_safe"], "deadline_miss": tr["deadline_miss"],
-                            "mode": tr["mode"]}}
+        """Entity -> {series -> per-cycle array}, for runtime.trace.TraceRecorder."""
+        stats = self.loop.stats
+        columns = {**self.trace.arrays, "lateness_us": stats.lateness_us,
+                   "compute_us": stats.compute_us}
+        return rerun_signals(columns, "plant")
 
     def status(self, now: float, mode: Mode | None = None) -> None:
         if now < self._next_status and mode is None:
@@ -176,7 +185,7 @@ class PlantNode:
         self.link.send("PlantStatus", {
             "PlantMode": int(mode if mode is not None else self.mode),
             "PlantFailSafe": int(self.fail_safe),
-            "PlantActuatorSaturated": int(abs(self.plant.force) >= self.config.actuator.force_limit_n),
+            "PlantActuatorSaturated": int(self.saturated),
             "PlantOverruns": min(stats.overruns if stats else 0, 65535),
             "PlantDeadlineMisses": min(self.events.deadline_misses, 65535),
             "PlantInvalidFrames": min(invalid, 65535),
@@ -188,7 +197,7 @@ class PlantNode:
         self.mode = Mode.WAIT
         start = self.clock()
         while not self.peer_seen and self.clock() - start < self.link_config.peer_timeout_s:
-            if self.stopped_by:
+            if self.stopped_by is not None:
                 return False
             self.status(self.clock(), Mode.WAIT)
             self.handle(self.link_config.status_period_s / 2)
@@ -197,19 +206,22 @@ class PlantNode:
     def run(self) -> dict:
         self.rt_report = realtime_setup(self.timing)
         if not self.wait_for_peer():
-            self.stopped_by = self.stopped_by or "controller never appeared"
+            self.stop(StopReason.PEER_NEVER_APPEARED, "the controller never appeared")
             return self.finish()
-        if self.stopped_by:
+        if self.stopped_by is not None:
             return self.finish()
         if self.faults is not None:
             self.faults.start()                    # fault windows count from cycle 0
         self.loop.run(self.cycle)
         if self.loop.stats.halted:
-            self.stopped_by = self.loop.stats.halted
+            self.stop(StopReason.HALTED, self.loop.stats.halted)
         return self.finish()
 
-    def stop(self, why: str = "signal") -> None:
-        self.stopped_by = self.stopped_by or why
+    def stop(self, why: StopReason = StopReason.SIGNAL, detail: str = "") -> None:
+        """End the run (the first reason given is the one reported)."""
+        if self.stopped_by is None:
+            self.stopped_by, self.stop_detail = why, detail or why.value
+            log.info("plant stopping: %s", self.stop_detail)
         self.loop.stop()
 
     def finish(self) -> dict:
@@ -222,7 +234,8 @@ class PlantNode:
         e = self.events
         loop = self.loop.stats.summary()
         return {"node": "plant", "cycles": self.trace.rows, "steps_planned": self.steps,
-                "stopped_by": self.stopped_by or "end of run", "realtime": self.rt_report,
+                "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,
+                "stop_detail": self.stop_detail, "realtime": self.rt_report,
                 "loop": loop, "latency_us": percentiles_us(self.latency_us[:self._latencies]),
                 "deadline_misses": e.deadline_misses, "fail_safe_engaged": e.fail_safe_engaged,
                 "fail_safe_released": e.fail_safe_released,

@@ -1,12 +1,14 @@
 """The plant emulator's computation: road + quarter car + actuator + sensors, one cycle at a time.
 
 `PlantConfig` is the plant's section of a scenario. `Plant.cycle(command)` is what one plant
-cycle does, in the order the real-time node will do it: apply the newest command through the
-actuator, sample the sensors with that force acting, then integrate to the next sample.
+cycle does, in the order the real-time node does it: apply the newest command through the
+actuator, sample the sensors with that force acting, then integrate to the next sample; it
+returns everything the cycle produced as one `PlantSample`.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -15,7 +17,7 @@ from plant_rt.actuator import Actuator, ActuatorConfig
 from plant_rt.quarter_car import QuarterCar
 from plant_rt.roads import RoadSpec, parse_road
 from plant_rt.sensors import SensorConfig, Sensors
-from suspension_hil.vehicle.model import QuarterCarParams, tyre_load_ratio
+from suspension_hil.vehicle.model import QuarterCarParams, static_tyre_load
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,17 @@ def seeds(seed: int) -> tuple[int, int]:
     return int(road), int(noise)
 
 
+class PlantSample(NamedTuple):
+    """What one plant cycle produced, all at the sampling instant of cycle k."""
+
+    measured: tuple[float, float, float]   # what the ADCs read (body acc, travel, tyre defl)
+    y_true: tuple[float, float, float]     # the true outputs
+    state: tuple[float, float, float, float]   # x[k], before the step
+    force: float                            # applied by the actuator during the step, N
+    clip_flags: int                         # bit i: sensor channel i clipped in this sample
+    tyre_load_ratio: float                  # signed dF / F_static (vehicle.model)
+
+
 class Plant:
     """Everything the plant node steps, with the road pre-sampled for `steps` cycles."""
 
@@ -57,26 +70,22 @@ class Plant:
         self.actuator = Actuator(cfg.actuator, self.dt)
         self.sensors = Sensors(cfg.sensors, noise_seed)
         self.road = cfg.road_spec(road_seed).heights(np.arange(steps + 1) * self.dt)
-        self._road_velocity = np.diff(self.road) / self.dt
+        self.road_velocity = np.diff(self.road) / self.dt   # mean over each step (integrated)
+        self._w = self.road_velocity.tolist()
+        p = self.car.params
+        self._kt_ct = (p.kt_n_per_m / static_tyre_load(p), p.ct_n_s_per_m / static_tyre_load(p))
         self.k = 0
-        self.force = 0.0
-        self.y_true = np.zeros(3)
 
-    def cycle(self, command: float) -> np.ndarray:
-        """Apply `command` (N), sample the sensors, advance one step; returns the measurement."""
-        k = min(self.k, len(self._road_velocity) - 1)
-        self.force = self.actuator.step(command)
-        self.y_true = self.car.outputs(self.force)
-        y = self.sensors.measure(self.y_true)
-        self.state = self.car.x   # step() makes a new array, so this one stays as it was
-        self.car.step(self.force, self._road_velocity[k])
+    def cycle(self, command: float) -> PlantSample:
+        """Apply `command` (N), sample the sensors, advance one step."""
+        w = self._w[min(self.k, len(self._w) - 1)]
+        force = self.actuator.step(command)
+        car = self.car
+        x = tuple(car.x.tolist())
+        y_true = car.outputs(force)
+        measured, flags = self.sensors.measure(y_true)
+        car.step(force, w)
         self.k += 1
-        return y
-
-    @property
-    def road_velocity(self) -> np.ndarray:
-        """Mean road velocity over each step, m/s (what the car integrates)."""
-        return self._road_velocity
-
-    def tyre_load_ratio(self, tyre_defl: np.ndarray) -> np.ndarray:
-        return tyre_load_ratio(self.car.params, tyre_defl)
+        kt, ct = self._kt_ct
+        ratio = -(kt * x[2] + ct * (x[3] - w))
+        return PlantSample(measured, y_true, x, force, flags, ratio)

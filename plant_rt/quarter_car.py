@@ -22,9 +22,9 @@ class QuarterCar:
     def reset(self, x0: np.ndarray | None = None) -> None:
         self.x = np.zeros(4) if x0 is None else np.asarray(x0, float).copy()
 
-    def outputs(self, force: float) -> np.ndarray:
-        """True [body acceleration, suspension deflection, tyre deflection] with `force` applied."""
-        return self.ss.C @ self.x + self.ss.D * force
+    def outputs(self, force: float) -> tuple[float, float, float]:
+        """True (body acceleration, suspension deflection, tyre deflection) with `force` applied."""
+        return tuple((self.ss.C @ self.x + self.ss.D * force).tolist())
 
     def step(self, force: float, road_velocity: float) -> np.ndarray:
         m = self.model

@@ -104,9 +104,10 @@ class Sensors:
         self._noise: list = []
         self._next = 0
         self.clipped = np.zeros(3, dtype=np.int64)
-        self.clip_flags = 0
 
-    def measure(self, y_true) -> np.ndarray:
+    def measure(self, y_true) -> tuple[tuple[float, float, float], int]:
+        """What the ADCs read of `y_true`, and the clip flags of this sample (bit i: channel i
+        clipped)."""
         if self._next == len(self._noise):
             self._noise = (self._rng.standard_normal((self.BLOCK, 3)) * self._std).tolist()
             self._next = 0
@@ -123,5 +124,4 @@ class Sensors:
                 flags |= 1 << i
                 y = fs if y > 0 else -fs
             out[i] = round(y / self._lsb[i]) * self._lsb[i]
-        self.clip_flags = flags          # bit i: channel i clipped in this sample
-        return np.array(out)
+        return tuple(out), flags

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from controller_rt.controller import LAWS
 from suspension_hil.config import ConfigError, load_toml
+from suspension_hil.runtime.lifecycle import LOG_LEVELS, setup_logging
 from plant_rt.roads import ROAD_HELP
 
 
@@ -59,7 +60,8 @@ def scenario_from_args(a: argparse.Namespace):
 
 def cmd_sim(a: argparse.Namespace) -> int:
     from suspension_hil.sim.metrics import physical_metrics
-    from suspension_hil.rig.runfolder import dumps_json, write_run
+    from suspension_hil.rig.runfolder import write_run
+    from suspension_hil.runtime.record import dumps_json
     from suspension_hil.sim.lockstep import simulate
     s = scenario_from_args(a)
     trace = simulate(s)
@@ -68,8 +70,8 @@ def cmd_sim(a: argparse.Namespace) -> int:
         write_run(a.out, s.to_dict(), result["metrics"], trace)
         if not a.no_trace:
             from suspension_hil.rig.launcher import recording_id
-            from suspension_hil.signals import record_sim
-            record_sim(trace, a.out / "recording.rrd", recording_id(a.out))
+            from suspension_hil.sim.lockstep import record
+            record(trace, a.out / "recording.rrd", recording_id(a.out))
     if a.json:
         print(dumps_json(result))
     else:
@@ -109,7 +111,7 @@ def cmd_rig(a: argparse.Namespace) -> int:
         viewer = serve(grpc_port=a.viewer_port, web_port=a.viewer_web_port)
         print(f"live viewer: {web_url(a.viewer_port, a.viewer_web_port)}", file=sys.stderr)
     try:
-        code = run_rig(s, out, live=not a.quiet, trace=not a.no_trace,
+        code = run_rig(s, out, live=not a.quiet, trace=not a.no_trace, log_level=a.log_level,
                        viewer_url=grpc_url(a.viewer_port) if viewer else None)
         print(f"run folder: {out}")
         if viewer:
@@ -166,6 +168,8 @@ def cmd_bench(a: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hil", description=__doc__)
+    ap.add_argument("--log-level", default="WARNING", type=str.upper, choices=LOG_LEVELS,
+                    help="diagnostics on stderr (the live status line stays); default WARNING")
     sub = ap.add_subparsers(dest="command", required=True)
     p = sub.add_parser("sim", help="offline lockstep simulation (no bus, no clock)")
     add_scenario_options(p)
@@ -211,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="the plant loop's overrun policy (with --rig)")
     p.set_defaults(func=cmd_bench)
     a = ap.parse_args(argv)
+    setup_logging(a.log_level)
     try:
         return a.func(a)
     except ConfigError as err:

@@ -1,62 +1,74 @@
-"""What the rig puts into Rerun: the default blueprint, and `hil sim`'s recording.
+"""The one list of names: states, outputs, trace columns, Rerun entities and the Rerun layout.
 
-The layout groups the signals as an engineer reads a suspension run: ride comfort, suspension
-and tyre, control, timing and link. The nodes name their signals under these roots
-(plant_rt.node.PlantNode.trace_signals, controller_rt.node.ControllerNode.trace_signals).
+Traces (the nodes' `*_trace.npz`, `hil sim`'s and the rig's merged `traces.npz`), reports and
+Rerun all take their names from here, so a signal is named once. `RERUN` says, per trace source,
+which column each Rerun series shows; `rerun_signals` picks the ones a trace has, and
+`blueprint` lays the same entities out in four tabs.
 """
 from __future__ import annotations
 
-from pathlib import Path
+from typing import Mapping
 
-import numpy as np
+STATES = ("susp_travel", "body_vel", "tyre_defl", "wheel_vel")   # x, as vehicle.model orders it
+OUTPUTS = ("body_acc", "susp_travel", "tyre_defl")               # y, as the sensors measure it
 
-from suspension_hil.runtime.trace import APP_ID, TraceRecorder
+STATE_COLUMNS = tuple(f"x_{s}" for s in STATES)          # true state
+ESTIMATE_COLUMNS = tuple(f"xhat_{s}" for s in STATES)    # Kalman estimate x[k|k]
+TRUE_OUTPUT_COLUMNS = tuple(f"y_{o}" for o in OUTPUTS)    # true outputs
+MEASURED_COLUMNS = tuple(f"meas_{o}" for o in OUTPUTS)    # what the ADCs read
+
+# Per trace source: Rerun entity -> {series name: trace column}. A source sends the series whose
+# column it has; `hil sim` has the columns of both nodes' physics and control.
+RERUN: dict[str, dict[str, dict[str, str]]] = {
+    "plant": {
+        "/ride": {"body_acc": "y_body_acc", "body_acc_measured": "meas_body_acc"},
+        "/road": {"height": "road"},
+        "/suspension": {"travel": "x_susp_travel", "travel_measured": "meas_susp_travel"},
+        "/tyre": {"deflection": "x_tyre_defl", "load_ratio": "tyre_load_ratio"},
+        "/force/plant": {"applied": "force", "command_used": "force_used"},
+        "/estimate/truth": {"body_vel": "x_body_vel", "wheel_vel": "x_wheel_vel"},
+        "/timing/plant": {"latency_us": "latency_us", "lateness_us": "lateness_us",
+                          "compute_us": "compute_us"},
+        "/link/plant": {"mode": "mode", "fail_safe": "fail_safe",
+                        "deadline_miss": "deadline_miss"},
+    },
+    "controller": {
+        "/estimate/kalman": {"body_vel": "xhat_body_vel", "wheel_vel": "xhat_wheel_vel",
+                             "susp_travel": "xhat_susp_travel", "tyre_defl": "xhat_tyre_defl"},
+        "/control": {"sigma": "sigma", "k_hat": "k_hat"},
+        "/force/controller": {"commanded": "force_cmd"},
+        "/timing/controller": {"compute_us": "compute_us"},
+        "/link/controller": {"mode": "mode"},
+    },
+}
+SIM_SOURCES = ("plant", "controller")
+# the roots of the layout's views; every entity above sits under one of them
+VIEWS = (("Ride comfort", (("/ride", "Body acceleration"), ("/road", "Road"))),
+         ("Suspension and tyre", (("/suspension", "Suspension travel"),
+                                  ("/tyre", "Tyre deflection and load"))),
+         ("Control", (("/force", "Force"), ("/control", "Sliding variable, gain"),
+                      ("/estimate", "Kalman estimate vs truth"))),
+         ("Timing and link", (("/timing", "Latency, lateness, compute"),
+                              ("/link", "Modes, misses, fail-safe"))))
+
+
+def rerun_signals(columns: Mapping, *sources: str, skip: tuple[str, ...] = ()) -> dict:
+    """Entity -> {series -> array} for the RERUN entries of `sources` whose column is in
+    `columns` (entities listed in `skip` are left out)."""
+    out: dict[str, dict] = {}
+    for source in sources:
+        for entity, series in RERUN[source].items():
+            if entity in skip:
+                continue
+            have = {name: columns[col] for name, col in series.items() if col in columns}
+            if have:
+                out[entity] = have
+    return out
 
 
 def blueprint():
+    """Rerun's default layout of a run: the VIEWS as tabs of time-series views."""
     import rerun.blueprint as rrb
-    return rrb.Blueprint(rrb.Tabs(
-        rrb.Vertical(rrb.TimeSeriesView(origin="/ride", name="Body acceleration"),
-                     rrb.TimeSeriesView(origin="/road", name="Road"), name="Ride comfort"),
-        rrb.Vertical(rrb.TimeSeriesView(origin="/suspension", name="Suspension travel"),
-                     rrb.TimeSeriesView(origin="/tyre", name="Tyre deflection and load"),
-                     name="Suspension and tyre"),
-        rrb.Vertical(rrb.TimeSeriesView(origin="/force", name="Force"),
-                     rrb.TimeSeriesView(origin="/control", name="Sliding variable, gain"),
-                     rrb.TimeSeriesView(origin="/estimate", name="Kalman estimate vs truth"),
-                     name="Control"),
-        rrb.Vertical(rrb.TimeSeriesView(origin="/timing", name="Latency, lateness, compute"),
-                     rrb.TimeSeriesView(origin="/link", name="Modes, misses, fail-safe"),
-                     name="Timing and link")),
-        rrb.TimePanel(timeline="sim_time"))
-
-
-def write_blueprint(path: Path) -> Path:
-    blueprint().save(APP_ID, str(path))
-    return Path(path)
-
-
-def sim_signals(trace) -> dict[str, dict[str, np.ndarray]]:
-    """`hil sim`'s trace under the same entities and series as the rig's nodes."""
-    c = trace.columns()
-    return {
-        "/ride": {"body_acc": c["y_body_acc"], "body_acc_measured": c["meas_body_acc"]},
-        "/road": {"height": c["road"]},
-        "/suspension": {"travel": c["x_susp_travel"], "travel_measured": c["meas_susp_travel"]},
-        "/tyre": {"deflection": c["x_tyre_defl"], "load_ratio": c["tyre_load_ratio"]},
-        "/force/plant": {"applied": c["force"]},
-        "/force/controller": {"commanded": c["force_cmd"]},
-        "/control": {"sigma": c["sigma"], "k_hat": c["k_hat"]},
-        "/estimate/kalman": {"body_vel": c["xhat_body_vel"], "wheel_vel": c["xhat_wheel_vel"]},
-        "/estimate/truth": {"body_vel": c["x_body_vel"], "wheel_vel": c["x_wheel_vel"]}}
-
-
-def record_sim(trace, path: Path, recording_id: str) -> Path | None:
-    """The whole lockstep trace as one recording with the default blueprint."""
-    n = len(trace.t)
-    rec = TraceRecorder.create(path, recording_id, sim_signals(trace), trace.t, None,
-                               lambda: n, blueprint=blueprint())
-    if rec is None:
-        return None
-    rec.close()
-    return Path(path)
+    tabs = [rrb.Vertical(*(rrb.TimeSeriesView(origin=origin, name=name) for origin, name in views),
+                         name=tab) for tab, views in VIEWS]
+    return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline="sim_time"))

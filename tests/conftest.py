@@ -5,6 +5,38 @@ import pytest
 
 from suspension_hil.scenario import resolve
 
+TIERS = ("unit", "rig", "vm", "browser")
+TRANSPORTS = ("virtual", "udp_multicast", "socketcan")
+
+
+def pytest_addoption(parser):
+    parser.addoption("--transports", default="virtual,udp_multicast",
+                     help="comma-separated transports the contract suite (tests/test_transport.py) "
+                          f"runs on, of {', '.join(TRANSPORTS)}; default virtual,udp_multicast "
+                          "(socketcan runs inside the vcan VM)")
+
+
+def pytest_configure(config):
+    chosen = [t.strip() for t in config.getoption("transports").split(",") if t.strip()]
+    unknown = [t for t in chosen if t not in TRANSPORTS]
+    if unknown or not chosen:
+        raise pytest.UsageError(f"--transports {config.getoption('transports')!r}: "
+                                f"choose from {', '.join(TRANSPORTS)}")
+    config.option.transports = chosen
+
+
+def pytest_report_header(config):
+    return f"transport contract suite on: {', '.join(config.getoption('transports'))}"
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test in exactly one tier, so `-m unit` and friends select what they say."""
+    wrong = [f"{item.nodeid}: {tiers or 'none'}" for item in items
+             if len(tiers := [m.name for m in item.iter_markers() if m.name in TIERS]) != 1]
+    if wrong:
+        raise pytest.UsageError("tests need exactly one tier marker "
+                                f"({', '.join(TIERS)}):\n" + "\n".join(wrong))
+
 
 @pytest.fixture
 def scenario():

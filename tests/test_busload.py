@@ -4,6 +4,8 @@ from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.can.busload import CyclicFrame, bus_load, contract_frames, frame_bits
 from suspension_hil.can.codec import Codec
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize("dlc, extended, bits", [
     (8, False, 135), (0, False, 55), (1, False, 65),   # Davis et al. 2007: 55 + 10 n

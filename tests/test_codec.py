@@ -3,9 +3,11 @@ from e2e.crc import calculate_crc8
 from hypothesis import given, settings, strategies as st
 
 from suspension_hil.can import e2e
-from suspension_hil.can.codec import BAD_CRC, BAD_LENGTH, OK, UNKNOWN_ID, Codec
+from suspension_hil.can.codec import Codec, DecodeStatus
 
 from suspension_hil.dbc import SUSPENSION_DBC as DBC
+
+pytestmark = pytest.mark.unit
 CODEC = Codec.from_file(DBC)
 CONTROL_FRAMES = ("SensorFrame", "ForceCommand")
 
@@ -49,7 +51,7 @@ def test_round_trip_within_one_quantization_step_and_clamped_beyond(data):
             expected[s.name] = min(max(v, s.minimum), s.maximum)
         enc = CODEC.encode(name, values)
         dec = CODEC.decode(enc.frame_id, enc.data)
-        assert dec.status == OK
+        assert dec.status is DecodeStatus.OK
         for s in physical_signals(name):
             assert abs(dec.values[s.name] - expected[s.name]) <= s.scale / 2 + 1e-12, s.name
             outside = not (s.minimum <= values[s.name] <= s.maximum)
@@ -59,11 +61,11 @@ def test_round_trip_within_one_quantization_step_and_clamped_beyond(data):
 def test_every_single_bit_corruption_is_rejected():
     for name in CONTROL_FRAMES:
         enc = CODEC.encode(name, {s.name: 0.3 * s.maximum for s in physical_signals(name)})
-        assert CODEC.decode(enc.frame_id, enc.data).status == OK
+        assert CODEC.decode(enc.frame_id, enc.data).status is DecodeStatus.OK
         for bit in range(8 * len(enc.data)):
             bad = bytearray(enc.data)
             bad[bit // 8] ^= 1 << (bit % 8)
-            assert CODEC.decode(enc.frame_id, bytes(bad)).status == BAD_CRC, (name, bit)
+            assert CODEC.decode(enc.frame_id, bytes(bad)).status is DecodeStatus.BAD_CRC, (name, bit)
 
 
 def test_every_double_bit_corruption_is_rejected_but_not_every_triple():
@@ -94,7 +96,7 @@ def test_e2e_uses_data_id_mode_both():
 
 def test_frame_on_another_id_fails_its_check():
     enc = CODEC.encode("SensorFrame", {"BodyAcc": 1.0})
-    assert CODEC.decode(CODEC.message("ForceCommand").frame_id, enc.data).status == BAD_CRC
+    assert CODEC.decode(CODEC.message("ForceCommand").frame_id, enc.data).status is DecodeStatus.BAD_CRC
 
 
 def test_counters_run_0_to_14_and_gaps_are_measured():
@@ -111,11 +113,11 @@ def test_counters_run_0_to_14_and_gaps_are_measured():
 def test_malformed_input_never_raises(frame_id, payload):
     d = CODEC.decode(frame_id, payload)
     if frame_id not in {m.frame_id for m in CODEC.db.messages}:
-        assert d.status == UNKNOWN_ID
+        assert d.status is DecodeStatus.UNKNOWN_ID
     elif len(payload) != 8:
-        assert d.status == BAD_LENGTH
+        assert d.status is DecodeStatus.BAD_LENGTH
     else:
-        assert d.status in (OK, BAD_CRC)
+        assert d.status in (DecodeStatus.OK, DecodeStatus.BAD_CRC)
 
 
 def test_nan_is_sent_as_zero_and_flagged():

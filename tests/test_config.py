@@ -8,6 +8,8 @@ from suspension_hil.config import ConfigError, load_toml
 from suspension_hil.cli import main
 from suspension_hil.scenario import resolve
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize("data, field, value", [
     ({"controller": {"law": "pid"}}, "controller.law", "pid"),

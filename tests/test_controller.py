@@ -10,6 +10,8 @@ from controller_rt.kalman import KalmanFilter
 from suspension_hil.sim.lockstep import simulate
 from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, discretise
 
+pytestmark = pytest.mark.unit
+
 
 def test_lqr_gain_matches_python_control_and_the_paper_but_k4():
     ss = continuous_model(QuarterCarParams())

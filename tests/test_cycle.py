@@ -34,6 +34,7 @@ def run(period, cycles, work_s, **timing):
     return loop.run(work), starts
 
 
+@pytest.mark.unit
 def test_deadlines_are_absolute_and_do_not_drift():
     stats, starts = run(0.001, 1000, lambda k: 0.0004)
     assert stats.cycles == 1000 and stats.overruns == 0
@@ -41,6 +42,7 @@ def test_deadlines_are_absolute_and_do_not_drift():
     assert max(t - due for _, due, t in starts) < 2e-6             # woke on time, every time
 
 
+@pytest.mark.unit
 def test_skip_drops_overrun_cycles_and_realigns():
     stats, starts = run(0.001, 100, lambda k: 0.0035 if k == 10 else 0.0001, overrun="skip")
     assert stats.overruns == 1 and stats.skipped == 3
@@ -48,6 +50,7 @@ def test_skip_drops_overrun_cycles_and_realigns():
     assert due_after == pytest.approx(0.015, abs=1e-6)             # cycles at 12..14 ms dropped
 
 
+@pytest.mark.unit
 def test_catch_up_runs_missed_cycles_back_to_back_within_its_bound():
     stats, starts = run(0.001, 100, lambda k: 0.0035 if k == 10 else 0.0001)
     assert stats.skipped == 0 and stats.overruns >= 1
@@ -56,12 +59,14 @@ def test_catch_up_runs_missed_cycles_back_to_back_within_its_bound():
     assert stats.skipped == 6                                      # 10 behind, 4 caught up
 
 
+@pytest.mark.unit
 def test_halt_after_n_overruns_in_a_row():
     stats, _ = run(0.001, 100, lambda k: 0.0012 if k >= 20 else 0.0001, halt_after=5,
                    overrun="skip")
     assert stats.halted == "5 overruns in a row" and stats.cycles == 25
 
 
+@pytest.mark.unit
 def test_statistics_are_percentiles_of_what_happened():
     stats, _ = run(0.001, 200, lambda k: 0.0002)
     s = stats.summary()
@@ -69,6 +74,7 @@ def test_statistics_are_percentiles_of_what_happened():
     assert s["lateness_us"]["max"] < 2 and s["cycles"] == 200
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("entry, field", [({"overrun": "sometimes"}, "timing.overrun"),
                                           ({"cpus": [99]}, "timing.cpus"),
                                           ({"rt_priority": 120}, "timing.rt_priority"),
@@ -79,6 +85,7 @@ def test_bad_timing_is_rejected(entry, field):
     assert err.value.field == field
 
 
+@pytest.mark.rig
 def test_realtime_setup_reports_what_it_got_and_never_raises():
     # in a child process: SCHED_FIFO must not leak into the test runner
     code = ("from suspension_hil.runtime.cycle import TimingConfig, realtime_setup; import json; "

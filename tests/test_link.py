@@ -14,6 +14,8 @@ from suspension_hil.config import ConfigError
 from suspension_hil.can.faults import FaultBus, FaultRule, parse_rules
 from suspension_hil.can.monitor import FAULT_COUNTS, MonitorConfig, Receiver
 
+pytestmark = pytest.mark.unit
+
 CYCLE = 0.001
 SENSOR = 0x100
 

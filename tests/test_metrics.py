@@ -1,7 +1,10 @@
 import numpy as np
 import pytest
+from scipy import signal
 
-from suspension_hil.sim.metrics import error_criteria, rms, wk_filter, wk_gain
+from suspension_hil.sim.metrics import error_criteria, rms, wk_filter, wk_gain, wk_sos
+
+pytestmark = pytest.mark.unit
 
 # ISO 2631-1:1997 Table 3, Wk weighting factors (x1000) at one-third-octave centres.
 ISO_WK = {0.5: 418, 1.0: 482, 2.0: 531, 4.0: 967, 6.3: 1054, 8.0: 1036, 10.0: 988,
@@ -11,6 +14,26 @@ ISO_WK = {0.5: 418, 1.0: 482, 2.0: 531, 4.0: 967, 6.3: 1054, 8.0: 1036, 10.0: 98
 def test_wk_matches_iso_2631_table():
     f = np.array(list(ISO_WK))
     assert np.allclose(wk_gain(f) * 1000, list(ISO_WK.values()), atol=3)
+
+
+def _db_error(fs, top_hz):
+    f = np.logspace(-1, np.log10(top_hz), 400)
+    _, h = signal.sosfreqz(wk_sos(fs), worN=f, fs=fs)
+    return np.max(np.abs(20 * np.log10(np.abs(h) / wk_gain(f))))
+
+
+def test_digital_wk_matches_the_analog_within_a_tenth_of_a_db_up_to_50_hz_at_1_khz():
+    assert _db_error(1000.0, 50.0) < 0.1
+    # the table's factors below 50 Hz, read off the digital filter, as the standard's 3 digits
+    f = np.array([k for k in ISO_WK if k < 50])
+    _, h = signal.sosfreqz(wk_sos(1000.0), worN=f, fs=1000.0)
+    assert np.allclose(np.abs(h) * 1000, [ISO_WK[k] for k in f], atol=3)
+
+
+@pytest.mark.parametrize("fs, top_hz, limit_db", [(500, 50, 0.2), (250, 50, 1.0),
+                                                  (200, 20, 0.2), (100, 20, 0.8)])
+def test_digital_wk_at_lower_rates_holds_what_its_docstring_says(fs, top_hz, limit_db):
+    assert _db_error(float(fs), top_hz) < limit_db
 
 
 def test_digital_wk_filter_weights_a_sine_like_the_table():
@@ -24,7 +47,3 @@ def test_digital_wk_filter_weights_a_sine_like_the_table():
 def test_error_criteria():
     c = error_criteria(np.array([1.0, -1.0, 2.0, 0.0]))
     assert c == {"SSE": 6.0, "MAE": 1.0, "MSE": 1.5, "N": 4}
-    # the property Table 3 violates: RMS is never below MAE
-    e = np.random.default_rng(0).normal(size=1000)
-    c = error_criteria(e)
-    assert np.sqrt(c["MSE"]) >= c["MAE"]

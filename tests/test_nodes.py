@@ -7,12 +7,14 @@ import can
 import numpy as np
 import pytest
 
-from suspension_hil.can.link import Mode
+from suspension_hil.runtime.lifecycle import Mode
 from suspension_hil.sim.metrics import physical_metrics
 from suspension_hil.rig.nodes import build_controller_node, build_plant
 from suspension_hil.rig.report import merged_trace
 from suspension_hil.scenario import resolve
 from suspension_hil.sim.lockstep import simulate
+
+pytestmark = pytest.mark.unit
 
 
 class FakeClock:
@@ -43,16 +45,17 @@ def lockstep(scenario, answer_at=0.5):
         clock.t = (k + answer_at) * dt
         while ctrl.service(0):
             pass
-    plant_bus.shutdown()
+    plant.link.bus.shutdown()          # the fault bus, if any, and the bus under it
     ctrl_bus.shutdown()
     return plant, ctrl
 
 
+def rows(node) -> dict:
+    return {k: v[:node.trace.rows] for k, v in node.trace.arrays.items()}
+
+
 def metrics_of(plant, ctrl, scenario):
-    tr = merged_trace({k: v[:plant.trace.rows] for k, v in plant.trace.arrays.items()},
-                      {k: v[:ctrl.trace.rows] for k, v in ctrl.trace.arrays.items()},
-                      scenario.plant.rate_hz, plant.plant.tyre_load_ratio)
-    return physical_metrics(tr, scenario.plant.rate_hz)
+    return physical_metrics(merged_trace(rows(plant), rows(ctrl)), scenario.plant.rate_hz)
 
 
 @pytest.mark.parametrize("law, road", [("fapismc-designed", "bump"), ("lqr-comfort", "iso8608:C"),
@@ -75,9 +78,9 @@ def test_no_force_before_both_monitors_are_valid():
                  "controller": {"law": "lqr"}})
     plant, ctrl = lockstep(s)
     recover = s.link.monitor.recover_frames
-    assert np.all(plant.trace["force_cmd"][:recover] == 0)
+    assert np.all(plant.trace["force_used"][:recover] == 0)
     assert np.all(ctrl.trace["force_cmd"][:recover - 1] == 0)
-    assert np.any(plant.trace["force_cmd"][recover + 2:] != 0)
+    assert np.any(plant.trace["force_used"][recover + 2:] != 0)
 
 
 def test_command_drops_engage_and_release_the_fail_safe_with_exact_counts():
@@ -91,7 +94,7 @@ def test_command_drops_engage_and_release_the_fail_safe_with_exact_counts():
     assert monitor.counts["lost"] == 60 and monitor.counts["timeouts"] == 2
     assert plant.events.fail_safe_engaged == 2 and plant.events.fail_safe_released == 2
     fail_safe = plant.trace["fail_safe"][:plant.trace.rows].astype(bool)
-    assert np.all(plant.trace["force_cmd"][fail_safe] == 0)
+    assert np.all(plant.trace["force_used"][fail_safe] == 0)
     # held while fresh, then fail-safe: misses cover every cycle without its command
     assert plant.events.deadline_misses >= 60
     assert ctrl.degraded_entered == 0                 # the controller saw every sensor frame
@@ -114,15 +117,54 @@ def test_sensor_drops_degrade_the_controller_and_it_recovers():
     assert plant.trace["fail_safe"][:plant.trace.rows].sum() < 10
 
 
-def test_corrupted_and_late_commands_are_never_applied():
-    faults = [{"kind": "corrupt", "ids": [0x101], "direction": "rx", "probability": 0.05},
-              {"kind": "delay", "ids": [0x101], "direction": "rx", "start_s": 1.0, "stop_s": 1.1,
+def _on_the_wire(codec, force: float) -> float:
+    """The force as the plant decodes it from a ForceCommand (the link's quantization)."""
+    enc = codec.encode("ForceCommand", {"Force": force})
+    return codec.decode(enc.frame_id, enc.data).values["Force"]
+
+
+def _commands_by_frame(plant, ctrl) -> dict[int, float]:
+    """The controller's command answering each sensor frame, as the plant decodes it."""
+    c = rows(ctrl)
+    codec = plant.link.codec
+    return {int(i): _on_the_wire(codec, f) for i, f in zip(c["index"], c["force_cmd"])}
+
+
+def test_a_corrupted_command_is_never_applied_and_the_last_good_one_is_held():
+    faults = [{"kind": "corrupt", "ids": [0x101], "direction": "rx", "probability": 0.05}]
+    s = resolve({"run": {"duration_s": 1.5}, "plant": {"road": "iso8608:C"},
+                 "controller": {"law": "lqr-comfort"}, "faults": faults})
+    plant, ctrl = lockstep(s)
+    corrupted = plant.faults.total("corrupt", 0x101)
+    assert plant.link.monitor("ForceCommand").counts["bad_crc"] == corrupted > 20
+    p, answered = rows(plant), _commands_by_frame(plant, ctrl)
+    start = s.link.monitor.recover_frames + 1
+    misses = 0
+    for k in range(start, len(p["t"])):
+        if p["fail_safe"][k]:
+            assert p["force_used"][k] == 0.0, k
+        elif p["deadline_miss"][k]:     # frame k-1's answer was corrupted: the last good one holds
+            misses += 1
+            assert p["force_used"][k] == p["force_used"][k - 1], k
+        else:                           # the answer to frame k-1, exactly as the controller sent it
+            assert p["force_used"][k] == answered[k - 1], k
+    assert misses >= corrupted - start and misses == plant.events.deadline_misses
+
+
+def test_a_late_command_is_held_and_counted_then_applied_a_cycle_late():
+    faults = [{"kind": "delay", "ids": [0x101], "direction": "rx", "start_s": 1.0, "stop_s": 1.1,
                "delay_s": 0.0008}]
     s = resolve({"run": {"duration_s": 1.5}, "plant": {"road": "iso8608:C"},
                  "controller": {"law": "lqr-comfort"}, "faults": faults})
     plant, ctrl = lockstep(s)
-    monitor = plant.link.monitor("ForceCommand")
-    assert monitor.counts["bad_crc"] == plant.faults.total("corrupt", 0x101) > 20
-    assert plant.faults.total("delay", 0x101) == 100
-    # delayed past the plant's next cycle: each of those cycles misses its deadline
-    assert plant.events.deadline_misses >= 100
+    delayed = plant.faults.total("delay", 0x101)
+    assert delayed == 100
+    p, answered = rows(plant), _commands_by_frame(plant, ctrl)
+    late = np.flatnonzero(p["deadline_miss"])
+    # each command of the window comes 0.3 cycles after the plant's next cycle: that cycle
+    # misses and holds the previous answer, which is then one frame older than it should be
+    assert len(late) == plant.events.deadline_misses == delayed
+    assert not np.any(p["fail_safe"])                  # late, never lost: no timeout
+    for k in late:
+        assert p["force_used"][k] == answered[k - 2], k
+    assert plant.link.monitor("ForceCommand").counts["lost"] == 0

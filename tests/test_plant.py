@@ -8,6 +8,8 @@ from plant_rt.roads import parse_road
 from plant_rt.sensors import SensorConfig, Sensors
 from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, tyre_load_ratio
 
+pytestmark = pytest.mark.unit
+
 
 def test_discrete_plant_matches_scipy_continuous_simulation():
     """ZOH-discretised plant vs solve_ivp on eq (2), bump road and a held force signal."""
@@ -58,21 +60,49 @@ def test_output_matrix_is_body_acceleration():
     assert y[1] == pytest.approx(0.01) and y[2] == pytest.approx(-0.003)
 
 
-def test_tyre_load_ratio_is_one_when_static_load_is_lost():
+def test_tyre_load_ratio_is_minus_one_when_the_static_load_is_lost():
     p = QuarterCarParams()
     static = (p.ms_kg + p.mu_kg) * 9.81 / p.kt_n_per_m
-    assert tyre_load_ratio(p, np.array([static]))[0] == pytest.approx(1.0)
+    lifted = np.array([[0.0, 0.0, static, 0.0]])          # tyre extended by its static deflection
+    assert tyre_load_ratio(p, lifted, 0.0)[0] == pytest.approx(-1.0)
+    assert tyre_load_ratio(p, -lifted, 0.0)[0] == pytest.approx(1.0)   # compressed as much
+
+
+def test_tyre_damping_adds_its_force_when_ct_is_set():
+    p = QuarterCarParams(ct_n_s_per_m=200.0)
+    x = np.array([[0.0, 0.0, 0.0, 0.5]])                 # wheel rising at 0.5 m/s on a flat road
+    f_static = (p.ms_kg + p.mu_kg) * 9.81
+    assert tyre_load_ratio(p, x, 0.0)[0] == pytest.approx(-200.0 * 0.5 / f_static)
+    assert tyre_load_ratio(p, x, 0.5)[0] == 0.0           # road rising with it: no damper force
+
+
+def test_the_tyre_metrics_tell_compression_from_unloading():
+    """ISO C, seed 1, passive: the largest |dF| is a compression peak; the largest unloading,
+    which says whether the wheel lifts, is smaller."""
+    from suspension_hil.scenario import resolve
+    from suspension_hil.sim.lockstep import simulate
+    from suspension_hil.sim.metrics import physical_metrics
+    s = resolve({"run": {"duration_s": 10.0, "seed": 1}, "plant": {"road": "iso8608:C"},
+                 "controller": {"law": "passive"}})
+    tr = simulate(s)
+    m = physical_metrics(tr, s.plant.rate_hz)
+    assert m["tyre_load_ratio_max"] == pytest.approx(np.max(tr.tyre_load_ratio), rel=1e-12)
+    assert m["tyre_load_ratio_max"] == pytest.approx(0.999, abs=1e-3)      # compression
+    assert m["tyre_unloading_max"] == pytest.approx(0.738, abs=1e-3)      # the wheel stays down
+    assert m["tyre_liftoff_fraction"] == 0.0
+    assert m["tyre_load_ratio_rms"] == pytest.approx(np.sqrt(np.mean(tr.tyre_load_ratio ** 2)))
 
 
 def test_sensors_quantize_clip_and_flag():
     cfg = SensorConfig()
     s = Sensors(cfg, seed=3)
-    y = s.measure(np.array([100.0, 0.01, 0.0]))       # acc beyond 50 m/s^2 full scale
+    y, flags = s.measure(np.array([100.0, 0.01, 0.0]))   # acc beyond 50 m/s^2 full scale
+    y = np.array(y)
     assert y[0] == pytest.approx(50.0, abs=cfg.body_acc.lsb)
     assert s.clipped.tolist() == [1, 0, 0]
-    assert s.clip_flags == 0b001                        # this sample's flags, as sent on CAN
-    s.measure(np.array([0.0, 0.01, 0.0]))
-    assert s.clip_flags == 0 and s.clipped.tolist() == [1, 0, 0]
+    assert flags == 0b001                               # this sample's flags, as sent on CAN
+    _, flags = s.measure(np.array([0.0, 0.01, 0.0]))
+    assert flags == 0 and s.clipped.tolist() == [1, 0, 0]
     lsb = np.array([c.lsb for c in cfg.channels()])
     assert np.allclose(np.round(y / lsb) * lsb, y)
 
@@ -80,8 +110,8 @@ def test_sensors_quantize_clip_and_flag():
 def test_sensor_noise_is_seeded_and_has_the_configured_std():
     a = Sensors(SensorConfig(), seed=5)
     b = Sensors(SensorConfig(), seed=5)
-    ya = np.array([a.measure(np.zeros(3)) for _ in range(4000)])
-    yb = np.array([b.measure(np.zeros(3)) for _ in range(4000)])
+    ya = np.array([a.measure(np.zeros(3))[0] for _ in range(4000)])
+    yb = np.array([b.measure(np.zeros(3))[0] for _ in range(4000)])
     assert np.array_equal(ya, yb)
     assert np.std(ya[:, 0]) == pytest.approx(0.05, rel=0.08)
 

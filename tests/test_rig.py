@@ -14,6 +14,8 @@ import pytest
 
 from suspension_hil.dbc import SUSPENSION_DBC
 
+pytestmark = pytest.mark.rig
+
 ROOT = Path(__file__).resolve().parents[1]
 HIL = [sys.executable, "-m", "suspension_hil.cli"]
 PORT = 30000 + os.getpid() % 10000       # a port of its own: parallel runs never meet

@@ -5,6 +5,8 @@ from scipy import signal
 from plant_rt.roads import ISO_DX, iso_profile, parse_road
 from suspension_hil.vehicle.iso8608 import ISO_N0, iso_gd_n0
 
+pytestmark = pytest.mark.unit
+
 
 def test_bump_follows_eq_28_with_corrected_timing():
     r = parse_road("bump", 50.0, 0)

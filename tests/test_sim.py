@@ -17,6 +17,7 @@ REQUIRED = ("body_acc_rms", "body_acc_peak", "body_acc_wk_rms", "susp_travel_max
             "force_peak")
 
 
+@pytest.mark.unit
 def test_seeded_closed_loop_regression():
     stored = json.loads((ROOT / "tests/data/closed_loop_regression.json").read_text())
     fresh = regression_metrics()
@@ -27,6 +28,7 @@ def test_seeded_closed_loop_regression():
                 (law, key)
 
 
+@pytest.mark.unit
 def test_lockstep_simulation_is_deterministic(scenario):
     a = simulate(scenario(law="fapismc-designed", seed=9))
     b = simulate(scenario(law="fapismc-designed", seed=9))
@@ -35,6 +37,7 @@ def test_lockstep_simulation_is_deterministic(scenario):
     assert not np.array_equal(a.x, c.x)
 
 
+@pytest.mark.unit
 def test_command_acts_one_cycle_later(scenario):
     tr = simulate(scenario(law="lqr-comfort", duration=0.2,
                            plant={"actuator": {"rate_limit_n_per_s": 1e12}}))
@@ -42,6 +45,7 @@ def test_command_acts_one_cycle_later(scenario):
     assert np.allclose(tr.force[1:], tr.force_cmd[:-1])
 
 
+@pytest.mark.unit
 def test_sim_json_has_the_metrics_and_the_resolved_configuration(capsys):
     assert main(["sim", "--road", "iso8608:C", "--controller", "skyhook", "--duration", "0.5",
                  "--seed", "3", "--rate", "500", "--speed", "40", "--json"]) == 0
@@ -54,6 +58,7 @@ def test_sim_json_has_the_metrics_and_the_resolved_configuration(capsys):
     assert sc["run"] == {"duration_s": 0.5, "seed": 3}
 
 
+@pytest.mark.unit
 def test_run_folder_repeats_from_its_own_scenario(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["sim", "--road", "bump", "--controller", "fapismc-paper", "--duration", "1",
@@ -69,6 +74,7 @@ def test_run_folder_repeats_from_its_own_scenario(tmp_path, capsys):
     assert again == first
 
 
+@pytest.mark.unit
 def test_reproduce_writes_the_report_with_tables_and_figures(tmp_path):
     from suspension_hil.reports.reproduce import reproduce
     report = reproduce(tmp_path, quick=True)
@@ -80,6 +86,7 @@ def test_reproduce_writes_the_report_with_tables_and_figures(tmp_path):
         assert (tmp_path / "figures" / f"{fig}.png").stat().st_size > 10_000
 
 
+@pytest.mark.rig
 def test_readme_main_command_runs(tmp_path):
     """The README's main command as written (2 s instead of 10), this interpreter's environment
     as the venv; and the reproduction command beside it."""
@@ -99,6 +106,7 @@ def test_readme_main_command_runs(tmp_path):
     assert (tmp_path / "repro/report.md").is_file()
 
 
+@pytest.mark.rig
 def test_bench_suite_writes_its_report_with_every_section(tmp_path):
     r = subprocess.run([sys.executable, "-m", "suspension_hil.cli", "bench", "--quick", "--out",
                         str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=900)

@@ -59,6 +59,7 @@ def rig_run(tmp_path_factory):
     return out
 
 
+@pytest.mark.rig
 def test_rig_recording_holds_both_nodes_signals_matching_the_run(rig_run):
     signals, recordings, blueprints = read_rrd(rig_run / "recording.rrd")
     assert [r.recording_id for r in recordings] == [f"suspension-hil/{rig_run.name}"]
@@ -87,6 +88,7 @@ def test_rig_recording_holds_both_nodes_signals_matching_the_run(rig_run):
     assert len(lateness) == n and np.all(np.isfinite(lateness))
 
 
+@pytest.mark.rig
 def test_rerun_verifies_every_recording_the_project_writes(rig_run, tmp_path):
     r = subprocess.run(HIL + ["sim", "--duration", "1", "--controller", "lqr", "--out",
                               str(tmp_path / "sim")], cwd=ROOT, capture_output=True, text=True,
@@ -99,6 +101,7 @@ def test_rerun_verifies_every_recording_the_project_writes(rig_run, tmp_path):
         assert v.returncode == 0 and "verified without error" in v.stdout + v.stderr, v.stderr
 
 
+@pytest.mark.rig
 def test_without_rerun_or_with_no_trace_everything_else_works(tmp_path):
     scenario = tmp_path / "s.toml"
     scenario.write_text(f"[run]\nduration_s = 1.0\n[link.bus]\nport = {PORT + 1}\n")
@@ -115,6 +118,7 @@ def test_without_rerun_or_with_no_trace_everything_else_works(tmp_path):
     assert "rerun-sdk is not installed" in (tmp_path / "hidden/plant.stderr.txt").read_text()
 
 
+@pytest.mark.unit
 def test_analytics_are_turned_off_for_the_user(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path))
     monkeypatch.setenv("HOME", str(tmp_path))
@@ -152,6 +156,7 @@ def plot_pixels(png: Path) -> float:
     return float(coloured.mean())
 
 
+@pytest.mark.browser
 def test_web_viewer_shows_the_recorded_run_in_headless_chromium(rig_run, tmp_path):
     grpc, web = PORT + 2, PORT + 3
     proc = subprocess.Popen(HIL + ["view", str(rig_run), "--port", str(grpc), "--web-port", str(web)],

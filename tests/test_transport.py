@@ -1,5 +1,7 @@
-"""One transport contract, run on python-can's `virtual` bus (peer in a thread) and on the
-loopback `udp_multicast` bus (peer in a second process); `socketcan` joins it in the vcan VM.
+"""One transport contract, run on python-can's `virtual` bus (peer in a thread, tier unit) and on
+the loopback `udp_multicast` bus (peer in a second process, tier rig); `socketcan` joins it in
+the vcan VM (tier vm: tests/test_vcan_vm.py runs `pytest --transports socketcan` there). Which
+transports run is the `--transports` option (tests/conftest.py), printed in the header.
 
 The contract: frames arrive intact and in order, standard and extended IDs and every DLC
 survive, a node never hears its own frames, recv times out with None, and shutdown is clean."""
@@ -17,7 +19,7 @@ from suspension_hil.can.bus import LOOPBACK_GROUP, BusConfig, interface_local, o
 from suspension_hil.bench.echo import STOP_ID, serve
 
 ROOT = Path(__file__).resolve().parents[1]
-TRANSPORTS = os.environ.get("HIL_TRANSPORTS", "virtual,udp_multicast").split(",")
+TIER = {"virtual": pytest.mark.unit, "udp_multicast": pytest.mark.rig, "socketcan": pytest.mark.vm}
 
 
 class Peer:
@@ -64,7 +66,15 @@ class Peer:
             assert not self.thread.is_alive()
 
 
-@pytest.fixture(params=TRANSPORTS)
+def pytest_generate_tests(metafunc):
+    """The `peer` of every contract test, once per transport asked for, in that one's tier."""
+    if "peer" in metafunc.fixturenames:
+        chosen = metafunc.config.getoption("transports")
+        metafunc.parametrize("peer", [pytest.param(t, marks=TIER[t], id=t) for t in chosen],
+                             indirect=True)
+
+
+@pytest.fixture
 def peer(request):
     p = Peer(request.param)
     yield p
@@ -123,6 +133,7 @@ def clean_env(monkeypatch, tmp_path):
     monkeypatch.setattr("can.rc", {})
 
 
+@pytest.mark.unit
 def test_auto_is_loopback_multicast_without_vcan(clean_env, monkeypatch):
     monkeypatch.setattr("suspension_hil.can.bus.has_netdev", lambda name: False)
     kwargs = resolve(BusConfig())
@@ -130,12 +141,14 @@ def test_auto_is_loopback_multicast_without_vcan(clean_env, monkeypatch):
     assert kwargs["hop_limit"] == 0 and LOOPBACK_GROUP.startswith("ff11:")  # scope 1
 
 
+@pytest.mark.unit
 def test_auto_is_socketcan_vcan0_where_it_exists(clean_env, monkeypatch):
     monkeypatch.setattr("suspension_hil.can.bus.has_netdev", lambda name: name == "vcan0")
     monkeypatch.setattr("suspension_hil.can.bus.kernel_has_can", lambda: True)
     assert resolve(BusConfig("auto")) == {"interface": "socketcan", "channel": "vcan0"}
 
 
+@pytest.mark.unit
 def test_python_can_environment_and_config_file_are_honoured(clean_env, monkeypatch, tmp_path):
     (tmp_path / ".canrc").write_text("[default]\ninterface = virtual\nchannel = from-file\n")
     assert resolve(BusConfig())["channel"] == "from-file"
@@ -146,6 +159,7 @@ def test_python_can_environment_and_config_file_are_honoured(clean_env, monkeypa
     assert resolve(BusConfig("virtual", channel="cli"))["channel"] == "cli"
 
 
+@pytest.mark.unit
 def test_asking_for_vcan0_without_it_is_a_clear_error(clean_env, monkeypatch):
     monkeypatch.setattr("suspension_hil.can.bus.kernel_has_can", lambda: True)
     monkeypatch.setattr("suspension_hil.can.bus.has_netdev", lambda name: False)
@@ -156,6 +170,7 @@ def test_asking_for_vcan0_without_it_is_a_clear_error(clean_env, monkeypatch):
         resolve(BusConfig("socketcan"))
 
 
+@pytest.mark.unit
 def test_unknown_interface_and_network_multicast_groups_are_refused(clean_env, monkeypatch):
     with pytest.raises(ValueError, match=r"interface = 'carrier-pigeon'.*unknown"):
         BusConfig("carrier-pigeon")

@@ -14,10 +14,11 @@ import pytest
 
 from suspension_hil.dbc import SUSPENSION_DBC
 
+pytestmark = pytest.mark.vm
+
 ROOT = Path(__file__).resolve().parents[1]
 VM = ROOT / "tools" / "vcan-vm"
 RATE_HZ, DURATION_S = 50, 4
-CONTRACT = "ping_pong or burst or dlc or never_hears"
 
 
 @pytest.fixture(scope="module")
@@ -36,8 +37,8 @@ candump -l vcan0 & CD=$!
 echo $? > rig.status
 sleep 0.5; kill -INT $CD; wait $CD
 cd {ROOT}
-HIL_TRANSPORTS=socketcan {sys.executable} -m pytest -o addopts= -q -p no:cacheprovider tests/test_transport.py \\
-    -k "{CONTRACT}" > {share}/transport.out 2>&1
+{sys.executable} -m pytest -q -p no:cacheprovider tests/test_transport.py --transports socketcan \\
+    -m vm > {share}/transport.out 2>&1
 echo $? > {share}/transport.status
 """)
     r = subprocess.run([str(VM), "--share", str(share), "--timeout", "1200", "--",
@@ -80,7 +81,7 @@ def test_candump_log_decodes_with_every_frame_type_and_continuous_counters(vm):
 def test_transport_contract_suite_passes_on_socketcan(vm):
     out = (vm / "transport.out").read_text()
     assert (vm / "transport.status").read_text().strip() == "0", out
-    assert "5 passed" in out, out                      # 4 contract tests, burst x1, dlc x2
+    assert "5 passed" in out and "on: socketcan" in out, out   # 4 contract tests, dlc x2
 
 
 def test_a_vm_that_cannot_be_set_up_fails_clearly(tmp_path):

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from controller_rt.controller import LAWS
 from suspension_hil.runtime.cycle import percentiles_us
 from suspension_hil.bench import baselines as B
 from suspension_hil.bench.measures import codec_frame_us, controller_step_us, rig_bench, sim_speed
 
-LAWS = ("passive", "lqr", "lqr-comfort", "skyhook", "fapismc-paper", "fapismc-designed")
 LIBRARIES = ("numpy", "scipy", "control", "python-can", "cantools", "autosar-e2e", "rerun-sdk")
 
 
@@ -184,9 +184,9 @@ def run_suite(quick: bool, out: Path) -> dict:
         res[name] = fn()
     res["machine"]["load_average_end"] = list(os.getloadavg())
     out.mkdir(parents=True, exist_ok=True)
-    from suspension_hil.runtime.record import write_json
+    from suspension_hil.runtime.record import write_json, write_text
     write_json(out / "bench.json", res)
-    (out / "bench.md").write_text(report(res))
+    write_text(out / "bench.md", report(res))
     return res
 
 

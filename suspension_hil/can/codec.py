@@ -4,29 +4,39 @@ A message is end-to-end protected when its DBC has a `...CRC` signal at bits 0-7
 `...Counter` signal at bits 8-11 (suspension_hil.can.e2e). Encoding clamps every value to its signal's DBC
 range and reports which were clamped (never wrapped); the counter of each protected message is
 kept here, so a sender only gives the physical values. Decoding never raises: malformed input
-comes back as a `Decoded` with a status saying what was wrong.
+comes back as a `Decoded` whose `DecodeStatus` says what was wrong.
 """
 from __future__ import annotations
 
+from enum import StrEnum
 from pathlib import Path
 from typing import NamedTuple
 
 import cantools
+from cantools.database import DecodeError
 
 from suspension_hil.can import e2e
 
-OK, UNKNOWN_ID, BAD_LENGTH, BAD_CRC, UNDECODABLE = (
-    "ok", "unknown_id", "bad_length", "bad_crc", "undecodable")
+
+class DecodeStatus(StrEnum):
+    """What decoding a payload found; the values name the receive counters."""
+    OK = "ok"
+    UNKNOWN_ID = "unknown_id"
+    BAD_LENGTH = "bad_length"
+    BAD_CRC = "bad_crc"
+    UNDECODABLE = "undecodable"
+
 
 
 class Encoded(NamedTuple):
     frame_id: int
     data: bytes
     clamped: tuple[str, ...] = ()
+    counter: int | None = None      # the E2E counter this frame carries (protected messages)
 
 
 class Decoded(NamedTuple):
-    status: str
+    status: DecodeStatus
     frame_id: int
     name: str = ""
     values: dict | None = None
@@ -48,6 +58,7 @@ class _Message:
         self.ranges = [(s.name, -inf if s.minimum is None else s.minimum,
                         inf if s.maximum is None else s.maximum)
                        for s in msg.signals if s.name not in e2e_signals]
+        self.range_of = {name: (lo, hi) for name, lo, hi in self.ranges}
         self.template = {s.name: 0 for s in msg.signals}
         self.counter = 0
 
@@ -69,9 +80,9 @@ class Codec:
     def protected(self, name: str) -> bool:
         return self._by_name[name].protected
 
-    def next_counter(self, name: str) -> int:
-        """The E2E counter the next frame of `name` will carry."""
-        return self._by_name[name].counter
+    def signal_range(self, message: str, signal: str) -> tuple[float, float]:
+        """The DBC range of a signal: what the link carries without clamping."""
+        return self._by_name[message].range_of[signal]
 
     def encode(self, name: str, values: dict) -> Encoded:
         """Payload of `name` from physical values; missing signals are 0, E2E applied."""
@@ -86,25 +97,27 @@ class Codec:
                 clamped += (sig,)
             out[sig] = v
         data = bytearray(m.msg.encode(out, scaling=True, strict=False))
+        counter = None
         if m.protected:
-            e2e.protect(data, m.msg.frame_id, m.counter)
-            m.counter = (m.counter + 1) % e2e.COUNTER_MODULO
-        return Encoded(m.msg.frame_id, bytes(data), clamped)
+            counter = m.counter
+            e2e.protect(data, m.msg.frame_id, counter)
+            m.counter = (counter + 1) % e2e.COUNTER_MODULO
+        return Encoded(m.msg.frame_id, bytes(data), clamped, counter)
 
     def decode(self, frame_id: int, data: bytes) -> Decoded:
         """Physical values of a received payload, or a status naming what was wrong."""
         m = self._by_id.get(frame_id)
         if m is None:
-            return Decoded(UNKNOWN_ID, frame_id)
+            return Decoded(DecodeStatus.UNKNOWN_ID, frame_id)
         if len(data) != m.msg.length:
-            return Decoded(BAD_LENGTH, frame_id, m.msg.name)
+            return Decoded(DecodeStatus.BAD_LENGTH, frame_id, m.msg.name)
         counter = None
         if m.protected:
             counter = e2e.counter_of(data)
             if not e2e.check(data, frame_id):
-                return Decoded(BAD_CRC, frame_id, m.msg.name, counter=counter)
+                return Decoded(DecodeStatus.BAD_CRC, frame_id, m.msg.name, counter=counter)
         try:
             values = m.msg.decode(data, decode_choices=False, scaling=True)
-        except Exception:  # cantools raises several types; a bad payload must not escape
-            return Decoded(UNDECODABLE, frame_id, m.msg.name, counter=counter)
-        return Decoded(OK, frame_id, m.msg.name, values, counter)
+        except (DecodeError, ValueError):    # what cantools and bitstruct raise on a payload
+            return Decoded(DecodeStatus.UNDECODABLE, frame_id, m.msg.name, counter=counter)
+        return Decoded(DecodeStatus.OK, frame_id, m.msg.name, values, counter)

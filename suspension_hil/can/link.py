@@ -1,32 +1,24 @@
 """What a node does with the bus: send typed frames, receive and judge them, keep counts.
 
 `Link` holds a node's bus, its codec and its receiver (the monitors of the messages it listens
-to) and counts what it sent per message. The lifecycle modes every node reports are here too,
-and the stop handler that turns SIGINT/SIGTERM into a clean end of the loop.
+to) and counts what it sent per message. `send` returns the frame it sent (with its E2E
+counter), so a node never has to ask the codec what it is about to do.
 """
 from __future__ import annotations
 
-import signal
+import logging
 from dataclasses import dataclass, field
-from enum import IntEnum
 from typing import Callable
 
 import can
 
 from suspension_hil.can.bus import BusConfig
 from suspension_hil.can.busload import DEFAULT_BITRATE
-from suspension_hil.can.codec import Codec, Decoded
-from suspension_hil.config import finite, require
+from suspension_hil.can.codec import Codec, Decoded, Encoded
 from suspension_hil.can.monitor import MonitorConfig, Receiver
+from suspension_hil.config import finite, require
 
-
-class Mode(IntEnum):
-    """Lifecycle of a node, sent in its frames (CmdMode, PlantMode, CtrlMode)."""
-    CONFIGURE = 0
-    WAIT = 1
-    ACTIVE = 2
-    DEGRADED = 3
-    STOPPED = 4
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -54,17 +46,20 @@ class Link:
         self.sent: dict[str, int] = {}
         self.send_errors = 0
 
-    def send(self, name: str, values: dict) -> tuple[int, ...] | None:
-        """Encode and send; returns the clamped signals, None if the bus refused the frame."""
+    def send(self, name: str, values: dict) -> Encoded | None:
+        """Encode and send; returns the frame sent (ID, payload, clamped signals, E2E counter),
+        None if the bus refused it (the counter moved on all the same, as a lost frame's)."""
         enc = self.codec.encode(name, values)
         try:
             self.bus.send(can.Message(arbitration_id=enc.frame_id, data=enc.data,
                                       is_extended_id=False))
-        except can.CanError:
+        except can.CanError as err:
             self.send_errors += 1              # a full queue or a gone bus degrades, never kills
+            if self.send_errors == 1:
+                log.warning("send of %s refused by the bus: %s", name, err)
             return None
         self.sent[name] = self.sent.get(name, 0) + 1
-        return enc.clamped
+        return enc
 
     def receive(self, timeout: float, now: Callable[[], float]) -> tuple[bool, Decoded | None]:
         """One frame from the bus within `timeout`: (whether one came, the frame if usable)."""
@@ -83,11 +78,3 @@ class Link:
     def report(self) -> dict:
         return {"sent": dict(self.sent), "send_errors": self.send_errors,
                 "received": self.receiver.report()}
-
-
-def on_stop_signals(stop: Callable[[], None]) -> None:
-    """SIGINT and SIGTERM call `stop` (the loop then ends and the node writes its files)."""
-    def handler(signum, _frame):
-        stop()
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)

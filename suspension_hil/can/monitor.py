@@ -39,14 +39,15 @@ from collections import deque
 from dataclasses import dataclass
 
 from suspension_hil.can import e2e
-from suspension_hil.can.codec import BAD_CRC, BAD_LENGTH, OK, UNDECODABLE, UNKNOWN_ID, Codec, Decoded
+import can
+
+from suspension_hil.can.codec import Codec, Decoded, DecodeStatus
 from suspension_hil.config import require
 
 FAULT_COUNTS = ("lost", "duplicated", "frozen", "out_of_order", "stale", "bad_crc",
                 "bad_length", "undecodable", "timeouts")
 _EARLY = 2.0                          # cycles a frame may come before its slot (jitter)
 _REMEMBERED = e2e.COUNTER_MODULO - 1   # how far back a late frame can be told from a replay
-_STATUS_COUNT = {BAD_CRC: "bad_crc", BAD_LENGTH: "bad_length", UNDECODABLE: "undecodable"}
 
 
 @dataclass(frozen=True)
@@ -119,8 +120,8 @@ class MessageMonitor:
         arrival = now if arrival is None else arrival
         self.counts["frames"] += 1
         self.poll(now)
-        if frame.status != OK:
-            self._fault(_STATUS_COUNT.get(frame.status, "undecodable"))
+        if frame.status is not DecodeStatus.OK:
+            self._fault(frame.status.value)           # bad_crc, bad_length or undecodable
             self._stand_ins += 1
             return False
         if not self.protected or self._last_counter is None:
@@ -254,19 +255,18 @@ class Receiver:
 
     def receive(self, msg, now: float) -> Decoded | None:
         """The decoded frame if it carries new, intact data of a monitored message, else None."""
-        try:
-            if msg.is_error_frame:
-                self.counts["error_frames"] += 1
-                return None
-            if msg.is_remote_frame:
-                self.counts["remote_frames"] += 1
-                return None
-            data = bytes(msg.data)
-            frame = self.codec.decode(msg.arbitration_id, data)
-        except Exception:  # not a can.Message at all: count it, never stop the loop
+        if not isinstance(msg, can.Message):      # whatever a transport let through
             self.counts["malformed"] += 1
             return None
-        if frame.status == UNKNOWN_ID:
+        if msg.is_error_frame:
+            self.counts["error_frames"] += 1
+            return None
+        if msg.is_remote_frame:
+            self.counts["remote_frames"] += 1
+            return None
+        data = bytes(msg.data)
+        frame = self.codec.decode(msg.arbitration_id, data)
+        if frame.status is DecodeStatus.UNKNOWN_ID:
             self.counts["unknown_id"] += 1
             return None
         monitor = self.monitors.get(frame.name)

@@ -13,7 +13,7 @@ from controller_rt import design
 from controller_rt.controller import LAWS, PAPER_ALPHA1
 from suspension_hil.reports import plots
 from suspension_hil.sim.metrics import error_criteria, physical_metrics
-from suspension_hil.rig.runfolder import dumps_json
+from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.scenario import Scenario, resolve
 from suspension_hil.sim.lockstep import simulate
 from suspension_hil.vehicle.model import continuous_model
@@ -25,8 +25,9 @@ ROADS = {"bump": ("bump", 3.0), "iso": ("iso8608:C", 10.0)}
 
 METRIC_COLUMNS = (("body_acc_rms", "acc RMS m/s²"), ("body_acc_peak", "acc peak m/s²"),
                   ("body_acc_wk_rms", "Wk acc RMS m/s²"), ("susp_travel_max", "travel max m"),
-                  ("susp_travel_rms", "travel RMS m"), ("tyre_load_ratio_rms", "tyre ratio RMS"),
-                  ("tyre_load_ratio_max", "tyre ratio max"), ("force_rms", "force RMS N"),
+                  ("susp_travel_rms", "travel RMS m"), ("tyre_load_ratio_rms", "tyre load RMS"),
+                  ("tyre_load_ratio_max", "tyre load max"),
+                  ("tyre_unloading_max", "unloading max"), ("force_rms", "force RMS N"),
                   ("force_peak", "force peak N"))
 
 GAPS = """\
@@ -195,11 +196,13 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
         "## The designed FAPISMC against its target",
         "",
         "Target: on ISO 8608 C at 50 km/h, Wk-weighted RMS body acceleration at least 40 % below "
-        "passive, suspension travel within ±0.08 m, tyre-load ratio below 1; compared with "
+        "passive, suspension travel within ±0.08 m, and the wheel on the road: its largest "
+        "unloading (−ΔF/F_static) below 1; compared with "
         "`lqr-comfort` nominally and with the sprung mass +30 % (unknown to the controller).",
         "",
         _table(target), "",
-        "| controller | Wk reduction vs passive (same mass) | travel within 0.08 m | tyre ratio < 1 |",
+        "| controller | Wk reduction vs passive (same mass) | travel within 0.08 m | "
+        "unloading < 1 (wheel stays on the road) |",
         "|---|---|---|---|",
     ]
     for name, m in target.items():
@@ -208,7 +211,7 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
         ref = p_wk if "ms×1)" in name else p_wk13
         lines.append(f"| {name} | {100 * (1 - m['body_acc_wk_rms'] / ref):.1f} % | "
                      f"{'yes' if m['susp_travel_max'] <= 0.08 else 'no'} | "
-                     f"{'yes' if m['tyre_load_ratio_max'] < 1 else 'no'} |")
+                     f"{'yes' if m['tyre_unloading_max'] < 1 else 'no'} |")
     lines += ["", "## What the runs show", ""] + _findings(
         traces, metrics, base.controller.force_limit_n, base.controller.fapismc_paper.phi)
     lines += [
@@ -222,7 +225,7 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
         "## Gaps in the paper and how we resolved them", "", gaps,
     ]
     report = out / "report.md"
-    report.write_text("\n".join(lines) + "\n")
-    (out / "metrics.json").write_text(dumps_json({"roads": metrics, "criteria": criteria,
-                                                  "designed_target": target}) + "\n")
+    write_text(report, "\n".join(lines) + "\n")
+    write_json(out / "metrics.json", {"roads": metrics, "criteria": criteria,
+                                      "designed_target": target})
     return report

@@ -9,77 +9,28 @@ whatever ended the run.
 """
 from __future__ import annotations
 
+import logging
 import signal
 import subprocess
 import sys
-import threading
 import time
-from collections import deque
 from pathlib import Path
 
 import can
 
 from suspension_hil.can.bus import open_bus, resolve as resolve_bus
 from suspension_hil.rig.runfolder import write_scenario
+from suspension_hil.rig.watcher import BusWatcher
+
+log = logging.getLogger(__name__)
 
 EXIT_OK, EXIT_NODE_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 NODES = ("controller", "plant")      # the controller first: the plant waits for it
 HANG_S = 5.0                        # no frame on the bus this long while running: hung
 
 
-class BusWatcher(can.Listener):
-    """Sees every frame (from the logging socket): the live line and the hang detector. The
-    live latency is the median, over the last 1000 commands, of bus time from a sensor frame
-    to the command echoing its counter (the run's figures come from the plant's own clock)."""
-
-    def __init__(self, rate_hz: float):
-        self.rate_hz = rate_hz
-        self.sensor_frames = 0
-        self.frames = 0
-        self._sensor_at: dict[int, float] = {}      # sensor counter -> bus timestamp
-        self.latencies_us: deque[float] = deque(maxlen=1000)
-        self.last_frame = time.monotonic()
-        self.first_frame: float | None = None       # when the first node was heard
-        self.status: dict[str, dict] = {}
-        from suspension_hil.dbc import SUSPENSION_DBC
-        from suspension_hil.can.codec import Codec
-        self.codec = Codec.from_file(SUSPENSION_DBC)
-        self._lock = threading.Lock()
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self.frames += 1
-        self.last_frame = time.monotonic()
-        if self.first_frame is None:
-            self.first_frame = self.last_frame
-        if msg.arbitration_id == 0x100:
-            self.sensor_frames += 1
-            self._sensor_at[msg.data[1] & 0x0F] = msg.timestamp
-        elif msg.arbitration_id == 0x101 and len(msg.data) == 8:
-            sent = self._sensor_at.get(msg.data[1] >> 4)      # CmdEchoCounter, bits 12-15
-            if sent is not None:
-                self.latencies_us.append((msg.timestamp - sent) * 1e6)
-        elif msg.arbitration_id in (0x200, 0x201):
-            frame = self.codec.decode(msg.arbitration_id, bytes(msg.data))
-            if frame.status == "ok":
-                with self._lock:
-                    self.status[frame.name] = frame.values
-
-    def line(self, duration: float) -> str:
-        from suspension_hil.can.link import Mode
-        with self._lock:
-            p = self.status.get("PlantStatus", {})
-            c = self.status.get("ControllerStatus", {})
-        mode = lambda v, key: Mode(int(v[key])).name.lower() if key in v else "-"   # noqa: E731
-        lat = sorted(self.latencies_us)
-        latency = f"{lat[len(lat) // 2]:5.0f} µs" if lat else "    - µs"
-        return (f"t {self.sensor_frames / self.rate_hz:6.2f}/{duration:.2f} s  latency {latency}  "
-                f"plant {mode(p, 'PlantMode'):8s} misses {int(p.get('PlantDeadlineMisses', 0)):5d} "
-                f"fail-safe {int(p.get('PlantFailSafe', 0))}  controller {mode(c, 'CtrlMode'):8s} "
-                f"misses {int(c.get('CtrlDeadlineMisses', 0)):5d}")
-
-
 def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
-            viewer_url: str | None = None) -> int:
+            viewer_url: str | None = None, log_level: str = "WARNING") -> int:
     """Run both nodes; returns the exit code. `scenario` is already resolved and valid.
     `trace`: each node records Rerun traces, merged into `recording.rrd` at the end;
     `viewer_url`: the nodes also stream to that live viewer."""
@@ -104,8 +55,9 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
         for name in NODES:
             stderr[name] = open(out / f"{name}.stderr.txt", "w")
             procs[name] = subprocess.Popen(
-                [sys.executable, "-m", "suspension_hil.rig.nodes", name, "--scenario", str(scenario_file),
-                 "--out", str(out), "--recording-id", recording_id(out)]
+                [sys.executable, "-m", "suspension_hil.rig.nodes", name, "--scenario",
+                 str(scenario_file), "--out", str(out), "--recording-id", recording_id(out),
+                 "--log-level", log_level]
                 + ([] if trace else ["--no-trace"])
                 + (["--viewer-url", viewer_url] if viewer_url else []),
                 stdout=subprocess.DEVNULL, stderr=stderr[name])
@@ -154,6 +106,8 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
     from suspension_hil.rig.report import write_rig_folder
     if trace:
         failure = failure or merge_traces(out)
+    if failure:
+        log.warning("rig run failed: %s", failure)
     write_rig_folder(out, scenario, codes, failure, bus_kwargs)
     if interrupted:
         return EXIT_INTERRUPTED
@@ -168,13 +122,14 @@ def recording_id(out: Path) -> str:
 def merge_traces(out: Path) -> str:
     """The nodes' recordings and the default blueprint into `recording.rrd`; '' if all went
     well, else what failed (the parts are kept then)."""
-    from suspension_hil.runtime.trace import merge, rerun_available
-    from suspension_hil.signals import write_blueprint
+    from suspension_hil.runtime.trace import APP_ID, merge, rerun_available
+    from suspension_hil.signals import blueprint
     parts = [out / "plant.rrd", out / "controller.rrd"]
     if not rerun_available() or not any(p.is_file() for p in parts):
         return ""
     try:
-        bp = write_blueprint(out / "blueprint.rbl")
+        bp = out / "blueprint.rbl"
+        blueprint().save(APP_ID, str(bp))
         merge(parts, bp, out / "recording.rrd")
     except (subprocess.SubprocessError, OSError) as err:
         return f"merging the Rerun recordings failed: {err}"

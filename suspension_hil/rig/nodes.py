@@ -8,18 +8,21 @@ wrong with the input is reported here, before any loop starts (exit code 2). A n
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import time
 from pathlib import Path
 
-from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.can.bus import add_bus_arguments, open_bus
 from suspension_hil.can.codec import Codec
-from suspension_hil.config import ConfigError, load_toml
 from suspension_hil.can.faults import FaultBus
-from suspension_hil.can.link import Link, on_stop_signals
+from suspension_hil.can.link import Link
+from suspension_hil.config import ConfigError, load_toml
+from suspension_hil.dbc import SUSPENSION_DBC
+from suspension_hil.runtime.lifecycle import (EXIT_BAD_INPUT, EXIT_CODES, LOG_LEVELS, StopReason,
+                                              on_stop_signals, setup_logging)
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_NO_PEER, EXIT_HALTED = 0, 2, 3, 4
+log = logging.getLogger(__name__)
 FAULT_SEED_OFFSET = 0xFA17        # the fault bus's seed is the run seed plus this
 
 
@@ -76,6 +79,7 @@ def start_trace(node, path: Path, recording_id: str, viewer_url: str | None):
 def node_main(which: str, argv: list[str] | None = None) -> int:
     from suspension_hil.scenario import resolve
     ap = argparse.ArgumentParser(prog=f"{which}-rt", description=__doc__)
+    ap.add_argument("--log-level", default="WARNING", type=str.upper, choices=LOG_LEVELS)
     ap.add_argument("--scenario", type=Path, required=True, help="scenario TOML file")
     ap.add_argument("--out", type=Path, required=True, help="folder for this node's files")
     ap.add_argument("--duration", type=float, help="override run.duration_s")
@@ -84,6 +88,7 @@ def node_main(which: str, argv: list[str] | None = None) -> int:
     ap.add_argument("--viewer-url", help="also stream to this Rerun viewer (rerun+http://...)")
     add_bus_arguments(ap)
     a = ap.parse_args(argv)
+    setup_logging(a.log_level)
     try:
         overrides = bus_overrides(a)
         if a.duration is not None:
@@ -105,12 +110,9 @@ def node_main(which: str, argv: list[str] | None = None) -> int:
             recorder.close()
         node.save(a.out)
         bus.shutdown()
-    print(f"{which}-rt: {report['stopped_by'] or 'end of run'}", file=sys.stderr)
-    if "never appeared" in (report["stopped_by"] or ""):
-        return EXIT_NO_PEER
-    if "overruns in a row" in (report["stopped_by"] or ""):
-        return EXIT_HALTED
-    return EXIT_OK
+    reason = node.stopped_by or StopReason.END_OF_RUN
+    log.info("%s-rt: %s", which, report["stop_detail"] or reason.value)
+    return EXIT_CODES[reason]
 
 
 def plant_main(argv: list[str] | None = None) -> int:

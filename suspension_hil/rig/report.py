@@ -15,8 +15,11 @@ import numpy as np
 from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.can.busload import bus_load, contract_frames
 from suspension_hil.can.codec import Codec
-from suspension_hil.runtime.record import write_json
+from suspension_hil.rig.runfolder import save_traces
+from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.sim.metrics import physical_metrics
+from suspension_hil.signals import (ESTIMATE_COLUMNS, MEASURED_COLUMNS, STATE_COLUMNS,
+                                    TRUE_OUTPUT_COLUMNS)
 from suspension_hil.sim.lockstep import Trace, simulate
 
 COMPARED = ("body_acc_rms", "body_acc_wk_rms", "susp_travel_max", "tyre_load_ratio_max",
@@ -29,23 +32,26 @@ def _load(path: Path):
     return dict(np.load(path)) if path.is_file() else None
 
 
-def merged_trace(plant: dict, ctrl: dict | None, rate_hz: float, tyre_ratio) -> Trace:
+def merged_trace(plant: dict, ctrl: dict | None) -> Trace:
+    """One trace per plant cycle: the plant's truth and measurements, and the controller's
+    estimate, sliding variable, gain and command on the cycle whose frame it answered (NaN
+    where it answered none)."""
     n = len(plant["t"])
-    x = np.column_stack([plant[f"x_{s}"] for s in ("susp_travel", "body_vel", "tyre_defl",
-                                                   "wheel_vel")])
     x_hat = np.full((n, 4), np.nan)
-    sigma, k_hat = np.full(n, np.nan), np.full(n, np.nan)
+    sigma, k_hat, force_cmd = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
     if ctrl is not None and len(ctrl["index"]):
         idx = ctrl["index"].astype(int)
         keep = (idx >= 0) & (idx < n)
-        for i, s in enumerate(("susp_travel", "body_vel", "tyre_defl", "wheel_vel")):
-            x_hat[idx[keep], i] = ctrl[f"xhat_{s}"][keep]
-        sigma[idx[keep]], k_hat[idx[keep]] = ctrl["sigma"][keep], ctrl["k_hat"][keep]
-    y_true = np.column_stack([plant[f"y_{s}"] for s in ("body_acc", "susp_travel", "tyre_defl")])
-    y_meas = np.column_stack([plant[f"meas_{s}"] for s in ("body_acc", "susp_travel",
-                                                           "tyre_defl")])
-    return Trace(plant["t"], plant["road"], x, y_true, y_meas, x_hat, plant["force_cmd"],
-                 plant["force"], sigma, k_hat, tyre_ratio(x[:, 2]))
+        for i, name in enumerate(ESTIMATE_COLUMNS):
+            x_hat[idx[keep], i] = ctrl[name][keep]
+        for out, name in ((sigma, "sigma"), (k_hat, "k_hat"), (force_cmd, "force_cmd")):
+            out[idx[keep]] = ctrl[name][keep]
+
+    def block(names):
+        return np.column_stack([plant[name] for name in names])
+    return Trace(plant["t"], plant["road"], block(STATE_COLUMNS), block(TRUE_OUTPUT_COLUMNS),
+                 block(MEASURED_COLUMNS), x_hat, force_cmd, plant["force"], sigma, k_hat,
+                 plant["tyre_load_ratio"])
 
 
 def log_counts(path: Path) -> dict[str, int]:
@@ -54,14 +60,14 @@ def log_counts(path: Path) -> dict[str, int]:
     if path.is_file():
         for line in path.read_text().splitlines():
             parts = line.split()
-            if len(parts) == 3 and "#" in parts[2]:
+            # (time) channel ID#DATA, and python-can 4.6 adds a fourth field (R or T)
+            if len(parts) in (3, 4) and "#" in parts[2]:
                 fid = parts[2].split("#")[0]
                 counts[fid] = counts.get(fid, 0) + 1
     return counts
 
 
 def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs: dict) -> dict:
-    from plant_rt.plant import Plant
     from suspension_hil.reports.plots import run_plots
     plant_report, ctrl_report = _load(out / "plant.json"), _load(out / "controller.json")
     plant_trace, ctrl_trace = _load(out / "plant_trace.npz"), _load(out / "controller_trace.npz")
@@ -90,8 +96,7 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
                 "stopped_by", "degraded_entered", "recovered", "events", "frames_answered",
                 "predictions_only")}}
     if plant_trace is not None and len(plant_trace["t"]) > 10:
-        helper = Plant(scenario.plant, scenario.run.seed, 1)
-        trace = merged_trace(plant_trace, ctrl_trace, rate, helper.tyre_load_ratio)
+        trace = merged_trace(plant_trace, ctrl_trace)
         metrics["metrics"] = physical_metrics(trace, rate)
         complete = len(trace.t) == scenario.steps
         metrics["complete"] = complete
@@ -100,10 +105,10 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
             metrics["sim_reference"] = ref
             metrics["rig_vs_sim"] = {k: metrics["metrics"][k] / ref[k] - 1 for k in COMPARED
                                      if ref[k]}
-        np.savez_compressed(out / "traces.npz", **trace.columns())
+        save_traces(out / "traces.npz", trace.columns())
         run_plots(trace, out / "plots")
     write_json(out / "metrics.json", metrics)
-    (out / "report.md").write_text(report_md(scenario, metrics))
+    write_text(out / "report.md", report_md(scenario, metrics))
     return metrics
 
 

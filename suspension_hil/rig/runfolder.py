@@ -5,13 +5,12 @@ traces.npz (one named column per signal), plots/*.png.
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import tomli_w
 
-from suspension_hil.runtime.record import plain
+from suspension_hil.runtime.record import write_json, write_text
 
 
 def _toml_safe(obj):
@@ -22,15 +21,10 @@ def _toml_safe(obj):
     return obj
 
 
-def dumps_json(obj) -> str:
-    return json.dumps(plain(obj), indent=2, sort_keys=True)
-
-
 def write_scenario(out: Path, scenario_dict: dict) -> Path:
     """The resolved scenario as TOML: `--scenario` on it repeats the run."""
     path = Path(out) / "scenario.toml"
-    path.write_text(tomli_w.dumps(_toml_safe(scenario_dict)))
-    return path
+    return write_text(path, tomli_w.dumps(_toml_safe(scenario_dict)))
 
 
 def write_run(out: Path, scenario_dict: dict, metrics: dict, trace, plots: bool = True) -> Path:
@@ -38,9 +32,18 @@ def write_run(out: Path, scenario_dict: dict, metrics: dict, trace, plots: bool 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_scenario(out, scenario_dict)
-    (out / "metrics.json").write_text(dumps_json(metrics) + "\n")
-    np.savez_compressed(out / "traces.npz", **trace.columns())
+    write_json(out / "metrics.json", metrics)
+    save_traces(out / "traces.npz", trace.columns())
     if plots:
         from suspension_hil.reports import plots as P
         P.run_plots(trace, out / "plots")
     return out
+
+
+def save_traces(path: Path, columns: dict) -> Path:
+    """Named columns as a compressed .npz, written atomically."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(tmp, **columns)
+    tmp.replace(path)
+    return path

@@ -43,10 +43,20 @@ def plain(obj):
     return obj
 
 
-def write_json(path: Path, obj) -> Path:
-    """JSON with NaN/inf as null, written atomically."""
+def dumps_json(obj) -> str:
+    """Plain JSON text (NaN/inf as null), keys sorted, indented."""
+    return json.dumps(plain(obj), indent=2, sort_keys=True)
+
+
+def write_text(path: Path, text: str) -> Path:
+    """Write through a temporary file and a rename: a reader never sees half a file."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(plain(obj), indent=2, sort_keys=True) + "\n")
+    tmp.write_text(text)
     os.replace(tmp, path)
     return path
+
+
+def write_json(path: Path, obj) -> Path:
+    """JSON with NaN/inf as null, written atomically."""
+    return write_text(path, dumps_json(obj) + "\n")

@@ -14,6 +14,7 @@ Every Rerun process the project starts runs with Rerun's analytics disabled
 from __future__ import annotations
 
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -25,6 +26,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 APP_ID = "suspension-hil"
+log = logging.getLogger(__name__)
 
 
 def rerun_available() -> bool:
@@ -104,7 +106,7 @@ class TraceRecorder:
     @classmethod
     def create(cls, *args, **kwargs) -> "TraceRecorder | None":
         if not rerun_available():
-            print("trace: rerun-sdk is not installed; no .rrd is written", file=sys.stderr)
+            log.warning("rerun-sdk is not installed; no .rrd is written")
             return None
         disable_analytics()
         return cls(*args, **kwargs)

@@ -6,12 +6,15 @@ command computed from y[k] acts from cycle k+1, as it will over the bus.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from controller_rt.controller import build_controller
 from plant_rt.plant import Plant
 from suspension_hil.scenario import Scenario
+from suspension_hil.signals import (ESTIMATE_COLUMNS, MEASURED_COLUMNS, SIM_SOURCES,
+                                    STATE_COLUMNS, TRUE_OUTPUT_COLUMNS, rerun_signals)
 
 
 @dataclass
@@ -24,23 +27,20 @@ class Trace:
     y_true: np.ndarray        # true outputs (N, 3): body acc, travel, tyre defl
     y_meas: np.ndarray        # what the sensors read (N, 3)
     x_hat: np.ndarray         # Kalman estimate x[k|k] (N, 4)
-    force_cmd: np.ndarray     # command computed at step k, N
+    force_cmd: np.ndarray     # command computed from y[k], N (acts from k+1)
     force: np.ndarray         # force applied during step k, N
     sigma: np.ndarray         # sliding variable (NaN for laws without)
     k_hat: np.ndarray         # adaptive gain (NaN for laws without)
-    tyre_load_ratio: np.ndarray
+    tyre_load_ratio: np.ndarray   # signed dF / F_static (vehicle.model.tyre_load_ratio)
 
     def columns(self) -> dict[str, np.ndarray]:
-        """Flat named columns for the run folder's trace file."""
+        """Flat named columns (suspension_hil.signals) for the run folder's trace file."""
         cols = {"t": self.t, "road": self.road, "force_cmd": self.force_cmd,
                 "force": self.force, "sigma": self.sigma, "k_hat": self.k_hat,
                 "tyre_load_ratio": self.tyre_load_ratio}
-        for i, name in enumerate(("susp_travel", "body_vel", "tyre_defl", "wheel_vel")):
-            cols[f"x_{name}"] = self.x[:, i]
-            cols[f"xhat_{name}"] = self.x_hat[:, i]
-        for i, name in enumerate(("body_acc", "susp_travel", "tyre_defl")):
-            cols[f"y_{name}"] = self.y_true[:, i]
-            cols[f"meas_{name}"] = self.y_meas[:, i]
+        for names, block in ((STATE_COLUMNS, self.x), (ESTIMATE_COLUMNS, self.x_hat),
+                             (TRUE_OUTPUT_COLUMNS, self.y_true), (MEASURED_COLUMNS, self.y_meas)):
+            cols.update({name: block[:, i] for i, name in enumerate(names)})
         return cols
 
 
@@ -48,23 +48,34 @@ def simulate(s: Scenario) -> Trace:
     n = s.steps
     plant = Plant(s.plant, s.run.seed, n)
     ctrl = build_controller(s.controller)
-    law = ctrl.law
     # Appending to lists and stacking once is cheaper than writing rows into arrays.
-    x, y_true, y_meas, x_hat, cmd, force, sigma, k_hat = ([] for _ in range(8))
+    samples, steps = [], []
     command = 0.0
     for _ in range(n):
-        y = plant.cycle(command)
-        command = ctrl.step(y)
-        x.append(plant.state)
-        y_true.append(plant.y_true)
-        y_meas.append(y)
-        x_hat.append(ctrl.estimate)
-        cmd.append(command)
-        force.append(plant.force)
-        sigma.append(law.sigma)
-        k_hat.append(law.k_hat)
-    x = np.array(x)
+        sample = plant.cycle(command)
+        step = ctrl.step(sample.measured)
+        command = step.force
+        samples.append(sample)
+        steps.append(step)
     t = np.arange(n) / s.plant.rate_hz
-    return Trace(t, plant.road[:n], x, np.array(y_true), np.array(y_meas), np.array(x_hat),
-                 np.array(cmd), np.array(force), np.array(sigma), np.array(k_hat),
-                 plant.tyre_load_ratio(x[:, 2]))
+
+    def column(rows, field: str) -> np.ndarray:
+        return np.array([getattr(r, field) for r in rows], float)
+    return Trace(t, plant.road[:n], column(samples, "state"), column(samples, "y_true"),
+                 column(samples, "measured"), column(steps, "estimate"), column(steps, "force"),
+                 column(samples, "force"), column(steps, "sigma"), column(steps, "k_hat"),
+                 column(samples, "tyre_load_ratio"))
+
+
+def record(trace: Trace, path: Path, recording_id: str) -> Path | None:
+    """The whole lockstep trace as one Rerun recording with the default blueprint."""
+    from suspension_hil.runtime.trace import TraceRecorder
+    from suspension_hil.signals import blueprint
+    n = len(trace.t)
+    signals = rerun_signals(trace.columns(), *SIM_SOURCES)
+    rec = TraceRecorder.create(path, recording_id, signals, trace.t, None, lambda: n,
+                               blueprint=blueprint())
+    if rec is None:
+        return None
+    rec.close()
+    return Path(path)

@@ -2,8 +2,17 @@
 
 Wk is the ISO 2631-1 frequency weighting for vertical whole-body vibration: band limits
 (high-pass 0.4 Hz, low-pass 100 Hz, Q = 1/sqrt 2), a-v transition (f3 = f4 = 12.5 Hz,
-Q4 = 0.63) and upward step (f5 = 2.37 Hz, f6 = 3.35 Hz, Q5 = Q6 = 0.91), realised digitally by
-the bilinear transform with the band-limit poles prewarped.
+Q4 = 0.63) and upward step (f5 = 2.37 Hz, f6 = 3.35 Hz, Q5 = Q6 = 0.91). Digitally, each of
+the four sections goes through the bilinear transform prewarped at its own natural frequency
+(f1, f2, f4 and sqrt(f5 f6)), so each corner sits where the standard puts it. Against the
+analog Wk from 0.1 to 50 Hz (tests/test_metrics.py) that is within 0.05 dB at 1 kHz, 0.19 dB
+at 500 Hz, 1 dB at 250 Hz and 2.4 dB at 200 Hz: below about 500 Hz the 100 Hz band limit
+nears Nyquist and no bilinear section can hold it. Up to 20 Hz, where ride comfort lives, it
+stays within 0.006 dB at 1 kHz, 0.03 dB at 500 Hz, 0.17 dB at 200 Hz and 0.8 dB at 100 Hz.
+
+Tyre load: `tyre_load_ratio_rms` and `_max` are the RMS and peak of |dF| / F_static (both
+signs), `tyre_unloading_max` the largest unloading (-dF / F_static; above 1 the wheel leaves
+the road) and `tyre_liftoff_fraction` the share of samples with the wheel off the road.
 """
 from __future__ import annotations
 
@@ -13,19 +22,36 @@ from scipy import signal
 WK = dict(f1=0.4, f2=100.0, f3=12.5, f4=12.5, q4=0.63, f5=2.37, q5=0.91, f6=3.35, q6=0.91)
 
 
-def wk_analog() -> tuple[np.ndarray, np.ndarray]:
-    """Numerator and denominator of Wk(s) as polynomials in s."""
+def wk_sections() -> list[tuple[list, list, float]]:
+    """The four analog sections of Wk(s): (numerator, denominator, natural frequency rad/s)."""
     w = {k: 2 * np.pi * v for k, v in WK.items() if k.startswith("f")}
     q1 = q2 = 1 / np.sqrt(2)
-    hh = ([1, 0, 0], [1, w["f1"] / q1, w["f1"] ** 2])
-    hl = ([w["f2"] ** 2], [1, w["f2"] / q2, w["f2"] ** 2])
-    ht = ([1 / w["f3"], 1], [1 / w["f4"] ** 2, 1 / (WK["q4"] * w["f4"]), 1])
-    # Upward step with unit gain at high frequency: ISO 2631-1 Table 3 gives 0.482 at 1 Hz.
-    hs = ([1, w["f5"] / WK["q5"], w["f5"] ** 2], [1, w["f6"] / WK["q6"], w["f6"] ** 2])
+    return [([1, 0, 0], [1, w["f1"] / q1, w["f1"] ** 2], w["f1"]),            # high-pass
+            ([w["f2"] ** 2], [1, w["f2"] / q2, w["f2"] ** 2], w["f2"]),         # low-pass
+            ([1 / w["f3"], 1], [1 / w["f4"] ** 2, 1 / (WK["q4"] * w["f4"]), 1], w["f4"]),
+            # upward step with unit gain at high frequency (Table 3: 0.482 at 1 Hz)
+            ([1, w["f5"] / WK["q5"], w["f5"] ** 2], [1, w["f6"] / WK["q6"], w["f6"] ** 2],
+             float(np.sqrt(w["f5"] * w["f6"])))]
+
+
+def wk_analog() -> tuple[np.ndarray, np.ndarray]:
+    """Numerator and denominator of Wk(s) as polynomials in s."""
     num, den = np.array([1.0]), np.array([1.0])
-    for b, a in (hh, hl, ht, hs):
+    for b, a, _ in wk_sections():
         num, den = np.polymul(num, b), np.polymul(den, a)
     return num, den
+
+
+def wk_sos(fs: float) -> np.ndarray:
+    """Second-order sections of the digital Wk at sample rate `fs`, each section prewarped at
+    its natural frequency (s = w0 / tan(w0 / 2fs) (z - 1)/(z + 1)) where that lies below
+    0.45 fs; a corner nearer Nyquist (the 100 Hz band limit at low rates) is mapped plainly."""
+    sos = []
+    for b, a, w0 in wk_sections():
+        z, p, k = signal.tf2zpk(b, a)
+        fs_warped = w0 / (2 * np.tan(w0 / (2 * fs))) if w0 < 0.9 * np.pi * fs else fs
+        sos.append(signal.zpk2sos(*signal.bilinear_zpk(z, p, k, fs_warped))[0])
+    return np.array(sos)
 
 
 def wk_gain(f_hz: np.ndarray) -> np.ndarray:
@@ -37,10 +63,7 @@ def wk_gain(f_hz: np.ndarray) -> np.ndarray:
 
 def wk_filter(acc: np.ndarray, fs: float) -> np.ndarray:
     """Wk-weighted acceleration, digital filter at sample rate fs."""
-    num, den = wk_analog()
-    z, p, k = signal.tf2zpk(num, den)
-    zd, pd, kd = signal.bilinear_zpk(z, p, k, fs)
-    return signal.sosfilt(signal.zpk2sos(zd, pd, kd), acc)
+    return signal.sosfilt(wk_sos(fs), acc)
 
 
 def rms(a: np.ndarray) -> float:
@@ -60,7 +83,9 @@ def physical_metrics(trace, rate_hz: float) -> dict[str, float]:
         "susp_travel_max": float(np.max(np.abs(travel))),
         "susp_travel_rms": rms(travel),
         "tyre_load_ratio_rms": rms(trace.tyre_load_ratio),
-        "tyre_load_ratio_max": float(np.max(trace.tyre_load_ratio)),
+        "tyre_load_ratio_max": float(np.max(np.abs(trace.tyre_load_ratio))),
+        "tyre_unloading_max": float(np.max(-trace.tyre_load_ratio)),
+        "tyre_liftoff_fraction": float(np.mean(trace.tyre_load_ratio <= -1.0)),
         "force_rms": rms(trace.force),
         "force_peak": float(np.max(np.abs(trace.force))),
         "kf_rmse_body_vel": rms(kf_error) if kf_error.size else float("nan"),

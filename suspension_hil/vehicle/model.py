@@ -71,9 +71,21 @@ def continuous_model(p: QuarterCarParams) -> StateSpace:
     return StateSpace(A, B, B1, C, D)
 
 
-def tyre_load_ratio(p: QuarterCarParams, tyre_defl: np.ndarray) -> np.ndarray:
-    """Dynamic tyre load over static load, kt*x3/((ms+mu) g); above 1 the wheel lifts."""
-    return np.abs(p.kt_n_per_m * np.asarray(tyre_defl)) / ((p.ms_kg + p.mu_kg) * GRAVITY)
+def static_tyre_load(p: QuarterCarParams) -> float:
+    """The load the tyre carries at rest, (ms + mu) g, N."""
+    return (p.ms_kg + p.mu_kg) * GRAVITY
+
+
+def tyre_load_ratio(p: QuarterCarParams, x: np.ndarray, road_velocity) -> np.ndarray:
+    """Signed dynamic tyre load over the static load, dF / F_static, per row of states `x`.
+
+    dF = -(kt x3 + ct (x4 - dzr/dt)) is the tyre's extra push on the road (x3 = zu - zr > 0 is
+    a tyre less compressed than at rest): positive compresses, negative unloads the tyre, and at
+    -1 the load is gone: the wheel leaves the road (the linear tyre would pull it back; a real
+    one cannot)."""
+    x = np.asarray(x, float)
+    df = -(p.kt_n_per_m * x[..., 2] + p.ct_n_s_per_m * (x[..., 3] - np.asarray(road_velocity)))
+    return df / static_tyre_load(p)
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ import sys
 
 from controller_rt.controller import LAWS
 from suspension_hil.sim.metrics import physical_metrics
-from suspension_hil.rig.runfolder import dumps_json
+from suspension_hil.runtime.record import dumps_json
 from suspension_hil.scenario import resolve
 from suspension_hil.sim.lockstep import simulate
 

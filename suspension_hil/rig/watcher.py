@@ -1,0 +1,71 @@
+"""What the launcher hears on the bus: the live status line and the hang detector.
+
+Every frame comes from the launcher's logging socket and is decoded through the codec (never by
+hand), so a frame of any shape is just data: counted, and used only when it decodes.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+
+import can
+
+from suspension_hil.can.codec import Codec, DecodeStatus
+from suspension_hil.dbc import SUSPENSION_DBC
+from suspension_hil.runtime.lifecycle import Mode
+
+
+class BusWatcher(can.Listener):
+    """The live latency is the median, over the last 1000 commands, of bus time from a sensor
+    frame to the command echoing its counter (the run's figures come from the plant's clock)."""
+
+    def __init__(self, rate_hz: float):
+        self.rate_hz = rate_hz
+        self.sensor_frames = 0
+        self.frames = 0
+        self.undecoded = 0
+        self._sensor_at: dict[int, float] = {}      # sensor counter -> bus timestamp
+        self.latencies_us: deque[float] = deque(maxlen=1000)
+        self.last_frame = time.monotonic()
+        self.first_frame: float | None = None       # when the first node was heard
+        self.status: dict[str, dict] = {}
+        self.codec = Codec.from_file(SUSPENSION_DBC)
+        self._lock = threading.Lock()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.frames += 1
+        self.last_frame = time.monotonic()
+        if self.first_frame is None:
+            self.first_frame = self.last_frame
+        frame = self.codec.decode(msg.arbitration_id, bytes(msg.data))
+        if frame.status is not DecodeStatus.OK:
+            self.undecoded += 1
+        elif frame.name == "SensorFrame":
+            self.sensor_frames += 1
+            self._sensor_at[frame.counter] = msg.timestamp
+        elif frame.name == "ForceCommand":
+            sent = self._sensor_at.get(int(frame.values["CmdEchoCounter"]))
+            if sent is not None:
+                self.latencies_us.append((msg.timestamp - sent) * 1e6)
+        else:
+            with self._lock:
+                self.status[frame.name] = frame.values
+
+    def line(self, duration: float) -> str:
+        with self._lock:
+            p = self.status.get("PlantStatus", {})
+            c = self.status.get("ControllerStatus", {})
+        lat = sorted(self.latencies_us)
+        latency = f"{lat[len(lat) // 2]:5.0f} µs" if lat else "    - µs"
+        return (f"t {self.sensor_frames / self.rate_hz:6.2f}/{duration:.2f} s  latency {latency}  "
+                f"plant {_mode(p, 'PlantMode'):8s} misses {int(p.get('PlantDeadlineMisses', 0)):5d} "
+                f"fail-safe {int(p.get('PlantFailSafe', 0))}  controller {_mode(c, 'CtrlMode'):8s} "
+                f"misses {int(c.get('CtrlDeadlineMisses', 0)):5d}")
+
+
+def _mode(values: dict, key: str) -> str:
+    try:
+        return Mode(int(values[key])).name.lower()
+    except (KeyError, ValueError):
+        return "-"
