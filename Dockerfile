@@ -5,11 +5,9 @@ ENV PYTHONDONTWRITEBYTECODE=1 PIP_DISABLE_PIP_VERSION_CHECK=1 MPLBACKEND=Agg
 WORKDIR /work
 COPY pyproject.toml README.md ./
 COPY dbc ./dbc
-COPY ecu ./ecu
-COPY vehicle ./vehicle
+COPY suspension_hil ./suspension_hil
 COPY plant_rt ./plant_rt
 COPY controller_rt ./controller_rt
-COPY rig ./rig
 RUN pip install --no-cache-dir ".[trace]"
 COPY scenarios ./scenarios
 CMD ["hil", "--help"]

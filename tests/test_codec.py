@@ -101,9 +101,11 @@ def test_frame_on_another_id_fails_its_check():
 
 def test_counters_run_0_to_14_and_gaps_are_measured():
     codec = Codec.from_file(DBC)
-    counters = [CODEC.decode(e.frame_id, e.data).counter
-                for e in (codec.encode("SensorFrame", {}) for _ in range(32))]
+    frames = [codec.encode("SensorFrame", {}) for _ in range(32)]
+    counters = [CODEC.decode(e.frame_id, e.data).counter for e in frames]
     assert counters[:16] == list(range(15)) + [0]
+    assert [e.counter for e in frames] == counters          # what the sender is told it sent
+    assert codec.encode("PlantStatus", {}).counter is None   # no E2E on it
     assert e2e.counter_gap(14, 0) == 1 and e2e.counter_gap(3, 3) == 0
     assert e2e.counter_gap(3, 6) == 3
 

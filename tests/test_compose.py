@@ -45,11 +45,13 @@ def test_the_services_commands_run_the_rig(tmp_path):
                               stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
+        while True:
             try:
                 socket.create_connection(("127.0.0.1", 9876), timeout=1).close()
                 break
             except OSError:
+                assert viewer.poll() is None, f"the rerun service exited ({viewer.returncode})"
+                assert time.monotonic() < deadline, "the rerun service never listened on 9876"
                 time.sleep(0.2)
         procs = {}
         for name in ("controller", "plant"):             # the order compose starts them
@@ -66,6 +68,6 @@ def test_the_services_commands_run_the_rig(tmp_path):
     plant = json.loads((tmp_path / "plant.json").read_text())
     ctrl = json.loads((tmp_path / "controller.json").read_text())
     assert plant["cycles"] == 2000 and plant["stopped_by"] == "end of run"
-    assert ctrl["frames_answered"] >= 2000 and ctrl["stopped_by"] == "plant stopped"
+    assert ctrl["frames_answered"] >= 2000 and ctrl["stopped_by"] == "peer stopped"
     assert (tmp_path / "plant.rrd").stat().st_size > 10_000
     assert (tmp_path / "controller.rrd").stat().st_size > 10_000

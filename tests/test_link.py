@@ -302,9 +302,9 @@ def test_frames_that_come_back_to_back_after_a_loss_are_not_taken_for_old_ones()
     after a 10-frame loss 4 frames old (a replay). It is new, and the loss is counted."""
     codec, rx_codec = Codec.from_file(SUSPENSION_DBC), Codec.from_file(SUSPENSION_DBC)
     monitor = Receiver(rx_codec, {"SensorFrame": CYCLE}).monitors["SensorFrame"]
-    accepted = []
+    accepted, sent = [], {}
     for k in range(40):
-        enc = codec.encode("SensorFrame", {"BodyAcc": math.sin(k / 7.0)})
+        enc = sent[k] = codec.encode("SensorFrame", {"BodyAcc": math.sin(k / 7.0)})
         if 20 <= k < 30:
             continue                                   # lost
         t = k * CYCLE if k < 18 else 18 * CYCLE + (k - 18) * 1e-5   # a backlog from 18 on
@@ -312,12 +312,11 @@ def test_frames_that_come_back_to_back_after_a_loss_are_not_taken_for_old_ones()
         accepted.append(monitor.on_frame(frame, enc.data, t, arrival=t))
     assert all(accepted)
     assert_only(monitor.counts, lost=10)
-    # a real replay in the same backlog is still told apart
-    old = codec.encode("SensorFrame", {"BodyAcc": 0.5})
-    monitor.on_frame(rx_codec.decode(old.frame_id, old.data), old.data, 0.02, arrival=0.02)
-    replay = rx_codec.decode(old.frame_id, old.data)
-    assert not monitor.on_frame(replay, old.data, 0.02, arrival=0.02)
-    assert monitor.counts["duplicated"] == 1
+    # a replay in the same backlog, of a frame accepted 4 frames back, is still told apart
+    old = sent[35]
+    t = 18 * CYCLE + 23 * 1e-5
+    assert not monitor.on_frame(rx_codec.decode(old.frame_id, old.data), old.data, t, arrival=t)
+    assert_only(monitor.counts, lost=10, stale=1)
 
 
 def test_max_frames_limits_a_rule_to_a_burst_of_that_many_frames():

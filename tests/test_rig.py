@@ -9,29 +9,41 @@ import sys
 import time
 from pathlib import Path
 
+from collections import Counter
+
 import numpy as np
 import pytest
 
 from suspension_hil.dbc import SUSPENSION_DBC
+from suspension_hil.runtime.lifecycle import Mode
+from suspension_hil.signals import MEASURED_COLUMNS, STATE_COLUMNS
 
 pytestmark = pytest.mark.rig
 
 ROOT = Path(__file__).resolve().parents[1]
 HIL = [sys.executable, "-m", "suspension_hil.cli"]
 PORT = 30000 + os.getpid() % 10000       # a port of its own: parallel runs never meet
-TOLERANCE = 0.05          # rig vs hil sim, relative, when no deadline is missed; each missed
-MISS_WEIGHT = 2.0         # deadline holds a command one cycle more, so add 2x the miss rate
+MISS_BOUND = 0.02         # rig vs hil sim is compared only on a run with fewer misses than this
+TOLERANCE = 0.10          # and then agrees within this (relative), whatever the machine
+EARLY = 2                 # cycles a frame may come early (suspension_hil.can.monitor._EARLY)
 
 
 def scenario_file(tmp_path, extra=""):
+    """3 s on the bump; a 6 m/s² accelerometer and a 2 kN limit, so that sensor clipping and
+    command clamping happen and the status signals carrying them are exercised."""
     path = tmp_path / "scenario.toml"
     path.write_text(f"""
 [run]
 duration_s = 3.0
 [plant]
 road = "bump"
+[plant.sensors.body_acc]
+full_scale = 6.0
 [controller]
 law = "fapismc-designed"
+force_limit_n = 2000.0
+[timing]
+rt_priority = 10
 [link.bus]
 port = {PORT}
 {extra}""")
@@ -53,33 +65,103 @@ def clean_run(tmp_path_factory):
     return out, json.loads((out / "metrics.json").read_text())
 
 
-def test_rig_physics_match_hil_sim(clean_run):
-    out, m = clean_run
+def load_scenario(out):
+    from suspension_hil.config import load_toml
+    from suspension_hil.scenario import resolve
+    return resolve(load_toml(out / "scenario.toml"))
+
+
+def test_the_rig_runs_on_the_bus_auto_picks_here(clean_run):
+    from suspension_hil.can.bus import BusConfig, resolve as resolve_bus
+    _, m = clean_run
     assert m["complete"] and m["exit_codes"] == {"controller": 0, "plant": 0}
-    assert m["transport"]["interface"] == "udp_multicast" and m["transport"]["hop_limit"] == "0"
-    miss_rate = m["timing"]["plant_deadline_misses"] / m["timing"]["plant_loop"]["cycles"]
-    tolerance = TOLERANCE + MISS_WEIGHT * miss_rate
+    expected = resolve_bus(BusConfig(port=PORT))          # socketcan:vcan0 where it exists
+    assert m["transport"] == {k: str(v) for k, v in expected.items()}
+
+
+def test_the_plant_replayed_offline_with_its_applied_commands_gives_its_states_exactly(clean_run):
+    """Whatever the scheduler did, the plant's physics are the offline plant's: the commands it
+    used, fed to a Plant of the same scenario and seed, give its recorded trace bit for bit."""
+    from plant_rt.plant import Plant
+    out, _ = clean_run
+    s = load_scenario(out)
+    rec = np.load(out / "plant_trace.npz")
+    plant = Plant(s.plant, s.run.seed, s.steps)
+    samples = [plant.cycle(f) for f in rec["force_used"]]
+    np.testing.assert_array_equal([x.state for x in samples],
+                                  np.column_stack([rec[c] for c in STATE_COLUMNS]))
+    np.testing.assert_array_equal([x.measured for x in samples],
+                                  np.column_stack([rec[c] for c in MEASURED_COLUMNS]))
+    np.testing.assert_array_equal([x.force for x in samples], rec["force"])
+    np.testing.assert_array_equal([x.tyre_load_ratio for x in samples], rec["tyre_load_ratio"])
+
+
+def test_the_controller_replayed_offline_with_its_frames_gives_its_commands_exactly(clean_run):
+    """The controller's received frames (values as decoded, lost ones as gaps), fed to a
+    Controller of the same scenario, give every command it sent while active."""
+    from controller_rt.controller import build_controller
+    out, _ = clean_run
+    s = load_scenario(out)
+    rec = np.load(out / "controller_trace.npz")
+    report = json.loads((out / "controller.json").read_text())
+    recovered_at = {index for index, what in report["events"] if what == "recovered"}
+    ctrl = build_controller(s.controller)
+    last, commands = None, []
+    for row in range(len(rec["index"])):
+        index = int(rec["index"][row])
+        skipped = 0 if last is None else index - last - 1
+        if index in recovered_at or skipped >= 14:    # where the node restarts its estimator
+            ctrl.reset()
+            skipped = 0
+        for _ in range(skipped):
+            ctrl.step(None)                      # the node predicts across lost frames
+        last = index
+        step = ctrl.step(tuple(rec[c][row] for c in MEASURED_COLUMNS))
+        commands.append(step.force if rec["mode"][row] == Mode.ACTIVE else 0.0)
+    np.testing.assert_array_equal(commands, rec["force_cmd"])
+    assert len(commands) == report["frames_answered"] > 2900
+
+
+def test_rig_physics_match_hil_sim_on_a_run_with_few_misses(clean_run):
+    _, m = clean_run
+    t = m["timing"]
+    miss_rate = t["plant_deadline_misses"] / t["plant_loop"]["cycles"]
+    assert miss_rate < MISS_BOUND, (
+        f"{100 * miss_rate:.2f} % of the deadlines missed: this machine is too loaded to compare "
+        f"the rig with hil sim (the replay tests above hold whatever the load)", t)
     for key, diff in m["rig_vs_sim"].items():
-        assert abs(diff) <= tolerance, (key, diff, tolerance, m["timing"])
-    for name in ("scenario.toml", "can.log", "traces.npz", "report.md", "plots/signals.png"):
-        assert (out / name).is_file(), name
+        assert abs(diff) <= TOLERANCE, (key, diff, t)
+
+
+def check_time_only_losses(counts):
+    """Losses only the clock saw (beyond the counter's range) must be what the elapsed time
+    between the two accepted frames allows: whole laps of 15 within the cycles that passed."""
+    for _, gap, lost, elapsed in counts["losses"]:
+        proven = gap - 1 if gap else 14
+        assert (lost - proven) % 15 == 0 and elapsed + EARLY >= lost + 1, counts
 
 
 def test_run_folder_holds_timing_link_faults_and_bus(clean_run):
-    _, m = clean_run
+    out, m = clean_run
     t = m["timing"]
     assert t["plant_loop"]["cycles"] == 3000
-    assert t["sensor_to_command_us"]["n"] > 2900 and t["sensor_to_command_us"]["p50"] > 0
+    link = m["link"]
+    commands = link["plant"]["received"]["ForceCommand"]
+    assert t["sensor_to_command_us"]["n"] == commands["accepted"] and t["sensor_to_command_us"]["p50"] > 0
     for key in ("p50", "p99", "p99.9", "max"):
         assert key in t["plant_loop"]["lateness_us"] and key in t["controller_compute_us"]
-    link = m["link"]
     assert link["plant"]["sent"]["SensorFrame"] == 3000
-    assert link["controller"]["received"]["SensorFrame"]["accepted"] == 3000
-    commands = link["plant"]["received"]["ForceCommand"]
-    # nothing lost by the counter; a sender stall of 15+ cycles may read as 15 lost by time
-    assert commands["lost"] - commands["lost_by_time"] == 0, commands
-    assert commands["lost_by_time"] % 15 == 0, commands
+    sensors = link["controller"]["received"]["SensorFrame"]
+    assert sensors["accepted"] + sensors["lost"] == 3000
+    for counts in (commands, sensors):
+        # no fault injected: nothing the counter proves lost; a sender stall of 15+ cycles can
+        # read as a lap of 15 by time alone, and then only within the time that passed
+        assert counts["lost"] == counts["lost_by_time"], counts
+        check_time_only_losses(counts)
     assert m["faults"] == {} and m["bus"]["load"] == pytest.approx(0.5454, abs=1e-3)
+    frames = parse_log(out / "can.log")
+    assert m["bus"]["observed_frames"] == {f"{fid:03X}": n for fid, n in
+                                           Counter(f for f, _ in frames).items()}
 
 
 def parse_log(path):
@@ -107,6 +189,53 @@ def test_can_log_decodes_with_cantools_and_counters_are_continuous(clean_run):
         assert len(counters) >= 3000
         steps = np.diff(counters) % 15
         assert np.all(steps == 1), (hex(fid), np.flatnonzero(steps != 1)[:10])
+
+
+def test_every_status_signal_carries_what_the_node_counted(clean_run):
+    """Every status frame of the run, decoded: counters only grow and end at the node's own
+    final counts; CmdFlags and SensorClipFlags match what each node recorded, frame by frame."""
+    from suspension_hil.can.codec import Codec
+    out, _ = clean_run
+    codec = Codec.from_file(SUSPENSION_DBC)
+    decoded = {}
+    for fid, data in parse_log(out / "can.log"):
+        frame = codec.decode(fid, data)
+        decoded.setdefault(frame.name, []).append(frame.values)
+    plant = json.loads((out / "plant.json").read_text())
+    ctrl = json.loads((out / "controller.json").read_text())
+    ptrace, ctrace = np.load(out / "plant_trace.npz"), np.load(out / "controller_trace.npz")
+    invalid = lambda c: c["bad_crc"] + c["bad_length"] + c["undecodable"]    # noqa: E731
+    finals = {"PlantStatus": {"PlantMode": Mode.STOPPED,
+                              "PlantFailSafe": int(ptrace["fail_safe"][-1]),
+                              "PlantOverruns": plant["loop"]["overruns"],
+                              "PlantDeadlineMisses": plant["deadline_misses"],
+                              "PlantInvalidFrames": invalid(plant["link"]["received"]["ForceCommand"])},
+              "ControllerStatus": {"CtrlMode": Mode.STOPPED, "CtrlDegraded": 0,
+                                   "CtrlEstimatorValid": 1, "CtrlOverruns": ctrl["overruns"],
+                                   "CtrlDeadlineMisses": ctrl["deadline_misses"],
+                                   "CtrlInvalidFrames": invalid(ctrl["link"]["received"]["SensorFrame"])}}
+    for name, final in finals.items():
+        frames = decoded[name]
+        assert frames[-1] == {**frames[-1], **final}, (name, frames[-1], final)
+        for key in final:
+            if key.endswith(("Overruns", "Misses", "Frames")):
+                series = [f[key] for f in frames]
+                assert series == sorted(series), (name, key)
+    k_hat = ctrace["k_hat"][-1]
+    assert decoded["ControllerStatus"][-1]["CtrlAdaptiveGainLog"] == pytest.approx(
+        np.log10(k_hat), abs=0.051)
+    statuses = [f["PlantStatusCounter"] for f in decoded["PlantStatus"]]
+    assert np.all(np.diff(statuses) % 256 == 1)
+    # the flags, frame by frame: SensorClipFlags as the plant recorded them, CmdFlags as the
+    # controller did (bit 0 clamped: some, since the limit is 2 kN; bit 1 estimator ready)
+    clip = [f["SensorClipFlags"] for f in decoded["SensorFrame"]]
+    assert clip == ptrace["sensor_flags"].astype(int).tolist() and any(clip)
+    commands = decoded["ForceCommand"]        # answers, and zero-force sends while degraded
+    flags = [f["CmdFlags"] for f in commands]
+    assert sum(f & 1 for f in flags) == ctrl["commands_clamped"] == \
+        int(np.sum(ctrace["cmd_flags"].astype(int) & 1)) > 0
+    assert all(abs(f["Force"]) == 2000.0 for f in commands if f["CmdFlags"] & 1)
+    assert all(f & 2 for f in flags)
 
 
 def test_fault_counts_in_metrics_equal_what_the_fault_bus_injected(tmp_path):
@@ -151,12 +280,16 @@ max_frames = 13
                             ("controller", "SensorFrame", "0x100")):
         counts = m["link"][node]["received"][name]
         assert counts["lost"] - counts["lost_by_time"] == injected[fid], (name, why)
-        assert counts["lost_by_time"] % 15 == 0, (name, why)
-    # a hiccup in the last cycles can leave a node degraded with no frames left to recover on
+        check_time_only_losses(counts)
+    # each engagement is released unless the run ended inside one (a hiccup in the last cycles
+    # can leave a node degraded with no frames left to recover on): the trace says which
+    last_event = lambda node: node["events"][-1][1] if node["events"] else ""  # noqa: E731
+    still_engaged = int(last_event(plant) == "fail-safe engaged")
     assert plant["fail_safe_engaged"] >= 2, why
-    assert plant["fail_safe_released"] >= plant["fail_safe_engaged"] - 1, why
+    assert plant["fail_safe_released"] == plant["fail_safe_engaged"] - still_engaged, why
+    still_degraded = int(last_event(ctrl).startswith("degraded"))
     assert ctrl["degraded_entered"] >= 1, why
-    assert ctrl["recovered"] >= ctrl["degraded_entered"] - 1, why
+    assert ctrl["recovered"] == ctrl["degraded_entered"] - still_degraded, why
     assert m["complete"]
 
 

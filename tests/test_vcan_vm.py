@@ -24,6 +24,7 @@ RATE_HZ, DURATION_S = 50, 4
 @pytest.fixture(scope="module")
 def vm(tmp_path_factory):
     share = tmp_path_factory.mktemp("vcan-vm")
+    subprocess.run(["git", "init", "-q", str(share)], check=True)   # its files must stay ignored
     hil = Path(sys.prefix) / "bin" / "hil"
     # the emulated machine starts Python ~13x slower (more when the host is loaded): the nodes
     # get minutes to come up and meet, then run in real time
@@ -55,8 +56,14 @@ def test_rig_on_socketcan_vcan0_matches_hil_sim(vm):
     assert m["complete"] and m["exit_codes"] == {"controller": 0, "plant": 0}
     t = m["timing"]
     miss_rate = t["plant_deadline_misses"] / t["plant_loop"]["cycles"]
+    assert miss_rate < 0.02, ("too many misses in the VM to compare with hil sim", t)
     for key, diff in m["rig_vs_sim"].items():
-        assert abs(diff) <= 0.05 + 2 * miss_rate, (key, diff, miss_rate)
+        assert abs(diff) <= 0.05, (key, diff, miss_rate)
+
+
+def test_the_vms_working_files_stay_out_of_git(vm):
+    r = subprocess.run(["git", "-C", str(vm), "check-ignore", "-q", ".vcan-vm/out"])
+    assert r.returncode == 0, "tools/vcan-vm's folder is not ignored by git"
 
 
 def test_candump_log_decodes_with_every_frame_type_and_continuous_counters(vm):

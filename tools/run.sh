@@ -5,6 +5,6 @@ set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 venv=${HIL_VENV:-$root/.venv}
 if [ ! -x "$venv/bin/hil" ]; then
-  bash "$root/tools/setup.sh" >&2
+  bash "$root/tools/setup.sh" --rig >&2
 fi
 exec "$venv/bin/hil" "$@"

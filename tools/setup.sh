@@ -1,15 +1,25 @@
 #!/usr/bin/env bash
 # Set up the project's virtual environment on a fresh machine: .venv (or $HIL_VENV) with the
-# package and its dev tools (rerun-sdk, pytest, selenium, ...) installed editable, and the
-# browser the web-viewer test drives (Debian's chromium). Safe to run again.
+# package installed editable. Safe to run again.
+#   bash tools/setup.sh          everything the tests need: the rig, rerun-sdk, the dev tools
+#                                (pytest, hypothesis, selenium, build) and the browser the
+#                                web-viewer test drives (Debian's chromium)
+#   bash tools/setup.sh --rig    what the rig needs (tools/run.sh uses this): the package and
+#                                rerun-sdk, no test tools, no browser
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 venv=${HIL_VENV:-$root/.venv}
 python=${PYTHON:-python3}
+extras=dev
+if [ "${1:-}" = "--rig" ]; then
+  extras=trace
+fi
 if [ ! -x "$venv/bin/python" ]; then
   "$python" -m venv "$venv"
 fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$root[dev]"
-bash "$root/tools/setup-browser.sh"
-echo "environment ready: $venv"
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$root[$extras]"
+if [ "$extras" = dev ]; then
+  bash "$root/tools/setup-browser.sh"
+fi
+echo "environment ready: $venv ($extras)"

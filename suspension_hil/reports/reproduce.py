@@ -27,7 +27,8 @@ METRIC_COLUMNS = (("body_acc_rms", "acc RMS m/s²"), ("body_acc_peak", "acc peak
                   ("body_acc_wk_rms", "Wk acc RMS m/s²"), ("susp_travel_max", "travel max m"),
                   ("susp_travel_rms", "travel RMS m"), ("tyre_load_ratio_rms", "tyre load RMS"),
                   ("tyre_load_ratio_max", "tyre load max"),
-                  ("tyre_unloading_max", "unloading max"), ("force_rms", "force RMS N"),
+                  ("tyre_unloading_max", "unloading max"),
+                  ("tyre_liftoff_fraction", "share off the road"), ("force_rms", "force RMS N"),
                   ("force_peak", "force peak N"))
 
 GAPS = """\
