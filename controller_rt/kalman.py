@@ -36,7 +36,10 @@ def process_noise(ss: StateSpace, dt: float, road_intensity: float, force_std_n:
 
 
 class KalmanFilter:
-    """x[k|k] from y[k]; the force applied during the step is known to the filter."""
+    """x[k|k] from y[k]; the force applied during the step is known to the filter.
+
+    Designed with numpy and scipy once; stepped in plain floats (the estimate and the innovation
+    are tuples), since after a 1 ms sleep a numpy call costs far more than its arithmetic."""
 
     def __init__(self, model: DiscreteModel, Qd: np.ndarray, R: np.ndarray):
         self.model = model
@@ -45,25 +48,31 @@ class KalmanFilter:
         S = C @ self.P_prior @ C.T + R
         self.K = self.P_prior @ C.T @ np.linalg.inv(S)
         self.P_post = (np.eye(A.shape[0]) - self.K @ C) @ self.P_prior
-        self.x = np.zeros(A.shape[0])
-        self.innovation = np.zeros(C.shape[0])
+        self._out = tuple((*c, d) for c, d in zip(C.tolist(), model.D.tolist()))
+        self._gain = tuple(tuple(row) for row in self.K.tolist())
+        self._step = tuple((*a, b) for a, b in zip(A.tolist(), model.Bd.tolist()))
+        self.reset()
 
-    def reset(self, x0: np.ndarray | None = None) -> None:
-        self.x = np.zeros(self.model.Ad.shape[0]) if x0 is None else np.asarray(x0, float).copy()
-        self.innovation = np.zeros(self.model.C.shape[0])
+    def reset(self, x0=None) -> None:
+        self.x = (0.0, 0.0, 0.0, 0.0) if x0 is None else tuple(float(v) for v in x0)
+        self.innovation = (0.0, 0.0, 0.0)
 
-    def predict(self, force: float) -> np.ndarray:
+    def predict(self, force: float) -> tuple:
         """x[k+1|k] for `force` held over the step (the road's mean velocity is zero)."""
-        m = self.model
-        self.x = m.Ad @ self.x + m.Bd * force
+        x0, x1, x2, x3 = self.x
+        self.x = tuple(a0 * x0 + a1 * x1 + a2 * x2 + a3 * x3 + b * force
+                       for a0, a1, a2, a3, b in self._step)
         return self.x
 
-    def update(self, y: np.ndarray | None, force: float) -> np.ndarray:
+    def update(self, y, force: float) -> tuple:
         """Correct with y[k] measured while `force` acted; None keeps the prediction."""
         if y is None:
-            self.innovation = np.zeros_like(self.innovation)
+            self.innovation = (0.0, 0.0, 0.0)
             return self.x
-        m = self.model
-        self.innovation = y - m.C @ self.x - m.D * force
-        self.x = self.x + self.K @ self.innovation
+        x0, x1, x2, x3 = self.x
+        e0, e1, e2 = self.innovation = tuple(
+            yi - (c0 * x0 + c1 * x1 + c2 * x2 + c3 * x3 + d * force)
+            for yi, (c0, c1, c2, c3, d) in zip(y, self._out))
+        self.x = tuple(xi + k0 * e0 + k1 * e1 + k2 * e2
+                       for xi, (k0, k1, k2) in zip(self.x, self._gain))
         return self.x

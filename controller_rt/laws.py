@@ -25,7 +25,7 @@ class Passive:
     def reset(self) -> None:
         pass
 
-    def step(self, x: np.ndarray, innovation: np.ndarray) -> float:
+    def step(self, x, innovation) -> float:
         return 0.0
 
 
@@ -37,12 +37,14 @@ class StateFeedback:
 
     def __init__(self, K: np.ndarray):
         self.K = np.asarray(K, float).ravel()
+        self._k = tuple(self.K.tolist())
 
     def reset(self) -> None:
         pass
 
-    def step(self, x: np.ndarray, innovation: np.ndarray) -> float:
-        return -float(self.K @ x)
+    def step(self, x, innovation) -> float:
+        k0, k1, k2, k3 = self._k
+        return -(k0 * x[0] + k1 * x[1] + k2 * x[2] + k3 * x[3])
 
 
 class Skyhook:
@@ -57,8 +59,8 @@ class Skyhook:
     def reset(self) -> None:
         pass
 
-    def step(self, x: np.ndarray, innovation: np.ndarray) -> float:
-        return -self.c_sky * float(x[1])
+    def step(self, x, innovation) -> float:
+        return -self.c_sky * x[1]
 
 
 @dataclass(frozen=True)
@@ -110,8 +112,10 @@ class Fapismc:
         # integral's increment, kept only as its projection alpha2 I) and the row of the
         # equivalent control alpha1 (Ad - I) x + dt alpha2 x.
         eq_row = self.alpha1 @ (Ad - np.eye(len(Bd))) + dt * self.alpha2
-        self._rows = np.vstack([self.alpha1, dt * self.alpha2, eq_row])
-        self._innov_row = None if innovation_gain is None else dt * (self.alpha1 @ innovation_gain)
+        self._rows = tuple(tuple(r) for r in np.vstack([self.alpha1, dt * self.alpha2,
+                                                        eq_row]).tolist())
+        self._innov_row = None if innovation_gain is None else tuple(
+            (dt * (self.alpha1 @ innovation_gain)).tolist())
         self.reset()
 
     def reset(self) -> None:
@@ -119,12 +123,15 @@ class Fapismc:
         self.k_hat = self.adapt.k0
         self.sigma = 0.0
 
-    def step(self, x: np.ndarray, innovation: np.ndarray) -> float:
-        a1x, d_integral, c = (self._rows @ x).tolist()
+    def step(self, x, innovation) -> float:
+        x0, x1, x2, x3 = x
+        a1x, d_integral, c = (r0 * x0 + r1 * x1 + r2 * x2 + r3 * x3
+                              for r0, r1, r2, r3 in self._rows)
         sigma = a1x + self.integral_term
         self.sigma = sigma
         if self._innov_row is not None:
-            c += float(self._innov_row @ innovation)
+            l0, l1, l2 = self._innov_row
+            c += l0 * innovation[0] + l1 * innovation[1] + l2 * innovation[2]
         u = self._inv_a1b * (-c + self.dt * self.k_hat * self.fuzzy(sigma))
         self._adapt(sigma)
         self.integral_term += d_integral

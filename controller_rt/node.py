@@ -19,7 +19,8 @@ import time
 from controller_rt.controller import LAWS, ControllerConfig, ControlStep, build_controller
 from suspension_hil.can import e2e
 from suspension_hil.can.link import Link, LinkConfig
-from suspension_hil.runtime.cycle import TimingConfig, percentiles_us, realtime_setup
+from suspension_hil.runtime.cycle import TimingConfig, percentiles_us
+from suspension_hil.runtime.realtime import realtime_setup
 from suspension_hil.runtime.lifecycle import Mode, StopReason
 from suspension_hil.runtime.record import Columns, write_json
 from suspension_hil.signals import ESTIMATE_COLUMNS, MEASURED_COLUMNS, rerun_signals
@@ -178,7 +179,9 @@ class ControllerNode:
             "CtrlAdaptiveGainLog": math.log10(k_hat) if k_hat == k_hat and k_hat > 0 else -12.8})
 
     def run(self) -> dict:
-        self.rt_report = realtime_setup(self.timing)
+        t = self.timing
+        self.rt_report = realtime_setup("controller", t.controller, mlockall=t.mlockall,
+                                        timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze)
         self.mode = Mode.WAIT
         self._running = True
         start = self.clock()

@@ -21,7 +21,8 @@ import numpy as np
 
 from plant_rt.plant import Plant, PlantConfig, PlantSample
 from suspension_hil.can.link import Link, LinkConfig
-from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig, percentiles_us, realtime_setup
+from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig, percentiles_us
+from suspension_hil.runtime.realtime import realtime_setup
 from suspension_hil.runtime.lifecycle import Mode, StopReason
 from suspension_hil.runtime.record import Columns, write_json
 from suspension_hil.signals import MEASURED_COLUMNS, STATE_COLUMNS, TRUE_OUTPUT_COLUMNS, rerun_signals
@@ -204,7 +205,9 @@ class PlantNode:
         return self.peer_seen
 
     def run(self) -> dict:
-        self.rt_report = realtime_setup(self.timing)
+        t = self.timing
+        self.rt_report = realtime_setup("plant", t.plant, mlockall=t.mlockall,
+                                        timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze)
         if not self.wait_for_peer():
             self.stop(StopReason.PEER_NEVER_APPEARED, "the controller never appeared")
             return self.finish()

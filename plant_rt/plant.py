@@ -81,7 +81,7 @@ class Plant:
         w = self._w[min(self.k, len(self._w) - 1)]
         force = self.actuator.step(command)
         car = self.car
-        x = tuple(car.x.tolist())
+        x = car.x
         y_true = car.outputs(force)
         measured, flags = self.sensors.measure(y_true)
         car.step(force, w)

@@ -1,32 +1,43 @@
 """The plant: the shared quarter-car model stepped exactly at the plant rate."""
 from __future__ import annotations
 
-import numpy as np
-
 from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, discretise
+
+
+def _rows(matrix) -> tuple:
+    return tuple(tuple(float(v) for v in row) for row in matrix)
 
 
 class QuarterCar:
     """The plant: a pure object stepped with the applied force and the road's rise.
 
     The road enters as its mean velocity over the step, (zr[k+1] - zr[k]) / dt, so the tyre
-    deflection tracks the sampled road height exactly whatever the profile.
+    deflection tracks the sampled road height exactly whatever the profile. A step is the exact
+    ZOH x' = Ad x + Bd u + Ed w written out in floats: no numpy call per cycle, which after a
+    1 ms sleep would cost far more than the arithmetic (`discretise` keeps the matrices).
     """
 
     def __init__(self, params: QuarterCarParams, dt: float):
         self.params = params
         self.ss = continuous_model(params)
         self.model = discretise(self.ss, dt)
-        self.x = np.zeros(4)
+        m = self.model
+        self._step_rows = tuple((*a, b, e) for a, b, e in zip(_rows(m.Ad), m.Bd.tolist(),
+                                                               m.Ed.tolist()))
+        self._output_rows = tuple((*c, d) for c, d in zip(_rows(self.ss.C), self.ss.D.tolist()))
+        self.x = (0.0, 0.0, 0.0, 0.0)
 
-    def reset(self, x0: np.ndarray | None = None) -> None:
-        self.x = np.zeros(4) if x0 is None else np.asarray(x0, float).copy()
+    def reset(self, x0=None) -> None:
+        self.x = (0.0, 0.0, 0.0, 0.0) if x0 is None else tuple(float(v) for v in x0)
 
     def outputs(self, force: float) -> tuple[float, float, float]:
         """True (body acceleration, suspension deflection, tyre deflection) with `force` applied."""
-        return tuple((self.ss.C @ self.x + self.ss.D * force).tolist())
+        x0, x1, x2, x3 = self.x
+        return tuple(c0 * x0 + c1 * x1 + c2 * x2 + c3 * x3 + d * force
+                     for c0, c1, c2, c3, d in self._output_rows)
 
-    def step(self, force: float, road_velocity: float) -> np.ndarray:
-        m = self.model
-        self.x = m.Ad @ self.x + m.Bd * force + m.Ed * road_velocity
+    def step(self, force: float, road_velocity: float) -> tuple[float, float, float, float]:
+        x0, x1, x2, x3 = self.x
+        self.x = tuple(a0 * x0 + a1 * x1 + a2 * x2 + a3 * x3 + b * force + e * road_velocity
+                       for a0, a1, a2, a3, b, e in self._step_rows)
         return self.x

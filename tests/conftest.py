@@ -6,13 +6,13 @@ import pytest
 from suspension_hil.scenario import resolve
 
 TIERS = ("unit", "rig", "vm", "browser")
-TRANSPORTS = ("virtual", "udp_multicast", "socketcan")
+TRANSPORTS = ("virtual", "udp_multicast", "hil_udp", "socketcan")
 
 
 def pytest_addoption(parser):
-    parser.addoption("--transports", default="virtual,udp_multicast",
+    parser.addoption("--transports", default="virtual,udp_multicast,hil_udp",
                      help="comma-separated transports the contract suite (tests/test_transport.py) "
-                          f"runs on, of {', '.join(TRANSPORTS)}; default virtual,udp_multicast "
+                          f"runs on, of {', '.join(TRANSPORTS)}; default virtual,udp_multicast,hil_udp "
                           "(socketcan runs inside the vcan VM)")
 
 

@@ -126,3 +126,56 @@ def test_nan_is_sent_as_zero_and_flagged():
     enc = CODEC.encode("ForceCommand", {"Force": float("nan")})
     assert "Force" in enc.clamped
     assert CODEC.decode(enc.frame_id, enc.data).values["Force"] == 0.0
+
+
+def _signal_values(message):
+    """A Hypothesis strategy of physical values for every signal of a cantools message, within
+    its DBC range."""
+    fields = {}
+    for s in message.signals:
+        lo = s.minimum if s.minimum is not None else s.conversion.raw_to_scaled(
+            -(1 << (s.length - 1)) if s.is_signed else 0)
+        hi = s.maximum if s.maximum is not None else s.conversion.raw_to_scaled(
+            (1 << (s.length - 1)) - 1 if s.is_signed else (1 << s.length) - 1)
+        fields[s.name] = (st.integers(int(lo), int(hi)) if s.scale == 1 and s.offset == 0
+                          else st.floats(lo, hi, allow_nan=False))
+    return st.fixed_dictionaries(fields)
+
+
+@pytest.mark.parametrize("name", [m.name for m in CODEC.db.messages])
+def test_the_fast_layout_packs_and_unpacks_exactly_as_cantools(name):
+    from suspension_hil.can.layout import Layout
+    msg = CODEC.message(name)
+    layout = Layout.of(msg)
+    assert layout is not None, f"{name} left to cantools"
+
+    @settings(max_examples=400, deadline=None)
+    @given(_signal_values(msg), st.binary(min_size=msg.length, max_size=msg.length))
+    def same(values, payload):
+        assert bytes(layout.encode(values)) == msg.encode(values, scaling=True, strict=False)
+        assert layout.decode(payload) == msg.decode(payload, decode_choices=False, scaling=True)
+    same()
+
+
+def test_the_layout_follows_the_dbc_file(tmp_path):
+    """Move and rescale signals in a copy of the contract: the codec's bytes follow the file."""
+    from suspension_hil.can.layout import Layout
+    text = DBC.read_text()
+    changed = (text.replace("SG_ BodyAcc : 16|16@1- (0.002,0) [-65.536|65.534]",
+                            "SG_ BodyAcc : 48|16@1- (0.004,0.5) [-130.572|131.568]")
+                   .replace("SG_ TyreDefl : 48|16@1- (5E-06,0) [-0.16384|0.163835]",
+                            "SG_ TyreDefl : 16|12@1- (1E-04,0) [-0.2048|0.2047]"))
+    assert changed != text
+    path = tmp_path / "changed.dbc"
+    path.write_text(changed)
+    codec = Codec.from_file(path)
+    msg = codec.message("SensorFrame")
+    assert Layout.of(msg).fields != Layout.of(CODEC.message("SensorFrame")).fields
+    values = {"BodyAcc": 12.3, "SuspTravel": -0.0123, "TyreDefl": 0.0456, "SensorClipFlags": 5}
+    enc = codec.encode("SensorFrame", values)
+    raw = bytearray(msg.encode({**values, "SensorCRC": 0, "SensorCounter": 0}, strict=False))
+    e2e.protect(raw, msg.frame_id, 0)
+    assert enc.data == bytes(raw)
+    back = codec.decode(enc.frame_id, enc.data).values
+    assert back == msg.decode(enc.data, decode_choices=False)
+    assert back["BodyAcc"] == pytest.approx(12.3, abs=0.002)

@@ -63,7 +63,7 @@ def test_missing_measurement_carries_the_prediction_forward():
     m = discretise(continuous_model(QuarterCarParams()), 1e-3)
     kf = KalmanFilter(m, np.eye(4) * 1e-6, np.eye(3) * 1e-4)
     kf.reset(np.array([0.01, 0.1, 0.0, 0.0]))
-    prior = kf.x.copy()
+    prior = kf.x
     assert np.array_equal(kf.update(None, 100.0), prior)
     assert np.allclose(kf.predict(100.0), m.Ad @ prior + m.Bd * 100.0)
 

@@ -1,4 +1,6 @@
 """The periodic loop with a fake clock: absolute deadlines, overrun policies, halting, stats."""
+import json
+import os
 import subprocess
 import sys
 
@@ -76,8 +78,10 @@ def test_statistics_are_percentiles_of_what_happened():
 
 @pytest.mark.unit
 @pytest.mark.parametrize("entry, field", [({"overrun": "sometimes"}, "timing.overrun"),
-                                          ({"cpus": [99]}, "timing.cpus"),
-                                          ({"rt_priority": 120}, "timing.rt_priority"),
+                                          ({"plant": {"cpus": [99]}}, "timing.plant.cpus"),
+                                          ({"controller": {"rt_priority": 120}},
+                                           "timing.controller.rt_priority"),
+                                          ({"rt_priority": 10}, "timing.rt_priority"),
                                           ({"spin_us": -1.0}, "timing.spin_us")])
 def test_bad_timing_is_rejected(entry, field):
     with pytest.raises(ConfigError) as err:
@@ -85,14 +89,39 @@ def test_bad_timing_is_rejected(entry, field):
     assert err.value.field == field
 
 
-@pytest.mark.rig
-def test_realtime_setup_reports_what_it_got_and_never_raises():
-    # in a child process: SCHED_FIFO must not leak into the test runner
-    code = ("from suspension_hil.runtime.cycle import TimingConfig, realtime_setup; import json; "
-            "print(json.dumps(realtime_setup(TimingConfig(rt_priority=10, cpus=(0,)))))")
+def _setup_in_a_child(node: str, timing: str = "TimingConfig()", user: int | None = None):
+    """realtime_setup in a child process (SCHED_FIFO and mlockall must not leak into pytest)."""
+    code = ("import json, os; from suspension_hil.runtime.cycle import TimingConfig; "
+            "from suspension_hil.runtime.realtime import NodeRealtime, realtime_setup; "
+            + (f"os.setuid({user}); " if user is not None else "")
+            + f"t = {timing}; print(json.dumps(realtime_setup({node!r}, t.{node}, "
+            "mlockall=t.mlockall, timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze)))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
-    import json
-    report = json.loads(r.stdout)
-    assert report["affinity"] == [0] and report["gc_frozen"] is True
-    assert report["sched_fifo"] or any("SCHED_FIFO" in n for n in report["notes"])
+    return json.loads(r.stdout)
+
+
+@pytest.mark.rig
+def test_each_node_gets_its_own_cpu_fifo_priority_locked_memory_and_minimal_timer_slack():
+    plant, ctrl = _setup_in_a_child("plant"), _setup_in_a_child("controller")
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) >= 2:
+        assert plant["affinity"] == [cpus[-1]] and ctrl["affinity"] == [cpus[-2]]
+    for report, priority in ((plant, 50), (ctrl, 49)):
+        # granted, or refused with the kernel's reason: never silently
+        assert report["priority"] == priority or any("SCHED_FIFO" in n for n in report["notes"])
+        assert report["mlockall"] or any("mlockall" in n for n in report["notes"])
+        # 1 ns asked; a SCHED_FIFO thread gets none at all from newer kernels (0)
+        assert report["timer_slack_ns"] in (0, 1) or any("slack" in n for n in report["notes"])
+        assert report["gc_frozen"] is True
+    pinned = _setup_in_a_child("plant", "TimingConfig(plant=NodeRealtime(0, (0,)))")
+    assert pinned["affinity"] == [0] and not pinned["sched_fifo"] and not pinned["notes"]
+
+
+@pytest.mark.rig
+def test_where_nothing_is_granted_the_node_is_told_why_and_goes_on():
+    if os.geteuid() != 0:
+        pytest.fail("this test drops root to see refusals; run it as root (CI does)")
+    report = _setup_in_a_child("plant", user=65534)          # nobody: no CAP_SYS_NICE
+    assert not report["sched_fifo"]
+    assert any("SCHED_FIFO 50 refused" in n for n in report["notes"]), report

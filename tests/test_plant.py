@@ -20,9 +20,9 @@ def test_discrete_plant_matches_scipy_continuous_simulation():
     zr = road.heights(t)
     force = 400 * np.sign(np.sin(2 * np.pi * 3 * t[:-1]))  # piecewise constant over steps
     car = QuarterCar(p, dt)
-    xs = [car.x.copy()]
+    xs = [car.x]
     for k in range(n):
-        xs.append(car.step(force[k], (zr[k + 1] - zr[k]) / dt).copy())
+        xs.append(car.step(force[k], (zr[k + 1] - zr[k]) / dt))
     xs = np.array(xs)
 
     ss = continuous_model(p)
@@ -48,6 +48,19 @@ def test_discrete_plant_matches_scipy_continuous_simulation():
     assert np.max(np.abs(xs[:, 2] - ref[:, 2])) < 1e-4
 
 
+def test_the_scalar_step_is_the_discrete_model_to_rounding():
+    """The plant steps the ZOH model in plain floats; numpy's matrix products agree."""
+    car = QuarterCar(QuarterCarParams(ct_n_s_per_m=30.0), 1e-3)
+    m, rng = car.model, np.random.default_rng(4)
+    x = rng.normal(size=4)
+    car.reset(x)
+    for _ in range(200):
+        f, w = rng.normal() * 500, rng.normal() * 0.3
+        assert np.allclose(car.outputs(f), car.ss.C @ x + car.ss.D * f, rtol=1e-12, atol=1e-15)
+        x = m.Ad @ x + m.Bd * f + m.Ed * w
+        assert np.allclose(car.step(f, w), x, rtol=1e-12, atol=1e-15)
+
+
 def test_output_matrix_is_body_acceleration():
     p = QuarterCarParams()
     car = QuarterCar(p, 1e-3)
@@ -55,7 +68,7 @@ def test_output_matrix_is_body_acceleration():
     f = 300.0
     y = car.outputs(f)
     ss = continuous_model(p)
-    xdot = ss.A @ car.x + ss.B * f
+    xdot = ss.A @ np.array(car.x) + ss.B * f
     assert y[0] == pytest.approx(xdot[1])          # body acceleration
     assert y[1] == pytest.approx(0.01) and y[2] == pytest.approx(-0.003)
 

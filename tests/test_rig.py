@@ -42,8 +42,6 @@ full_scale = 6.0
 [controller]
 law = "fapismc-designed"
 force_limit_n = 2000.0
-[timing]
-rt_priority = 10
 [link.bus]
 port = {PORT}
 {extra}""")

@@ -19,7 +19,8 @@ from suspension_hil.can.bus import LOOPBACK_GROUP, BusConfig, interface_local, o
 from suspension_hil.bench.echo import STOP_ID, serve
 
 ROOT = Path(__file__).resolve().parents[1]
-TIER = {"virtual": pytest.mark.unit, "udp_multicast": pytest.mark.rig, "socketcan": pytest.mark.vm}
+TIER = {"virtual": pytest.mark.unit, "udp_multicast": pytest.mark.rig, "hil_udp": pytest.mark.rig,
+        "socketcan": pytest.mark.vm}
 
 
 class Peer:
@@ -33,9 +34,11 @@ class Peer:
             self.thread.start()
             self.proc = None
         else:
-            channel = LOOPBACK_GROUP if interface == "udp_multicast" else None
-            # a port of its own, so parallel runs on one host do not hear each other
-            self.config = BusConfig(interface, channel=channel, port=40000 + os.getpid() % 20000)
+            channel = LOOPBACK_GROUP if interface in ("udp_multicast", "hil_udp") else None
+            # a port of its own, so parallel runs on one host do not hear each other; the test
+            # sends as the plant, the echo as the controller (hil_udp's slots)
+            self.config = BusConfig(interface, channel=channel, port=40000 + os.getpid() % 20000,
+                                    sender="plant")
             cmd = [sys.executable, "-m", "suspension_hil.bench.echo", "-i", interface,
                    "--port", str(self.config.port)] + (["-c", channel] if channel else [])
             self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, cwd=ROOT)
@@ -134,11 +137,14 @@ def clean_env(monkeypatch, tmp_path):
 
 
 @pytest.mark.unit
-def test_auto_is_loopback_multicast_without_vcan(clean_env, monkeypatch):
+def test_auto_is_the_lean_loopback_transport_without_vcan(clean_env, monkeypatch):
     monkeypatch.setattr("suspension_hil.can.bus.has_netdev", lambda name: False)
-    kwargs = resolve(BusConfig())
-    assert kwargs["interface"] == "udp_multicast" and kwargs["channel"] == LOOPBACK_GROUP
-    assert kwargs["hop_limit"] == 0 and LOOPBACK_GROUP.startswith("ff11:")  # scope 1
+    kwargs = resolve(BusConfig(sender="plant"))
+    assert kwargs == {"interface": "hil_udp", "channel": LOOPBACK_GROUP, "port": 43113,
+                      "sender": "plant"}
+    assert LOOPBACK_GROUP.startswith("ff11:")                  # scope 1: interface-local
+    multicast = resolve(BusConfig("udp_multicast"))            # python-can's stays selectable
+    assert multicast["hop_limit"] == 0 and multicast["channel"] == LOOPBACK_GROUP
 
 
 @pytest.mark.unit

@@ -38,7 +38,7 @@ candump -l vcan0 & CD=$!
 echo $? > rig.status
 sleep 0.5; kill -INT $CD; wait $CD
 cd {ROOT}
-{sys.executable} -m pytest -q -p no:cacheprovider tests/test_transport.py --transports socketcan \\
+{sys.executable} -m pytest -v -p no:cacheprovider tests/test_transport.py --transports socketcan \\
     -m vm > {share}/transport.out 2>&1
 echo $? > {share}/transport.status
 """)

@@ -29,9 +29,11 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser()
     add_bus_arguments(parser)
     parser.add_argument("--port", type=int, default=BusConfig().port)
+    parser.add_argument("--sender", default="controller", help="hil_udp: the slot it sends on")
     args = parser.parse_args(argv)
     config = bus_config_from_args(args)
-    bus = open_bus(BusConfig(config.interface, config.channel, config.bitrate, args.port))
+    bus = open_bus(BusConfig(config.interface, config.channel, config.bitrate, args.port,
+                             sender=args.sender))
     print("ready", flush=True)
     try:
         print("answered", serve(bus), flush=True)

@@ -3,12 +3,14 @@
 Settings come, first found first, from the command line (`-i/--interface`, `-c/--channel`,
 `-b/--bitrate`, as python-can's tools spell them), python-can's `can.rc` dict, its environment
 variables (`CAN_INTERFACE`, `CAN_CHANNEL`, `CAN_BITRATE`, `CAN_CONFIG`) and its config file
-(`~/can.conf`, `/etc/can.conf`, `~/.can`, `~/.canrc`; section `[default]`). When none names an interface, or it is `auto`: `socketcan` on `vcan0` if
-that interface exists, else `udp_multicast` on an interface-local IPv6 group with hop limit 0,
-which the kernel loops back and never sends off the host.
+(`~/can.conf`, `/etc/can.conf`, `~/.can`, `~/.canrc`; section `[default]`). When none names an
+interface, or it is `auto`: `socketcan` on `vcan0` if that interface exists, else the project's
+lean `hil_udp` (suspension_hil.can.lean) on an interface-local IPv6 group with hop limit 0,
+which the kernel loops back and never sends off the host. python-can's `udp_multicast` on the
+same kind of group stays selectable.
 
-python-can's multicast bus hears its own frames; SocketCAN and `virtual` do not. The bus
-returned here filters them out, so every transport behaves alike.
+python-can's multicast bus hears its own frames; SocketCAN, `virtual` and `hil_udp` do not. The
+bus returned here filters them out, so every transport behaves alike.
 """
 from __future__ import annotations
 
@@ -25,6 +27,8 @@ from suspension_hil.config import ConfigError, require
 
 AUTO = "auto"
 VCAN = "vcan0"
+LEAN = "hil_udp"
+DATAGRAM_INTERFACES = ("udp_multicast", LEAN)   # on interface-local groups, with a port
 LOOPBACK_GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"   # scope 1: interface-local
 LOOPBACK_PORT = 43113
 _VCAN_HELP = ("create it with: sudo modprobe vcan && sudo ip link add dev vcan0 type vcan "
@@ -46,7 +50,8 @@ class BusConfig:
     interface: str | None = None   # None: python-can's environment / config file, else auto
     channel: str | None = None
     bitrate: int | None = None     # for real adapters; vcan and multicast have none
-    port: int = LOOPBACK_PORT      # udp_multicast only
+    port: int = LOOPBACK_PORT      # udp_multicast and hil_udp only
+    sender: str | None = None      # hil_udp: which node sends (plant, controller; else a tool)
 
     def __post_init__(self):
         if self.interface not in (None, AUTO):
@@ -55,6 +60,8 @@ class BusConfig:
         if self.bitrate is not None:
             require(self.bitrate > 0, "bitrate", self.bitrate, "must be > 0")
         require(0 < self.port < 65536, "port", self.port, "must be a UDP port")
+        require(self.sender in (None, "plant", "controller", "tool"), "sender", self.sender,
+                "must be plant, controller or tool (the nodes set it themselves)")
 
 
 def add_bus_arguments(parser) -> None:
@@ -99,7 +106,7 @@ def resolve(config: BusConfig = BusConfig()) -> dict:
     settings = {**(_python_can_settings() if "interface" not in given else {}), **given}
     interface = settings.get("interface") or AUTO
     if interface == AUTO:
-        interface = "socketcan" if has_netdev(VCAN) and kernel_has_can() else "udp_multicast"
+        interface = "socketcan" if has_netdev(VCAN) and kernel_has_can() else LEAN
         settings.setdefault("channel", VCAN if interface == "socketcan" else LOOPBACK_GROUP)
     require(interface in can.VALID_INTERFACES, "link.bus.interface", interface,
             f"unknown; use auto or one of {sorted(can.VALID_INTERFACES)}")
@@ -111,15 +118,19 @@ def resolve(config: BusConfig = BusConfig()) -> dict:
         require(has_netdev(channel), "link.bus.channel", channel,
                 f"no such network interface; {_VCAN_HELP}" if channel == VCAN
                 else "no such network interface")
-    elif interface == "udp_multicast":
+    elif interface in DATAGRAM_INTERFACES:
         channel = kwargs.setdefault("channel", LOOPBACK_GROUP)
         require(interface_local(channel), "link.bus.channel", channel,
                 f"not an interface-local IPv6 multicast group (ffX1::), so frames could reach "
                 f"the network; use {LOOPBACK_GROUP}")
-        kwargs.setdefault("hop_limit", 0)
         kwargs.setdefault("port", config.port)
-        kwargs.setdefault("fd", False)
         kwargs.pop("bitrate", None)
+        if interface == LEAN:
+            if config.sender is not None:
+                kwargs["sender"] = config.sender
+        else:
+            kwargs.setdefault("hop_limit", 0)
+            kwargs.setdefault("fd", False)
     elif interface == "virtual":
         kwargs.setdefault("channel", "suspension-hil")
         kwargs.pop("bitrate", None)

@@ -16,6 +16,7 @@ import cantools
 from cantools.database import DecodeError
 
 from suspension_hil.can import e2e
+from suspension_hil.can.layout import Layout
 
 
 class DecodeStatus(StrEnum):
@@ -60,6 +61,7 @@ class _Message:
                        for s in msg.signals if s.name not in e2e_signals]
         self.range_of = {name: (lo, hi) for name, lo, hi in self.ranges}
         self.template = {s.name: 0 for s in msg.signals}
+        self.layout = Layout.of(msg)        # None: cantools packs this one
         self.counter = 0
 
 
@@ -96,7 +98,8 @@ class Codec:
                 v = 0 if v != v else (lo if v < lo else hi)     # NaN is sent as 0, flagged
                 clamped += (sig,)
             out[sig] = v
-        data = bytearray(m.msg.encode(out, scaling=True, strict=False))
+        data = (m.layout.encode(out) if m.layout is not None
+                else bytearray(m.msg.encode(out, scaling=True, strict=False)))
         counter = None
         if m.protected:
             counter = m.counter
@@ -116,6 +119,8 @@ class Codec:
             counter = e2e.counter_of(data)
             if not e2e.check(data, frame_id):
                 return Decoded(DecodeStatus.BAD_CRC, frame_id, m.msg.name, counter=counter)
+        if m.layout is not None:
+            return Decoded(DecodeStatus.OK, frame_id, m.msg.name, m.layout.decode(data), counter)
         try:
             values = m.msg.decode(data, decode_choices=False, scaling=True)
         except (DecodeError, ValueError):    # what cantools and bitstruct raise on a payload

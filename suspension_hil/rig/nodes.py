@@ -8,6 +8,7 @@ wrong with the input is reported here, before any loop starts (exit code 2). A n
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import sys
 import time
@@ -95,7 +96,7 @@ def node_main(which: str, argv: list[str] | None = None) -> int:
             overrides["run"] = {"duration_s": a.duration}
         scenario = resolve(load_toml(a.scenario), overrides)
         a.out.mkdir(parents=True, exist_ok=True)
-        bus = open_bus(scenario.link.bus)
+        bus = open_bus(dataclasses.replace(scenario.link.bus, sender=which))
     except (ConfigError, OSError) as err:
         print(f"{which}-rt: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -14,8 +14,6 @@ the cycle after its due time) and compute time, in µs, summarised as percentile
 """
 from __future__ import annotations
 
-import gc
-import os
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -23,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 from suspension_hil.config import finite, require
+from suspension_hil.runtime.realtime import NodeRealtime
 
 OVERRUN_POLICIES = ("skip", "catch_up")
 
@@ -33,10 +32,12 @@ class TimingConfig:
     overrun: str = "catch_up"         # catch_up | skip
     catch_up_max: int = 50            # catch_up: at most this many cycles behind, skip the rest
     halt_after: int = 0               # overruns in a row that stop the node; 0: never
-    rt_priority: int = 0              # SCHED_FIFO priority 1..99; 0: leave the scheduler alone
-    cpus: tuple[int, ...] = ()        # CPU affinity; empty: any
     gc_freeze: bool = True            # freeze the heap and disable the collector in the loop
     deadline_fraction: float = 0.8    # controller: answer within this share of the period
+    mlockall: bool = True             # lock every page in memory (no page fault in the loop)
+    timer_slack_ns: int = 1           # the loop thread's timer slack (Linux default 50 000)
+    plant: NodeRealtime = field(default_factory=lambda: NodeRealtime(rt_priority=50))
+    controller: NodeRealtime = field(default_factory=lambda: NodeRealtime(rt_priority=49))
 
     def __post_init__(self):
         finite("spin_us", self.spin_us, nonneg=True)
@@ -44,37 +45,11 @@ class TimingConfig:
                 f"must be one of {OVERRUN_POLICIES}")
         require(self.halt_after >= 0, "halt_after", self.halt_after, "must be >= 0")
         require(self.catch_up_max >= 1, "catch_up_max", self.catch_up_max, "must be >= 1")
-        require(0 <= self.rt_priority <= 99, "rt_priority", self.rt_priority,
-                "must be within 0..99")
-        for c in self.cpus:
-            require(0 <= c < (os.cpu_count() or 1), "cpus", c, "no such CPU")
+        require(self.timer_slack_ns >= 0, "timer_slack_ns", self.timer_slack_ns,
+                "must be >= 0 (0: leave it)")
         finite("deadline_fraction", self.deadline_fraction, positive=True)
         require(self.deadline_fraction <= 1, "deadline_fraction", self.deadline_fraction,
                 "must be at most 1")
-
-
-def realtime_setup(config: TimingConfig) -> dict:
-    """Ask the OS for what the config wants; report what it granted (never raises)."""
-    report: dict = {"sched_fifo": False, "priority": 0, "affinity": sorted(os.sched_getaffinity(0)),
-                    "gc_frozen": False, "notes": []}
-    if config.rt_priority:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.rt_priority))
-            report.update(sched_fifo=True, priority=config.rt_priority)
-        except (OSError, AttributeError) as err:
-            report["notes"].append(f"SCHED_FIFO {config.rt_priority} refused: {err}")
-    if config.cpus:
-        try:
-            os.sched_setaffinity(0, config.cpus)
-            report["affinity"] = sorted(os.sched_getaffinity(0))
-        except OSError as err:
-            report["notes"].append(f"affinity {config.cpus} refused: {err}")
-    if config.gc_freeze:
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        report["gc_frozen"] = True
-    return report
 
 
 def percentiles_us(samples) -> dict[str, float]:

@@ -1,0 +1,171 @@
+"""`hil_udp`: a lean python-can interface for hosts without vcan0.
+
+Registered through python-can's plugin entry point (`can.interface`), so `python -m can.logger
+-i hil_udp -c GROUP`, `python -m can.viewer` and `cantools monitor` join a rig by name.
+
+- **Interface-local only.** Every group is an IPv6 multicast group of scope 1 (ff11::/16),
+  sent with hop limit 0: the kernel loops it back and never puts it on a wire.
+- **One group per sender.** `channel` is a base group; the plant sends on base+1, the controller
+  on base+2, anyone else (a tool, an injector) on base+3. A bus joins every group but its own
+  sender's, so no node hears itself (nothing to filter), while a listener (`sender` unset)
+  joins all and hears everyone. Each group has its own socket bound to that group, never to the
+  wildcard, so a unicast datagram to the port reaches nobody.
+- **A fixed binary frame**, no msgpack: magic 0xC4, flags (bit 0 extended ID, bit 1 remote,
+  bit 2 error frame), DLC, 32-bit ID, then the data bytes. Anything else that arrives is
+  counted in `garbage` and dropped, never raised.
+- **Kernel receive timestamps** (SO_TIMESTAMPNS) as `Message.timestamp` where the kernel gives
+  them, else the wall clock at receive.
+"""
+from __future__ import annotations
+
+import ipaddress
+import select
+import socket
+import struct
+import time
+from collections import deque
+from pathlib import Path
+
+import can
+
+INTERFACE = "hil_udp"
+SENDERS = {"plant": 1, "controller": 2, "tool": 3}     # slot added to the base group
+HEADER = struct.Struct("<BBBI")                          # magic, flags, dlc, arbitration id
+MAGIC = 0xC4
+EXTENDED, REMOTE, ERROR = 1, 2, 4
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC = struct.Struct("@qq")
+_ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size)
+_IFF_UP, _IFF_MULTICAST = 0x1, 0x1000
+
+
+def group_of(base: str, sender: str) -> str:
+    """The group `sender` sends on, for a base group."""
+    return str(ipaddress.IPv6Address(int(ipaddress.IPv6Address(base)) + SENDERS[sender]))
+
+
+def multicast_interface(name: str | None = None) -> int:
+    """Index of the interface the groups live on: `name`, else the first that is up and
+    multicast-capable (the kernel's loopback device is neither, and hop limit 0 keeps every
+    datagram on the host whichever one it is)."""
+    if name:
+        return socket.if_nametoindex(name)
+    for index, ifname in socket.if_nameindex():
+        try:
+            flags = int(Path(f"/sys/class/net/{ifname}/flags").read_text(), 16)
+        except (OSError, ValueError):
+            continue
+        if flags & _IFF_UP and flags & _IFF_MULTICAST:
+            return index
+    raise can.CanInitializationError("hil_udp: no multicast-capable network interface is up")
+
+
+class LeanUdpBus(can.BusABC):
+    """python-can bus over interface-local IPv6 multicast, one group per sender."""
+
+    def __init__(self, channel: str, port: int = 43113, sender: str | None = None,
+                 interface_name: str | None = None, receive_own_messages: bool = False,
+                 **kwargs):
+        base = ipaddress.IPv6Address(channel)
+        if not (base.is_multicast and (base.packed[1] & 0x0F) == 1):
+            raise can.CanInitializationError(
+                f"hil_udp: channel {channel!r} is not an interface-local IPv6 group (ff11::)")
+        if sender is not None and sender not in SENDERS:
+            raise can.CanInitializationError(
+                f"hil_udp: sender {sender!r} unknown; one of {', '.join(SENDERS)}")
+        self.channel = channel
+        self.port = int(port)
+        self.sender = sender
+        self._index = multicast_interface(interface_name)
+        self._tx_group = (group_of(channel, sender or "tool"), self.port, 0, self._index)
+        joined = [s for s in SENDERS if s != sender or receive_own_messages]
+        self._rx = [self._join(group_of(channel, s)) for s in joined]
+        self._tx = socket.socket(socket.AF_INET6, socket.SOCK_DGRAM)
+        self._tx.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, 0)
+        self._tx.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_IF, self._index)
+        self._ready: deque[can.Message] = deque()
+        self.garbage = 0              # datagrams that were not a frame of this format
+        self.channel_info = f"hil_udp {channel} port {self.port} ({sender or 'listener'})"
+        super().__init__(channel=channel, **kwargs)
+
+    def _join(self, group: str) -> socket.socket:
+        sock = socket.socket(socket.AF_INET6, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        except OSError:
+            pass                      # then the wall clock at receive
+        sock.bind((group, self.port, 0, self._index))
+        sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_JOIN_GROUP,
+                        socket.inet_pton(socket.AF_INET6, group) + struct.pack("@I", self._index))
+        sock.setblocking(False)
+        return sock
+
+    # python-can Bus interface -----------------------------------------------------------
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.is_fd or msg.dlc > 8:
+            raise can.CanOperationError("hil_udp carries classic CAN frames (at most 8 bytes)")
+        flags = ((EXTENDED if msg.is_extended_id else 0) | (REMOTE if msg.is_remote_frame else 0)
+                 | (ERROR if msg.is_error_frame else 0))
+        data = b"" if msg.is_remote_frame else bytes(msg.data)
+        try:
+            self._tx.sendto(HEADER.pack(MAGIC, flags, msg.dlc, msg.arbitration_id) + data,
+                            self._tx_group)
+        except OSError as err:
+            raise can.CanOperationError(f"hil_udp send failed: {err}") from err
+
+    def _recv_internal(self, timeout: float | None):
+        if not self._ready:
+            self._drain()
+        if not self._ready and timeout != 0:
+            deadline = None if timeout is None else time.perf_counter() + timeout
+            while not self._ready:
+                wait = None if deadline is None else max(deadline - time.perf_counter(), 0.0)
+                readable, _, _ = select.select(self._rx, [], [], wait)
+                if not readable:
+                    break
+                self._drain(readable)
+        return (self._ready.popleft() if self._ready else None), False
+
+    def _drain(self, socks=None) -> None:
+        """Every datagram waiting on `socks` (default all) into the ready queue."""
+        for sock in socks or self._rx:
+            while True:
+                try:
+                    datagram, ancillary, _, _ = sock.recvmsg(80, _ANCILLARY)
+                except (BlockingIOError, InterruptedError):
+                    break
+                msg = self._frame(datagram, ancillary)
+                if msg is None:
+                    self.garbage += 1
+                else:
+                    self._ready.append(msg)
+
+    def _frame(self, datagram: bytes, ancillary) -> can.Message | None:
+        if len(datagram) < HEADER.size:
+            return None
+        magic, flags, dlc, arbitration_id = HEADER.unpack_from(datagram)
+        remote = bool(flags & REMOTE)
+        if magic != MAGIC or dlc > 8 or len(datagram) != HEADER.size + (0 if remote else dlc):
+            return None
+        stamp = None
+        for level, kind, data in ancillary:
+            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                sec, nsec = _TIMESPEC.unpack(data)
+                stamp = sec + nsec * 1e-9
+        return can.Message(timestamp=time.time() if stamp is None else stamp,
+                           arbitration_id=arbitration_id, is_extended_id=bool(flags & EXTENDED),
+                           is_remote_frame=remote, is_error_frame=bool(flags & ERROR), dlc=dlc,
+                           data=datagram[HEADER.size:], channel=self.channel)
+
+    def fileno(self) -> int:
+        if len(self._rx) != 1:
+            raise NotImplementedError("hil_udp listens on one socket per sender")
+        return self._rx[0].fileno()
+
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        for sock in (*self._rx, self._tx):
+            sock.close()
