@@ -16,6 +16,8 @@ import logging
 import math
 import time
 
+import numpy as np
+
 from controller_rt.controller import LAWS, ControllerConfig, ControlStep, build_controller
 from suspension_hil.can import e2e
 from suspension_hil.can.link import Link, LinkConfig
@@ -28,7 +30,8 @@ from suspension_hil.signals import ESTIMATE_COLUMNS, MEASURED_COLUMNS, rerun_sig
 log = logging.getLogger(__name__)
 
 TRACE_COLUMNS = ("index", "t", "wall_time", "t_recv", *MEASURED_COLUMNS, *ESTIMATE_COLUMNS,
-                 "sigma", "k_hat", "force_cmd", "cmd_flags", "mode", "compute_us")
+                 "sigma", "k_hat", "force_cmd", "cmd_flags", "mode", "compute_us",
+                 "sensor_interval_us", "cpu_work_us")
 FLAG_CLAMPED = 1                 # CmdFlags bit 0: the force was clamped (limit or link range)
 FLAG_ESTIMATOR_INITIALISED = 2   # CmdFlags bit 1: the estimator has a measurement since reset
 
@@ -56,22 +59,26 @@ class ControllerNode:
         self._last_frame_at: float | None = None
         self._last_echo = 0
         self._estimator_ready = False
+        self._poll_s = timing.poll_us * 1e-6
         self._force_range = link.codec.signal_range("ForceCommand", "Force")
         self._next_status = 0.0
         self._next_degraded_send = 0.0
         self._running = False
+        self._cpu_at_start = self._cpu_total_s = 0.0
         self.stopped_by: StopReason | None = None
         self.stop_detail = ""
         self.rt_report: dict = {}
 
     def service(self, timeout: float) -> bool:
         """Handle at most one frame (waiting up to `timeout`), then the node's own timers;
-        True if a frame came."""
-        came, frame = self.link.receive(timeout, self.clock)
+        True if a frame came. The thread CPU time from the receive that took the frame to the
+        command sent is a frame's CPU work."""
+        timeout, poll = self._wait_plan(timeout)
+        came, frame = self.link.receive(timeout, self.clock, poll)
         now = self.clock()
         if frame is not None:
             if frame.name == "SensorFrame":
-                self._on_sensor(frame, now)
+                self._on_sensor(frame, now, self.link.cpu_at_frame)
             elif frame.name == "PlantStatus" and frame.values["PlantMode"] == Mode.STOPPED:
                 self.stop(StopReason.PEER_STOPPED, "the plant stopped")
         sensors = self.link.monitor("SensorFrame")
@@ -86,7 +93,23 @@ class ControllerNode:
         self.status(now)
         return came
 
-    def _on_sensor(self, frame, now: float) -> None:
+    def quiet_s(self) -> float:
+        """Seconds the node stays idle from now: until it starts polling for the next frame."""
+        if self._last_frame_at is None:
+            return 1.0
+        return max(self._last_frame_at + self.period - self._poll_s - time.perf_counter(), 0.0)
+
+    def _wait_plan(self, timeout: float) -> tuple[float, float]:
+        """(timeout, poll): block until `poll_us` before the next sensor frame is due (one
+        period after the last), then busy-poll for it, so it is taken without a wake-up."""
+        if not self._poll_s or self._last_frame_at is None or timeout <= 0:
+            return timeout, 0.0
+        until_poll = self._last_frame_at + self.period - self._poll_s - self.clock()
+        if until_poll > 0:
+            return min(timeout, until_poll), 0.0
+        return timeout, min(timeout, 2 * self._poll_s)
+
+    def _on_sensor(self, frame, now: float, cpu_at_receive: float) -> None:
         monitor = self.link.monitor("SensorFrame")
         index = monitor.index
         skipped = 0 if self._last_index is None else max(index - self._last_index - 1, 0)
@@ -120,7 +143,7 @@ class ControllerNode:
         compute = self.clock() - now
         self.deadline_misses += compute > self.deadline_s
         self.overruns += compute > self.period
-        self._record(index, now, y, step, flags, compute)
+        self._record(index, now, y, step, flags, compute, time.thread_time() - cpu_at_receive)
 
     def _enter_degraded(self, now: float, why: str) -> None:
         self.mode = Mode.DEGRADED
@@ -140,7 +163,7 @@ class ControllerNode:
                                         "CmdLaw": self.law_index})
         return flags
 
-    def _record(self, index, now, y, step: ControlStep, flags: int, compute):
+    def _record(self, index, now, y, step: ControlStep, flags: int, compute, cpu):
         tr = self.trace
         r = tr.rows
         if r >= tr.capacity:
@@ -155,6 +178,8 @@ class ControllerNode:
         tr["force_cmd"][r] = step.force if self.mode == Mode.ACTIVE else 0.0
         tr["cmd_flags"][r], tr["mode"][r] = flags, int(self.mode)
         tr["compute_us"][r] = compute * 1e6
+        tr["cpu_work_us"][r] = cpu * 1e6
+        tr["sensor_interval_us"][r] = self.link.monitor("SensorFrame").interval.last * 1e6
         tr.rows = r + 1
 
     def trace_rows(self) -> int:
@@ -185,11 +210,13 @@ class ControllerNode:
         self.mode = Mode.WAIT
         self._running = True
         start = self.clock()
+        self._cpu_at_start = time.thread_time()
         while self._running:
             self.service(min(self.period, self.link_config.status_period_s))
             if self._last_frame_at is None and self.clock() - start > self.link_config.peer_timeout_s:
                 self.stop(StopReason.PEER_NEVER_APPEARED, "the plant never appeared")
         self.mode = Mode.STOPPED
+        self._cpu_total_s = time.thread_time() - self._cpu_at_start
         for _ in range(3):
             self.status(self.clock(), force=True)
         return self.report()
@@ -207,6 +234,10 @@ class ControllerNode:
                 "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,
                 "stop_detail": self.stop_detail, "realtime": self.rt_report,
                 "compute_us": percentiles_us(self.trace["compute_us"][:n]),
+                "cpu_us": {"work": {"mean": float(np.mean(self.trace["cpu_work_us"][:n]))
+                                    if n else float("nan"),
+                                    **percentiles_us(self.trace["cpu_work_us"][:n])},
+                           "total_per_frame_mean": self._cpu_total_s * 1e6 / max(n, 1)},
                 "deadline_s": self.deadline_s, "deadline_misses": self.deadline_misses,
                 "overruns": self.overruns, "commands_clamped": self.clamped,
                 "predictions_only": self.predictions_only,

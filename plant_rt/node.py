@@ -31,6 +31,7 @@ log = logging.getLogger(__name__)
 
 TRACE_COLUMNS = ("t", "road", *STATE_COLUMNS, *TRUE_OUTPUT_COLUMNS, *MEASURED_COLUMNS,
                  "force_used", "force", "fail_safe", "deadline_miss", "latency_us",
+                 "command_interval_us",
                  "tyre_load_ratio", "sensor_flags", "mode", "wall_time")
 SENSOR_SIGNALS = ("BodyAcc", "SuspTravel", "TyreDefl")   # SensorFrame, in the order of y
 
@@ -69,6 +70,9 @@ class PlantNode:
         self.loop = PeriodicLoop(self.period, timing, steps, wait=self.handle, clock=clock)
         self._last_latency_us = float("nan")
         self._link_ranges = [link.codec.signal_range("SensorFrame", s) for s in SENSOR_SIGNALS]
+        self._command_intervals = link.monitor("ForceCommand").interval
+        self._poll_s = timing.poll_us * 1e-6
+        self._awaiting_answer = False
         self._next_status = 0.0
         self.rt_report: dict = {}
         self.stopped_by: StopReason | None = None
@@ -76,14 +80,17 @@ class PlantNode:
 
     # frames ----------------------------------------------------------------------------
     def handle(self, timeout: float) -> bool:
-        """Receive and act on at most one frame within `timeout` (the loop's wait)."""
-        came, frame = self.link.receive(timeout, self.clock)
+        """Receive and act on at most one frame within `timeout` (the loop's wait); right after
+        a sensor frame went out, poll for its answer for up to `timing.poll_us` first."""
+        poll = self._poll_s if self._awaiting_answer else 0.0
+        came, frame = self.link.receive(timeout, self.clock, poll)
         if frame is None:
             return came
         if frame.name == "ForceCommand":
             now = self.clock()
             v = frame.values
             self._command, self._command_echo = float(v["Force"]), int(v["CmdEchoCounter"])
+            self._awaiting_answer = False
             sent = self._sent_at.get(self._command_echo)
             if sent is not None and self._latencies < self.latency_us.size:
                 self._last_latency_us = (now - sent) * 1e6
@@ -92,6 +99,13 @@ class PlantNode:
         elif frame.name == "ControllerStatus":
             self.peer_seen = True
         return True
+
+    def quiet_s(self) -> float:
+        """Seconds the loop stays idle from now: until its spin before the next due time, once
+        this cycle's command has come (0 while it is awaited or the loop works)."""
+        if self._awaiting_answer:
+            return 0.0
+        return max(self.loop.next_due - self.loop.spin - time.perf_counter(), 0.0)
 
     def drain(self) -> None:
         """Everything already waiting on the bus (used when stepping without a loop)."""
@@ -134,6 +148,7 @@ class PlantNode:
             self._sent_at[sent.counter] = self.clock()
         # a frame the bus refused cannot be answered: the next command is a miss whatever it echoes
         self._last_sensor_counter = None if sent is None else sent.counter
+        self._awaiting_answer = sent is not None
         self._record(k, force_cmd, sample, flags, miss)
         self.status(now)
 
@@ -160,6 +175,7 @@ class PlantNode:
         tr["fail_safe"][k] = self.fail_safe
         tr["deadline_miss"][k] = miss
         tr["latency_us"][k] = self._last_latency_us
+        tr["command_interval_us"][k] = self._command_intervals.last * 1e6
         tr["tyre_load_ratio"][k] = s.tyre_load_ratio
         tr["sensor_flags"][k] = flags
         tr["mode"][k] = int(self.mode)
@@ -174,7 +190,7 @@ class PlantNode:
         """Entity -> {series -> per-cycle array}, for runtime.trace.TraceRecorder."""
         stats = self.loop.stats
         columns = {**self.trace.arrays, "lateness_us": stats.lateness_us,
-                   "compute_us": stats.compute_us}
+                   "compute_us": stats.compute_us, "cpu_work_us": stats.cpu_work_us}
         return rerun_signals(columns, "plant")
 
     def status(self, now: float, mode: Mode | None = None) -> None:

@@ -168,3 +168,21 @@ def test_a_late_command_is_held_and_counted_then_applied_a_cycle_late():
     for k in late:
         assert p["force_used"][k] == answered[k - 2], k
     assert plant.link.monitor("ForceCommand").counts["lost"] == 0
+
+
+def test_sensor_clip_flags_carry_the_adc_and_the_link_range():
+    """A 0.25 m step: the tyre deflects beyond the link's ±0.164 m (its ADC reaches 0.3 m), and
+    a 6 m/s² accelerometer clips: each sample's flags say which, as sent in the frame."""
+    s = resolve({"run": {"duration_s": 0.8}, "plant": {"road": "step:0.25", "sensors": {
+        "tyre_defl": {"full_scale": 0.3}, "body_acc": {"full_scale": 6.0}}},
+        "controller": {"law": "passive"}})
+    plant, ctrl = lockstep(s)
+    p = rows(plant)
+    lo, hi = plant.link.codec.signal_range("SensorFrame", "TyreDefl")
+    beyond_link = (p["meas_tyre_defl"] < lo) | (p["meas_tyre_defl"] > hi)
+    adc_clipped = np.abs(p["meas_body_acc"]) >= 6.0
+    assert beyond_link.any() and adc_clipped.any()
+    flags = p["sensor_flags"].astype(int)
+    np.testing.assert_array_equal((flags >> 2) & 1, beyond_link)
+    np.testing.assert_array_equal(flags & 1, adc_clipped)
+    assert plant.events.link_clamped == int(beyond_link.sum())

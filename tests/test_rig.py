@@ -29,19 +29,18 @@ EARLY = 2                 # cycles a frame may come early (suspension_hil.can.mo
 
 
 def scenario_file(tmp_path, extra=""):
-    """3 s on the bump; a 6 m/s² accelerometer and a 2 kN limit, so that sensor clipping and
-    command clamping happen and the status signals carrying them are exercised."""
+    """3 s on the bump with a 2.4 kN force limit, so that command clamping happens and the
+    status signal carrying it is exercised (sensor clipping is in tests/test_nodes.py: a clipped
+    accelerometer feeds back into a loop that a missed deadline can push into a limit cycle)."""
     path = tmp_path / "scenario.toml"
     path.write_text(f"""
 [run]
 duration_s = 3.0
 [plant]
 road = "bump"
-[plant.sensors.body_acc]
-full_scale = 6.0
 [controller]
 law = "fapismc-designed"
-force_limit_n = 2000.0
+force_limit_n = 2400.0
 [link.bus]
 port = {PORT}
 {extra}""")
@@ -225,14 +224,14 @@ def test_every_status_signal_carries_what_the_node_counted(clean_run):
     statuses = [f["PlantStatusCounter"] for f in decoded["PlantStatus"]]
     assert np.all(np.diff(statuses) % 256 == 1)
     # the flags, frame by frame: SensorClipFlags as the plant recorded them, CmdFlags as the
-    # controller did (bit 0 clamped: some, since the limit is 2 kN; bit 1 estimator ready)
+    # controller did (bit 0 clamped: some, since the limit is 2.4 kN; bit 1 estimator ready)
     clip = [f["SensorClipFlags"] for f in decoded["SensorFrame"]]
-    assert clip == ptrace["sensor_flags"].astype(int).tolist() and any(clip)
+    assert clip == ptrace["sensor_flags"].astype(int).tolist()
     commands = decoded["ForceCommand"]        # answers, and zero-force sends while degraded
     flags = [f["CmdFlags"] for f in commands]
     assert sum(f & 1 for f in flags) == ctrl["commands_clamped"] == \
         int(np.sum(ctrace["cmd_flags"].astype(int) & 1)) > 0
-    assert all(abs(f["Force"]) == 2000.0 for f in commands if f["CmdFlags"] & 1)
+    assert all(abs(f["Force"]) == 2400.0 for f in commands if f["CmdFlags"] & 1)
     assert all(f & 2 for f in flags)
 
 

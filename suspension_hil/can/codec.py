@@ -107,6 +107,15 @@ class Codec:
             m.counter = (counter + 1) % e2e.COUNTER_MODULO
         return Encoded(m.msg.frame_id, bytes(data), clamped, counter)
 
+    def checked_counter(self, frame_id: int, data: bytes) -> int | None:
+        """The E2E counter of a protected frame whose length and CRC are right, else None (a
+        cheap look for whoever needs only the sequence, not the values)."""
+        m = self._by_id.get(frame_id)
+        if m is None or not m.protected or len(data) != m.msg.length \
+                or not e2e.check(data, frame_id):
+            return None
+        return e2e.counter_of(data)
+
     def decode(self, frame_id: int, data: bytes) -> Decoded:
         """Physical values of a received payload, or a status naming what was wrong."""
         m = self._by_id.get(frame_id)

@@ -114,32 +114,61 @@ class LeanUdpBus(can.BusABC):
         except OSError as err:
             raise can.CanOperationError(f"hil_udp send failed: {err}") from err
 
-    def _recv_internal(self, timeout: float | None):
-        if not self._ready:
-            self._drain()
-        if not self._ready and timeout != 0:
-            deadline = None if timeout is None else time.perf_counter() + timeout
-            while not self._ready:
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next frame within `timeout` s (None: wait for ever, 0: only what is there).
+
+        BusABC.recv's loop is taken over here: one select and one recvmsg per frame, since in a
+        1 kHz loop every call counts; frames a filter rejects are skipped as python-can would."""
+        deadline = None if timeout is None else time.perf_counter() + timeout
+        while True:
+            if self._ready:
+                msg = self._ready.popleft()
+            else:
                 wait = None if deadline is None else max(deadline - time.perf_counter(), 0.0)
                 readable, _, _ = select.select(self._rx, [], [], wait)
                 if not readable:
-                    break
-                self._drain(readable)
-        return (self._ready.popleft() if self._ready else None), False
+                    return None
+                for sock in readable:
+                    self._read(sock)
+                if not self._ready:
+                    continue               # garbage only: wait on
+                msg = self._ready.popleft()
+            if self._filters is None or self._matches_filters(msg):
+                return msg
 
-    def _drain(self, socks=None) -> None:
-        """Every datagram waiting on `socks` (default all) into the ready queue."""
-        for sock in socks or self._rx:
+    def drain(self) -> list[can.Message]:
+        """Every frame already waiting, at once (a logger's batch): no select per frame."""
+        frame, append = self._frame, self._ready.append
+        for sock in self._rx:
+            recvmsg = sock.recvmsg
             while True:
                 try:
-                    datagram, ancillary, _, _ = sock.recvmsg(80, _ANCILLARY)
+                    datagram, ancillary, _, _ = recvmsg(80, _ANCILLARY)
                 except (BlockingIOError, InterruptedError):
                     break
-                msg = self._frame(datagram, ancillary)
+                msg = frame(datagram, ancillary)
                 if msg is None:
                     self.garbage += 1
                 else:
-                    self._ready.append(msg)
+                    append(msg)
+        out = list(self._ready)
+        self._ready.clear()
+        return out if self._filters is None else [m for m in out if self._matches_filters(m)]
+
+    def _recv_internal(self, timeout: float | None):
+        return self.recv(timeout), True
+
+    def _read(self, sock: socket.socket) -> None:
+        """One datagram from a readable socket into the ready queue (or the garbage count)."""
+        try:
+            datagram, ancillary, _, _ = sock.recvmsg(80, _ANCILLARY)
+        except (BlockingIOError, InterruptedError):
+            return
+        msg = self._frame(datagram, ancillary)
+        if msg is None:
+            self.garbage += 1
+        else:
+            self._ready.append(msg)
 
     def _frame(self, datagram: bytes, ancillary) -> can.Message | None:
         if len(datagram) < HEADER.size:

@@ -7,6 +7,7 @@ counter), so a node never has to ask the codec what it is about to do.
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -45,6 +46,7 @@ class Link:
         self.receiver = Receiver(self.codec, listens, monitor, frame_timestamps)
         self.sent: dict[str, int] = {}
         self.send_errors = 0
+        self.cpu_at_frame = 0.0
 
     def send(self, name: str, values: dict) -> Encoded | None:
         """Encode and send; returns the frame sent (ID, payload, clamped signals, E2E counter),
@@ -61,10 +63,28 @@ class Link:
         self.sent[name] = self.sent.get(name, 0) + 1
         return enc
 
-    def receive(self, timeout: float, now: Callable[[], float]) -> tuple[bool, Decoded | None]:
-        """One frame from the bus within `timeout`: (whether one came, the frame if usable)."""
+    def receive(self, timeout: float, now: Callable[[], float],
+                poll_s: float = 0.0) -> tuple[bool, Decoded | None]:
+        """One frame from the bus within `timeout`: (whether one came, the frame if usable).
+
+        With `poll_s`, the bus is first polled without blocking for up to that long (wall
+        time): a busy wait that keeps the thread on its CPU, so a frame due any moment is taken
+        without the cost of a wake-up. `cpu_at_frame` is the thread CPU time just before the
+        receive that returned the frame (a node's work on it counts from there)."""
         try:
-            msg = self.bus.recv(timeout)
+            msg = None
+            if poll_s > 0 and timeout > 0:
+                clock, cpu, recv = time.perf_counter, time.thread_time, self.bus.recv
+                end = clock() + min(poll_s, timeout)
+                while True:
+                    self.cpu_at_frame = cpu()
+                    msg = recv(0)
+                    if msg is not None or clock() >= end:
+                        break
+                timeout = max(timeout - poll_s, 0.0)
+            if msg is None:
+                self.cpu_at_frame = time.thread_time()
+                msg = self.bus.recv(timeout)
         except can.CanError:
             self.receiver.counts["malformed"] += 1
             return True, None

@@ -65,6 +65,33 @@ class MonitorConfig:
                 "must be at least 1")
 
 
+class CycleStats:
+    """Arrival intervals of a cyclic message against its cycle time (GenMsgCycleTime): count,
+    mean, standard deviation (Welford, no storage), max and how many exceeded 1.5 cycles."""
+
+    def __init__(self, cycle_s: float):
+        self.cycle_s = cycle_s
+        self.n, self.mean, self._m2, self.max, self.late = 0, 0.0, 0.0, 0.0, 0
+        self.last = float("nan")
+
+    def add(self, interval_s: float) -> None:
+        self.last = interval_s
+        self.n += 1
+        delta = interval_s - self.mean
+        self.mean += delta / self.n
+        self._m2 += delta * (interval_s - self.mean)
+        if interval_s > self.max:
+            self.max = interval_s
+        if interval_s > 1.5 * self.cycle_s:
+            self.late += 1
+
+    def report(self) -> dict:
+        std = (self._m2 / (self.n - 1)) ** 0.5 if self.n > 1 else float("nan")
+        return {"cycle_ms": self.cycle_s * 1e3, "intervals": self.n,
+                "mean_ms": self.mean * 1e3 if self.n else float("nan"),
+                "std_ms": std * 1e3, "max_ms": self.max * 1e3, "over_1_5_cycles": self.late}
+
+
 class MessageMonitor:
     """Validity of one cyclic message; feed it every decoded frame and poll it each cycle."""
 
@@ -87,6 +114,7 @@ class MessageMonitor:
         self._stand_ins = 0
         self._by_time = 0                        # lost frames the last accept added on time alone
         self.losses: list[tuple] = []            # first 64: (index, counter gap, lost, elapsed)
+        self.interval = CycleStats(cycle_s)      # arrival intervals of accepted frames
         self._errors = 0
         self._good_run = 0
         self._timed_out = False
@@ -207,6 +235,8 @@ class MessageMonitor:
         return index in self._missing or (index, data) in self._recent
 
     def _accept(self, counter, data, now, arrival, lost):
+        if self.counts["accepted"]:
+            self.interval.add(arrival - self._last_arrival)
         self.counts["accepted"] += 1
         self._recent.append((self._index, data))
         if lost:
@@ -281,5 +311,6 @@ class Receiver:
 
     def report(self) -> dict:
         return {"receiver": dict(self.counts),
-                **{name: {**m.counts, "valid": m.valid, "losses": m.losses}
+                **{name: {**m.counts, "valid": m.valid, "losses": m.losses,
+                          "cycle": m.interval.report()}
                    for name, m in self.monitors.items()}}

@@ -16,9 +16,8 @@ import sys
 import time
 from pathlib import Path
 
-import can
-
 from suspension_hil.can.bus import open_bus, resolve as resolve_bus
+from suspension_hil.rig.canlog import CanLog
 from suspension_hil.rig.runfolder import write_scenario
 from suspension_hil.rig.watcher import BusWatcher
 
@@ -38,10 +37,10 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
     bus_kwargs = resolve_bus(scenario.link.bus)        # a bad transport fails before any start
     scenario_file = write_scenario(out, scenario.to_dict())
     log_bus = open_bus(scenario.link.bus)
-    channel = "vcan0" if bus_kwargs["interface"] == "socketcan" else "can0"
-    writer = can.CanutilsLogWriter(out / "can.log", channel=channel)
+    # the log's channel is the logger's own: the SocketCAN device, else can0 for canplayer
+    channel = bus_kwargs["channel"] if bus_kwargs["interface"] == "socketcan" else "can0"
     watcher = BusWatcher(scenario.plant.rate_hz)
-    notifier = can.Notifier(log_bus, [writer, watcher])
+    can_log = CanLog(log_bus, out / "can.log", channel, watcher).start()
     procs: dict[str, subprocess.Popen] = {}
     stderr = {}
     interrupted = []
@@ -98,8 +97,7 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
             f.close()
         if live:
             sys.stderr.write("\n")
-        notifier.stop()
-        writer.stop()
+        logger = can_log.stop()
         log_bus.shutdown()
         for s, handler in old.items():
             signal.signal(s, handler)
@@ -108,7 +106,8 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
         failure = failure or merge_traces(out)
     if failure:
         log.warning("rig run failed: %s", failure)
-    write_rig_folder(out, scenario, codes, failure, bus_kwargs)
+    failure = failure or (f"CAN log: {logger['failure']}" if logger["failure"] else "")
+    write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger)
     if interrupted:
         return EXIT_INTERRUPTED
     return EXIT_NODE_FAILED if failure else EXIT_OK

@@ -73,7 +73,8 @@ def start_trace(node, path: Path, recording_id: str, viewer_url: str | None):
     from suspension_hil.runtime.trace import TraceRecorder
     tr = node.trace
     recorder = TraceRecorder.create(path, recording_id, node.trace_signals(), tr["t"],
-                                    tr["wall_time"], node.trace_rows, viewer_url=viewer_url)
+                                    tr["wall_time"], node.trace_rows, viewer_url=viewer_url,
+                                    quiet=node.quiet_s)
     return recorder.start() if recorder is not None else None
 
 

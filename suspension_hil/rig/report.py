@@ -67,7 +67,8 @@ def log_counts(path: Path) -> dict[str, int]:
     return counts
 
 
-def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs: dict) -> dict:
+def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs: dict,
+                     logger: dict | None = None) -> dict:
     from suspension_hil.reports.plots import run_plots
     plant_report, ctrl_report = _load(out / "plant.json"), _load(out / "controller.json")
     plant_trace, ctrl_trace = _load(out / "plant_trace.npz"), _load(out / "controller_trace.npz")
@@ -77,13 +78,17 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
     frames = contract_frames(Codec.from_file(SUSPENSION_DBC),
                              {"SensorFrame": rate, "ForceCommand": rate})
     metrics["bus"] = {**bus_load(frames, scenario.link.nominal_bitrate),
-                      "observed_frames": log_counts(out / "can.log")}
+                      "observed_frames": log_counts(out / "can.log"), "logger": logger}
     if plant_report:
         metrics["timing"] = {
             "plant_loop": plant_report["loop"], "sensor_to_command_us": plant_report["latency_us"],
             "plant_deadline_misses": plant_report["deadline_misses"],
             "plant_realtime": plant_report["realtime"],
             "controller_compute_us": (ctrl_report or {}).get("compute_us"),
+            # thread CPU time per cycle: the plant's work from wake-up to its frame sent (and
+            # its wait and spin), the controller's from a frame's receive to its command sent
+            "cpu_us": {"plant": plant_report["loop"].get("cpu_us"),
+                       "controller": (ctrl_report or {}).get("cpu_us")},
             "controller_deadline_misses": (ctrl_report or {}).get("deadline_misses"),
             "controller_realtime": (ctrl_report or {}).get("realtime")}
         metrics["link"] = {"plant": plant_report["link"],
@@ -145,6 +150,27 @@ def report_md(scenario, m: dict) -> str:
                   f"({100 * t['plant_deadline_misses'] / cycles:.3f} %); overruns "
                   f"{loop.get('overruns', 0)}; controller deadline misses "
                   f"{t['controller_deadline_misses']}.", ""]
+        cpu = t.get("cpu_us") or {}
+        rows = [(f"{node} {part}", d) for node in ("plant", "controller")
+                for part, d in (cpu.get(node) or {}).items() if isinstance(d, dict)]
+        if rows:
+            lines += ["| thread CPU time per cycle, µs | mean | p50 | p99 | max |",
+                      "|---|---|---|---|---|"]
+            lines += [f"| {label} | {_fmt(d['mean'], '.1f')} | {_fmt(d['p50'], '.1f')} | "
+                      f"{_fmt(d['p99'], '.1f')} | {_fmt(d['max'], '.0f')} |" for label, d in rows]
+            lines.append("")
+    link = m.get("link") or {}
+    cycles = [(node, name, c["cycle"]) for node in ("plant", "controller")
+              for name, c in ((link.get(node) or {}).get("received") or {}).items()
+              if isinstance(c, dict) and "cycle" in c]
+    if cycles:
+        lines += ["| receiver | message | cycle ms | intervals | mean ms | std ms | max ms | "
+                  "> 1.5 cycles |", "|---|---|---|---|---|---|---|---|"]
+        lines += [f"| {node} | {name} | {c['cycle_ms']:g} | {c['intervals']} | "
+                  f"{_fmt(c['mean_ms'], '.4f')} | {_fmt(c['std_ms'], '.4f')} | "
+                  f"{_fmt(c['max_ms'], '.3f')} | {c['over_1_5_cycles']} |"
+                  for node, name, c in cycles]
+        lines.append("")
     lc = m.get("lifecycle")
     if lc:
         lines += [f"Plant: {lc['plant']['stopped_by']}; fail-safe engaged "
@@ -157,4 +183,8 @@ def report_md(scenario, m: dict) -> str:
         lines += [f"Faults injected: {injected or 'none'}.", ""]
     lines += [f"Bus load at {m['bus']['bitrate'] / 1000:g} kbit/s (worst-case stuffing): "
               f"{100 * m['bus']['load']:.1f} %.", ""]
+    logger = m["bus"].get("logger") or {}
+    if logger.get("cpu_us_per_frame"):
+        lines += [f"CAN log: {logger['frames']} frames, {logger['cpu_us_per_frame']:.1f} µs of "
+                  f"the logger thread's CPU per frame.", ""]
     return "\n".join(lines)

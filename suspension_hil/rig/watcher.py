@@ -1,7 +1,9 @@
 """What the launcher hears on the bus: the live status line and the hang detector.
 
-Every frame comes from the launcher's logging socket and is decoded through the codec (never by
-hand), so a frame of any shape is just data: counted, and used only when it decodes.
+Every frame comes from the launcher's logging socket and is read through the codec (never by
+hand), so a frame of any shape is just data: counted, and used only when it decodes. To stay
+cheap at 2000 frames/s, the live latency samples one command in `SAMPLE`, and a sensor frame is
+only checked for its CRC and counter; status frames are decoded whole.
 """
 from __future__ import annotations
 
@@ -14,6 +16,9 @@ import can
 from suspension_hil.can.codec import Codec, DecodeStatus
 from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.runtime.lifecycle import Mode
+
+
+SAMPLE = 8
 
 
 class BusWatcher(can.Listener):
@@ -31,6 +36,9 @@ class BusWatcher(can.Listener):
         self.first_frame: float | None = None       # when the first node was heard
         self.status: dict[str, dict] = {}
         self.codec = Codec.from_file(SUSPENSION_DBC)
+        self._sensor_id = self.codec.message("SensorFrame").frame_id
+        self._command_id = self.codec.message("ForceCommand").frame_id
+        self._commands = 0
         self._lock = threading.Lock()
 
     def on_message_received(self, msg: can.Message) -> None:
@@ -38,17 +46,27 @@ class BusWatcher(can.Listener):
         self.last_frame = time.monotonic()
         if self.first_frame is None:
             self.first_frame = self.last_frame
-        frame = self.codec.decode(msg.arbitration_id, bytes(msg.data))
+        fid, data = msg.arbitration_id, bytes(msg.data)
+        if fid == self._sensor_id:
+            counter = self.codec.checked_counter(fid, data)
+            if counter is None:
+                self.undecoded += 1
+            else:
+                self.sensor_frames += 1
+                self._sensor_at[counter] = msg.timestamp
+            return
+        if fid == self._command_id:
+            self._commands += 1
+            if self._commands % SAMPLE:
+                return
+        frame = self.codec.decode(fid, data)
         if frame.status is not DecodeStatus.OK:
             self.undecoded += 1
-        elif frame.name == "SensorFrame":
-            self.sensor_frames += 1
-            self._sensor_at[frame.counter] = msg.timestamp
         elif frame.name == "ForceCommand":
             sent = self._sensor_at.get(int(frame.values["CmdEchoCounter"]))
             if sent is not None:
                 self.latencies_us.append((msg.timestamp - sent) * 1e6)
-        else:
+        elif frame.name != "SensorFrame":
             with self._lock:
                 self.status[frame.name] = frame.values
 

@@ -10,7 +10,9 @@ them and realigns to the grid. After `halt_after` overruns in a row (0 = never) 
 and says why.
 
 Statistics go into preallocated arrays (no allocation in the loop): wake-up lateness (start of
-the cycle after its due time) and compute time, in µs, summarised as percentiles at the end.
+the cycle after its due time) and compute time, in µs, and the loop thread's CPU time per cycle
+(`time.thread_time`): in the work, in the wait before it (receiving frames) and in the spin,
+summarised as percentiles at the end.
 """
 from __future__ import annotations
 
@@ -29,6 +31,7 @@ OVERRUN_POLICIES = ("skip", "catch_up")
 @dataclass(frozen=True)
 class TimingConfig:
     spin_us: float = 50.0             # busy-wait this long before each due time
+    poll_us: float = 300.0            # busy-poll the bus this long where a frame is due
     overrun: str = "catch_up"         # catch_up | skip
     catch_up_max: int = 50            # catch_up: at most this many cycles behind, skip the rest
     halt_after: int = 0               # overruns in a row that stop the node; 0: never
@@ -41,6 +44,7 @@ class TimingConfig:
 
     def __post_init__(self):
         finite("spin_us", self.spin_us, nonneg=True)
+        finite("poll_us", self.poll_us, nonneg=True)
         require(self.overrun in OVERRUN_POLICIES, "overrun", self.overrun,
                 f"must be one of {OVERRUN_POLICIES}")
         require(self.halt_after >= 0, "halt_after", self.halt_after, "must be >= 0")
@@ -68,20 +72,27 @@ class LoopStats:
     capacity: int
     lateness_us: np.ndarray = field(init=False)
     compute_us: np.ndarray = field(init=False)
+    cpu_work_us: np.ndarray = field(init=False)     # thread CPU time in work(k)
+    cpu_wait_us: np.ndarray = field(init=False)     # ... waiting (receiving) before it
+    cpu_spin_us: np.ndarray = field(init=False)     # ... in the deliberate spin
     cycles: int = 0
     overruns: int = 0
     skipped: int = 0
     halted: str = ""
 
     def __post_init__(self):
-        self.lateness_us = np.zeros(self.capacity)
-        self.compute_us = np.zeros(self.capacity)
+        for name in ("lateness_us", "compute_us", "cpu_work_us", "cpu_wait_us", "cpu_spin_us"):
+            setattr(self, name, np.zeros(self.capacity))
 
     def summary(self) -> dict:
         n = min(self.cycles, self.capacity)
+        cpu = {name: {"mean": float(np.mean(a[:n])) if n else float("nan"),
+                      **percentiles_us(a[:n])}
+               for name, a in (("work", self.cpu_work_us), ("wait", self.cpu_wait_us),
+                               ("spin", self.cpu_spin_us))}
         return {"cycles": self.cycles, "overruns": self.overruns, "skipped_cycles": self.skipped,
                 "halted": self.halted, "lateness_us": percentiles_us(self.lateness_us[:n]),
-                "compute_us": percentiles_us(self.compute_us[:n])}
+                "compute_us": percentiles_us(self.compute_us[:n]), "cpu_us": cpu}
 
 
 class PeriodicLoop:
@@ -96,29 +107,38 @@ class PeriodicLoop:
         self.wait = wait or time.sleep
         self.clock = clock
         self.stats = LoopStats(cycles)
+        self.next_due = float("inf")      # the due time the loop waits for (others may read it)
         self._running = False
 
     def stop(self) -> None:
         self._running = False
 
     def run(self, work: Callable[[int, float], None]) -> LoopStats:
-        clock, period, stats = self.clock, self.period, self.stats
+        clock, period, stats, cpu = self.clock, self.period, self.stats, time.thread_time
         due = clock() + period
         k, in_a_row = 0, 0
         self._running = True
+        cpu_end = cpu()
         while self._running and k < self.cycles:
+            self.next_due = due
             remaining = due - clock() - self.spin
             while remaining > 0 and self._running:
                 self.wait(remaining)
                 remaining = due - clock() - self.spin
+            cpu_spin = cpu()
             while clock() < due:
                 pass
+            cpu_start = cpu()
             start = clock()
             work(k, due)
             end = clock()
+            cpu_wait, cpu_end_prev, cpu_end = cpu_spin, cpu_end, cpu()
             if k < stats.capacity:
                 stats.lateness_us[k] = (start - due) * 1e6
                 stats.compute_us[k] = (end - start) * 1e6
+                stats.cpu_work_us[k] = (cpu_end - cpu_start) * 1e6
+                stats.cpu_wait_us[k] = (cpu_wait - cpu_end_prev) * 1e6
+                stats.cpu_spin_us[k] = (cpu_start - cpu_spin) * 1e6
             stats.cycles = k + 1
             k += 1
             due += period

@@ -3,7 +3,7 @@
 Per node: SCHED_FIFO at its own priority, its own CPUs (plant and controller apart where there
 are two or more), every page locked in memory (`mlockall`), the loop thread's timer slack at
 its minimum (`prctl(PR_SET_TIMERSLACK)`: a sleep then wakes when asked, not up to 50 µs late),
-and the garbage collector frozen. Each is asked for, and each refusal is reported with the
+the garbage collector frozen, and the GIL handed back to the loop within 100 µs. Each is asked for, and each refusal is reported with the
 kernel's reason; nothing here raises, so a machine that grants none of it still runs the rig.
 """
 from __future__ import annotations
@@ -12,6 +12,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import sys
 from dataclasses import dataclass
 
 from suspension_hil.config import require
@@ -51,11 +52,19 @@ def _libc():
 
 
 def realtime_setup(node: str, rt: NodeRealtime, *, mlockall: bool = True,
-                   timer_slack_ns: int = 1, gc_freeze: bool = True) -> dict:
-    """Ask for what `rt` and the flags want, for the calling thread; report what was granted."""
+                   timer_slack_ns: int = 1, gc_freeze: bool = True,
+                   gil_switch_s: float = 1e-4) -> dict:
+    """Ask for what `rt` and the flags want, for the calling thread; report what was granted.
+
+    `gil_switch_s`: how long another thread of the node (its Rerun recorder) may hold the GIL
+    while the loop waits for it (Python's default is 5 ms, five whole cycles)."""
     report: dict = {"node": node, "sched_fifo": False, "priority": 0,
                     "affinity": sorted(os.sched_getaffinity(0)), "mlockall": False,
-                    "timer_slack_ns": None, "gc_frozen": False, "notes": []}
+                    "timer_slack_ns": None, "gc_frozen": False,
+                    "gil_switch_interval_s": None, "notes": []}
+    if gil_switch_s:
+        sys.setswitchinterval(gil_switch_s)
+        report["gil_switch_interval_s"] = sys.getswitchinterval()
     libc = _libc()
     if rt.rt_priority:
         try:

@@ -72,7 +72,8 @@ class TraceRecorder:
     def __init__(self, path: Path, recording_id: str,
                  signals: Mapping[str, Mapping[str, np.ndarray]],
                  sim_time: np.ndarray, wall_time: np.ndarray | None, rows: Callable[[], int],
-                 viewer_url: str | None = None, period_s: float = 0.2, blueprint=None):
+                 viewer_url: str | None = None, period_s: float = 0.2, blueprint=None,
+                 quiet: Callable[[], float] | None = None):
         import rerun as rr
         self.rr = rr
         self.path = Path(path)
@@ -81,6 +82,9 @@ class TraceRecorder:
         self.sim_time, self.wall_time = sim_time, wall_time
         self.rows = rows
         self.period_s = period_s
+        # seconds the node's loop will stay idle from now (0: busy): a send holds the GIL for
+        # up to ~100 µs, so it waits for a quiet window instead of delaying the loop
+        self.quiet = quiet
         self.stream = rr.RecordingStream(APP_ID, recording_id=recording_id)
         sinks = [rr.FileSink(str(self.path))]
         if viewer_url:
@@ -140,12 +144,21 @@ class TraceRecorder:
             indexes.append(rr.TimeColumn("wall_time", timestamp=self.wall_time[lo:n]))
         for entity, series in self.signals.items():
             values = np.column_stack([a[lo:n] for a in series.values()])
+            self._wait_quiet()
             rr.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values),
                             recording=self.stream)
             if pause_s and not self._stop.is_set():
                 time.sleep(pause_s)
         self.sent = n
         self.batches += 1
+
+    def _wait_quiet(self, need_s: float = 3e-4, patience_s: float = 0.05) -> None:
+        """Until the loop has `need_s` of idle time ahead (or `patience_s` has passed)."""
+        if self.quiet is None or self._stop.is_set():
+            return
+        give_up = time.perf_counter() + patience_s
+        while self.quiet() < need_s and time.perf_counter() < give_up:
+            time.sleep(1e-4)
 
     def close(self) -> None:
         """Stop the worker, send what is left, flush and close the file."""

@@ -1,0 +1,98 @@
+"""The launcher's recording of the bus: `can.log` in candump `-l` format, and the bus watcher.
+
+One thread receives every frame from the launcher's own socket, hands it to the watcher and
+appends a candump line to a buffered file. It wakes every `batch_s` (20 ms) and takes what has
+come since in one go: the socket holds the frames with their kernel timestamps meanwhile, and a
+wake-up per batch instead of per frame is most of what a frame costs. A line is
+ `(seconds) CHANNEL ID#DATA`, with the logger's own
+channel name (never one from the wire), 3 hex digits for standard IDs and 8 for extended ones,
+`R` for remote frames, as `cantools decode` and `canplayer` read it. It measures its own thread
+CPU time per frame, which the run folder reports. A frame of any shape is data; a receive or
+write error is kept as the logger's failure, and the thread goes on watching.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+
+import can
+
+log = logging.getLogger(__name__)
+CAN_ERR_FLAG = 0x20000000
+
+
+def candump_line(msg: can.Message, channel: str) -> str:
+    if msg.is_error_frame:
+        fid = f"{CAN_ERR_FLAG | msg.arbitration_id:08X}"
+    elif msg.is_extended_id:
+        fid = f"{msg.arbitration_id:08X}"
+    else:
+        fid = f"{msg.arbitration_id:03X}"
+    data = "R" if msg.is_remote_frame else msg.data.hex().upper()
+    return f"({msg.timestamp or time.time():.6f}) {channel} {fid}#{data}\n"
+
+
+class CanLog:
+    """Records `bus` into `path` from a thread; `watcher.on_message_received` sees each frame."""
+
+    def __init__(self, bus: can.BusABC, path: Path, channel: str, watcher, batch_s: float = 0.02):
+        self.bus, self.path, self.channel, self.watcher = bus, Path(path), channel, watcher
+        self.batch_s = batch_s
+        self.frames = 0
+        self.cpu_s = 0.0
+        self.failure = ""
+        self._file = open(self.path, "w", buffering=1 << 16)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="can-log", daemon=True)
+
+    def start(self) -> "CanLog":
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        cpu0 = time.thread_time()
+        write, channel = self._file.write, self.channel
+        drain = getattr(self.bus, "drain", None) or self._drain    # hil_udp has its own
+        stopping = False
+        while not stopping:
+            stopping = self._stop.wait(self.batch_s)      # one last batch after stop()
+            try:
+                batch = drain()
+            except can.CanError as err:
+                self._fail(f"receive failed: {err}")
+                continue
+            self.frames += len(batch)
+            watch = self.watcher.on_message_received
+            for msg in batch:
+                watch(msg)
+            if batch and not self.failure:
+                try:
+                    write("".join([candump_line(msg, channel) for msg in batch]))
+                except OSError as err:
+                    self._fail(f"writing {self.path} failed: {err}")
+        self.cpu_s = time.thread_time() - cpu0
+
+    def _drain(self) -> list[can.Message]:
+        batch = []
+        while (msg := self.bus.recv(0)) is not None:
+            batch.append(msg)
+        return batch
+
+    def _fail(self, why: str) -> None:
+        if not self.failure:
+            self.failure = why
+            log.error("CAN log: %s", why)
+
+    def stop(self) -> dict:
+        """Stop, flush and close; returns the logger's figures for the run folder."""
+        self._stop.set()
+        self._thread.join(5.0)
+        try:
+            self._file.close()
+        except OSError as err:
+            self._fail(f"closing {self.path} failed: {err}")
+        return {"frames": self.frames, "cpu_s": self.cpu_s,
+                "cpu_us_per_frame": self.cpu_s * 1e6 / self.frames if self.frames else None,
+                "failure": self.failure or None}
