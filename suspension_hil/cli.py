@@ -153,12 +153,14 @@ def cmd_view(a: argparse.Namespace) -> int:
 
 
 def cmd_bench(a: argparse.Namespace) -> int:
-    from suspension_hil.bench.measures import rig_bench, trace_bench
     if a.trace:
+        from suspension_hil.bench.measures import trace_bench
         trace_bench(2000 if a.quick else 5000, 3.0 if a.quick else 20.0)
         return 0
     if a.rig:
-        return rig_bench(a.rig_duration, a.rate or 1000.0, a.out, a.overrun)["exit_code"]
+        from suspension_hil.bench.rigbench import rig_bench
+        r = rig_bench(a.rig_duration, a.rate or 1000.0, a.rounds, a.out)
+        return 1 if any(x["exit_code"] for runs in r["rig"].values() for x in runs) else 0
     from suspension_hil.bench.suite import run_suite
     out = a.out or Path("runs/bench")
     run_suite(a.quick, out)
@@ -210,9 +212,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, help="control rate, Hz (with --rig; default 1000)")
     p.add_argument("--out", type=Path,
                    help="where bench.json and bench.md go (default runs/bench); with --rig, "
-                        "the rig's run folder")
-    p.add_argument("--overrun", choices=("catch_up", "skip"), default="catch_up",
-                   help="the plant loop's overrun policy (with --rig)")
+                        "rig_bench.json, rig_bench.md and the rigs' run folders (default "
+                        "runs/bench-rig)")
+    p.add_argument("--rounds", type=int, default=3,
+                   help="with --rig: interleaved rounds of floor, hil_udp and udp_multicast")
     p.set_defaults(func=cmd_bench)
     a = ap.parse_args(argv)
     setup_logging(a.log_level)

@@ -6,6 +6,7 @@ import math
 import uuid
 
 import can
+import numpy as np
 import pytest
 
 from suspension_hil.dbc import SUSPENSION_DBC
@@ -325,3 +326,16 @@ def test_max_frames_limits_a_rule_to_a_burst_of_that_many_frames():
     assert_only(link.counts, lost=12)
     with pytest.raises(ConfigError, match="max_frames"):
         parse_rules([{"kind": "drop", "max_frames": -1}])
+
+
+def test_arrival_interval_statistics_count_what_came_late():
+    from suspension_hil.can.monitor import CycleStats
+    stats = CycleStats(0.001)
+    intervals = [0.001] * 50 + [0.0016, 0.003, 0.0004]
+    for dt in intervals:
+        stats.add(dt)
+    r = stats.report()
+    assert r["intervals"] == 53 and r["over_1_5_cycles"] == 2
+    assert r["mean_ms"] == pytest.approx(1e3 * sum(intervals) / 53)
+    assert r["std_ms"] == pytest.approx(1e3 * float(np.std(intervals, ddof=1)))
+    assert r["max_ms"] == pytest.approx(3.0)

@@ -28,7 +28,7 @@ TOLERANCE = 0.10          # and then agrees within this (relative), whatever the
 EARLY = 2                 # cycles a frame may come early (suspension_hil.can.monitor._EARLY)
 
 
-def scenario_file(tmp_path, extra=""):
+def scenario_file(tmp_path, extra="", port=PORT):
     """3 s on the bump with a 2.4 kN force limit, so that command clamping happens and the
     status signal carrying it is exercised (sensor clipping is in tests/test_nodes.py: a clipped
     accelerometer feeds back into a loop that a missed deadline can push into a limit cycle)."""
@@ -42,7 +42,7 @@ road = "bump"
 law = "fapismc-designed"
 force_limit_n = 2400.0
 [link.bus]
-port = {PORT}
+port = {port}
 {extra}""")
     return path
 
@@ -168,6 +168,44 @@ def parse_log(path):
         fid, data = frame.split("#")
         frames.append((int(fid, 16), bytes.fromhex(data)))
     return frames
+
+
+def test_every_receiver_reports_arrival_intervals_against_the_dbc_cycle(clean_run):
+    out, m = clean_run
+    for node, name, cycle_ms in (("plant", "ForceCommand", 1.0), ("controller", "SensorFrame", 1.0),
+                                 ("plant", "ControllerStatus", 100.0)):
+        c = m["link"][node]["received"][name]["cycle"]
+        assert c["cycle_ms"] == cycle_ms and c["intervals"] == m["link"][node]["received"][name]["accepted"] - 1
+        assert c["mean_ms"] == pytest.approx(cycle_ms, rel=0.05) and c["max_ms"] >= c["mean_ms"]
+    assert "> 1.5 cycles" in (out / "report.md").read_text()
+    trace = np.load(out / "plant_trace.npz")
+    assert np.nanmedian(trace["command_interval_us"]) == pytest.approx(1000, rel=0.1)
+
+
+def test_python_cans_own_logger_joins_a_rig_run_through_the_plugin(tmp_path):
+    """`python -m can.logger -i hil_udp` finds the lean transport by its entry point; its log of
+    a rig run decodes with cantools."""
+    from suspension_hil.can.bus import BusConfig, resolve as resolve_bus
+    if resolve_bus(BusConfig())["interface"] != "hil_udp":
+        pytest.fail("this host has vcan0: the lean transport is not the default here")
+    log = tmp_path / "python-can.log"
+    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "hil_udp", "-c",
+                               "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173", "--bus-kwargs",
+                               f"port={PORT + 7}", "-f", str(log)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(2.0)                                  # python-can's start, the join
+        r, _ = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=PORT + 7)),
+                   "--duration", "1", "--no-trace")
+        assert r.returncode == 0, r.stderr
+    finally:
+        logger.send_signal(signal.SIGINT)
+        logger.communicate(timeout=30)
+    d = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line",
+                        str(SUSPENSION_DBC)], stdin=log.open(), capture_output=True, text=True,
+                       timeout=120)
+    assert d.returncode == 0, d.stderr
+    assert d.stdout.count("SensorFrame(") >= 1000 and d.stdout.count("ForceCommand(") >= 990
 
 
 def test_can_log_decodes_with_cantools_and_counters_are_continuous(clean_run):
@@ -373,14 +411,22 @@ def test_unreadable_files_and_a_faults_file_without_faults_are_rejected(tmp_path
     assert not out.exists()
 
 
-def test_rig_benchmark_command_runs_and_reports(tmp_path):
-    r = subprocess.run(HIL + ["bench", "--rig", "--rig-duration", "2", "--out",
+def test_rig_benchmark_runs_the_floor_and_both_transports_interleaved(tmp_path):
+    r = subprocess.run(HIL + ["bench", "--rig", "--rig-duration", "2", "--rounds", "1", "--out",
                               str(tmp_path / "bench")], cwd=ROOT, capture_output=True,
-                       text=True, timeout=180)
+                       text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    assert "deadline misses" in r.stdout and "sensor -> command latency" in r.stdout
-    m = json.loads((tmp_path / "bench/metrics.json").read_text())
-    assert m["timing"]["plant_loop"]["cycles"] == 2000
+    b = json.loads((tmp_path / "bench/rig_bench.json").read_text())
+    assert b["floor"]["cyclic"][0]["cycles"] == 2000
+    assert b["floor"]["pingpong"][0]["rtt_us"]["n"] > 1900
+    for t in ("hil_udp", "udp_multicast"):
+        (run,) = b["rig"][t]
+        m = json.loads((Path(run["folder"]) / "metrics.json").read_text())
+        assert m["transport"]["interface"] == t and m["timing"]["plant_loop"]["cycles"] == 2000
+        assert run["plant_cpu_work_us"] > 0 and run["controller_cpu_work_us"] > 0
+    md = (tmp_path / "bench/rig_bench.md").read_text()
+    for needle in ("ping-pong", "hil_udp", "udp_multicast", "controller CPU work p50 <= 80 us"):
+        assert needle in md, needle
 
 
 def test_nodes_that_never_come_up_fail_the_start_and_name_the_setting(tmp_path):

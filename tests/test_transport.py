@@ -191,3 +191,53 @@ def test_unknown_interface_and_network_multicast_groups_are_refused(clean_env, m
         with pytest.raises(ValueError, match="could reach the network"):
             resolve(BusConfig("udp_multicast", channel=group))
     assert interface_local(LOOPBACK_GROUP) and interface_local("ff01::42")
+
+
+# -- hil_udp, the lean transport -----------------------------------------------------------------
+
+def _lean(sender=None, port=None):
+    return open_bus(BusConfig("hil_udp", channel=LOOPBACK_GROUP, sender=sender,
+                              port=port or 41000 + os.getpid() % 20000))
+
+
+@pytest.mark.rig
+def test_hil_udp_listener_hears_every_sender_and_no_node_hears_itself():
+    plant, ctrl, tool, listener = (_lean("plant"), _lean("controller"), _lean("tool"), _lean())
+    try:
+        for bus, fid in ((plant, 0x100), (ctrl, 0x101), (tool, 0x7AB)):
+            bus.send(can.Message(arbitration_id=fid, data=bytes([fid & 0xFF]), is_extended_id=False))
+        heard = lambda bus: sorted(m.arbitration_id for m in iter(lambda: bus.recv(0.3), None))  # noqa: E731
+        assert heard(listener) == [0x100, 0x101, 0x7AB]
+        assert heard(plant) == [0x101, 0x7AB] and heard(ctrl) == [0x100, 0x7AB]
+    finally:
+        for bus in (plant, ctrl, tool, listener):
+            bus.shutdown()
+
+
+@pytest.mark.rig
+def test_hil_udp_takes_no_unicast_and_counts_datagrams_that_are_not_frames():
+    import socket as so
+    from suspension_hil.can.lean import HEADER, MAGIC, group_of, multicast_interface
+    port = 41500 + os.getpid() % 10000
+    listener = _lean(port=port)
+    try:
+        local = {a[4][0] for a in so.getaddrinfo(so.gethostname(), None)} | {"::1", "127.0.0.1"}
+        frame = HEADER.pack(MAGIC, 0, 1, 0x100) + b"\x01"
+        for address in local:
+            family = so.AF_INET6 if ":" in address else so.AF_INET
+            with so.socket(family, so.SOCK_DGRAM) as s:
+                s.sendto(frame, (address, port))
+        assert listener.recv(0.3) is None                       # bound to the groups only
+        index = multicast_interface()
+        with so.socket(so.AF_INET6, so.SOCK_DGRAM) as s:
+            s.setsockopt(so.IPPROTO_IPV6, so.IPV6_MULTICAST_HOPS, 0)
+            s.setsockopt(so.IPPROTO_IPV6, so.IPV6_MULTICAST_IF, index)
+            to = (group_of(LOOPBACK_GROUP, "tool"), port, 0, index)
+            for junk in (b"", b"\x00" * 3, b"not a frame at all", HEADER.pack(MAGIC, 0, 9, 1)):
+                s.sendto(junk, to)
+            s.sendto(frame, to)
+        msg = listener.recv(1.0)
+        assert msg is not None and msg.arbitration_id == 0x100 and bytes(msg.data) == b"\x01"
+        assert listener.garbage == 4
+    finally:
+        listener.shutdown()

@@ -5,9 +5,10 @@
   is what the scheduler alone costs.
 - `pingpong`: two processes with the plant's and the controller's settings exchange an 8-byte
   datagram each cycle over plain UDP sockets on the rig's own interface-local groups, the
-  "plant" on its periodic loop, the "controller" answering at once. A reply that has not come
-  by the next cycle's due time is a miss, the rig's own deadline rule. Round trips are timed
-  on the plant side's clock.
+  "plant" on its periodic loop, the "controller" answering at once, each busy-polling where the
+  nodes do (`timing.poll_us`: the plant after it sent, the controller from shortly before the
+  next datagram is due). A reply that has not come by the next cycle's due time is a miss, the
+  rig's own deadline rule. Round trips are timed on the plant side's clock.
 
 Each runs as `python -m suspension_hil.bench.floor cyclic|pingpong ...` and prints one JSON
 object, so that the settings apply to that process alone.
@@ -59,16 +60,32 @@ def _socket(group: str, port: int, index: int) -> socket.socket:
     return sock
 
 
-def echo(port: int, duration_s: float) -> dict:
+def _readable(sock, timeout: float, poll_s: float) -> bool:
+    """Whether a datagram came within `timeout`, busy-polling the first `poll_s` of it."""
+    end = time.perf_counter() + min(poll_s, timeout)
+    while time.perf_counter() < end:
+        if select.select([sock], [], [], 0)[0]:
+            return True
+    return bool(select.select([sock], [], [], max(timeout - poll_s, 0.0))[0])
+
+
+def echo(port: int, duration_s: float, period_s: float) -> dict:
     """The controller side: answer every datagram on the plant's group on the controller's."""
     granted = _setup("controller")
+    poll = TimingConfig().poll_us * 1e-6
     index = multicast_interface()
     rx = _socket(group_of(LOOPBACK_GROUP, "plant"), port, index)
     to = (group_of(LOOPBACK_GROUP, "controller"), port, 0, index)
     print("ready", flush=True)
-    end, answered = time.monotonic() + duration_s + 10, 0
+    end, answered, last = time.monotonic() + duration_s + 10, 0, None
     while time.monotonic() < end:
-        if select.select([rx], [], [], 0.5)[0]:
+        ahead = 0.5 if last is None else last + period_s - poll - time.perf_counter()
+        if ahead > 0 and not select.select([rx], [], [], ahead)[0]:
+            if last is not None and time.perf_counter() - last > 0.5:
+                last = None
+            continue
+        if _readable(rx, 0.5, 2 * poll):
+            last = time.perf_counter()
             data = rx.recv(64)
             if data == b"stop":
                 break
@@ -81,7 +98,8 @@ def pingpong(rate_hz: float, duration_s: float, port: int) -> dict:
     """The plant side: send at each due time, wait for the answer until the next one."""
     import subprocess
     peer = subprocess.Popen([sys.executable, "-m", "suspension_hil.bench.floor", "echo",
-                             "--port", str(port), "--duration", str(duration_s)],
+                             "--port", str(port), "--duration", str(duration_s),
+                             "--rate", str(rate_hz)],
                             stdout=subprocess.PIPE, text=True)
     assert peer.stdout.readline().strip() == "ready"
     granted = _setup("plant")
@@ -92,10 +110,10 @@ def pingpong(rate_hz: float, duration_s: float, port: int) -> dict:
     period = 1.0 / rate_hz
     rtt = np.full(cycles, np.nan)
     sent_at = {}
-    state = {"waiting": None}
+    poll = TimingConfig().poll_us * 1e-6
 
     def wait(timeout: float) -> None:          # the loop's wait: receive answers until due
-        if select.select([rx], [], [], timeout)[0]:
+        if _readable(rx, timeout, poll if sent_at else 0.0):
             now = time.perf_counter()
             k = struct.unpack("<Q", rx.recv(64))[0]
             if k in sent_at:
@@ -139,7 +157,7 @@ def main(argv=None) -> int:
     elif a.what == "pingpong":
         result = pingpong(a.rate, a.duration, a.port)
     else:
-        result = echo(a.port, a.duration)
+        result = echo(a.port, a.duration, 1.0 / a.rate)
     print(json.dumps(result))
     return 0
 

@@ -95,9 +95,9 @@ def _load() -> str:
     return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
-def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, out=None,
+def rig_run(duration_s: float = 30.0, rate_hz: float = 1000.0, out=None,
               overrun: str = "catch_up", trace: bool = True) -> dict:
-    """`hil rig` on the default transport: deadline-miss rate and latency percentiles."""
+    """One `hil rig` run on the default transport: deadline-miss rate and latency percentiles."""
     import tempfile
     from pathlib import Path
 
@@ -209,5 +209,5 @@ def trace_bench(cycles: int = 5000, rig_duration_s: float = 20.0) -> dict:
     for trace in (False, True):
         label = "traced" if trace else "plain"
         print(f"rig {'with' if trace else 'without'} the recorder:")
-        result["rig"][label] = rig_bench(rig_duration_s, 1000.0, trace=trace)
+        result["rig"][label] = rig_run(rig_duration_s, 1000.0, trace=trace)
     return result

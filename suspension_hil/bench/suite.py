@@ -19,7 +19,7 @@ import numpy as np
 from controller_rt.controller import LAWS
 from suspension_hil.runtime.cycle import percentiles_us
 from suspension_hil.bench import baselines as B
-from suspension_hil.bench.measures import codec_frame_us, controller_step_us, rig_bench, sim_speed
+from suspension_hil.bench.measures import codec_frame_us, controller_step_us, rig_run, sim_speed
 
 LIBRARIES = ("numpy", "scipy", "control", "python-can", "cantools", "autosar-e2e", "rerun-sdk")
 
@@ -154,7 +154,7 @@ def loop_timing(n: int) -> dict:
 def rig_rates(duration_s: float) -> dict:
     out = {}
     for rate in (500.0, 1000.0, 2000.0):
-        r = rig_bench(duration_s, rate)
+        r = rig_run(duration_s, rate)
         out[f"{rate:g}"] = {k: r[k] for k in ("deadline_miss_rate", "overruns", "cycles",
                                                "sensor_to_command_us", "plant_lateness_us",
                                                "transport", "load_before", "load_after")}

@@ -1,0 +1,155 @@
+"""`hil bench --rig`: the rig in real time beside the machine's own floor, interleaved in one run.
+
+Each round runs, one after the other and with the rig's real-time settings: the cyclictest-like
+loop and the plain-UDP ping-pong pair (suspension_hil.bench.floor), then the rig on the lean
+`hil_udp` transport and on python-can's `udp_multicast`. Rounds repeat (three by default), so
+a noisy minute of the machine hits every subject alike; the report gives the medians over the
+rounds and judges the targets against the floor measured in the same run.
+"""
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from suspension_hil.runtime.record import write_json, write_text
+
+TRANSPORTS = ("hil_udp", "udp_multicast")
+TARGETS = {"miss_vs_floor": 2.0, "p99_vs_floor": 2.0, "p99_us": 500.0,
+           "plant_cpu_work_us": 120.0, "controller_cpu_work_us": 80.0}
+
+
+def _load() -> list[float]:
+    return [round(v, 2) for v in os.getloadavg()]
+
+
+def _floor(what: str, rate_hz: float, duration_s: float, port: int) -> dict:
+    r = subprocess.run([sys.executable, "-m", "suspension_hil.bench.floor", what, "--rate",
+                        str(rate_hz), "--duration", str(duration_s), "--port", str(port)],
+                       capture_output=True, text=True, timeout=duration_s * 4 + 120)
+    if r.returncode != 0:
+        raise RuntimeError(f"floor {what} failed: {r.stderr[-2000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _rig(transport: str, rate_hz: float, duration_s: float, folder: Path, port: int) -> dict:
+    from suspension_hil.rig.launcher import run_rig
+    from suspension_hil.scenario import resolve
+    scenario = resolve({"run": {"duration_s": duration_s},
+                        "plant": {"road": "iso8608:C", "rate_hz": rate_hz},
+                        "controller": {"law": "fapismc-designed", "rate_hz": rate_hz},
+                        "link": {"bus": {"interface": transport, "port": port}}})
+    code = run_rig(scenario, folder, live=False)
+    m = json.loads((folder / "metrics.json").read_text())
+    t = m["timing"]
+    cycles = max(t["plant_loop"]["cycles"], 1)
+    cpu = t["cpu_us"]
+    return {"exit_code": code, "folder": str(folder), "cycles": cycles,
+            "miss_rate": t["plant_deadline_misses"] / cycles,
+            "latency_us": t["sensor_to_command_us"],
+            "plant_lateness_us": t["plant_loop"]["lateness_us"],
+            "plant_cpu_work_us": cpu["plant"]["work"]["p50"],
+            "plant_cpu_wait_us": cpu["plant"]["wait"]["p50"],
+            "controller_cpu_work_us": cpu["controller"]["work"]["p50"],
+            "controller_cpu_per_frame_us": cpu["controller"]["total_per_frame_mean"],
+            "logger_cpu_us_per_frame": m["bus"]["logger"]["cpu_us_per_frame"],
+            "rig_vs_sim_max": max((abs(v) for v in m.get("rig_vs_sim", {}).values()),
+                                  default=None)}
+
+
+def _median(runs: list[dict], *path: str):
+    values = []
+    for r in runs:
+        v = r
+        for key in path:
+            v = v[key]
+        values.append(v)
+    return statistics.median(values) if values else float("nan")
+
+
+def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, rounds: int = 3,
+              out: Path | None = None) -> dict:
+    out = Path(out or "runs/bench-rig")
+    out.mkdir(parents=True, exist_ok=True)
+    port = 42000 + os.getpid() % 5000
+    result: dict = {"rate_hz": rate_hz, "duration_s": duration_s, "rounds": rounds,
+                    "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "cores": os.cpu_count(),
+                    "load_average_start": _load(), "floor": {"cyclic": [], "pingpong": []},
+                    "rig": {t: [] for t in TRANSPORTS}}
+    for i in range(rounds):
+        print(f"bench --rig: round {i + 1}/{rounds} (load average {_load()})", flush=True)
+        result["floor"]["cyclic"].append(_floor("cyclic", rate_hz, duration_s, port))
+        result["floor"]["pingpong"].append(_floor("pingpong", rate_hz, duration_s, port + 1))
+        for t in TRANSPORTS:
+            result["rig"][t].append(_rig(t, rate_hz, duration_s, out / f"{t}-{i + 1}", port + 2))
+    result["load_average_end"] = _load()
+    result["summary"] = summarise(result)
+    write_json(out / "rig_bench.json", result)
+    write_text(out / "rig_bench.md", report(result))
+    print(report(result))
+    return result
+
+
+def summarise(r: dict) -> dict:
+    cyc, pp = r["floor"]["cyclic"], r["floor"]["pingpong"]
+    floor = {"cyclic_late_share": _median(cyc, "late_share"),
+             "cyclic_lateness_p99_us": _median(cyc, "lateness_us", "p99"),
+             "pingpong_miss_rate": _median(pp, "miss_rate"),
+             "pingpong_rtt_p50_us": _median(pp, "rtt_us", "p50"),
+             "pingpong_rtt_p99_us": _median(pp, "rtt_us", "p99")}
+    rigs = {}
+    for t, runs in r["rig"].items():
+        rigs[t] = {key: _median(runs, key) for key in (
+            "miss_rate", "plant_cpu_work_us", "plant_cpu_wait_us", "controller_cpu_work_us",
+            "controller_cpu_per_frame_us", "logger_cpu_us_per_frame")}
+        rigs[t]["latency_p50_us"] = _median(runs, "latency_us", "p50")
+        rigs[t]["latency_p99_us"] = _median(runs, "latency_us", "p99")
+        rigs[t]["rig_vs_sim_max"] = _median([x for x in runs if x["rig_vs_sim_max"] is not None],
+                                            "rig_vs_sim_max")
+    lean = rigs["hil_udp"]
+    miss_floor = max(floor["pingpong_miss_rate"], 1.0 / (r["rate_hz"] * r["duration_s"]))
+    targets = {
+        "miss rate <= 2x the floor pair's": (lean["miss_rate"] <= TARGETS["miss_vs_floor"] * miss_floor),
+        "latency p99 <= 2x the floor pair's RTT p99": (
+            lean["latency_p99_us"] <= TARGETS["p99_vs_floor"] * floor["pingpong_rtt_p99_us"]),
+        "latency p99 <= 500 us": lean["latency_p99_us"] <= TARGETS["p99_us"],
+        "plant CPU work p50 <= 120 us": lean["plant_cpu_work_us"] <= TARGETS["plant_cpu_work_us"],
+        "controller CPU work p50 <= 80 us": (
+            lean["controller_cpu_work_us"] <= TARGETS["controller_cpu_work_us"])}
+    return {"floor": floor, "rig": rigs, "targets": targets}
+
+
+def _f(v, spec=".1f"):
+    return "—" if v is None or v != v else format(v, spec)
+
+
+def report(r: dict) -> str:
+    s = r["summary"]
+    fl, rigs = s["floor"], s["rig"]
+    lines = [f"# The rig beside the machine's floor ({r['rate_hz']:g} Hz, {r['rounds']} rounds "
+             f"of {r['duration_s']:g} s each, interleaved)", "",
+             f"{r['started']}; {r['cores']} cores; load average {r['load_average_start']} at "
+             f"the start, {r.get('load_average_end')} at the end. Medians over the rounds; "
+             f"regenerate with `hil bench --rig --rig-duration {r['duration_s']:g} --out DIR`.",
+             "", "| floor (same real-time settings) | figure |", "|---|---|",
+             f"| cyclictest-like loop, wake-ups > 500 µs late | {100 * fl['cyclic_late_share']:.3f} % |",
+             f"| cyclictest-like loop, lateness p99 | {_f(fl['cyclic_lateness_p99_us'])} µs |",
+             f"| plain-UDP ping-pong pair, misses by the rig's rule | {100 * fl['pingpong_miss_rate']:.3f} % |",
+             f"| plain-UDP ping-pong pair, round trip p50 / p99 | {_f(fl['pingpong_rtt_p50_us'])} / "
+             f"{_f(fl['pingpong_rtt_p99_us'])} µs |", "",
+             "| rig on | misses | sensor→command p50 / p99 µs | plant CPU work / wait p50 µs | "
+             "controller CPU work p50 / per frame µs | CAN log µs/frame | max rig vs sim |",
+             "|---|---|---|---|---|---|---|"]
+    for t, g in rigs.items():
+        lines.append(f"| {t} | {100 * g['miss_rate']:.3f} % | {_f(g['latency_p50_us'], '.0f')} / "
+                     f"{_f(g['latency_p99_us'], '.0f')} | {_f(g['plant_cpu_work_us'])} / "
+                     f"{_f(g['plant_cpu_wait_us'])} | {_f(g['controller_cpu_work_us'])} / "
+                     f"{_f(g['controller_cpu_per_frame_us'])} | {_f(g['logger_cpu_us_per_frame'])} | "
+                     f"{_f(100 * g['rig_vs_sim_max'] if g['rig_vs_sim_max'] == g['rig_vs_sim_max'] else None)} % |")
+    lines += ["", "| target (hil_udp) | reached |", "|---|---|"]
+    lines += [f"| {name} | {'yes' if ok else '**no**'} |" for name, ok in s["targets"].items()]
+    return "\n".join(lines) + "\n"
