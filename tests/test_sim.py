@@ -120,7 +120,7 @@ def test_bench_suite_writes_its_report_with_every_section(tmp_path):
     for path in ("codec", "codec_and_monitor", "raw_cantools"):     # measured, never judged here
         c = b["codec_frame_us"][path]
         assert c["n"] == 2000 and 0 < c["p50"] <= c["p99"] <= c["max"], (path, c)
-    for k in ("plain_udp", "virtual", "udp_multicast"):
+    for k in ("plain_udp", "virtual", "udp_multicast", "hil_udp"):
         assert b["transport_rtt_us"][k]["n"] > 400, k
     assert set(b["rig"]) == {"500", "1000", "2000"}
     assert b["bus_load"]["250000"]["load"] > 1 > b["bus_load"]["500000"]["load"]

@@ -78,8 +78,8 @@ def _rtt_on(interface: str, n: int, rate_hz: float) -> dict:
         thread = threading.Thread(target=lambda: (serve(far, 5.0), far.shutdown()))
         thread.start()
     else:
-        channel = LOOPBACK_GROUP if interface == "udp_multicast" else "vcan0"
-        config = BusConfig(interface, channel=channel, port=port)
+        channel = LOOPBACK_GROUP if interface in ("udp_multicast", "hil_udp") else "vcan0"
+        config = BusConfig(interface, channel=channel, port=port, sender="plant")
         proc = subprocess.Popen([sys.executable, "-m", "suspension_hil.bench.echo", "-i", interface, "-c", channel,
                                  "--port", str(port)], stdout=subprocess.PIPE, text=True)
         proc.stdout.readline()
@@ -113,7 +113,7 @@ def _rtt_on(interface: str, n: int, rate_hz: float) -> dict:
 def transports(n: int) -> dict:
     from suspension_hil.can.bus import has_netdev, kernel_has_can
     out = {"rate_hz": 1000.0, "plain_udp": percentiles_us(B.udp_ping_pong_us(n))}
-    for interface in ("virtual", "udp_multicast"):
+    for interface in ("virtual", "udp_multicast", "hil_udp"):
         out[interface] = _rtt_on(interface, n, 1000.0)
     if kernel_has_can() and has_netdev("vcan0"):
         out["socketcan"] = _rtt_on("socketcan", n, 1000.0)
@@ -220,7 +220,8 @@ def report(r: dict) -> str:
           f"{lq['scipy_dlsim'] / lq['hil_sim']:.1f}× faster on LQR, because an LTI interconnection is "
           f"one matrix product per step in a tight loop, while `hil sim` steps the pure objects "
           f"the real-time nodes run (sensors with noise, ADC and clipping, actuator limits, the "
-          f"FAPISMC laws, recording), about 25 small numpy calls a step. Neither baseline can "
+          f"FAPISMC laws, recording) in plain Python, {1e6 / (1000 * lq['hil_sim']):.0f} µs a "
+          f"step. Neither baseline can "
           f"express the nonlinear parts; that is what the extra time buys.", ""]
     L += ["## Controller step (KF + law)", "", "| law | p50 µs | p99 µs | max µs |", "|---|---|---|---|"]
     for law, p in r["controller_step_us"].items():
@@ -237,14 +238,17 @@ def report(r: dict) -> str:
     t = r["transport_rtt_us"]
     L += ["## Round trips at 1 kHz", "", "| transport | p50 µs | p99 µs | max µs | lost |",
           "|---|---|---|---|---|"]
-    for k in ("plain_udp", "virtual", "udp_multicast", "socketcan"):
+    for k in ("plain_udp", "virtual", "udp_multicast", "hil_udp", "socketcan"):
         p = t[k]
         L.append(f"| {k} | {_f(p.get('p50'))} | {_f(p.get('p99'))} | {_f(p.get('max'))} | "
                  f"{p.get('lost', p.get('note', ''))} |")
     if t["udp_multicast"].get("p50"):
-        L += ["", f"The loopback multicast bus costs {t['udp_multicast']['p50'] / t['plain_udp']['p50']:.1f}× "
-              f"a plain UDP ping-pong at the median: python-can's Bus layer, msgpack framing and the "
-              f"own-frame filter on top of the same socket calls."]
+        L += ["", f"Both without busy-polling (blocking receives, as python-can's tools do; the rig "
+              f"polls where a frame is due, see `hil bench --rig`): the lean `hil_udp` costs "
+              f"{t['hil_udp']['p50'] / t['plain_udp']['p50']:.1f}× and python-can's loopback "
+              f"multicast bus {t['udp_multicast']['p50'] / t['plain_udp']['p50']:.1f}× "
+              f"a plain UDP ping-pong at the median: python-can's Bus layer and message objects on "
+              f"both, and for python-can's bus msgpack framing and the own-frame filter as well."]
     lt = r["loop_lateness_us"]
     L += ["", "## Loop wake-up lateness at 1 kHz", "", "| loop | p50 µs | p99 µs | max µs |",
           "|---|---|---|---|"]
@@ -263,9 +267,9 @@ def report(r: dict) -> str:
         lat, late = g["sensor_to_command_us"], g["plant_lateness_us"]
         L.append(f"| {rate} Hz | {100 * g['deadline_miss_rate']:.3f} % | {_f(lat['p50'], '.0f')} / "
                  f"{_f(lat['p99'], '.0f')} | {_f(late['p99'], '.0f')} |")
-    L += ["", "Targets at 1 kHz (idle machine): misses < 0.1 %, p99 < 500 µs. Both nodes, the "
-          "launcher's logger and the OS share 2 cores; every kernel preemption of a few ms costs "
-          "deadlines.", "", "## Bus load of the contract (worst-case stuffing)", "",
+    L += ["", "One run each on the default transport, with the default real-time settings; "
+          "`hil bench --rig` sets the rig beside the machine's own floor, interleaved, and "
+          "judges the targets there.", "", "## Bus load of the contract (worst-case stuffing)", "",
           "| bitrate | load |", "|---|---|"]
     for b, v in r["bus_load"].items():
         L.append(f"| {int(b) // 1000} kbit/s | {100 * v['load']:.1f} %{' (overloaded)' if v['load'] > 1 else ''} |")
