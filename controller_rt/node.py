@@ -60,6 +60,7 @@ class ControllerNode:
         self._last_echo = 0
         self._estimator_ready = False
         self._poll_s = timing.poll_us * 1e-6
+        self._stop_requests = 0
         self._force_range = link.codec.signal_range("ForceCommand", "Force")
         self._next_status = 0.0
         self._next_degraded_send = 0.0
@@ -79,8 +80,8 @@ class ControllerNode:
         if frame is not None:
             if frame.name == "SensorFrame":
                 self._on_sensor(frame, now, self.link.cpu_at_frame)
-            elif frame.name == "PlantStatus" and frame.values["PlantMode"] == Mode.STOPPED:
-                self.stop(StopReason.PEER_STOPPED, "the plant stopped")
+            elif frame.name == "PlantStatus":
+                self._on_plant_status(frame.values["PlantMode"])
         sensors = self.link.monitor("SensorFrame")
         if not sensors.poll(now) and self.mode == Mode.ACTIVE:
             self._enter_degraded(now, "sensor frames stale")
@@ -92,6 +93,14 @@ class ControllerNode:
             self.stop(StopReason.PEER_SILENT, "the plant went silent")
         self.status(now)
         return came
+
+    def _on_plant_status(self, mode: int) -> None:
+        """The contract's stop request: PlantMode = stopped in two accepted PlantStatus frames in
+        a row (the plant sends three) while that message's monitor is valid; a single frame,
+        spoofed or not, stops nothing."""
+        self._stop_requests = self._stop_requests + 1 if mode == Mode.STOPPED else 0
+        if self._stop_requests >= 2 and self.link.monitor("PlantStatus").valid:
+            self.stop(StopReason.PEER_STOPPED, "the plant stopped")
 
     def quiet_s(self) -> float:
         """Seconds the node stays idle from now: until it starts polling for the next frame."""
@@ -198,9 +207,10 @@ class ControllerNode:
         self.link.send("ControllerStatus", {
             "CtrlMode": int(self.mode), "CtrlDegraded": int(self.mode == Mode.DEGRADED),
             "CtrlEstimatorValid": int(self._estimator_ready),
-            "CtrlOverruns": min(self.overruns, 65535),
-            "CtrlDeadlineMisses": min(self.deadline_misses, 65535),
-            "CtrlInvalidFrames": min(invalid, 65535),
+            # counts saturate at their signal's maximum (the codec clamps and says so)
+            "CtrlOverruns": self.overruns,
+            "CtrlDeadlineMisses": self.deadline_misses,
+            "CtrlInvalidFrames": invalid,
             "CtrlAdaptiveGainLog": math.log10(k_hat) if k_hat == k_hat and k_hat > 0 else -12.8})
 
     def run(self) -> dict:

@@ -203,10 +203,10 @@ class PlantNode:
             "PlantMode": int(mode if mode is not None else self.mode),
             "PlantFailSafe": int(self.fail_safe),
             "PlantActuatorSaturated": int(self.saturated),
-            "PlantOverruns": min(stats.overruns if stats else 0, 65535),
-            "PlantDeadlineMisses": min(self.events.deadline_misses, 65535),
-            "PlantInvalidFrames": min(invalid, 65535),
-            "PlantStatusCounter": self.link.sent.get("PlantStatus", 0) % 256})
+            # counts saturate at their signal's maximum (the codec clamps and says so)
+            "PlantOverruns": stats.overruns if stats else 0,
+            "PlantDeadlineMisses": self.events.deadline_misses,
+            "PlantInvalidFrames": invalid})
 
     # the run ---------------------------------------------------------------------------
     def wait_for_peer(self) -> bool:

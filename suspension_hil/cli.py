@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from controller_rt.controller import LAWS
-from suspension_hil.config import ConfigError, load_toml
+from suspension_hil.config import ConfigError, load_toml, output_folder
 from suspension_hil.runtime.lifecycle import LOG_LEVELS, setup_logging
 from plant_rt.roads import ROAD_HELP
 
@@ -64,6 +64,8 @@ def cmd_sim(a: argparse.Namespace) -> int:
     from suspension_hil.runtime.record import dumps_json
     from suspension_hil.sim.lockstep import simulate
     s = scenario_from_args(a)
+    if a.out:
+        output_folder(a.out)
     trace = simulate(s)
     result = {"metrics": physical_metrics(trace, s.plant.rate_hz), "scenario": s.to_dict()}
     if a.out:
@@ -84,7 +86,7 @@ def cmd_sim(a: argparse.Namespace) -> int:
 
 def cmd_reproduce(a: argparse.Namespace) -> int:
     from suspension_hil.reports.reproduce import reproduce
-    path = reproduce(a.out, seed=a.seed, quick=a.quick)
+    path = reproduce(output_folder(a.out), seed=a.seed, quick=a.quick)
     print(f"report: {path}")
     return 0
 
@@ -104,7 +106,7 @@ def cmd_rig(a: argparse.Namespace) -> int:
         data = {**data, "faults": faults.get("faults", [])}
     from suspension_hil.scenario import resolve
     s = resolve(data, _merge(a_overrides, bus_overrides(a)))
-    out = a.out or Path("runs") / time.strftime("rig-%Y%m%d-%H%M%S")
+    out = output_folder(a.out or Path("runs") / time.strftime("rig-%Y%m%d-%H%M%S"))
     viewer = None
     if a.viewer:
         from suspension_hil.runtime.viewer import grpc_url, serve, web_url

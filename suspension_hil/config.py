@@ -112,5 +112,19 @@ def load_toml(path: str | Path, what: str = "scenario") -> dict:
             return tomllib.load(fh)
     except OSError as err:
         raise ConfigError(what, str(p), f"cannot be read ({err.strerror})") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(what, str(p), f"is not UTF-8 text (byte 0x{err.object[err.start]:02x} "
+                                        f"at offset {err.start})") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(what, str(p), f"is not valid TOML ({err})") from None
+
+
+def output_folder(path: str | Path, field: str = "out") -> Path:
+    """A folder to write into: it may exist as a folder, never as a file."""
+    p = Path(path)
+    require(not p.exists() or p.is_dir(), field, str(p), "is a file, not a folder")
+    for parent in p.parents:
+        if parent.exists():
+            require(parent.is_dir(), field, str(p), f"{parent} is a file, not a folder")
+            break
+    return p

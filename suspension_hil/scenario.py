@@ -42,11 +42,24 @@ class Scenario:
     def steps(self) -> int:
         return int(round(self.run.duration_s * self.plant.rate_hz))
 
+    def __post_init__(self):
+        rate = self.plant.rate_hz
+        require(self.steps >= 1, "run.duration_s", self.run.duration_s,
+                f"gives no cycle at {rate:g} Hz (at least {1 / rate:g} s)")
+        require(self.steps <= MAX_STEPS, "run.duration_s", self.run.duration_s,
+                f"{self.steps} cycles: every node keeps its traces in memory (about "
+                f"{TRACE_BYTES_PER_STEP} bytes a cycle), so a run is at most {MAX_STEPS} cycles "
+                f"({MAX_STEPS / rate:.0f} s at {rate:g} Hz)")
+
     def to_dict(self) -> dict:
         return as_dict(self)
 
 
 SECTIONS = ("run", "plant", "controller", "link", "timing", "faults")
+# Each node preallocates its per-cycle records for the whole run (plant: ~30 float columns and
+# the loop's 5; controller: ~20), so the bound keeps a node under ~2.5 GiB, `hil sim` likewise.
+TRACE_BYTES_PER_STEP = 320
+MAX_STEPS = 7_200_000           # two hours at 1 kHz
 
 
 def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict:
@@ -59,8 +72,25 @@ def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict:
     return out
 
 
+def _check_shapes(data: Mapping[str, Any], where: str = "") -> None:
+    """Every section a table ([[faults]] an array of them), every table's tables too, before
+    anything is merged: a scalar where a table belongs is an error, never replaced."""
+    for key, value in data.items():
+        field = f"{where}{key}"
+        if not where and key == "faults":
+            require(isinstance(value, (list, tuple)), field, value,
+                    "must be an array of tables ([[faults]])")
+            continue
+        if not where:
+            require(isinstance(value, Mapping), field, value, f"must be a table ([{key}])")
+        if isinstance(value, Mapping):
+            _check_shapes(value, f"{field}.")
+
+
 def resolve(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> Scenario:
     """Build a Scenario from plain data plus command-line overrides (same nested shape)."""
+    for source in (data, overrides or {}):
+        _check_shapes(source)
     merged = _merge(data, overrides or {})
     for key in merged:
         require(key in SECTIONS, key, merged[key], f"unknown section (known: {', '.join(SECTIONS)})")
@@ -68,6 +98,8 @@ def resolve(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     plant = build(PlantConfig, merged.get("plant"), "plant")
     ctrl = dict(merged.get("controller") or {})
     ctrl.setdefault("rate_hz", plant.rate_hz)
+    require(isinstance(ctrl.get("kalman", {}), Mapping), "controller.kalman",
+            ctrl.get("kalman"), "must be a table ([controller.kalman])")
     kalman = dict(ctrl.get("kalman") or {})
     kalman.setdefault("measurement_std", [c.variance ** 0.5 for c in plant.sensors.channels()])
     ctrl["kalman"] = kalman

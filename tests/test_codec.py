@@ -33,9 +33,9 @@ def test_contract_loads_strictly_with_cycle_times_and_protection():
         assert m.cycle_time and m.cycle_time > 0, m.name
         assert m.length <= 8                     # classic CAN
     for name in CONTROL_FRAMES:
-        assert CODEC.protected(name)
         assert CODEC.message(name).cycle_time == 1
-    assert not CODEC.protected("PlantStatus")
+    for m in CODEC.db.messages:                  # every frame, status frames too
+        assert CODEC.protected(m.name), m.name
 
 
 @settings(max_examples=200, deadline=None)
@@ -105,7 +105,7 @@ def test_counters_run_0_to_14_and_gaps_are_measured():
     counters = [CODEC.decode(e.frame_id, e.data).counter for e in frames]
     assert counters[:16] == list(range(15)) + [0]
     assert [e.counter for e in frames] == counters          # what the sender is told it sent
-    assert codec.encode("PlantStatus", {}).counter is None   # no E2E on it
+    assert all(codec.protected(m.name) for m in codec.db.messages)   # status frames too
     assert e2e.counter_gap(14, 0) == 1 and e2e.counter_gap(3, 3) == 0
     assert e2e.counter_gap(3, 6) == 3
 

@@ -186,3 +186,51 @@ def test_sensor_clip_flags_carry_the_adc_and_the_link_range():
     np.testing.assert_array_equal((flags >> 2) & 1, beyond_link)
     np.testing.assert_array_equal(flags & 1, adc_clipped)
     assert plant.events.link_clamped == int(beyond_link.sum())
+
+
+def _status_frame(mode, counter=None, valid_crc=True):
+    """A PlantStatus as a spoofer would make it with its own codec: the contract's layout, a CRC
+    that checks (E2E has no secret) or not, and a counter of its choosing."""
+    from suspension_hil.can import e2e
+    from suspension_hil.can.codec import Codec
+    from suspension_hil.dbc import SUSPENSION_DBC
+    enc = Codec.from_file(SUSPENSION_DBC).encode("PlantStatus", {"PlantMode": mode})
+    data = bytearray(enc.data)
+    if counter is not None:
+        e2e.protect(data, enc.frame_id, counter)
+    if not valid_crc:
+        data[0] ^= 0xFF
+    return can.Message(arbitration_id=enc.frame_id, data=bytes(data), is_extended_id=False)
+
+
+@pytest.mark.parametrize("valid_crc", [False, True])
+def test_one_spoofed_stop_request_does_not_stop_the_controller(valid_crc):
+    s = resolve({"run": {"duration_s": 1.5}, "plant": {"road": "iso8608:C"},
+                 "controller": {"law": "lqr-comfort"}})
+    channel, clock = uuid.uuid4().hex, FakeClock()
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+    plant = build_plant(s, buses[0], clock, frame_timestamps=False)
+    ctrl = build_controller_node(s, buses[1], clock, frame_timestamps=False)
+    ctrl.mode = Mode.WAIT
+    ctrl.service(0)
+    plant.drain()
+    dt = 1 / s.plant.rate_hz
+    status = ctrl.link.monitor("PlantStatus")
+    for k in range(s.steps):
+        clock.t = k * dt
+        plant.drain()
+        plant.cycle(k)
+        if k == 1000:                  # the next counter the plant would send, or a bad CRC
+            buses[2].send(_status_frame(Mode.STOPPED, valid_crc=valid_crc,
+                                        counter=plant.link.codec._by_name["PlantStatus"].counter))
+        clock.t = (k + 0.5) * dt
+        while ctrl.service(0):
+            pass
+    assert status.valid is True or not valid_crc
+    assert ctrl.stopped_by is None and ctrl.mode == Mode.ACTIVE
+    if valid_crc:                       # the real plant's next status repeats the counter
+        assert status.counts["frozen"] + status.counts["duplicated"] >= 1, status.counts
+    else:
+        assert status.counts["bad_crc"] == 1
+    for b in buses:
+        b.shutdown()

@@ -259,8 +259,9 @@ def test_every_status_signal_carries_what_the_node_counted(clean_run):
     k_hat = ctrace["k_hat"][-1]
     assert decoded["ControllerStatus"][-1]["CtrlAdaptiveGainLog"] == pytest.approx(
         np.log10(k_hat), abs=0.051)
-    statuses = [f["PlantStatusCounter"] for f in decoded["PlantStatus"]]
-    assert np.all(np.diff(statuses) % 256 == 1)
+    for name, counter in (("PlantStatus", "PlantStatusCounter"),
+                          ("ControllerStatus", "CtrlStatusCounter")):     # E2E like the rest
+        assert np.all(np.diff([f[counter] for f in decoded[name]]) % 15 == 1), name
     # the flags, frame by frame: SensorClipFlags as the plant recorded them, CmdFlags as the
     # controller did (bit 0 clamped: some, since the limit is 2.4 kN; bit 1 estimator ready)
     clip = [f["SensorClipFlags"] for f in decoded["SensorFrame"]]
@@ -326,6 +327,99 @@ max_frames = 13
     assert ctrl["degraded_entered"] >= 1, why
     assert ctrl["recovered"] == ctrl["degraded_entered"] - still_degraded, why
     assert m["complete"]
+    assert m["link_verdict"]["verdict"] == "degraded by injected faults", m["link_verdict"]
+
+
+class Injector:
+    """Frames or raw datagrams sent on the rig's bus by a third process-like party (the tool
+    slot of hil_udp), from a thread of the test, at `rate_hz` for `count` frames."""
+
+    def __init__(self, port, make, rate_hz, count, log=None):
+        import threading
+        from suspension_hil.can.bus import BusConfig, open_bus
+        self.bus = open_bus(BusConfig("hil_udp", port=port, sender="tool"))
+        self.make, self.rate, self.count, self.log = make, rate_hz, count, log
+        self.sent = 0
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        # once the rig runs (its CAN log fills), so that every frame meets both nodes
+        assert wait_for(lambda: self.log.is_file() and self.log.stat().st_size > 20000)
+        for k in range(self.count):
+            self.bus.send(self.make(k))
+            self.sent += 1
+            time.sleep(1.0 / self.rate)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.thread.join(60)
+        self.bus.shutdown()
+
+
+def _bad_crc_sensor_frame(k):
+    import can
+    from suspension_hil.can.codec import Codec
+    enc = Codec.from_file(SUSPENSION_DBC).encode("SensorFrame", {"BodyAcc": 1.0})
+    data = bytearray(enc.data)
+    data[0] ^= 0x5A                                   # the CRC no longer checks
+    return can.Message(arbitration_id=enc.frame_id, data=bytes(data), is_extended_id=False)
+
+
+def test_a_clean_run_says_so_and_lists_its_files(clean_run):
+    _, m = clean_run
+    v = m["link_verdict"]
+    assert v["verdict"] == "clean" and v["failure"] is None, v
+    assert all(state.startswith(("present", "written")) for state in m["files"].values())
+
+
+def test_a_bad_crc_flood_nobody_injected_fails_the_run_and_says_why(tmp_path):
+    port = PORT + 11
+    with Injector(port, _bad_crc_sensor_frame, 2000, 2000, tmp_path / "run/can.log") as inj:
+        r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=port)),
+                     "--no-trace", "--duration", "8")     # long enough to take the whole flood
+    m = json.loads((out / "metrics.json").read_text())
+    v = m["link_verdict"]
+    assert inj.sent == 2000
+    assert v["verdict"] == "disturbed by frames nobody injected", v
+    # never accepted, every one that reached the controller counted (the kernel drops some of
+    # a flood on a loaded loopback: the logger saw a similar share); the controller degraded,
+    # so the run is not a success
+    sensors = m["link"]["controller"]["received"]["SensorFrame"]
+    assert sensors["accepted"] == 8000 and sensors["frames"] - 8000 == sensors["bad_crc"] > 1000
+    assert v["control_touched"] and r.returncode == 1 and "link disturbed" in m["failure"]
+    assert m["exit_codes"] == {"controller": 0, "plant": 0}
+
+
+def test_a_single_short_frame_and_a_raw_datagram_are_counted_and_harm_nothing(tmp_path):
+    import can
+    import socket as so
+    from suspension_hil.can.lean import group_of, multicast_interface
+    from suspension_hil.can.bus import LOOPBACK_GROUP
+    port = PORT + 12
+    short = lambda k: can.Message(arbitration_id=0x100, data=b"\x01", is_extended_id=False)  # noqa: E731
+    with Injector(port, short, 100, 1, tmp_path / "run/can.log"):
+        index = multicast_interface()
+        with so.socket(so.AF_INET6, so.SOCK_DGRAM) as raw:
+            raw.setsockopt(so.IPPROTO_IPV6, so.IPV6_MULTICAST_HOPS, 0)
+            raw.setsockopt(so.IPPROTO_IPV6, so.IPV6_MULTICAST_IF, index)
+            log = tmp_path / "run/can.log"
+            threading_timer = __import__("threading").Thread(target=lambda: (
+                wait_for(lambda: log.is_file() and log.stat().st_size > 20000),
+                raw.sendto(b"\xde\xad", (group_of(LOOPBACK_GROUP, "tool"), port, 0, index))))
+            threading_timer.start()
+            r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=port)),
+                         "--no-trace")
+            threading_timer.join()
+    assert r.returncode == 0, r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["complete"] and not m["failure"]
+    assert m["link"]["controller"]["received"]["SensorFrame"]["bad_length"] == 1
+    assert m["link"]["controller"]["transport"]["garbage"] == 1
+    assert m["link_verdict"]["verdict"] == "disturbed by frames nobody injected"
+    assert m["bus"]["logger"]["frames"] >= 6000 and not m["bus"]["logger"]["failure"]
 
 
 def wait_for(predicate, timeout=60.0):
@@ -361,6 +455,9 @@ def test_sigterm_mid_run_leaves_a_complete_readable_run_folder(tmp_path):
     assert json.loads((out / "controller.json").read_text())["frames_answered"] > 0
     assert parse_log(out / "can.log")                        # whole lines, decodable
     assert (out / "report.md").read_text().startswith("# Rig run")
+    # the recording is merged whatever ended the run, and every expected file is accounted for
+    assert (out / "recording.rrd").stat().st_size > 10_000
+    assert all(state.startswith(("present", "written")) for state in m["files"].values()), m["files"]
 
 
 def test_a_dying_node_is_detected_and_the_other_stopped(tmp_path):
@@ -374,6 +471,11 @@ def test_a_dying_node_is_detected_and_the_other_stopped(tmp_path):
     assert "controller node exited with code -9" in m["failure"]
     assert m["exit_codes"]["plant"] == 0                     # stopped cleanly by SIGTERM
     assert json.loads((out / "plant.json").read_text())["stopped_by"] == "signal"
+    # what the killed node never wrote is listed as missing; the plant's part is merged
+    files = m["files"]
+    assert files["controller.json"] == "missing" and files["controller_trace.npz"] == "missing"
+    assert files["plant.json"].startswith("present") and files["traces.npz"].startswith("present")
+    assert "Files missing or empty: controller.json" in (out / "report.md").read_text()
 
 
 def _cmdline(pid):

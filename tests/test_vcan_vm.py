@@ -56,7 +56,8 @@ def test_rig_on_socketcan_vcan0_matches_hil_sim(vm):
     assert m["complete"] and m["exit_codes"] == {"controller": 0, "plant": 0}
     t = m["timing"]
     miss_rate = t["plant_deadline_misses"] / t["plant_loop"]["cycles"]
-    assert miss_rate < 0.02, ("too many misses in the VM to compare with hil sim", t)
+    # the emulated machine is ~13x slower: 1-3 % of its 50 Hz deadlines go by on a quiet host
+    assert miss_rate < 0.05, ("too many misses in the VM to compare with hil sim", t)
     for key, diff in m["rig_vs_sim"].items():
         assert abs(diff) <= 0.05, (key, diff, miss_rate)
 

@@ -12,7 +12,8 @@ Registered through python-can's plugin entry point (`can.interface`), so `python
   wildcard, so a unicast datagram to the port reaches nobody.
 - **A fixed binary frame**, no msgpack: magic 0xC4, flags (bit 0 extended ID, bit 1 remote,
   bit 2 error frame), DLC, 32-bit ID, then the data bytes. Anything else that arrives is
-  counted in `garbage` and dropped, never raised.
+  counted in `garbage` and dropped, never raised; so is a datagram from an address that is not
+  this host's own (`foreign`), which hop limit 0 should make impossible anyway.
 - **Kernel receive timestamps** (SO_TIMESTAMPNS) as `Message.timestamp` where the kernel gives
   them, else the wall clock at receive.
 """
@@ -42,6 +43,17 @@ _IFF_UP, _IFF_MULTICAST = 0x1, 0x1000
 def group_of(base: str, sender: str) -> str:
     """The group `sender` sends on, for a base group."""
     return str(ipaddress.IPv6Address(int(ipaddress.IPv6Address(base)) + SENDERS[sender]))
+
+
+def local_addresses() -> frozenset[str]:
+    """This host's own IPv6 addresses (the kernel's /proc/net/if_inet6), compressed."""
+    out = {"::1"}
+    try:
+        for line in Path("/proc/net/if_inet6").read_text().splitlines():
+            out.add(str(ipaddress.IPv6Address(int(line.split()[0], 16))))
+    except (OSError, ValueError, IndexError):
+        pass
+    return frozenset(out)
 
 
 def multicast_interface(name: str | None = None) -> int:
@@ -84,7 +96,9 @@ class LeanUdpBus(can.BusABC):
         self._tx.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, 0)
         self._tx.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_IF, self._index)
         self._ready: deque[can.Message] = deque()
+        self._local = local_addresses()
         self.garbage = 0              # datagrams that were not a frame of this format
+        self.foreign = 0              # datagrams from an address not of this host
         self.channel_info = f"hil_udp {channel} port {self.port} ({sender or 'listener'})"
         super().__init__(channel=channel, **kwargs)
 
@@ -138,14 +152,17 @@ class LeanUdpBus(can.BusABC):
 
     def drain(self) -> list[can.Message]:
         """Every frame already waiting, at once (a logger's batch): no select per frame."""
-        frame, append = self._frame, self._ready.append
+        frame, append, local = self._frame, self._ready.append, self._local
         for sock in self._rx:
             recvmsg = sock.recvmsg
             while True:
                 try:
-                    datagram, ancillary, _, _ = recvmsg(80, _ANCILLARY)
+                    datagram, ancillary, _, source = recvmsg(80, _ANCILLARY)
                 except (BlockingIOError, InterruptedError):
                     break
+                if source[0].split("%")[0] not in local:
+                    self.foreign += 1
+                    continue
                 msg = frame(datagram, ancillary)
                 if msg is None:
                     self.garbage += 1
@@ -161,8 +178,11 @@ class LeanUdpBus(can.BusABC):
     def _read(self, sock: socket.socket) -> None:
         """One datagram from a readable socket into the ready queue (or the garbage count)."""
         try:
-            datagram, ancillary, _, _ = sock.recvmsg(80, _ANCILLARY)
+            datagram, ancillary, _, source = sock.recvmsg(80, _ANCILLARY)
         except (BlockingIOError, InterruptedError):
+            return
+        if source[0].split("%")[0] not in self._local:
+            self.foreign += 1
             return
         msg = self._frame(datagram, ancillary)
         if msg is None:

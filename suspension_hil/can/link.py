@@ -20,6 +20,9 @@ from suspension_hil.can.monitor import MonitorConfig, Receiver
 from suspension_hil.config import finite, require
 
 log = logging.getLogger(__name__)
+# What python-can transports raise on what came off the wire (udp_multicast's msgpack unpacking
+# raises ValueError and TypeError kinds): counted as malformed frames, never fatal.
+RECEIVE_ERRORS = (can.CanError, ValueError, TypeError, KeyError)
 
 
 @dataclass(frozen=True)
@@ -85,7 +88,7 @@ class Link:
             if msg is None:
                 self.cpu_at_frame = time.thread_time()
                 msg = self.bus.recv(timeout)
-        except can.CanError:
+        except RECEIVE_ERRORS:                 # a datagram the transport could not unpack
             self.receiver.counts["malformed"] += 1
             return True, None
         if msg is None:
@@ -96,5 +99,10 @@ class Link:
         return self.receiver.monitors[name]
 
     def report(self) -> dict:
+        bus = self.bus
+        while not hasattr(bus, "garbage") and hasattr(bus, "bus"):   # under a fault bus
+            bus = bus.bus
         return {"sent": dict(self.sent), "send_errors": self.send_errors,
-                "received": self.receiver.report()}
+                "received": self.receiver.report(),
+                "transport": {"garbage": getattr(bus, "garbage", 0),
+                              "foreign": getattr(bus, "foreign", 0)}}

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import can
 
+from suspension_hil.can.link import RECEIVE_ERRORS
+
 log = logging.getLogger(__name__)
 CAN_ERR_FLAG = 0x20000000
 
@@ -41,6 +43,7 @@ class CanLog:
         self.bus, self.path, self.channel, self.watcher = bus, Path(path), channel, watcher
         self.batch_s = batch_s
         self.frames = 0
+        self.undecodable = 0          # what the transport could not even make a frame of
         self.cpu_s = 0.0
         self.failure = ""
         self._file = open(self.path, "w", buffering=1 << 16)
@@ -76,9 +79,15 @@ class CanLog:
 
     def _drain(self) -> list[can.Message]:
         batch = []
-        while (msg := self.bus.recv(0)) is not None:
+        while True:
+            try:
+                msg = self.bus.recv(0)
+            except RECEIVE_ERRORS:            # a datagram the transport could not unpack
+                self.undecodable += 1
+                continue
+            if msg is None:
+                return batch
             batch.append(msg)
-        return batch
 
     def _fail(self, why: str) -> None:
         if not self.failure:
@@ -93,6 +102,6 @@ class CanLog:
             self._file.close()
         except OSError as err:
             self._fail(f"closing {self.path} failed: {err}")
-        return {"frames": self.frames, "cpu_s": self.cpu_s,
+        return {"frames": self.frames, "cpu_s": self.cpu_s, "undecodable": self.undecodable,
                 "cpu_us_per_frame": self.cpu_s * 1e6 / self.frames if self.frames else None,
                 "failure": self.failure or None}

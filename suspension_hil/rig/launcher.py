@@ -102,15 +102,16 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
         for s, handler in old.items():
             signal.signal(s, handler)
     from suspension_hil.rig.report import write_rig_folder
-    if trace:
-        failure = failure or merge_traces(out)
+    if trace:                             # whatever ended the run, from what the nodes wrote
+        merged = merge_traces(out)
+        failure = failure or merged
     if failure:
         log.warning("rig run failed: %s", failure)
     failure = failure or (f"CAN log: {logger['failure']}" if logger["failure"] else "")
-    write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger)
+    metrics = write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger, traced=trace)
     if interrupted:
         return EXIT_INTERRUPTED
-    return EXIT_NODE_FAILED if failure else EXIT_OK
+    return EXIT_NODE_FAILED if metrics["failure"] else EXIT_OK
 
 
 def recording_id(out: Path) -> str:
@@ -119,22 +120,26 @@ def recording_id(out: Path) -> str:
 
 
 def merge_traces(out: Path) -> str:
-    """The nodes' recordings and the default blueprint into `recording.rrd`; '' if all went
-    well, else what failed (the parts are kept then)."""
-    from suspension_hil.runtime.trace import APP_ID, merge, rerun_available
+    """The nodes' recordings that verify, and the default blueprint, into `recording.rrd`;
+    '' if all went well, else what failed (a part that does not verify, say of a node that was
+    killed, is kept beside it, unmerged)."""
+    from suspension_hil.runtime.trace import APP_ID, merge, rerun_available, verify
     from suspension_hil.signals import blueprint
-    parts = [out / "plant.rrd", out / "controller.rrd"]
-    if not rerun_available() or not any(p.is_file() for p in parts):
+    parts = [p for p in (out / "plant.rrd", out / "controller.rrd") if p.is_file()]
+    if not rerun_available() or not parts:
         return ""
+    good = [p for p in parts if verify(p).returncode == 0]
     try:
         bp = out / "blueprint.rbl"
         blueprint().save(APP_ID, str(bp))
-        merge(parts, bp, out / "recording.rrd")
+        if good:
+            merge(good, bp, out / "recording.rrd")
     except (subprocess.SubprocessError, OSError) as err:
         return f"merging the Rerun recordings failed: {err}"
-    for p in parts + [bp]:
+    for p in good + [bp]:
         p.unlink(missing_ok=True)
-    return ""
+    bad = [p.name for p in parts if p not in good]
+    return f"{', '.join(bad)} did not verify and were not merged" if bad else ""
 
 
 def _stop(procs: dict[str, subprocess.Popen], grace_s: float = 10.0) -> dict[str, int | None]:

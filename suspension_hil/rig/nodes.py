@@ -18,7 +18,7 @@ from suspension_hil.can.bus import add_bus_arguments, open_bus
 from suspension_hil.can.codec import Codec
 from suspension_hil.can.faults import FaultBus
 from suspension_hil.can.link import Link
-from suspension_hil.config import ConfigError, load_toml
+from suspension_hil.config import ConfigError, load_toml, output_folder
 from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.runtime.lifecycle import (EXIT_BAD_INPUT, EXIT_CODES, LOG_LEVELS, StopReason,
                                               on_stop_signals, setup_logging)
@@ -96,7 +96,7 @@ def node_main(which: str, argv: list[str] | None = None) -> int:
         if a.duration is not None:
             overrides["run"] = {"duration_s": a.duration}
         scenario = resolve(load_toml(a.scenario), overrides)
-        a.out.mkdir(parents=True, exist_ok=True)
+        output_folder(a.out).mkdir(parents=True, exist_ok=True)
         bus = open_bus(dataclasses.replace(scenario.link.bus, sender=which))
     except (ConfigError, OSError) as err:
         print(f"{which}-rt: error: {err}", file=sys.stderr)

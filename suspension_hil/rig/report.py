@@ -16,6 +16,7 @@ from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.can.busload import bus_load, contract_frames
 from suspension_hil.can.codec import Codec
 from suspension_hil.rig.runfolder import save_traces
+from suspension_hil.rig.verdict import link_verdict
 from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.sim.metrics import physical_metrics
 from suspension_hil.signals import (ESTIMATE_COLUMNS, MEASURED_COLUMNS, STATE_COLUMNS,
@@ -68,7 +69,7 @@ def log_counts(path: Path) -> dict[str, int]:
 
 
 def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs: dict,
-                     logger: dict | None = None) -> dict:
+                     logger: dict | None = None, traced: bool = True) -> dict:
     from suspension_hil.reports.plots import run_plots
     plant_report, ctrl_report = _load(out / "plant.json"), _load(out / "controller.json")
     plant_trace, ctrl_trace = _load(out / "plant_trace.npz"), _load(out / "controller_trace.npz")
@@ -100,7 +101,7 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
             "controller": {k: (ctrl_report or {}).get(k) for k in (
                 "stopped_by", "degraded_entered", "recovered", "events", "frames_answered",
                 "predictions_only")}}
-    if plant_trace is not None and len(plant_trace["t"]) > 10:
+    if plant_trace is not None and len(plant_trace["t"]) >= 1:     # however short the run was
         trace = merged_trace(plant_trace, ctrl_trace)
         metrics["metrics"] = physical_metrics(trace, rate)
         complete = len(trace.t) == scenario.steps
@@ -112,9 +113,37 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
                                      if ref[k]}
         save_traces(out / "traces.npz", trace.columns())
         run_plots(trace, out / "plots")
+    verdict = link_verdict(metrics.get("link") or {}, metrics.get("faults") or {},
+                           metrics.get("lifecycle"), metrics["complete"],
+                           scenario.link.monitor.max_errors)
+    metrics["link_verdict"] = verdict
+    if verdict["failure"] and not metrics["failure"]:
+        metrics["failure"] = verdict["failure"]
+    metrics["files"] = file_states(out, traced)
     write_json(out / "metrics.json", metrics)
     write_text(out / "report.md", report_md(scenario, metrics))
     return metrics
+
+
+EXPECTED = ("scenario.toml", "can.log", "plant.json", "controller.json", "plant_trace.npz",
+            "controller_trace.npz", "traces.npz", "plots/signals.png", "plots/kf_estimate.png",
+            "report.md", "metrics.json")
+
+
+def file_states(out: Path, traced: bool) -> dict[str, str]:
+    """Every file a run folder should hold: present (with its size), empty or missing (the
+    node's stderr file says why one is missing). report.md and metrics.json are written last."""
+    states = {}
+    for name in EXPECTED + (("recording.rrd",) if traced else ()):
+        path = out / name
+        if name in ("report.md", "metrics.json"):
+            states[name] = "written"
+        elif not path.is_file():
+            states[name] = "missing"
+        else:
+            size = path.stat().st_size
+            states[name] = f"present ({size} bytes)" if size else "empty"
+    return states
 
 
 def _fmt(v, spec=".4g"):
@@ -181,6 +210,17 @@ def report_md(scenario, m: dict) -> str:
     if m.get("faults"):
         injected = {k: sum(v.values()) for k, v in m["faults"].items() if v}
         lines += [f"Faults injected: {injected or 'none'}.", ""]
+    v = m.get("link_verdict")
+    if v:
+        lines += [f"**Link: {v['verdict']}.** Seen: {v['seen']}; not explained by the injected "
+                  f"faults: {v['unexplained']}"
+                  + (f"; control touched: {', '.join(v['control_touched'])}"
+                     if v["control_touched"] else "") + ".", ""]
+    missing = [name for name, state in (m.get("files") or {}).items() if state != "written"
+               and not state.startswith("present")]
+    if missing:
+        lines += [f"Files missing or empty: {', '.join(missing)} (see the nodes' stderr files).",
+                  ""]
     lines += [f"Bus load at {m['bus']['bitrate'] / 1000:g} kbit/s (worst-case stuffing): "
               f"{100 * m['bus']['load']:.1f} %.", ""]
     logger = m["bus"].get("logger") or {}

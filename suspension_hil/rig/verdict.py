@@ -1,0 +1,77 @@
+"""What the link did to a run, in one word: clean, degraded by the faults the scenario injected,
+disturbed by frames nobody injected, or compromised by a second sender.
+
+From the receive counts of both nodes against the fault bus's injected counts: frames that
+fail E2E (bad CRC, length, undecodable) beyond the corruptions injected, frames that are not
+frames at all or not of the contract (garbage, foreign sources, unknown IDs, error and remote
+frames), and losses the counter proves beyond the drops injected are a disturbance; frames
+that pass E2E but do not fit one sender's sequence (duplicated, frozen, out of order, stale)
+beyond the faults injected that make them are what a second sender on the ID produces.
+
+A second sender fails the run: whatever it sent may have been accepted as the peer's. A
+disturbance fails it when it could have touched control: at least as many unexplained bad
+frames as a monitor's error budget (`link.monitor.max_errors`; fewer cannot invalidate a
+message), and a fail-safe, a degraded controller or a run cut short. Losses that only the clock
+saw (a stalled sender) and degradations without such frames are the machine's timing, reported
+beside the verdict, not held against the link.
+"""
+from __future__ import annotations
+
+CLEAN, INJECTED, DISTURBED, COMPROMISED = (
+    "clean", "degraded by injected faults", "disturbed by frames nobody injected",
+    "compromised: second sender")
+
+INTEGRITY = ("bad_crc", "bad_length", "undecodable")
+SEQUENCE = ("duplicated", "frozen", "out_of_order", "stale")
+FOREIGN = ("unknown_id", "malformed", "error_frames", "remote_frames")
+# injected kinds that explain each kind of anomaly
+EXPLAINS = {"integrity": ("corrupt",), "sequence": ("duplicate", "reorder", "freeze_counter",
+                                                    "stale"),
+            "loss": ("drop", "burst")}
+
+
+def _injected(faults: dict, kinds) -> int:
+    return sum(sum((faults.get(k) or {}).values()) for k in kinds)
+
+
+def link_verdict(link: dict, faults: dict, lifecycle: dict | None, complete: bool,
+                 error_budget: int = 5) -> dict:
+    seen = {"integrity": 0, "sequence": 0, "loss": 0, "foreign": 0, "lost_by_time": 0}
+    for node in ("plant", "controller"):
+        report = link.get(node) or {}
+        received = report.get("received") or {}
+        seen["foreign"] += sum((received.get("receiver") or {}).get(k, 0) for k in FOREIGN)
+        seen["foreign"] += sum((report.get("transport") or {}).values())
+        for name, counts in received.items():
+            if name == "receiver" or not isinstance(counts, dict):
+                continue
+            seen["integrity"] += sum(counts.get(k, 0) for k in INTEGRITY)
+            seen["sequence"] += sum(counts.get(k, 0) for k in SEQUENCE)
+            seen["loss"] += counts.get("lost", 0) - counts.get("lost_by_time", 0)
+            seen["lost_by_time"] += counts.get("lost_by_time", 0)
+    unexplained = {kind: max(seen[kind] - _injected(faults, EXPLAINS[kind]), 0)
+                   for kind in EXPLAINS}
+    unexplained["foreign"] = seen["foreign"]
+    if unexplained["sequence"]:
+        verdict = COMPROMISED
+    elif unexplained["integrity"] or unexplained["loss"] or unexplained["foreign"]:
+        verdict = DISTURBED
+    elif _injected(faults, ("drop", "burst", "duplicate", "reorder", "corrupt", "freeze_counter",
+                            "stale", "delay")):
+        verdict = INJECTED
+    else:
+        verdict = CLEAN
+    lc = lifecycle or {}
+    touched = []
+    if (lc.get("plant") or {}).get("fail_safe_engaged"):
+        touched.append("the plant's fail-safe engaged")
+    if (lc.get("controller") or {}).get("degraded_entered"):
+        touched.append("the controller degraded")
+    if not complete:
+        touched.append("the run did not complete")
+    bad = sum(unexplained.values())
+    fails = verdict == COMPROMISED or (verdict == DISTURBED and bad >= error_budget and bool(touched))
+    return {"verdict": verdict, "seen": seen, "unexplained": unexplained,
+            "control_touched": touched,
+            "failure": (f"link {verdict}" + (f" and {', '.join(touched)}" if touched else ""))
+            if fails else None}
