@@ -265,5 +265,8 @@ class PlantNode:
                 "faults": self.faults.report() if self.faults is not None else {}}
 
     def save(self, out) -> None:
+        stats = self.loop.stats                 # the loop's own per-cycle figures beside the trace
+        for name in ("lateness_us", "compute_us", "cpu_work_us", "cpu_wait_us"):
+            self.trace.arrays[f"loop_{name}"] = getattr(stats, name)
         self.trace.save(out / "plant_trace.npz")
         write_json(out / "plant.json", self.report())

@@ -14,11 +14,15 @@ pytestmark = pytest.mark.unit
 
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory):
+    import shutil
     out = tmp_path_factory.mktemp("wheel")
+    had_build = (ROOT / "build").exists()
     # `build` shows the backend's own output, where setuptools prints its deprecations
     r = subprocess.run([sys.executable, "-m", "build", "--wheel", "--outdir", str(out), str(ROOT)],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
+    if not had_build:                  # setuptools builds in the source tree: leave it as it was
+        shutil.rmtree(ROOT / "build", ignore_errors=True)
     (path,) = out.glob("suspension_hil-*.whl")
     return path, r.stdout + r.stderr
 

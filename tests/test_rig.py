@@ -119,15 +119,28 @@ def test_the_controller_replayed_offline_with_its_frames_gives_its_commands_exac
     assert len(commands) == report["frames_answered"] > 2900
 
 
-def test_rig_physics_match_hil_sim_on_a_run_with_few_misses(clean_run):
+def test_rig_physics_match_hil_sim_on_a_run_with_few_misses(clean_run, tmp_path):
+    """On a run with fewer misses than MISS_BOUND. A shared machine has loaded minutes: the
+    clean run, then up to two more, until one is quiet enough; the test says if none was."""
     _, m = clean_run
-    t = m["timing"]
-    miss_rate = t["plant_deadline_misses"] / t["plant_loop"]["cycles"]
-    assert miss_rate < MISS_BOUND, (
-        f"{100 * miss_rate:.2f} % of the deadlines missed: this machine is too loaded to compare "
-        f"the rig with hil sim (the replay tests above hold whatever the load)", t)
+    tries = [m]
+    while _miss_rate(tries[-1]) >= MISS_BOUND and len(tries) < 3:
+        r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path)), "--no-trace",
+                     name=f"try{len(tries)}")
+        assert r.returncode == 0, r.stderr
+        tries.append(json.loads((out / "metrics.json").read_text()))
+    m = tries[-1]
+    assert _miss_rate(m) < MISS_BOUND, (
+        f"{', '.join(f'{100 * _miss_rate(x):.2f}' for x in tries)} % of the deadlines missed in "
+        f"{len(tries)} runs: this machine is too loaded to compare the rig with hil sim (the "
+        f"replay tests above hold whatever the load)", m["timing"])
     for key, diff in m["rig_vs_sim"].items():
-        assert abs(diff) <= TOLERANCE, (key, diff, t)
+        assert abs(diff) <= TOLERANCE, (key, diff, m["timing"])
+
+
+def _miss_rate(m) -> float:
+    t = m["timing"]
+    return t["plant_deadline_misses"] / t["plant_loop"]["cycles"]
 
 
 def check_time_only_losses(counts):
@@ -144,7 +157,10 @@ def test_run_folder_holds_timing_link_faults_and_bus(clean_run):
     assert t["plant_loop"]["cycles"] == 3000
     link = m["link"]
     commands = link["plant"]["received"]["ForceCommand"]
-    assert t["sensor_to_command_us"]["n"] == commands["accepted"] and t["sensor_to_command_us"]["p50"] > 0
+    # a latency for every accepted command (degraded ones sent on the controller's own clock
+    # too), as many as the run has cycles to hold them
+    assert t["sensor_to_command_us"]["n"] == min(commands["accepted"], 3000)
+    assert t["sensor_to_command_us"]["p50"] > 0
     for key in ("p50", "p99", "p99.9", "max"):
         assert key in t["plant_loop"]["lateness_us"] and key in t["controller_compute_us"]
     assert link["plant"]["sent"]["SensorFrame"] == 3000
@@ -537,3 +553,17 @@ def test_nodes_that_never_come_up_fail_the_start_and_name_the_setting(tmp_path):
     assert r.returncode == 1, r.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert "link.startup_timeout_s" in m["failure"] and m["complete"] is False
+
+
+def test_two_minutes_at_1_khz_grow_neither_memory_nor_timing(tmp_path):
+    """The soak's question on a short run (scenarios/soak.toml asks it for an hour)."""
+    r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=PORT + 13)),
+                 "--road", "iso8608:C", "--duration", "120", timeout=400)
+    assert r.returncode == 0, r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    for node, mem in m["memory"].items():
+        assert mem["samples"] >= 100, node
+        assert abs(mem["growth_mib"]) < 8, (node, mem)       # every record preallocated
+    windows = m["timing"]["plant_windows"]
+    assert len(windows) == 10 and sum(w["cycles"] for w in windows) == 120_000
+    assert all(w["cpu_work_p50_us"] > 0 for w in windows)

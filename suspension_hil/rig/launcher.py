@@ -18,6 +18,7 @@ from pathlib import Path
 
 from suspension_hil.can.bus import open_bus, resolve as resolve_bus
 from suspension_hil.rig.canlog import CanLog
+from suspension_hil.rig.memory import MemorySampler
 from suspension_hil.rig.runfolder import write_scenario
 from suspension_hil.rig.watcher import BusWatcher
 
@@ -42,6 +43,7 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
     watcher = BusWatcher(scenario.plant.rate_hz)
     can_log = CanLog(log_bus, out / "can.log", channel, watcher).start()
     procs: dict[str, subprocess.Popen] = {}
+    memory = None
     stderr = {}
     interrupted = []
     failure = ""
@@ -64,8 +66,10 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
         # to start and still run in real time once it has
         startup_limit = scenario.link.startup_timeout_s
         run_limit = scenario.run.duration_s + 2 * scenario.link.peer_timeout_s + 30
+        memory = MemorySampler({n: p.pid for n, p in procs.items()})
         while True:
             time.sleep(0.2)
+            memory.poll()
             if live:
                 sys.stderr.write("\r" + watcher.line(scenario.run.duration_s))
                 sys.stderr.flush()
@@ -108,7 +112,8 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
     if failure:
         log.warning("rig run failed: %s", failure)
     failure = failure or (f"CAN log: {logger['failure']}" if logger["failure"] else "")
-    metrics = write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger, traced=trace)
+    metrics = write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger, traced=trace,
+                               memory=memory.summary() if memory else None)
     if interrupted:
         return EXIT_INTERRUPTED
     return EXIT_NODE_FAILED if metrics["failure"] else EXIT_OK

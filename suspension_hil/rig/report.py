@@ -69,7 +69,8 @@ def log_counts(path: Path) -> dict[str, int]:
 
 
 def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs: dict,
-                     logger: dict | None = None, traced: bool = True) -> dict:
+                     logger: dict | None = None, traced: bool = True,
+                     memory: dict | None = None) -> dict:
     from suspension_hil.reports.plots import run_plots
     plant_report, ctrl_report = _load(out / "plant.json"), _load(out / "controller.json")
     plant_trace, ctrl_trace = _load(out / "plant_trace.npz"), _load(out / "controller_trace.npz")
@@ -113,6 +114,9 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
                                      if ref[k]}
         save_traces(out / "traces.npz", trace.columns())
         run_plots(trace, out / "plots")
+    metrics["memory"] = memory
+    if plant_report:
+        metrics["timing"]["plant_windows"] = windows(plant_trace, plant_report["loop"])
     verdict = link_verdict(metrics.get("link") or {}, metrics.get("faults") or {},
                            metrics.get("lifecycle"), metrics["complete"],
                            scenario.link.monitor.max_errors)
@@ -123,6 +127,27 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
     write_json(out / "metrics.json", metrics)
     write_text(out / "report.md", report_md(scenario, metrics))
     return metrics
+
+
+def windows(plant_trace: dict | None, loop: dict, count: int = 10) -> list[dict] | None:
+    """The plant's timing in `count` equal windows of the run (does anything grow over it?):
+    misses, latency p99, wake-up lateness p99 and the loop's CPU work p50 per window."""
+    if plant_trace is None or len(plant_trace["t"]) < count:
+        return None
+    n = len(plant_trace["t"])
+    edges = np.linspace(0, n, count + 1).astype(int)
+    out = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        lat = plant_trace["latency_us"][a:b]
+        lat = lat[np.isfinite(lat)]
+        window = {"from_s": float(plant_trace["t"][a]), "cycles": int(b - a),
+                  "misses": int(np.nansum(plant_trace["deadline_miss"][a:b])),
+                  "latency_p99_us": float(np.percentile(lat, 99)) if lat.size else None}
+        if "loop_cpu_work_us" in plant_trace:
+            window["lateness_p99_us"] = float(np.percentile(plant_trace["loop_lateness_us"][a:b], 99))
+            window["cpu_work_p50_us"] = float(np.median(plant_trace["loop_cpu_work_us"][a:b]))
+        out.append(window)
+    return out
 
 
 EXPECTED = ("scenario.toml", "can.log", "plant.json", "controller.json", "plant_trace.npz",
@@ -216,6 +241,13 @@ def report_md(scenario, m: dict) -> str:
                   f"faults: {v['unexplained']}"
                   + (f"; control touched: {', '.join(v['control_touched'])}"
                      if v["control_touched"] else "") + ".", ""]
+    mem = m.get("memory") or {}
+    if any(mem.values()):
+        lines += ["| node memory (RSS) | after start-up MiB | at the end MiB | growth MiB/h |",
+                  "|---|---|---|---|"]
+        lines += [f"| {node} | {d['first_mib']:.1f} | {d['last_mib']:.1f} | "
+                  f"{_fmt(d['growth_mib_per_h'], '.1f')} |" for node, d in mem.items() if d]
+        lines.append("")
     missing = [name for name, state in (m.get("files") or {}).items() if state != "written"
                and not state.startswith("present")]
     if missing:

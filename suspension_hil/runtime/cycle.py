@@ -82,7 +82,7 @@ class LoopStats:
 
     def __post_init__(self):
         for name in ("lateness_us", "compute_us", "cpu_work_us", "cpu_wait_us", "cpu_spin_us"):
-            setattr(self, name, np.zeros(self.capacity))
+            setattr(self, name, np.full(self.capacity, 0.0))    # touched now, not in the loop
 
     def summary(self) -> dict:
         n = min(self.cycles, self.capacity)

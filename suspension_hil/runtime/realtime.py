@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from suspension_hil.config import require
 
 _PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30
-_MCL_CURRENT, _MCL_FUTURE = 1, 2
+_MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
 
 
 @dataclass(frozen=True)
@@ -82,7 +82,12 @@ def realtime_setup(node: str, rt: NodeRealtime, *, mlockall: bool = True,
         report["notes"].append("one CPU: the nodes share it")
     report["affinity"] = sorted(os.sched_getaffinity(0))
     if mlockall:
-        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+        # on fault: every page in use now and every page used later stays in memory, without
+        # faulting in what is only reserved (a thread's malloc arena, 64 MiB each: prefaulting
+        # those took a node to 2.8 GiB); the node preallocates and touches its records first
+        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) == 0:
+            report["mlockall"] = "on fault"
+        elif libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:      # kernels before 4.4
             report["mlockall"] = True
         else:
             report["notes"].append(f"mlockall refused: {os.strerror(ctypes.get_errno())}")

@@ -1,0 +1,53 @@
+"""The nodes' memory over a run, sampled by the launcher from /proc, so that a run can show that
+it does not grow (the soak's question): resident set size every `every_s` seconds per node."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+
+def rss_kib(pid: int) -> int | None:
+    """VmRSS of a process in KiB, None once it is gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+class MemorySampler:
+    def __init__(self, pids: dict[str, int], every_s: float = 1.0):
+        self.pids, self.every_s = pids, every_s
+        self.samples: dict[str, list[tuple[float, int]]] = {name: [] for name in pids}
+        self._t0 = time.monotonic()
+        self._next = self._t0
+
+    def poll(self) -> None:
+        now = time.monotonic()
+        if now < self._next:
+            return
+        self._next = now + self.every_s
+        for name, pid in self.pids.items():
+            rss = rss_kib(pid)
+            if rss is not None:
+                self.samples[name].append((round(now - self._t0, 1), rss))
+
+    def summary(self, settle_s: float = 5.0) -> dict:
+        """Per node: RSS at the first sample after `settle_s` (start-up done), at the end, the
+        largest, and the growth between, in MiB and MiB per hour."""
+        out = {}
+        for name, samples in self.samples.items():
+            steady = [s for s in samples if s[0] >= settle_s] or samples
+            if not steady:
+                out[name] = None
+                continue
+            (t0, first), (t1, last) = steady[0], steady[-1]
+            growth = (last - first) / 1024
+            out[name] = {"samples": len(samples), "first_mib": first / 1024,
+                         "last_mib": last / 1024, "max_mib": max(r for _, r in samples) / 1024,
+                         "growth_mib": growth,
+                         "growth_mib_per_h": growth * 3600 / (t1 - t0) if t1 > t0 else None,
+                         "every_s": self.every_s}
+        return out
