@@ -59,6 +59,7 @@ class ControllerNode:
         self._last_frame_at: float | None = None
         self._last_echo = 0
         self._estimator_ready = False
+        self.compromised = False                 # a second sender of a frame it receives seen
         self._poll_s = timing.poll_us * 1e-6
         self._stop_requests = 0
         self._force_range = link.codec.signal_range("ForceCommand", "Force")
@@ -82,6 +83,7 @@ class ControllerNode:
                 self._on_sensor(frame, now, self.link.cpu_at_frame)
             elif frame.name == "PlantStatus":
                 self._on_plant_status(frame.values["PlantMode"])
+        self._check_second_sender(now)
         sensors = self.link.monitor("SensorFrame")
         if not sensors.poll(now) and self.mode == Mode.ACTIVE:
             self._enter_degraded(now, "sensor frames stale")
@@ -93,6 +95,18 @@ class ControllerNode:
             self.stop(StopReason.PEER_SILENT, "the plant went silent")
         self.status(now)
         return came
+
+    def _check_second_sender(self, now: float) -> None:
+        """A second sender of anything the controller receives: degraded for the rest of the run
+        (zero force), and CtrlLinkCompromised says so on the bus."""
+        if self.compromised:
+            return
+        for name, monitor in self.link.receiver.monitors.items():
+            if monitor.counts["second_sender"]:
+                self.compromised = True
+                self._enter_degraded(now, f"second sender of {name}")
+                log.warning("controller: a second sender of %s; degraded for the rest", name)
+                return
 
     def _on_plant_status(self, mode: int) -> None:
         """The contract's stop request: PlantMode = stopped in two accepted PlantStatus frames in
@@ -124,7 +138,8 @@ class ControllerNode:
         skipped = 0 if self._last_index is None else max(index - self._last_index - 1, 0)
         self._last_index, self._last_frame_at = index, now
         ctrl = self.controller
-        if self.mode == Mode.DEGRADED and monitor.valid:
+        self._check_second_sender(now)
+        if self.mode == Mode.DEGRADED and monitor.valid and not self.compromised:
             self.mode = Mode.ACTIVE
             self.recovered += 1
             self.events.append((index, "recovered"))
@@ -207,6 +222,7 @@ class ControllerNode:
         self.link.send("ControllerStatus", {
             "CtrlMode": int(self.mode), "CtrlDegraded": int(self.mode == Mode.DEGRADED),
             "CtrlEstimatorValid": int(self._estimator_ready),
+            "CtrlLinkCompromised": int(self.compromised),
             # counts saturate at their signal's maximum (the codec clamps and says so)
             "CtrlOverruns": self.overruns,
             "CtrlDeadlineMisses": self.deadline_misses,

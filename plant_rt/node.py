@@ -65,6 +65,7 @@ class PlantNode:
         self._command_echo: int | None = None
         self._ever_valid = False
         self.fail_safe = False
+        self.compromised = False                   # a second sender of a frame it receives
         self.saturated = False                     # the last applied force at the limit
         self.peer_seen = False
         self.loop = PeriodicLoop(self.period, timing, steps, wait=self.handle, clock=clock)
@@ -116,7 +117,14 @@ class PlantNode:
     def cycle(self, k: int, _due: float = 0.0) -> None:
         now = self.clock()
         command_monitor = self.link.monitor("ForceCommand")
-        valid = command_monitor.poll(now)
+        if not self.compromised:
+            seen = [name for name, m in self.link.receiver.monitors.items()
+                    if m.counts["second_sender"]]
+            if seen:
+                self.compromised = True        # held for the rest of the run
+                self.events.log.append((k, f"second sender of {seen[0]}: fail-safe held"))
+                log.warning("plant: a second sender of %s; fail-safe for the rest", seen[0])
+        valid = command_monitor.poll(now) and not self.compromised
         miss = False
         if valid:
             self._ever_valid = True
@@ -203,6 +211,7 @@ class PlantNode:
             "PlantMode": int(mode if mode is not None else self.mode),
             "PlantFailSafe": int(self.fail_safe),
             "PlantActuatorSaturated": int(self.saturated),
+            "PlantLinkCompromised": int(self.compromised),
             # counts saturate at their signal's maximum (the codec clamps and says so)
             "PlantOverruns": stats.overruns if stats else 0,
             "PlantDeadlineMisses": self.events.deadline_misses,

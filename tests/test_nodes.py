@@ -226,11 +226,51 @@ def test_one_spoofed_stop_request_does_not_stop_the_controller(valid_crc):
         clock.t = (k + 0.5) * dt
         while ctrl.service(0):
             pass
-    assert status.valid is True or not valid_crc
-    assert ctrl.stopped_by is None and ctrl.mode == Mode.ACTIVE
-    if valid_crc:                       # the real plant's next status repeats the counter
-        assert status.counts["frozen"] + status.counts["duplicated"] >= 1, status.counts
+    assert ctrl.stopped_by is None                     # the run went on to its end
+    if valid_crc:   # the real plant's next status repeats the counter: a second sender, so the
+        assert status.counts["second_sender"] + status.counts["frozen"] >= 1, status.counts
+        assert ctrl.compromised and ctrl.mode == Mode.DEGRADED    # degraded, and says so
     else:
-        assert status.counts["bad_crc"] == 1
+        assert status.counts["bad_crc"] == 1 and ctrl.mode == Mode.ACTIVE
+    for b in buses:
+        b.shutdown()
+
+
+def test_a_counter_following_spoofer_is_a_second_sender_and_the_plant_holds_its_fail_safe():
+    """A spoofer sends a 3000 N command with the controller's next counter, echoing the right
+    sensor frame, just before the real one: the spoof's CRC checks, but the real command then
+    comes with the same counter within half a cycle, which no single sender does."""
+    from suspension_hil.can.codec import Codec
+    from suspension_hil.dbc import SUSPENSION_DBC
+    s = resolve({"run": {"duration_s": 1.2}, "plant": {"road": "iso8608:C"},
+                 "controller": {"law": "lqr-comfort"}})
+    channel, clock = uuid.uuid4().hex, FakeClock()
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+    plant = build_plant(s, buses[0], clock, frame_timestamps=False)
+    ctrl = build_controller_node(s, buses[1], clock, frame_timestamps=False)
+    spoofer = Codec.from_file(SUSPENSION_DBC)
+    ctrl.mode = Mode.WAIT
+    ctrl.service(0)
+    plant.drain()
+    dt = 1 / s.plant.rate_hz
+    for k in range(s.steps):
+        clock.t = k * dt
+        plant.drain()
+        plant.cycle(k)
+        if k == 800:
+            spoofer._by_name["ForceCommand"].counter = ctrl.link.codec._by_name["ForceCommand"].counter
+            enc = spoofer.encode("ForceCommand", {"Force": 3000.0, "CmdMode": 2, "CmdEchoCounter":
+                                                  plant._last_sensor_counter})
+            buses[2].send(can.Message(arbitration_id=enc.frame_id, data=enc.data,
+                                      is_extended_id=False))
+        clock.t = (k + 0.5) * dt
+        while ctrl.service(0):
+            pass
+    p = rows(plant)
+    assert plant.link.monitor("ForceCommand").counts["second_sender"] == 1
+    assert plant.compromised and plant.events.fail_safe_engaged == 1
+    assert plant.events.fail_safe_released == 0                 # held for the rest of the run
+    assert np.all(p["force_used"][801:] == 0.0) and np.all(p["fail_safe"][801:] == 1)
+    assert np.max(np.abs(p["force_used"])) < 3000.0             # the spoof never acted
     for b in buses:
         b.shutdown()

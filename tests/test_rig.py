@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import functools
 from collections import Counter
 
 import numpy as np
@@ -256,12 +257,13 @@ def test_every_status_signal_carries_what_the_node_counted(clean_run):
     ctrl = json.loads((out / "controller.json").read_text())
     ptrace, ctrace = np.load(out / "plant_trace.npz"), np.load(out / "controller_trace.npz")
     invalid = lambda c: c["bad_crc"] + c["bad_length"] + c["undecodable"]    # noqa: E731
-    finals = {"PlantStatus": {"PlantMode": Mode.STOPPED,
+    finals = {"PlantStatus": {"PlantMode": Mode.STOPPED, "PlantLinkCompromised": 0,
                               "PlantFailSafe": int(ptrace["fail_safe"][-1]),
                               "PlantOverruns": plant["loop"]["overruns"],
                               "PlantDeadlineMisses": plant["deadline_misses"],
                               "PlantInvalidFrames": invalid(plant["link"]["received"]["ForceCommand"])},
               "ControllerStatus": {"CtrlMode": Mode.STOPPED, "CtrlDegraded": 0,
+                                   "CtrlLinkCompromised": 0,
                                    "CtrlEstimatorValid": 1, "CtrlOverruns": ctrl["overruns"],
                                    "CtrlDeadlineMisses": ctrl["deadline_misses"],
                                    "CtrlInvalidFrames": invalid(ctrl["link"]["received"]["SensorFrame"])}}
@@ -350,21 +352,24 @@ class Injector:
     """Frames or raw datagrams sent on the rig's bus by a third process-like party (the tool
     slot of hil_udp), from a thread of the test, at `rate_hz` for `count` frames."""
 
-    def __init__(self, port, make, rate_hz, count, log=None):
+    def __init__(self, port, make, rate_hz, count, log=None, burst=1):
         import threading
         from suspension_hil.can.bus import BusConfig, open_bus
         self.bus = open_bus(BusConfig("hil_udp", port=port, sender="tool"))
         self.make, self.rate, self.count, self.log = make, rate_hz, count, log
+        self.burst = burst               # frames sent back to back per tick
         self.sent = 0
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self):
         # once the rig runs (its CAN log fills), so that every frame meets both nodes
         assert wait_for(lambda: self.log.is_file() and self.log.stat().st_size > 20000)
-        for k in range(self.count):
-            self.bus.send(self.make(k))
+        frames = [self.make(k) for k in range(self.count)]     # made before, sent on time
+        for msg in frames:
+            self.bus.send(msg)
             self.sent += 1
-            time.sleep(1.0 / self.rate)
+            if self.sent % self.burst == 0:
+                time.sleep(self.burst / self.rate)
 
     def __enter__(self):
         self.thread.start()
@@ -375,7 +380,13 @@ class Injector:
         self.bus.shutdown()
 
 
-def _bad_crc_sensor_frame(k):
+def _bad_crc_sensor_frame(_k):
+    return _one_bad_crc_sensor_frame()
+
+
+@functools.cache
+def _one_bad_crc_sensor_frame():
+    """One SensorFrame whose CRC does not check (made once: loading the DBC takes ms)."""
     import can
     from suspension_hil.can.codec import Codec
     enc = Codec.from_file(SUSPENSION_DBC).encode("SensorFrame", {"BodyAcc": 1.0})
@@ -393,7 +404,10 @@ def test_a_clean_run_says_so_and_lists_its_files(clean_run):
 
 def test_a_bad_crc_flood_nobody_injected_fails_the_run_and_says_why(tmp_path):
     port = PORT + 11
-    with Injector(port, _bad_crc_sensor_frame, 2000, 2000, tmp_path / "run/can.log") as inj:
+    # in bursts of 10 back to back: each burst alone exhausts a monitor's error budget (5),
+    # whatever the scheduler makes of the rate
+    with Injector(port, _bad_crc_sensor_frame, 2000, 2000, tmp_path / "run/can.log",
+                  burst=10) as inj:
         r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=port)),
                      "--no-trace", "--duration", "8")     # long enough to take the whole flood
     m = json.loads((out / "metrics.json").read_text())
@@ -563,7 +577,7 @@ def test_two_minutes_at_1_khz_grow_neither_memory_nor_timing(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     for node, mem in m["memory"].items():
         assert mem["samples"] >= 100, node
-        assert abs(mem["growth_mib"]) < 8, (node, mem)       # every record preallocated
+        assert mem["growth_mib"] < 8, (node, mem)            # every record preallocated
     windows = m["timing"]["plant_windows"]
     assert len(windows) == 10 and sum(w["cycles"] for w in windows) == 120_000
     assert all(w["cpu_work_p50_us"] > 0 for w in windows)

@@ -14,6 +14,10 @@ frame from the past), so that with a regular sender every fault lands in its own
 - bad_crc, bad_length, undecodable: failed the codec's checks
 - timeouts:     no accepted frame for `timeout_cycles` cycles
 
+- second_sender:  what one sender cannot produce: two payloads with one counter within half a
+                cycle (someone sending with the sender's counter), or a payload accepted lately
+                coming back out of turn where it would pass as new (a replay)
+
 A frozen or failed frame stands in for one the sender sent, so it is not counted as lost too.
 
 Time alone can call a frame old when it is not: a sender catching up after a stall sends
@@ -45,7 +49,7 @@ from suspension_hil.can.codec import Codec, Decoded, DecodeStatus
 from suspension_hil.config import require
 
 FAULT_COUNTS = ("lost", "duplicated", "frozen", "out_of_order", "stale", "bad_crc",
-                "bad_length", "undecodable", "timeouts")
+                "bad_length", "undecodable", "timeouts", "second_sender")
 _EARLY = 2.0                          # cycles a frame may come before its slot (jitter)
 _REMEMBERED = e2e.COUNTER_MODULO - 1   # how far back a late frame can be told from a replay
 
@@ -157,6 +161,10 @@ class MessageMonitor:
             return True
         gap = e2e.counter_gap(self._last_counter, frame.counter)
         repeat = data == self._last_data
+        if gap == 0 and not repeat and arrival - self._last_arrival < 0.5 * self.cycle_s:
+            # two payloads with one counter within half a cycle: no single sender does that
+            self._fault("second_sender")
+            return False
         # the same counter is a repeat, unless nothing came for about 15k cycles (a long loss)
         ahead = 0 if gap == 0 and (repeat or self._stand_ins) else self._frames_ahead(gap, arrival)
         if ahead < 0 and not self._seen_before(self._index + ahead, data):
@@ -174,6 +182,10 @@ class MessageMonitor:
                 self._fault("out_of_order")
             else:
                 self._fault("stale")
+            return False
+        if gap != 1 and any(d == data for _, d in self._recent):
+            # a payload accepted lately, back out of turn: a replay, which one sender never sends
+            self._fault("second_sender")
             return False
         self._revert_if_caught_up(gap, arrival)
         lost = max(ahead - 1 - self._stand_ins, 0)

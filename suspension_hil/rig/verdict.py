@@ -5,8 +5,9 @@ From the receive counts of both nodes against the fault bus's injected counts: f
 fail E2E (bad CRC, length, undecodable) beyond the corruptions injected, frames that are not
 frames at all or not of the contract (garbage, foreign sources, unknown IDs, error and remote
 frames), and losses the counter proves beyond the drops injected are a disturbance; frames
-that pass E2E but do not fit one sender's sequence (duplicated, frozen, out of order, stale)
-beyond the faults injected that make them are what a second sender on the ID produces.
+that pass E2E but do not fit one sender's sequence (duplicated, frozen, out of order, stale,
+and what the monitor calls a second sender outright) beyond the faults injected that make
+them are what a second sender on the ID produces.
 
 A second sender fails the run: whatever it sent may have been accepted as the peer's. A
 disturbance fails it when it could have touched control: at least as many unexplained bad
@@ -22,7 +23,7 @@ CLEAN, INJECTED, DISTURBED, COMPROMISED = (
     "compromised: second sender")
 
 INTEGRITY = ("bad_crc", "bad_length", "undecodable")
-SEQUENCE = ("duplicated", "frozen", "out_of_order", "stale")
+SEQUENCE = ("duplicated", "frozen", "out_of_order", "stale", "second_sender")
 FOREIGN = ("unknown_id", "malformed", "error_frames", "remote_frames")
 # injected kinds that explain each kind of anomaly
 EXPLAINS = {"integrity": ("corrupt",), "sequence": ("duplicate", "reorder", "freeze_counter",
