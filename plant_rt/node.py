@@ -72,6 +72,7 @@ class PlantNode:
         self._last_latency_us = float("nan")
         self._link_ranges = [link.codec.signal_range("SensorFrame", s) for s in SENSOR_SIGNALS]
         self._command_intervals = link.monitor("ForceCommand").interval
+        self._monitors = tuple(link.receiver.monitors.items())
         self._poll_s = timing.poll_us * 1e-6
         self._awaiting_answer = False
         self._next_status = 0.0
@@ -118,12 +119,11 @@ class PlantNode:
         now = self.clock()
         command_monitor = self.link.monitor("ForceCommand")
         if not self.compromised:
-            seen = [name for name, m in self.link.receiver.monitors.items()
-                    if m.counts["second_sender"]]
-            if seen:
-                self.compromised = True        # held for the rest of the run
-                self.events.log.append((k, f"second sender of {seen[0]}: fail-safe held"))
-                log.warning("plant: a second sender of %s; fail-safe for the rest", seen[0])
+            for name, m in self._monitors:
+                if m.counts["second_sender"]:
+                    self.compromised = True    # held for the rest of the run
+                    self.events.log.append((k, f"second sender of {name}: fail-safe held"))
+                    log.warning("plant: a second sender of %s; fail-safe for the rest", name)
         valid = command_monitor.poll(now) and not self.compromised
         miss = False
         if valid:

@@ -24,11 +24,13 @@ class FakeClock:
         return self.t
 
 
-def lockstep(scenario, answer_at=0.5):
-    """Plant cycle k at k·dt, the controller answers at (k + answer_at)·dt."""
+def lockstep(scenario, answer_at=0.5, inject=None):
+    """Plant cycle k at k·dt, the controller answers at (k + answer_at)·dt. `inject(k, bus,
+    plant, ctrl)`, if given, runs after each plant cycle with a third party's bus."""
     channel, clock = uuid.uuid4().hex, FakeClock()
     plant_bus = can.Bus(interface="virtual", channel=channel)
     ctrl_bus = can.Bus(interface="virtual", channel=channel)
+    third = can.Bus(interface="virtual", channel=channel)
     plant = build_plant(scenario, plant_bus, clock, frame_timestamps=False)
     ctrl = build_controller_node(scenario, ctrl_bus, clock, frame_timestamps=False)
     ctrl.mode = Mode.WAIT
@@ -42,11 +44,14 @@ def lockstep(scenario, answer_at=0.5):
         clock.t = k * dt
         plant.drain()
         plant.cycle(k)
+        if inject is not None:
+            inject(k, third, plant, ctrl)
         clock.t = (k + answer_at) * dt
         while ctrl.service(0):
             pass
     plant.link.bus.shutdown()          # the fault bus, if any, and the bus under it
     ctrl_bus.shutdown()
+    third.shutdown()
     return plant, ctrl
 
 
@@ -207,33 +212,19 @@ def _status_frame(mode, counter=None, valid_crc=True):
 def test_one_spoofed_stop_request_does_not_stop_the_controller(valid_crc):
     s = resolve({"run": {"duration_s": 1.5}, "plant": {"road": "iso8608:C"},
                  "controller": {"law": "lqr-comfort"}})
-    channel, clock = uuid.uuid4().hex, FakeClock()
-    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
-    plant = build_plant(s, buses[0], clock, frame_timestamps=False)
-    ctrl = build_controller_node(s, buses[1], clock, frame_timestamps=False)
-    ctrl.mode = Mode.WAIT
-    ctrl.service(0)
-    plant.drain()
-    dt = 1 / s.plant.rate_hz
+
+    def spoof(k, bus, plant, ctrl):      # the next counter the plant would send, or a bad CRC
+        if k == 1000:
+            bus.send(_status_frame(Mode.STOPPED, valid_crc=valid_crc,
+                                   counter=plant.link.codec._by_name["PlantStatus"].counter))
+    plant, ctrl = lockstep(s, inject=spoof)
     status = ctrl.link.monitor("PlantStatus")
-    for k in range(s.steps):
-        clock.t = k * dt
-        plant.drain()
-        plant.cycle(k)
-        if k == 1000:                  # the next counter the plant would send, or a bad CRC
-            buses[2].send(_status_frame(Mode.STOPPED, valid_crc=valid_crc,
-                                        counter=plant.link.codec._by_name["PlantStatus"].counter))
-        clock.t = (k + 0.5) * dt
-        while ctrl.service(0):
-            pass
     assert ctrl.stopped_by is None                     # the run went on to its end
     if valid_crc:   # the real plant's next status repeats the counter: a second sender, so the
         assert status.counts["second_sender"] + status.counts["frozen"] >= 1, status.counts
         assert ctrl.compromised and ctrl.mode == Mode.DEGRADED    # degraded, and says so
     else:
         assert status.counts["bad_crc"] == 1 and ctrl.mode == Mode.ACTIVE
-    for b in buses:
-        b.shutdown()
 
 
 def test_a_counter_following_spoofer_is_a_second_sender_and_the_plant_holds_its_fail_safe():
@@ -244,33 +235,19 @@ def test_a_counter_following_spoofer_is_a_second_sender_and_the_plant_holds_its_
     from suspension_hil.dbc import SUSPENSION_DBC
     s = resolve({"run": {"duration_s": 1.2}, "plant": {"road": "iso8608:C"},
                  "controller": {"law": "lqr-comfort"}})
-    channel, clock = uuid.uuid4().hex, FakeClock()
-    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
-    plant = build_plant(s, buses[0], clock, frame_timestamps=False)
-    ctrl = build_controller_node(s, buses[1], clock, frame_timestamps=False)
     spoofer = Codec.from_file(SUSPENSION_DBC)
-    ctrl.mode = Mode.WAIT
-    ctrl.service(0)
-    plant.drain()
-    dt = 1 / s.plant.rate_hz
-    for k in range(s.steps):
-        clock.t = k * dt
-        plant.drain()
-        plant.cycle(k)
+
+    def spoof(k, bus, plant, ctrl):
         if k == 800:
             spoofer._by_name["ForceCommand"].counter = ctrl.link.codec._by_name["ForceCommand"].counter
             enc = spoofer.encode("ForceCommand", {"Force": 3000.0, "CmdMode": 2, "CmdEchoCounter":
                                                   plant._last_sensor_counter})
-            buses[2].send(can.Message(arbitration_id=enc.frame_id, data=enc.data,
-                                      is_extended_id=False))
-        clock.t = (k + 0.5) * dt
-        while ctrl.service(0):
-            pass
+            bus.send(can.Message(arbitration_id=enc.frame_id, data=enc.data,
+                                 is_extended_id=False))
+    plant, ctrl = lockstep(s, inject=spoof)
     p = rows(plant)
     assert plant.link.monitor("ForceCommand").counts["second_sender"] == 1
     assert plant.compromised and plant.events.fail_safe_engaged == 1
     assert plant.events.fail_safe_released == 0                 # held for the rest of the run
     assert np.all(p["force_used"][801:] == 0.0) and np.all(p["fail_safe"][801:] == 1)
     assert np.max(np.abs(p["force_used"])) < 3000.0             # the spoof never acted
-    for b in buses:
-        b.shutdown()
