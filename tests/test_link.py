@@ -339,3 +339,17 @@ def test_arrival_interval_statistics_count_what_came_late():
     assert r["mean_ms"] == pytest.approx(1e3 * sum(intervals) / 53)
     assert r["std_ms"] == pytest.approx(1e3 * float(np.std(intervals, ddof=1)))
     assert r["max_ms"] == pytest.approx(3.0)
+
+
+def test_the_bus_watcher_knows_when_the_plant_has_stopped():
+    """After the plant's stop, the nodes write their files (seconds for a long run): the
+    launcher must not call that silence a hang."""
+    from suspension_hil.rig.watcher import BusWatcher
+    from suspension_hil.runtime.lifecycle import Mode
+    codec = Codec.from_file(SUSPENSION_DBC)
+    watcher = BusWatcher(1000.0)
+    for mode, stopped in ((Mode.ACTIVE, False), (Mode.STOPPED, True)):
+        enc = codec.encode("PlantStatus", {"PlantMode": int(mode)})
+        watcher.on_message_received(can.Message(arbitration_id=enc.frame_id, data=enc.data,
+                                                is_extended_id=False))
+        assert watcher.plant_stopped is stopped

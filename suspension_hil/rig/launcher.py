@@ -84,7 +84,7 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
             if all(c == 0 for c in codes.values()):
                 break
             if watcher.frames and time.monotonic() - watcher.last_frame > HANG_S \
-                    and any(c is None for c in codes.values()):
+                    and any(c is None for c in codes.values()) and not watcher.plant_stopped:
                 failure = f"bus silent for {HANG_S:g} s while a node was running (hung)"
                 break
             now = time.monotonic()

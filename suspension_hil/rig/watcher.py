@@ -70,6 +70,14 @@ class BusWatcher(can.Listener):
             with self._lock:
                 self.status[frame.name] = frame.values
 
+    @property
+    def plant_stopped(self) -> bool:
+        """The plant has said it stopped: from here on the nodes write their files, and a
+        silent bus is the end of the run, not a hang."""
+        with self._lock:
+            mode = self.status.get("PlantStatus", {}).get("PlantMode")
+        return mode == Mode.STOPPED
+
     def line(self, duration: float) -> str:
         with self._lock:
             p = self.status.get("PlantStatus", {})
