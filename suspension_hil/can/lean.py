@@ -151,7 +151,8 @@ class LeanUdpBus(can.BusABC):
                 return msg
 
     def drain(self) -> list[can.Message]:
-        """Every frame already waiting, at once (a logger's batch): no select per frame."""
+        """Every frame already waiting, at once (a logger's batch): no select per frame. The
+        loop is `_read` written out: calling it per datagram cost the CAN log ~2 µs a frame."""
         frame, append, local = self._frame, self._ready.append, self._local
         for sock in self._rx:
             recvmsg = sock.recvmsg
