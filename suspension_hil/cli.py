@@ -113,8 +113,14 @@ def cmd_rig(a: argparse.Namespace) -> int:
         viewer = serve(grpc_port=a.viewer_port, web_port=a.viewer_web_port)
         print(f"live viewer: {web_url(a.viewer_port, a.viewer_web_port)}", file=sys.stderr)
     try:
-        code = run_rig(s, out, live=not a.quiet, trace=not a.no_trace, log_level=a.log_level,
-                       viewer_url=grpc_url(a.viewer_port) if viewer else None)
+        try:
+            code = run_rig(s, out, live=not a.quiet, trace=not a.no_trace,
+                           log_level=a.log_level,
+                           viewer_url=grpc_url(a.viewer_port) if viewer else None)
+        except OSError as err:            # the folder cannot be written (a full disk, say)
+            print(f"hil: error: {err if err.filename is None else _os_error(err)}",
+                  file=sys.stderr)
+            return 1
         print(f"run folder: {out}")
         if viewer:
             print("viewer still serving the run; Ctrl-C to stop it", file=sys.stderr)
@@ -124,6 +130,10 @@ def cmd_rig(a: argparse.Namespace) -> int:
             from suspension_hil.runtime.viewer import stop
             stop(viewer)
     return code
+
+
+def _os_error(err: OSError) -> str:
+    return f"cannot write {err.filename}: {err.strerror}"
 
 
 def _wait_for_interrupt(proc) -> None:

@@ -22,9 +22,11 @@ from plant_rt.plant import PlantConfig
 class RunConfig:
     duration_s: float = 3.0
     seed: int = 1
+    trace_segment_s: float = 300.0    # a rig node's .rrd is written in files of this much
 
     def __post_init__(self):
         finite("duration_s", self.duration_s, positive=True)
+        finite("trace_segment_s", self.trace_segment_s, positive=True)
         require(isinstance(self.seed, int) and self.seed >= 0, "seed", self.seed,
                 "must be a non-negative integer")
 

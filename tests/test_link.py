@@ -227,20 +227,22 @@ def test_malformed_input_is_counted_and_ignored_never_raised():
     codec = Codec.from_file(SUSPENSION_DBC)
     receiver = Receiver(codec, {"SensorFrame": CYCLE})
     good = codec.encode("SensorFrame", {"BodyAcc": 1.0}).data
+    std = {"is_extended_id": False}
     inputs = [
-        can.Message(arbitration_id=0x7FF, data=good),                     # unknown ID
-        can.Message(arbitration_id=SENSOR, data=good[:5]),                # wrong DLC
-        can.Message(arbitration_id=SENSOR, data=bytes(8)),                # garbage, bad CRC
-        can.Message(arbitration_id=SENSOR, data=b"\xff" * 8),
-        can.Message(arbitration_id=SENSOR, is_remote_frame=True, dlc=8),  # remote frame
+        can.Message(arbitration_id=0x7FF, data=good, **std),              # unknown ID
+        can.Message(arbitration_id=SENSOR, data=good),                    # extended: another ID
+        can.Message(arbitration_id=SENSOR, data=good[:5], **std),         # wrong DLC
+        can.Message(arbitration_id=SENSOR, data=bytes(8), **std),         # garbage, bad CRC
+        can.Message(arbitration_id=SENSOR, data=b"\xff" * 8, **std),
+        can.Message(arbitration_id=SENSOR, is_remote_frame=True, dlc=8, **std),   # remote frame
         can.Message(is_error_frame=True),                                 # error frame
-        can.Message(arbitration_id=0x101, data=bytes(8)),                 # known, unmonitored
+        can.Message(arbitration_id=0x101, data=bytes(8), **std),          # known, unmonitored
         "not a frame", None,
     ]
     for i, msg in enumerate(inputs):
         assert receiver.receive(msg, i * CYCLE) is None
     report = receiver.report()
-    assert report["receiver"] == {"error_frames": 1, "remote_frames": 1, "unknown_id": 1,
+    assert report["receiver"] == {"error_frames": 1, "remote_frames": 1, "unknown_id": 2,
                                   "unmonitored": 1, "malformed": 2}
     assert report["SensorFrame"]["bad_length"] == 1 and report["SensorFrame"]["bad_crc"] == 2
     assert report["SensorFrame"]["accepted"] == 0 and not report["SensorFrame"]["valid"]
@@ -353,3 +355,22 @@ def test_the_bus_watcher_knows_when_the_plant_has_stopped():
         watcher.on_message_received(can.Message(arbitration_id=enc.frame_id, data=enc.data,
                                                 is_extended_id=False))
         assert watcher.plant_stopped is stopped
+
+
+def test_the_verdict_holds_against_the_link_only_what_its_frames_did():
+    """Stray frames beside a degradation that a timeout caused (a stalled machine) are a
+    disturbance that did not touch control; the same with the error budget tripped fail."""
+    from suspension_hil.rig.verdict import link_verdict
+
+    def link(by_errors):
+        sensor = {"frames": 100, "accepted": 90, "bad_length": 10, "timeouts": 1,
+                  "invalid_by_errors": by_errors}
+        return {"plant": {"received": {"receiver": {"unknown_id": 6}}},
+                "controller": {"received": {"SensorFrame": sensor}}}
+    lifecycle = {"plant": {"fail_safe_engaged": 1}, "controller": {"degraded_entered": 1}}
+    stalled = link_verdict(link(0), {}, lifecycle, complete=True)
+    assert stalled["verdict"] == "disturbed by frames nobody injected"
+    assert stalled["control_touched"] == [] and stalled["failure"] is None
+    tripped = link_verdict(link(1), {}, lifecycle, complete=True)
+    assert tripped["control_touched"] == ["the controller degraded"]
+    assert tripped["failure"] == "link disturbed by frames nobody injected and the controller degraded"

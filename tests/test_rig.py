@@ -1,15 +1,14 @@
 """`hil rig` with two real processes over the loopback multicast bus (the default transport
-here): physics against `hil sim`, the CAN log, fault counts, SIGTERM, a dying node, bad input.
+here): physics against `hil sim`, the CAN log, fault counts, bad input (attacks, signals,
+kills and a full disk are in test_rig_reliability.py).
 Nothing here asserts a time; counts and agreement only."""
 import json
-import os
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import functools
 from collections import Counter
 
 import numpy as np
@@ -19,40 +18,13 @@ from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.runtime.lifecycle import Mode
 from suspension_hil.signals import MEASURED_COLUMNS, STATE_COLUMNS
 
+from tests.helpers.rig import HIL, PORT, ROOT, parse_log, rig, scenario_file
+
 pytestmark = pytest.mark.rig
 
-ROOT = Path(__file__).resolve().parents[1]
-HIL = [sys.executable, "-m", "suspension_hil.cli"]
-PORT = 30000 + os.getpid() % 10000       # a port of its own: parallel runs never meet
 MISS_BOUND = 0.02         # rig vs hil sim is compared only on a run with fewer misses than this
 TOLERANCE = 0.10          # and then agrees within this (relative), whatever the machine
 EARLY = 2                 # cycles a frame may come early (suspension_hil.can.monitor._EARLY)
-
-
-def scenario_file(tmp_path, extra="", port=PORT):
-    """3 s on the bump with a 2.4 kN force limit, so that command clamping happens and the
-    status signal carrying it is exercised (sensor clipping is in tests/test_nodes.py: a clipped
-    accelerometer feeds back into a loop that a missed deadline can push into a limit cycle)."""
-    path = tmp_path / "scenario.toml"
-    path.write_text(f"""
-[run]
-duration_s = 3.0
-[plant]
-road = "bump"
-[controller]
-law = "fapismc-designed"
-force_limit_n = 2400.0
-[link.bus]
-port = {port}
-{extra}""")
-    return path
-
-
-def rig(tmp_path, *args, name="run", timeout=180):
-    out = tmp_path / name
-    r = subprocess.run(HIL + ["rig", "--quiet", "--out", str(out), *args], cwd=ROOT,
-                       capture_output=True, text=True, timeout=timeout)
-    return r, out
 
 
 @pytest.fixture(scope="module")
@@ -176,15 +148,6 @@ def test_run_folder_holds_timing_link_faults_and_bus(clean_run):
     frames = parse_log(out / "can.log")
     assert m["bus"]["observed_frames"] == {f"{fid:03X}": n for fid, n in
                                            Counter(f for f, _ in frames).items()}
-
-
-def parse_log(path):
-    frames = []
-    for line in path.read_text().splitlines():
-        _, _, frame = line.split()[:3]
-        fid, data = frame.split("#")
-        frames.append((int(fid, 16), bytes.fromhex(data)))
-    return frames
 
 
 def test_every_receiver_reports_arrival_intervals_against_the_dbc_cycle(clean_run):
@@ -348,171 +311,11 @@ max_frames = 13
     assert m["link_verdict"]["verdict"] == "degraded by injected faults", m["link_verdict"]
 
 
-class Injector:
-    """Frames or raw datagrams sent on the rig's bus by a third process-like party (the tool
-    slot of hil_udp), from a thread of the test, at `rate_hz` for `count` frames."""
-
-    def __init__(self, port, make, rate_hz, count, log=None, burst=1):
-        import threading
-        from suspension_hil.can.bus import BusConfig, open_bus
-        self.bus = open_bus(BusConfig("hil_udp", port=port, sender="tool"))
-        self.make, self.rate, self.count, self.log = make, rate_hz, count, log
-        self.burst = burst               # frames sent back to back per tick
-        self.sent = 0
-        self.thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self):
-        # once the rig runs (its CAN log fills), so that every frame meets both nodes
-        assert wait_for(lambda: self.log.is_file() and self.log.stat().st_size > 20000)
-        frames = [self.make(k) for k in range(self.count)]     # made before, sent on time
-        for msg in frames:
-            self.bus.send(msg)
-            self.sent += 1
-            if self.sent % self.burst == 0:
-                time.sleep(self.burst / self.rate)
-
-    def __enter__(self):
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.thread.join(60)
-        self.bus.shutdown()
-
-
-def _bad_crc_sensor_frame(_k):
-    return _one_bad_crc_sensor_frame()
-
-
-@functools.cache
-def _one_bad_crc_sensor_frame():
-    """One SensorFrame whose CRC does not check (made once: loading the DBC takes ms)."""
-    import can
-    from suspension_hil.can.codec import Codec
-    enc = Codec.from_file(SUSPENSION_DBC).encode("SensorFrame", {"BodyAcc": 1.0})
-    data = bytearray(enc.data)
-    data[0] ^= 0x5A                                   # the CRC no longer checks
-    return can.Message(arbitration_id=enc.frame_id, data=bytes(data), is_extended_id=False)
-
-
 def test_a_clean_run_says_so_and_lists_its_files(clean_run):
     _, m = clean_run
     v = m["link_verdict"]
     assert v["verdict"] == "clean" and v["failure"] is None, v
     assert all(state.startswith(("present", "written")) for state in m["files"].values())
-
-
-def test_a_bad_crc_flood_nobody_injected_fails_the_run_and_says_why(tmp_path):
-    port = PORT + 11
-    # in bursts of 10 back to back: each burst alone exhausts a monitor's error budget (5),
-    # whatever the scheduler makes of the rate
-    with Injector(port, _bad_crc_sensor_frame, 2000, 2000, tmp_path / "run/can.log",
-                  burst=10) as inj:
-        r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=port)),
-                     "--no-trace", "--duration", "8")     # long enough to take the whole flood
-    m = json.loads((out / "metrics.json").read_text())
-    v = m["link_verdict"]
-    assert inj.sent == 2000
-    assert v["verdict"] == "disturbed by frames nobody injected", v
-    # never accepted, every one that reached the controller counted (the kernel drops some of
-    # a flood on a loaded loopback: the logger saw a similar share); the controller degraded,
-    # so the run is not a success
-    sensors = m["link"]["controller"]["received"]["SensorFrame"]
-    assert sensors["accepted"] == 8000 and sensors["frames"] - 8000 == sensors["bad_crc"] > 1000
-    assert v["control_touched"] and r.returncode == 1 and "link disturbed" in m["failure"]
-    assert m["exit_codes"] == {"controller": 0, "plant": 0}
-
-
-def test_a_single_short_frame_and_a_raw_datagram_are_counted_and_harm_nothing(tmp_path):
-    import can
-    import socket as so
-    from suspension_hil.can.lean import group_of, multicast_interface
-    from suspension_hil.can.bus import LOOPBACK_GROUP
-    port = PORT + 12
-    short = lambda k: can.Message(arbitration_id=0x100, data=b"\x01", is_extended_id=False)  # noqa: E731
-    with Injector(port, short, 100, 1, tmp_path / "run/can.log"):
-        index = multicast_interface()
-        with so.socket(so.AF_INET6, so.SOCK_DGRAM) as raw:
-            raw.setsockopt(so.IPPROTO_IPV6, so.IPV6_MULTICAST_HOPS, 0)
-            raw.setsockopt(so.IPPROTO_IPV6, so.IPV6_MULTICAST_IF, index)
-            log = tmp_path / "run/can.log"
-            threading_timer = __import__("threading").Thread(target=lambda: (
-                wait_for(lambda: log.is_file() and log.stat().st_size > 20000),
-                raw.sendto(b"\xde\xad", (group_of(LOOPBACK_GROUP, "tool"), port, 0, index))))
-            threading_timer.start()
-            r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=port)),
-                         "--no-trace")
-            threading_timer.join()
-    assert r.returncode == 0, r.stderr
-    m = json.loads((out / "metrics.json").read_text())
-    assert m["complete"] and not m["failure"]
-    assert m["link"]["controller"]["received"]["SensorFrame"]["bad_length"] == 1
-    assert m["link"]["controller"]["transport"]["garbage"] == 1
-    assert m["link_verdict"]["verdict"] == "disturbed by frames nobody injected"
-    assert m["bus"]["logger"]["frames"] >= 6000 and not m["bus"]["logger"]["failure"]
-
-
-def wait_for(predicate, timeout=60.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.1)
-    return False
-
-
-def start_rig(tmp_path, duration):
-    out = tmp_path / "run"
-    proc = subprocess.Popen(HIL + ["rig", "--quiet", "--scenario", str(scenario_file(tmp_path)),
-                                   "--duration", str(duration), "--out", str(out)], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    log = out / "can.log"
-    assert wait_for(lambda: log.is_file() and log.stat().st_size > 20000), "rig never ran"
-    return proc, out
-
-
-def test_sigterm_mid_run_leaves_a_complete_readable_run_folder(tmp_path):
-    proc, out = start_rig(tmp_path, 60)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
-    m = json.loads((out / "metrics.json").read_text())
-    assert "SIGTERM" in m["failure"] and m["complete"] is False
-    cycles = m["timing"]["plant_loop"]["cycles"]
-    assert 0 < cycles < 60000
-    trace = np.load(out / "traces.npz")
-    assert len(trace["t"]) == cycles
-    assert json.loads((out / "controller.json").read_text())["frames_answered"] > 0
-    assert parse_log(out / "can.log")                        # whole lines, decodable
-    assert (out / "report.md").read_text().startswith("# Rig run")
-    # the recording is merged whatever ended the run, and every expected file is accounted for
-    assert (out / "recording.rrd").stat().st_size > 10_000
-    assert all(state.startswith(("present", "written")) for state in m["files"].values()), m["files"]
-
-
-def test_a_dying_node_is_detected_and_the_other_stopped(tmp_path):
-    proc, out = start_rig(tmp_path, 60)
-    victim = next(pid for pid in os.listdir("/proc") if pid.isdigit()
-                  and _cmdline(pid).count(str(out)) and "controller" in _cmdline(pid))
-    os.kill(int(victim), signal.SIGKILL)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 1, err
-    m = json.loads((out / "metrics.json").read_text())
-    assert "controller node exited with code -9" in m["failure"]
-    assert m["exit_codes"]["plant"] == 0                     # stopped cleanly by SIGTERM
-    assert json.loads((out / "plant.json").read_text())["stopped_by"] == "signal"
-    # what the killed node never wrote is listed as missing; the plant's part is merged
-    files = m["files"]
-    assert files["controller.json"] == "missing" and files["controller_trace.npz"] == "missing"
-    assert files["plant.json"].startswith("present") and files["traces.npz"].startswith("present")
-    assert "Files missing or empty: controller.json" in (out / "report.md").read_text()
-
-
-def _cmdline(pid):
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
 
 
 @pytest.mark.parametrize("content, field", [
@@ -567,17 +370,3 @@ def test_nodes_that_never_come_up_fail_the_start_and_name_the_setting(tmp_path):
     assert r.returncode == 1, r.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert "link.startup_timeout_s" in m["failure"] and m["complete"] is False
-
-
-def test_two_minutes_at_1_khz_grow_neither_memory_nor_timing(tmp_path):
-    """The soak's question on a short run (scenarios/soak.toml asks it for an hour)."""
-    r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=PORT + 13)),
-                 "--road", "iso8608:C", "--duration", "120", timeout=400)
-    assert r.returncode == 0, r.stderr
-    m = json.loads((out / "metrics.json").read_text())
-    for node, mem in m["memory"].items():
-        assert mem["samples"] >= 100, node
-        assert mem["growth_mib"] < 8, (node, mem)            # every record preallocated
-    windows = m["timing"]["plant_windows"]
-    assert len(windows) == 10 and sum(w["cycles"] for w in windows) == 120_000
-    assert all(w["cpu_work_p50_us"] > 0 for w in windows)

@@ -119,6 +119,32 @@ def test_without_rerun_or_with_no_trace_everything_else_works(tmp_path):
 
 
 @pytest.mark.unit
+def test_a_long_recording_is_written_in_segments_that_merge_whole(tmp_path):
+    """A file sink holds an index entry per chunk until its file closes; segments bound that.
+    Three files of a 3 s recording in 1 s segments, merged by the rig's own merge: every row
+    once, the series named, the parts gone."""
+    from suspension_hil.rig.launcher import merge_traces
+    from suspension_hil.runtime.trace import TraceRecorder
+    n = 3000
+    t = np.arange(n) * 1e-3
+    arrays = {"/ride": {"a": np.sin(t), "b": t * 2}}
+    rows = [0]
+    rec = TraceRecorder(tmp_path / "plant.rrd", "seg", arrays, t, t + 1.7e9, lambda: rows[0],
+                        segment_s=1.0)
+    for k in range(0, n, 200):
+        rows[0] = k + 200
+        rec.flush()
+    rec.close()
+    assert [p.name for p in rec.parts] == ["plant.rrd", "plant-part1.rrd", "plant-part2.rrd"]
+    assert all(verify(p).returncode == 0 for p in rec.parts)
+    assert merge_traces(tmp_path) == ""
+    assert sorted(p.name for p in tmp_path.glob("*.rrd")) == ["recording.rrd"]
+    signals, _, _ = read_rrd(tmp_path / "recording.rrd")
+    np.testing.assert_array_equal(signals["/ride/a"][1], arrays["/ride"]["a"])
+    np.testing.assert_allclose(signals["/ride/b"][0], t, atol=1e-9)
+
+
+@pytest.mark.unit
 def test_analytics_are_turned_off_for_the_user(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path))
     monkeypatch.setenv("HOME", str(tmp_path))

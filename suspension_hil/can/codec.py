@@ -107,19 +107,20 @@ class Codec:
             m.counter = (counter + 1) % e2e.COUNTER_MODULO
         return Encoded(m.msg.frame_id, bytes(data), clamped, counter)
 
-    def checked_counter(self, frame_id: int, data: bytes) -> int | None:
+    def checked_counter(self, frame_id: int, data: bytes, extended: bool = False) -> int | None:
         """The E2E counter of a protected frame whose length and CRC are right, else None (a
         cheap look for whoever needs only the sequence, not the values)."""
         m = self._by_id.get(frame_id)
-        if m is None or not m.protected or len(data) != m.msg.length \
+        if m is None or m.msg.is_extended_frame != extended or not m.protected or len(data) != m.msg.length \
                 or not e2e.check(data, frame_id):
             return None
         return e2e.counter_of(data)
 
-    def decode(self, frame_id: int, data: bytes) -> Decoded:
-        """Physical values of a received payload, or a status naming what was wrong."""
+    def decode(self, frame_id: int, data: bytes, extended: bool = False) -> Decoded:
+        """Physical values of a received payload, or a status naming what was wrong. An
+        extended ID is another ID than the standard one of the same number."""
         m = self._by_id.get(frame_id)
-        if m is None:
+        if m is None or m.msg.is_extended_frame != extended:
             return Decoded(DecodeStatus.UNKNOWN_ID, frame_id)
         if len(data) != m.msg.length:
             return Decoded(DecodeStatus.BAD_LENGTH, frame_id, m.msg.name)

@@ -104,8 +104,8 @@ class MessageMonitor:
         require(cycle_s > 0, f"{name}.cycle_s", cycle_s, "must be positive")
         self.name, self.cycle_s, self.protected, self.config = name, cycle_s, protected, config
         self.timeout_s = config.timeout_cycles * cycle_s
-        self.counts = dict.fromkeys(("frames", "accepted", "invalid_episodes", "stalls_reverted",
-                                     "lost_by_time")
+        self.counts = dict.fromkeys(("frames", "accepted", "invalid_episodes",
+                                     "invalid_by_errors", "stalls_reverted", "lost_by_time")
                                     + FAULT_COUNTS, 0)
         self.valid = False
         self.last_time: float | None = None      # when the last accepted frame was handled
@@ -273,6 +273,8 @@ class MessageMonitor:
 
     def _check_budget(self):
         if self._errors >= self.config.max_errors:
+            if self.valid:                # the frames took validity away, not the clock
+                self.counts["invalid_by_errors"] += 1
             self._invalidate()
 
     def _invalidate(self):
@@ -307,7 +309,7 @@ class Receiver:
             self.counts["remote_frames"] += 1
             return None
         data = bytes(msg.data)
-        frame = self.codec.decode(msg.arbitration_id, data)
+        frame = self.codec.decode(msg.arbitration_id, data, msg.is_extended_id)
         if frame.status is DecodeStatus.UNKNOWN_ID:
             self.counts["unknown_id"] += 1
             return None

@@ -69,13 +69,17 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
         memory = MemorySampler({n: p.pid for n, p in procs.items()})
         while True:
             time.sleep(0.2)
-            memory.poll()
+            if not watcher.plant_stopped:
+                memory.poll()
             if live:
                 sys.stderr.write("\r" + watcher.line(scenario.run.duration_s))
                 sys.stderr.flush()
             codes = {n: p.poll() for n, p in procs.items()}
             if interrupted:
                 failure = f"interrupted by {interrupted[0]}"
+                break
+            if can_log.failure:                   # a full disk, say: the record is lost
+                failure = f"CAN log: {can_log.failure}"
                 break
             bad = [n for n, c in codes.items() if c not in (None, 0)]
             if bad:
@@ -106,6 +110,11 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
         for s, handler in old.items():
             signal.signal(s, handler)
     from suspension_hil.rig.report import write_rig_folder
+    if memory is not None:
+        try:
+            memory.write_csv(out / "memory.csv")
+        except OSError as err:
+            log.error("memory.csv not written: %s", err)
     if trace:                             # whatever ended the run, from what the nodes wrote
         merged = merge_traces(out)
         failure = failure or merged
@@ -130,7 +139,7 @@ def merge_traces(out: Path) -> str:
     killed, is kept beside it, unmerged)."""
     from suspension_hil.runtime.trace import APP_ID, merge, rerun_available, verify
     from suspension_hil.signals import blueprint
-    parts = [p for p in (out / "plant.rrd", out / "controller.rrd") if p.is_file()]
+    parts = [p for node in NODES for p in sorted(out.glob(f"{node}*.rrd"))]   # and segments
     if not rerun_available() or not parts:
         return ""
     good = [p for p in parts if verify(p).returncode == 0]

@@ -20,8 +20,9 @@ from suspension_hil.can.faults import FaultBus
 from suspension_hil.can.link import Link
 from suspension_hil.config import ConfigError, load_toml, output_folder
 from suspension_hil.dbc import SUSPENSION_DBC
-from suspension_hil.runtime.lifecycle import (EXIT_BAD_INPUT, EXIT_CODES, LOG_LEVELS, StopReason,
-                                              on_stop_signals, setup_logging)
+from suspension_hil.runtime.lifecycle import (EXIT_BAD_INPUT, EXIT_CODES, EXIT_UNWRITTEN,
+                                              LOG_LEVELS, StopReason, on_stop_signals,
+                                              setup_logging)
 
 log = logging.getLogger(__name__)
 FAULT_SEED_OFFSET = 0xFA17        # the fault bus's seed is the run seed plus this
@@ -68,13 +69,14 @@ def build_controller_node(scenario, bus, clock=time.perf_counter, frame_timestam
                           capacity=scenario.steps + 1000, clock=clock)
 
 
-def start_trace(node, path: Path, recording_id: str, viewer_url: str | None):
+def start_trace(node, path: Path, recording_id: str, viewer_url: str | None,
+                segment_s: float = 300.0):
     """The node's Rerun recorder, reading the node's own per-cycle arrays from a thread."""
     from suspension_hil.runtime.trace import TraceRecorder
     tr = node.trace
     recorder = TraceRecorder.create(path, recording_id, node.trace_signals(), tr["t"],
                                     tr["wall_time"], node.trace_rows, viewer_url=viewer_url,
-                                    quiet=node.quiet_s)
+                                    quiet=node.quiet_s, segment_s=segment_s)
     return recorder.start() if recorder is not None else None
 
 
@@ -104,17 +106,34 @@ def node_main(which: str, argv: list[str] | None = None) -> int:
     node = (build_plant if which == "plant" else build_controller_node)(scenario, bus)
     on_stop_signals(node.stop)
     recorder = None if a.no_trace else start_trace(node, a.out / f"{which}.rrd",
-                                                   a.recording_id or a.out.name, a.viewer_url)
+                                                   a.recording_id or a.out.name, a.viewer_url,
+                                                   scenario.run.trace_segment_s)
     try:
         report = node.run()
     finally:
         if recorder is not None:
             recorder.close()
-        node.save(a.out)
         bus.shutdown()
+        saved = _save(node, a.out, which)
+    if not saved:
+        return EXIT_UNWRITTEN
     reason = node.stopped_by or StopReason.END_OF_RUN
     log.info("%s-rt: %s", which, report["stop_detail"] or reason.value)
     return EXIT_CODES[reason]
+
+
+def _save(node, out: Path, which: str) -> bool:
+    """The node's files; a full disk is said (if stderr still can be written), not raised."""
+    try:
+        node.save(out)
+        return True
+    except OSError as err:
+        try:
+            print(f"{which}-rt: error: writing its files to {out} failed: {err}",
+                  file=sys.stderr, flush=True)
+        except OSError:
+            pass
+        return False
 
 
 def plant_main(argv: list[str] | None = None) -> int:

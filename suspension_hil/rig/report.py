@@ -8,6 +8,7 @@ controller's estimate aligned to the plant cycle it answered; NaN where it answe
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -15,13 +16,15 @@ import numpy as np
 from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.can.busload import bus_load, contract_frames
 from suspension_hil.can.codec import Codec
-from suspension_hil.rig.runfolder import save_traces
+from suspension_hil.runtime.record import save_npz
 from suspension_hil.rig.verdict import link_verdict
 from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.sim.metrics import physical_metrics
 from suspension_hil.signals import (ESTIMATE_COLUMNS, MEASURED_COLUMNS, STATE_COLUMNS,
                                     TRUE_OUTPUT_COLUMNS)
 from suspension_hil.sim.lockstep import Trace, simulate
+
+log = logging.getLogger(__name__)
 
 COMPARED = ("body_acc_rms", "body_acc_wk_rms", "susp_travel_max", "tyre_load_ratio_max",
             "force_rms")
@@ -75,6 +78,7 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
     plant_report, ctrl_report = _load(out / "plant.json"), _load(out / "controller.json")
     plant_trace, ctrl_trace = _load(out / "plant_trace.npz"), _load(out / "controller_trace.npz")
     rate = scenario.plant.rate_hz
+    unwritten = ""                  # the first file that could not be written, and why
     metrics: dict = {"exit_codes": codes, "failure": failure or None, "complete": False,
                      "transport": {k: str(v) for k, v in bus_kwargs.items()}}
     frames = contract_frames(Codec.from_file(SUSPENSION_DBC),
@@ -112,8 +116,9 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
             metrics["sim_reference"] = ref
             metrics["rig_vs_sim"] = {k: metrics["metrics"][k] / ref[k] - 1 for k in COMPARED
                                      if ref[k]}
-        save_traces(out / "traces.npz", trace.columns())
-        run_plots(trace, out / "plots")
+        unwritten = _attempt(unwritten, "traces.npz",
+                             lambda: save_npz(out / "traces.npz", trace.columns()))
+        unwritten = _attempt(unwritten, "plots", lambda: run_plots(trace, out / "plots"))
     metrics["memory"] = memory
     if plant_report:
         metrics["timing"]["plant_windows"] = windows(plant_trace, plant_report["loop"])
@@ -123,10 +128,33 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
     metrics["link_verdict"] = verdict
     if verdict["failure"] and not metrics["failure"]:
         metrics["failure"] = verdict["failure"]
+    if unwritten and not metrics["failure"]:
+        metrics["failure"] = f"writing the run folder {out} failed: {unwritten}"
     metrics["files"] = file_states(out, traced)
-    write_json(out / "metrics.json", metrics)
-    write_text(out / "report.md", report_md(scenario, metrics))
+    try:
+        write_json(out / "metrics.json", metrics)
+        write_text(out / "report.md", report_md(scenario, metrics))
+    except OSError as err:
+        raise RunFolderError(f"writing the run folder {out} failed: {err.strerror or err} "
+                             f"(metrics.json, report.md); the run: "
+                             f"{metrics['failure'] or 'no failure'}; exit codes {codes}") from err
     return metrics
+
+
+class RunFolderError(OSError):
+    """The run folder cannot take its metrics (a full disk, say): the message says what the
+    run was, since metrics.json cannot."""
+
+
+def _attempt(unwritten: str, name: str, write) -> str:
+    """Run one write of the folder; a full or unwritable disk is noted, not raised, so that
+    what can still be written is."""
+    try:
+        write()
+    except OSError as err:
+        log.error("%s not written: %s", name, err)
+        return unwritten or f"{name}: {err.strerror or err}"
+    return unwritten
 
 
 def windows(plant_trace: dict | None, loop: dict, count: int = 10) -> list[dict] | None:
@@ -152,7 +180,7 @@ def windows(plant_trace: dict | None, loop: dict, count: int = 10) -> list[dict]
 
 EXPECTED = ("scenario.toml", "can.log", "plant.json", "controller.json", "plant_trace.npz",
             "controller_trace.npz", "traces.npz", "plots/signals.png", "plots/kf_estimate.png",
-            "report.md", "metrics.json")
+            "memory.csv", "report.md", "metrics.json")
 
 
 def file_states(out: Path, traced: bool) -> dict[str, str]:
@@ -243,10 +271,11 @@ def report_md(scenario, m: dict) -> str:
                      if v["control_touched"] else "") + ".", ""]
     mem = m.get("memory") or {}
     if any(mem.values()):
-        lines += ["| node memory (RSS) | after start-up MiB | at the end MiB | growth MiB/h |",
-                  "|---|---|---|---|"]
+        lines += ["| node memory (RSS) | after start-up MiB | at the loop's end MiB | "
+                  "growth MiB/h | fitted slope MiB/h |", "|---|---|---|---|---|"]
         lines += [f"| {node} | {d['first_mib']:.1f} | {d['last_mib']:.1f} | "
-                  f"{_fmt(d['growth_mib_per_h'], '.1f')} |" for node, d in mem.items() if d]
+                  f"{_fmt(d['growth_mib_per_h'], '.1f')} | {_fmt(d.get('slope_mib_per_h'), '.1f')} |"
+                  for node, d in mem.items() if d]
         lines.append("")
     missing = [name for name, state in (m.get("files") or {}).items() if state != "written"
                and not state.startswith("present")]

@@ -7,10 +7,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import tomli_w
 
-from suspension_hil.runtime.record import write_json, write_text
+from suspension_hil.runtime.record import save_npz, write_json, write_text
 
 
 def _toml_safe(obj):
@@ -33,17 +32,10 @@ def write_run(out: Path, scenario_dict: dict, metrics: dict, trace, plots: bool 
     out.mkdir(parents=True, exist_ok=True)
     write_scenario(out, scenario_dict)
     write_json(out / "metrics.json", metrics)
-    save_traces(out / "traces.npz", trace.columns())
+    save_npz(out / "traces.npz", trace.columns())
     if plots:
         from suspension_hil.reports import plots as P
         P.run_plots(trace, out / "plots")
     return out
 
 
-def save_traces(path: Path, columns: dict) -> Path:
-    """Named columns as a compressed .npz, written atomically."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **columns)
-    tmp.replace(path)
-    return path

@@ -12,9 +12,10 @@ them are what a second sender on the ID produces.
 A second sender fails the run: whatever it sent may have been accepted as the peer's. A
 disturbance fails it when it could have touched control: at least as many unexplained bad
 frames as a monitor's error budget (`link.monitor.max_errors`; fewer cannot invalidate a
-message), and a fail-safe, a degraded controller or a run cut short. Losses that only the clock
-saw (a stalled sender) and degradations without such frames are the machine's timing, reported
-beside the verdict, not held against the link.
+message), and a run cut short, or a fail-safe or a degraded controller on a node where the error
+budget (not a timeout) took a monitor's validity away (`invalid_by_errors`). Losses that only
+the clock saw (a stalled sender) and degradations by timeouts are the machine's timing,
+reported beside the verdict, not held against the link.
 """
 from __future__ import annotations
 
@@ -38,6 +39,7 @@ def _injected(faults: dict, kinds) -> int:
 def link_verdict(link: dict, faults: dict, lifecycle: dict | None, complete: bool,
                  error_budget: int = 5) -> dict:
     seen = {"integrity": 0, "sequence": 0, "loss": 0, "foreign": 0, "lost_by_time": 0}
+    by_errors = {"plant": 0, "controller": 0}
     for node in ("plant", "controller"):
         report = link.get(node) or {}
         received = report.get("received") or {}
@@ -50,6 +52,7 @@ def link_verdict(link: dict, faults: dict, lifecycle: dict | None, complete: boo
             seen["sequence"] += sum(counts.get(k, 0) for k in SEQUENCE)
             seen["loss"] += counts.get("lost", 0) - counts.get("lost_by_time", 0)
             seen["lost_by_time"] += counts.get("lost_by_time", 0)
+            by_errors[node] += counts.get("invalid_by_errors", 0)
     unexplained = {kind: max(seen[kind] - _injected(faults, EXPLAINS[kind]), 0)
                    for kind in EXPLAINS}
     unexplained["foreign"] = seen["foreign"]
@@ -64,9 +67,9 @@ def link_verdict(link: dict, faults: dict, lifecycle: dict | None, complete: boo
         verdict = CLEAN
     lc = lifecycle or {}
     touched = []
-    if (lc.get("plant") or {}).get("fail_safe_engaged"):
+    if (lc.get("plant") or {}).get("fail_safe_engaged") and by_errors["plant"]:
         touched.append("the plant's fail-safe engaged")
-    if (lc.get("controller") or {}).get("degraded_entered"):
+    if (lc.get("controller") or {}).get("degraded_entered") and by_errors["controller"]:
         touched.append("the controller degraded")
     if not complete:
         touched.append("the run did not complete")

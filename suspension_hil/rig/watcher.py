@@ -48,7 +48,7 @@ class BusWatcher(can.Listener):
             self.first_frame = self.last_frame
         fid, data = msg.arbitration_id, bytes(msg.data)
         if fid == self._sensor_id:
-            counter = self.codec.checked_counter(fid, data)
+            counter = self.codec.checked_counter(fid, data, msg.is_extended_id)
             if counter is None:
                 self.undecoded += 1
             else:
@@ -59,7 +59,7 @@ class BusWatcher(can.Listener):
             self._commands += 1
             if self._commands % SAMPLE:
                 return
-        frame = self.codec.decode(fid, data)
+        frame = self.codec.decode(fid, data, msg.is_extended_id)
         if frame.status is not DecodeStatus.OK:
             self.undecoded += 1
         elif frame.name == "ForceCommand":

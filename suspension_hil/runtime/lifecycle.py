@@ -31,7 +31,7 @@ class StopReason(StrEnum):
     HALTED = "overruns in a row"
 
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_NO_PEER, EXIT_HALTED = 0, 2, 3, 4
+EXIT_OK, EXIT_BAD_INPUT, EXIT_NO_PEER, EXIT_HALTED, EXIT_UNWRITTEN = 0, 2, 3, 4, 5
 EXIT_CODES = {StopReason.END_OF_RUN: EXIT_OK, StopReason.SIGNAL: EXIT_OK,
               StopReason.PEER_STOPPED: EXIT_OK, StopReason.PEER_SILENT: EXIT_OK,
               StopReason.PEER_NEVER_APPEARED: EXIT_NO_PEER, StopReason.HALTED: EXIT_HALTED}

@@ -23,11 +23,26 @@ class Columns:
         return self.arrays[name]
 
     def save(self, path: Path) -> Path:
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(tmp, **{k: v[:self.rows] for k, v in self.arrays.items()})
+        return save_npz(path, {k: v[:self.rows] for k, v in self.arrays.items()})
+
+
+def _atomically(path: Path, suffix: str, write) -> Path:
+    """`write(tmp)`, then rename tmp to `path`: a reader never sees half a file, and a write
+    that fails (a full disk) leaves no temporary file behind."""
+    path = Path(path)
+    tmp = path.with_name(path.name + suffix)
+    try:
+        write(tmp)
         os.replace(tmp, path)
-        return path
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def save_npz(path: Path, columns: dict) -> Path:
+    """Named columns as a compressed .npz, written atomically."""
+    return _atomically(path, ".tmp.npz", lambda tmp: np.savez_compressed(tmp, **columns))
 
 
 def plain(obj):
@@ -50,11 +65,7 @@ def dumps_json(obj) -> str:
 
 def write_text(path: Path, text: str) -> Path:
     """Write through a temporary file and a rename: a reader never sees half a file."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
+    return _atomically(path, ".tmp", lambda tmp: tmp.write_text(text))
 
 
 def write_json(path: Path, obj) -> Path:

@@ -8,6 +8,12 @@ offline runs have none). So the loop pays nothing per sample; what the worker co
 GIL) is what `hil bench --trace` measures. Both nodes of a run use one recording id, so the viewer merges
 them. Rerun is optional: without rerun-sdk, `TraceRecorder.create` returns None and says why.
 
+A file sink keeps an index entry per chunk in memory until its file is closed (the .rrd footer),
+some 50 MiB an hour for a node's 1 kHz traces. So a long recording is written in segments of
+`segment_s` (300 s) of simulated time: `plant.rrd`, `plant-part1.rrd`, ..., and the memory stays
+flat (`parts` lists them; `rerun rrd merge` joins them, as the rig does). A switch of file holds
+the GIL for about 1 ms, once a segment.
+
 Every Rerun process the project starts runs with Rerun's analytics disabled
 (`disable_analytics`, which is `rerun analytics disable` for this user, done once).
 """
@@ -73,7 +79,7 @@ class TraceRecorder:
                  signals: Mapping[str, Mapping[str, np.ndarray]],
                  sim_time: np.ndarray, wall_time: np.ndarray | None, rows: Callable[[], int],
                  viewer_url: str | None = None, period_s: float = 0.2, blueprint=None,
-                 quiet: Callable[[], float] | None = None):
+                 quiet: Callable[[], float] | None = None, segment_s: float = 300.0):
         import rerun as rr
         self.rr = rr
         self.path = Path(path)
@@ -86,10 +92,11 @@ class TraceRecorder:
         # up to ~100 µs, so it waits for a quiet window instead of delaying the loop
         self.quiet = quiet
         self.stream = rr.RecordingStream(APP_ID, recording_id=recording_id)
-        sinks = [rr.FileSink(str(self.path))]
-        if viewer_url:
-            sinks.append(rr.GrpcSink(viewer_url))
-        self.stream.set_sinks(*sinks, default_blueprint=blueprint)
+        self.viewer_url, self.blueprint = viewer_url, blueprint
+        self.segment_s = segment_s
+        self.parts: list[Path] = []
+        self._segment_from = float(sim_time[0]) if len(sim_time) else 0.0
+        self._open_part()
         self.sent = 0
         self.batches = 0
         self.cpu_s = 0.0          # CPU time the worker spent sending (its cost to the node)
@@ -106,6 +113,18 @@ class TraceRecorder:
             rr.send_columns(entity, indexes=indexes,
                             columns=rr.Scalars.columns(scalars=np.zeros((0, len(series)))),
                             recording=self.stream)
+
+    def _open_part(self) -> None:
+        """Send from here on into a new file (the previous one is flushed and closed)."""
+        rr = self.rr
+        k = len(self.parts)
+        path = self.path if k == 0 else self.path.with_name(
+            f"{self.path.stem}-part{k}{self.path.suffix}")
+        sinks = [rr.FileSink(str(path))]
+        if self.viewer_url:
+            sinks.append(rr.GrpcSink(self.viewer_url))
+        self.stream.set_sinks(*sinks, default_blueprint=self.blueprint)
+        self.parts.append(path)
 
     @classmethod
     def create(cls, *args, **kwargs) -> "TraceRecorder | None":
@@ -151,6 +170,9 @@ class TraceRecorder:
                 time.sleep(pause_s)
         self.sent = n
         self.batches += 1
+        if float(self.sim_time[n - 1]) - self._segment_from >= self.segment_s:
+            self._segment_from = float(self.sim_time[n - 1])
+            self._open_part()
 
     def _wait_quiet(self, need_s: float = 3e-4, patience_s: float = 0.05) -> None:
         """Until the loop has `need_s` of idle time ahead (or `patience_s` has passed)."""
@@ -175,7 +197,7 @@ def merge(parts: list[Path], blueprint: Path, out: Path) -> Path:
     existing = [str(p) for p in parts if Path(p).is_file()]
     with open(out, "wb") as fh:
         subprocess.run(rerun_command() + ["rrd", "merge", *existing, str(blueprint)], stdout=fh,
-                       stderr=subprocess.PIPE, timeout=300, check=True)
+                       stderr=subprocess.PIPE, timeout=3600, check=True)     # an hour's: minutes
     return out
 
 

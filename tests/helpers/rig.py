@@ -1,0 +1,169 @@
+"""What the live rig tests share: a short scenario on a port of its own, `hil rig` as a
+subprocess, and a third party on the bus (the tool slot of hil_udp) that sends frames or raw
+datagrams from a thread of the test."""
+import functools
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+HIL = [sys.executable, "-m", "suspension_hil.cli"]
+PORT = 30000 + os.getpid() % 10000       # a port of its own: parallel runs never meet
+
+
+def scenario_file(tmp_path, extra="", port=PORT):
+    """3 s on the bump with a 2.4 kN force limit, so that command clamping happens and the
+    status signal carrying it is exercised (sensor clipping is in tests/test_nodes.py: a clipped
+    accelerometer feeds back into a loop that a missed deadline can push into a limit cycle)."""
+    path = tmp_path / "scenario.toml"
+    path.write_text(f"""
+[run]
+duration_s = 3.0
+[plant]
+road = "bump"
+[controller]
+law = "fapismc-designed"
+force_limit_n = 2400.0
+[link.bus]
+port = {port}
+{extra}""")
+    return path
+
+
+def rig(tmp_path, *args, name="run", timeout=180, **popen):
+    out = tmp_path / name
+    r = subprocess.run(HIL + ["rig", "--quiet", "--out", str(out), *args], cwd=ROOT,
+                       capture_output=True, text=True, timeout=timeout, **popen)
+    return r, out
+
+
+def metrics(out):
+    return json.loads((out / "metrics.json").read_text())
+
+
+def wait_for(predicate, timeout=60.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def rig_running(out):
+    """The run's CAN log has filled: both nodes are up and exchanging frames."""
+    log = out / "can.log"
+    return log.is_file() and log.stat().st_size > 20000
+
+
+def start_rig(tmp_path, duration, port=PORT, name="run", wait=True, extra=""):
+    out = tmp_path / name
+    proc = subprocess.Popen(HIL + ["rig", "--quiet", "--scenario",
+                                   str(scenario_file(tmp_path, extra, port=port)),
+                                   "--duration", str(duration), "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    if wait:
+        assert wait_for(lambda: rig_running(out)), "rig never ran"
+    return proc, out
+
+
+def parse_log(path):
+    frames = []
+    for line in path.read_text().splitlines():
+        _, _, frame = line.split()[:3]
+        fid, data = frame.split("#")
+        frames.append((int(fid, 16), bytes.fromhex(data) if data != "R" else b""))
+    return frames
+
+
+def node_pid(out, which):
+    """The pid of a node of the run in `out`, from /proc."""
+    for pid in os.listdir("/proc"):
+        if pid.isdigit() and str(out) in _cmdline(pid) and f"nodes {which}" in _cmdline(pid):
+            return int(pid)
+    raise AssertionError(f"no {which} node of {out} running")
+
+
+def _cmdline(pid):
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+class Injector:
+    """Frames (or raw datagrams: `make` returns bytes) sent on the rig's bus by a third party,
+    from a thread, once the rig runs: `count` of them at `rate_hz`, `burst` back to back per
+    tick. `make(k)` builds frame k beforehand, so that the sending keeps its rate."""
+
+    def __init__(self, port, make, rate_hz, count, out, burst=1):
+        from suspension_hil.can.bus import BusConfig, open_bus
+        self.bus = open_bus(BusConfig("hil_udp", port=port, sender="tool"))
+        self.port, self.out = port, out
+        self.make, self.rate, self.count, self.burst = make, rate_hz, count, burst
+        self.sent = 0
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        assert wait_for(lambda: rig_running(self.out))
+        items = [self.make(k) for k in range(self.count)]
+        for item in items:
+            if isinstance(item, bytes):
+                send_raw(item, self.port)
+            else:
+                self.bus.send(item)
+            self.sent += 1
+            if self.sent % self.burst == 0:
+                time.sleep(self.burst / self.rate)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.thread.join(120)
+        self.bus.shutdown()
+
+
+@functools.cache
+def _raw_socket():
+    import socket
+    from suspension_hil.can.lean import multicast_interface
+    index = multicast_interface()
+    raw = socket.socket(socket.AF_INET6, socket.SOCK_DGRAM)
+    raw.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, 0)
+    raw.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_IF, index)
+    return raw, index
+
+
+def send_raw(payload: bytes, port: int) -> None:
+    """A datagram that is no frame, to the tool's group of the rig's bus."""
+    from suspension_hil.can.bus import LOOPBACK_GROUP
+    from suspension_hil.can.lean import group_of
+    raw, index = _raw_socket()
+    raw.sendto(payload, (group_of(LOOPBACK_GROUP, "tool"), port, 0, index))
+
+
+@functools.cache
+def codec():
+    from suspension_hil.can.codec import Codec
+    from suspension_hil.dbc import SUSPENSION_DBC
+    return Codec.from_file(SUSPENSION_DBC)
+
+
+def frame(name, values, counter=None, corrupt=False):
+    """A frame of the contract as a third party would make it: its counter given or the
+    codec's own, its CRC right unless `corrupt`."""
+    import can
+    c = codec()
+    if counter is not None:
+        c._by_name[name].counter = counter
+    enc = c.encode(name, values)
+    data = bytearray(enc.data)
+    if corrupt:
+        data[0] ^= 0x5A
+    return can.Message(arbitration_id=enc.frame_id, data=bytes(data), is_extended_id=False)
