@@ -5,6 +5,7 @@ third party on the same bus (the tool slot of hil_udp). Counts and outcomes only
 import json
 import os
 import random
+import re
 import resource
 import signal
 import subprocess
@@ -139,6 +140,8 @@ class Follower:
 
     def _run(self):
         assert wait_for(lambda: rig_running(self.out))
+        while self.bus.recv(0) is not None:        # what came before: it follows from now on
+            pass
         end = time.monotonic() + 30
         while self.sent < self.count and time.monotonic() < end:
             msg = self.bus.recv(0.1)
@@ -359,7 +362,9 @@ def test_a_disk_that_fills_stops_the_rig_with_a_clear_error_and_no_traceback(tmp
         for node in ("plant", "controller"):                  # whatever a node could still say
             text = (out / f"{node}.stderr.txt").read_text()
             assert "Traceback" not in text, (node, text)
-        assert "-9" not in r.stderr                           # the nodes stopped, not killed
+        codes = re.search(r"exit codes \{'controller': (-?\d+), 'plant': (-?\d+)\}", r.stderr)
+        # stopped, not killed: each wrote its files or said it could not (5)
+        assert codes and set(codes.groups()) <= {"0", "5"}, r.stderr
     finally:
         if mounted:
             subprocess.run(["umount", str(disk)])

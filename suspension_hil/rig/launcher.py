@@ -148,7 +148,8 @@ def merge_traces(out: Path) -> str:
         blueprint().save(APP_ID, str(bp))
         if good:
             merge(good, bp, out / "recording.rrd")
-    except (subprocess.SubprocessError, OSError) as err:
+    except (subprocess.SubprocessError, OSError, RuntimeError) as err:   # rerun-sdk: RuntimeError
+        (out / "blueprint.rbl").unlink(missing_ok=True)
         return f"merging the Rerun recordings failed: {err}"
     for p in good + [bp]:
         p.unlink(missing_ok=True)

@@ -100,6 +100,7 @@ class TraceRecorder:
         self.sent = 0
         self.batches = 0
         self.cpu_s = 0.0          # CPU time the worker spent sending (its cost to the node)
+        self.failure = ""
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._run, name="rerun-trace", daemon=True)
         # Name the series, and warm up: the first send of an entity costs ~1 ms (16 ms for a
@@ -146,10 +147,20 @@ class TraceRecorder:
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
         except (OSError, AttributeError):
             pass
-        while not self._stop.wait(self.period_s):
+        while not self._stop.wait(self.period_s) and not self.failure:
             cpu = time.thread_time()
-            self.flush(pause_s=self.period_s / (2 * max(len(self.signals), 1)))
+            self._guarded(self.flush, pause_s=self.period_s / (2 * max(len(self.signals), 1)))
             self.cpu_s += time.thread_time() - cpu
+
+    def _guarded(self, call, **kwargs) -> None:
+        """A recording that cannot be written (a full disk) is the recorder's failure, said
+        once; the node's loop and its other files go on."""
+        try:
+            call(**kwargs)
+        except (RuntimeError, OSError) as err:      # rerun-sdk raises RuntimeError
+            if not self.failure:
+                self.failure = f"{self.path.name}: {err}"
+                log.error("Rerun recording stopped: %s", self.failure)
 
     def flush(self, pause_s: float = 0.0) -> None:
         """Send the rows added since the last call, one call per entity."""
@@ -187,9 +198,10 @@ class TraceRecorder:
         self._stop.set()
         if self._worker.is_alive():
             self._worker.join(5.0)
-        self.flush()
-        self.stream.flush()
-        self.stream.disconnect()
+        if not self.failure:
+            self._guarded(self.flush)
+        self._guarded(self.stream.flush)
+        self._guarded(self.stream.disconnect)
 
 
 def merge(parts: list[Path], blueprint: Path, out: Path) -> Path:
