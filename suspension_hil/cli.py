@@ -2,13 +2,14 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
-from controller_rt.controller import LAWS
 from suspension_hil.config import ConfigError, load_toml, output_folder
-from suspension_hil.runtime.lifecycle import LOG_LEVELS, setup_logging
-from plant_rt.roads import ROAD_HELP
+from suspension_hil.runtime.lifecycle import (EXIT_INTERRUPTED, LOG_LEVELS, STOPS,
+                                              note_stop_signals, raise_on_stop_signals,
+                                              setup_logging)
 
 
 # Command-line option -> where it goes in the scenario (an option may set several places).
@@ -39,6 +40,8 @@ def _sim_overrides(a: argparse.Namespace) -> dict:
 
 
 def add_scenario_options(p: argparse.ArgumentParser) -> None:
+    from controller_rt.controller import LAWS
+    from plant_rt.roads import ROAD_HELP
     p.add_argument("--scenario", type=Path, help="scenario TOML file (options below override it)")
     p.add_argument("--road", help=ROAD_HELP)
     p.add_argument("--controller", help=" | ".join(LAWS))
@@ -113,6 +116,8 @@ def cmd_rig(a: argparse.Namespace) -> int:
         viewer = serve(grpc_port=a.viewer_port, web_port=a.viewer_web_port)
         print(f"live viewer: {web_url(a.viewer_port, a.viewer_web_port)}", file=sys.stderr)
     try:
+        if STOPS:                         # before anything of the run exists
+            raise KeyboardInterrupt(STOPS[0])
         try:
             code = run_rig(s, out, live=not a.quiet, trace=not a.no_trace,
                            log_level=a.log_level,
@@ -181,6 +186,30 @@ def cmd_bench(a: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """SIGINT and SIGTERM are noted from main's first line (the heavy imports come after): a
+    stop before a run has begun ends `hil` with exit 130 and a word, no traceback. `hil rig`
+    acts on them where it can write its folder; the other commands are interrupted at once.
+    As the process's command (no `argv`), the signals are ignored once it has its exit code,
+    so that one during the interpreter's shutdown (which resets Python-level handlers, but not
+    SIG_IGN) cannot turn a finished run into a kill; an in-process caller (`argv` given) gets
+    its handlers back."""
+    STOPS.clear()
+    old = note_stop_signals()
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as stop:
+        print(f"hil: interrupted{f' by {stop}' if str(stop) else ''}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        if argv is not None:
+            for s, handler in old.items():
+                signal.signal(s, handler)
+        else:
+            for s in old:
+                signal.signal(s, signal.SIG_IGN)
+
+
+def _main(argv: list[str] | None) -> int:
     ap = argparse.ArgumentParser(prog="hil", description=__doc__)
     ap.add_argument("--log-level", default="WARNING", type=str.upper, choices=LOG_LEVELS,
                     help="diagnostics on stderr (the live status line stays); default WARNING")
@@ -231,6 +260,10 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=cmd_bench)
     a = ap.parse_args(argv)
     setup_logging(a.log_level)
+    if a.command != "rig":
+        raise_on_stop_signals()
+    elif STOPS:
+        raise KeyboardInterrupt(STOPS[0])
     try:
         return a.func(a)
     except ConfigError as err:

@@ -274,7 +274,7 @@ def _check_folder(out, m):
             json.loads(path.read_text())
         elif name.endswith(".npz"):
             with np.load(path) as z:
-                assert all(len(z[k]) == len(z["t"]) for k in z.files if k != "t") or True
+                assert all(len(z[k]) == len(z["t"]) for k in z.files), name
         elif name == "can.log":
             parse_log(path)
         elif name.endswith(".rrd"):
@@ -298,6 +298,10 @@ def test_twenty_signals_at_random_moments_leave_complete_folders(tmp_path):
             assert proc.returncode == 0, (i, err)
         else:
             assert proc.returncode in (130, 0), (i, proc.returncode, err)   # 0: it had just ended
+        if not out.exists():             # stopped before a run began: said, nothing to keep
+            assert proc.returncode == 130 and "hil: interrupted by SIG" in err, (i, err)
+            endings.append("before the run")
+            continue
         m = metrics(out)
         assert (out / "scenario.toml").is_file() and (out / "report.md").is_file()
         for node in ("plant", "controller"):
@@ -307,8 +311,9 @@ def test_twenty_signals_at_random_moments_leave_complete_folders(tmp_path):
             assert m["files"]["traces.npz"].startswith("present"), (i, m["files"])
         _check_folder(out, m)
         endings.append("ended" if ended_first else proc.returncode)
-        for name, state in m["files"].items():
-            assert state != "empty", (i, name)
+        for name, state in m["files"].items():     # empty only for a bus that had no frame
+            assert state != "empty" or (name == "can.log" and
+                                        m["bus"]["logger"]["frames"] == 0), (i, name)
     assert endings.count(130) >= 10, endings          # most were interrupted, not finished
 
 
@@ -362,9 +367,14 @@ def test_a_disk_that_fills_stops_the_rig_with_a_clear_error_and_no_traceback(tmp
         for node in ("plant", "controller"):                  # whatever a node could still say
             text = (out / f"{node}.stderr.txt").read_text()
             assert "Traceback" not in text, (node, text)
-        codes = re.search(r"exit codes \{'controller': (-?\d+), 'plant': (-?\d+)\}", r.stderr)
+        if (out / "metrics.json").is_file():         # a file-size limit leaves room for it
+            codes = {str(c) for c in metrics(out)["exit_codes"].values()}
+        else:                                         # a full disk: the message has them
+            found = re.search(r"exit codes \{'controller': (-?\d+), 'plant': (-?\d+)\}",
+                              r.stderr)
+            codes = set(found.groups()) if found else {"none in the message"}
         # stopped, not killed: each wrote its files or said it could not (5)
-        assert codes and set(codes.groups()) <= {"0", "5"}, r.stderr
+        assert codes <= {"0", "5"}, r.stderr
     finally:
         if mounted:
             subprocess.run(["umount", str(disk)])

@@ -21,10 +21,11 @@ from suspension_hil.rig.canlog import CanLog
 from suspension_hil.rig.memory import MemorySampler
 from suspension_hil.rig.runfolder import write_scenario
 from suspension_hil.rig.watcher import BusWatcher
+from suspension_hil.runtime.lifecycle import EXIT_INTERRUPTED, STOPS, note_stop_signals
 
 log = logging.getLogger(__name__)
 
-EXIT_OK, EXIT_NODE_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+EXIT_OK, EXIT_NODE_FAILED = 0, 1
 NODES = ("controller", "plant")      # the controller first: the plant waits for it
 HANG_S = 5.0                        # no frame on the bus this long while running: hung
 
@@ -34,6 +35,15 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
     """Run both nodes; returns the exit code. `scenario` is already resolved and valid.
     `trace`: each node records Rerun traces, merged into `recording.rrd` at the end;
     `viewer_url`: the nodes also stream to that live viewer."""
+    old = note_stop_signals()             # from here to the folder written: noted, not raised
+    try:
+        return _run(scenario, out, live, trace, viewer_url, log_level, STOPS)
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
+def _run(scenario, out, live, trace, viewer_url, log_level, interrupted) -> int:
     out.mkdir(parents=True, exist_ok=True)
     bus_kwargs = resolve_bus(scenario.link.bus)        # a bad transport fails before any start
     scenario_file = write_scenario(out, scenario.to_dict())
@@ -45,12 +55,7 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
     procs: dict[str, subprocess.Popen] = {}
     memory = None
     stderr = {}
-    interrupted = []
     failure = ""
-
-    def on_signal(signum, _frame):
-        interrupted.append(signal.Signals(signum).name)
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     start = time.monotonic()
     try:
         for name in NODES:
@@ -107,8 +112,6 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
             sys.stderr.write("\n")
         logger = can_log.stop()
         log_bus.shutdown()
-        for s, handler in old.items():
-            signal.signal(s, handler)
     from suspension_hil.rig.report import write_rig_folder
     if memory is not None:
         try:

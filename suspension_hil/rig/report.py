@@ -106,8 +106,11 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
             "controller": {k: (ctrl_report or {}).get(k) for k in (
                 "stopped_by", "degraded_entered", "recovered", "events", "frames_answered",
                 "predictions_only")}}
-    if plant_trace is not None and len(plant_trace["t"]) >= 1:     # however short the run was
+    if plant_trace is not None:            # however short the run was (no cycle: no rows)
         trace = merged_trace(plant_trace, ctrl_trace)
+        unwritten = _attempt(unwritten, "traces.npz",
+                             lambda: save_npz(out / "traces.npz", trace.columns()))
+    if plant_trace is not None and len(plant_trace["t"]) >= 1:
         metrics["metrics"] = physical_metrics(trace, rate)
         complete = len(trace.t) == scenario.steps
         metrics["complete"] = complete
@@ -116,8 +119,6 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
             metrics["sim_reference"] = ref
             metrics["rig_vs_sim"] = {k: metrics["metrics"][k] / ref[k] - 1 for k in COMPARED
                                      if ref[k]}
-        unwritten = _attempt(unwritten, "traces.npz",
-                             lambda: save_npz(out / "traces.npz", trace.columns()))
         unwritten = _attempt(unwritten, "plots", lambda: run_plots(trace, out / "plots"))
     metrics["memory"] = memory
     if plant_report:

@@ -32,9 +32,33 @@ class StopReason(StrEnum):
 
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_NO_PEER, EXIT_HALTED, EXIT_UNWRITTEN = 0, 2, 3, 4, 5
+EXIT_INTERRUPTED = 130              # the launcher's, as a shell's for SIGINT
 EXIT_CODES = {StopReason.END_OF_RUN: EXIT_OK, StopReason.SIGNAL: EXIT_OK,
               StopReason.PEER_STOPPED: EXIT_OK, StopReason.PEER_SILENT: EXIT_OK,
               StopReason.PEER_NEVER_APPEARED: EXIT_NO_PEER, StopReason.HALTED: EXIT_HALTED}
+
+
+STOPS: list[str] = []           # the stop signals this process received (names), in order
+
+
+def note_stop_signals() -> dict:
+    """From here on SIGINT and SIGTERM are noted in STOPS, not raised, so that a stop at any
+    moment is acted on where the caller checks, with everything recorded written (a raised
+    KeyboardInterrupt would cut a file or an import in half). Returns the old handlers."""
+    def note(signum, _frame):
+        STOPS.append(signal.Signals(signum).name)
+    return {s: signal.signal(s, note) for s in (signal.SIGINT, signal.SIGTERM)}
+
+
+def raise_on_stop_signals() -> None:
+    """From here on SIGINT and SIGTERM raise KeyboardInterrupt naming the signal (a long
+    computation with nothing to save stops at once); one already noted raises now."""
+    def interrupt(signum, _frame):
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, interrupt)
+    if STOPS:
+        raise KeyboardInterrupt(STOPS[0])
 
 
 def on_stop_signals(stop: Callable[[], None]) -> None:
