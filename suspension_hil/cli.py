@@ -62,6 +62,7 @@ def scenario_from_args(a: argparse.Namespace):
 
 
 def cmd_sim(a: argparse.Namespace) -> int:
+    from suspension_hil.checks import evaluate, failed, table_md, write_junit
     from suspension_hil.sim.metrics import physical_metrics
     from suspension_hil.rig.runfolder import write_run
     from suspension_hil.runtime.record import dumps_json
@@ -71,6 +72,9 @@ def cmd_sim(a: argparse.Namespace) -> int:
         output_folder(a.out)
     trace = simulate(s)
     result = {"metrics": physical_metrics(trace, s.plant.rate_hz), "scenario": s.to_dict()}
+    result["checks"] = evaluate(s.checks, result["metrics"])          # offline: metrics only
+    if a.junit:
+        write_junit(a.junit, f"hil sim {s.controller.law}", result["checks"])
     if a.out:
         write_run(a.out, s.to_dict(), result["metrics"], trace)
         if not a.no_trace:
@@ -82,9 +86,10 @@ def cmd_sim(a: argparse.Namespace) -> int:
     else:
         for k, v in result["metrics"].items():
             print(f"{k:22s} {v:.6g}")
+        print("\n".join(table_md(result["checks"])), end="")
         if a.out:
             print(f"run folder: {a.out}")
-    return 0
+    return 1 if failed(result["checks"]) else 0
 
 
 def cmd_reproduce(a: argparse.Namespace) -> int:
@@ -121,7 +126,8 @@ def cmd_rig(a: argparse.Namespace) -> int:
         try:
             code = run_rig(s, out, live=not a.quiet, trace=not a.no_trace,
                            log_level=a.log_level,
-                           viewer_url=grpc_url(a.viewer_port) if viewer else None)
+                           viewer_url=grpc_url(a.viewer_port) if viewer else None,
+                           junit=a.junit)
         except OSError as err:            # the folder cannot be written (a full disk, say)
             print(f"hil: error: {err if err.filename is None else _os_error(err)}",
                   file=sys.stderr)
@@ -219,6 +225,7 @@ def _main(argv: list[str] | None) -> int:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", type=Path, help="write the run folder here")
     p.add_argument("--no-trace", action="store_true", help="no recording.rrd in the run folder")
+    p.add_argument("--junit", type=Path, help="the scenario's [[checks]] as JUnit XML here")
     p.set_defaults(func=cmd_sim)
     p = sub.add_parser("reproduce", help="every preset on the paper's roads, with report.md")
     p.add_argument("--out", type=Path, required=True)
@@ -237,6 +244,7 @@ def _main(argv: list[str] | None) -> int:
     p.add_argument("--viewer-web-port", type=int, default=9090, help="its HTTP port")
     from suspension_hil.can.bus import add_bus_arguments
     add_bus_arguments(p)
+    p.add_argument("--junit", type=Path, help="the scenario's [[checks]] as JUnit XML here")
     p.set_defaults(func=cmd_rig)
     p = sub.add_parser("view", help="serve a run's recording.rrd in Rerun's web viewer")
     p.add_argument("run", type=Path, help="run folder (or an .rrd file)")

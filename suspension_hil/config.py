@@ -90,6 +90,10 @@ def build(cls: type, mapping: Mapping[str, Any] | None, where: str = "") -> Any:
     for key in mapping:
         require(key in fields, f"{prefix}{key}", mapping[key],
                 f"unknown key (known: {', '.join(sorted(fields))})")
+    for name, f in fields.items():
+        require(name in mapping or f.default is not dataclasses.MISSING
+                or f.default_factory is not dataclasses.MISSING, f"{prefix}{name}", None,
+                "missing: it has no default")
     kwargs = {k: _coerce(hints[k], v, f"{prefix}{k}") for k, v in mapping.items()}
     try:
         return cls(**kwargs)

@@ -14,6 +14,7 @@ from controller_rt.controller import ControllerConfig
 from suspension_hil.config import ConfigError, as_dict, build, finite, require
 from suspension_hil.runtime.cycle import TimingConfig
 from suspension_hil.can.faults import FaultRule, parse_rules
+from suspension_hil.checks import Check, parse_checks
 from suspension_hil.can.link import LinkConfig
 from plant_rt.plant import PlantConfig
 
@@ -39,6 +40,7 @@ class Scenario:
     link: LinkConfig = field(default_factory=LinkConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     faults: tuple[FaultRule, ...] = ()     # injected by the plant node's bus (both directions)
+    checks: tuple[Check, ...] = ()         # the run's verdict (suspension_hil.checks)
 
     @property
     def steps(self) -> int:
@@ -57,7 +59,8 @@ class Scenario:
         return as_dict(self)
 
 
-SECTIONS = ("run", "plant", "controller", "link", "timing", "faults")
+SECTIONS = ("run", "plant", "controller", "link", "timing", "faults", "checks")
+ARRAYS = ("faults", "checks")            # arrays of tables: [[faults]], [[checks]]
 # Each node preallocates its per-cycle records for the whole run (plant: ~30 float columns and
 # the loop's 5; controller: ~20), so the bound keeps a node under ~2.5 GiB, `hil sim` likewise.
 TRACE_BYTES_PER_STEP = 320
@@ -79,9 +82,12 @@ def _check_shapes(data: Mapping[str, Any], where: str = "") -> None:
     anything is merged: a scalar where a table belongs is an error, never replaced."""
     for key, value in data.items():
         field = f"{where}{key}"
-        if not where and key == "faults":
+        if not where and key in ARRAYS:
             require(isinstance(value, (list, tuple)), field, value,
-                    "must be an array of tables ([[faults]])")
+                    f"must be an array of tables ([[{key}]])")
+            for i, entry in enumerate(value):
+                require(isinstance(entry, Mapping), f"{field}[{i}]", entry,
+                        f"must be a table ([[{key}]])")
             continue
         if not where:
             require(isinstance(value, Mapping), field, value, f"must be a table ([{key}])")
@@ -111,7 +117,5 @@ def resolve(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
                           f"must equal plant.rate_hz ({plant.rate_hz}) in lockstep")
     link = build(LinkConfig, merged.get("link"), "link")
     timing = build(TimingConfig, merged.get("timing"), "timing")
-    faults = merged.get("faults") or []
-    require(isinstance(faults, (list, tuple)), "faults", faults,
-            "must be an array of tables ([[faults]])")
-    return Scenario(run, plant, controller, link, timing, parse_rules(faults))
+    return Scenario(run, plant, controller, link, timing, parse_rules(merged.get("faults") or []),
+                    parse_checks(merged.get("checks") or []))

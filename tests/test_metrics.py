@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from suspension_hil.sim.metrics import error_criteria, rms, wk_filter, wk_gain, wk_sos
+from suspension_hil.sim.metrics import error_criteria, physical_metrics, rms, wk_filter, wk_gain, wk_sos
 
 pytestmark = pytest.mark.unit
 
@@ -47,3 +47,11 @@ def test_digital_wk_filter_weights_a_sine_like_the_table():
 def test_error_criteria():
     c = error_criteria(np.array([1.0, -1.0, 2.0, 0.0]))
     assert c == {"SSE": 6.0, "MAE": 1.0, "MSE": 1.5, "N": 4}
+
+
+def test_metric_names_are_the_keys_physical_metrics_gives():
+    from suspension_hil.sim.lockstep import simulate
+    from suspension_hil.signals import METRIC_NAMES
+    from suspension_hil.scenario import resolve
+    s = resolve({"run": {"duration_s": 0.2}})
+    assert tuple(physical_metrics(simulate(s), s.plant.rate_hz)) == METRIC_NAMES

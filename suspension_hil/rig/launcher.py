@@ -31,19 +31,21 @@ HANG_S = 5.0                        # no frame on the bus this long while runnin
 
 
 def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
-            viewer_url: str | None = None, log_level: str = "WARNING") -> int:
+            viewer_url: str | None = None, log_level: str = "WARNING",
+            junit: Path | None = None) -> int:
     """Run both nodes; returns the exit code. `scenario` is already resolved and valid.
     `trace`: each node records Rerun traces, merged into `recording.rrd` at the end;
-    `viewer_url`: the nodes also stream to that live viewer."""
+    `viewer_url`: the nodes also stream to that live viewer; `junit`: the checks' verdicts
+    as JUnit XML there."""
     old = note_stop_signals()             # from here to the folder written: noted, not raised
     try:
-        return _run(scenario, out, live, trace, viewer_url, log_level, STOPS)
+        return _run(scenario, out, live, trace, viewer_url, log_level, STOPS, junit)
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
 
 
-def _run(scenario, out, live, trace, viewer_url, log_level, interrupted) -> int:
+def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit) -> int:
     out.mkdir(parents=True, exist_ok=True)
     bus_kwargs = resolve_bus(scenario.link.bus)        # a bad transport fails before any start
     scenario_file = write_scenario(out, scenario.to_dict())
@@ -126,6 +128,9 @@ def _run(scenario, out, live, trace, viewer_url, log_level, interrupted) -> int:
     failure = failure or (f"CAN log: {logger['failure']}" if logger["failure"] else "")
     metrics = write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger, traced=trace,
                                memory=memory.summary() if memory else None)
+    if junit is not None:
+        from suspension_hil.checks import write_junit
+        write_junit(junit, f"hil rig {out.name}", metrics["checks"])
     if interrupted:
         return EXIT_INTERRUPTED
     return EXIT_NODE_FAILED if metrics["failure"] else EXIT_OK

@@ -17,6 +17,7 @@ from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.can.busload import bus_load, contract_frames
 from suspension_hil.can.codec import Codec
 from suspension_hil.runtime.record import save_npz
+from suspension_hil.checks import evaluate, failed, table_md
 from suspension_hil.rig.verdict import link_verdict
 from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.sim.metrics import physical_metrics
@@ -129,6 +130,12 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
     metrics["link_verdict"] = verdict
     if verdict["failure"] and not metrics["failure"]:
         metrics["failure"] = verdict["failure"]
+    metrics["rig_quantities"] = rig_quantities(metrics, plant_trace)
+    metrics["checks"] = evaluate(scenario.checks, metrics.get("metrics") or {},
+                                 metrics["rig_quantities"])
+    bad_checks = failed(metrics["checks"])
+    if bad_checks and not metrics["failure"]:
+        metrics["failure"] = f"checks failed: {', '.join(bad_checks)}"
     if unwritten and not metrics["failure"]:
         metrics["failure"] = f"writing the run folder {out} failed: {unwritten}"
     metrics["files"] = file_states(out, traced)
@@ -140,6 +147,51 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
                              f"(metrics.json, report.md); the run: "
                              f"{metrics['failure'] or 'no failure'}; exit codes {codes}") from err
     return metrics
+
+
+# who receives each frame of the contract: its corruptions are that node's to catch
+RECEIVER = {"SensorFrame": "controller", "PlantStatus": "controller", "ForceCommand": "plant",
+            "ControllerStatus": "plant"}
+
+
+def rig_quantities(m: dict, plant_trace: dict | None) -> dict:
+    """The link and timing quantities [[checks]] can name (suspension_hil.checks)."""
+    out: dict = {}
+    loop = (m.get("timing") or {}).get("plant_loop") or {}
+    if loop.get("cycles"):
+        out["miss_rate"] = m["timing"]["plant_deadline_misses"] / loop["cycles"]
+    if m.get("link") and m.get("link_verdict"):
+        codec = Codec.from_file(SUSPENSION_DBC)
+        accepted = 0
+        for fid, n in ((m.get("faults") or {}).get("corrupt") or {}).items():
+            name = codec.decode(int(fid, 16), b"").name
+            counts = ((m["link"].get(RECEIVER.get(name, "")) or {}).get("received") or {}).get(
+                name, {})
+            caught = sum(counts.get(k, 0) for k in ("bad_crc", "bad_length", "undecodable"))
+            accepted += max(n - caught, 0)
+        out["corrupt_accepted"] = accepted
+        out["frames_nobody_injected"] = sum(m["link_verdict"]["unexplained"].values())
+    if plant_trace is not None and len(plant_trace["t"]):
+        out.update(fail_safe_episodes(plant_trace["deadline_miss"], plant_trace["fail_safe"]))
+    return out
+
+
+def fail_safe_episodes(miss: np.ndarray, fail_safe: np.ndarray) -> dict:
+    """The longest run of missed commands up to each fail-safe engagement, and the most cycles
+    with commands back before each release (0 when it never engaged)."""
+    miss, on = np.asarray(miss) > 0, np.asarray(fail_safe) > 0
+    engage = np.flatnonzero(on[1:] & ~on[:-1]) + 1
+    release = np.flatnonzero(~on[1:] & on[:-1]) + 1
+    to_engage, to_release = [], []
+    for e in engage:
+        good = np.flatnonzero(~miss[:e + 1])
+        to_engage.append(int(e - good[-1]) if good.size else int(e + 1))
+        after = release[release > e]
+        if after.size:
+            back = np.flatnonzero(~miss[e:after[0] + 1])
+            to_release.append(int(after[0] - (e + back[0])) if back.size else 0)
+    return {"fail_safe_cycles": max(to_engage, default=0),
+            "recovery_cycles": max(to_release, default=0)}
 
 
 class RunFolderError(OSError):
@@ -270,6 +322,7 @@ def report_md(scenario, m: dict) -> str:
                   f"faults: {v['unexplained']}"
                   + (f"; control touched: {', '.join(v['control_touched'])}"
                      if v["control_touched"] else "") + ".", ""]
+    lines += table_md(m.get("checks") or [])
     mem = m.get("memory") or {}
     if any(mem.values()):
         lines += ["| node memory (RSS) | after start-up MiB | at the loop's end MiB | "
