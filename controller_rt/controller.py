@@ -16,7 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from controller_rt import design
+from controller_rt import design, plugins
 from controller_rt.kalman import KalmanFilter, process_noise
 from controller_rt.laws import AdaptationConfig, Fapismc, Passive, Skyhook, StateFeedback
 from suspension_hil.config import finite, loop_rate, require
@@ -97,9 +97,13 @@ class ControllerConfig:
     comfort: design.ComfortWeights = field(default_factory=design.ComfortWeights)
     fapismc_paper: SmcConfig = field(default_factory=SmcConfig)
     fapismc_designed: DesignedSmcConfig = field(default_factory=DesignedSmcConfig)
+    options: dict = field(default_factory=dict)     # for a plugin law (controller_rt.plugins)
 
     def __post_init__(self):
-        require(self.law in LAWS, "law", self.law, f"unknown controller; known: {', '.join(LAWS)}")
+        known = (*LAWS, *plugins.available())
+        require(self.law in known, "law", self.law, f"unknown controller; known: {', '.join(known)}")
+        require(isinstance(self.options, dict), "options", self.options,
+                "must be a table ([controller.options])")
         loop_rate("rate_hz", self.rate_hz)
         finite("force_limit_n", self.force_limit_n, positive=True)
         finite("skyhook_c_n_s_per_m", self.skyhook_c_n_s_per_m, nonneg=True)
@@ -156,7 +160,10 @@ def build_controller(cfg: ControllerConfig) -> Controller:
         return design.continuous_kalman_gain(ss, q_road, kc.force_std_n, dt, R)
 
     law = cfg.law
-    if law == "passive":
+    if law not in LAWS:
+        impl = plugins.load(law, plugins.LawContext(dt, cfg.params, model, cfg.force_limit_n,
+                                                    cfg.options), "controller.law")
+    elif law == "passive":
         impl = Passive()
     elif law == "lqr":
         impl = StateFeedback(design.paper_lqr_gain(ss))

@@ -28,6 +28,7 @@ from suspension_hil.runtime.record import Columns, write_json
 from suspension_hil.signals import ESTIMATE_COLUMNS, MEASURED_COLUMNS, rerun_signals
 
 log = logging.getLogger(__name__)
+PLUGIN_LAW_INDEX = 255              # CmdLaw of a plugin law (the DBC says so)
 
 TRACE_COLUMNS = ("index", "t", "wall_time", "t_recv", *MEASURED_COLUMNS, *ESTIMATE_COLUMNS,
                  "sigma", "k_hat", "force_cmd", "cmd_flags", "mode", "compute_us",
@@ -44,7 +45,8 @@ class ControllerNode:
         self.period = 1.0 / config.rate_hz
         self.deadline_s = timing.deadline_fraction * self.period
         self.controller = build_controller(config)
-        self.law_index = list(LAWS).index(config.law)
+        # a built-in law's index on the bus; 255 for a plugin law (its name is in the report)
+        self.law_index = list(LAWS).index(config.law) if config.law in LAWS else PLUGIN_LAW_INDEX
         self.mode = Mode.CONFIGURE
         self.trace = Columns(capacity, TRACE_COLUMNS)
         self.deadline_misses = 0

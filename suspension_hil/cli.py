@@ -114,6 +114,9 @@ def cmd_rig(a: argparse.Namespace) -> int:
         data = {**data, "faults": faults.get("faults", [])}
     from suspension_hil.scenario import resolve
     s = resolve(data, _merge(a_overrides, bus_overrides(a)))
+    from controller_rt.controller import LAWS, build_controller
+    if s.controller.law not in LAWS:      # a plugin law: loaded and probed before any start
+        build_controller(s.controller)
     out = output_folder(a.out or Path("runs") / time.strftime("rig-%Y%m%d-%H%M%S"))
     viewer = None
     if a.viewer:
