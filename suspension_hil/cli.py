@@ -114,6 +114,9 @@ def cmd_rig(a: argparse.Namespace) -> int:
         data = {**data, "faults": faults.get("faults", [])}
     from suspension_hil.scenario import resolve
     s = resolve(data, _merge(a_overrides, bus_overrides(a)))
+    from suspension_hil.rig.canlog import check_desk_log
+    for path in a.log or ():
+        check_desk_log(path)
     from controller_rt.controller import LAWS, build_controller
     if s.controller.law not in LAWS:      # a plugin law: loaded and probed before any start
         build_controller(s.controller)
@@ -130,7 +133,7 @@ def cmd_rig(a: argparse.Namespace) -> int:
             code = run_rig(s, out, live=not a.quiet, trace=not a.no_trace,
                            log_level=a.log_level,
                            viewer_url=grpc_url(a.viewer_port) if viewer else None,
-                           junit=a.junit)
+                           junit=a.junit, desk_logs=tuple(a.log or ()))
         except OSError as err:            # the folder cannot be written (a full disk, say)
             print(f"hil: error: {err if err.filename is None else _os_error(err)}",
                   file=sys.stderr)
@@ -248,6 +251,9 @@ def _main(argv: list[str] | None) -> int:
     from suspension_hil.can.bus import add_bus_arguments
     add_bus_arguments(p)
     p.add_argument("--junit", type=Path, help="the scenario's [[checks]] as JUnit XML here")
+    p.add_argument("--log", type=Path, action="append", metavar="FILE",
+                   help="the bus also as FILE (.blf, .asc, .trc or .mf4, by python-can's "
+                        "writers; relative to the run folder); repeatable")
     p.set_defaults(func=cmd_rig)
     p = sub.add_parser("view", help="serve a run's recording.rrd in Rerun's web viewer")
     p.add_argument("run", type=Path, help="run folder (or an .rrd file)")

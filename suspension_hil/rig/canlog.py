@@ -9,6 +9,10 @@ channel name (never one from the wire), 3 hex digits for standard IDs and 8 for 
 `R` for remote frames, as `cantools decode` and `canplayer` read it. It measures its own thread
 CPU time per frame, which the run folder reports. A frame of any shape is data; a receive or
 write error is kept as the logger's failure, and the thread goes on watching.
+
+Beside it, `hil rig --log FILE` writes the same frames in a format the desk tools read, through
+python-can's own writers (`DESK_FORMATS`: Vector BLF and ASC, PEAK TRC, ASAM MF4 with the
+`logs` extra), with the logger's channel too.
 """
 from __future__ import annotations
 
@@ -36,11 +40,33 @@ def candump_line(msg: can.Message, channel: str) -> str:
     return f"({msg.timestamp or time.time():.6f}) {channel} {fid}#{data}\n"
 
 
-class CanLog:
-    """Records `bus` into `path` from a thread; `watcher.on_message_received` sees each frame."""
+DESK_FORMATS = (".blf", ".asc", ".trc", ".mf4")
 
-    def __init__(self, bus: can.BusABC, path: Path, channel: str, watcher, batch_s: float = 0.02):
+
+def check_desk_log(path: Path) -> Path:
+    """A `--log` file python-can can write here, or a ConfigError naming it."""
+    from suspension_hil.config import ConfigError
+    path = Path(path)
+    if path.suffix.lower() not in DESK_FORMATS:
+        raise ConfigError("--log", str(path), f"the format goes by the suffix: one of "
+                          f"{', '.join(DESK_FORMATS)} (can.log is always written)")
+    if path.suffix.lower() == ".mf4":
+        try:
+            import asammdf  # noqa: F401
+        except ImportError:
+            raise ConfigError("--log", str(path), "MF4 needs asammdf: pip install "
+                              "'suspension-hil[logs]' (python-can[mf4])") from None
+    return path
+
+
+class CanLog:
+    """Records `bus` into `path` from a thread; `watcher.on_message_received` sees each frame;
+    `desk` are more files (DESK_FORMATS) written by python-can's writers from the same frames."""
+
+    def __init__(self, bus: can.BusABC, path: Path, channel: str, watcher, batch_s: float = 0.02,
+                 desk: tuple[Path, ...] = ()):
         self.bus, self.path, self.channel, self.watcher = bus, Path(path), channel, watcher
+        self.desk = [can.Logger(str(p)) for p in desk]
         self.batch_s = batch_s
         self.frames = 0
         self.undecodable = 0          # what the transport could not even make a frame of
@@ -75,6 +101,13 @@ class CanLog:
                     write("".join([candump_line(msg, channel) for msg in batch]))
                 except OSError as err:
                     self._fail(f"writing {self.path} failed: {err}")
+                for writer in self.desk:
+                    try:
+                        for msg in batch:
+                            msg.channel = channel       # the logger's, never the wire's
+                            writer.on_message_received(msg)
+                    except OSError as err:
+                        self._fail(f"writing {writer.file.name} failed: {err}")
         self.cpu_s = time.thread_time() - cpu0
 
     def _drain(self) -> list[can.Message]:
@@ -98,10 +131,11 @@ class CanLog:
         """Stop, flush and close; returns the logger's figures for the run folder."""
         self._stop.set()
         self._thread.join(5.0)
-        try:
-            self._file.close()
-        except OSError as err:
-            self._fail(f"closing {self.path} failed: {err}")
+        for closing in [self._file.close] + [w.stop for w in self.desk]:
+            try:
+                closing()
+            except OSError as err:
+                self._fail(f"closing a log in {self.path.parent} failed: {err}")
         return {"frames": self.frames, "cpu_s": self.cpu_s, "undecodable": self.undecodable,
                 "cpu_us_per_frame": self.cpu_s * 1e6 / self.frames if self.frames else None,
                 "failure": self.failure or None}

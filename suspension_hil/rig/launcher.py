@@ -32,20 +32,23 @@ HANG_S = 5.0                        # no frame on the bus this long while runnin
 
 def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
             viewer_url: str | None = None, log_level: str = "WARNING",
-            junit: Path | None = None) -> int:
+            junit: Path | None = None, desk_logs: tuple[Path, ...] = ()) -> int:
     """Run both nodes; returns the exit code. `scenario` is already resolved and valid.
     `trace`: each node records Rerun traces, merged into `recording.rrd` at the end;
     `viewer_url`: the nodes also stream to that live viewer; `junit`: the checks' verdicts
-    as JUnit XML there."""
+    as JUnit XML there; `desk_logs`: the bus also in these files (canlog.DESK_FORMATS),
+    relative ones inside the run folder."""
     old = note_stop_signals()             # from here to the folder written: noted, not raised
     try:
-        return _run(scenario, out, live, trace, viewer_url, log_level, STOPS, junit)
+        return _run(scenario, out, live, trace, viewer_url, log_level, STOPS, junit,
+                    tuple(out / p for p in desk_logs))
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
 
 
-def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit) -> int:
+def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
+         desk_logs) -> int:
     out.mkdir(parents=True, exist_ok=True)
     bus_kwargs = resolve_bus(scenario.link.bus)        # a bad transport fails before any start
     scenario_file = write_scenario(out, scenario.to_dict())
@@ -53,7 +56,7 @@ def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit) 
     # the log's channel is the logger's own: the SocketCAN device, else can0 for canplayer
     channel = bus_kwargs["channel"] if bus_kwargs["interface"] == "socketcan" else "can0"
     watcher = BusWatcher(scenario.plant.rate_hz)
-    can_log = CanLog(log_bus, out / "can.log", channel, watcher).start()
+    can_log = CanLog(log_bus, out / "can.log", channel, watcher, desk=desk_logs).start()
     procs: dict[str, subprocess.Popen] = {}
     memory = None
     stderr = {}
@@ -127,7 +130,8 @@ def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit) 
         log.warning("rig run failed: %s", failure)
     failure = failure or (f"CAN log: {logger['failure']}" if logger["failure"] else "")
     metrics = write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger, traced=trace,
-                               memory=memory.summary() if memory else None)
+                               memory=memory.summary() if memory else None,
+                               extra_files=desk_logs)
     if junit is not None:
         from suspension_hil.checks import write_junit
         write_junit(junit, f"hil rig {out.name}", metrics["checks"])

@@ -74,7 +74,7 @@ def log_counts(path: Path) -> dict[str, int]:
 
 def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs: dict,
                      logger: dict | None = None, traced: bool = True,
-                     memory: dict | None = None) -> dict:
+                     memory: dict | None = None, extra_files: tuple[Path, ...] = ()) -> dict:
     from suspension_hil.reports.plots import run_plots
     plant_report, ctrl_report = _load(out / "plant.json"), _load(out / "controller.json")
     plant_trace, ctrl_trace = _load(out / "plant_trace.npz"), _load(out / "controller_trace.npz")
@@ -138,7 +138,7 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
         metrics["failure"] = f"checks failed: {', '.join(bad_checks)}"
     if unwritten and not metrics["failure"]:
         metrics["failure"] = f"writing the run folder {out} failed: {unwritten}"
-    metrics["files"] = file_states(out, traced)
+    metrics["files"] = file_states(out, traced, extra_files)
     try:
         write_json(out / "metrics.json", metrics)
         write_text(out / "report.md", report_md(scenario, metrics))
@@ -236,11 +236,14 @@ EXPECTED = ("scenario.toml", "can.log", "plant.json", "controller.json", "plant_
             "memory.csv", "report.md", "metrics.json")
 
 
-def file_states(out: Path, traced: bool) -> dict[str, str]:
-    """Every file a run folder should hold: present (with its size), empty or missing (the
-    node's stderr file says why one is missing). report.md and metrics.json are written last."""
+def file_states(out: Path, traced: bool, extra: tuple[Path, ...] = ()) -> dict[str, str]:
+    """Every file a run folder should hold (and `extra` ones asked for): present (with its
+    size), empty or missing (the node's stderr file says why one is missing). report.md and
+    metrics.json are written last."""
     states = {}
-    for name in EXPECTED + (("recording.rrd",) if traced else ()):
+    names = EXPECTED + (("recording.rrd",) if traced else ())
+    names += tuple(str(p.relative_to(out)) if p.is_relative_to(out) else str(p) for p in extra)
+    for name in names:
         path = out / name
         if name in ("report.md", "metrics.json"):
             states[name] = "written"
