@@ -149,6 +149,39 @@ def cmd_rig(a: argparse.Namespace) -> int:
     return code
 
 
+def cmd_replay(a: argparse.Namespace) -> int:
+    import numpy as np
+    from suspension_hil.rig.replay import read_log, replay
+    from suspension_hil.runtime.record import dumps_json, save_npz, write_json
+    from suspension_hil.scenario import resolve
+    scenario_path = a.scenario or a.log.parent / "scenario.toml"
+    if not scenario_path.is_file():
+        raise ConfigError("--scenario", str(scenario_path),
+                          "no scenario beside the log: name the run's scenario.toml")
+    overrides = {"controller": {"law": a.controller}} if a.controller else {}
+    s = resolve(load_toml(scenario_path), overrides)
+    frames = read_log(a.log)
+    from controller_rt.controller import build_controller
+    build_controller(s.controller)         # a bad law or plugin is named before the replay
+    result = replay(frames, s, pace=a.pace)
+    summary = {k: v for k, v in result.items() if not k.endswith("_force")}
+    if a.out:
+        output_folder(a.out).mkdir(parents=True, exist_ok=True)
+        write_json(a.out / "replay.json", summary)
+        save_npz(a.out / "replay.npz", {"recorded_force": np.array(result["recorded_force"]),
+                                        "replayed_force": np.array(result["replayed_force"])})
+    if a.json:
+        print(dumps_json(summary))
+    else:
+        print(f"{s.controller.law}: {summary['identical']} of {summary['recorded']} recorded "
+              f"commands identical ({summary['replayed']} replayed); max |dF| "
+              f"{summary['max_abs_diff_n']:.6g} N, rms {summary['rms_diff_n']:.6g} N")
+    if a.tolerance is not None:
+        off = summary["recorded"] != summary["replayed"] or summary["max_abs_diff_n"] > a.tolerance
+        return 1 if off else 0
+    return 0
+
+
 def _os_error(err: OSError) -> str:
     return f"cannot write {err.filename}: {err.strerror}"
 
@@ -255,6 +288,19 @@ def _main(argv: list[str] | None) -> int:
                    help="the bus also as FILE (.blf, .asc, .trc or .mf4, by python-can's "
                         "writers; relative to the run folder); repeatable")
     p.set_defaults(func=cmd_rig)
+    p = sub.add_parser("replay", help="a recorded run's sensor frames into a controller; "
+                                      "its commands against the recorded ones")
+    p.add_argument("log", type=Path, help="can.log of a run folder, or a BLF/ASC/TRC/MF4 file")
+    p.add_argument("--controller", help="the law to replay (default: the recorded run's)")
+    p.add_argument("--scenario", type=Path, help="default: scenario.toml beside the log")
+    p.add_argument("--pace", choices=("fast", "recorded"), default="fast",
+                   help="as fast as possible (default) or with the recorded timing")
+    p.add_argument("--tolerance", type=float,
+                   help="exit 1 if a command differs by more than this many N (or one is "
+                        "missing); without it the comparison is reported only")
+    p.add_argument("--out", type=Path, help="folder for replay.json and replay.npz")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_replay)
     p = sub.add_parser("view", help="serve a run's recording.rrd in Rerun's web viewer")
     p.add_argument("run", type=Path, help="run folder (or an .rrd file)")
     p.add_argument("--port", type=int, default=9876, help="gRPC port")

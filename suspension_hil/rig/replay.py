@@ -1,0 +1,159 @@
+"""`hil replay LOG`: a recorded drive fed into a controller, its commands against the recorded.
+
+The plant's frames of a recorded run (SensorFrame, PlantStatus: what the controller received)
+go, with their recorded timestamps, into the controller node itself (`controller_rt.node`, on
+python-can's virtual bus, its clock set to each frame's time, its timers ticked every period
+between frames), as fast as possible or at the recorded pace. The commands it sends are
+compared one by one with the ForceCommands of the log: the same controller gives the recorded
+commands back exactly; a changed one shows where and by how much it differs. A controller
+change can so be checked against a recorded drive without a plant.
+
+LOG is a candump `-l` file (`can.log` of a run folder) or any file python-can reads (BLF, ASC,
+TRC, MF4). A malformed line is a `ConfigError` naming the file and the line.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+import uuid
+from pathlib import Path
+
+import can
+import numpy as np
+
+from suspension_hil.can.codec import Codec, DecodeStatus
+
+from suspension_hil.config import ConfigError
+from suspension_hil.dbc import SUSPENSION_DBC
+from suspension_hil.runtime.lifecycle import Mode
+
+PLANT_IDS = (0x100, 0x200)                    # SensorFrame, PlantStatus: what the plant sends
+COMMAND_ID = 0x101
+
+
+def read_log(path: Path) -> list[can.Message]:
+    """Every frame of a recorded log, in order, with its timestamp."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError("log", str(path), "no such file")
+    if path.suffix.lower() == ".log":
+        return _read_candump(path)
+    try:
+        return list(can.LogReader(str(path)))
+    except (ValueError, OSError, ImportError) as err:
+        raise ConfigError("log", str(path), f"python-can cannot read it: {err}") from None
+
+
+def _read_candump(path: Path) -> list[can.Message]:
+    frames = []
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError as err:
+        raise ConfigError("log", str(path), f"not a text file ({err})") from None
+    for number, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            stamp, _channel, frame = line.split()[:3]
+            fid, data = frame.split("#")
+            msg = can.Message(timestamp=float(stamp.strip("()")), arbitration_id=int(fid, 16),
+                              is_extended_id=len(fid) > 3, is_remote_frame=data == "R",
+                              data=b"" if data == "R" else bytes.fromhex(data))
+        except ValueError as err:
+            raise ConfigError("log", f"{path}:{number}", f"not a candump -l line "
+                              f"'(seconds) CHANNEL ID#DATA': {line[:80]!r} ({err})") from None
+        frames.append(msg)
+    return frames
+
+
+@dataclasses.dataclass
+class Commands:
+    force: list
+    echo: list
+    mode: list
+
+    @classmethod
+    def of(cls, frames, codec: Codec) -> "Commands":
+        out = cls([], [], [])
+        for msg in frames:
+            if msg.arbitration_id != COMMAND_ID or msg.is_extended_id:
+                continue
+            d = codec.decode(msg.arbitration_id, bytes(msg.data))
+            if d.status is DecodeStatus.OK:
+                out.force.append(d.values["Force"])
+                out.echo.append(int(d.values["CmdEchoCounter"]))
+                out.mode.append(int(d.values["CmdMode"]))
+        return out
+
+
+class _Clock:
+    t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def replay(frames: list[can.Message], scenario, pace: str = "fast") -> dict:
+    """Feed the plant's frames to a controller node of `scenario`; compare its commands."""
+    from suspension_hil.rig.nodes import build_controller_node
+    codec = Codec.from_file(SUSPENSION_DBC)
+    recorded = Commands.of(frames, codec)
+    plant_frames = [m for m in frames if m.arbitration_id in PLANT_IDS and not m.is_extended_id]
+    if not plant_frames:
+        raise ConfigError("log", "", "holds no frame the plant sends (0x100, 0x200)")
+    channel, clock = uuid.uuid4().hex, _Clock()
+    feed = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    node_bus = can.Bus(interface="virtual", channel=channel)
+    listen = can.Bus(interface="virtual", channel=channel)
+    sent = []
+    try:
+        node = build_controller_node(scenario, node_bus, clock, frame_timestamps=True)
+        node.mode = Mode.WAIT
+        period = node.period
+        start_wall, start_t = time.perf_counter(), plant_frames[0].timestamp
+        clock.t = start_t
+        for msg in plant_frames:
+            while clock.t + period < msg.timestamp:     # the node's own timers between frames
+                clock.t += period
+                node.service(0)
+            clock.t = msg.timestamp
+            if pace == "recorded":
+                ahead = (msg.timestamp - start_t) - (time.perf_counter() - start_wall)
+                if ahead > 0:
+                    time.sleep(ahead)
+            feed.send(msg)
+            while node.service(0):
+                pass
+            sent += _drain(listen)
+            if node.stopped_by is not None:
+                break
+        sent += _drain(listen)
+    finally:
+        for bus in (feed, node_bus, listen):
+            bus.shutdown()
+    replayed = Commands.of(sent, codec)
+    return compare(recorded, replayed) | {"law": scenario.controller.law,
+                                          "plant_frames": len(plant_frames),
+                                          "recorded_force": recorded.force,
+                                          "replayed_force": replayed.force}
+
+
+def _drain(bus) -> list[can.Message]:
+    out = []
+    while (msg := bus.recv(0)) is not None:
+        out.append(msg)
+    return out
+
+
+def compare(recorded: Commands, replayed: Commands) -> dict:
+    n = min(len(recorded.force), len(replayed.force))
+    a, b = np.array(recorded.force[:n]), np.array(replayed.force[:n])
+    diff = np.abs(a - b)
+    same = (diff == 0) & (np.array(recorded.echo[:n]) == np.array(replayed.echo[:n])) \
+        & (np.array(recorded.mode[:n]) == np.array(replayed.mode[:n]))
+    first = int(np.argmin(same)) if n and not same.all() else None
+    return {"recorded": len(recorded.force), "replayed": len(replayed.force), "compared": n,
+            "identical": int(same.sum()), "max_abs_diff_n": float(diff.max()) if n else None,
+            "rms_diff_n": float(np.sqrt(np.mean(diff ** 2))) if n else None,
+            "first_difference": first,
+            "same": bool(n and same.all() and len(recorded.force) == len(replayed.force))}
