@@ -126,12 +126,15 @@ def test_a_long_recording_is_written_in_segments_that_merge_whole(tmp_path):
     from suspension_hil.rig.launcher import merge_traces
     from suspension_hil.runtime.trace import TraceRecorder
     n = 3000
-    t = np.arange(n) * 1e-3
-    arrays = {"/ride": {"a": np.sin(t), "b": t * 2}}
+    full_t = np.arange(n) * 1e-3
+    t, wall = np.full(n, np.nan), np.full(n, np.nan)   # filled as a node's loop fills them
+    arrays = {"/ride": {"a": np.sin(full_t), "b": full_t * 2}}
     rows = [0]
-    rec = TraceRecorder(tmp_path / "plant.rrd", "seg", arrays, t, t + 1.7e9, lambda: rows[0],
+    rec = TraceRecorder(tmp_path / "plant.rrd", "seg", arrays, t, wall, lambda: rows[0],
                         segment_s=1.0)
     for k in range(0, n, 200):
+        t[k:k + 200] = full_t[k:k + 200]
+        wall[k:k + 200] = full_t[k:k + 200] + 1.7e9
         rows[0] = k + 200
         rec.flush()
     rec.close()
@@ -141,7 +144,7 @@ def test_a_long_recording_is_written_in_segments_that_merge_whole(tmp_path):
     assert sorted(p.name for p in tmp_path.glob("*.rrd")) == ["recording.rrd"]
     signals, _, _ = read_rrd(tmp_path / "recording.rrd")
     np.testing.assert_array_equal(signals["/ride/a"][1], arrays["/ride"]["a"])
-    np.testing.assert_allclose(signals["/ride/b"][0], t, atol=1e-9)
+    np.testing.assert_allclose(signals["/ride/b"][0], full_t, atol=1e-9)
 
 
 @pytest.mark.unit

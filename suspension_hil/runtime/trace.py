@@ -95,7 +95,7 @@ class TraceRecorder:
         self.viewer_url, self.blueprint = viewer_url, blueprint
         self.segment_s = segment_s
         self.parts: list[Path] = []
-        self._segment_from = float(sim_time[0]) if len(sim_time) else 0.0
+        self._segment_from: float | None = None   # sim time of the segment's first row
         self._open_part()
         self.sent = 0
         self.batches = 0
@@ -181,6 +181,8 @@ class TraceRecorder:
                 time.sleep(pause_s)
         self.sent = n
         self.batches += 1
+        if self._segment_from is None:          # the arrays are filled as the loop runs
+            self._segment_from = float(self.sim_time[lo])
         if float(self.sim_time[n - 1]) - self._segment_from >= self.segment_s:
             self._segment_from = float(self.sim_time[n - 1])
             self._open_part()
