@@ -44,7 +44,9 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
     from plant_rt.roads import ROAD_HELP
     p.add_argument("--scenario", type=Path, help="scenario TOML file (options below override it)")
     p.add_argument("--road", help=ROAD_HELP)
-    p.add_argument("--controller", help=" | ".join(LAWS))
+    p.add_argument("--controller", help=" | ".join(LAWS) + " | a plugin law's name"
+                   + (" | external (an ECU of its own: only the plant is started)"
+                      if p.prog.endswith("rig") else ""))
     p.add_argument("--duration", type=float, help="seconds of simulated time")
     p.add_argument("--seed", type=int, help="seed of the road and the sensor noise")
     p.add_argument("--rate", type=float, help="plant and control rate, Hz")
@@ -104,6 +106,9 @@ def cmd_rig(a: argparse.Namespace) -> int:
     from suspension_hil.rig.launcher import run_rig
     from suspension_hil.rig.nodes import bus_overrides
     from suspension_hil.scenario import _merge
+    external = a.controller == "external"     # an ECU of its own, not a node of the rig
+    if external:
+        a.controller = None
     a_overrides = _sim_overrides(a)
     data = load_toml(a.scenario) if a.scenario else {}
     if a.faults:
@@ -118,7 +123,12 @@ def cmd_rig(a: argparse.Namespace) -> int:
     for path in a.log or ():
         check_desk_log(path)
     from controller_rt.controller import LAWS, build_controller
-    if s.controller.law not in LAWS:      # a plugin law: loaded and probed before any start
+    if external:
+        from suspension_hil.can.bus import resolve as resolve_bus
+        where = " ".join(f"{k}={v}" for k, v in resolve_bus(s.link.bus).items())
+        print(f"hil rig: the plant waits {s.link.peer_timeout_s:g} s (link.peer_timeout_s) for "
+              f"an ECU on {where}", file=sys.stderr)
+    elif s.controller.law not in LAWS:    # a plugin law: loaded and probed before any start
         build_controller(s.controller)
     out = output_folder(a.out or Path("runs") / time.strftime("rig-%Y%m%d-%H%M%S"))
     viewer = None
@@ -133,7 +143,7 @@ def cmd_rig(a: argparse.Namespace) -> int:
             code = run_rig(s, out, live=not a.quiet, trace=not a.no_trace,
                            log_level=a.log_level,
                            viewer_url=grpc_url(a.viewer_port) if viewer else None,
-                           junit=a.junit, desk_logs=tuple(a.log or ()))
+                           junit=a.junit, desk_logs=tuple(a.log or ()), external=external)
         except OSError as err:            # the folder cannot be written (a full disk, say)
             print(f"hil: error: {err if err.filename is None else _os_error(err)}",
                   file=sys.stderr)

@@ -32,23 +32,25 @@ HANG_S = 5.0                        # no frame on the bus this long while runnin
 
 def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
             viewer_url: str | None = None, log_level: str = "WARNING",
-            junit: Path | None = None, desk_logs: tuple[Path, ...] = ()) -> int:
+            junit: Path | None = None, desk_logs: tuple[Path, ...] = (),
+            external: bool = False) -> int:
     """Run both nodes; returns the exit code. `scenario` is already resolved and valid.
     `trace`: each node records Rerun traces, merged into `recording.rrd` at the end;
     `viewer_url`: the nodes also stream to that live viewer; `junit`: the checks' verdicts
     as JUnit XML there; `desk_logs`: the bus also in these files (canlog.DESK_FORMATS),
-    relative ones inside the run folder."""
+    relative ones inside the run folder; `external`: no controller node is started, the
+    plant waits (`link.peer_timeout_s`) for any ECU that speaks the DBC on the bus."""
     old = note_stop_signals()             # from here to the folder written: noted, not raised
     try:
         return _run(scenario, out, live, trace, viewer_url, log_level, STOPS, junit,
-                    tuple(out / p for p in desk_logs))
+                    tuple(out / p for p in desk_logs), ("plant",) if external else NODES)
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
 
 
 def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
-         desk_logs) -> int:
+         desk_logs, nodes) -> int:
     out.mkdir(parents=True, exist_ok=True)
     bus_kwargs = resolve_bus(scenario.link.bus)        # a bad transport fails before any start
     scenario_file = write_scenario(out, scenario.to_dict())
@@ -63,7 +65,7 @@ def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
     failure = ""
     start = time.monotonic()
     try:
-        for name in NODES:
+        for name in nodes:
             stderr[name] = open(out / f"{name}.stderr.txt", "w")
             procs[name] = subprocess.Popen(
                 [sys.executable, "-m", "suspension_hil.rig.nodes", name, "--scenario",
@@ -131,7 +133,7 @@ def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
     failure = failure or (f"CAN log: {logger['failure']}" if logger["failure"] else "")
     metrics = write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger, traced=trace,
                                memory=memory.summary() if memory else None,
-                               extra_files=desk_logs)
+                               extra_files=desk_logs, external="controller" not in nodes)
     if junit is not None:
         from suspension_hil.checks import write_junit
         write_junit(junit, f"hil rig {out.name}", metrics["checks"])

@@ -74,13 +74,18 @@ def log_counts(path: Path) -> dict[str, int]:
 
 def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs: dict,
                      logger: dict | None = None, traced: bool = True,
-                     memory: dict | None = None, extra_files: tuple[Path, ...] = ()) -> dict:
+                     memory: dict | None = None, extra_files: tuple[Path, ...] = (),
+                     external: bool = False) -> dict:
+    """The run folder's metrics.json and report.md from what the nodes wrote. `external`: the
+    controller was an ECU of its own, so there is no controller report, and no `hil sim`
+    reference (the scenario's law is not what ran)."""
     from suspension_hil.reports.plots import run_plots
     plant_report, ctrl_report = _load(out / "plant.json"), _load(out / "controller.json")
     plant_trace, ctrl_trace = _load(out / "plant_trace.npz"), _load(out / "controller_trace.npz")
     rate = scenario.plant.rate_hz
     unwritten = ""                  # the first file that could not be written, and why
     metrics: dict = {"exit_codes": codes, "failure": failure or None, "complete": False,
+                     "controller": "external ECU" if external else scenario.controller.law,
                      "transport": {k: str(v) for k, v in bus_kwargs.items()}}
     frames = contract_frames(Codec.from_file(SUSPENSION_DBC),
                              {"SensorFrame": rate, "ForceCommand": rate})
@@ -115,7 +120,7 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
         metrics["metrics"] = physical_metrics(trace, rate)
         complete = len(trace.t) == scenario.steps
         metrics["complete"] = complete
-        if complete:
+        if complete and not external:
             ref = physical_metrics(simulate(scenario), rate)
             metrics["sim_reference"] = ref
             metrics["rig_vs_sim"] = {k: metrics["metrics"][k] / ref[k] - 1 for k in COMPARED
@@ -138,7 +143,7 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
         metrics["failure"] = f"checks failed: {', '.join(bad_checks)}"
     if unwritten and not metrics["failure"]:
         metrics["failure"] = f"writing the run folder {out} failed: {unwritten}"
-    metrics["files"] = file_states(out, traced, extra_files)
+    metrics["files"] = file_states(out, traced, extra_files, external)
     try:
         write_json(out / "metrics.json", metrics)
         write_text(out / "report.md", report_md(scenario, metrics))
@@ -236,12 +241,14 @@ EXPECTED = ("scenario.toml", "can.log", "plant.json", "controller.json", "plant_
             "memory.csv", "report.md", "metrics.json")
 
 
-def file_states(out: Path, traced: bool, extra: tuple[Path, ...] = ()) -> dict[str, str]:
+def file_states(out: Path, traced: bool, extra: tuple[Path, ...] = (),
+                external: bool = False) -> dict[str, str]:
     """Every file a run folder should hold (and `extra` ones asked for): present (with its
     size), empty or missing (the node's stderr file says why one is missing). report.md and
     metrics.json are written last."""
     states = {}
-    names = EXPECTED + (("recording.rrd",) if traced else ())
+    names = tuple(n for n in EXPECTED if not (external and n.startswith("controller")))
+    names += ("recording.rrd",) if traced else ()
     names += tuple(str(p.relative_to(out)) if p.is_relative_to(out) else str(p) for p in extra)
     for name in names:
         path = out / name
@@ -260,7 +267,7 @@ def _fmt(v, spec=".4g"):
 
 
 def report_md(scenario, m: dict) -> str:
-    lines = [f"# Rig run: {scenario.controller.law} on {scenario.plant.road}, "
+    lines = [f"# Rig run: {m.get('controller', scenario.controller.law)} on {scenario.plant.road}, "
              f"{scenario.plant.rate_hz:g} Hz, {scenario.run.duration_s:g} s",
              "", f"Transport: {m['transport'].get('interface')} {m['transport'].get('channel', '')}."
              f" Exit codes: {m['exit_codes']}." + (f" **Failure: {m['failure']}.**"
