@@ -93,3 +93,28 @@ def test_fail_safe_quantities_from_a_plant_trace():
                                                     "recovery_cycles": 3}
     assert fail_safe_episodes(miss, np.zeros(40)) == {"fail_safe_cycles": 0,
                                                        "recovery_cycles": 0}
+
+
+@pytest.mark.rig
+def test_the_shipped_fault_campaign_passes_its_checks_and_a_failed_check_fails_the_run(tmp_path):
+    from tests.helpers.rig import PORT, ROOT, metrics, rig
+    campaign = tmp_path / "fault_campaign.toml"            # the shipped one, on a port of its own
+    campaign.write_text((ROOT / "scenarios/fault_campaign.toml").read_text()
+                        + f"\n[link.bus]\nport = {PORT + 44}\n")
+    r, out = rig(tmp_path, "--scenario", str(campaign), "--no-trace",
+                 "--junit", str(tmp_path / "campaign.xml"), name="campaign")
+    m = metrics(out)
+    assert r.returncode == 0, (r.stderr, m["checks"], m.get("failure"))
+    assert [c["state"] for c in m["checks"]] == ["pass"] * 4, m["checks"]
+    assert m["rig_quantities"]["fail_safe_cycles"] >= 5          # it did engage, on time
+    assert ET.parse(tmp_path / "campaign.xml").getroot().get("failures") == "0"
+    assert "| fail-safe within the 5-cycle timeout of a command loss |" in (out / "report.md").read_text()
+    strict = tmp_path / "strict.toml"
+    strict.write_text(f'[run]\nduration_s = 1.0\n[link.bus]\nport = {PORT + 45}\n'
+                      '[[checks]]\nname = "no force at all"\nquantity = "metrics.force_peak"\n'
+                      'op = "<="\nvalue = 1.0\n')
+    r, out = rig(tmp_path, "--scenario", str(strict), "--no-trace", "--junit",
+                 str(tmp_path / "strict.xml"), name="strict")
+    m = metrics(out)
+    assert r.returncode == 1 and m["failure"] == "checks failed: no force at all", m["failure"]
+    assert ET.parse(tmp_path / "strict.xml").getroot().get("failures") == "1"

@@ -69,7 +69,7 @@ def add_bus_arguments(parser) -> None:
     group = parser.add_argument_group("CAN bus (python-can conventions)")
     group.add_argument("-i", "--interface", choices=[AUTO, *sorted(can.VALID_INTERFACES)],
                        help="python-can interface; default: CAN_INTERFACE / can.ini, else auto "
-                            "(socketcan:vcan0 if it exists, else loopback udp_multicast)")
+                            "(socketcan:vcan0 if it exists, else the loopback hil_udp bus)")
     group.add_argument("-c", "--channel", help="channel, e.g. vcan0 or a multicast group")
     group.add_argument("-b", "--bitrate", type=int, help="bitrate of a real adapter")
 
