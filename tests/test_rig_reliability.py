@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from suspension_hil.runtime.lifecycle import Mode
-from tests.helpers.rig import (PORT, Injector, frame, metrics, node_pid, parse_log, rig,
+from tests.helpers.rig import (PORT, Follower, Injector, frame, metrics, node_pid, parse_log, rig,
                                rig_running, scenario_file, send_raw, start_rig, wait_for)
 
 pytestmark = pytest.mark.rig
@@ -125,38 +125,6 @@ def test_a_single_short_frame_and_a_raw_datagram_are_counted_and_harm_nothing(tm
     assert m["link"]["controller"]["transport"]["garbage"] == 1
     assert m["link_verdict"]["verdict"] == "disturbed by frames nobody injected"
     assert m["bus"]["logger"]["frames"] >= 6000 and not m["bus"]["logger"]["failure"]
-
-
-class Follower:
-    """A spoofer that listens to the bus and answers what it hears, from a thread:
-    `answer(msg)` returns a frame to send at once, or None; it stops after `count` sends."""
-
-    def __init__(self, port, out, answer, count):
-        from suspension_hil.can.bus import BusConfig, open_bus
-        self.bus = open_bus(BusConfig("hil_udp", port=port, sender="tool"))
-        self.out, self.answer, self.count = out, answer, count
-        self.sent = 0
-        self.thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self):
-        assert wait_for(lambda: rig_running(self.out))
-        while self.bus.recv(0) is not None:        # what came before: it follows from now on
-            pass
-        end = time.monotonic() + 30
-        while self.sent < self.count and time.monotonic() < end:
-            msg = self.bus.recv(0.1)
-            spoof = self.answer(msg) if msg is not None else None
-            if spoof is not None:
-                self.bus.send(spoof)
-                self.sent += 1
-
-    def __enter__(self):
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.thread.join(60)
-        self.bus.shutdown()
 
 
 def _counter(msg) -> int:

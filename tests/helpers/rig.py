@@ -95,18 +95,37 @@ def _cmdline(pid):
         return ""
 
 
-class Injector:
-    """Frames (or raw datagrams: `make` returns bytes) sent on the rig's bus by a third party,
-    from a thread, once the rig runs: `count` of them at `rate_hz`, `burst` back to back per
-    tick. `make(k)` builds frame k beforehand, so that the sending keeps its rate."""
+class _ThirdParty:
+    """A party of its own on the rig's bus (the tool slot of hil_udp), working from a thread
+    once the rig runs; a context manager that joins it and closes its bus."""
 
-    def __init__(self, port, make, rate_hz, count, out, burst=1):
+    def __init__(self, port, out):
         from suspension_hil.can.bus import BusConfig, open_bus
         self.bus = open_bus(BusConfig("hil_udp", port=port, sender="tool"))
         self.port, self.out = port, out
-        self.make, self.rate, self.count, self.burst = make, rate_hz, count, burst
         self.sent = 0
         self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        raise NotImplementedError
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.thread.join(120)
+        self.bus.shutdown()
+
+
+class Injector(_ThirdParty):
+    """Frames (or raw datagrams: `make` returns bytes) sent on the rig's bus once it runs:
+    `count` of them at `rate_hz`, `burst` back to back per tick. `make(k)` builds frame k
+    beforehand, so that the sending keeps its rate."""
+
+    def __init__(self, port, make, rate_hz, count, out, burst=1):
+        super().__init__(port, out)
+        self.make, self.rate, self.count, self.burst = make, rate_hz, count, burst
 
     def _run(self):
         assert wait_for(lambda: rig_running(self.out))
@@ -120,13 +139,26 @@ class Injector:
             if self.sent % self.burst == 0:
                 time.sleep(self.burst / self.rate)
 
-    def __enter__(self):
-        self.thread.start()
-        return self
 
-    def __exit__(self, *exc):
-        self.thread.join(120)
-        self.bus.shutdown()
+class Follower(_ThirdParty):
+    """A spoofer that listens to the bus and answers what it hears: `answer(msg)` returns a
+    frame to send at once, or None; it stops after `count` sends."""
+
+    def __init__(self, port, out, answer, count):
+        super().__init__(port, out)
+        self.answer, self.count = answer, count
+
+    def _run(self):
+        assert wait_for(lambda: rig_running(self.out))
+        while self.bus.recv(0) is not None:        # what came before: it follows from now on
+            pass
+        end = time.monotonic() + 30
+        while self.sent < self.count and time.monotonic() < end:
+            msg = self.bus.recv(0.1)
+            spoof = self.answer(msg) if msg is not None else None
+            if spoof is not None:
+                self.bus.send(spoof)
+                self.sent += 1
 
 
 @functools.cache
