@@ -25,7 +25,7 @@ from suspension_hil.runtime.cycle import TimingConfig, percentiles_us
 from suspension_hil.runtime.realtime import realtime_setup
 from suspension_hil.runtime.lifecycle import Mode, StopReason
 from suspension_hil.runtime.record import Columns, write_json
-from suspension_hil.signals import ESTIMATE_COLUMNS, MEASURED_COLUMNS, rerun_signals
+from suspension_hil.signals import ESTIMATE_COLUMNS, MEASURED_COLUMNS, law_columns, rerun_signals
 
 log = logging.getLogger(__name__)
 PLUGIN_LAW_INDEX = 255              # CmdLaw of a plugin law (the DBC says so)
@@ -48,7 +48,9 @@ class ControllerNode:
         # a built-in law's index on the bus; 255 for a plugin law (its name is in the report)
         self.law_index = list(LAWS).index(config.law) if config.law in LAWS else PLUGIN_LAW_INDEX
         self.mode = Mode.CONFIGURE
-        self.trace = Columns(capacity, TRACE_COLUMNS)
+        self._law_names = getattr(self.controller.law, "signal_names", ())
+        self._law_columns = law_columns(self._law_names)      # a plugin law's own signals
+        self.trace = Columns(capacity, TRACE_COLUMNS + self._law_columns)
         self.deadline_misses = 0
         self.overruns = 0                # frames whose handling took longer than a period
         self.clamped = 0                 # commands sent with CmdFlags' clamped bit
@@ -206,6 +208,9 @@ class ControllerNode:
         tr["compute_us"][r] = compute * 1e6
         tr["cpu_work_us"][r] = cpu * 1e6
         tr["sensor_interval_us"][r] = self.link.monitor("SensorFrame").interval.last * 1e6
+        if self._law_columns:
+            for column, value in zip(self._law_columns, self.controller.law.signal_values()):
+                tr[column][r] = value
         tr.rows = r + 1
 
     def trace_rows(self) -> int:

@@ -14,7 +14,9 @@ returns a law with the built-in laws' protocol (`controller_rt.laws`):
   (susp_travel, body_vel, tyre_defl, wheel_vel, SI) at the instant the command acts, and
   `innovation`, the measured outputs (body_acc, susp_travel, tyre_defl) minus the predicted;
 - optional `sigma` and `k_hat` attributes: two floats the traces show as the law's sliding
-  variable and gain (`/control` in Rerun), NaN when absent.
+  variable and gain (`/control` in Rerun), NaN when absent;
+- optional `signals`: a mapping of its own named floats, updated by each step, whose names are
+  fixed once `make` returns; each is a trace column `law_<name>` (`/control/law` in Rerun).
 
 The Controller around it clamps the force to the limit and flags it, so a law need not. The
 name is then a controller everywhere a built-in one is: `hil sim --controller NAME`, `hil rig`,
@@ -75,6 +77,11 @@ def load(name: str, context: LawContext, field_name: str = "law"):
     if not isinstance(u, (int, float, np.floating, np.integer)) or not math.isfinite(u):
         raise ConfigError(field_name, name,
                           f"{where}: step() must return a finite number of N, got {u!r}")
+    signals = getattr(law, "signals", None)
+    if signals is not None and not (isinstance(signals, Mapping) and all(
+            isinstance(k, str) and k.isidentifier() for k in signals)):
+        raise ConfigError(field_name, name, f"{where}: `signals` must map names (identifiers) "
+                          f"to numbers, got {signals!r}")
     return _Traced(law)
 
 
@@ -84,6 +91,11 @@ class _Traced:
     def __init__(self, law):
         self.law = law
         self._step, self.reset = law.step, law.reset
+        self.signal_names = tuple(getattr(law, "signals", None) or ())
+
+    def signal_values(self) -> tuple[float, ...]:
+        signals = self.law.signals
+        return tuple(float(signals.get(name, math.nan)) for name in self.signal_names)
 
     def step(self, x, innovation) -> float:
         return float(self._step(x, innovation))

@@ -59,9 +59,17 @@ VIEWS = (("Ride comfort", (("/ride", "Body acceleration"), ("/road", "Road"))),
                               ("/link", "Modes, misses, fail-safe"))))
 
 
+LAW_PREFIX = "law_"          # a plugin law's own named signals: trace columns law_<name>
+LAW_ENTITY = "/control/law"  # and their Rerun entity
+
+
+def law_columns(names) -> tuple[str, ...]:
+    return tuple(LAW_PREFIX + name for name in names)
+
+
 def rerun_signals(columns: Mapping, *sources: str, skip: tuple[str, ...] = ()) -> dict:
     """Entity -> {series -> array} for the RERUN entries of `sources` whose column is in
-    `columns` (entities listed in `skip` are left out)."""
+    `columns` (entities listed in `skip` are left out), and a law's own signals (law_*)."""
     out: dict[str, dict] = {}
     for source in sources:
         for entity, series in RERUN[source].items():
@@ -70,6 +78,9 @@ def rerun_signals(columns: Mapping, *sources: str, skip: tuple[str, ...] = ()) -
             have = {name: columns[col] for name, col in series.items() if col in columns}
             if have:
                 out[entity] = have
+    law = {c.removeprefix(LAW_PREFIX): columns[c] for c in columns if c.startswith(LAW_PREFIX)}
+    if law and "controller" in sources and LAW_ENTITY not in skip:
+        out[LAW_ENTITY] = law
     return out
 
 

@@ -39,6 +39,12 @@ def test_the_example_plugin_with_no_groundhook_is_the_built_in_skyhook(installed
     np.testing.assert_array_equal(plugin.force, builtin.force)
     np.testing.assert_array_equal(plugin.x, builtin.x)
     assert np.all(np.isnan(builtin.sigma)) and np.all(np.isfinite(plugin.sigma[1:]))
+    # its own named signals are trace columns, and Rerun entities under /control/law
+    cols = plugin.columns()
+    np.testing.assert_array_equal(cols["law_sky_n"] + cols["law_ground_n"], plugin.force_cmd)
+    assert not np.any(cols["law_ground_n"])
+    from suspension_hil.signals import rerun_signals
+    assert set(rerun_signals(cols, "plant", "controller")["/control/law"]) == {"sky_n", "ground_n"}
 
 
 BROKEN = {
@@ -46,6 +52,7 @@ BROKEN = {
     "raises": ("broken_laws:raises", "failed to load: ValueError: c_sky must be positive"),
     "nostep": ("broken_laws:no_step", "gives a law without step()"),
     "nan": ("broken_laws:nan_force", "must return a finite number"),
+    "badsignals": ("broken_laws:bad_signals", "`signals` must map names"),
     "stepfails": ("broken_laws:step_fails", "a step from rest raised ZeroDivisionError"),
 }
 
@@ -70,6 +77,10 @@ def raises(context): raise ValueError("c_sky must be positive")
 def no_step(context): return _NoStep()
 def nan_force(context): return _Nan()
 def step_fails(context): return _Fails()
+class _BadSignals(_Nan):
+    signals = {"not a name": 1.0}
+    def step(self, x, innovation): return 0.0
+def bad_signals(context): return _BadSignals()
 ''')
     monkeypatch.syspath_prepend(str(tmp_path))
     return tmp_path
@@ -113,6 +124,7 @@ def test_the_example_plugin_runs_in_hil_sim_and_hil_rig(installed, tmp_path):
     # the plugin's law on the bus: CmdLaw 255, its sigma (the body velocity) in the trace
     ctrl = np.load(out / "controller_trace.npz")
     assert np.isfinite(ctrl["sigma"]).mean() > 0.9
+    assert np.abs(ctrl["law_ground_n"]).max() > 0 and "law_sky_n" in np.load(out / "traces.npz")
 
 
 @pytest.mark.rig

@@ -5,7 +5,7 @@ command computed from y[k] acts from cycle k+1, as it will over the bus.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +14,8 @@ from controller_rt.controller import build_controller
 from plant_rt.plant import Plant
 from suspension_hil.scenario import Scenario
 from suspension_hil.signals import (ESTIMATE_COLUMNS, MEASURED_COLUMNS, SIM_SOURCES,
-                                    STATE_COLUMNS, TRUE_OUTPUT_COLUMNS, rerun_signals)
+                                    STATE_COLUMNS, TRUE_OUTPUT_COLUMNS, law_columns,
+                                    rerun_signals)
 
 
 @dataclass
@@ -32,12 +33,13 @@ class Trace:
     sigma: np.ndarray         # sliding variable (NaN for laws without)
     k_hat: np.ndarray         # adaptive gain (NaN for laws without)
     tyre_load_ratio: np.ndarray   # signed dF / F_static (vehicle.model.tyre_load_ratio)
+    law: dict = field(default_factory=dict)   # a plugin law's own signals: column -> array
 
     def columns(self) -> dict[str, np.ndarray]:
         """Flat named columns (suspension_hil.signals) for the run folder's trace file."""
         cols = {"t": self.t, "road": self.road, "force_cmd": self.force_cmd,
                 "force": self.force, "sigma": self.sigma, "k_hat": self.k_hat,
-                "tyre_load_ratio": self.tyre_load_ratio}
+                "tyre_load_ratio": self.tyre_load_ratio, **self.law}
         for names, block in ((STATE_COLUMNS, self.x), (ESTIMATE_COLUMNS, self.x_hat),
                              (TRUE_OUTPUT_COLUMNS, self.y_true), (MEASURED_COLUMNS, self.y_meas)):
             cols.update({name: block[:, i] for i, name in enumerate(names)})
@@ -49,7 +51,8 @@ def simulate(s: Scenario) -> Trace:
     plant = Plant(s.plant, s.run.seed, n)
     ctrl = build_controller(s.controller)
     # Appending to lists and stacking once is cheaper than writing rows into arrays.
-    samples, steps = [], []
+    samples, steps, law = [], [], []
+    names = getattr(ctrl.law, "signal_names", ())
     command = 0.0
     for _ in range(n):
         sample = plant.cycle(command)
@@ -57,14 +60,17 @@ def simulate(s: Scenario) -> Trace:
         command = step.force
         samples.append(sample)
         steps.append(step)
+        if names:
+            law.append(ctrl.law.signal_values())
     t = np.arange(n) / s.plant.rate_hz
+    law_cols = dict(zip(law_columns(names), np.array(law, float).reshape(n, len(names)).T))
 
     def column(rows, field: str) -> np.ndarray:
         return np.array([getattr(r, field) for r in rows], float)
     return Trace(t, plant.road[:n], column(samples, "state"), column(samples, "y_true"),
                  column(samples, "measured"), column(steps, "estimate"), column(steps, "force"),
                  column(samples, "force"), column(steps, "sigma"), column(steps, "k_hat"),
-                 column(samples, "tyre_load_ratio"))
+                 column(samples, "tyre_load_ratio"), law_cols)
 
 
 def record(trace: Trace, path: Path, recording_id: str) -> Path | None:
