@@ -12,13 +12,11 @@ from suspension_hil.config import ConfigError
 from suspension_hil.rig.report import fail_safe_episodes
 from suspension_hil.scenario import resolve
 
-pytestmark = pytest.mark.unit
-
-
 def checks(*entries):
     return resolve({"checks": list(entries)}).checks
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("entry, field", [
     ({"quantity": "metrics.comfort", "op": "<=", "value": 1}, "checks[0].quantity"),
     ({"quantity": "miss_rate", "op": "=<", "value": 1}, "checks[0].op"),
@@ -33,6 +31,7 @@ def test_a_bad_check_names_its_field(entry, field):
     assert err.value.field.startswith(field), err.value
 
 
+@pytest.mark.unit
 def test_checks_as_a_table_or_twice_the_same_are_refused():
     with pytest.raises(ConfigError, match=r"array of tables \(\[\[checks\]\]\)"):
         resolve({"checks": {"quantity": "miss_rate"}})
@@ -41,6 +40,7 @@ def test_checks_as_a_table_or_twice_the_same_are_refused():
         checks(same, same)
 
 
+@pytest.mark.unit
 def test_evaluate_passes_fails_and_says_what_it_could_not_measure():
     cs = checks({"quantity": "metrics.body_acc_wk_rms", "op": "<=", "value": 1.0},
                 {"quantity": "metrics.force_peak", "op": "<", "value": 100.0},
@@ -56,6 +56,7 @@ def test_evaluate_passes_fails_and_says_what_it_could_not_measure():
     assert failed(offline) == ["metrics.force_peak < 100"]
 
 
+@pytest.mark.unit
 def test_junit_xml_has_a_case_per_check_and_the_failures(tmp_path):
     cs = checks({"quantity": "metrics.force_peak", "op": "<", "value": 100.0},
                 {"quantity": "metrics.body_acc_wk_rms", "op": "<=", "value": 1.0},
@@ -70,6 +71,7 @@ def test_junit_xml_has_a_case_per_check_and_the_failures(tmp_path):
     assert cases["miss_rate <= 0.05"].find("skipped") is not None
 
 
+@pytest.mark.unit
 def test_hil_sim_exits_1_on_a_failed_check_and_writes_junit(tmp_path, capsys):
     scenario = tmp_path / "s.toml"
     scenario.write_text('[run]\nduration_s = 0.3\n[[checks]]\nquantity = "metrics.force_peak"\n'
@@ -83,6 +85,7 @@ def test_hil_sim_exits_1_on_a_failed_check_and_writes_junit(tmp_path, capsys):
     assert main(["sim", "--scenario", str(scenario)]) == 0
 
 
+@pytest.mark.unit
 def test_fail_safe_quantities_from_a_plant_trace():
     miss = np.zeros(40)
     fail_safe = np.zeros(40)
