@@ -100,8 +100,10 @@ class ControllerConfig:
     options: dict = field(default_factory=dict)     # for a plugin law (controller_rt.plugins)
 
     def __post_init__(self):
-        known = (*LAWS, *plugins.available())
-        require(self.law in known, "law", self.law, f"unknown controller; known: {', '.join(known)}")
+        if self.law not in LAWS:          # a plugin law (looking them up costs a few ms)
+            known = (*LAWS, *plugins.available())
+            require(self.law in known, "law", self.law,
+                    f"unknown controller; known: {', '.join(known)}")
         require(isinstance(self.options, dict), "options", self.options,
                 "must be a table ([controller.options])")
         loop_rate("rate_hz", self.rate_hz)
