@@ -241,7 +241,7 @@ class ControllerNode:
         self.rt_report = realtime_setup("controller", t.controller, mlockall=t.mlockall,
                                         timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze)
         self.mode = Mode.WAIT
-        self._running = True
+        self._running = self.stopped_by is None      # a stop before the run is kept
         start = self.clock()
         self._cpu_at_start = time.thread_time()
         while self._running:

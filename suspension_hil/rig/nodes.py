@@ -7,9 +7,15 @@ wrong with the input is reported here, before any loop starts (exit code 2). A n
 """
 from __future__ import annotations
 
-import argparse
+from suspension_hil.runtime.lifecycle import note_stop_signals
+
+if __name__ == "__main__":   # as the launcher starts it: a stop during the imports below is kept
+    note_stop_signals()
+
+import argparse  # noqa: E402 (after the stop signals are noted)
 import dataclasses
 import logging
+import signal
 import sys
 import time
 from pathlib import Path
@@ -21,7 +27,7 @@ from suspension_hil.can.link import Link
 from suspension_hil.config import ConfigError, load_toml, output_folder
 from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.runtime.lifecycle import (EXIT_BAD_INPUT, EXIT_CODES, EXIT_UNWRITTEN,
-                                              LOG_LEVELS, StopReason, on_stop_signals,
+                                              LOG_LEVELS, STOPS, StopReason, on_stop_signals,
                                               setup_logging)
 
 log = logging.getLogger(__name__)
@@ -81,6 +87,8 @@ def start_trace(node, path: Path, recording_id: str, viewer_url: str | None,
 
 
 def node_main(which: str, argv: list[str] | None = None) -> int:
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:   # not yet (an entry-point start)
+        note_stop_signals()      # a stop during start-up is kept for the node, not a traceback
     from suspension_hil.scenario import resolve
     ap = argparse.ArgumentParser(prog=f"{which}-rt", description=__doc__)
     ap.add_argument("--log-level", default="WARNING", type=str.upper, choices=LOG_LEVELS)
@@ -105,6 +113,8 @@ def node_main(which: str, argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     node = (build_plant if which == "plant" else build_controller_node)(scenario, bus)
     on_stop_signals(node.stop)
+    if STOPS:                    # it came while the node was being built: it ends the run
+        node.stop()
     recorder = None if a.no_trace else start_trace(node, a.out / f"{which}.rrd",
                                                    a.recording_id or a.out.name, a.viewer_url,
                                                    scenario.run.trace_segment_s)
