@@ -117,7 +117,8 @@ def test_bench_suite_writes_its_report_with_every_section(tmp_path):
     assert set(sim["agreement"]["passive"]) == {"python_control", "scipy_dlsim", "scipy_lsim"}
     assert all(v["hil_sim"] > 0 for v in sim["x_realtime"].values())
     assert b["controller_step_us"]["fapismc-designed"]["p50"] > 0
-    for path in ("codec", "codec_and_monitor", "raw_cantools"):     # measured, never judged here
+    for path in ("codec", "codec_and_monitor", "raw_cantools", "command",
+                 "command_authenticated"):                        # measured, never judged here
         c = b["codec_frame_us"][path]
         assert c["n"] == 2000 and 0 < c["p50"] <= c["p99"] <= c["max"], (path, c)
     for k in ("plain_udp", "virtual", "udp_multicast", "hil_udp"):

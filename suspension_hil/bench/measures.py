@@ -57,7 +57,8 @@ def controller_step_us(law: str, steps: int) -> dict[str, float]:
 
 def codec_frame_us(frames: int) -> dict[str, dict[str, float]]:
     """µs per sensor frame: encode + E2E + decode + CRC/counter check, the same plus the
-    receive monitor, and raw cantools encode(strict=False) + decode alone."""
+    receive monitor, and raw cantools encode(strict=False) + decode alone; and per
+    ForceCommand, with and without the SecOC-style MAC (can.secoc)."""
     from suspension_hil.dbc import SUSPENSION_DBC
     from suspension_hil.can.codec import Codec
     from suspension_hil.can.monitor import Receiver
@@ -78,9 +79,20 @@ def codec_frame_us(frames: int) -> dict[str, dict[str, float]]:
     def raw(_):
         msg.decode(msg.encode(raw_values, strict=False))
 
+    command = {"Force": 100.0, "CmdMode": 2, "CmdEchoCounter": 3}
+
+    def command_path(key):
+        sender, receiver = Codec.from_file(SUSPENSION_DBC, key), Codec.from_file(SUSPENSION_DBC, key)
+
+        def once(_):
+            enc = sender.encode("ForceCommand", command)
+            receiver.decode(enc.frame_id, enc.data)
+        return once
+
     return {label: time_calls_us(fn, range(frames))
             for label, fn in (("codec", ours), ("codec_and_monitor", monitored),
-                              ("raw_cantools", raw))}
+                              ("raw_cantools", raw), ("command", command_path(None)),
+                              ("command_authenticated", command_path(bytes(range(16)))))}
 
 
 def contract_bus_load(bitrates=(500_000,)) -> dict[int, dict]:

@@ -235,6 +235,11 @@ def report(r: dict) -> str:
     L += ["", f"**Behind** raw cantools by {c['codec']['p50'] / c['raw_cantools']['p50']:.2f}× "
           f"at the median: clamping and flagging in Python, the AUTOSAR E2E calls and result "
           f"tuples; raw cantools checks nothing.", ""]
+    if "command_authenticated" in c:
+        a, b = c["command"]["p50"], c["command_authenticated"]["p50"]
+        L += [f"A ForceCommand encoded and decoded: {_f(a, '.2f')} µs; with the SecOC-style MAC "
+              f"(HMAC-SHA256 on both sides, `[link] secoc_key_file`) {_f(b, '.2f')} µs, "
+              f"+{_f(b - a, '.2f')} µs a frame.", ""]
     t = r["transport_rtt_us"]
     L += ["## Round trips at 1 kHz", "", "| transport | p50 µs | p99 µs | max µs | lost |",
           "|---|---|---|---|---|"]

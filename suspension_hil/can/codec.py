@@ -17,6 +17,7 @@ from cantools.database import DecodeError
 
 from suspension_hil.can import e2e
 from suspension_hil.can.layout import Layout
+from suspension_hil.can.secoc import AUTHENTICATED, Authenticator
 
 
 class DecodeStatus(StrEnum):
@@ -25,6 +26,7 @@ class DecodeStatus(StrEnum):
     UNKNOWN_ID = "unknown_id"
     BAD_LENGTH = "bad_length"
     BAD_CRC = "bad_crc"
+    BAD_MAC = "bad_mac"            # the CRC checks, the authentication does not (can.secoc)
     UNDECODABLE = "undecodable"
 
 
@@ -63,18 +65,23 @@ class _Message:
         self.template = {s.name: 0 for s in msg.signals}
         self.layout = Layout.of(msg)        # None: cantools packs this one
         self.counter = 0
+        self.mac_at: tuple[int, int] | None = None   # where its MAC goes, when authenticated
 
 
 class Codec:
-    def __init__(self, db):
+    def __init__(self, db, key: bytes | None = None):
         self.db = db
         self._by_name = {m.name: _Message(m) for m in db.messages}
         self._by_id = {m.msg.frame_id: m for m in self._by_name.values()}
+        # with a key, the frames that have room carry a MAC (suspension_hil.can.secoc)
+        self.auth = Authenticator(key) if key else None
+        for name, m in self._by_name.items():
+            m.mac_at = AUTHENTICATED.get(name) if self.auth and m.protected else None
 
     @classmethod
-    def from_file(cls, path: str | Path) -> "Codec":
+    def from_file(cls, path: str | Path, key: bytes | None = None) -> "Codec":
         """Load a DBC with cantools' strict checks (overlapping signals, ranges)."""
-        return cls(cantools.database.load_file(str(path), strict=True))
+        return cls(cantools.database.load_file(str(path), strict=True), key)
 
     def message(self, name: str):
         return self._by_name[name].msg
@@ -103,6 +110,9 @@ class Codec:
         counter = None
         if m.protected:
             counter = m.counter
+            if m.mac_at:
+                data[1] = (data[1] & 0xF0) | counter        # the MAC covers the counter
+                self.auth.sign(m.msg.frame_id, data, m.mac_at)
             e2e.protect(data, m.msg.frame_id, counter)
             m.counter = (counter + 1) % e2e.COUNTER_MODULO
         return Encoded(m.msg.frame_id, bytes(data), clamped, counter)
@@ -129,6 +139,8 @@ class Codec:
             counter = e2e.counter_of(data)
             if not e2e.check(data, frame_id):
                 return Decoded(DecodeStatus.BAD_CRC, frame_id, m.msg.name, counter=counter)
+            if m.mac_at and not self.auth.verify(frame_id, data, counter, m.mac_at):
+                return Decoded(DecodeStatus.BAD_MAC, frame_id, m.msg.name, counter=counter)
         if m.layout is not None:
             return Decoded(DecodeStatus.OK, frame_id, m.msg.name, m.layout.decode(data), counter)
         try:

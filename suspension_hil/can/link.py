@@ -17,6 +17,7 @@ from suspension_hil.can.bus import BusConfig
 from suspension_hil.can.busload import DEFAULT_BITRATE
 from suspension_hil.can.codec import Codec, Decoded, Encoded
 from suspension_hil.can.monitor import MonitorConfig, Receiver
+from suspension_hil.can.secoc import load_key
 from suspension_hil.config import finite, require
 
 log = logging.getLogger(__name__)
@@ -34,11 +35,17 @@ class LinkConfig:
     peer_timeout_s: float = 15.0             # waiting for the other node to appear
     lost_peer_s: float = 2.0                 # silence after which a node ends its run
     startup_timeout_s: float = 60.0          # launch to a node's first frame (imports, design)
+    secoc_key_file: str | None = None        # a shared key: ForceCommand authenticated (secoc)
 
     def __post_init__(self):
         require(self.nominal_bitrate > 0, "nominal_bitrate", self.nominal_bitrate, "must be > 0")
         for name in ("status_period_s", "peer_timeout_s", "lost_peer_s", "startup_timeout_s"):
             finite(name, getattr(self, name), positive=True)
+        load_key(self.secoc_key_file)        # a bad key file is named before any run
+
+    @property
+    def key(self) -> bytes | None:
+        return load_key(self.secoc_key_file)
 
 
 class Link:

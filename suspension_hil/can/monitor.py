@@ -12,6 +12,7 @@ frame from the past), so that with a regular sender every fault lands in its own
 - out_of_order: a frame older than the last accepted one that had been counted lost
 - stale:        a frame older than the last accepted one that had arrived before (a replay)
 - bad_crc, bad_length, undecodable: failed the codec's checks
+- bad_mac:      the CRC checks, the SecOC-style MAC does not (forged or replayed; can.secoc)
 - timeouts:     no accepted frame for `timeout_cycles` cycles
 
 - second_sender:  what one sender cannot produce: two payloads with one counter within half a
@@ -49,7 +50,7 @@ from suspension_hil.can.codec import Codec, Decoded, DecodeStatus
 from suspension_hil.config import require
 
 FAULT_COUNTS = ("lost", "duplicated", "frozen", "out_of_order", "stale", "bad_crc",
-                "bad_length", "undecodable", "timeouts", "second_sender")
+                "bad_length", "undecodable", "bad_mac", "timeouts", "second_sender")
 _EARLY = 2.0                          # cycles a frame may come before its slot (jitter)
 _REMEMBERED = e2e.COUNTER_MODULO - 1   # how far back a late frame can be told from a replay
 
@@ -127,7 +128,7 @@ class MessageMonitor:
     def invalid_frames(self) -> int:
         """Frames that failed the codec's checks (what a status frame reports)."""
         c = self.counts
-        return c["bad_crc"] + c["bad_length"] + c["undecodable"]
+        return c["bad_crc"] + c["bad_length"] + c["undecodable"] + c["bad_mac"]
 
     @property
     def index(self) -> int:
@@ -153,7 +154,7 @@ class MessageMonitor:
         self.counts["frames"] += 1
         self.poll(now)
         if frame.status is not DecodeStatus.OK:
-            self._fault(frame.status.value)           # bad_crc, bad_length or undecodable
+            self._fault(frame.status.value)    # bad_crc, bad_length, undecodable or bad_mac
             self._stand_ins += 1
             return False
         if not self.protected or self._last_counter is None:

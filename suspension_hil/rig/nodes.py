@@ -49,7 +49,7 @@ def status_cycle_s(codec: Codec, name: str) -> float:
 # test drives the nodes with a fake clock.
 def build_plant(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
     from plant_rt.node import PlantNode
-    codec = Codec.from_file(SUSPENSION_DBC)
+    codec = Codec.from_file(SUSPENSION_DBC, scenario.link.key)
     faults = None
     if scenario.faults:
         protected = [m.frame_id for m in codec.db.messages if codec.protected(m.name)]
@@ -66,7 +66,7 @@ def build_plant(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
 
 def build_controller_node(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
     from controller_rt.node import ControllerNode
-    codec = Codec.from_file(SUSPENSION_DBC)
+    codec = Codec.from_file(SUSPENSION_DBC, scenario.link.key)
     period = 1.0 / scenario.controller.rate_hz
     link = Link(bus, codec, {"SensorFrame": period,
                              "PlantStatus": status_cycle_s(codec, "PlantStatus")},

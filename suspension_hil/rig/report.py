@@ -18,7 +18,7 @@ from suspension_hil.can.busload import bus_load, contract_frames
 from suspension_hil.can.codec import Codec
 from suspension_hil.runtime.record import save_npz
 from suspension_hil.checks import evaluate, failed, table_md
-from suspension_hil.rig.verdict import link_verdict
+from suspension_hil.rig.verdict import INTEGRITY, link_verdict
 from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.sim.metrics import physical_metrics
 from suspension_hil.signals import (ESTIMATE_COLUMNS, LAW_PREFIX, MEASURED_COLUMNS,
@@ -174,7 +174,7 @@ def rig_quantities(m: dict, plant_trace: dict | None) -> dict:
             name = codec.decode(int(fid, 16), b"").name
             counts = ((m["link"].get(RECEIVER.get(name, "")) or {}).get("received") or {}).get(
                 name, {})
-            caught = sum(counts.get(k, 0) for k in ("bad_crc", "bad_length", "undecodable"))
+            caught = sum(counts.get(k, 0) for k in INTEGRITY)
             accepted += max(n - caught, 0)
         out["corrupt_accepted"] = accepted
         out["frames_nobody_injected"] = sum(m["link_verdict"]["unexplained"].values())

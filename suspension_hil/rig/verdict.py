@@ -23,7 +23,7 @@ CLEAN, INJECTED, DISTURBED, COMPROMISED = (
     "clean", "degraded by injected faults", "disturbed by frames nobody injected",
     "compromised: second sender")
 
-INTEGRITY = ("bad_crc", "bad_length", "undecodable")
+INTEGRITY = ("bad_crc", "bad_length", "undecodable", "bad_mac")
 SEQUENCE = ("duplicated", "frozen", "out_of_order", "stale", "second_sender")
 FOREIGN = ("unknown_id", "malformed", "error_frames", "remote_frames")
 # injected kinds that explain each kind of anomaly

@@ -1,0 +1,75 @@
+"""The authenticated profile (SecOC style) of ForceCommand: a MAC over a freshness value that
+only the key holders can make; forged and replayed commands never act, losses are bridged."""
+import can
+import numpy as np
+import pytest
+
+from suspension_hil.can.codec import Codec, DecodeStatus
+from suspension_hil.config import ConfigError
+from suspension_hil.dbc import SUSPENSION_DBC
+from suspension_hil.scenario import resolve
+from tests.test_nodes import lockstep, rows
+
+pytestmark = pytest.mark.unit
+KEY = bytes(range(16))
+
+
+def command(codec, force=100.0):
+    return codec.encode("ForceCommand", {"Force": force, "CmdMode": 2}).data
+
+
+def test_commands_verify_across_losses_and_forged_or_replayed_ones_never_do():
+    sender, receiver = Codec.from_file(SUSPENSION_DBC, KEY), Codec.from_file(SUSPENSION_DBC, KEY)
+    forger = Codec.from_file(SUSPENSION_DBC)                 # the contract, without the key
+    first = command(sender)
+    assert receiver.decode(0x101, first).status is DecodeStatus.OK
+    assert receiver.decode(0x101, first).status is DecodeStatus.BAD_MAC        # a replay
+    for _ in range(40):                                      # 40 frames lost: bridged
+        command(sender)
+    assert receiver.decode(0x101, command(sender, 7.0)).values["Force"] == 7.0
+    forger._by_name["ForceCommand"].counter = sender._by_name["ForceCommand"].counter
+    forged = command(forger, 3000.0)                         # the right counter and CRC
+    assert receiver.decode(0x101, forged).status is DecodeStatus.BAD_MAC
+    assert receiver.decode(0x101, command(sender)).status is DecodeStatus.OK
+    for _ in range(61):                                      # beyond 4 counter wraps: refused
+        command(sender)
+    assert receiver.decode(0x101, command(sender)).status is DecodeStatus.BAD_MAC
+    # without a key the MAC bytes are 0 and nothing is checked (the default contract)
+    plain = Codec.from_file(SUSPENSION_DBC)
+    assert command(plain)[6:8] == b"\0\0" and plain.decode(0x101, forged).status is DecodeStatus.OK
+
+
+@pytest.mark.parametrize("content, why", [("zz", "not a readable hex key"),
+                                          ("00" * 8, "a key needs 16 or more")])
+def test_a_bad_key_file_is_named_before_any_run(tmp_path, content, why):
+    key = tmp_path / "key.hex"
+    key.write_text(content)
+    with pytest.raises(ConfigError, match=why) as err:
+        resolve({"link": {"secoc_key_file": str(key)}})
+    assert err.value.field == "link.secoc_key_file"
+    with pytest.raises(ConfigError, match="not a readable hex key"):
+        resolve({"link": {"secoc_key_file": str(tmp_path / "none.hex")}})
+
+
+def test_with_a_key_a_counter_following_spoofer_never_acts_and_the_run_is_unchanged(tmp_path):
+    key = tmp_path / "key.hex"
+    key.write_text(KEY.hex())
+    s = resolve({"run": {"duration_s": 1.2}, "plant": {"road": "iso8608:C"},
+                 "controller": {"law": "lqr-comfort"}, "link": {"secoc_key_file": str(key)}})
+    spoofer = Codec.from_file(SUSPENSION_DBC)
+
+    def spoof(k, bus, plant, ctrl):         # from cycle 800, the next counter every cycle
+        if k >= 800:
+            spoofer._by_name["ForceCommand"].counter = ctrl.link.codec._by_name["ForceCommand"].counter
+            enc = spoofer.encode("ForceCommand", {"Force": 3000.0, "CmdMode": 2, "CmdEchoCounter":
+                                                  plant._last_sensor_counter})
+            bus.send(can.Message(arbitration_id=enc.frame_id, data=enc.data,
+                                 is_extended_id=False))
+    plant, ctrl = lockstep(s, inject=spoof)
+    clean, _ = lockstep(s)
+    counts = plant.link.monitor("ForceCommand").counts
+    # every spoof the plant read (all but the one sent after its last cycle) refused
+    assert counts["bad_mac"] == counts["frames"] - counts["accepted"] == 399, counts
+    assert counts["second_sender"] == 0, counts
+    assert not plant.compromised and plant.events.fail_safe_engaged == 0
+    np.testing.assert_array_equal(rows(plant)["force_used"], rows(clean)["force_used"])
