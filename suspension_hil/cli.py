@@ -159,6 +159,17 @@ def cmd_rig(a: argparse.Namespace) -> int:
     return code
 
 
+def cmd_campaign(a: argparse.Namespace) -> int:
+    from suspension_hil.campaign import run as runner, spec, summary
+    campaign = spec.load(a.spec)                 # every point resolved: bad input fails here
+    out = output_folder(a.out)
+    result = runner.run(campaign, out, workers=a.workers)
+    figures = summary.write_folder(out, campaign, result)
+    print(f"campaign {campaign.name}: {figures['rows']} runs ({figures['run']} run now, "
+          f"{figures['skipped']} already done): {out / 'summary.md'}")
+    return 0
+
+
 def cmd_replay(a: argparse.Namespace) -> int:
     import numpy as np
     from suspension_hil.rig.replay import read_log, replay
@@ -298,6 +309,12 @@ def _main(argv: list[str] | None) -> int:
                    help="the bus also as FILE (.blf, .asc, .trc or .mf4, by python-can's "
                         "writers; relative to the run folder); repeatable")
     p.set_defaults(func=cmd_rig)
+    p = sub.add_parser("campaign", help="many hil sim runs from one spec: a table, a summary "
+                                        "over seeds, plots; a rerun resumes")
+    p.add_argument("spec", type=Path, help="campaign TOML (base scenario, grid, Monte Carlo)")
+    p.add_argument("--out", type=Path, required=True, help="the campaign folder")
+    p.add_argument("--workers", type=int, help="local processes (default: every core)")
+    p.set_defaults(func=cmd_campaign)
     p = sub.add_parser("replay", help="a recorded run's sensor frames into a controller; "
                                       "its commands against the recorded ones")
     p.add_argument("log", type=Path, help="can.log of a run folder, or a BLF/ASC/TRC/MF4 file")

@@ -1,0 +1,144 @@
+"""A campaign's spec: a base scenario, axes as a grid and/or seeded Monte Carlo samples, seeds.
+
+    [campaign]
+    base = "../scenarios/rig_iso_c.toml"   # relative to the spec file; optional
+    duration_s = 10.0
+    seeds = 5                              # 1..5, or a list of seeds
+
+    [grid]                                 # every combination of these values
+    controller = ["passive", "lqr-comfort", "fapismc-designed"]
+    road_class = ["B", "C", "D"]
+
+    [monte_carlo]                          # optional: `samples` draws, uniform in each range
+    samples = 20
+    seed = 7
+    [monte_carlo.ranges]
+    sprung_mass_scale = [0.8, 1.3]
+
+Each point (axis values and a seed) is a scenario resolved like any other, keyed by a hash of
+that resolved scenario, so a rerun knows what is done. AXES says what each axis sets. The link
+axes (drops, delay, quantization) need the lockstep link model, which `hil sim` does not have
+yet: naming one is an error that says so.
+"""
+from __future__ import annotations
+
+import hashlib
+import itertools
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from suspension_hil.config import ConfigError, load_toml, require
+from suspension_hil.runtime.record import dumps_json
+from suspension_hil.scenario import Scenario, _merge, resolve
+from suspension_hil.vehicle.model import QuarterCarParams
+
+# axis -> what it sets in a scenario (a value is given to `setter`, which returns overrides)
+AXES = {
+    "controller": lambda v: {"controller": {"law": str(v)}},
+    "road_class": lambda v: {"plant": {"road": f"iso8608:{v}"}},
+    "road": lambda v: {"plant": {"road": str(v)}},
+    "speed_kmh": lambda v: {"plant": {"speed_kmh": float(v)}},
+    "sprung_mass_scale": lambda v: {"plant": {"sprung_mass_scale": float(v)}},
+    "tyre_stiffness_scale": lambda v: {"plant": {"params": {
+        "kt_n_per_m": QuarterCarParams().kt_n_per_m * float(v)}}},
+}
+NUMERIC = ("speed_kmh", "sprung_mass_scale", "tyre_stiffness_scale")   # Monte Carlo can draw
+NOT_YET = ("drop_rate", "burst_drop_rate", "delay_cycles", "quantization")
+
+
+@dataclass(frozen=True)
+class Point:
+    axes: tuple[tuple[str, Any], ...]     # (axis, value) in the spec's order
+    seed: int
+    scenario: Scenario
+
+    @property
+    def key(self) -> str:
+        """Of the resolved scenario: the same run, whatever spec asked for it."""
+        return hashlib.sha256(dumps_json(self.scenario.to_dict()).encode()).hexdigest()[:16]
+
+    def row(self) -> dict:
+        return {**dict(self.axes), "seed": self.seed}
+
+
+@dataclass(frozen=True)
+class Campaign:
+    name: str
+    axes: tuple[str, ...]
+    points: tuple[Point, ...]
+    resolved: dict                        # the spec as understood, for the campaign folder
+
+
+def _axis_check(name: str, where: str) -> None:
+    if name in NOT_YET:
+        raise ConfigError(where, name, "link axes need the lockstep link model, which the "
+                          "offline simulation does not have yet")
+    require(name in AXES, where, name, f"unknown axis (known: {', '.join(AXES)})")
+
+
+def load(path: Path) -> Campaign:
+    path = Path(path)
+    spec = load_toml(path, "campaign")
+    for section in spec:
+        require(section in ("campaign", "grid", "monte_carlo"), section, spec[section],
+                "unknown section (known: campaign, grid, monte_carlo)")
+    head = dict(spec.get("campaign") or {})
+    for key in head:
+        require(key in ("base", "duration_s", "seeds", "name"), f"campaign.{key}", head[key],
+                "unknown key (known: base, duration_s, seeds, name)")
+    base = {}
+    if "base" in head:
+        base = load_toml((path.parent / head["base"]).resolve())
+    if "duration_s" in head:
+        base = _merge(base, {"run": {"duration_s": head["duration_s"]}})
+    seeds = head.get("seeds", 1)
+    if isinstance(seeds, int) and not isinstance(seeds, bool):
+        require(seeds >= 1, "campaign.seeds", seeds, "must be at least 1")
+        seeds = list(range(1, seeds + 1))
+    require(isinstance(seeds, list) and seeds and all(isinstance(s, int) and s >= 0
+                                                     for s in seeds),
+            "campaign.seeds", seeds, "must be a count or a list of non-negative integers")
+    grid = dict(spec.get("grid") or {})
+    for name, values in grid.items():
+        _axis_check(name, f"grid.{name}")
+        require(isinstance(values, list) and values, f"grid.{name}", values,
+                "must be a non-empty list of values")
+    combos = [tuple(zip(grid, values)) for values in itertools.product(*grid.values())]
+    mc = dict(spec.get("monte_carlo") or {})
+    mc_axes: tuple[str, ...] = ()
+    if mc:
+        ranges = dict(mc.get("ranges") or {})
+        require(isinstance(mc.get("samples"), int) and mc["samples"] >= 1,
+                "monte_carlo.samples", mc.get("samples"), "must be a positive integer")
+        for name, span in ranges.items():
+            _axis_check(name, f"monte_carlo.ranges.{name}")
+            require(name in NUMERIC, f"monte_carlo.ranges.{name}", span,
+                    f"only numeric axes are drawn ({', '.join(NUMERIC)})")
+            require(isinstance(span, list) and len(span) == 2 and span[0] <= span[1],
+                    f"monte_carlo.ranges.{name}", span, "must be [low, high]")
+            require(name not in grid, f"monte_carlo.ranges.{name}", span,
+                    "is also a grid axis")
+        rng = np.random.default_rng(int(mc.get("seed", 0)))
+        draws = [tuple((name, round(float(rng.uniform(*ranges[name])), 6)) for name in ranges)
+                 for _ in range(mc["samples"])]
+        combos = [c + d for c in combos for d in draws]
+        mc_axes = tuple(ranges)
+    points = []
+    for combo in combos:
+        overrides: dict = {}
+        for name, value in combo:
+            overrides = _merge(overrides, AXES[name](value))
+        for seed in seeds:
+            where = ", ".join(f"{n} = {v!r}" for n, v in combo) or "the base"
+            try:
+                scenario = resolve(base, _merge(overrides, {"run": {"seed": seed}}))
+            except ConfigError as err:
+                raise ConfigError(err.field, err.value, f"{err.why} (point: {where})") from None
+            points.append(Point(combo, seed, scenario))
+    resolved = {"campaign": {"name": head.get("name", path.stem), "seeds": seeds,
+                             "base": head.get("base"), "duration_s": head.get("duration_s")},
+                "grid": grid, "monte_carlo": mc, "points": len(points)}
+    return Campaign(head.get("name", path.stem), tuple(grid) + mc_axes, tuple(points), resolved)

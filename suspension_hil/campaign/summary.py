@@ -1,0 +1,136 @@
+"""A campaign's results: the tidy table (one row per run: every axis value, the seed, every
+metric) as CSV and Parquet, `summary.md` (per controller and axis value: the mean and a 95 %
+interval over seeds, Student's t), and plots (the comfort / tyre-load front per controller, and
+the spread over the payload where the campaign varies it)."""
+from __future__ import annotations
+
+import csv
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from suspension_hil.runtime.record import write_json, write_text
+from suspension_hil.signals import METRIC_NAMES
+
+SUMMARISED = ("body_acc_wk_rms", "tyre_load_ratio_rms", "tyre_unloading_max", "susp_travel_max")
+
+
+def flat(rows: list[dict], axes: tuple[str, ...]) -> list[dict]:
+    return [{**{a: r.get(a) for a in axes}, "seed": r["seed"], "key": r["key"],
+             **{m: r["metrics"][m] for m in METRIC_NAMES}} for r in rows]
+
+
+def write_table(out: Path, table: list[dict]) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    tmp = out / "campaign.csv.tmp"
+    with open(tmp, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(table[0]))
+        writer.writeheader()
+        writer.writerows(table)
+    tmp.replace(out / "campaign.csv")
+    tmp = out / "campaign.parquet.tmp"
+    pq.write_table(pa.Table.from_pylist(table), tmp)
+    tmp.replace(out / "campaign.parquet")
+
+
+def mean_ci(values) -> tuple[float, float]:
+    """The mean and the half-width of its 95 % interval (NaN for one value)."""
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], float)
+    if v.size == 0:
+        return math.nan, math.nan
+    if v.size == 1:
+        return float(v[0]), math.nan
+    half = stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size)
+    return float(v.mean()), float(half)
+
+
+def summary_md(name: str, table: list[dict], axes: tuple[str, ...], counts: dict) -> str:
+    lines = [f"# Campaign: {name}", "",
+             f"{len(table)} runs ({counts['run']} run now, {counts['skipped']} found done); "
+             f"axes: {', '.join(axes) or 'none'}; seeds: "
+             f"{len({r['seed'] for r in table})}. Mean ± half-width of the 95 % interval "
+             f"over the seeds (Student's t).", ""]
+    group_by = [a for a in axes if a != "controller"]
+    has_controller = "controller" in axes
+    for axis in group_by or [None]:
+        groups: dict = defaultdict(list)
+        for r in table:
+            groups[(r.get("controller") if has_controller else "—",
+                    r.get(axis) if axis else "—")].append(r)
+        title = f"By controller and {axis}" if axis else "By controller"
+        lines += [f"## {title}", "",
+                  "| controller | " + (f"{axis} | " if axis else "") + " | ".join(SUMMARISED)
+                  + " | runs |",
+                  "|---|" + ("---|" if axis else "") + "---|" * len(SUMMARISED) + "---|"]
+        for (ctrl, value), rs in sorted(groups.items(), key=lambda kv: (str(kv[0][0]),
+                                                                         _sortable(kv[0][1]))):
+            cells = []
+            for m in SUMMARISED:
+                mean, half = mean_ci(r[m] for r in rs)
+                cells.append(f"{mean:.4g}" + (f" ± {half:.2g}" if math.isfinite(half) else ""))
+            lines.append(f"| {ctrl} | " + (f"{value} | " if axis else "") + " | ".join(cells)
+                         + f" | {len(rs)} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _sortable(v):
+    return (0, v) if isinstance(v, (int, float)) else (1, str(v))
+
+
+def plots(out: Path, table: list[dict], axes: tuple[str, ...]) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    made = []
+    by_ctrl: dict = defaultdict(list)
+    for r in table:
+        by_ctrl[r.get("controller", "base")].append(r)
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for ctrl, rs in sorted(by_ctrl.items()):
+        ax.scatter([r["tyre_load_ratio_rms"] for r in rs], [r["body_acc_wk_rms"] for r in rs],
+                   label=ctrl, s=14)
+    ax.set_xlabel("tyre-load ratio RMS (road holding, lower is better)")
+    ax.set_ylabel("Wk-weighted body acceleration RMS, m/s² (comfort)")
+    ax.set_title("Comfort vs road holding, every run")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    made.append(_save(fig, out / "plots" / "comfort_vs_tyre_load.png"))
+    if "sprung_mass_scale" in axes:
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        for ctrl, rs in sorted(by_ctrl.items()):
+            scales = sorted({r["sprung_mass_scale"] for r in rs})
+            ms = [mean_ci(r["body_acc_wk_rms"] for r in rs if r["sprung_mass_scale"] == s)
+                  for s in scales]
+            ax.errorbar(scales, [m for m, _ in ms],
+                        yerr=[h if math.isfinite(h) else 0 for _, h in ms], label=ctrl,
+                        capsize=3, marker="o")
+        ax.set_xlabel("sprung mass scale (payload the controller does not know)")
+        ax.set_ylabel("Wk RMS, m/s² (mean, 95 % interval over seeds)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        made.append(_save(fig, out / "plots" / "spread_vs_payload.png"))
+    return made
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_folder(out: Path, campaign, result: dict) -> dict:
+    table = flat(result["rows"], campaign.axes)
+    write_table(out, table)
+    write_text(out / "summary.md", summary_md(campaign.name, table, campaign.axes, result))
+    write_json(out / "campaign.json", {**campaign.resolved, "run": result["run"],
+                                       "skipped": result["skipped"]})
+    plots(out, table, campaign.axes)
+    return {"rows": len(table), "run": result["run"], "skipped": result["skipped"]}

@@ -1,0 +1,116 @@
+"""Campaigns: the spec expands to points with clear errors, each row equals `hil sim` of its
+point, local workers give the same table as one process, and a rerun resumes."""
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from suspension_hil.campaign import run as runner, spec, summary
+from suspension_hil.cli import main
+from suspension_hil.config import ConfigError
+from suspension_hil.sim.lockstep import simulate
+from suspension_hil.sim.metrics import physical_metrics
+
+pytestmark = pytest.mark.unit
+
+SPEC = """
+[campaign]
+duration_s = 0.5
+seeds = [1, 2]
+[grid]
+controller = ["passive", "skyhook"]
+road_class = ["C"]
+[monte_carlo]
+samples = 2
+seed = 3
+[monte_carlo.ranges]
+sprung_mass_scale = [0.8, 1.3]
+"""
+
+
+def write(tmp_path, text, name="spec.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_the_spec_expands_to_every_point_and_monte_carlo_is_seeded(tmp_path):
+    c = spec.load(write(tmp_path, SPEC))
+    assert c.axes == ("controller", "road_class", "sprung_mass_scale")
+    assert len(c.points) == 2 * 1 * 2 * 2
+    again = spec.load(write(tmp_path, SPEC, "again.toml"))
+    assert [p.key for p in again.points] == [p.key for p in c.points]      # seeded draws
+    scales = {dict(p.axes)["sprung_mass_scale"] for p in c.points}
+    assert len(scales) == 2 and all(0.8 <= s <= 1.3 for s in scales)
+    p = c.points[0]
+    assert p.scenario.plant.road == "iso8608:C" and p.scenario.run.duration_s == 0.5
+    assert p.scenario.controller.law == "passive" and p.seed == 1
+
+
+@pytest.mark.parametrize("text, field", [
+    ('[grid]\nwind = [1]\n', "grid.wind"),
+    ('[grid]\ndrop_rate = [0.1]\n', "grid.drop_rate"),
+    ('[grid]\ncontroller = []\n', "grid.controller"),
+    ('[grid]\ncontroller = ["pid"]\n', "controller.law"),
+    ('[campaign]\nseeds = 0\n', "campaign.seeds"),
+    ('[campaign]\nrepeat = 2\n', "campaign.repeat"),
+    ('[sweep]\nx = 1\n', "sweep"),
+    ('[monte_carlo]\nsamples = 2\n[monte_carlo.ranges]\nroad = ["B", "C"]\n',
+     "monte_carlo.ranges.road"),
+    ('[monte_carlo]\nsamples = 0\n', "monte_carlo.samples"),
+])
+def test_a_bad_spec_names_its_field(tmp_path, text, field):
+    with pytest.raises(ConfigError) as err:
+        spec.load(write(tmp_path, text))
+    assert err.value.field == field, err.value
+
+
+def test_link_axes_say_what_they_need(tmp_path):
+    with pytest.raises(ConfigError, match="lockstep link model"):
+        spec.load(write(tmp_path, '[grid]\ndelay_cycles = [0, 1]\n'))
+
+
+def test_rows_equal_hil_sim_workers_agree_and_a_rerun_resumes(tmp_path):
+    c = spec.load(write(tmp_path, SPEC))
+    two = runner.run(c, tmp_path / "two", workers=2, chunk=3)
+    one = runner.run(c, tmp_path / "one", workers=1)
+    assert two["run"] == one["run"] == len(c.points) and two["skipped"] == 0
+    assert [r["metrics"] for r in two["rows"]] == [r["metrics"] for r in one["rows"]]
+    for point, row in zip(c.points[:3], two["rows"]):
+        expected = physical_metrics(simulate(point.scenario), point.scenario.plant.rate_hz)
+        assert row["metrics"] == pytest.approx(expected, rel=1e-12, nan_ok=True)
+    assert runner.run(c, tmp_path / "two", workers=2)["run"] == 0            # all done
+    lines = (tmp_path / "two/points.jsonl").read_text().splitlines()
+    # an interruption: one point never written, another cut in half
+    (tmp_path / "two/points.jsonl").write_text("\n".join(lines[:-2] + [lines[-2][:30]]) + "\n")
+    resumed = runner.run(c, tmp_path / "two", workers=2)
+    assert resumed["run"] == 2 and resumed["skipped"] == len(c.points) - 2
+    assert [r["metrics"] for r in resumed["rows"]] == [r["metrics"] for r in one["rows"]]
+
+
+def test_the_folder_has_the_table_the_summary_and_the_plots(tmp_path, capsys):
+    path = write(tmp_path, SPEC)
+    assert main(["campaign", str(path), "--out", str(tmp_path / "c"), "--workers", "1"]) == 0
+    out = tmp_path / "c"
+    with open(out / "campaign.csv") as fh:
+        table = list(csv.DictReader(fh))
+    assert len(table) == 8 and {"controller", "road_class", "sprung_mass_scale", "seed",
+                                "body_acc_wk_rms"} <= set(table[0])
+    import pyarrow.parquet as pq
+    parquet = pq.read_table(out / "campaign.parquet").to_pylist()
+    assert [r["key"] for r in parquet] == [r["key"] for r in table]
+    np.testing.assert_allclose([r["body_acc_wk_rms"] for r in parquet],
+                               [float(r["body_acc_wk_rms"]) for r in table], rtol=1e-15)
+    md = (out / "summary.md").read_text()
+    assert "## By controller and sprung_mass_scale" in md and "| skyhook | C |" in md
+    for fig in ("comfort_vs_tyre_load", "spread_vs_payload"):
+        assert (out / "plots" / f"{fig}.png").stat().st_size > 10_000
+    assert json.loads((out / "campaign.json").read_text())["points"] == 8
+    assert "8 runs (8 run now, 0 already done)" in capsys.readouterr().out
+
+
+def test_a_95_percent_interval_is_students():
+    mean, half = summary.mean_ci([1.0, 2.0, 3.0])
+    assert mean == 2.0 and half == pytest.approx(4.302653 * 1.0 / np.sqrt(3), rel=1e-6)
+    assert np.isnan(summary.mean_ci([1.0])[1])
