@@ -27,6 +27,8 @@ OPTION_PATHS = {
 def _sim_overrides(a: argparse.Namespace) -> dict:
     """Only what was given on the command line overrides the scenario file."""
     out: dict = {"run": {}, "plant": {}, "controller": {}}
+    if getattr(a, "link", False):
+        out["run"]["offline_link"] = True
     for option, paths in OPTION_PATHS.items():
         value = getattr(a, option)
         if value is not None:
@@ -266,6 +268,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt as stop:
         print(f"hil: interrupted{f' by {stop}' if str(stop) else ''}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:               # `hil sim | head`: the reader left, nothing to say
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     finally:
         if argv is not None:
             for s, handler in old.items():
@@ -283,6 +289,9 @@ def _main(argv: list[str] | None) -> int:
     p = sub.add_parser("sim", help="offline lockstep simulation (no bus, no clock)")
     add_scenario_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--link", action="store_true",
+                   help="through the rig's link: the DBC's quantization, the monitors, the "
+                        "scenario's [[faults]] (both nodes in lockstep; some 35x slower)")
     p.add_argument("--out", type=Path, help="write the run folder here")
     p.add_argument("--no-trace", action="store_true", help="no recording.rrd in the run folder")
     p.add_argument("--junit", type=Path, help="the scenario's [[checks]] as JUnit XML here")

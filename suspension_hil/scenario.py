@@ -24,6 +24,7 @@ class RunConfig:
     duration_s: float = 3.0
     seed: int = 1
     trace_segment_s: float = 300.0    # a rig node's .rrd is written in files of this much
+    offline_link: bool = False        # hil sim through the rig's link and [[faults]] (sim.linked)
 
     def __post_init__(self):
         finite("duration_s", self.duration_s, positive=True)

@@ -50,7 +50,7 @@ def test_the_spec_expands_to_every_point_and_monte_carlo_is_seeded(tmp_path):
 
 @pytest.mark.parametrize("text, field", [
     ('[grid]\nwind = [1]\n', "grid.wind"),
-    ('[grid]\ndrop_rate = [0.1]\n', "grid.drop_rate"),
+    ('[grid]\ndrop_rate = [1.5]\n', "faults[0].probability"),
     ('[grid]\ncontroller = []\n', "grid.controller"),
     ('[grid]\ncontroller = ["pid"]\n', "controller.law"),
     ('[campaign]\nseeds = 0\n', "campaign.seeds"),
@@ -66,9 +66,27 @@ def test_a_bad_spec_names_its_field(tmp_path, text, field):
     assert err.value.field == field, err.value
 
 
-def test_link_axes_say_what_they_need(tmp_path):
-    with pytest.raises(ConfigError, match="lockstep link model"):
-        spec.load(write(tmp_path, '[grid]\ndelay_cycles = [0, 1]\n'))
+def test_link_axes_go_through_the_rigs_link_with_seeded_faults(tmp_path):
+    from suspension_hil.sim.linked import lockstep, merged_trace, rows
+    c = spec.load(write(tmp_path, '[campaign]\nduration_s = 0.6\n[grid]\n'
+                                  'drop_rate = [0.0, 0.05]\ndelay_cycles = [0, 1]\n'
+                                  'burst_drop_rate = [0.1]\n'))
+    assert len(c.points) == 4 and all(p.scenario.run.offline_link for p in c.points)
+    kinds = [sorted(f.kind for f in p.scenario.faults) for p in c.points]
+    assert kinds == [["burst"], ["burst", "delay"], ["burst", "drop"], ["burst", "delay", "drop"]]
+    burst = c.points[0].scenario.faults[0]
+    assert burst.p_enter / (burst.p_enter + burst.p_exit) == pytest.approx(0.1)  # its share
+    delay = next(f for f in c.points[1].scenario.faults if f.kind == "delay")
+    assert delay.delay_s == pytest.approx(1e-3) and delay.ids == (0x101,)
+    # the lockstep link is the two nodes on python-can's virtual bus, seeded fault and all
+    point = c.points[3].scenario
+    linked = simulate(point)
+    plant, ctrl = lockstep(point)
+    nodes = merged_trace(rows(plant), rows(ctrl))
+    np.testing.assert_array_equal(linked.force, nodes.force)
+    np.testing.assert_array_equal(linked.x, nodes.x)
+    assert plant.faults.total("drop") > 0 and plant.faults.total("burst") > 0
+    assert not np.array_equal(linked.force, simulate(c.points[0].scenario).force)
 
 
 def test_rows_equal_hil_sim_workers_agree_and_a_rerun_resumes(tmp_path):

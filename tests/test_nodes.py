@@ -1,7 +1,6 @@
 """Both real-time nodes in one process on python-can's virtual bus, stepped in lockstep by a fake
 clock: the node logic (lifecycle, monitors, fail-safe, degraded mode, counts) without the
 scheduler's noise, and its physics against `hil sim` on the same scenario."""
-import uuid
 
 import can
 import numpy as np
@@ -9,54 +8,11 @@ import pytest
 
 from suspension_hil.runtime.lifecycle import Mode
 from suspension_hil.sim.metrics import physical_metrics
-from suspension_hil.rig.nodes import build_controller_node, build_plant
-from suspension_hil.rig.report import merged_trace
+from suspension_hil.sim.linked import FakeClock, lockstep, merged_trace, rows  # noqa: F401
 from suspension_hil.scenario import resolve
 from suspension_hil.sim.lockstep import simulate
 
 pytestmark = pytest.mark.unit
-
-
-class FakeClock:
-    t = 0.0
-
-    def __call__(self):
-        return self.t
-
-
-def lockstep(scenario, answer_at=0.5, inject=None):
-    """Plant cycle k at k·dt, the controller answers at (k + answer_at)·dt. `inject(k, bus,
-    plant, ctrl)`, if given, runs after each plant cycle with a third party's bus."""
-    channel, clock = uuid.uuid4().hex, FakeClock()
-    plant_bus = can.Bus(interface="virtual", channel=channel)
-    ctrl_bus = can.Bus(interface="virtual", channel=channel)
-    third = can.Bus(interface="virtual", channel=channel)
-    plant = build_plant(scenario, plant_bus, clock, frame_timestamps=False)
-    ctrl = build_controller_node(scenario, ctrl_bus, clock, frame_timestamps=False)
-    ctrl.mode = Mode.WAIT
-    ctrl.service(0)                       # its status frame announces it
-    plant.drain()
-    assert plant.peer_seen
-    if plant.faults is not None:
-        plant.faults.start()
-    dt = 1 / scenario.plant.rate_hz
-    for k in range(scenario.steps):
-        clock.t = k * dt
-        plant.drain()
-        plant.cycle(k)
-        if inject is not None:
-            inject(k, third, plant, ctrl)
-        clock.t = (k + answer_at) * dt
-        while ctrl.service(0):
-            pass
-    plant.link.bus.shutdown()          # the fault bus, if any, and the bus under it
-    ctrl_bus.shutdown()
-    third.shutdown()
-    return plant, ctrl
-
-
-def rows(node) -> dict:
-    return {k: v[:node.trace.rows] for k, v in node.trace.arrays.items()}
 
 
 def metrics_of(plant, ctrl, scenario):

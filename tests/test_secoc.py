@@ -8,7 +8,7 @@ from suspension_hil.can.codec import Codec, DecodeStatus
 from suspension_hil.config import ConfigError
 from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.scenario import resolve
-from tests.test_nodes import lockstep, rows
+from suspension_hil.sim.linked import lockstep, rows
 
 pytestmark = pytest.mark.unit
 KEY = bytes(range(16))

@@ -17,8 +17,9 @@
 
 Each point (axis values and a seed) is a scenario resolved like any other, keyed by a hash of
 that resolved scenario, so a rerun knows what is done. AXES says what each axis sets. The link
-axes (drops, delay, quantization) need the lockstep link model, which `hil sim` does not have
-yet: naming one is an error that says so.
+axes (`link`, `drop_rate`, `burst_drop_rate`, `delay_cycles`) run the point through the rig's
+link (sim.linked: the DBC's quantization, the monitors, seeded [[faults]] on the control
+frames), some 35 times slower than the plain simulation.
 """
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ import hashlib
 import itertools
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -35,18 +36,44 @@ from suspension_hil.runtime.record import dumps_json
 from suspension_hil.scenario import Scenario, _merge, resolve
 from suspension_hil.vehicle.model import QuarterCarParams
 
-# axis -> what it sets in a scenario (a value is given to `setter`, which returns overrides)
+CONTROL_FRAMES = [0x100, 0x101]     # SensorFrame, ForceCommand
+BURST_EXIT = 0.3                    # Gilbert-Elliott: mean burst of 1/0.3 = 3.3 frames
+
+
+def _link(**faults):
+    """Through the rig's link (sim.linked), with these [[faults]] on the plant's side."""
+    return {"run": {"offline_link": True}, "faults": [f for f in faults.values() if f]}
+
+
+def _burst(rate: float) -> dict | None:
+    """Losses in bursts whose long-run share is `rate`: P(good -> bad) from the stationary
+    share of the bad state, every frame lost while bad."""
+    if rate <= 0:
+        return None
+    require(rate < 1, "burst_drop_rate", rate, "must be below 1")
+    return {"kind": "burst", "ids": CONTROL_FRAMES, "probability": 1.0,
+            "p_enter": rate * BURST_EXIT / (1 - rate), "p_exit": BURST_EXIT}
+
+
+# axis -> what it sets in a scenario: setter(value, control rate in Hz) -> overrides
 AXES = {
-    "controller": lambda v: {"controller": {"law": str(v)}},
-    "road_class": lambda v: {"plant": {"road": f"iso8608:{v}"}},
-    "road": lambda v: {"plant": {"road": str(v)}},
-    "speed_kmh": lambda v: {"plant": {"speed_kmh": float(v)}},
-    "sprung_mass_scale": lambda v: {"plant": {"sprung_mass_scale": float(v)}},
-    "tyre_stiffness_scale": lambda v: {"plant": {"params": {
+    "controller": lambda v, _: {"controller": {"law": str(v)}},
+    "road_class": lambda v, _: {"plant": {"road": f"iso8608:{v}"}},
+    "road": lambda v, _: {"plant": {"road": str(v)}},
+    "speed_kmh": lambda v, _: {"plant": {"speed_kmh": float(v)}},
+    "sprung_mass_scale": lambda v, _: {"plant": {"sprung_mass_scale": float(v)}},
+    "tyre_stiffness_scale": lambda v, _: {"plant": {"params": {
         "kt_n_per_m": QuarterCarParams().kt_n_per_m * float(v)}}},
+    # the link axes: the offline run goes through the rig's link (and its quantization)
+    "link": lambda v, _: {"run": {"offline_link": bool(v)}},
+    "drop_rate": lambda v, _: _link(drop={"kind": "drop", "ids": CONTROL_FRAMES,
+                                          "probability": float(v)} if v else None),
+    "burst_drop_rate": lambda v, _: _link(burst=_burst(float(v))),
+    "delay_cycles": lambda v, rate: _link(delay={"kind": "delay", "ids": [0x101],
+                                                 "delay_s": float(v) / rate} if v else None),
 }
-NUMERIC = ("speed_kmh", "sprung_mass_scale", "tyre_stiffness_scale")   # Monte Carlo can draw
-NOT_YET = ("drop_rate", "burst_drop_rate", "delay_cycles", "quantization")
+NUMERIC = ("speed_kmh", "sprung_mass_scale", "tyre_stiffness_scale", "drop_rate",
+           "burst_drop_rate")                                  # what Monte Carlo can draw
 
 
 @dataclass(frozen=True)
@@ -73,9 +100,6 @@ class Campaign:
 
 
 def _axis_check(name: str, where: str) -> None:
-    if name in NOT_YET:
-        raise ConfigError(where, name, "link axes need the lockstep link model, which the "
-                          "offline simulation does not have yet")
     require(name in AXES, where, name, f"unknown axis (known: {', '.join(AXES)})")
 
 
@@ -127,14 +151,19 @@ def load(path: Path) -> Campaign:
         combos = [c + d for c in combos for d in draws]
         mc_axes = tuple(ranges)
     points = []
+    rate = float((base.get("plant") or {}).get("rate_hz", 1000.0))
     for combo in combos:
         overrides: dict = {}
+        faults = list(base.get("faults") or [])
         for name, value in combo:
-            overrides = _merge(overrides, AXES[name](value))
+            setting = AXES[name](value, rate)
+            faults += setting.pop("faults", [])
+            overrides = _merge(overrides, setting)
         for seed in seeds:
             where = ", ".join(f"{n} = {v!r}" for n, v in combo) or "the base"
             try:
-                scenario = resolve(base, _merge(overrides, {"run": {"seed": seed}}))
+                scenario = resolve({**base, "faults": faults},
+                                   _merge(overrides, {"run": {"seed": seed}}))
             except ConfigError as err:
                 raise ConfigError(err.field, err.value, f"{err.why} (point: {where})") from None
             points.append(Point(combo, seed, scenario))

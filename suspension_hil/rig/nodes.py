@@ -17,62 +17,22 @@ import dataclasses
 import logging
 import signal
 import sys
-import time
 from pathlib import Path
 
 from suspension_hil.can.bus import add_bus_arguments, open_bus
-from suspension_hil.can.codec import Codec
-from suspension_hil.can.faults import FaultBus
-from suspension_hil.can.link import Link
+from suspension_hil.sim.linked import build_controller_node, build_plant  # noqa: F401 (API)
 from suspension_hil.config import ConfigError, load_toml, output_folder
-from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.runtime.lifecycle import (EXIT_BAD_INPUT, EXIT_CODES, EXIT_UNWRITTEN,
                                               LOG_LEVELS, STOPS, StopReason, on_stop_signals,
                                               setup_logging)
 
 log = logging.getLogger(__name__)
-FAULT_SEED_OFFSET = 0xFA17        # the fault bus's seed is the run seed plus this
 
 
 def bus_overrides(a: argparse.Namespace) -> dict:
     bus = {k: getattr(a, k) for k in ("interface", "channel", "bitrate")
            if getattr(a, k, None) is not None}
     return {"link": {"bus": bus}} if bus else {}
-
-
-def status_cycle_s(codec: Codec, name: str) -> float:
-    return codec.message(name).cycle_time / 1000.0
-
-
-# frame_timestamps: judge frame spacing by each frame's timestamp (kernel or sender time), so a
-# node that handles a backlog late does not mistake it for a burst of losses. Off only when a
-# test drives the nodes with a fake clock.
-def build_plant(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
-    from plant_rt.node import PlantNode
-    codec = Codec.from_file(SUSPENSION_DBC, scenario.link.key)
-    faults = None
-    if scenario.faults:
-        protected = [m.frame_id for m in codec.db.messages if codec.protected(m.name)]
-        bus = faults = FaultBus(bus, scenario.faults, scenario.run.seed + FAULT_SEED_OFFSET,
-                                protected_ids=protected, clock=clock)
-    period = 1.0 / scenario.plant.rate_hz
-    link = Link(bus, codec, {"ForceCommand": period,
-                             "ControllerStatus": status_cycle_s(codec, "ControllerStatus")},
-                scenario.link.monitor, frame_timestamps)
-    node = PlantNode(scenario.plant, scenario.link, scenario.timing, link, scenario.run.seed,
-                     scenario.steps, clock=clock, faults=faults)
-    return node
-
-
-def build_controller_node(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
-    from controller_rt.node import ControllerNode
-    codec = Codec.from_file(SUSPENSION_DBC, scenario.link.key)
-    period = 1.0 / scenario.controller.rate_hz
-    link = Link(bus, codec, {"SensorFrame": period,
-                             "PlantStatus": status_cycle_s(codec, "PlantStatus")},
-                scenario.link.monitor, frame_timestamps)
-    return ControllerNode(scenario.controller, scenario.link, scenario.timing, link,
-                          capacity=scenario.steps + 1000, clock=clock)
 
 
 def start_trace(node, path: Path, recording_id: str, viewer_url: str | None,

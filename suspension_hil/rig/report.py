@@ -21,9 +21,8 @@ from suspension_hil.checks import evaluate, failed, table_md
 from suspension_hil.rig.verdict import INTEGRITY, link_verdict
 from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.sim.metrics import physical_metrics
-from suspension_hil.signals import (ESTIMATE_COLUMNS, LAW_PREFIX, MEASURED_COLUMNS,
-                                    STATE_COLUMNS, TRUE_OUTPUT_COLUMNS)
-from suspension_hil.sim.lockstep import Trace, simulate
+from suspension_hil.sim.linked import merged_trace
+from suspension_hil.sim.lockstep import simulate
 
 log = logging.getLogger(__name__)
 
@@ -35,30 +34,6 @@ def _load(path: Path):
     if path.suffix == ".json":
         return json.loads(path.read_text()) if path.is_file() else None
     return dict(np.load(path)) if path.is_file() else None
-
-
-def merged_trace(plant: dict, ctrl: dict | None) -> Trace:
-    """One trace per plant cycle: the plant's truth and measurements, and the controller's
-    estimate, sliding variable, gain and command on the cycle whose frame it answered (NaN
-    where it answered none)."""
-    n = len(plant["t"])
-    x_hat = np.full((n, 4), np.nan)
-    sigma, k_hat, force_cmd = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
-    law = {c: np.full(n, np.nan) for c in (ctrl or {}) if c.startswith(LAW_PREFIX)}
-    if ctrl is not None and len(ctrl["index"]):
-        idx = ctrl["index"].astype(int)
-        keep = (idx >= 0) & (idx < n)
-        for i, name in enumerate(ESTIMATE_COLUMNS):
-            x_hat[idx[keep], i] = ctrl[name][keep]
-        for out, name in ((sigma, "sigma"), (k_hat, "k_hat"), (force_cmd, "force_cmd"),
-                          *((a, c) for c, a in law.items())):
-            out[idx[keep]] = ctrl[name][keep]
-
-    def block(names):
-        return np.column_stack([plant[name] for name in names])
-    return Trace(plant["t"], plant["road"], block(STATE_COLUMNS), block(TRUE_OUTPUT_COLUMNS),
-                 block(MEASURED_COLUMNS), x_hat, force_cmd, plant["force"], sigma, k_hat,
-                 plant["tyre_load_ratio"], law)
 
 
 def log_counts(path: Path) -> dict[str, int]:

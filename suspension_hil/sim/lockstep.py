@@ -47,6 +47,10 @@ class Trace:
 
 
 def simulate(s: Scenario) -> Trace:
+    """The lockstep run; with `run.offline_link`, through the rig's link (sim.linked)."""
+    if s.run.offline_link:
+        from suspension_hil.sim.linked import simulate_linked
+        return simulate_linked(s)
     n = s.steps
     plant = Plant(s.plant, s.run.seed, n)
     ctrl = build_controller(s.controller)
