@@ -55,7 +55,8 @@ def test_sim_json_has_the_metrics_and_the_resolved_configuration(capsys):
     sc = out["scenario"]
     assert sc["plant"]["road"] == "iso8608:C" and sc["plant"]["speed_kmh"] == 40.0
     assert sc["controller"]["law"] == "skyhook" and sc["controller"]["rate_hz"] == 500.0
-    assert sc["run"] == {"duration_s": 0.5, "seed": 3, "trace_segment_s": 300.0}
+    assert sc["run"] == {"duration_s": 0.5, "seed": 3, "trace_segment_s": 300.0,
+                         "offline_link": False}
 
 
 @pytest.mark.unit
