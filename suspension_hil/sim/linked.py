@@ -27,7 +27,7 @@ from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.runtime.lifecycle import Mode
 from suspension_hil.signals import (ESTIMATE_COLUMNS, LAW_PREFIX, MEASURED_COLUMNS,
                                     STATE_COLUMNS, TRUE_OUTPUT_COLUMNS)
-from suspension_hil.sim.lockstep import Trace
+from suspension_hil.sim.trace import Trace
 
 
 FAULT_SEED_OFFSET = 0xFA17        # the fault bus's seed is the run seed plus this
