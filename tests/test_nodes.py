@@ -6,6 +6,8 @@ import can
 import numpy as np
 import pytest
 
+from tests.helpers.spoof import spoof_command
+
 from suspension_hil.runtime.lifecycle import Mode
 from suspension_hil.sim.metrics import physical_metrics
 from suspension_hil.sim.linked import FakeClock, lockstep, merged_trace, rows  # noqa: F401
@@ -195,11 +197,7 @@ def test_a_counter_following_spoofer_is_a_second_sender_and_the_plant_holds_its_
 
     def spoof(k, bus, plant, ctrl):
         if k == 800:
-            spoofer._by_name["ForceCommand"].counter = ctrl.link.codec._by_name["ForceCommand"].counter
-            enc = spoofer.encode("ForceCommand", {"Force": 3000.0, "CmdMode": 2, "CmdEchoCounter":
-                                                  plant._last_sensor_counter})
-            bus.send(can.Message(arbitration_id=enc.frame_id, data=enc.data,
-                                 is_extended_id=False))
+            spoof_command(spoofer, bus, plant, ctrl)
     plant, ctrl = lockstep(s, inject=spoof)
     p = rows(plant)
     assert plant.link.monitor("ForceCommand").counts["second_sender"] == 1

@@ -1,8 +1,9 @@
 """The authenticated profile (SecOC style) of ForceCommand: a MAC over a freshness value that
 only the key holders can make; forged and replayed commands never act, losses are bridged."""
-import can
 import numpy as np
 import pytest
+
+from tests.helpers.spoof import spoof_command
 
 from suspension_hil.can.codec import Codec, DecodeStatus
 from suspension_hil.config import ConfigError
@@ -60,11 +61,7 @@ def test_with_a_key_a_counter_following_spoofer_never_acts_and_the_run_is_unchan
 
     def spoof(k, bus, plant, ctrl):         # from cycle 800, the next counter every cycle
         if k >= 800:
-            spoofer._by_name["ForceCommand"].counter = ctrl.link.codec._by_name["ForceCommand"].counter
-            enc = spoofer.encode("ForceCommand", {"Force": 3000.0, "CmdMode": 2, "CmdEchoCounter":
-                                                  plant._last_sensor_counter})
-            bus.send(can.Message(arbitration_id=enc.frame_id, data=enc.data,
-                                 is_extended_id=False))
+            spoof_command(spoofer, bus, plant, ctrl)
     plant, ctrl = lockstep(s, inject=spoof)
     clean, _ = lockstep(s)
     counts = plant.link.monitor("ForceCommand").counts

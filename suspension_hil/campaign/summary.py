@@ -83,9 +83,8 @@ def _sortable(v):
 
 
 def plots(out: Path, table: list[dict], axes: tuple[str, ...]) -> list[Path]:
-    import matplotlib
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from suspension_hil.reports.plots import save_figure
     made = []
     by_ctrl: dict = defaultdict(list)
     for r in table:
@@ -99,7 +98,7 @@ def plots(out: Path, table: list[dict], axes: tuple[str, ...]) -> list[Path]:
     ax.set_title("Comfort vs road holding, every run")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    made.append(_save(fig, out / "plots" / "comfort_vs_tyre_load.png"))
+    made.append(save_figure(fig, out / "plots" / "comfort_vs_tyre_load.png"))
     if "sprung_mass_scale" in axes:
         fig, ax = plt.subplots(figsize=(6, 4.5))
         for ctrl, rs in sorted(by_ctrl.items()):
@@ -113,17 +112,8 @@ def plots(out: Path, table: list[dict], axes: tuple[str, ...]) -> list[Path]:
         ax.set_ylabel("Wk RMS, m/s² (mean, 95 % interval over seeds)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-        made.append(_save(fig, out / "plots" / "spread_vs_payload.png"))
+        made.append(save_figure(fig, out / "plots" / "spread_vs_payload.png"))
     return made
-
-
-def _save(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 def write_folder(out: Path, campaign, result: dict) -> dict:

@@ -12,7 +12,8 @@ STATE_LABELS = ("suspension deflection (m)", "body velocity (m/s)", "tyre deflec
                 "wheel velocity (m/s)")
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
+    """Tight layout, 110 dpi, the folder made, the figure closed."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -31,7 +32,7 @@ def kf_vs_truth(trace, path: Path, title: str = "") -> Path:
     axes[0].legend(loc="upper right", fontsize=8)
     axes[0].set_title(title)
     axes[-1].set_xlabel("time (s)")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def adaptive_gain(traces: dict, path: Path, title: str = "") -> Path:
@@ -45,7 +46,7 @@ def adaptive_gain(traces: dict, path: Path, title: str = "") -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def comparison(traces: dict, path: Path, title: str = "") -> Path:
@@ -63,7 +64,7 @@ def comparison(traces: dict, path: Path, title: str = "") -> Path:
     axes[0].legend(fontsize=7, ncol=3, loc="upper right")
     axes[0].set_title(title)
     axes[-1].set_xlabel("time (s)")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def run_plots(trace, folder: Path) -> list[Path]:
