@@ -132,7 +132,8 @@ def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
         log.warning("rig run failed: %s", failure)
     failure = failure or (f"CAN log: {logger['failure']}" if logger["failure"] else "")
     metrics = write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger, traced=trace,
-                               memory=memory.summary() if memory else None,
+                               memory=memory.summary(running_since=watcher.first_frame)
+                               if memory else None,
                                extra_files=desk_logs, external="controller" not in nodes)
     if junit is not None:
         from suspension_hil.checks import write_junit

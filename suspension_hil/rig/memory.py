@@ -44,14 +44,17 @@ class MemorySampler:
                 for t, rss in samples]
         return write_text(path, "\n".join(["node,t_s,rss_kib", *rows]) + "\n")
 
-    def summary(self, settle_s: float = 5.0) -> dict:
+    def summary(self, settle_s: float = 5.0, running_since: float | None = None) -> dict:
         """Per node: RSS at the first sample after `settle_s` (start-up done), at the last
         one, the largest, and the growth between, in MiB and MiB per hour; and the slope of a
         least-squares line through the steady samples (MiB per hour), which one late sample
-        cannot move much."""
+        cannot move much. `running_since` (time.monotonic) is when the loops began (the first
+        frame on the bus): start-up (a long run's records are allocated then) is not growth, so
+        the steady samples begin `settle_s` after it."""
         out = {}
+        start = settle_s + (running_since - self._t0 if running_since is not None else 0.0)
         for name, samples in self.samples.items():
-            steady = [s for s in samples if s[0] >= settle_s] or samples
+            steady = [s for s in samples if s[0] >= start] or samples
             if not steady:
                 out[name] = None
                 continue
