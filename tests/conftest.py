@@ -1,4 +1,5 @@
 import os
+import signal
 import time
 
 import pytest
@@ -17,6 +18,13 @@ def pytest_addoption(parser):
 
 
 def pytest_configure(config):
+    # A shell without job control starts a background job with SIGINT and SIGQUIT ignored, and
+    # every process the tests start would inherit that: the tests that stop a child with SIGINT
+    # (python-can's logger, hil rig) need it to be the default, whoever started pytest.
+    for sig in (signal.SIGINT, signal.SIGQUIT):
+        if signal.getsignal(sig) is signal.SIG_IGN:
+            signal.signal(sig, signal.default_int_handler if sig == signal.SIGINT
+                          else signal.SIG_DFL)
     chosen = [t.strip() for t in config.getoption("transports").split(",") if t.strip()]
     unknown = [t for t in chosen if t not in TRANSPORTS]
     if unknown or not chosen:
