@@ -66,7 +66,8 @@ def test_replaying_a_rig_run_gives_its_commands_back_exactly(recorded):
         assert strict.returncode == 0
     else:
         first_event = next(i for i, what in report["events"] if what.startswith("degraded"))
-        assert result["first_difference"] >= first_event - 5, (result, report["events"])
+        first = result["first_difference"]
+        assert first is None or first >= first_event - 5, (result, report["events"])
     assert (recorded / "replay" / "replay.json").is_file()
 
 

@@ -158,7 +158,9 @@ def test_a_counter_following_command_spoofer_is_caught_and_never_drives_the_whee
     assert m["link_verdict"]["verdict"] == "compromised: second sender"
     assert r.returncode == 1 and "compromised" in m["failure"]
     trace = np.load(out / "plant_trace.npz")
-    caught = int(np.argmax(trace["fail_safe"] == 1))
+    events = json.loads((out / "plant.json").read_text())["events"]
+    caught = next(i for i, what in events if what.startswith("second sender"))  # (a stall
+    # before it may have engaged and released the fail-safe on its own)
     assert np.all(trace["fail_safe"][caught:] == 1)          # held to the end of the run
     assert np.all(trace["force_used"][caught:] == 0.0)
     # what got through before the real command gave it away: at most a cycle or two

@@ -51,6 +51,10 @@ from suspension_hil.config import require
 
 FAULT_COUNTS = ("lost", "duplicated", "frozen", "out_of_order", "stale", "bad_crc",
                 "bad_length", "undecodable", "bad_mac", "timeouts", "second_sender")
+# Messages whose payload changes every frame (measurements, forces): there an accepted payload
+# coming back is a replay. A status frame repeats its payload every 15 frames while nothing
+# changes, so after a loss an exact repeat proves nothing (seen in the VM's slow start).
+REPLAY_CHECKED = ("SensorFrame", "ForceCommand")
 _EARLY = 2.0                          # cycles a frame may come before its slot (jitter)
 _REMEMBERED = e2e.COUNTER_MODULO - 1   # how far back a late frame can be told from a replay
 
@@ -184,7 +188,7 @@ class MessageMonitor:
             else:
                 self._fault("stale")
             return False
-        if gap != 1 and any(d == data for _, d in self._recent):
+        if gap != 1 and self.name in REPLAY_CHECKED and any(d == data for _, d in self._recent):
             # a payload accepted lately, back out of turn: a replay, which one sender never sends
             self._fault("second_sender")
             return False
