@@ -161,7 +161,8 @@ def trace_overhead(cycles: int = 5000, repeats: int = 3) -> dict:
     import can
 
     from suspension_hil.bench.baselines import paced
-    from suspension_hil.rig.nodes import build_controller_node, build_plant, start_trace
+    from suspension_hil.rig.nodes import start_trace
+    from suspension_hil.sim.linked import build_controller_node, build_plant
     scenario = resolve({"run": {"duration_s": cycles / 1000.0}, "plant": {"road": "iso8608:C"},
                         "controller": {"law": "fapismc-designed"}})
 

@@ -50,10 +50,11 @@ class LinkConfig:
 
 class Link:
     def __init__(self, bus: can.BusABC, codec: Codec, listens: dict[str, float],
-                 monitor: MonitorConfig, frame_timestamps: bool = True):
+                 monitor: MonitorConfig, frame_timestamps: bool = True,
+                 static_payload: tuple[str, ...] = ()):
         self.bus = bus
         self.codec = codec
-        self.receiver = Receiver(self.codec, listens, monitor, frame_timestamps)
+        self.receiver = Receiver(self.codec, listens, monitor, frame_timestamps, static_payload)
         self.sent: dict[str, int] = {}
         self.send_errors = 0
         self.cpu_at_frame = 0.0

@@ -51,10 +51,6 @@ from suspension_hil.config import require
 
 FAULT_COUNTS = ("lost", "duplicated", "frozen", "out_of_order", "stale", "bad_crc",
                 "bad_length", "undecodable", "bad_mac", "timeouts", "second_sender")
-# Messages whose payload changes every frame (measurements, forces): there an accepted payload
-# coming back is a replay. A status frame repeats its payload every 15 frames while nothing
-# changes, so after a loss an exact repeat proves nothing (seen in the VM's slow start).
-REPLAY_CHECKED = ("SensorFrame", "ForceCommand")
 _EARLY = 2.0                          # cycles a frame may come before its slot (jitter)
 _REMEMBERED = e2e.COUNTER_MODULO - 1   # how far back a late frame can be told from a replay
 
@@ -105,9 +101,13 @@ class MessageMonitor:
     """Validity of one cyclic message; feed it every decoded frame and poll it each cycle."""
 
     def __init__(self, name: str, cycle_s: float, protected: bool,
-                 config: MonitorConfig = MonitorConfig()):
+                 config: MonitorConfig = MonitorConfig(), payload_varies: bool = True):
         require(cycle_s > 0, f"{name}.cycle_s", cycle_s, "must be positive")
         self.name, self.cycle_s, self.protected, self.config = name, cycle_s, protected, config
+        # A payload that changes every frame (measurements, forces) coming back is a replay; a
+        # status frame repeats its payload every 15 frames while nothing changes, so there an
+        # exact repeat after a loss proves nothing (seen in the VM's slow start).
+        self.payload_varies = payload_varies
         self.timeout_s = config.timeout_cycles * cycle_s
         self.counts = dict.fromkeys(("frames", "accepted", "invalid_episodes",
                                      "invalid_by_errors", "stalls_reverted", "lost_by_time")
@@ -188,7 +188,7 @@ class MessageMonitor:
             else:
                 self._fault("stale")
             return False
-        if gap != 1 and self.name in REPLAY_CHECKED and any(d == data for _, d in self._recent):
+        if gap != 1 and self.payload_varies and any(d == data for _, d in self._recent):
             # a payload accepted lately, back out of turn: a replay, which one sender never sends
             self._fault("second_sender")
             return False
@@ -294,10 +294,12 @@ class Receiver:
     and routes the rest to the monitor of its message. Nothing here raises."""
 
     def __init__(self, codec: Codec, cycles_s: dict[str, float],
-                 config: MonitorConfig = MonitorConfig(), frame_timestamps: bool = False):
+                 config: MonitorConfig = MonitorConfig(), frame_timestamps: bool = False,
+                 static_payload: tuple[str, ...] = ()):
         self.codec = codec
         self.frame_timestamps = frame_timestamps   # judge spacing by msg.timestamp
-        self.monitors = {name: MessageMonitor(name, cycle, codec.protected(name), config)
+        self.monitors = {name: MessageMonitor(name, cycle, codec.protected(name), config,
+                                              payload_varies=name not in static_payload)
                          for name, cycle in cycles_s.items()}
         self.counts = dict.fromkeys(("error_frames", "remote_frames", "unknown_id",
                                      "unmonitored", "malformed"), 0)

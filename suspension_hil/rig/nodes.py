@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from suspension_hil.can.bus import add_bus_arguments, open_bus
-from suspension_hil.sim.linked import build_controller_node, build_plant  # noqa: F401 (API)
+from suspension_hil.sim.linked import build_controller_node, build_plant
 from suspension_hil.config import ConfigError, load_toml, output_folder
 from suspension_hil.runtime.lifecycle import (EXIT_BAD_INPUT, EXIT_CODES, EXIT_UNWRITTEN,
                                               LOG_LEVELS, STOPS, StopReason, on_stop_signals,

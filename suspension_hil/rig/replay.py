@@ -95,7 +95,7 @@ class _Clock:
 
 def replay(frames: list[can.Message], scenario, pace: str = "fast") -> dict:
     """Feed the plant's frames to a controller node of `scenario`; compare its commands."""
-    from suspension_hil.rig.nodes import build_controller_node
+    from suspension_hil.sim.linked import build_controller_node
     codec = Codec.from_file(SUSPENSION_DBC)
     recorded = Commands.of(frames, codec)
     plant_frames = [m for m in frames if m.arbitration_id in PLANT_IDS and not m.is_extended_id]

@@ -51,7 +51,7 @@ def build_plant(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
     period = 1.0 / scenario.plant.rate_hz
     link = Link(bus, codec, {"ForceCommand": period,
                              "ControllerStatus": status_cycle_s(codec, "ControllerStatus")},
-                scenario.link.monitor, frame_timestamps)
+                scenario.link.monitor, frame_timestamps, static_payload=("ControllerStatus",))
     node = PlantNode(scenario.plant, scenario.link, scenario.timing, link, scenario.run.seed,
                      scenario.steps, clock=clock, faults=faults)
     return node
@@ -63,7 +63,7 @@ def build_controller_node(scenario, bus, clock=time.perf_counter, frame_timestam
     period = 1.0 / scenario.controller.rate_hz
     link = Link(bus, codec, {"SensorFrame": period,
                              "PlantStatus": status_cycle_s(codec, "PlantStatus")},
-                scenario.link.monitor, frame_timestamps)
+                scenario.link.monitor, frame_timestamps, static_payload=("PlantStatus",))
     return ControllerNode(scenario.controller, scenario.link, scenario.timing, link,
                           capacity=scenario.steps + 1000, clock=clock)
 
