@@ -6,7 +6,7 @@ import pytest
 
 from suspension_hil.scenario import resolve
 
-TIERS = ("unit", "rig", "vm", "browser")
+TIERS = ("unit", "rig", "vm", "browser", "container")
 TRANSPORTS = ("virtual", "udp_multicast", "hil_udp", "socketcan")
 
 

@@ -1,73 +1,167 @@
-"""docker-compose.yml without Docker: its structure, the Dockerfile's sources, and the very
-commands of its services run here as processes (the viewer first, then the two nodes), so they
-are known to work; the nodes stream into the viewer and write their recordings."""
+"""docker-compose.yml for real, as a user without an image registry runs it: the base image made
+from Debian's packages (tools/base-image), the packages from a wheelhouse built on the host
+(tools/wheelhouse), the image built and the compose file brought up by Docker Compose against
+podman's API (tools/compose-podman). Both nodes run a short scenario in containers of their own
+over the host's bus, a listener on the host decodes their frames with the DBC, the viewer
+listens on 127.0.0.1 only, and `down` leaves no container behind."""
 import json
 import os
-import signal
-import socket
 import subprocess
-import sys
+import threading
 import time
+from collections import Counter
 from pathlib import Path
 
+import cantools
 import yaml
 
 import pytest
 
-pytestmark = pytest.mark.rig
+from helpers.rig import PORT, wait_for
+
+pytestmark = pytest.mark.container
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+DBC = cantools.database.load_file(str(ROOT / "dbc" / "suspension.dbc"))
+VIEWER_PORTS = (9876, 9090)
 
 
 def test_services_share_the_host_network_and_build_this_repository():
     services = COMPOSE["services"]
     assert set(services) == {"rerun", "plant", "controller"}
-    for name, s in services.items():
-        assert s["network_mode"] == "host" and s["build"] == "."
+    for s in services.values():
+        assert s["network_mode"] == "host" and s["build"]["context"] == "."
+        assert set(s["build"]["args"]) == {"BASE_IMAGE", "PACKAGE_SOURCE"}
     for name in ("plant", "controller"):
         assert services[name]["command"][:4] == ["python", "-m", "suspension_hil.rig.nodes", name]
     viewer = services["rerun"]["command"][-1]
     assert "--bind 127.0.0.1" in viewer and "analytics disable" in viewer
     for line in (ROOT / "Dockerfile").read_text().splitlines():
-        if line.startswith("COPY "):
+        if line.startswith("COPY ") and "--from=" not in line:
             for src in line.split()[1:-1]:
                 assert (ROOT / src).exists(), src
 
 
-def _python(cmd):
-    return [sys.executable if c == "python" else c for c in cmd]
+def _run(cmd, env, timeout=900):
+    r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
+    assert r.returncode == 0, f"{' '.join(cmd)} exited {r.returncode}:\n{r.stdout[-3000:]}\n" \
+                              f"{r.stderr[-3000:]}"
+    return r.stdout
 
 
-def test_the_services_commands_run_the_rig(tmp_path):
-    viewer_cmd = COMPOSE["services"]["rerun"]["command"][-1].replace("python", sys.executable)
-    viewer = subprocess.Popen(["sh", "-c", viewer_cmd], stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 60
-        while True:
+class Listener:
+    """The host's view of the bus: every frame the containers send, decoded with the DBC."""
+
+    def __init__(self, port):
+        from suspension_hil.can.bus import BusConfig, open_bus
+        self.bus = open_bus(BusConfig("hil_udp", port=port, sender="tool"))
+        self.names, self.undecodable, self.peak_force = Counter(), 0, 0.0
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        while not self._stop.is_set():
+            msg = self.bus.recv(0.2)
+            if msg is None:
+                continue
             try:
-                socket.create_connection(("127.0.0.1", 9876), timeout=1).close()
-                break
-            except OSError:
-                assert viewer.poll() is None, f"the rerun service exited ({viewer.returncode})"
-                assert time.monotonic() < deadline, "the rerun service never listened on 9876"
-                time.sleep(0.2)
-        procs = {}
-        for name in ("controller", "plant"):             # the order compose starts them
-            cmd = _python(COMPOSE["services"][name]["command"])
-            cmd[cmd.index("--out") + 1] = str(tmp_path)  # instead of ./runs/compose
-            procs[name] = subprocess.Popen(cmd + ["--duration", "2"], cwd=ROOT,
-                                           stderr=subprocess.PIPE, text=True)
-        for name, p in procs.items():
-            _, err = p.communicate(timeout=120)
-            assert p.returncode == 0, (name, err)
+                m = DBC.get_message_by_frame_id(msg.arbitration_id)
+                values = m.decode(msg.data)
+                self.names[m.name] += 1
+                if m.name == "ForceCommand":
+                    self.peak_force = max(self.peak_force, abs(values["Force"]))
+            except (KeyError, ValueError, cantools.database.DecodeError):
+                self.undecodable += 1
+
+    def close(self):
+        self._stop.set()
+        self.thread.join(10)
+        self.bus.shutdown()
+
+
+def _listening(port):
+    """Local addresses with a TCP socket listening on `port`, from /proc/net (IPv4 and IPv6)."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            addr, p = local.rsplit(":", 1)
+            if state == "0A" and int(p, 16) == port:
+                found.add(addr)
+    return found
+
+
+def _containers(env, project):
+    ids = _run(["podman", "ps", "-a", "-q", "--filter",
+                f"label=com.docker.compose.project={project}"], env).split()
+    return {c["Config"]["Labels"]["com.docker.compose.service"]: c
+            for c in json.loads(_run(["podman", "inspect", *ids], env))} if ids else {}
+
+
+def test_compose_up_runs_both_nodes_in_containers_over_the_hosts_bus(tmp_path):
+    project = f"hiltest{os.getpid()}"
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    scenario = (ROOT / "scenarios" / "rig_iso_c.toml").read_text()
+    scenario = scenario.replace("duration_s = 10.0", "duration_s = 3.0")
+    (runs / "scenario.toml").write_text(scenario + f"\n[link.bus]\nport = {PORT}\n")
+    env = dict(os.environ, HIL_RUNS=str(runs), HIL_SCENARIO="runs/scenario.toml",
+               HIL_PACKAGE_SOURCE="wheelhouse")
+    compose = ["bash", "tools/compose-podman", "-p", project]
+    took = {}
+
+    t = time.monotonic()
+    env["HIL_BASE_IMAGE"] = _run(["bash", "tools/base-image"], env).split()[-1]
+    _run(["bash", "tools/wheelhouse"], env)
+    took["base image and wheelhouse"] = time.monotonic() - t
+    t = time.monotonic()
+    _run(compose + ["build", "plant"], env)          # the three services share one image
+    took["build"] = time.monotonic() - t
+
+    listener = Listener(PORT)
+    t = time.monotonic()
+    try:
+        _run(compose + ["up", "-d"], env)
+        # the viewer's two ports, on loopback only, while the rig runs
+        assert wait_for(lambda: all(_listening(p) for p in VIEWER_PORTS), 120), \
+            "the rerun service never listened"
+        listening = {p: _listening(p) for p in VIEWER_PORTS}
+        for name in ("plant", "controller"):
+            _run(["podman", "wait", f"{project}_{name}_1"], env, timeout=300)
+        took["up to both nodes done"] = time.monotonic() - t
+        containers = _containers(env, project)
+        logs = {n: _run(["podman", "logs", c["Id"]], env) for n, c in containers.items()}
     finally:
-        os.killpg(viewer.pid, signal.SIGTERM)        # the shell, the wrapper and the binary
-        viewer.wait(20)
-    plant = json.loads((tmp_path / "plant.json").read_text())
-    ctrl = json.loads((tmp_path / "controller.json").read_text())
-    assert plant["cycles"] == 2000 and plant["stopped_by"] == "end of run"
-    assert ctrl["frames_answered"] >= 2000 and ctrl["stopped_by"] == "peer stopped"
-    assert (tmp_path / "plant.rrd").stat().st_size > 10_000
-    assert (tmp_path / "controller.rrd").stat().st_size > 10_000
+        listener.close()
+        _run(compose + ["down"], env)
+    left = _containers(env, project)
+    print("compose test took", {k: f"{v:.0f} s" for k, v in took.items()})
+
+    for port, addrs in listening.items():       # 127.0.0.1 as /proc/net/tcp writes it
+        assert addrs == {"0100007F"}, (port, addrs)
+    assert set(containers) == {"rerun", "plant", "controller"}
+    assert len({c["Id"] for c in containers.values()}) == 3
+    for name in ("plant", "controller"):
+        c = containers[name]
+        assert c["State"]["ExitCode"] == 0, (name, logs[name][-2000:])
+        assert c["Config"]["Cmd"][3] == name and c["HostConfig"]["NetworkMode"] == "host"
+    out = runs / "compose"
+    plant = json.loads((out / "plant.json").read_text())
+    ctrl = json.loads((out / "controller.json").read_text())
+    assert plant["cycles"] == 3000 and plant["stopped_by"] == "end of run"
+    assert ctrl["frames_answered"] >= 2990 and ctrl["stopped_by"] == "peer stopped"
+    if Path("/sys/fs/cgroup/cpu/cpu.rt_runtime_us").exists() and os.geteuid() == 0:
+        # tools/compose-podman gave the containers a real-time budget: the loops got SCHED_FIFO
+        assert plant["realtime"]["sched_fifo"] and ctrl["realtime"]["sched_fifo"]
+    for name in ("plant", "controller"):
+        assert (out / f"{name}.rrd").stat().st_size > 10_000
+        assert (out / f"{name}_trace.npz").is_file()
+    # the host heard both containers on its bus, every frame a frame of the contract
+    heard = listener.names
+    assert listener.undecodable == 0
+    assert heard["SensorFrame"] >= 2990 and heard["ForceCommand"] >= 2990, heard
+    assert heard["PlantStatus"] > 0 and heard["ControllerStatus"] > 0, heard
+    assert 10 < listener.peak_force <= 3000        # the active law acted, within its limit
+    assert left == {}, f"containers left after down: {sorted(left)}"

@@ -3,7 +3,8 @@
 # package installed editable. Safe to run again.
 #   bash tools/setup.sh          everything the tests need: the rig, rerun-sdk, the dev tools
 #                                (pytest, hypothesis, selenium, build) and the browser the
-#                                web-viewer test drives (Debian's chromium)
+#                                web-viewer test drives (Debian's chromium), and podman,
+#                                Docker Compose and debootstrap for the compose test
 #   bash tools/setup.sh --rig    what the rig needs (tools/run.sh uses this): the package and
 #                                rerun-sdk, no test tools, no browser
 set -euo pipefail
@@ -21,5 +22,6 @@ fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$root[$extras]"
 if [ "$extras" = dev ]; then
   bash "$root/tools/setup-browser.sh"
+  bash "$root/tools/setup-containers.sh"
 fi
 echo "environment ready: $venv ($extras)"
