@@ -164,8 +164,10 @@ def cmd_rig(a: argparse.Namespace) -> int:
 def cmd_campaign(a: argparse.Namespace) -> int:
     from suspension_hil.campaign import run as runner, spec, summary
     campaign = spec.load(a.spec)                 # every point resolved: bad input fails here
+    scheduler = spec.check_executor(a.workers, a.scheduler, a.batch)
     out = output_folder(a.out)
-    result = runner.run(campaign, out, workers=a.workers)
+    result = runner.run(campaign, out, workers=a.workers, scheduler=scheduler,
+                        batch=a.batch or None)
     figures = summary.write_folder(out, campaign, result)
     print(f"campaign {campaign.name}: {figures['rows']} runs ({figures['run']} run now, "
           f"{figures['skipped']} already done): {out / 'summary.md'}")
@@ -323,6 +325,12 @@ def _main(argv: list[str] | None) -> int:
     p.add_argument("spec", type=Path, help="campaign TOML (base scenario, grid, Monte Carlo)")
     p.add_argument("--out", type=Path, required=True, help="the campaign folder")
     p.add_argument("--workers", type=int, help="local processes (default: every core)")
+    p.add_argument("--scheduler", help="run on Dask: tcp://HOST:PORT of a scheduler whose "
+                                       "workers have this package, or `local` for a "
+                                       "LocalCluster of this machine's cores")
+    p.add_argument("--batch", type=int, default=250,
+                   help="vehicles per batch of the batched engine (0: every point through "
+                        "hil sim's own loop; the table is the same); default 250")
     p.set_defaults(func=cmd_campaign)
     p = sub.add_parser("replay", help="a recorded run's sensor frames into a controller; "
                                       "its commands against the recorded ones")

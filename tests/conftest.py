@@ -81,10 +81,13 @@ def _descendants(pid: int) -> list[tuple[int, str]]:
 
 @pytest.fixture(autouse=True)
 def no_leaked_processes():
-    """A test that leaves a node, a viewer or a browser running fails."""
+    """A test that leaves a node, a viewer or a browser running fails. multiprocessing's
+    resource tracker (started once by a Dask worker's spawn) lives as long as pytest does, by
+    design, and is not counted."""
     yield
     deadline = time.monotonic() + 10
-    while (left := [p for p in _descendants(os.getpid()) if p[1].strip()]) \
+    while (left := [p for p in _descendants(os.getpid())
+                    if p[1].strip() and "multiprocessing.resource_tracker" not in p[1]]) \
             and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not left, f"processes left running: {left}"

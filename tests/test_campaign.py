@@ -89,22 +89,40 @@ def test_link_axes_go_through_the_rigs_link_with_seeded_faults(tmp_path):
     assert not np.array_equal(linked.force, simulate(c.points[0].scenario).force)
 
 
+def _same_rows(a, b):
+    assert [r["key"] for r in a] == [r["key"] for r in b]
+    for x, y in zip(a, b):
+        assert x["metrics"] == pytest.approx(y["metrics"], rel=1e-9, nan_ok=True), x["key"]
+
+
 def test_rows_equal_hil_sim_workers_agree_and_a_rerun_resumes(tmp_path):
     c = spec.load(write(tmp_path, SPEC))
-    two = runner.run(c, tmp_path / "two", workers=2, chunk=3)
-    one = runner.run(c, tmp_path / "one", workers=1)
+    two = runner.run(c, tmp_path / "two", workers=2)                 # batched, two processes
+    one = runner.run(c, tmp_path / "one", workers=1, batch=None)     # point by point
     assert two["run"] == one["run"] == len(c.points) and two["skipped"] == 0
-    assert [r["metrics"] for r in two["rows"]] == [r["metrics"] for r in one["rows"]]
+    assert all(fast for _, fast in runner.tasks(list(c.points), 2))
+    _same_rows(two["rows"], one["rows"])
     for point, row in zip(c.points[:3], two["rows"]):
         expected = physical_metrics(simulate(point.scenario), point.scenario.plant.rate_hz)
-        assert row["metrics"] == pytest.approx(expected, rel=1e-12, nan_ok=True)
+        assert row["metrics"] == pytest.approx(expected, rel=1e-9, nan_ok=True)
     assert runner.run(c, tmp_path / "two", workers=2)["run"] == 0            # all done
     lines = (tmp_path / "two/points.jsonl").read_text().splitlines()
     # an interruption: one point never written, another cut in half
     (tmp_path / "two/points.jsonl").write_text("\n".join(lines[:-2] + [lines[-2][:30]]) + "\n")
     resumed = runner.run(c, tmp_path / "two", workers=2)
     assert resumed["run"] == 2 and resumed["skipped"] == len(c.points) - 2
-    assert [r["metrics"] for r in resumed["rows"]] == [r["metrics"] for r in one["rows"]]
+    _same_rows(resumed["rows"], one["rows"])
+
+
+def test_a_dask_local_cluster_gives_the_local_executors_table(tmp_path):
+    """Two Dask worker processes on loopback (`--scheduler local`), row by row against the
+    local processes, a linked point (point by point) among the batched ones."""
+    c = spec.load(write(tmp_path, SPEC.replace('road_class = ["C"]',
+                                               'road_class = ["C"]\nlink = [false, true]')))
+    assert {fast for _, fast in runner.tasks(list(c.points), 2)} == {True, False}
+    local = runner.run(c, tmp_path / "local", workers=2)
+    dask = runner.run(c, tmp_path / "dask", scheduler="local")
+    _same_rows(dask["rows"], local["rows"])
 
 
 def test_the_folder_has_the_table_the_summary_and_the_plots(tmp_path, capsys):

@@ -1,31 +1,59 @@
-"""Running a campaign: every point not yet done, on local processes, resumable.
+"""Running a campaign: every point not yet done, batched, on local processes or a Dask cluster,
+resumable.
 
 Each finished point is appended to `points.jsonl` in the campaign folder at once (its key, axis
 values, seed and metrics), so an interrupted campaign loses only the points under way, and a
-rerun skips every key it finds there. Points go to the workers in chunks (one `hil sim` each:
-the same `simulate` and `physical_metrics`, so a row equals `hil sim` of its point). A progress
-line with an ETA on a terminal, a plain line per tenth in CI.
+rerun skips every key it finds there. Points go to the workers in tasks: points the batched
+engine can run (sim.batch: built-in laws, no link) in batches of up to `batch` vehicles of one
+length, sorted so that a batch shares its roads; the others a few at a time through `simulate`.
+Either way a row equals `hil sim` of its point, so the executor and the batching change nothing
+in the table. A progress line with an ETA on a terminal, a plain line per tenth in CI.
 """
 from __future__ import annotations
 
 import json
+import logging
+import math
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from suspension_hil.campaign.spec import Campaign, Point
 from suspension_hil.runtime.record import plain
+from suspension_hil.sim import batch as batched
+
+POINT_TASK = 4                       # points per task of the point-by-point path
 
 
-def _run_points(points: list[Point]) -> list[dict]:
-    from suspension_hil.sim.lockstep import simulate
-    from suspension_hil.sim.metrics import physical_metrics
+def run_task(points: list[Point], use_batch: bool) -> list[dict]:
+    """One task's rows (what a worker runs, local or on Dask)."""
+    if use_batch:
+        metrics = batched.batch_metrics([p.scenario for p in points])
+    else:
+        from suspension_hil.sim.lockstep import simulate
+        from suspension_hil.sim.metrics import physical_metrics
+        metrics = [physical_metrics(simulate(p.scenario), p.scenario.plant.rate_hz)
+                   for p in points]
+    return [{"key": p.key, **p.row(), "metrics": m} for p, m in zip(points, metrics)]
+
+
+def tasks(points: list[Point], workers: int, batch: int | None = 250) -> list[tuple[list, bool]]:
+    """The points as (points, batched) tasks: batches of one length, roads kept together, at
+    least a task per worker where there are enough points; `batch=None` runs all one by one."""
+    fast = [p for p in points if batch and batched.batchable(p.scenario)]
+    fast_keys = {p.key for p in fast}
+    slow = [p for p in points if p.key not in fast_keys]
     out = []
-    for p in points:
-        metrics = physical_metrics(simulate(p.scenario), p.scenario.plant.rate_hz)
-        out.append({"key": p.key, **p.row(), "metrics": metrics})
+    by_length: dict[int, list[Point]] = {}
+    for p in fast:
+        by_length.setdefault(p.scenario.steps, []).append(p)
+    for steps, group in sorted(by_length.items()):
+        group.sort(key=lambda p: (p.scenario.plant.road, p.scenario.plant.speed_kmh,
+                                  p.scenario.run.seed))
+        size = min(batched.batch_size(steps, batch), max(1, math.ceil(len(group) / workers)))
+        out += [(group[i:i + size], True) for i in range(0, len(group), size)]
+    out += [(slow[i:i + POINT_TASK], False) for i in range(0, len(slow), POINT_TASK)]
     return out
 
 
@@ -63,28 +91,52 @@ class Progress:
             print(line, file=self.stream, flush=True)
 
 
-def run(campaign: Campaign, out: Path, workers: int | None = None, chunk: int = 4) -> dict:
+def _local(work, workers: int):
+    """Rows of each task as it finishes, on `workers` local processes (1: this process)."""
+    if workers == 1:
+        for points, fast in work:
+            yield run_task(points, fast)
+        return
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for future in as_completed([pool.submit(run_task, p, f) for p, f in work]):
+            yield future.result()
+
+
+def _dask(work, scheduler: str):
+    """The same on Dask: `local` starts a LocalCluster of this machine's cores (loopback only),
+    anything else is a scheduler's address (tcp://HOST:PORT) whose workers have this package."""
+    from distributed import Client, LocalCluster, as_completed
+    cluster = None
+    if scheduler == "local":
+        cluster = LocalCluster(n_workers=os.cpu_count() or 1, threads_per_worker=1,
+                               processes=True, host="127.0.0.1", dashboard_address=None,
+                               silence_logs=logging.WARNING)
+    try:
+        with Client(cluster if cluster is not None else scheduler) as client:
+            futures = [client.submit(run_task, p, f, pure=False) for p, f in work]
+            for future in as_completed(futures):
+                yield future.result()
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+def run(campaign: Campaign, out: Path, workers: int | None = None, scheduler: str | None = None,
+        batch: int | None = 250) -> dict:
     """Run what is not done yet; returns {"run": n, "skipped": n, "rows": [...]}."""
     out.mkdir(parents=True, exist_ok=True)
     results = out / "points.jsonl"
     done = done_keys(results)
     todo = [p for p in campaign.points if p.key not in done]
     workers = max(1, workers or os.cpu_count() or 1)
+    work = tasks(todo, workers, batch)
     progress = Progress(len(todo))
     with open(results, "a") as sink:
-        if todo:
-            chunks = [todo[i:i + chunk] for i in range(0, len(todo), chunk)]
-            if workers == 1:
-                finished = (_run_points(c) for c in chunks)
-                for rows in finished:
-                    _append(sink, rows, done)
-                    progress.advance(len(rows))
-            else:
-                with ProcessPoolExecutor(max_workers=workers) as pool:
-                    for future in as_completed([pool.submit(_run_points, c) for c in chunks]):
-                        rows = future.result()
-                        _append(sink, rows, done)
-                        progress.advance(len(rows))
+        if work:
+            for rows in (_dask(work, scheduler) if scheduler else _local(work, workers)):
+                _append(sink, rows, done)
+                progress.advance(len(rows))
     rows = [done[p.key] for p in campaign.points]
     return {"run": len(todo), "skipped": len(campaign.points) - len(todo), "rows": rows}
 

@@ -171,3 +171,20 @@ def load(path: Path) -> Campaign:
                              "base": head.get("base"), "duration_s": head.get("duration_s")},
                 "grid": grid, "monte_carlo": mc, "points": len(points)}
     return Campaign(head.get("name", path.stem), tuple(grid) + mc_axes, tuple(points), resolved)
+
+
+def check_executor(workers, scheduler, batch) -> str | None:
+    """The command line's executor settings, checked before any run."""
+    require(workers is None or workers >= 1, "--workers", workers, "must be at least 1")
+    require(batch >= 0, "--batch", batch, "must be 0 (no batching) or more")
+    if scheduler is None:
+        return None
+    require(scheduler == "local" or scheduler.startswith(("tcp://", "tls://")), "--scheduler",
+            scheduler, "must be tcp://HOST:PORT (or tls://) of a Dask scheduler, or local")
+    require(workers is None, "--workers", workers, "applies to local processes, not to Dask")
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise ConfigError("--scheduler", scheduler, "needs Dask: pip install "
+                          "'suspension-hil[cluster]'") from None
+    return scheduler

@@ -1,7 +1,9 @@
 """Offline lockstep simulation: plant and controller stepped in turn, no bus, no clock.
 
 Deterministic for a scenario (seeded road and noise) and as fast as the machine allows. The
-command computed from y[k] acts from cycle k+1, as it will over the bus.
+command computed from y[k] acts from cycle k+1, as it will over the bus. `simulate_objects`
+steps the very objects the real-time nodes run; `simulate` runs the same arithmetic compiled
+(sim.batch, a batch of one) wherever it can, and the objects elsewhere (plugin laws).
 """
 from __future__ import annotations
 
@@ -21,6 +23,14 @@ def simulate(s: Scenario) -> Trace:
     if s.run.offline_link:
         from suspension_hil.sim.linked import simulate_linked
         return simulate_linked(s)
+    from suspension_hil.sim import batch
+    if batch.batchable(s):
+        return batch.simulate_one(s)
+    return simulate_objects(s)
+
+
+def simulate_objects(s: Scenario) -> Trace:
+    """The lockstep run of the plant's and the controller's own objects (no link)."""
     n = s.steps
     plant = Plant(s.plant, s.run.seed, n)
     ctrl = build_controller(s.controller)

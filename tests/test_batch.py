@@ -1,0 +1,69 @@
+"""The batched engine (sim.batch) against `hil sim`: every run of a batch, the nonlinear laws
+with their adaptation, the actuator's lag, rate and force limits, sensor clipping and the
+controller's force limit included, within 1e-9 of its own lockstep run."""
+import numpy as np
+import pytest
+
+from suspension_hil.scenario import resolve
+from suspension_hil.sim import batch
+from suspension_hil.sim.lockstep import simulate, simulate_objects
+from suspension_hil.sim.metrics import physical_metrics
+
+pytestmark = pytest.mark.unit
+
+HARSH = {"actuator": {"lag_s": 0.002, "rate_limit_n_per_s": 40000.0},
+         "sensors": {"body_acc": {"full_scale": 4.0}}}    # clips on ISO D at 70 km/h
+
+
+def point(law, seed, **plant):
+    return resolve({"run": {"duration_s": 1.5, "seed": seed},
+                    "plant": {"road": "iso8608:D", "speed_kmh": 70.0, **plant},
+                    "controller": {"law": law, "force_limit_n": 1200.0}})
+
+
+POINTS = [point(law, seed, sprung_mass_scale=scale, **HARSH)
+          for law, seed, scale in [("passive", 1, 1.0), ("lqr", 2, 1.3), ("lqr-comfort", 3, 0.8),
+                                   ("skyhook", 1, 1.1), ("fapismc-paper", 2, 1.0),
+                                   ("fapismc-designed", 3, 1.25), ("fapismc-designed", 4, 0.7)]]
+
+
+def test_each_run_of_a_batch_is_its_objects_run_column_by_column():
+    rec = batch.simulate_batch(POINTS, keep=batch.QUANTITIES)
+    for i, s in enumerate(POINTS):
+        ref = simulate_objects(s)
+        got = simulate(s)                   # hil sim: the kernel, a batch of one
+        for name, a in ref.columns().items():
+            np.testing.assert_allclose(got.columns()[name], a, rtol=1e-9, atol=1e-12,
+                                       err_msg=f"{s.controller.law}: {name}")
+        for j, name in enumerate(batch.QUANTITIES):
+            np.testing.assert_allclose(rec[j, i], _column(ref, name), rtol=1e-9, atol=1e-12,
+                                       err_msg=f"{s.controller.law}: {name}")
+    # the harsh settings did bite: clipping, both force limits, the adaptation moved
+    force = rec[batch.QUANTITIES.index("force")]
+    assert np.abs(force).max() == pytest.approx(1200.0)
+    assert rec[batch.QUANTITIES.index("y_meas0")].max() == pytest.approx(4.0, abs=1e-3)
+    k_hat = rec[batch.QUANTITIES.index("k_hat")][4]
+    assert k_hat[-1] > k_hat[0]
+
+
+def _column(trace, name):
+    if name[-1].isdigit():
+        return getattr(trace, name[:-1])[:, int(name[-1])]
+    return getattr(trace, name)
+
+
+def test_batch_metrics_are_hil_sims_and_the_kernel_is_the_python_it_compiles():
+    got = batch.batch_metrics(POINTS)
+    plain = batch.batch_metrics(POINTS[4:6], compiled=False)
+    for s, m in zip(POINTS, got):
+        assert m == pytest.approx(physical_metrics(simulate_objects(s), s.plant.rate_hz),
+                                  rel=1e-9)
+    assert plain == got[4:6]
+
+
+def test_what_the_kernel_cannot_run_is_not_batchable():
+    linked = resolve({"run": {"duration_s": 1.0, "offline_link": True}})
+    assert batch.batchable(POINTS[0]) and not batch.batchable(linked)
+    with pytest.raises(ValueError, match="share their length"):
+        batch.simulate_batch([POINTS[0], resolve({"run": {"duration_s": 2.0}})])
+    assert batch.batch_size(10_000) == 250 and batch.batch_size(600_000) < 10
