@@ -322,6 +322,33 @@ def test_frames_that_come_back_to_back_after_a_loss_are_not_taken_for_old_ones()
     assert_only(monitor.counts, lost=10, stale=1)
 
 
+def test_a_sender_whose_content_stands_still_is_not_taken_for_a_replay_after_losses():
+    """A passive law's command: zero force, its flags toggling now and then. Its payload recurs
+    every 15 frames, so after a loss the next frame equals one accepted 15 counts back; that is
+    no replay. A frame whose content came only once, back out of turn, still is one."""
+    codec, rx_codec = Codec.from_file(SUSPENSION_DBC), Codec.from_file(SUSPENSION_DBC)
+    monitor = Receiver(rx_codec, {"ForceCommand": CYCLE}).monitors["ForceCommand"]
+    rng = np.random.default_rng(5)
+    sent = {}
+    for k in range(600):
+        enc = sent[k] = codec.encode("ForceCommand", {"Force": 0.0, "CmdEchoCounter": k % 15,
+                                                      "CmdFlags": int(k // 40 % 2)})
+        if rng.random() < 0.3:
+            continue                                   # lost
+        frame = rx_codec.decode(enc.frame_id, enc.data)
+        monitor.on_frame(frame, enc.data, k * CYCLE)
+    assert monitor.counts["second_sender"] == 0 and monitor.counts["lost"] > 100
+    # a commanding law's frames have content of their own each: a replay is still told apart
+    monitor = Receiver(rx_codec, {"ForceCommand": CYCLE}).monitors["ForceCommand"]
+    for k in range(30):
+        enc = sent[k] = codec.encode("ForceCommand", {"Force": 10.0 * k})
+        if k != 27:
+            monitor.on_frame(rx_codec.decode(enc.frame_id, enc.data), enc.data, k * CYCLE)
+    old = sent[18]                                     # counter 18 % 15 = 27 % 15, lost slot 27
+    assert not monitor.on_frame(rx_codec.decode(old.frame_id, old.data), old.data, 30 * CYCLE)
+    assert monitor.counts["second_sender"] == 1
+
+
 def test_max_frames_limits_a_rule_to_a_burst_of_that_many_frames():
     link = Link([FaultRule("drop", ids=(SENSOR,), start_s=0.1, stop_s=0.5, max_frames=12)]).run(600)
     assert link.injected("drop") == 12

@@ -53,6 +53,7 @@ FAULT_COUNTS = ("lost", "duplicated", "frozen", "out_of_order", "stale", "bad_cr
                 "bad_length", "undecodable", "bad_mac", "timeouts", "second_sender")
 _EARLY = 2.0                          # cycles a frame may come before its slot (jitter)
 _REMEMBERED = e2e.COUNTER_MODULO - 1   # how far back a late frame can be told from a replay
+E2E_BYTES = 2                          # CRC, then the counter (and an echo or flags) in byte 1
 
 
 @dataclass(frozen=True)
@@ -188,7 +189,7 @@ class MessageMonitor:
             else:
                 self._fault("stale")
             return False
-        if gap != 1 and self.payload_varies and any(d == data for _, d in self._recent):
+        if gap != 1 and self.payload_varies and self._replayed(data):
             # a payload accepted lately, back out of turn: a replay, which one sender never sends
             self._fault("second_sender")
             return False
@@ -244,6 +245,15 @@ class MessageMonitor:
         while ahead + e2e.COUNTER_MODULO <= elapsed + _EARLY:
             ahead += e2e.COUNTER_MODULO
         return ahead if gap or ahead <= elapsed + _EARLY else 0
+
+    def _replayed(self, data: bytes) -> bool:
+        """Whether `data` is a recent accepted payload whose content (past the CRC and the
+        counter byte) came only that once: a sender whose content changes every frame never
+        sends it again. Content that repeats (a passive law's zero force, its flags toggling)
+        makes a payload recur every 15 frames, and after a loss the next frame matches one."""
+        content = data[E2E_BYTES:]
+        return (any(d == data for _, d in self._recent)
+                and sum(d[E2E_BYTES:] == content for _, d in self._recent) == 1)
 
     def _seen_before(self, index: int, data: bytes) -> bool:
         """Whether a frame judged by time to be from the past can be: one counted lost (late),
