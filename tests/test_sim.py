@@ -126,7 +126,11 @@ def test_bench_suite_writes_its_report_with_every_section(tmp_path):
         assert b["transport_rtt_us"][k]["n"] > 400, k
     assert set(b["rig"]) == {"500", "1000", "2000"}
     assert b["bus_load"]["250000"]["load"] > 1 > b["bus_load"]["500000"]["load"]
+    assert all(v["objects"] > 0 for v in sim["x_realtime"].values())
+    k, c = b["campaigns"]["kernel"], b["campaigns"]["campaign"]
+    assert k["kernel_x_realtime_best"] >= k["x_realtime_best"] > 0
+    assert c["runs"] == 200 and c["wall_s"] > 0 and c["peak_rss_mib"]["largest_worker"] > 0
     md = (tmp_path / "bench.md").read_text()
     for heading in ("Offline simulation", "Controller step", "Codec", "Round trips",
-                    "Loop wake-up", "The rig", "Bus load"):
+                    "Loop wake-up", "The rig", "Bus load", "Campaigns"):
         assert heading in md, heading

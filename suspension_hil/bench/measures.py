@@ -25,14 +25,14 @@ def _scenario(law: str, duration: float):
                     "controller": {"law": law}})
 
 
-def sim_speed(law: str, duration: float, repeats: int) -> float:
-    """Median ×real time of `simulate` for `law`."""
+def sim_speed(law: str, duration: float, repeats: int, engine=simulate) -> float:
+    """Median ×real time of `simulate` (or `engine`) for `law`."""
     s = _scenario(law, duration)
-    simulate(s)  # warm: road synthesis is cached, imports done
+    engine(s)  # warm: road synthesis is cached, imports done, the kernel compiled
     walls = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        simulate(s)
+        engine(s)
         walls.append(time.perf_counter() - t0)
     return duration / statistics.median(walls)
 

@@ -54,7 +54,16 @@ def simulation(duration_s: float, repeats: int) -> dict:
         out["x_realtime"][law] = {name: duration_s / float(np.median(w)) for name, w in walls.items()}
     for law in ("fapismc-paper", "fapismc-designed"):
         out["x_realtime"][law] = {"hil_sim": sim_speed(law, duration_s, repeats)}
+    from suspension_hil.sim.lockstep import simulate_objects
+    for law in out["x_realtime"]:               # the objects the nodes run, stepped in Python
+        out["x_realtime"][law]["objects"] = sim_speed(law, duration_s, repeats, simulate_objects)
     return out
+
+
+def campaigns(quick: bool) -> dict:
+    from suspension_hil.bench.campaigns import campaign_run, kernel_throughput
+    return {"kernel": kernel_throughput(50 if quick else 250, 2.0 if quick else 10.0),
+            "campaign": campaign_run(5 if quick else 25, 2.0 if quick else 10.0)}
 
 
 def controller_steps(steps: int) -> dict:
@@ -178,6 +187,7 @@ def run_suite(quick: bool, out: Path) -> dict:
              ("transport_rtt_us", lambda: transports(n)),
              ("loop_lateness_us", lambda: loop_timing(n)),
              ("rig", lambda: rig_rates(2.0 if quick else 10.0)),
+             ("campaigns", lambda: campaigns(quick)),
              ("bus_load", bus_loads)]
     for name, fn in steps:
         print(f"bench: {name} ...", flush=True)
@@ -204,25 +214,29 @@ def report(r: dict) -> str:
          "Every figure below was measured in this run; regenerate with `hil bench --out DIR`.", ""]
     s = r["simulation"]
     L += ["## Offline simulation, 1 kHz, ISO 8608 C", "",
-          "| closed loop | hil sim ×RT | python-control ×RT | scipy dlsim ×RT | scipy lsim ×RT "
-          "| max deviation vs hil sim |",
-          "|---|---|---|---|---|---|"]
+          "| closed loop | hil sim ×RT | the objects ×RT | python-control ×RT | scipy dlsim ×RT "
+          "| scipy lsim ×RT | max deviation vs hil sim |",
+          "|---|---|---|---|---|---|---|"]
     for law, x in s["x_realtime"].items():
         agree = s["agreement"].get(law)
         dev = (f"{max(agree.values()):.1e} (relative)" if agree else "no LTI equivalent")
-        L.append(f"| {law} | {_f(x['hil_sim'])} | {_f(x.get('python_control'))} | "
-                 f"{_f(x.get('scipy_dlsim'))} | {_f(x.get('scipy_lsim'))} | {dev} |")
+        L.append(f"| {law} | {_f(x['hil_sim'])} | {_f(x.get('objects'))} | "
+                 f"{_f(x.get('python_control'))} | {_f(x.get('scipy_dlsim'))} | "
+                 f"{_f(x.get('scipy_lsim'))} | {dev} |")
     lq = s["x_realtime"]["lqr"]
+    worst = min(x["hil_sim"] for x in s["x_realtime"].values())
     L += ["", f"Agreement: passive and LQR (plant + KF + gain + one-step delay written as one LTI "
           f"system) with ideal sensors and actuator; scipy `lsim` (continuous plant, road velocity "
           f"held over each step) for the passive plant only; tolerance stated: 1e-6 relative. "
-          f"**Behind:** python-control is {lq['python_control'] / lq['hil_sim']:.1f}× and scipy "
-          f"{lq['scipy_dlsim'] / lq['hil_sim']:.1f}× faster on LQR, because an LTI interconnection is "
-          f"one matrix product per step in a tight loop, while `hil sim` steps the pure objects "
-          f"the real-time nodes run (sensors with noise, ADC and clipping, actuator limits, the "
-          f"FAPISMC laws, recording) in plain Python, {1e6 / (1000 * lq['hil_sim']):.0f} µs a "
-          f"step. Neither baseline can "
-          f"express the nonlinear parts; that is what the extra time buys.", ""]
+          f"`hil sim` runs the compiled lockstep kernel (`suspension_hil.sim.batch`, a batch of "
+          f"one, design and trace included); *the objects* are the plant's and controller's "
+          f"Python objects the real-time nodes run, stepped one cycle at a time "
+          f"(`simulate_objects`), which the kernel equals bit for bit "
+          f"(tests/test_batch.py). Target ≥ 300× and ahead of python-control: slowest law "
+          f"{_f(worst, '.0f')}×, **{'met' if worst >= 300 else 'missed'}**; on LQR "
+          f"{lq['hil_sim'] / lq['python_control']:.1f}× python-control's closed loop, "
+          f"**{'ahead' if lq['hil_sim'] > lq['python_control'] else 'behind'}**; "
+          f"the objects are {lq['hil_sim'] / lq['objects']:.0f}× slower than the kernel.", ""]
     L += ["## Controller step (KF + law)", "", "| law | p50 µs | p99 µs | max µs |", "|---|---|---|---|"]
     for law, p in r["controller_step_us"].items():
         L.append(f"| {law} | {_f(p['p50'], '.2f')} | {_f(p['p99'], '.2f')} | {_f(p['max'])} |")
@@ -266,6 +280,26 @@ def report(r: dict) -> str:
           f"closer to its deadline at the median than the plain sleep loop (the kernel's timer "
           f"slack is spent spinning); the tail (p99, max) is the machine's scheduling, which "
           f"neither loop controls.", ""]
+    k, c = r["campaigns"]["kernel"], r["campaigns"]["campaign"]
+    mem = c["peak_rss_mib"]
+    L += ["## Campaigns", "",
+          "| what | figure | target |", "|---|---|---|",
+          f"| batched kernel alone, one process, {k['vehicles']} × {k['duration_s']:g} s "
+          f"fapismc-designed at 1 kHz (best / median of 3) | "
+          f"{_f(k['kernel_x_realtime_best'], '.0f')}× / {_f(k['kernel_x_realtime_median'], '.0f')}×"
+          f" | ≥ 10 000× |",
+          f"| the same batch with its setup, noise draws and metrics | "
+          f"{_f(k['x_realtime_best'], '.0f')}× / {_f(k['x_realtime_median'], '.0f')}× | |",
+          f"| a {c['runs']}-run × {c['duration_s']:g} s campaign on {c['workers']} local "
+          f"processes, spec to plots | {_f(c['wall_s'])} s, {_f(c['x_realtime'], '.0f')}× | "
+          f"≥ 10 000×{'; ≤ 120 s' if c['runs'] >= 1000 else ''} |",
+          f"| its peak memory: launcher + {c['workers']} × largest worker | "
+          f"{_f(mem['launcher'], '.0f')} + {c['workers']} × {_f(mem['largest_worker'], '.0f')} "
+          f"≤ {_f(mem['bound_total'], '.0f')} MiB | ≤ 2048 MiB |", "",
+          "Throughput is vehicle-seconds simulated per wall second; the campaign counts "
+          "everything `hil campaign` does (resolving 4 controllers × Monte Carlo draws × 10 seeds, "
+          "road synthesis, the runs, the table, summary and plots). The launcher's peak is the "
+          "whole bench process's so far.", ""]
     L += ["## The rig", "", "| rate | deadline misses | sensor→command p50 / p99 µs | plant lateness p99 µs |",
           "|---|---|---|---|"]
     for rate, g in r["rig"].items():

@@ -49,8 +49,8 @@ def tasks(points: list[Point], workers: int, batch: int | None = 250) -> list[tu
     for p in fast:
         by_length.setdefault(p.scenario.steps, []).append(p)
     for steps, group in sorted(by_length.items()):
-        group.sort(key=lambda p: (p.scenario.plant.road, p.scenario.plant.speed_kmh,
-                                  p.scenario.run.seed))
+        # a seed's road is one synthesis (plant_rt.roads caches a few): keep its points together
+        group.sort(key=lambda p: (p.scenario.plant.road, p.scenario.run.seed))
         size = min(batched.batch_size(steps, batch), max(1, math.ceil(len(group) / workers)))
         out += [(group[i:i + size], True) for i in range(0, len(group), size)]
     out += [(slow[i:i + POINT_TASK], False) for i in range(0, len(slow), POINT_TASK)]
@@ -98,6 +98,7 @@ def _local(work, workers: int):
             yield run_task(points, fast)
         return
     from concurrent.futures import ProcessPoolExecutor, as_completed
+    batched.warm()                            # the workers fork with the kernel loaded
     with ProcessPoolExecutor(max_workers=workers) as pool:
         for future in as_completed([pool.submit(run_task, p, f) for p, f in work]):
             yield future.result()

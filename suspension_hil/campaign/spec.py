@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -82,7 +83,7 @@ class Point:
     seed: int
     scenario: Scenario
 
-    @property
+    @cached_property
     def key(self) -> str:
         """Of the resolved scenario: the same run, whatever spec asked for it."""
         return hashlib.sha256(dumps_json(self.scenario.to_dict()).encode()).hexdigest()[:16]

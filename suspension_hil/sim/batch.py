@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 
@@ -240,6 +241,14 @@ def _kernel(k0, k1, noise, road_velocity, plant_step, plant_out, actuator, senso
 _compiled = None
 
 
+def warm() -> None:
+    """Load the compiled kernel and the design's libraries (python-control imports matplotlib,
+    some 0.7 s) once, so that workers forked after it start with both."""
+    if available():
+        _kernel_compiled()
+        import control  # noqa: F401
+
+
 def _kernel_compiled():
     global _compiled
     if _compiled is None:
@@ -257,10 +266,14 @@ class _Records:
         self.x_hat = np.column_stack([np.full_like(vel_hat, np.nan), vel_hat])
 
 
-def simulate_batch(scenarios, compiled: bool = True, keep=METRIC_RECORDS) -> np.ndarray:
+def simulate_batch(scenarios, compiled: bool = True, keep=METRIC_RECORDS,
+                   timings: dict | None = None) -> np.ndarray:
     """The runs of `scenarios` (same length, each `batchable`): the quantities `keep` (names of
     QUANTITIES) as records (len(keep), N, steps). `compiled=False` runs the same kernel as
-    plain Python (slow; for checking the kernel)."""
+    plain Python (slow; for checking the kernel). `timings`, if given, gathers the wall
+    seconds of the setup, the noise draws and the kernel (hil bench)."""
+    clock = time.perf_counter
+    t0 = clock()
     v = _Vehicles(scenarios)
     n, steps = len(scenarios), v.steps
     kernel = _kernel_compiled() if compiled else _kernel
@@ -271,12 +284,21 @@ def simulate_batch(scenarios, compiled: bool = True, keep=METRIC_RECORDS) -> np.
     slot = np.full(len(QUANTITIES), -1, np.int64)
     slot[[QUANTITIES.index(name) for name in keep]] = np.arange(len(keep))
     rec = np.empty((len(keep), n, steps))
+    spent = {"setup": clock() - t0, "noise": 0.0, "kernel": 0.0}
     for k0 in range(0, steps, Sensors.BLOCK):
         k1 = min(steps, k0 + Sensors.BLOCK)
-        kernel(k0, k1, v.noise(k0, k1), v.road_velocity, v.plant_step, v.plant_out,
+        t0 = clock()
+        noise = v.noise(k0, k1)
+        t1 = clock()
+        kernel(k0, k1, noise, v.road_velocity, v.plant_step, v.plant_out,
                v.actuator, v.sensor, v.ratio, v.kf_out, v.kf_gain, v.kf_step, v.law, v.feedback,
                v.smc_rows, v.smc_innov, v.smc_flags, v.smc, x, force, x_kf, innov, command,
                integral, k_hat, slot, rec)
+        spent["noise"] += t1 - t0
+        spent["kernel"] += clock() - t1
+    if timings is not None:
+        for name, seconds in spent.items():
+            timings[name] = timings.get(name, 0.0) + seconds
     return rec
 
 
@@ -293,8 +315,9 @@ def simulate_one(scenario) -> Trace:
                  rec["sigma"], rec["k_hat"], rec["tyre_load_ratio"], {})
 
 
-def batch_metrics(scenarios, compiled: bool = True) -> list[dict[str, float]]:
+def batch_metrics(scenarios, compiled: bool = True,
+                  timings: dict | None = None) -> list[dict[str, float]]:
     """physical_metrics of every run of the batch, as `hil sim` reports them."""
-    rec = simulate_batch(scenarios, compiled)
+    rec = simulate_batch(scenarios, compiled, timings=timings)
     return [physical_metrics(_Records(rec[:, i]), s.plant.rate_hz)
             for i, s in enumerate(scenarios)]

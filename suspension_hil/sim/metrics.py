@@ -16,6 +16,8 @@ the road) and `tyre_liftoff_fraction` the share of samples with the wheel off th
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy import signal
 
@@ -54,6 +56,11 @@ def wk_sos(fs: float) -> np.ndarray:
     return np.array(sos)
 
 
+@lru_cache(maxsize=16)
+def _wk_sos_cached(fs: float) -> np.ndarray:
+    return wk_sos(fs)                    # one design per rate: it costs ~2 ms, a 10-s run ~0.1
+
+
 def wk_gain(f_hz: np.ndarray) -> np.ndarray:
     """|Wk| at the frequencies `f_hz` (analog)."""
     num, den = wk_analog()
@@ -63,7 +70,7 @@ def wk_gain(f_hz: np.ndarray) -> np.ndarray:
 
 def wk_filter(acc: np.ndarray, fs: float) -> np.ndarray:
     """Wk-weighted acceleration, digital filter at sample rate fs."""
-    return signal.sosfilt(wk_sos(fs), acc)
+    return signal.sosfilt(_wk_sos_cached(fs).copy(), acc)
 
 
 def rms(a: np.ndarray) -> float:
