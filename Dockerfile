@@ -1,4 +1,4 @@
-# The rig's image: the package and its scenarios. Every service of docker-compose.yml runs it
+# The rig's image: the package (with Rerun and Dask) and its scenarios and campaigns. Every service of docker-compose.yml runs it
 # with network_mode: host, so the nodes share the host's vcan0 or its loopback multicast bus.
 #
 # Build arguments (plain Dockerfile, no BuildKit features: Docker's builders and buildah alike):
@@ -23,8 +23,9 @@ COPY suspension_hil ./suspension_hil
 COPY plant_rt ./plant_rt
 COPY controller_rt ./controller_rt
 RUN case "$PACKAGE_SOURCE" in \
-      index) pip install --no-cache-dir ".[trace]" ;; \
-      wheelhouse) pip install --no-cache-dir --no-index --find-links ./wheelhouse ".[trace]" ;; \
+      index) pip install --no-cache-dir ".[trace,cluster]" ;; \
+      wheelhouse) pip install --no-cache-dir --no-index --find-links ./wheelhouse \
+                  ".[trace,cluster]" ;; \
       *) echo "build argument PACKAGE_SOURCE=$PACKAGE_SOURCE: expected index or wheelhouse" >&2; \
          exit 2 ;; \
     esac
@@ -36,4 +37,5 @@ ENV PYTHONDONTWRITEBYTECODE=1 PIP_DISABLE_PIP_VERSION_CHECK=1 MPLBACKEND=Agg \
 COPY --from=install /opt/venv /opt/venv
 WORKDIR /work
 COPY scenarios ./scenarios
+COPY campaigns ./campaigns
 CMD ["hil", "--help"]

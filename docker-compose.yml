@@ -10,6 +10,7 @@
 #   HIL_PACKAGE_SOURCE  index (default) or wheelhouse (tools/wheelhouse fills ./wheelhouse)
 #   HIL_SCENARIO        the scenario both nodes run, a path inside /work (default below)
 #   HIL_RUNS            the host folder mounted at /work/runs (default ./runs)
+#   HIL_CAMPAIGN        the campaign spec of the dask profile (default campaigns/smoke.toml)
 #   HIL_CPU_RT_RUNTIME  each node's SCHED_FIFO time per second (e.g. 400ms) where cgroups ration it (cgroup
 #                       v1 with real-time group scheduling; 0ms, the default, asks for none)
 x-node: &node
@@ -45,3 +46,25 @@ services:
     command: ["python", "-m", "suspension_hil.rig.nodes", "plant",
               "--scenario", "${HIL_SCENARIO:-scenarios/rig_iso_c.toml}", "--out", "runs/compose",
               "--viewer-url", "rerun+http://127.0.0.1:9876/proxy"]
+
+  # The dask profile: a campaign on a Dask cluster (README "Campaigns"), not started by a plain
+  # `up`: `docker compose up dask-scheduler dask-worker campaign`. Scheduler and workers listen
+  # on 127.0.0.1 only; to scale out, run more workers (or hosts) against the scheduler.
+  dask-scheduler:
+    <<: *node
+    profiles: [dask]
+    command: ["dask", "scheduler", "--host", "127.0.0.1", "--port", "8786", "--no-dashboard",
+              "--dashboard-address", "127.0.0.1:8787"]   # its health routes, loopback only
+  dask-worker:
+    <<: *node
+    profiles: [dask]
+    depends_on: [dask-scheduler]
+    command: ["dask", "worker", "tcp://127.0.0.1:8786", "--host", "127.0.0.1",
+              "--nworkers", "2", "--nthreads", "1", "--no-dashboard",
+              "--dashboard-address", "127.0.0.1:0"]
+  campaign:
+    <<: *node
+    profiles: [dask]
+    depends_on: [dask-worker]
+    command: ["hil", "campaign", "${HIL_CAMPAIGN:-campaigns/smoke.toml}", "--out",
+              "runs/campaign", "--scheduler", "tcp://127.0.0.1:8786"]

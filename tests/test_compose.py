@@ -4,6 +4,7 @@ from Debian's packages (tools/base-image), the packages from a wheelhouse built 
 podman's API (tools/compose-podman). Both nodes run a short scenario in containers of their own
 over the host's bus, a listener on the host decodes their frames with the DBC, the viewer
 listens on 127.0.0.1 only, and `down` leaves no container behind."""
+import csv
 import json
 import os
 import subprocess
@@ -29,7 +30,10 @@ VIEWER_PORTS = (9876, 9090)
 
 def test_services_share_the_host_network_and_build_this_repository():
     services = COMPOSE["services"]
-    assert set(services) == {"rerun", "plant", "controller"}
+    assert set(services) == {"rerun", "plant", "controller", "dask-scheduler", "dask-worker",
+                             "campaign"}
+    assert {n for n, s in services.items() if s.get("profiles") == ["dask"]} == \
+        {"dask-scheduler", "dask-worker", "campaign"}     # a plain `up` is the rig alone
     for s in services.values():
         assert s["network_mode"] == "host" and s["build"]["context"] == "."
         assert set(s["build"]["args"]) == {"BASE_IMAGE", "PACKAGE_SOURCE"}
@@ -81,16 +85,23 @@ class Listener:
         self.bus.shutdown()
 
 
-def _listening(port):
-    """Local addresses with a TCP socket listening on `port`, from /proc/net (IPv4 and IPv6)."""
+LOOPBACK = {"0100007F", "00000000000000000000000001000000"}   # as /proc/net/tcp{,6} write them
+
+
+def _listeners():
+    """(address, port) of every listening TCP socket, from /proc/net (IPv4 and IPv6)."""
     found = set()
     for table in ("/proc/net/tcp", "/proc/net/tcp6"):
         for line in Path(table).read_text().splitlines()[1:]:
             local, state = line.split()[1], line.split()[3]
             addr, p = local.rsplit(":", 1)
-            if state == "0A" and int(p, 16) == port:
-                found.add(addr)
+            if state == "0A":
+                found.add((addr, int(p, 16)))
     return found
+
+
+def _listening(port):
+    return {addr for addr, p in _listeners() if p == port}
 
 
 def _containers(env, project):
@@ -100,26 +111,32 @@ def _containers(env, project):
             for c in json.loads(_run(["podman", "inspect", *ids], env))} if ids else {}
 
 
-def test_compose_up_runs_both_nodes_in_containers_over_the_hosts_bus(tmp_path):
+@pytest.fixture(scope="module")
+def image():
+    """The image, built as where no registry is reachable; the environment that built it."""
+    env = dict(os.environ, HIL_PACKAGE_SOURCE="wheelhouse")
+    t = time.monotonic()
+    env["HIL_BASE_IMAGE"] = _run(["bash", "tools/base-image"], env).split()[-1]
+    _run(["bash", "tools/wheelhouse"], env)
+    took = {"base image and wheelhouse": time.monotonic() - t}
+    t = time.monotonic()
+    _run(["bash", "tools/compose-podman", "build", "plant"], env)   # one image for all services
+    took["build"] = time.monotonic() - t
+    print("compose image took", {k: f"{v:.0f} s" for k, v in took.items()})
+    return env
+
+
+def test_compose_up_runs_both_nodes_in_containers_over_the_hosts_bus(image, tmp_path):
     project = f"hiltest{os.getpid()}"
     runs = tmp_path / "runs"
     runs.mkdir()
     scenario = (ROOT / "scenarios" / "rig_iso_c.toml").read_text()
     scenario = scenario.replace("duration_s = 10.0", "duration_s = 3.0")
     (runs / "scenario.toml").write_text(scenario + f"\n[link.bus]\nport = {PORT}\n")
-    env = dict(os.environ, HIL_RUNS=str(runs), HIL_SCENARIO="runs/scenario.toml",
-               HIL_PACKAGE_SOURCE="wheelhouse")
+    env = dict(image, HIL_RUNS=str(runs), HIL_SCENARIO="runs/scenario.toml")
     compose = ["bash", "tools/compose-podman", "-p", project]
     took = {}
-
-    t = time.monotonic()
-    env["HIL_BASE_IMAGE"] = _run(["bash", "tools/base-image"], env).split()[-1]
-    _run(["bash", "tools/wheelhouse"], env)
-    took["base image and wheelhouse"] = time.monotonic() - t
-    t = time.monotonic()
-    _run(compose + ["build", "plant"], env)          # the three services share one image
-    took["build"] = time.monotonic() - t
-
+    before = _listeners()
     listener = Listener(PORT)
     t = time.monotonic()
     try:
@@ -128,6 +145,7 @@ def test_compose_up_runs_both_nodes_in_containers_over_the_hosts_bus(tmp_path):
         assert wait_for(lambda: all(_listening(p) for p in VIEWER_PORTS), 120), \
             "the rerun service never listened"
         listening = {p: _listening(p) for p in VIEWER_PORTS}
+        opened = _listeners() - before
         for name in ("plant", "controller"):
             _run(["podman", "wait", f"{project}_{name}_1"], env, timeout=300)
         took["up to both nodes done"] = time.monotonic() - t
@@ -141,6 +159,7 @@ def test_compose_up_runs_both_nodes_in_containers_over_the_hosts_bus(tmp_path):
 
     for port, addrs in listening.items():       # 127.0.0.1 as /proc/net/tcp writes it
         assert addrs == {"0100007F"}, (port, addrs)
+    assert {(a, p) for a, p in opened if a not in LOOPBACK} == set(), opened
     assert set(containers) == {"rerun", "plant", "controller"}
     assert len({c["Id"] for c in containers.values()}) == 3
     for name in ("plant", "controller"):
@@ -165,3 +184,56 @@ def test_compose_up_runs_both_nodes_in_containers_over_the_hosts_bus(tmp_path):
     assert heard["PlantStatus"] > 0 and heard["ControllerStatus"] > 0, heard
     assert 10 < listener.peak_force <= 3000        # the active law acted, within its limit
     assert left == {}, f"containers left after down: {sorted(left)}"
+
+
+def test_the_dask_profile_runs_a_campaign_with_the_local_executors_table(image, tmp_path):
+    """`up dask-scheduler dask-worker campaign` with the dask profile: a scheduler and two
+    worker processes in containers, the campaign service's table against the same spec run
+    here with local processes, row by row; everything they listen on is loopback."""
+    from suspension_hil.campaign import run as runner, spec
+    project = f"dasktest{os.getpid()}"
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    (runs / "campaign.toml").write_text(CAMPAIGN)
+    env = dict(image, HIL_RUNS=str(runs), HIL_CAMPAIGN="runs/campaign.toml")
+    compose = ["bash", "tools/compose-podman", "-p", project, "--profile", "dask"]
+    before = _listeners()
+    try:
+        _run(compose + ["up", "-d", "dask-scheduler", "dask-worker", "campaign"], env)
+        code = _run(["podman", "wait", f"{project}_campaign_1"], env, timeout=600).strip()
+        opened = _listeners() - before
+        containers = _containers(env, project)
+        log = _run(["podman", "logs", f"{project}_campaign_1"], env)
+    finally:
+        _run(compose + ["down"], env)
+    assert code == "0", log[-3000:]
+    assert set(containers) == {"dask-scheduler", "dask-worker", "campaign"}
+    assert ("0100007F", 8786) in opened
+    assert {(a, p) for a, p in opened if a not in LOOPBACK} == set(), opened
+    assert _containers(env, project) == {}
+    with open(runs / "campaign" / "campaign.csv") as fh:
+        table = list(csv.DictReader(fh))
+    here = spec.load(_spec_here(tmp_path))
+    local = runner.run(here, tmp_path / "local", workers=2)["rows"]
+    assert [r["key"] for r in table] == [r["key"] for r in local]
+    for row, ref in zip(table, local):
+        for name, value in ref["metrics"].items():
+            assert float(row[name]) == pytest.approx(value, rel=1e-9, nan_ok=True), name
+
+
+CAMPAIGN = """
+[campaign]
+base = "../scenarios/rig_iso_c.toml"
+duration_s = 2.0
+seeds = 2
+[grid]
+controller = ["passive", "fapismc-designed"]
+road_class = ["B", "C"]
+"""
+
+
+def _spec_here(tmp_path):
+    """The same spec beside this checkout's scenarios, for the local run."""
+    path = tmp_path / "here.toml"
+    path.write_text(CAMPAIGN.replace("../scenarios", str(ROOT / "scenarios")))
+    return path
