@@ -146,6 +146,14 @@ def test_the_folder_has_the_table_the_summary_and_the_plots(tmp_path, capsys):
     assert "8 runs (8 run now, 0 already done)" in capsys.readouterr().out
 
 
+def test_link_axes_get_a_comfort_figure_each(tmp_path):
+    rows = [{"controller": c, "drop_rate": d, "delay_cycles": k, "body_acc_wk_rms": 1.0 + d + k,
+             "tyre_load_ratio_rms": 0.3} for c in ("a", "b") for d in (0.0, 0.3) for k in (0, 3)]
+    made = summary.plots(tmp_path, rows, ("controller", "drop_rate", "delay_cycles"))
+    assert sorted(p.name for p in made) == ["comfort_vs_tyre_load.png", "wk_vs_delay.png",
+                                             "wk_vs_drop_rate.png"]
+
+
 def test_a_95_percent_interval_is_students():
     mean, half = summary.mean_ci([1.0, 2.0, 3.0])
     assert mean == 2.0 and half == pytest.approx(4.302653 * 1.0 / np.sqrt(3), rel=1e-6)

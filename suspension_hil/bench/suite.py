@@ -292,7 +292,7 @@ def report(r: dict) -> str:
           f"{_f(k['x_realtime_best'], '.0f')}× / {_f(k['x_realtime_median'], '.0f')}× | |",
           f"| a {c['runs']}-run × {c['duration_s']:g} s campaign on {c['workers']} local "
           f"processes, spec to plots | {_f(c['wall_s'])} s, {_f(c['x_realtime'], '.0f')}× | "
-          f"≥ 10 000×{'; ≤ 120 s' if c['runs'] >= 1000 else ''} |",
+          f"{'≤ 120 s' if c['runs'] >= 1000 else ''} |",
           f"| its peak memory: launcher + {c['workers']} × largest worker | "
           f"{_f(mem['launcher'], '.0f')} + {c['workers']} × {_f(mem['largest_worker'], '.0f')} "
           f"≤ {_f(mem['bound_total'], '.0f')} MiB | ≤ 2048 MiB |", "",

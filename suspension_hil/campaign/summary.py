@@ -99,20 +99,25 @@ def plots(out: Path, table: list[dict], axes: tuple[str, ...]) -> list[Path]:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     made.append(save_figure(fig, out / "plots" / "comfort_vs_tyre_load.png"))
-    if "sprung_mass_scale" in axes:
+    labels = {"sprung_mass_scale": ("sprung mass scale (payload the controller does not know)",
+                                    "spread_vs_payload.png"),
+              "drop_rate": ("drop rate of both control frames", "wk_vs_drop_rate.png"),
+              "burst_drop_rate": ("bursty (Gilbert-Elliott) drop rate", "wk_vs_burst_drop_rate.png"),
+              "delay_cycles": ("extra command delay, cycles", "wk_vs_delay.png")}
+    for axis in (a for a in axes if a in labels):
+        label, name = labels[axis]
         fig, ax = plt.subplots(figsize=(6, 4.5))
         for ctrl, rs in sorted(by_ctrl.items()):
-            scales = sorted({r["sprung_mass_scale"] for r in rs})
-            ms = [mean_ci(r["body_acc_wk_rms"] for r in rs if r["sprung_mass_scale"] == s)
-                  for s in scales]
-            ax.errorbar(scales, [m for m, _ in ms],
+            values = sorted({r[axis] for r in rs})
+            ms = [mean_ci(r["body_acc_wk_rms"] for r in rs if r[axis] == v) for v in values]
+            ax.errorbar(values, [m for m, _ in ms],
                         yerr=[h if math.isfinite(h) else 0 for _, h in ms], label=ctrl,
                         capsize=3, marker="o")
-        ax.set_xlabel("sprung mass scale (payload the controller does not know)")
-        ax.set_ylabel("Wk RMS, m/s² (mean, 95 % interval over seeds)")
+        ax.set_xlabel(label)
+        ax.set_ylabel("Wk RMS, m/s² (mean, 95 % interval over the rest)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-        made.append(save_figure(fig, out / "plots" / "spread_vs_payload.png"))
+        made.append(save_figure(fig, out / "plots" / name))
     return made
 
 
