@@ -51,6 +51,9 @@ def test_the_spec_expands_to_every_point_and_monte_carlo_is_seeded(tmp_path):
 @pytest.mark.parametrize("text, field", [
     ('[grid]\nwind = [1]\n', "grid.wind"),
     ('[grid]\ndrop_rate = [1.5]\n', "faults[0].probability"),
+    ('[grid]\ndrop_rate = [-0.1]\n', "faults[0].probability"),
+    ('[grid]\nburst_drop_rate = [-0.2]\n', "burst_drop_rate"),
+    ('[grid]\ndelay_cycles = [-1]\n', "faults[0].delay_s"),
     ('[grid]\ncontroller = []\n', "grid.controller"),
     ('[grid]\ncontroller = ["pid"]\n', "controller.law"),
     ('[campaign]\nseeds = 0\n', "campaign.seeds"),
@@ -64,6 +67,18 @@ def test_a_bad_spec_names_its_field(tmp_path, text, field):
     with pytest.raises(ConfigError) as err:
         spec.load(write(tmp_path, text))
     assert err.value.field == field, err.value
+
+
+@pytest.mark.parametrize("args, field", [
+    (["--scheduler", "localhost:8786"], "--scheduler"),
+    (["--workers", "0"], "--workers"),
+    (["--batch", "-1"], "--batch"),
+    (["--scheduler", "local", "--workers", "2"], "--workers"),
+])
+def test_bad_executor_settings_stop_before_any_run(tmp_path, capsys, args, field):
+    path = write(tmp_path, SPEC)
+    assert main(["campaign", str(path), "--out", str(tmp_path / "c"), *args]) == 2
+    assert field in capsys.readouterr().err and not (tmp_path / "c").exists()
 
 
 def test_link_axes_go_through_the_rigs_link_with_seeded_faults(tmp_path):

@@ -49,9 +49,9 @@ def _link(**faults):
 def _burst(rate: float) -> dict | None:
     """Losses in bursts whose long-run share is `rate`: P(good -> bad) from the stationary
     share of the bad state, every frame lost while bad."""
-    if rate <= 0:
+    require(0 <= rate < 1, "burst_drop_rate", rate, "must be from 0 to below 1")
+    if rate == 0:
         return None
-    require(rate < 1, "burst_drop_rate", rate, "must be below 1")
     return {"kind": "burst", "ids": CONTROL_FRAMES, "probability": 1.0,
             "p_enter": rate * BURST_EXIT / (1 - rate), "p_exit": BURST_EXIT}
 
