@@ -19,11 +19,23 @@ import numpy as np
 from controller_rt import design, plugins
 from controller_rt.kalman import KalmanFilter, process_noise
 from controller_rt.laws import AdaptationConfig, Fapismc, Passive, Skyhook, StateFeedback
+from controller_rt.preview import FapismcPreview, LqrPreview, PreviewLawConfig
 from suspension_hil.config import finite, loop_rate, require
 from suspension_hil.vehicle.iso8608 import road_velocity_intensity
 from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, discretise
 
-LAWS = ("passive", "lqr", "lqr-comfort", "skyhook", "fapismc-paper", "fapismc-designed")
+LAWS = ("passive", "lqr", "lqr-comfort", "skyhook", "fapismc-paper", "fapismc-designed",
+        "lqr-preview", "fapismc-preview")
+PREVIEW_LAWS = ("lqr-preview", "fapismc-preview")     # use the plant's preview sensor
+FEEDBACK_LAWS = tuple(law for law in LAWS if law not in PREVIEW_LAWS)   # the paper's and kin
+
+
+def require_link_law(law: str, field: str = "controller.law") -> None:
+    """The preview laws run offline only: the preview frame is not on the bus yet (issue 14's
+    next step), and over the link they would quietly be their feedback laws."""
+    require(law not in PREVIEW_LAWS, field, law,
+            "a preview law runs offline only (hil sim, campaigns without link axes): the "
+            "preview sensor's frame is not on the bus yet")
 
 PAPER_ALPHA1 = (5.0, 0.1, 0.1, 0.01)
 PAPER_ALPHA2 = (0.2, 0.01, 0.2, 0.01)
@@ -98,6 +110,7 @@ class ControllerConfig:
     fapismc_paper: SmcConfig = field(default_factory=SmcConfig)
     fapismc_designed: DesignedSmcConfig = field(default_factory=DesignedSmcConfig)
     options: dict = field(default_factory=dict)     # for a plugin law (controller_rt.plugins)
+    preview: PreviewLawConfig = field(default_factory=PreviewLawConfig)   # the preview laws'
 
     def __post_init__(self):
         if self.law not in LAWS:          # a plugin law (looking them up costs a few ms)
@@ -127,16 +140,22 @@ class Controller:
     def __init__(self, kf: KalmanFilter, law, force_limit_n: float):
         self.kf, self.law, self.limit = kf, law, force_limit_n
         self.force = 0.0   # the command now acting on the plant
+        self.previews = hasattr(law, "push_preview")
 
     def reset(self) -> None:
         self.kf.reset()
         self.law.reset()
         self.force = 0.0
 
-    def step(self, y) -> ControlStep:
+    def step(self, y, preview: float = math.nan) -> ControlStep:
+        """`preview`: the preview sensor's newest height (NaN: none), for the preview laws."""
         kf, law = self.kf, self.law
         x_post = kf.update(y, self.force)   # predict() makes a new array
-        x_next = kf.predict(self.force)
+        road = None
+        if self.previews:
+            law.push_preview(preview)
+            road = law.road_velocity_now()
+        x_next = kf.predict(self.force) if road is None else kf.predict(self.force, road)
         u = law.step(x_next, kf.innovation)
         clamped = not -self.limit <= u <= self.limit      # NaN and inf included
         if clamped:
@@ -177,10 +196,22 @@ def build_controller(cfg: ControllerConfig) -> Controller:
         s = cfg.fapismc_paper
         impl = Fapismc(PAPER_ALPHA1, PAPER_ALPHA2, model.Ad, model.Bd, dt, s.phi, s.w,
                        s.adaptation, innovation_gain=innovation_gain(s))
-    else:  # fapismc-designed
+    elif law == "fapismc-designed":
         s = cfg.fapismc_designed
         K = design.comfort_lqr_gain(model, cfg.params, cfg.comfort)
         a1, a2 = design.integral_sliding_surface(model, ss, K)
         impl = Fapismc(a1, a2, model.Ad, model.Bd, dt, s.phi, s.w, s.adaptation,
                        innovation_gain=innovation_gain(s))
+    else:  # the preview laws: the comfort LQR's feedback and its optimal preview gains
+        from controller_rt.preview import preview_design
+        weights = cfg.preview.weights
+        K = design.comfort_lqr_gain(model, cfg.params, weights)
+        Kw = preview_design(model, cfg.params, weights, cfg.preview.horizon(dt))["Kw"]
+        if law == "lqr-preview":
+            impl = LqrPreview(K, Kw, cfg.preview, dt)
+        else:
+            s = cfg.fapismc_designed
+            a1, a2 = design.integral_sliding_surface(model, ss, K)
+            impl = FapismcPreview(a1, a2, model.Ad, model.Bd, dt, s.phi, s.w, s.adaptation,
+                                  innovation_gain=innovation_gain(s), preview=cfg.preview, Kw=Kw)
     return Controller(kf, impl, cfg.force_limit_n)

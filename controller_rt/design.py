@@ -54,9 +54,9 @@ class ComfortWeights:
             finite(name, getattr(self, name), nonneg=True)
 
 
-def comfort_lqr_gain(model: DiscreteModel, params: QuarterCarParams,
-                     weights: ComfortWeights) -> np.ndarray:
-    """Discrete LQR gain for the comfort cost (see module docstring)."""
+def comfort_cost(model: DiscreteModel, params: QuarterCarParams,
+                 weights: ComfortWeights) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Q (4x4), R (1x1) and the cross term N (4x1) of the comfort cost (module docstring)."""
     tyre_ref = (params.ms_kg + params.mu_kg) * GRAVITY / params.kt_n_per_m  # static deflection
     c1, d1 = model.C[0], model.D[0]
     qa = 1.0 / weights.acc_ref_m_s2 ** 2
@@ -65,6 +65,13 @@ def comfort_lqr_gain(model: DiscreteModel, params: QuarterCarParams,
     Q[2, 2] += weights.w_tyre / tyre_ref ** 2
     R = np.array([[qa * d1 ** 2 + weights.w_force / weights.force_ref_n ** 2]])
     N = (qa * c1 * d1).reshape(4, 1)
+    return Q, R, N
+
+
+def comfort_lqr_gain(model: DiscreteModel, params: QuarterCarParams,
+                     weights: ComfortWeights) -> np.ndarray:
+    """Discrete LQR gain for the comfort cost (see module docstring)."""
+    Q, R, N = comfort_cost(model, params, weights)
     # Q and N are for the sampled cost; at these rates that is the continuous one times dt.
     import control
     K, _, _ = control.dlqr(model.Ad, model.Bd.reshape(4, 1), Q, R, N)

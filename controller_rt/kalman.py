@@ -51,17 +51,21 @@ class KalmanFilter:
         self._out = tuple((*c, d) for c, d in zip(C.tolist(), model.D.tolist()))
         self._gain = tuple(tuple(row) for row in self.K.tolist())
         self._step = tuple((*a, b) for a, b in zip(A.tolist(), model.Bd.tolist()))
+        self._road = tuple(model.Ed.tolist())
         self.reset()
 
     def reset(self, x0=None) -> None:
         self.x = (0.0, 0.0, 0.0, 0.0) if x0 is None else tuple(float(v) for v in x0)
         self.innovation = (0.0, 0.0, 0.0)
 
-    def predict(self, force: float) -> tuple:
-        """x[k+1|k] for `force` held over the step (the road's mean velocity is zero)."""
+    def predict(self, force: float, road_velocity: float | None = None) -> tuple:
+        """x[k+1|k] for `force` held over the step; the road's velocity over it is zero mean,
+        or `road_velocity` where a preview knows it."""
         x0, x1, x2, x3 = self.x
         self.x = tuple(a0 * x0 + a1 * x1 + a2 * x2 + a3 * x3 + b * force
                        for a0, a1, a2, a3, b in self._step)
+        if road_velocity is not None:
+            self.x = tuple(xi + e * road_velocity for xi, e in zip(self.x, self._road))
         return self.x
 
     def update(self, y, force: float) -> tuple:

@@ -14,6 +14,7 @@ import numpy as np
 
 from suspension_hil.config import finite, loop_rate
 from plant_rt.actuator import Actuator, ActuatorConfig
+from plant_rt.preview import PreviewConfig, preview_heights
 from plant_rt.quarter_car import QuarterCar
 from plant_rt.roads import RoadSpec, parse_road
 from plant_rt.sensors import SensorConfig, Sensors
@@ -29,6 +30,7 @@ class PlantConfig:
     sprung_mass_scale: float = 1.0   # payload the controller does not know about
     sensors: SensorConfig = field(default_factory=SensorConfig)
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
+    preview: PreviewConfig = field(default_factory=PreviewConfig)   # the road ahead (optional)
 
     def __post_init__(self):
         loop_rate("rate_hz", self.rate_hz)
@@ -48,6 +50,11 @@ def seeds(seed: int) -> tuple[int, int]:
     return int(road), int(noise)
 
 
+def preview_seed(seed: int) -> int:
+    """The preview sensor's seed: the third of the same stream (the first two stay `seeds`)."""
+    return int(np.random.SeedSequence(seed).generate_state(3)[2])
+
+
 class PlantSample(NamedTuple):
     """What one plant cycle produced, all at the sampling instant of cycle k."""
 
@@ -57,6 +64,7 @@ class PlantSample(NamedTuple):
     force: float                            # applied by the actuator during the step, N
     clip_flags: int                         # bit i: sensor channel i clipped in this sample
     tyre_load_ratio: float                  # signed dF / F_static (vehicle.model)
+    preview: float = float("nan")           # the preview sensor's road height ahead, m (NaN: none)
 
 
 class Plant:
@@ -72,6 +80,11 @@ class Plant:
         self.road = cfg.road_spec(road_seed).heights(np.arange(steps + 1) * self.dt)
         self.road_velocity = np.diff(self.road) / self.dt   # mean over each step (integrated)
         self._w = self.road_velocity.tolist()
+        self.preview = None
+        if cfg.preview.enabled:
+            spec = cfg.road_spec(road_seed)
+            self.preview = preview_heights(cfg.preview, spec, spec.speed_mps, self.dt, steps,
+                                           preview_seed(seed)).tolist()
         p = self.car.params
         self._kt_ct = (p.kt_n_per_m / static_tyre_load(p), p.ct_n_s_per_m / static_tyre_load(p))
         self.k = 0
@@ -88,4 +101,7 @@ class Plant:
         self.k += 1
         kt, ct = self._kt_ct
         ratio = -(kt * x[2] + ct * (x[3] - w))
-        return PlantSample(measured, y_true, x, force, flags, ratio)
+        if self.preview is None:
+            return PlantSample(measured, y_true, x, force, flags, ratio)
+        ahead = self.preview[min(self.k - 1, len(self.preview) - 1)]
+        return PlantSample(measured, y_true, x, force, flags, ratio, ahead)

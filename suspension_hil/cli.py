@@ -124,7 +124,8 @@ def cmd_rig(a: argparse.Namespace) -> int:
     from suspension_hil.rig.canlog import check_desk_log
     for path in a.log or ():
         check_desk_log(path)
-    from controller_rt.controller import LAWS, build_controller
+    from controller_rt.controller import LAWS, build_controller, require_link_law
+    require_link_law(s.controller.law)
     if external:
         from suspension_hil.can.bus import resolve as resolve_bus
         where = " ".join(f"{k}={v}" for k, v in resolve_bus(s.link.bus).items())

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller_rt.controller import LAWS
+from controller_rt.controller import FEEDBACK_LAWS as LAWS
 from suspension_hil.runtime.cycle import percentiles_us
 from suspension_hil.bench import baselines as B
 from suspension_hil.bench.measures import codec_frame_us, controller_step_us, rig_run, sim_speed

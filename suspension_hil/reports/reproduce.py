@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from controller_rt import design
-from controller_rt.controller import LAWS, PAPER_ALPHA1
+from controller_rt.controller import FEEDBACK_LAWS as LAWS, PAPER_ALPHA1
 from suspension_hil.reports import plots
 from suspension_hil.sim.metrics import error_criteria, physical_metrics
 from suspension_hil.runtime.record import write_json, write_text

@@ -10,8 +10,8 @@ bit for bit): the actuator's lag, rate and force limits, the sensors' noise (dra
 same seeded generator, in the same blocks), bias, clipping and ADC rounding, the steady-state
 Kalman filter, the built-in laws with their adaptation, the controller's force limit.
 
-What it does not do: plugin laws and runs through the rig's link (`run.offline_link`); those
-are not `batchable` and a campaign runs them one by one with `simulate`.
+What it does not do: plugin laws, the preview laws and runs through the rig's link
+(`run.offline_link`); those are not `batchable` and a campaign runs them one by one with `simulate`.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from controller_rt.controller import LAWS, build_controller
+from controller_rt.controller import LAWS, PREVIEW_LAWS, build_controller
 from controller_rt.laws import Fapismc, Passive, Skyhook, StateFeedback
 from plant_rt.plant import Plant
 from plant_rt.sensors import Sensors
@@ -49,7 +49,9 @@ def available() -> bool:
 
 def batchable(scenario) -> bool:
     """Whether the kernel can run this point (built-in law, no link between the nodes)."""
-    return available() and not scenario.run.offline_link and scenario.controller.law in LAWS
+    law = scenario.controller.law
+    return (available() and not scenario.run.offline_link and law in LAWS
+            and law not in PREVIEW_LAWS)
 
 
 def batch_size(steps: int, limit: int = 250) -> int:
