@@ -23,6 +23,7 @@ from tests.helpers.rig import HIL, PORT, ROOT, parse_log, rig, scenario_file
 pytestmark = pytest.mark.rig
 
 MISS_BOUND = 0.02         # rig vs hil sim is compared only on a run with fewer misses than this
+MISS_STREAK = 5           # and none longer in a row than the monitor's 5-cycle timeout
 TOLERANCE = 0.10          # and then agrees within this (relative), whatever the machine
 EARLY = 2                 # cycles a frame may come early (suspension_hil.can.monitor._EARLY)
 
@@ -93,22 +94,34 @@ def test_the_controller_replayed_offline_with_its_frames_gives_its_commands_exac
 
 
 def test_rig_physics_match_hil_sim_on_a_run_with_few_misses(clean_run, tmp_path):
-    """On a run with fewer misses than MISS_BOUND. A shared machine has loaded minutes: the
-    clean run, then up to two more, until one is quiet enough; the test says if none was."""
-    _, m = clean_run
-    tries = [m]
-    while _miss_rate(tries[-1]) >= MISS_BOUND and len(tries) < 3:
+    """On a quiet run: fewer misses than MISS_BOUND and none in a row of more than
+    MISS_STREAK (a stall of a few tens of ms while the 0.18-s bump passes changes the force's
+    RMS by tens of per cent; seen once in CI at 0.2 % misses). A shared machine has loaded
+    minutes: the clean run, then up to two more, until one is quiet; the test says if none was."""
+    out, m = clean_run
+    tries = [(m, _longest_miss_streak(out))]
+    while not _quiet(*tries[-1]) and len(tries) < 3:
         r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path)), "--no-trace",
                      name=f"try{len(tries)}")
         assert r.returncode == 0, r.stderr
-        tries.append(json.loads((out / "metrics.json").read_text()))
-    m = tries[-1]
-    assert _miss_rate(m) < MISS_BOUND, (
-        f"{', '.join(f'{100 * _miss_rate(x):.2f}' for x in tries)} % of the deadlines missed in "
-        f"{len(tries)} runs: this machine is too loaded to compare the rig with hil sim (the "
-        f"replay tests above hold whatever the load)", m["timing"])
+        tries.append((json.loads((out / "metrics.json").read_text()), _longest_miss_streak(out)))
+    m, streak = tries[-1]
+    assert _quiet(m, streak), (
+        "; ".join(f"{100 * _miss_rate(x):.2f} % missed, {k} in a row" for x, k in tries)
+        + f" in {len(tries)} runs: this machine is too loaded to compare the rig with hil sim "
+        f"(the replay tests above hold whatever the load)", m["timing"])
     for key, diff in m["rig_vs_sim"].items():
         assert abs(diff) <= TOLERANCE, (key, diff, m["timing"])
+
+
+def _quiet(m, streak) -> bool:
+    return _miss_rate(m) < MISS_BOUND and streak <= MISS_STREAK
+
+
+def _longest_miss_streak(out) -> int:
+    miss = np.load(out / "plant_trace.npz")["deadline_miss"] > 0
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], miss.astype(int), [0]])))
+    return int((edges[1::2] - edges[::2]).max()) if edges.size else 0
 
 
 def _miss_rate(m) -> float:
