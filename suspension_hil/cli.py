@@ -72,6 +72,10 @@ def cmd_sim(a: argparse.Namespace) -> int:
     from suspension_hil.runtime.record import dumps_json
     from suspension_hil.sim.lockstep import simulate
     s = scenario_from_args(a)
+    from controller_rt.controller import PREVIEW_LAWS
+    if s.controller.law in PREVIEW_LAWS and not s.plant.preview.enabled:
+        print(f"hil sim: note: {s.controller.law} sees no road ahead ([plant.preview] enabled "
+              f"is false): it runs as its feedback law", file=sys.stderr)
     if a.out:
         output_folder(a.out)
     trace = simulate(s)

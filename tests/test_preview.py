@@ -127,3 +127,5 @@ def test_preview_laws_are_refused_where_the_bus_would_carry_the_preview(tmp_path
     with pytest.raises(ConfigError):
         PreviewLawConfig(look_ahead_m=0.01).horizon(1e-3)
     build_controller(scenario("lqr-preview").controller)          # builds offline
+    assert main(["sim", "--controller", "lqr-preview", "--duration", "0.2"]) == 0
+    assert "sees no road ahead" in capsys.readouterr().err        # a preview law without one
