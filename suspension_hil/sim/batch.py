@@ -63,8 +63,9 @@ class _Vehicles:
     """Every number the kernel needs, one row per vehicle, taken from the very objects
     `simulate` steps (so the two cannot drift apart)."""
 
-    def __init__(self, scenarios):
+    def __init__(self, scenarios, keep_roads: bool = False):
         n = len(scenarios)
+        self.roads = []                            # the road heights, where a trace needs them
         self.steps = scenarios[0].steps
         self.plant_step = np.zeros((n, 4, 6))      # Ad | Bd | Ed rows
         self.plant_out = np.zeros((n, 3, 5))       # C | D rows
@@ -96,6 +97,8 @@ class _Vehicles:
             self.sensor[i] = np.array([sensors._bias, sensors._fs, sensors._lsb]).T
             self.ratio[i] = plant._kt_ct
             self.road_velocity[i] = plant.road_velocity[:s.steps]
+            if keep_roads:
+                self.roads.append(plant.road[:s.steps])
             self.noise_rngs.append(sensors._rng)
             self.noise_std[i] = sensors._std
             key = json.dumps(s.to_dict()["controller"], sort_keys=True, default=str)
@@ -135,12 +138,12 @@ class _Vehicles:
 
 def _kernel(k0, k1, noise, road_velocity, plant_step, plant_out, actuator, sensor, ratio,
             kf_out, kf_gain, kf_step, law, feedback, smc_rows, smc_innov, smc_flags, smc,
-            x, force, x_kf, innov, command, integral, k_hat, slot, rec):
+            x, force, x_kf, innov, command, integral, k_hat, kept, rec):
     """Steps k0..k1 of every vehicle; the state arrays carry over to the next call. Each line
     is the scalar code's, in its order of operations (plant_rt.plant.Plant.cycle, then
-    controller_rt.controller.Controller.step). Quantity q goes to rec[slot[q]] (-1: not kept)."""
+    controller_rt.controller.Controller.step). Quantity kept[j] goes to rec[j]."""
     y = np.empty(3)
-    q = np.empty(len(slot))
+    q = np.empty(len(QUANTITIES))
     for i in range(x.shape[0]):
         ps, po, kfo, kfg, kfs = plant_step[i], plant_out[i], kf_out[i], kf_gain[i], kf_step[i]
         alpha, max_step, limit = actuator[i, 0], actuator[i, 1], actuator[i, 2]
@@ -231,9 +234,8 @@ def _kernel(k0, k1, noise, road_velocity, plant_step, plant_out, actuator, senso
                 u = min(max(u, -lim), lim) if math.isfinite(u) else 0.0
             u_prev = u
             q[14], q[16], q[17] = u, sigma, kh
-            for j in range(len(slot)):
-                if slot[j] >= 0:
-                    rec[slot[j], i, k] = q[j]
+            for j in range(len(kept)):
+                rec[j, i, k] = q[kept[j]]
         x[i, 0], x[i, 1], x[i, 2], x[i, 3] = x0, x1, x2, x3
         x_kf[i, 0], x_kf[i, 1], x_kf[i, 2], x_kf[i, 3] = h0, h1, h2, h3
         innov[i, 0], innov[i, 1], innov[i, 2] = e0, e1, e2
@@ -269,22 +271,21 @@ class _Records:
 
 
 def simulate_batch(scenarios, compiled: bool = True, keep=METRIC_RECORDS,
-                   timings: dict | None = None) -> np.ndarray:
+                   timings: dict | None = None, vehicles: "_Vehicles | None" = None) -> np.ndarray:
     """The runs of `scenarios` (same length, each `batchable`): the quantities `keep` (names of
     QUANTITIES) as records (len(keep), N, steps). `compiled=False` runs the same kernel as
     plain Python (slow; for checking the kernel). `timings`, if given, gathers the wall
     seconds of the setup, the noise draws and the kernel (hil bench)."""
     clock = time.perf_counter
     t0 = clock()
-    v = _Vehicles(scenarios)
+    v = vehicles or _Vehicles(scenarios)
     n, steps = len(scenarios), v.steps
     kernel = _kernel_compiled() if compiled else _kernel
     x, x_kf = np.zeros((n, 4)), np.zeros((n, 4))
     innov = np.zeros((n, 3))
     force, command, integral = np.zeros(n), np.zeros(n), np.zeros(n)
     k_hat = np.where(v.law == FAPISMC, v.smc[:, 5], math.nan)
-    slot = np.full(len(QUANTITIES), -1, np.int64)
-    slot[[QUANTITIES.index(name) for name in keep]] = np.arange(len(keep))
+    kept = np.array([QUANTITIES.index(name) for name in keep], np.int64)
     rec = np.empty((len(keep), n, steps))
     spent = {"setup": clock() - t0, "noise": 0.0, "kernel": 0.0}
     for k0 in range(0, steps, Sensors.BLOCK):
@@ -295,7 +296,7 @@ def simulate_batch(scenarios, compiled: bool = True, keep=METRIC_RECORDS,
         kernel(k0, k1, noise, v.road_velocity, v.plant_step, v.plant_out,
                v.actuator, v.sensor, v.ratio, v.kf_out, v.kf_gain, v.kf_step, v.law, v.feedback,
                v.smc_rows, v.smc_innov, v.smc_flags, v.smc, x, force, x_kf, innov, command,
-               integral, k_hat, slot, rec)
+               integral, k_hat, kept, rec)
         spent["noise"] += t1 - t0
         spent["kernel"] += clock() - t1
     if timings is not None:
@@ -306,9 +307,9 @@ def simulate_batch(scenarios, compiled: bool = True, keep=METRIC_RECORDS,
 
 def simulate_one(scenario) -> Trace:
     """`hil sim`'s trace of one batchable point, from the kernel (a batch of one)."""
-    rec = dict(zip(QUANTITIES, simulate_batch([scenario], keep=QUANTITIES)[:, 0]))
-    n = scenario.steps
-    road = Plant(scenario.plant, scenario.run.seed, n).road[:n]
+    v = _Vehicles([scenario], keep_roads=True)
+    rec = dict(zip(QUANTITIES, simulate_batch([scenario], keep=QUANTITIES, vehicles=v)[:, 0]))
+    n, road = scenario.steps, v.roads[0]
 
     def block(prefix, width):
         return np.column_stack([rec[f"{prefix}{i}"] for i in range(width)])
