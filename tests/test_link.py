@@ -283,6 +283,39 @@ def test_a_stalled_sender_is_not_mistaken_for_fifteen_lost_frames():
     assert counts["lost"] == 16 and counts["accepted"] == len(sent)
 
 
+def test_validity_taken_by_losses_only_the_clock_suggests_is_the_machines_not_the_frames():
+    """Receive timestamps 17 cycles apart with counter gap 1, while the node's own clock says
+    one cycle passed (a jump of the wall clock the kernel stamps with, or a stall): the 15 lost
+    frames and the validity they take away are counted by time, and the verdict does not hold
+    them against the link. Six lost frames the counter proves (a timeout long enough not to
+    fire first) spend the budget by errors."""
+    from suspension_hil.rig.verdict import link_verdict
+    codec = Codec.from_file(SUSPENSION_DBC)
+    frames = [codec.encode("SensorFrame", {"SuspTravel": 1e-5 * k}).data for k in range(40)]
+
+    def run(stamps: dict):
+        receiver = Receiver(Codec.from_file(SUSPENSION_DBC), {"SensorFrame": CYCLE},
+                            MonitorConfig(timeout_cycles=20), frame_timestamps=True)
+        for k, stamp in stamps.items():
+            msg = can.Message(arbitration_id=SENSOR, timestamp=stamp, is_extended_id=False,
+                              data=frames[k])
+            receiver.receive(msg, k * CYCLE)
+        return receiver.monitors["SensorFrame"].counts
+
+    jumped = run({k: (k + 16 * (k >= 20)) * CYCLE for k in range(40)})
+    assert jumped["lost"] == jumped["lost_by_time"] == 15 and jumped["stalls_reverted"] == 0
+    assert jumped["invalid_by_time"] == 1 and jumped["invalid_by_errors"] == 0
+    lifecycle = {"controller": {"degraded_entered": 1}}
+    link = {"controller": {"received": {"SensorFrame": jumped, "receiver": {"unknown_id": 9}}}}
+    v = link_verdict(link, {}, lifecycle, complete=True)
+    assert v["seen"]["invalid_by_time"] == 1 and v["control_touched"] == [] and not v["failure"]
+    burst = run({k: k * CYCLE for k in range(40) if not 20 <= k < 26})
+    assert burst["lost"] == 6 and burst["lost_by_time"] == 0
+    assert burst["invalid_by_errors"] == 1 and burst["invalid_by_time"] == 0
+    link["controller"]["received"]["SensorFrame"] = burst
+    assert link_verdict(link, {}, lifecycle, complete=True)["control_touched"]
+
+
 def test_a_sender_catching_up_after_a_stall_takes_the_loss_back():
     """Gap 1 after 16 ms looks like 15 lost frames, until the next frames come back to back:
     then it was the sender stalling and catching up, and nothing was lost."""

@@ -37,6 +37,8 @@ Only accepted frames carry new data. `valid` needs a fresh frame and, after any 
 validity, `recover_frames` accepted frames in a row; it drops when a timeout occurs or when the
 leaky error budget (each fault +1, each accepted frame -1, saturating) reaches `max_errors`;
 so after a burst validity returns within `max(recover_frames, max_errors)` good frames.
+When the losses only the clock suggested are what spent the budget, the drop is counted
+`invalid_by_time` (the machine's timing), otherwise `invalid_by_errors` (the frames').
 """
 from __future__ import annotations
 
@@ -111,7 +113,8 @@ class MessageMonitor:
         self.payload_varies = payload_varies
         self.timeout_s = config.timeout_cycles * cycle_s
         self.counts = dict.fromkeys(("frames", "accepted", "invalid_episodes",
-                                     "invalid_by_errors", "stalls_reverted", "lost_by_time")
+                                     "invalid_by_errors", "invalid_by_time", "stalls_reverted",
+                                     "lost_by_time")
                                     + FAULT_COUNTS, 0)
         self.valid = False
         self.last_time: float | None = None      # when the last accepted frame was handled
@@ -268,9 +271,11 @@ class MessageMonitor:
         self._recent.append((self._index, data))
         if lost:
             self.counts["lost"] += lost
+            proven = lost - min(self._by_time, lost)
+            by_time = self._errors + proven < self.config.max_errors
             self._errors = min(self._errors + lost, self.config.max_errors)
             self._good_run = 0
-            self._check_budget()
+            self._check_budget(by_time)
         self._errors = max(self._errors - 1, 0)
         self._last_counter, self._last_data, self.last_time = counter, data, now
         self._last_arrival = arrival
@@ -286,10 +291,13 @@ class MessageMonitor:
         self._good_run = 0
         self._check_budget()
 
-    def _check_budget(self):
+    def _check_budget(self, by_time: bool = False):
+        """Drop validity when the budget is spent. Counted `invalid_by_time` when it took the
+        losses that only the clock suggested to spend it (the receiver stalled past 15 cycles),
+        else `invalid_by_errors`: the frames took validity away, not the machine's timing."""
         if self._errors >= self.config.max_errors:
-            if self.valid:                # the frames took validity away, not the clock
-                self.counts["invalid_by_errors"] += 1
+            if self.valid:
+                self.counts["invalid_by_time" if by_time else "invalid_by_errors"] += 1
             self._invalidate()
 
     def _invalidate(self):

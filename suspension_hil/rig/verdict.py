@@ -14,8 +14,9 @@ disturbance fails it when it could have touched control: at least as many unexpl
 frames as a monitor's error budget (`link.monitor.max_errors`; fewer cannot invalidate a
 message), and a run cut short, or a fail-safe or a degraded controller on a node where the error
 budget (not a timeout) took a monitor's validity away (`invalid_by_errors`). Losses that only
-the clock saw (a stalled sender) and degradations by timeouts are the machine's timing,
-reported beside the verdict, not held against the link.
+the clock saw (a stalled sender, a receive timestamp that jumped), validity they took away
+(`invalid_by_time`) and degradations by timeouts are the machine's timing, reported beside the
+verdict, not held against the link.
 """
 from __future__ import annotations
 
@@ -38,7 +39,8 @@ def _injected(faults: dict, kinds) -> int:
 
 def link_verdict(link: dict, faults: dict, lifecycle: dict | None, complete: bool,
                  error_budget: int = 5) -> dict:
-    seen = {"integrity": 0, "sequence": 0, "loss": 0, "foreign": 0, "lost_by_time": 0}
+    seen = {"integrity": 0, "sequence": 0, "loss": 0, "foreign": 0, "lost_by_time": 0,
+            "invalid_by_time": 0}
     by_errors = {"plant": 0, "controller": 0}
     for node in ("plant", "controller"):
         report = link.get(node) or {}
@@ -52,6 +54,7 @@ def link_verdict(link: dict, faults: dict, lifecycle: dict | None, complete: boo
             seen["sequence"] += sum(counts.get(k, 0) for k in SEQUENCE)
             seen["loss"] += counts.get("lost", 0) - counts.get("lost_by_time", 0)
             seen["lost_by_time"] += counts.get("lost_by_time", 0)
+            seen["invalid_by_time"] += counts.get("invalid_by_time", 0)
             by_errors[node] += counts.get("invalid_by_errors", 0)
     unexplained = {kind: max(seen[kind] - _injected(faults, EXPLAINS[kind]), 0)
                    for kind in EXPLAINS}
