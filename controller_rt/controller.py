@@ -29,14 +29,6 @@ LAWS = ("passive", "lqr", "lqr-comfort", "skyhook", "fapismc-paper", "fapismc-de
 PREVIEW_LAWS = ("lqr-preview", "fapismc-preview")     # use the plant's preview sensor
 FEEDBACK_LAWS = tuple(law for law in LAWS if law not in PREVIEW_LAWS)   # the paper's and kin
 
-
-def require_link_law(law: str, field: str = "controller.law") -> None:
-    """The preview laws run offline only: the preview frame is not on the bus yet (issue 14's
-    next step), and over the link they would quietly be their feedback laws."""
-    require(law not in PREVIEW_LAWS, field, law,
-            "a preview law runs offline only (hil sim, campaigns without link axes): the "
-            "preview sensor's frame is not on the bus yet")
-
 PAPER_ALPHA1 = (5.0, 0.1, 0.1, 0.01)
 PAPER_ALPHA2 = (0.2, 0.01, 0.2, 0.01)
 PAPER_PHI = 0.09

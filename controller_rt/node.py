@@ -21,6 +21,7 @@ import numpy as np
 from controller_rt.controller import LAWS, ControllerConfig, ControlStep, build_controller
 from suspension_hil.can import e2e
 from suspension_hil.can.link import Link, LinkConfig
+from suspension_hil.can.preview import PreviewQueue, preview_readings
 from suspension_hil.runtime.cycle import TimingConfig, percentiles_us
 from suspension_hil.runtime.realtime import realtime_setup
 from suspension_hil.runtime.lifecycle import Mode, StopReason
@@ -32,7 +33,7 @@ PLUGIN_LAW_INDEX = 255              # CmdLaw of a plugin law (the DBC says so)
 
 TRACE_COLUMNS = ("index", "t", "wall_time", "t_recv", *MEASURED_COLUMNS, *ESTIMATE_COLUMNS,
                  "sigma", "k_hat", "force_cmd", "cmd_flags", "mode", "compute_us",
-                 "sensor_interval_us", "cpu_work_us")
+                 "sensor_interval_us", "cpu_work_us", "preview", "preview_valid")
 FLAG_CLAMPED = 1                 # CmdFlags bit 0: the force was clamped (limit or link range)
 FLAG_ESTIMATOR_INITIALISED = 2   # CmdFlags bit 1: the estimator has a measurement since reset
 
@@ -74,6 +75,10 @@ class ControllerNode:
         self.stopped_by: StopReason | None = None
         self.stop_detail = ""
         self.rt_report: dict = {}
+        # the preview frame's readings, one per sensor frame, when the link monitors it
+        self.preview = PreviewQueue() if "PreviewFrame" in link.receiver.monitors else None
+        self.preview_lost = 0            # times a preview law fell back to its feedback law
+        self._preview_valid = False
 
     def service(self, timeout: float) -> bool:
         """Handle at most one frame (waiting up to `timeout`), then the node's own timers;
@@ -85,6 +90,8 @@ class ControllerNode:
         if frame is not None:
             if frame.name == "SensorFrame":
                 self._on_sensor(frame, now, self.link.cpu_at_frame)
+            elif frame.name == "PreviewFrame":
+                self._on_preview(frame)
             elif frame.name == "PlantStatus":
                 self._on_plant_status(frame.values["PlantMode"])
         self._check_second_sender(now)
@@ -136,6 +143,16 @@ class ControllerNode:
             return min(timeout, until_poll), 0.0
         return timeout, min(timeout, 2 * self._poll_s)
 
+    def _on_preview(self, frame) -> None:
+        """Readings for the next four sensor frames, if the preview monitor vouches for them."""
+        if self.link.monitor("PreviewFrame").valid:
+            self.preview.put(preview_readings(frame.values))
+        else:
+            self.preview.clear()
+
+    def _reading(self) -> float:
+        return self.preview.take() if self.preview is not None else math.nan
+
     def _on_sensor(self, frame, now: float, cpu_at_receive: float) -> None:
         monitor = self.link.monitor("SensorFrame")
         index = monitor.index
@@ -143,6 +160,7 @@ class ControllerNode:
         self._last_index, self._last_frame_at = index, now
         ctrl = self.controller
         self._check_second_sender(now)
+        lost = skipped
         if self.mode == Mode.DEGRADED and monitor.valid and not self.compromised:
             self.mode = Mode.ACTIVE
             self.recovered += 1
@@ -153,12 +171,16 @@ class ControllerNode:
             ctrl.reset()
             self.estimator_resets += 1
             skipped = 0
+        for _ in range(lost - skipped):        # the lost frames' readings, not stepped
+            self._reading()
         for _ in range(skipped):               # carry the prediction across lost frames
-            ctrl.step(None)
+            ctrl.step(None, self._reading())
         self.predictions_only += skipped
         v = frame.values
         y = (v["BodyAcc"], v["SuspTravel"], v["TyreDefl"])
-        step = ctrl.step(y)
+        reading = self._reading()
+        step = ctrl.step(y, reading)
+        self._note_preview(index, getattr(ctrl.law, "preview_valid", False))
         self._estimator_ready = True
         if self.mode in (Mode.CONFIGURE, Mode.WAIT) and monitor.valid:
             self.mode = Mode.ACTIVE
@@ -171,7 +193,18 @@ class ControllerNode:
         compute = self.clock() - now
         self.deadline_misses += compute > self.deadline_s
         self.overruns += compute > self.period
-        self._record(index, now, y, step, flags, compute, time.thread_time() - cpu_at_receive)
+        self._record(index, now, y, step, flags, compute, time.thread_time() - cpu_at_receive,
+                     reading)
+
+    def _note_preview(self, index: int, valid: bool) -> None:
+        """A preview law that loses its preview runs as its feedback law: counted, logged as an
+        event, and said in ControllerStatus (CtrlPreviewValid)."""
+        if self._preview_valid and not valid:
+            self.preview_lost += 1
+            self.events.append((index, "preview lost: feedback only"))
+        elif valid and not self._preview_valid and self.preview_lost:
+            self.events.append((index, "preview back"))
+        self._preview_valid = valid
 
     def _enter_degraded(self, now: float, why: str) -> None:
         self.mode = Mode.DEGRADED
@@ -191,7 +224,7 @@ class ControllerNode:
                                         "CmdLaw": self.law_index})
         return flags
 
-    def _record(self, index, now, y, step: ControlStep, flags: int, compute, cpu):
+    def _record(self, index, now, y, step: ControlStep, flags: int, compute, cpu, reading):
         tr = self.trace
         r = tr.rows
         if r >= tr.capacity:
@@ -208,6 +241,7 @@ class ControllerNode:
         tr["compute_us"][r] = compute * 1e6
         tr["cpu_work_us"][r] = cpu * 1e6
         tr["sensor_interval_us"][r] = self.link.monitor("SensorFrame").interval.last * 1e6
+        tr["preview"][r], tr["preview_valid"][r] = reading, self._preview_valid
         if self._law_columns:
             for column, value in zip(self._law_columns, self.controller.law.signal_values()):
                 tr[column][r] = value
@@ -230,6 +264,7 @@ class ControllerNode:
             "CtrlMode": int(self.mode), "CtrlDegraded": int(self.mode == Mode.DEGRADED),
             "CtrlEstimatorValid": int(self._estimator_ready),
             "CtrlLinkCompromised": int(self.compromised),
+            "CtrlPreviewValid": int(self._preview_valid),
             # counts saturate at their signal's maximum (the codec clamps and says so)
             "CtrlOverruns": self.overruns,
             "CtrlDeadlineMisses": self.deadline_misses,
@@ -276,6 +311,10 @@ class ControllerNode:
                 "predictions_only": self.predictions_only,
                 "estimator_resets": self.estimator_resets,
                 "degraded_entered": self.degraded_entered, "recovered": self.recovered,
+                "preview": None if self.preview is None else {
+                    "frames": self.preview.frames,
+                    "readings_missing": self.preview.readings_missing,
+                    "lost": self.preview_lost},
                 "events": self.events, "link": self.link.report()}
 
     def save(self, out) -> None:

@@ -101,7 +101,11 @@ def riccati_residual(d: dict) -> float:
 
 
 class PreviewBuffer:
-    """The previewed heights, newest last, and what the laws take from them."""
+    """The previewed heights, newest last, and what the laws take from them.
+
+    A ring of 2 x size with each sample written twice, so the last `size` samples are always
+    one contiguous slice: a step writes two floats and the feed-forward is two dot products
+    over slices, with no array made or shifted in the loop."""
 
     def __init__(self, cfg: PreviewLawConfig, dt: float):
         self.s = cfg.smoothing_samples
@@ -109,41 +113,67 @@ class PreviewBuffer:
         self.M = cfg.horizon(dt)
         self.size = self.D + self.s + 1
         self.dt = dt
+        self._span = (2 * self.s + 1) * dt          # the centred differences' time base
+        self._ring = np.zeros(2 * self.size)
+        self._w = np.empty(self.M)
         self.reset()
 
     def reset(self) -> None:
-        self.heights = None            # no sample yet: no preview
+        self.started = False           # no sample yet: no preview
         self.age = math.inf            # steps since the last real sample
+        self._pos = 0                  # where the next sample goes (and at +size)
+        self._last = 0.0
 
     def push(self, height: float) -> None:
         if math.isnan(height):
-            if self.heights is not None:
-                self.heights[:-1] = self.heights[1:]     # the last one held
+            if not self.started:
+                self.age += 1
+                return
+            height = self._last        # the last one held
             self.age += 1
-            return
-        if self.heights is None:
-            self.heights = np.full(self.size, float(height))
         else:
-            self.heights[:-1] = self.heights[1:]
-            self.heights[-1] = height
-        self.age = 0
+            if not self.started:
+                self._ring[:] = height
+                self.started = True
+            self._last = float(height)
+            self.age = 0
+        p, ring = self._pos, self._ring
+        ring[p] = ring[p + self.size] = height
+        self._pos = p + 1 if p + 1 < self.size else 0
+
+    @property
+    def heights(self) -> np.ndarray | None:
+        """The last `size` samples, oldest first (a view), or None before the first."""
+        return self._ring[self._pos:self._pos + self.size] if self.started else None
 
     @property
     def valid(self) -> bool:
         """Real samples still ahead of the wheel (a held stretch shorter than the preview)."""
         return self.age < self.D
 
+    def _windows(self) -> tuple[int, int]:
+        """Where, in the ring, w[k+1]'s two ends are: lo and hi, M samples each from there."""
+        i0 = self._pos + self.size - self.D
+        return i0 - self.s, i0 + 1 + self.s
+
     def velocities(self) -> np.ndarray:
-        """w[k+1..k+M], centred differences over 2s + 1 samples."""
-        h, s, i0 = self.heights, self.s, self.size - self.D
-        lo = h[i0 - s:i0 - s + self.M]
-        hi = h[i0 + 1 + s:i0 + 1 + s + self.M]
-        return (hi - lo) / ((2 * s + 1) * self.dt)
+        """w[k+1..k+M], centred differences over 2s + 1 samples (into a buffer of its own)."""
+        lo, hi = self._windows()
+        ring, M = self._ring, self.M
+        np.subtract(ring[hi:hi + M], ring[lo:lo + M], out=self._w)
+        self._w /= self._span
+        return self._w
+
+    def weighted_velocity(self, weights: np.ndarray) -> float:
+        """weights . w[k+1..k+M], without forming w: two dot products over the ring."""
+        lo, hi = self._windows()
+        ring, M = self._ring, self.M
+        return float(weights @ ring[hi:hi + M] - weights @ ring[lo:lo + M]) / self._span
 
     def velocity_now(self) -> float:
         """w[k], the road velocity under the wheel over the step being predicted."""
-        h, s, i = self.heights, self.s, self.size - self.D - 1
-        return float(h[i + 1 + s] - h[i - s]) / ((2 * s + 1) * self.dt)
+        i = self._pos + self.size - self.D - 1
+        return float(self._ring[i + 1 + self.s] - self._ring[i - self.s]) / self._span
 
 
 class _Preview:
@@ -160,16 +190,16 @@ class _Preview:
 
     def road_velocity_now(self) -> float | None:
         """For the Kalman filter's prediction; None without a preview."""
-        return self.buffer.velocity_now() if self.buffer.heights is not None else None
+        return self.buffer.velocity_now() if self.buffer.started else None
 
     @property
     def preview_valid(self) -> bool:
-        return self.buffer.heights is not None and self.buffer.valid
+        return self.buffer.started and self.buffer.valid
 
     def feed_forward(self) -> float | None:
-        if self.buffer.heights is None:
+        if not self.buffer.started:
             return None
-        return -float(self.Kw @ self.buffer.velocities())
+        return -self.buffer.weighted_velocity(self.Kw)
 
 
 class LqrPreview(_Preview, StateFeedback):

@@ -1,7 +1,8 @@
 """The plant emulator node: the time master of the rig.
 
 Each cycle: take the newest valid force command (the command monitor decides), apply it through
-the actuator, step the plant, send the sensor frame. Between cycles the node waits on the bus,
+the actuator, step the plant, send the sensor frame (every fourth cycle, with the preview sensor
+on, the preview frame first). Between cycles the node waits on the bus,
 so a command is judged the moment it arrives (its latency is measured from the send time of the
 sensor frame whose counter it echoes). At the start of cycle k the command answering frame k-1
 must be there, else it is a deadline miss and the last command is held; once the monitor times
@@ -21,6 +22,7 @@ import numpy as np
 
 from plant_rt.plant import Plant, PlantConfig, PlantSample
 from suspension_hil.can.link import Link, LinkConfig
+from suspension_hil.can.preview import HEIGHTS, SAMPLES, preview_values
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig, percentiles_us
 from suspension_hil.runtime.realtime import realtime_setup
 from suspension_hil.runtime.lifecycle import Mode, StopReason
@@ -71,6 +73,7 @@ class PlantNode:
         self.loop = PeriodicLoop(self.period, timing, steps, wait=self.handle, clock=clock)
         self._last_latency_us = float("nan")
         self._link_ranges = [link.codec.signal_range("SensorFrame", s) for s in SENSOR_SIGNALS]
+        self._preview_range = link.codec.signal_range("PreviewFrame", HEIGHTS[0])
         self._command_intervals = link.monitor("ForceCommand").interval
         self._monitors = tuple(link.receiver.monitors.items())
         self._poll_s = timing.poll_us * 1e-6
@@ -147,6 +150,10 @@ class PlantNode:
         sample = self.plant.cycle(force_cmd)
         self.saturated = abs(sample.force) >= self.config.actuator.force_limit_n
         flags = sample.clip_flags | self._beyond_link(sample.measured)
+        if self.plant.preview is not None and k % SAMPLES == 0:
+            # the readings of cycles k..k+3, ahead of SensorFrame k (the DBC's PreviewFrame)
+            self.link.send("PreviewFrame", preview_values(self.plant.preview[k:k + SAMPLES],
+                                                          self._preview_range))
         sent = self.link.send("SensorFrame", {"BodyAcc": sample.measured[0],
                                               "SuspTravel": sample.measured[1],
                                               "TyreDefl": sample.measured[2],

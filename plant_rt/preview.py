@@ -5,8 +5,9 @@ such sensor, and without one no feedback law can buy comfort without paying in r
 (README "Road preview"). The sensor reads the profile at `look_ahead_m` ahead of the tyre
 contact point at each plant cycle: that is the height the wheel meets look_ahead_m / speed
 seconds later. It adds white noise and a bias, rounds to `lsb_m` (the resolution a bus frame
-would carry) and loses whole groups of `frame_samples` samples with probability
-`dropout_rate` (a lost frame). The defaults are the conditions of the preview targets.
+would carry) and loses whole frames of readings (`suspension_hil.can.preview.SAMPLES`, aligned
+as the PreviewFrame groups them) with probability `dropout_rate`: the sensor's dropout, which
+its frame reports as readings not valid. The defaults are the conditions of the preview targets.
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from suspension_hil.can.preview import SAMPLES
 from suspension_hil.config import finite, require
 
 
@@ -24,8 +26,7 @@ class PreviewConfig:
     noise_std_m: float = 0.002
     bias_m: float = 0.0
     lsb_m: float = 1e-4
-    dropout_rate: float = 0.1
-    frame_samples: int = 4            # samples per frame: a dropout loses this many
+    dropout_rate: float = 0.1         # of the frames of readings
 
     def __post_init__(self):
         require(isinstance(self.enabled, bool), "enabled", self.enabled, "must be true or false")
@@ -35,8 +36,6 @@ class PreviewConfig:
         finite("lsb_m", self.lsb_m, positive=True)
         finite("dropout_rate", self.dropout_rate, nonneg=True)
         require(self.dropout_rate < 1, "dropout_rate", self.dropout_rate, "must be below 1")
-        require(isinstance(self.frame_samples, int) and self.frame_samples >= 1,
-                "frame_samples", self.frame_samples, "must be a positive integer")
 
 
 def preview_heights(cfg: PreviewConfig, road, speed_mps: float, dt: float, steps: int,
@@ -46,7 +45,7 @@ def preview_heights(cfg: PreviewConfig, road, speed_mps: float, dt: float, steps
     rng = np.random.default_rng(seed)
     h = road.heights(t) + cfg.bias_m + cfg.noise_std_m * rng.standard_normal(steps)
     h = np.round(h / cfg.lsb_m) * cfg.lsb_m
-    frames = -(-steps // cfg.frame_samples)
-    lost = np.repeat(rng.random(frames) < cfg.dropout_rate, cfg.frame_samples)[:steps]
+    frames = -(-steps // SAMPLES)
+    lost = np.repeat(rng.random(frames) < cfg.dropout_rate, SAMPLES)[:steps]
     h[lost] = np.nan
     return h

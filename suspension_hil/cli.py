@@ -65,6 +65,13 @@ def scenario_from_args(a: argparse.Namespace):
     return resolve(data, _sim_overrides(a))
 
 
+def _note_blind_preview(command: str, s) -> None:
+    from controller_rt.controller import PREVIEW_LAWS
+    if s.controller.law in PREVIEW_LAWS and not s.plant.preview.enabled:
+        print(f"{command}: note: {s.controller.law} sees no road ahead ([plant.preview] enabled "
+              f"is false): it runs as its feedback law", file=sys.stderr)
+
+
 def cmd_sim(a: argparse.Namespace) -> int:
     from suspension_hil.checks import evaluate, failed, table_md, write_junit
     from suspension_hil.sim.metrics import physical_metrics
@@ -72,10 +79,7 @@ def cmd_sim(a: argparse.Namespace) -> int:
     from suspension_hil.runtime.record import dumps_json
     from suspension_hil.sim.lockstep import simulate
     s = scenario_from_args(a)
-    from controller_rt.controller import PREVIEW_LAWS
-    if s.controller.law in PREVIEW_LAWS and not s.plant.preview.enabled:
-        print(f"hil sim: note: {s.controller.law} sees no road ahead ([plant.preview] enabled "
-              f"is false): it runs as its feedback law", file=sys.stderr)
+    _note_blind_preview("hil sim", s)
     if a.out:
         output_folder(a.out)
     trace = simulate(s)
@@ -128,8 +132,8 @@ def cmd_rig(a: argparse.Namespace) -> int:
     from suspension_hil.rig.canlog import check_desk_log
     for path in a.log or ():
         check_desk_log(path)
-    from controller_rt.controller import LAWS, build_controller, require_link_law
-    require_link_law(s.controller.law)
+    from controller_rt.controller import LAWS, build_controller
+    _note_blind_preview("hil rig", s)
     if external:
         from suspension_hil.can.bus import resolve as resolve_bus
         where = " ".join(f"{k}={v}" for k, v in resolve_bus(s.link.bus).items())

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-from controller_rt.controller import ControllerConfig, require_link_law
+from controller_rt.controller import ControllerConfig
 from suspension_hil.config import ConfigError, as_dict, build, finite, require
 from suspension_hil.runtime.cycle import TimingConfig
 from suspension_hil.can.faults import FaultRule, parse_rules
@@ -116,8 +116,6 @@ def resolve(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     if controller.rate_hz != plant.rate_hz:
         raise ConfigError("controller.rate_hz", controller.rate_hz,
                           f"must equal plant.rate_hz ({plant.rate_hz}) in lockstep")
-    if run.offline_link:
-        require_link_law(controller.law)
     link = build(LinkConfig, merged.get("link"), "link")
     timing = build(TimingConfig, merged.get("timing"), "timing")
     return Scenario(run, plant, controller, link, timing, parse_rules(merged.get("faults") or []),

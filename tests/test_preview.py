@@ -1,4 +1,4 @@
-"""Road preview, offline: the sensor reads the road ahead, the preview gains solve their Riccati
+"""Road preview, the law and the sensor: the sensor reads the road ahead, the preview gains solve their Riccati
 equation, a preview law without a preview is its feedback law exactly, dropouts fade the
 feed-forward instead of stepping it, and on a short seeded ISO C run the preview buys comfort
 without paying in road holding."""
@@ -117,15 +117,13 @@ def test_on_a_short_seeded_iso_c_run_preview_buys_comfort_without_lifting_the_wh
         assert m["tyre_unloading_max"] < 1.0 and m["susp_travel_max"] <= 0.08, law
 
 
-def test_preview_laws_are_refused_where_the_bus_would_carry_the_preview(tmp_path, capsys):
+def test_a_preview_law_without_a_sensor_says_so_and_bad_settings_are_named(capsys):
     with pytest.raises(ConfigError) as err:
-        resolve({"run": {"offline_link": True}, "controller": {"law": "lqr-preview"}})
-    assert err.value.field == "controller.law"
-    assert main(["rig", "--controller", "fapismc-preview", "--duration", "1", "--out",
-                 str(tmp_path / "rig")]) == 2
-    assert "controller.law" in capsys.readouterr().err and not (tmp_path / "rig").exists()
-    with pytest.raises(ConfigError):
         PreviewLawConfig(look_ahead_m=0.01).horizon(1e-3)
-    build_controller(scenario("lqr-preview").controller)          # builds offline
+    assert err.value.field == "preview.look_ahead_m"
+    with pytest.raises(ConfigError) as err:
+        resolve({"plant": {"preview": {"dropout_rate": 1.0}}})
+    assert err.value.field == "plant.preview.dropout_rate"
+    build_controller(scenario("lqr-preview").controller)
     assert main(["sim", "--controller", "lqr-preview", "--duration", "0.2"]) == 0
     assert "sees no road ahead" in capsys.readouterr().err        # a preview law without one

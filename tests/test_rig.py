@@ -114,6 +114,33 @@ def test_rig_physics_match_hil_sim_on_a_run_with_few_misses(clean_run, tmp_path)
         assert abs(diff) <= TOLERANCE, (key, diff, m["timing"])
 
 
+def test_the_preview_law_over_the_bus_is_within_5_percent_of_its_lockstep_result(tmp_path):
+    """fapismc-preview on ISO C with the preview sensor's frame on the bus (the preview issue's
+    target): on a quiet run, as above, Wk and force RMS within 5 % of hil sim's; the plant
+    sent a PreviewFrame every fourth cycle and the controller took them all."""
+    path = tmp_path / "preview.toml"
+    path.write_text((ROOT / "scenarios" / "preview_iso_c.toml").read_text()
+                    + f"\n[link.bus]\nport = {PORT + 5}\n")
+    tries = []
+    while not tries or (not _quiet(*tries[-1][:2]) and len(tries) < 3):
+        r, out = rig(tmp_path, "--scenario", str(path), "--no-trace", "--duration", "8",
+                     name=f"try{len(tries)}")
+        assert r.returncode == 0, r.stderr
+        tries.append((json.loads((out / "metrics.json").read_text()), _longest_miss_streak(out),
+                      out))
+    m, streak, out = tries[-1]
+    assert _quiet(m, streak), [f"{100 * _miss_rate(x):.2f} % missed, {k} in a row"
+                               for x, k, _ in tries]
+    assert m["controller"] == "fapismc-preview" and m["link_verdict"]["verdict"] == "clean"
+    for key in ("body_acc_wk_rms", "force_rms"):
+        assert abs(m["rig_vs_sim"][key]) <= 0.05, (key, m["rig_vs_sim"], m["timing"])
+    assert m["bus"]["frames"]["PreviewFrame"]["rate_hz"] == 250.0 and m["bus"]["load"] <= 0.70
+    ctrl = json.loads((out / "controller.json").read_text())
+    frames = m["link"]["controller"]["received"]["PreviewFrame"]
+    assert frames["accepted"] == 2000 and frames["lost"] == 0
+    assert ctrl["preview"]["frames"] >= 1995 and ctrl["preview"]["lost"] == 0
+
+
 def _quiet(m, streak) -> bool:
     return _miss_rate(m) < MISS_BOUND and streak <= MISS_STREAK
 
@@ -239,7 +266,7 @@ def test_every_status_signal_carries_what_the_node_counted(clean_run):
                               "PlantDeadlineMisses": plant["deadline_misses"],
                               "PlantInvalidFrames": invalid(plant["link"]["received"]["ForceCommand"])},
               "ControllerStatus": {"CtrlMode": Mode.STOPPED, "CtrlDegraded": 0,
-                                   "CtrlLinkCompromised": 0,
+                                   "CtrlLinkCompromised": 0, "CtrlPreviewValid": 0,
                                    "CtrlEstimatorValid": 1, "CtrlOverruns": ctrl["overruns"],
                                    "CtrlDeadlineMisses": ctrl["deadline_misses"],
                                    "CtrlInvalidFrames": invalid(ctrl["link"]["received"]["SensorFrame"])}}

@@ -21,7 +21,6 @@ from pathlib import Path
 
 from suspension_hil.can.bus import add_bus_arguments, open_bus
 from suspension_hil.sim.linked import build_controller_node, build_plant
-from controller_rt.controller import require_link_law
 from suspension_hil.config import ConfigError, load_toml, output_folder
 from suspension_hil.runtime.lifecycle import (EXIT_BAD_INPUT, EXIT_CODES, EXIT_UNWRITTEN,
                                               LOG_LEVELS, STOPS, StopReason, on_stop_signals,
@@ -67,7 +66,6 @@ def node_main(which: str, argv: list[str] | None = None) -> int:
         if a.duration is not None:
             overrides["run"] = {"duration_s": a.duration}
         scenario = resolve(load_toml(a.scenario), overrides)
-        require_link_law(scenario.controller.law)
         output_folder(a.out).mkdir(parents=True, exist_ok=True)
         bus = open_bus(dataclasses.replace(scenario.link.bus, sender=which))
     except (ConfigError, OSError) as err:

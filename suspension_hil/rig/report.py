@@ -15,6 +15,7 @@ import numpy as np
 
 from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.can.busload import bus_load, contract_frames
+from suspension_hil.can.preview import SAMPLES as PREVIEW_SAMPLES
 from suspension_hil.can.codec import Codec
 from suspension_hil.runtime.record import save_npz
 from suspension_hil.checks import evaluate, failed, table_md
@@ -65,7 +66,9 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
                      "controller": "external ECU" if external else scenario.controller.law,
                      "transport": {k: str(v) for k, v in bus_kwargs.items()}}
     frames = contract_frames(Codec.from_file(SUSPENSION_DBC),
-                             {"SensorFrame": rate, "ForceCommand": rate})
+                             {"SensorFrame": rate, "ForceCommand": rate,
+                              "PreviewFrame": rate / PREVIEW_SAMPLES
+                              if scenario.plant.preview.enabled else 0.0})
     metrics["bus"] = {**bus_load(frames, scenario.link.nominal_bitrate),
                       "observed_frames": log_counts(out / "can.log"), "logger": logger}
     if plant_report:

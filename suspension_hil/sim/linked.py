@@ -23,6 +23,7 @@ import numpy as np
 from suspension_hil.can.codec import Codec
 from suspension_hil.can.faults import FaultBus
 from suspension_hil.can.link import Link
+from suspension_hil.can.preview import SAMPLES
 from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.runtime.lifecycle import Mode
 from suspension_hil.signals import (ESTIMATE_COLUMNS, LAW_PREFIX, MEASURED_COLUMNS,
@@ -61,8 +62,10 @@ def build_controller_node(scenario, bus, clock=time.perf_counter, frame_timestam
     from controller_rt.node import ControllerNode
     codec = Codec.from_file(SUSPENSION_DBC, scenario.link.key)
     period = 1.0 / scenario.controller.rate_hz
-    link = Link(bus, codec, {"SensorFrame": period,
-                             "PlantStatus": status_cycle_s(codec, "PlantStatus")},
+    listens = {"SensorFrame": period, "PlantStatus": status_cycle_s(codec, "PlantStatus")}
+    if scenario.plant.preview.enabled:            # the plant sends a PreviewFrame every 4th cycle
+        listens["PreviewFrame"] = SAMPLES * period
+    link = Link(bus, codec, listens,
                 scenario.link.monitor, frame_timestamps, static_payload=("PlantStatus",))
     return ControllerNode(scenario.controller, scenario.link, scenario.timing, link,
                           capacity=scenario.steps + 1000, clock=clock)

@@ -1,0 +1,60 @@
+"""PreviewFrame: the preview sensor's readings on the bus, four plant cycles to a frame.
+
+The sensor reads once per plant cycle; a frame per reading would add a third 1-kHz frame and
+take the contract to 81 % of 500 kbit/s. Four 12-bit heights (0.1 mm, +-0.2 m: ISO 8608 B-D
+and the paper's bump) with a valid bit each fill the 6 bytes past the E2E header, so the frame
+goes every fourth cycle and adds 6.75 % (README "Road preview"). The plant sends it just before
+SensorFrame k, k a multiple of four, with the readings of cycles k..k+3; the controller takes
+one reading per sensor frame from the last accepted preview frame (`PreviewQueue`).
+"""
+from __future__ import annotations
+
+import math
+
+SAMPLES = 4                                           # readings per frame (the DBC's)
+HEIGHTS = tuple(f"PreviewHeight{i}" for i in range(SAMPLES))
+
+
+def preview_values(readings, height_range: tuple[float, float]) -> dict:
+    """PreviewFrame's signals from up to SAMPLES readings (NaN: a dropout). A reading beyond
+    the signal's range is sent invalid, not clamped: a clamped height is a false road."""
+    lo, hi = height_range
+    values, valid = dict.fromkeys(HEIGHTS, 0.0), 0
+    for i, h in enumerate(readings):
+        if lo <= h <= hi:                # False for NaN
+            values[HEIGHTS[i]] = h
+            valid |= 1 << i
+    values["PreviewValid"] = valid
+    return values
+
+
+def preview_readings(values: dict) -> list[float]:
+    """The readings of a decoded PreviewFrame, NaN where its valid bit is clear."""
+    valid = int(values["PreviewValid"])
+    return [values[name] if valid >> i & 1 else math.nan for i, name in enumerate(HEIGHTS)]
+
+
+class PreviewQueue:
+    """The controller's side: the readings of the last accepted preview frame, handed out one
+    per sensor cycle in order; NaN when none is left (a lost or invalid frame, which the law
+    holds over). A new frame replaces what is left of the old one."""
+
+    def __init__(self):
+        self._readings: list[float] = []
+        self.frames = 0                   # preview frames taken
+        self.readings_missing = 0         # sensor cycles that had no reading
+
+    def put(self, readings: list[float]) -> None:
+        self._readings = list(reversed(readings))
+        self.frames += 1
+
+    def take(self) -> float:
+        if self._readings:
+            h = self._readings.pop()
+            self.readings_missing += h != h
+            return h
+        self.readings_missing += 1
+        return math.nan
+
+    def clear(self) -> None:
+        self._readings = []
