@@ -139,6 +139,12 @@ class Controller:
         self.law.reset()
         self.force = 0.0
 
+    def pass_preview(self, preview: float) -> None:
+        """A cycle not stepped (its frame lost, the estimator restarting): its preview reading
+        still moves a preview law's buffer along."""
+        if self.previews:
+            self.law.push_preview(preview)
+
     def step(self, y, preview: float = math.nan) -> ControlStep:
         """`preview`: the preview sensor's newest height (NaN: none), for the preview laws."""
         kf, law = self.kf, self.law

@@ -172,7 +172,7 @@ class ControllerNode:
             self.estimator_resets += 1
             skipped = 0
         for _ in range(lost - skipped):        # the lost frames' readings, not stepped
-            self._reading()
+            ctrl.pass_preview(self._reading())
         for _ in range(skipped):               # carry the prediction across lost frames
             ctrl.step(None, self._reading())
         self.predictions_only += skipped

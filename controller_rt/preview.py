@@ -177,7 +177,9 @@ class PreviewBuffer:
 
 
 class _Preview:
-    """What both preview laws share: the buffer and the feed-forward Kw . w."""
+    """What both preview laws share: the buffer and the feed-forward Kw . w. A law's reset
+    (the node restarting its estimator after lost frames) keeps the buffer: the readings of
+    the road ahead keep coming, one per cycle, whatever the estimator does."""
 
     def _init_preview(self, cfg: PreviewLawConfig, dt: float, Kw: np.ndarray):
         self.buffer = PreviewBuffer(cfg, dt)
@@ -209,9 +211,6 @@ class LqrPreview(_Preview, StateFeedback):
         StateFeedback.__init__(self, K)
         self._init_preview(cfg, dt, Kw)
 
-    def reset(self) -> None:
-        self.buffer.reset()
-
     def step(self, x, innovation) -> float:
         u = StateFeedback.step(self, x, innovation)
         ff = self.feed_forward()
@@ -228,10 +227,6 @@ class FapismcPreview(_Preview, Fapismc):
         self._init_preview(preview, self.dt, Kw)
         self._a1b = 1.0 / self._inv_a1b
 
-    def reset(self) -> None:
-        Fapismc.reset(self)
-        if hasattr(self, "buffer"):
-            self.buffer.reset()
 
     def step(self, x, innovation) -> float:
         u = Fapismc.step(self, x, innovation)

@@ -112,3 +112,14 @@ def test_a_preview_lost_on_the_bus_falls_back_to_feedback_and_says_so_smoothly()
     assert 1250 < np.flatnonzero(lost[500:])[0] + 500 < 1300  # after the ~0.25 s it holds
     rate_step = s.plant.actuator.rate_limit_n_per_s / s.plant.rate_hz
     assert np.abs(np.diff(tr["force_cmd"][10:])).max() <= rate_step + 1e-9
+
+
+def test_the_estimator_restarting_after_lost_sensor_frames_keeps_the_road_ahead():
+    """20 sensor frames lost: the controller degrades, recovers and restarts its estimator, but
+    the preview readings kept coming, so the preview law keeps its buffer (no fallback)."""
+    drop = {"kind": "drop", "ids": [0x100], "start_s": 1.0, "stop_s": 1.02}
+    plant, ctrl = lockstep(scenario(duration=2.0, faults=[drop]))
+    report = ctrl.report()
+    assert report["recovered"] == 1 and report["degraded_entered"] == 1
+    assert report["preview"]["lost"] == 0
+    assert rows(ctrl)["preview_valid"][100:].all()

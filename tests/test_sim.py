@@ -81,9 +81,11 @@ def test_reproduce_writes_the_report_with_tables_and_figures(tmp_path):
     report = reproduce(tmp_path, quick=True)
     text = report.read_text()
     for needle in ("Table 3", "MAE exceeds √MSE", "fapismc-designed (ms×1.3)", "k4",
-                   "| fapismc-paper |"):
+                   "| fapismc-paper |", "the fronts of each family", "| fapismc-preview |",
+                   "ISO 8608 D: the best of each family"):
         assert needle in text, needle
-    for fig in ("fig7_kf_iso", "fig7b_kf_iso_designed", "fig8_gain_iso", "fig9_iso", "fig10_bump", "fig11_gain_bump"):
+    for fig in ("fig7_kf_iso", "fig7b_kf_iso_designed", "fig8_gain_iso", "fig9_iso", "fig10_bump", "fig11_gain_bump",
+                "fig12_fronts"):
         assert (tmp_path / "figures" / f"{fig}.png").stat().st_size > 10_000
 
 

@@ -104,6 +104,13 @@ def _local(work, workers: int):
             yield future.result()
 
 
+def run_points(points: list[Point], workers: int | None = None, batch: int = 250) -> list[dict]:
+    """Rows of `points` (batched where the kernel can), on `workers` local processes (default
+    the CPU count): a campaign without its folder, for reports that sweep points of their own."""
+    workers = workers or os.cpu_count() or 1
+    return [row for rows in _local(tasks(points, workers, batch), workers) for row in rows]
+
+
 def _dask(work, scheduler: str):
     """The same on Dask: `local` starts a LocalCluster of this machine's cores (loopback only),
     anything else is a scheduler's address (tcp://HOST:PORT) whose workers have this package."""

@@ -65,6 +65,10 @@ AXES = {
     "sprung_mass_scale": lambda v, _: {"plant": {"sprung_mass_scale": float(v)}},
     "tyre_stiffness_scale": lambda v, _: {"plant": {"params": {
         "kt_n_per_m": QuarterCarParams().kt_n_per_m * float(v)}}},
+    # the preview sensor's conditions (README "Road preview"); a speed away from the
+    # controller's assumed one ([controller.preview] speed_kmh) is a preview timing error
+    "preview_noise_m": lambda v, _: {"plant": {"preview": {"noise_std_m": float(v)}}},
+    "preview_dropout_rate": lambda v, _: {"plant": {"preview": {"dropout_rate": float(v)}}},
     # the link axes: the offline run goes through the rig's link (and its quantization)
     "link": lambda v, _: {"run": {"offline_link": bool(v)}},
     "drop_rate": lambda v, _: _link(drop={"kind": "drop", "ids": CONTROL_FRAMES,
@@ -74,7 +78,7 @@ AXES = {
                                                  "delay_s": float(v) / rate} if v else None),
 }
 NUMERIC = ("speed_kmh", "sprung_mass_scale", "tyre_stiffness_scale", "drop_rate",
-           "burst_drop_rate")                                  # what Monte Carlo can draw
+           "burst_drop_rate", "preview_noise_m", "preview_dropout_rate")                                  # what Monte Carlo can draw
 
 
 @dataclass(frozen=True)

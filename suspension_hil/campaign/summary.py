@@ -1,6 +1,7 @@
 """A campaign's results: the tidy table (one row per run: every axis value, the seed, every
 metric) as CSV and Parquet, `summary.md` (per controller and axis value: the mean and a 95 %
-interval over seeds, Student's t), and plots (the comfort / tyre-load front per controller, and
+interval over seeds, Student's t, the worst unloading and how many runs lifted the wheel), and
+plots (the comfort / tyre-load front per controller, and
 the spread over the payload where the campaign varies it)."""
 from __future__ import annotations
 
@@ -64,16 +65,18 @@ def summary_md(name: str, table: list[dict], axes: tuple[str, ...], counts: dict
         title = f"By controller and {axis}" if axis else "By controller"
         lines += [f"## {title}", "",
                   "| controller | " + (f"{axis} | " if axis else "") + " | ".join(SUMMARISED)
-                  + " | runs |",
-                  "|---|" + ("---|" if axis else "") + "---|" * len(SUMMARISED) + "---|"]
+                  + " | worst unloading | runs lifting | runs |",
+                  "|---|" + ("---|" if axis else "") + "---|" * len(SUMMARISED) + "---|" * 3]
         for (ctrl, value), rs in sorted(groups.items(), key=lambda kv: (str(kv[0][0]),
                                                                          _sortable(kv[0][1]))):
             cells = []
             for m in SUMMARISED:
                 mean, half = mean_ci(r[m] for r in rs)
                 cells.append(f"{mean:.4g}" + (f" ± {half:.2g}" if math.isfinite(half) else ""))
+            unloading = [r["tyre_unloading_max"] for r in rs]
             lines.append(f"| {ctrl} | " + (f"{value} | " if axis else "") + " | ".join(cells)
-                         + f" | {len(rs)} |")
+                         + f" | {max(unloading):.3g} | {sum(u >= 1.0 for u in unloading)} "
+                         f"| {len(rs)} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -103,7 +106,12 @@ def plots(out: Path, table: list[dict], axes: tuple[str, ...]) -> list[Path]:
                                     "spread_vs_payload.png"),
               "drop_rate": ("drop rate of both control frames", "wk_vs_drop_rate.png"),
               "burst_drop_rate": ("bursty (Gilbert-Elliott) drop rate", "wk_vs_burst_drop_rate.png"),
-              "delay_cycles": ("extra command delay, cycles", "wk_vs_delay.png")}
+              "delay_cycles": ("extra command delay, cycles", "wk_vs_delay.png"),
+              "speed_kmh": ("speed, km/h (the preview laws assume 50: a timing error)",
+                            "wk_vs_speed.png"),
+              "preview_noise_m": ("preview sensor noise RMS, m", "wk_vs_preview_noise.png"),
+              "preview_dropout_rate": ("preview frames lost by the sensor",
+                                       "wk_vs_preview_dropout.png")}
     for axis in (a for a in axes if a in labels):
         label, name = labels[axis]
         fig, ax = plt.subplots(figsize=(6, 4.5))

@@ -73,3 +73,31 @@ def run_plots(trace, folder: Path) -> list[Path]:
     out = [kf_vs_truth(trace, folder / "kf_estimate.png", "Kalman estimate vs truth"),
            comparison({"run": trace}, folder / "signals.png", "body, suspension, tyre, force")]
     return out
+
+
+def fronts(points, roads, path: Path) -> Path:
+    """Wk RMS against tyre-load RMS, both relative to passive, one panel per road: each
+    family's sweep as a line, admissible points filled, the others hollow (reports.fronts)."""
+    fig, axes = plt.subplots(1, len(roads), figsize=(5 * len(roads), 4.6), squeeze=False)
+    families = list(dict.fromkeys(p.family for p in points))
+    colours = dict(zip(families, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    for ax, road in zip(axes[0], roads):
+        here = [p for p in points if p.road == road]
+        passive = next(p for p in here if p.family == "passive")
+        for family in families:
+            fam = [p for p in here if p.family == family]
+            x = [p.tyre_rms / passive.tyre_rms for p in fam]
+            y = [p.wk_rms / passive.wk_rms for p in fam]
+            c = colours[family]
+            ax.plot(x, y, "-", color=c, lw=1, alpha=0.6)
+            for xi, yi, p in zip(x, y, fam):
+                ax.plot(xi, yi, "o", color=c, mfc=c if p.admissible else "none", ms=6,
+                        label=family if p is fam[0] else None)
+        ax.axvline(1.0, color="grey", ls="--", lw=0.8)
+        ax.axhline(1.0, color="grey", ls=":", lw=0.8)
+        ax.set_xlabel("tyre-load RMS / passive")
+        ax.set_ylabel("Wk body acceleration RMS / passive")
+        ax.set_title(f"ISO 8608 {road}, 50 km/h")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7, title="filled: travel ≤ 0.08 m, wheel down", title_fontsize=7)
+    return save_figure(fig, path)

@@ -1,4 +1,5 @@
-"""`hil reproduce`: every preset on the paper's bump and on an ISO 8608 road, and report.md.
+"""`hil reproduce`: every preset on the paper's bump and on an ISO 8608 road, each family's
+comfort/road-holding front on ISO 8608 B, C and D, and report.md.
 
 Nothing in the report is typed in by hand except the paper's own printed numbers (Table 3,
 the LQR gains) and the list of the paper's gaps; every figure of ours comes from the runs.
@@ -11,7 +12,7 @@ import numpy as np
 
 from controller_rt import design
 from controller_rt.controller import FEEDBACK_LAWS as LAWS, PAPER_ALPHA1
-from suspension_hil.reports import plots
+from suspension_hil.reports import fronts, plots
 from suspension_hil.sim.metrics import error_criteria, physical_metrics
 from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.scenario import Scenario, resolve
@@ -213,6 +214,13 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
         lines.append(f"| {name} | {100 * (1 - m['body_acc_wk_rms'] / ref):.1f} % | "
                      f"{'yes' if m['susp_travel_max'] <= 0.08 else 'no'} | "
                      f"{'yes' if m['tyre_unloading_max'] < 1 else 'no'} |")
+    front_seeds, front_s = ((1,), 2.0) if quick else ((1, 2, 3, 4, 5), 60.0)
+    fams = fronts.families((1.0, 3.5), (2500.0,)) if quick else fronts.families()
+    front_points = fronts.compute(fronts.ROADS, front_seeds, front_s, fams=fams)
+    plots.fronts(front_points, fronts.ROADS, fig / "fig12_fronts.png")
+    lines += ["", "## Comfort against road holding: the fronts of each family", ""]
+    lines += fronts.report_lines(front_points, fronts.ROADS, front_seeds, front_s)
+    lines += ["![Fig 12](figures/fig12_fronts.png)", ""]
     lines += ["", "## What the runs show", ""] + _findings(
         traces, metrics, base.controller.force_limit_n, base.controller.fapismc_paper.phi)
     lines += [
@@ -228,5 +236,6 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
     report = out / "report.md"
     write_text(report, "\n".join(lines) + "\n")
     write_json(out / "metrics.json", {"roads": metrics, "criteria": criteria,
-                                      "designed_target": target})
+                                      "designed_target": target,
+                                      "fronts": fronts.to_json(front_points)})
     return report
