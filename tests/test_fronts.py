@@ -23,6 +23,7 @@ def test_the_front_keeps_the_admissible_points_nothing_beats_in_both():
     passive = point("passive", 1.0, 1.0)
     assert best_at_passive_tyre_load([a, b, c, lifts, travels], passive) is a
     assert best_at_passive_tyre_load([b, c], passive) is None
+    assert best_at_passive_tyre_load([a, b, lifts], passive, admissible=False) is lifts
 
 
 def test_seeds_are_pooled_as_rms_over_all_samples_and_the_worst_seed():

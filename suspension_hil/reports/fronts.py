@@ -19,7 +19,7 @@ from suspension_hil.scenario import resolve
 
 TRAVEL_LIMIT_M = 0.08
 ROADS = ("B", "C", "D")
-TYRE_WEIGHTS = (0.5, 1.0, 2.0, 3.5, 6.0, 10.0)
+TYRE_WEIGHTS = (0.5, 1.0, 2.0, 3.5, 6.0, 10.0, 20.0, 50.0)
 SKYHOOK_C = (500.0, 1000.0, 2500.0, 5000.0, 10000.0)
 
 
@@ -111,9 +111,11 @@ def front(points: list[FrontPoint]) -> list[FrontPoint]:
                                      for q in ok)]
 
 
-def best_at_passive_tyre_load(points: list[FrontPoint], passive: FrontPoint) -> FrontPoint | None:
-    """The lowest Wk among admissible points whose tyre-load RMS is at most passive's."""
-    ok = [p for p in points if p.admissible and p.tyre_rms <= passive.tyre_rms]
+def best_at_passive_tyre_load(points: list[FrontPoint], passive: FrontPoint,
+                              admissible: bool = True) -> FrontPoint | None:
+    """The lowest Wk among the points (the admissible ones only, by default) whose tyre-load
+    RMS is at most passive's."""
+    ok = [p for p in points if (p.admissible or not admissible) and p.tyre_rms <= passive.tyre_rms]
     return min(ok, key=lambda p: p.wk_rms, default=None)
 
 
@@ -134,14 +136,21 @@ def report_lines(points: list[FrontPoint], roads, seeds, duration_s) -> list[str
     for road in roads:
         passive = by(points, road, "passive")[0]
         lines += [f"### ISO 8608 {road}: the best of each family at tyre-load RMS ≤ passive's", "",
-                  "| family | point | Wk RMS m/s² | vs passive | tyre-load RMS (× passive) | "
-                  "lift-off margin | travel max m |", "|---|---|---|---|---|---|---|"]
+                  f"Passive: Wk {passive.wk_rms:.3f} m/s², tyre-load RMS {passive.tyre_rms:.3f}, "
+                  f"lift-off margin {_lift(passive)}, travel {passive.travel_max:.3f} m.", "",
+                  "| family | best at tyre load ≤ passive | Wk vs passive | lift-off margin | "
+                  "travel max m | best of them also admissible | Wk vs passive |",
+                  "|---|---|---|---|---|---|---|"]
         for family in dict.fromkeys(p.family for p in by(points, road)):
-            best = best_at_passive_tyre_load(by(points, road, family), passive)
-            if best is None:
-                lines.append(f"| {family} | none admissible at that tyre load | | | | | |")
+            if family == "passive":
                 continue
-            lines.append(_row(best, passive, family))
+            fam = by(points, road, family)
+            best = best_at_passive_tyre_load(fam, passive, admissible=False)
+            safe = best_at_passive_tyre_load(fam, passive)
+            cells = (["none", "", "", ""] if best is None else
+                     [best.label, _pct(best, passive), _lift(best), f"{best.travel_max:.3f}"])
+            cells += ["none", ""] if safe is None else [safe.label, _pct(safe, passive)]
+            lines.append(f"| {family} | " + " | ".join(cells) + " |")
         lines += ["", f"Every point on ISO 8608 {road} (* on its family's front, ✗ not "
                   "admissible):", "",
                   "| family | point | Wk RMS m/s² | vs passive | tyre-load RMS (× passive) | "
@@ -156,11 +165,18 @@ def report_lines(points: list[FrontPoint], roads, seeds, duration_s) -> list[str
     return lines
 
 
+def _lift(p: FrontPoint) -> str:
+    return f"{p.liftoff_margin:+.2f}" + (f" ({p.seeds_lifting} seeds lift)" if p.seeds_lifting
+                                         else "")
+
+
+def _pct(p: FrontPoint, passive: FrontPoint) -> str:
+    return f"{100 * (p.wk_rms / passive.wk_rms - 1):+.1f} %"
+
+
 def _row(p: FrontPoint, passive: FrontPoint, family: str, mark: str = "") -> str:
-    lift = f"{p.liftoff_margin:+.2f}" + (f" ({p.seeds_lifting} seeds lift)" if p.seeds_lifting else "")
-    return (f"| {family} | {p.label}{mark} | {p.wk_rms:.3f} | "
-            f"{100 * (p.wk_rms / passive.wk_rms - 1):+.1f} % | "
-            f"{p.tyre_rms:.3f} (×{p.tyre_rms / passive.tyre_rms:.2f}) | {lift} | "
+    return (f"| {family} | {p.label}{mark} | {p.wk_rms:.3f} | {_pct(p, passive)} | "
+            f"{p.tyre_rms:.3f} (×{p.tyre_rms / passive.tyre_rms:.2f}) | {_lift(p)} | "
             f"{p.travel_max:.3f} |")
 
 
