@@ -86,8 +86,7 @@ def _sortable(v):
 
 
 def plots(out: Path, table: list[dict], axes: tuple[str, ...]) -> list[Path]:
-    import matplotlib.pyplot as plt
-    from suspension_hil.reports.plots import save_figure
+    from suspension_hil.figures import plt, save_figure
     made = []
     by_ctrl: dict = defaultdict(list)
     for r in table:

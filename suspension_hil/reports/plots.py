@@ -3,22 +3,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+from suspension_hil.figures import plt, save_figure
 
 STATE_LABELS = ("suspension deflection (m)", "body velocity (m/s)", "tyre deflection (m)",
                 "wheel velocity (m/s)")
-
-
-def save_figure(fig, path: Path) -> Path:
-    """Tight layout, 110 dpi, the folder made, the figure closed."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 def kf_vs_truth(trace, path: Path, title: str = "") -> Path:
