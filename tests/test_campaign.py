@@ -169,6 +169,50 @@ def test_link_axes_get_a_comfort_figure_each(tmp_path):
                                              "wk_vs_drop_rate.png"]
 
 
+ONE_AT_A_TIME = """
+[campaign]
+duration_s = 0.5
+seeds = [1, 2]
+nominal = { speed_kmh = 50.0, sprung_mass_scale = 1.0 }
+[[grid]]
+controller = ["passive", "skyhook"]
+speed_kmh = [40.0, 50.0]
+sprung_mass_scale = [1.0]
+[[grid]]
+controller = ["passive", "skyhook"]
+speed_kmh = [50.0]
+sprung_mass_scale = [1.0, 1.3]
+"""
+
+
+def test_several_grids_are_their_union_once_and_the_summary_varies_one_axis_at_a_time(tmp_path):
+    c = spec.load(write(tmp_path, ONE_AT_A_TIME))
+    combos = {p.axes for p in c.points}
+    assert len(combos) == 2 * 3 and len(c.points) == 12        # the nominal point once
+    assert c.nominal == {"speed_kmh": 50.0, "sprung_mass_scale": 1.0}
+    rows = [{**dict(p.axes), "seed": p.seed, "body_acc_wk_rms": 1.0 + (p.axes[0][1] == "skyhook"),
+             "tyre_load_ratio_rms": 0.2, "tyre_unloading_max": 0.5, "susp_travel_max": 0.03}
+            for p in c.points]
+    md = summary.summary_md("t", rows, c.axes, {"run": 12, "skipped": 0}, c.nominal)
+    speed = md.split("## By controller and speed_kmh")[1].split("##")[0]
+    assert "| skyhook | 40.0 |" in speed and "+100.0 %" in speed
+    assert speed.count("| 2 |") == 4                  # 2 seeds each: the 1.3 mass left out
+    assert "| 1.3 |" not in speed and "One axis at a time" in md
+
+
+@pytest.mark.parametrize("text, field", [
+    ('[[grid]]\ncontroller = ["passive"]\n[[grid]]\nroad_class = ["C"]\n', "grid[1]"),
+    ('[campaign]\nnominal = { wind = 1 }\n[grid]\ncontroller = ["passive"]\n',
+     "campaign.nominal.wind"),
+    ('[campaign]\nnominal = { speed_kmh = 60.0 }\n[grid]\nspeed_kmh = [50.0]\n',
+     "campaign.nominal.speed_kmh"),
+])
+def test_bad_grids_and_nominal_values_are_named(tmp_path, text, field):
+    with pytest.raises(ConfigError) as err:
+        spec.load(write(tmp_path, text))
+    assert err.value.field == field, err.value
+
+
 def test_a_95_percent_interval_is_students():
     mean, half = summary.mean_ci([1.0, 2.0, 3.0])
     assert mean == 2.0 and half == pytest.approx(4.302653 * 1.0 / np.sqrt(3), rel=1e-6)

@@ -8,6 +8,8 @@
     [grid]                                 # every combination of these values
     controller = ["passive", "lqr-comfort", "fapismc-designed"]
     road_class = ["B", "C", "D"]
+    # or several [[grid]] tables naming the same axes: the union of their combinations, each
+    # once (one axis at a time around `nominal = {axis = value, ...}` in [campaign])
 
     [monte_carlo]                          # optional: `samples` draws, uniform in each range
     samples = 20
@@ -25,7 +27,7 @@ from __future__ import annotations
 
 import hashlib
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -102,6 +104,7 @@ class Campaign:
     axes: tuple[str, ...]
     points: tuple[Point, ...]
     resolved: dict                        # the spec as understood, for the campaign folder
+    nominal: dict = field(default_factory=dict)   # axis -> value the others vary around
 
 
 def _axis_check(name: str, where: str) -> None:
@@ -116,8 +119,8 @@ def load(path: Path) -> Campaign:
                 "unknown section (known: campaign, grid, monte_carlo)")
     head = dict(spec.get("campaign") or {})
     for key in head:
-        require(key in ("base", "duration_s", "seeds", "name"), f"campaign.{key}", head[key],
-                "unknown key (known: base, duration_s, seeds, name)")
+        require(key in ("base", "duration_s", "seeds", "name", "nominal"), f"campaign.{key}",
+                head[key], "unknown key (known: base, duration_s, seeds, name, nominal)")
     base = {}
     if "base" in head:
         base = load_toml((path.parent / head["base"]).resolve())
@@ -130,12 +133,7 @@ def load(path: Path) -> Campaign:
     require(isinstance(seeds, list) and seeds and all(isinstance(s, int) and s >= 0
                                                      for s in seeds),
             "campaign.seeds", seeds, "must be a count or a list of non-negative integers")
-    grid = dict(spec.get("grid") or {})
-    for name, values in grid.items():
-        _axis_check(name, f"grid.{name}")
-        require(isinstance(values, list) and values, f"grid.{name}", values,
-                "must be a non-empty list of values")
-    combos = [tuple(zip(grid, values)) for values in itertools.product(*grid.values())]
+    grid, combos = _grids(spec.get("grid") or {})
     mc = dict(spec.get("monte_carlo") or {})
     mc_axes: tuple[str, ...] = ()
     if mc:
@@ -172,10 +170,47 @@ def load(path: Path) -> Campaign:
             except ConfigError as err:
                 raise ConfigError(err.field, err.value, f"{err.why} (point: {where})") from None
             points.append(Point(combo, seed, scenario))
+    axes = tuple(grid) + mc_axes
+    nominal = _nominal(head.get("nominal"), axes, combos)
     resolved = {"campaign": {"name": head.get("name", path.stem), "seeds": seeds,
-                             "base": head.get("base"), "duration_s": head.get("duration_s")},
-                "grid": grid, "monte_carlo": mc, "points": len(points)}
-    return Campaign(head.get("name", path.stem), tuple(grid) + mc_axes, tuple(points), resolved)
+                             "base": head.get("base"), "duration_s": head.get("duration_s"),
+                             "nominal": nominal},
+                "grid": spec.get("grid") or {}, "monte_carlo": mc, "points": len(points)}
+    return Campaign(head.get("name", path.stem), axes, tuple(points), resolved, nominal)
+
+
+def _grids(spec) -> tuple[dict, list]:
+    """The axes (name -> values, of the first grid) and every combination: of one [grid], or
+    of several [[grid]] tables naming the same axes (one axis at a time, say), each combination
+    once."""
+    grids = spec if isinstance(spec, list) else [spec]
+    combos: dict = {}
+    for i, grid in enumerate(grids):
+        where = "grid" if len(grids) == 1 else f"grid[{i}]"
+        require(isinstance(grid, dict), where, grid, "must be a table of axes")
+        for name, values in grid.items():
+            _axis_check(name, f"{where}.{name}")
+            require(isinstance(values, list) and values, f"{where}.{name}", values,
+                    "must be a non-empty list of values")
+        require(list(grid) == list(grids[0]), where, list(grid),
+                f"must name the axes of the first grid, in its order: {list(grids[0])}")
+        for values in itertools.product(*grid.values()):
+            combos.setdefault(tuple(zip(grid, values)), None)
+    return dict(grids[0]), list(combos)
+
+
+def _nominal(nominal, axes, combos) -> dict:
+    """[campaign] nominal: the value of each axis that the others are varied around; the
+    summary then shows each axis alone, the others at these values."""
+    if nominal is None:
+        return {}
+    require(isinstance(nominal, dict) and nominal, "campaign.nominal", nominal,
+            "must be a table of axis = value")
+    for name, value in nominal.items():
+        require(name in axes, f"campaign.nominal.{name}", value, "is not an axis of the campaign")
+        require(any(dict(c)[name] == value for c in combos), f"campaign.nominal.{name}", value,
+                "is not one of the axis's values")
+    return dict(nominal)
 
 
 def check_executor(workers, scheduler, batch) -> str | None:

@@ -49,43 +49,65 @@ def mean_ci(values) -> tuple[float, float]:
     return float(v.mean()), float(half)
 
 
-def summary_md(name: str, table: list[dict], axes: tuple[str, ...], counts: dict) -> str:
+def summary_md(name: str, table: list[dict], axes: tuple[str, ...], counts: dict,
+               nominal: dict | None = None) -> str:
+    """Per controller and value of each axis: over all the other axes (marginal), or, with
+    `nominal`, over the runs whose other axes sit at their nominal values (one at a time)."""
     lines = [f"# Campaign: {name}", "",
              f"{len(table)} runs ({counts['run']} run now, {counts['skipped']} found done); "
              f"axes: {', '.join(axes) or 'none'}; seeds: "
              f"{len({r['seed'] for r in table})}. Mean ± half-width of the 95 % interval "
              f"over the seeds (Student's t).", ""]
+    if nominal:
+        lines += ["One axis at a time: each table varies one axis, the others at their nominal "
+                  "values (" + ", ".join(f"{a} = {v}" for a, v in nominal.items()) + "). "
+                  "Wk vs passive compares the means at the same axis value.", ""]
     group_by = [a for a in axes if a != "controller"]
-    has_controller = "controller" in axes
     for axis in group_by or [None]:
-        groups: dict = defaultdict(list)
-        for r in table:
-            groups[(r.get("controller") if has_controller else "—",
-                    r.get(axis) if axis else "—")].append(r)
+        rows = _slice(table, axis, nominal) if axis else table
         title = f"By controller and {axis}" if axis else "By controller"
-        lines += [f"## {title}", "",
-                  "| controller | " + (f"{axis} | " if axis else "") + " | ".join(SUMMARISED)
-                  + " | worst unloading | runs lifting | runs |",
-                  "|---|" + ("---|" if axis else "") + "---|" * len(SUMMARISED) + "---|" * 3]
-        for (ctrl, value), rs in sorted(groups.items(), key=lambda kv: (str(kv[0][0]),
-                                                                         _sortable(kv[0][1]))):
-            cells = []
-            for m in SUMMARISED:
-                mean, half = mean_ci(r[m] for r in rs)
-                cells.append(f"{mean:.4g}" + (f" ± {half:.2g}" if math.isfinite(half) else ""))
-            unloading = [r["tyre_unloading_max"] for r in rs]
-            lines.append(f"| {ctrl} | " + (f"{value} | " if axis else "") + " | ".join(cells)
-                         + f" | {max(unloading):.3g} | {sum(u >= 1.0 for u in unloading)} "
-                         f"| {len(rs)} |")
-        lines.append("")
+        lines += [f"## {title}", ""] + _table(rows, axis, "controller" in axes) + [""]
     return "\n".join(lines)
+
+
+def _table(rows: list[dict], axis: str | None, has_controller: bool) -> list[str]:
+    groups: dict = defaultdict(list)
+    for r in rows:
+        groups[(r.get("controller") if has_controller else "—",
+                r.get(axis) if axis else "—")].append(r)
+    passive = {value: mean_ci(r["body_acc_wk_rms"] for r in rs)[0]
+               for (ctrl, value), rs in groups.items() if ctrl == "passive"}
+    lines = ["| controller | " + (f"{axis} | " if axis else "") + " | ".join(SUMMARISED)
+             + " | Wk vs passive | worst unloading | runs lifting | runs |",
+             "|---|" + ("---|" if axis else "") + "---|" * len(SUMMARISED) + "---|" * 4]
+    for (ctrl, value), rs in sorted(groups.items(), key=lambda kv: (str(kv[0][0]),
+                                                                     _sortable(kv[0][1]))):
+        cells = []
+        for m in SUMMARISED:
+            mean, half = mean_ci(r[m] for r in rs)
+            cells.append(f"{mean:.4g}" + (f" ± {half:.2g}" if math.isfinite(half) else ""))
+        ref = passive.get(value)
+        wk = mean_ci(r["body_acc_wk_rms"] for r in rs)[0]
+        cells.append(f"{100 * (wk / ref - 1):+.1f} %" if ref and ctrl != "passive" else "")
+        unloading = [r["tyre_unloading_max"] for r in rs]
+        lines.append(f"| {ctrl} | " + (f"{value} | " if axis else "") + " | ".join(cells)
+                     + f" | {max(unloading):.3g} | {sum(u >= 1.0 for u in unloading)} "
+                     f"| {len(rs)} |")
+    return lines
 
 
 def _sortable(v):
     return (0, v) if isinstance(v, (int, float)) else (1, str(v))
 
 
-def plots(out: Path, table: list[dict], axes: tuple[str, ...]) -> list[Path]:
+def _slice(table: list[dict], axis: str, nominal: dict | None) -> list[dict]:
+    """The rows that vary `axis` alone: all of them without `nominal`."""
+    return [r for r in table if all(r.get(a) == v for a, v in (nominal or {}).items()
+                                    if a != axis)]
+
+
+def plots(out: Path, table: list[dict], axes: tuple[str, ...],
+          nominal: dict | None = None) -> list[Path]:
     from suspension_hil.figures import plt, save_figure
     made = []
     by_ctrl: dict = defaultdict(list)
@@ -114,14 +136,18 @@ def plots(out: Path, table: list[dict], axes: tuple[str, ...]) -> list[Path]:
     for axis in (a for a in axes if a in labels):
         label, name = labels[axis]
         fig, ax = plt.subplots(figsize=(6, 4.5))
-        for ctrl, rs in sorted(by_ctrl.items()):
+        sliced: dict = defaultdict(list)
+        for r in _slice(table, axis, nominal):
+            sliced[r.get("controller", "base")].append(r)
+        for ctrl, rs in sorted(sliced.items()):
             values = sorted({r[axis] for r in rs})
             ms = [mean_ci(r["body_acc_wk_rms"] for r in rs if r[axis] == v) for v in values]
             ax.errorbar(values, [m for m, _ in ms],
                         yerr=[h if math.isfinite(h) else 0 for _, h in ms], label=ctrl,
                         capsize=3, marker="o")
         ax.set_xlabel(label)
-        ax.set_ylabel("Wk RMS, m/s² (mean, 95 % interval over the rest)")
+        ax.set_ylabel("Wk RMS, m/s² (mean, 95 % interval)" if nominal else
+                      "Wk RMS, m/s² (mean, 95 % interval over the rest)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
         made.append(save_figure(fig, out / "plots" / name))
@@ -131,8 +157,9 @@ def plots(out: Path, table: list[dict], axes: tuple[str, ...]) -> list[Path]:
 def write_folder(out: Path, campaign, result: dict) -> dict:
     table = flat(result["rows"], campaign.axes)
     write_table(out, table)
-    write_text(out / "summary.md", summary_md(campaign.name, table, campaign.axes, result))
+    write_text(out / "summary.md", summary_md(campaign.name, table, campaign.axes, result,
+                                              campaign.nominal))
     write_json(out / "campaign.json", {**campaign.resolved, "run": result["run"],
                                        "skipped": result["skipped"]})
-    plots(out, table, campaign.axes)
+    plots(out, table, campaign.axes, campaign.nominal)
     return {"rows": len(table), "run": result["run"], "skipped": result["skipped"]}

@@ -72,15 +72,15 @@ def fronts(points, roads, path: Path) -> Path:
     for ax, road in zip(axes[0], roads):
         here = [p for p in points if p.road == road]
         passive = next(p for p in here if p.family == "passive")
-        for family in families:
-            fam = [p for p in here if p.family == family]
+        for family in families:         # the line in order of tyre load, the points as swept
+            fam = sorted((p for p in here if p.family == family), key=lambda p: p.tyre_rms)
             x = [p.tyre_rms / passive.tyre_rms for p in fam]
             y = [p.wk_rms / passive.wk_rms for p in fam]
             c = colours[family]
             ax.plot(x, y, "-", color=c, lw=1, alpha=0.6)
             for xi, yi, p in zip(x, y, fam):
                 ax.plot(xi, yi, "o", color=c, mfc=c if p.admissible else "none", ms=6,
-                        label=family if p is fam[0] else None)
+                        label=family if p is fam[0] and road == roads[0] else None)
         ax.axvline(1.0, color="grey", ls="--", lw=0.8)
         ax.axhline(1.0, color="grey", ls=":", lw=0.8)
         ax.set_xlabel("tyre-load RMS / passive")
