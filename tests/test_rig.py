@@ -139,6 +139,8 @@ def test_the_preview_law_over_the_bus_is_within_5_percent_of_its_lockstep_result
     frames = m["link"]["controller"]["received"]["PreviewFrame"]
     assert frames["accepted"] == 2000 and frames["lost"] == 0
     assert ctrl["preview"]["frames"] >= 1995 and ctrl["preview"]["lost"] == 0
+    assert m["lifecycle"]["controller"]["preview"] == ctrl["preview"]
+    assert "Preview: " in (out / "report.md").read_text()
 
 
 def _quiet(m, streak) -> bool:

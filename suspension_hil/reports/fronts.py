@@ -99,7 +99,9 @@ def compute(roads=ROADS, seeds=(1, 2, 3, 4, 5), duration_s=60.0, speed_kmh=50.0,
         grouped.setdefault((r["family"], r["label"], r["road"]), []).append(r)
     order = [(f, label, road) for road in roads for f, sweep in fams.items()
              for label, _ in sweep]
-    return [FrontPoint(f, label, road, **_pool(grouped[(f, label, road)]))
+    # in seed order, whatever order the workers finished in: the same sums every time
+    return [FrontPoint(f, label, road, **_pool(sorted(grouped[(f, label, road)],
+                                                      key=lambda r: r["seed"])))
             for f, label, road in order]
 
 

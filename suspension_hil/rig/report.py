@@ -91,7 +91,7 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
                                                    "fail_safe_released", "events", "cycles")},
             "controller": {k: (ctrl_report or {}).get(k) for k in (
                 "stopped_by", "degraded_entered", "recovered", "events", "frames_answered",
-                "predictions_only")}}
+                "predictions_only", "preview")}}
     if plant_trace is not None:            # however short the run was (no cycle: no rows)
         trace = merged_trace(plant_trace, ctrl_trace)
         unwritten = _attempt(unwritten, "traces.npz",
@@ -303,6 +303,10 @@ def report_md(scenario, m: dict) -> str:
                   f"{lc['plant']['fail_safe_released']}×. Controller: "
                   f"{lc['controller']['stopped_by']}; degraded {lc['controller']['degraded_entered']}×,"
                   f" recovered {lc['controller']['recovered']}×.", ""]
+        preview = lc["controller"].get("preview")
+        if preview:
+            lines += [f"Preview: {preview['frames']} frames taken, {preview['readings_missing']} "
+                      f"cycles without a reading, fell back to feedback {preview['lost']}×.", ""]
     if m.get("faults"):
         injected = {k: sum(v.values()) for k, v in m["faults"].items() if v}
         lines += [f"Faults injected: {injected or 'none'}.", ""]
