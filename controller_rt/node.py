@@ -3,7 +3,9 @@
 On a sensor frame: one Kalman prediction for each frame lost since the last (the filter carries
 its prediction forward), then the update with the measurement, the law and the command, which
 echoes the frame's counter. The time from the frame's arrival to the command's send is the
-compute time, checked against `deadline_fraction` of the period.
+compute time, checked against `deadline_fraction` of the period. With the preview sensor on,
+each sensor frame (lost ones too) takes one reading of the last PreviewFrame the monitor
+vouched for, so a preview law sees the same reading per cycle as offline.
 
 Lifecycle: configure -> wait (ControllerStatus until sensor frames are valid; frames are filtered
 but answered with zero force) -> active -> degraded (sensor frames stale or invalid: zero force,
