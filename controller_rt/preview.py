@@ -142,11 +142,6 @@ class PreviewBuffer:
         self._pos = p + 1 if p + 1 < self.size else 0
 
     @property
-    def heights(self) -> np.ndarray | None:
-        """The last `size` samples, oldest first (a view), or None before the first."""
-        return self._ring[self._pos:self._pos + self.size] if self.started else None
-
-    @property
     def valid(self) -> bool:
         """Real samples still ahead of the wheel (a held stretch shorter than the preview)."""
         return self.age < self.D

@@ -81,7 +81,7 @@ def test_a_preview_law_without_a_preview_is_its_feedback_law(law, feedback):
 def test_a_dropout_fades_the_feed_forward_and_the_filter_keeps_the_last_samples():
     cfg, dt = PreviewLawConfig(), 1e-3
     buf = PreviewBuffer(cfg, dt)
-    assert buf.heights is None and not buf.valid
+    assert not buf.started and not buf.valid
     road = parse_road("iso8608:C", 50.0, 3)
     h = road.heights(np.arange(3000) * dt + 3.5 / road.speed_mps)
     for v in h[:1000]:

@@ -41,20 +41,23 @@ class PreviewQueue:
 
     def __init__(self):
         self._readings: list[float] = []
+        self._next = 0                    # the next reading of the frame to hand out
         self.frames = 0                   # preview frames taken
         self.readings_missing = 0         # sensor cycles that had no reading
 
     def put(self, readings: list[float]) -> None:
-        self._readings = list(reversed(readings))
+        self._readings, self._next = readings, 0
         self.frames += 1
 
     def take(self) -> float:
-        if self._readings:
-            h = self._readings.pop()
+        i = self._next
+        if i < len(self._readings):
+            self._next = i + 1
+            h = self._readings[i]
             self.readings_missing += h != h
             return h
         self.readings_missing += 1
         return math.nan
 
     def clear(self) -> None:
-        self._readings = []
+        self._next = len(self._readings)
