@@ -19,7 +19,7 @@ import numpy as np
 from controller_rt import design, plugins
 from controller_rt.kalman import KalmanFilter, process_noise
 from controller_rt.laws import AdaptationConfig, Fapismc, Passive, Skyhook, StateFeedback
-from controller_rt.preview import FapismcPreview, LqrPreview, PreviewLawConfig
+from controller_rt.preview import FapismcPreview, LqrPreview, PreviewLawConfig, preview_design
 from suspension_hil.config import finite, loop_rate, require
 from suspension_hil.vehicle.iso8608 import road_velocity_intensity
 from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, discretise
@@ -153,7 +153,7 @@ class Controller:
         if self.previews:
             law.push_preview(preview)
             road = law.road_velocity_now()
-        x_next = kf.predict(self.force) if road is None else kf.predict(self.force, road)
+        x_next = kf.predict(self.force, road)
         u = law.step(x_next, kf.innovation)
         clamped = not -self.limit <= u <= self.limit      # NaN and inf included
         if clamped:
@@ -201,7 +201,6 @@ def build_controller(cfg: ControllerConfig) -> Controller:
         impl = Fapismc(a1, a2, model.Ad, model.Bd, dt, s.phi, s.w, s.adaptation,
                        innovation_gain=innovation_gain(s))
     else:  # the preview laws: the comfort LQR's feedback and its optimal preview gains
-        from controller_rt.preview import preview_design
         weights = cfg.preview.weights
         K = design.comfort_lqr_gain(model, cfg.params, weights)
         Kw = preview_design(model, cfg.params, weights, cfg.preview.horizon(dt))["Kw"]

@@ -115,7 +115,6 @@ class PreviewBuffer:
         self.dt = dt
         self._span = (2 * self.s + 1) * dt          # the centred differences' time base
         self._ring = np.zeros(2 * self.size)
-        self._w = np.empty(self.M)
         self.reset()
 
     def reset(self) -> None:
@@ -152,12 +151,11 @@ class PreviewBuffer:
         return i0 - self.s, i0 + 1 + self.s
 
     def velocities(self) -> np.ndarray:
-        """w[k+1..k+M], centred differences over 2s + 1 samples (into a buffer of its own)."""
+        """w[k+1..k+M], centred differences over 2s + 1 samples (a new array: for reading the
+        buffer, the laws use weighted_velocity)."""
         lo, hi = self._windows()
         ring, M = self._ring, self.M
-        np.subtract(ring[hi:hi + M], ring[lo:lo + M], out=self._w)
-        self._w /= self._span
-        return self._w
+        return (ring[hi:hi + M] - ring[lo:lo + M]) / self._span
 
     def weighted_velocity(self, weights: np.ndarray) -> float:
         """weights . w[k+1..k+M], without forming w: two dot products over the ring."""
@@ -221,7 +219,6 @@ class FapismcPreview(_Preview, Fapismc):
         Fapismc.__init__(self, *args, **kwargs)
         self._init_preview(preview, self.dt, Kw)
         self._a1b = 1.0 / self._inv_a1b
-
 
     def step(self, x, innovation) -> float:
         u = Fapismc.step(self, x, innovation)

@@ -77,13 +77,13 @@ class Plant:
         self.car = QuarterCar(cfg.actual_params(), self.dt)
         self.actuator = Actuator(cfg.actuator, self.dt)
         self.sensors = Sensors(cfg.sensors, noise_seed)
-        self.road = cfg.road_spec(road_seed).heights(np.arange(steps + 1) * self.dt)
+        road = cfg.road_spec(road_seed)
+        self.road = road.heights(np.arange(steps + 1) * self.dt)
         self.road_velocity = np.diff(self.road) / self.dt   # mean over each step (integrated)
         self._w = self.road_velocity.tolist()
         self.preview = None
         if cfg.preview.enabled:
-            spec = cfg.road_spec(road_seed)
-            self.preview = preview_heights(cfg.preview, spec, spec.speed_mps, self.dt, steps,
+            self.preview = preview_heights(cfg.preview, road, road.speed_mps, self.dt, steps,
                                            preview_seed(seed)).tolist()
         p = self.car.params
         self._kt_ct = (p.kt_n_per_m / static_tyre_load(p), p.ct_n_s_per_m / static_tyre_load(p))

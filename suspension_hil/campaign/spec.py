@@ -79,8 +79,9 @@ AXES = {
     "delay_cycles": lambda v, rate: _link(delay={"kind": "delay", "ids": [0x101],
                                                  "delay_s": float(v) / rate} if v else None),
 }
+# what Monte Carlo can draw
 NUMERIC = ("speed_kmh", "sprung_mass_scale", "tyre_stiffness_scale", "drop_rate",
-           "burst_drop_rate", "preview_noise_m", "preview_dropout_rate")                                  # what Monte Carlo can draw
+           "burst_drop_rate", "preview_noise_m", "preview_dropout_rate")
 
 
 @dataclass(frozen=True)
@@ -208,7 +209,7 @@ def _nominal(nominal, axes, combos) -> dict:
             "must be a table of axis = value")
     for name, value in nominal.items():
         require(name in axes, f"campaign.nominal.{name}", value, "is not an axis of the campaign")
-        require(any(dict(c)[name] == value for c in combos), f"campaign.nominal.{name}", value,
+        require(any(dict(c).get(name) == value for c in combos), f"campaign.nominal.{name}", value,
                 "is not one of the axis's values")
     return dict(nominal)
 

@@ -82,12 +82,10 @@ def _table(rows: list[dict], axis: str | None, has_controller: bool) -> list[str
              "|---|" + ("---|" if axis else "") + "---|" * len(SUMMARISED) + "---|" * 4]
     for (ctrl, value), rs in sorted(groups.items(), key=lambda kv: (str(kv[0][0]),
                                                                      _sortable(kv[0][1]))):
-        cells = []
-        for m in SUMMARISED:
-            mean, half = mean_ci(r[m] for r in rs)
-            cells.append(f"{mean:.4g}" + (f" ± {half:.2g}" if math.isfinite(half) else ""))
-        ref = passive.get(value)
-        wk = mean_ci(r["body_acc_wk_rms"] for r in rs)[0]
+        stats = {m: mean_ci(r[m] for r in rs) for m in SUMMARISED}
+        cells = [f"{mean:.4g}" + (f" ± {half:.2g}" if math.isfinite(half) else "")
+                 for mean, half in stats.values()]
+        ref, wk = passive.get(value), stats["body_acc_wk_rms"][0]
         cells.append(f"{100 * (wk / ref - 1):+.1f} %" if ref and ctrl != "passive" else "")
         unloading = [r["tyre_unloading_max"] for r in rs]
         lines.append(f"| {ctrl} | " + (f"{value} | " if axis else "") + " | ".join(cells)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from controller_rt.controller import PREVIEW_LAWS
 from suspension_hil.campaign.run import run_points
 from suspension_hil.campaign.spec import Point
 from suspension_hil.scenario import resolve
@@ -41,9 +42,6 @@ def families(weights=TYRE_WEIGHTS, skyhook=SKYHOOK_C) -> dict[str, list[tuple[st
     }
 
 
-PREVIEW_FAMILIES = ("lqr-preview", "fapismc-preview")
-
-
 @dataclass(frozen=True)
 class FrontPoint:
     family: str
@@ -67,8 +65,8 @@ class FrontPoint:
 def _points(fams, roads, seeds, duration_s, speed_kmh) -> list[Point]:
     out = []
     for family, sweep in fams.items():
-        plant_preview = {"enabled": family in PREVIEW_FAMILIES}   # the sensor for those only
         for label, ctrl in sweep:
+            plant_preview = {"enabled": ctrl["law"] in PREVIEW_LAWS}   # the sensor: theirs only
             for road in roads:
                 for seed in seeds:
                     s = resolve({"run": {"duration_s": duration_s, "seed": seed},

@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from controller_rt.controller import LAWS, PREVIEW_LAWS, build_controller
+from controller_rt.controller import FEEDBACK_LAWS, build_controller
 from controller_rt.laws import Fapismc, Passive, Skyhook, StateFeedback
 from plant_rt.plant import Plant
 from plant_rt.sensors import Sensors
@@ -49,9 +49,8 @@ def available() -> bool:
 
 def batchable(scenario) -> bool:
     """Whether the kernel can run this point (built-in law, no link between the nodes)."""
-    law = scenario.controller.law
-    return (available() and not scenario.run.offline_link and law in LAWS
-            and law not in PREVIEW_LAWS)
+    return (available() and not scenario.run.offline_link
+            and scenario.controller.law in FEEDBACK_LAWS)
 
 
 def batch_size(steps: int, limit: int = 250) -> int:
