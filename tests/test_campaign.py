@@ -206,6 +206,9 @@ def test_several_grids_are_their_union_once_and_the_summary_varies_one_axis_at_a
      "campaign.nominal.wind"),
     ('[campaign]\nnominal = { speed_kmh = 60.0 }\n[grid]\nspeed_kmh = [50.0]\n',
      "campaign.nominal.speed_kmh"),
+    ('[campaign]\nnominal = { sprung_mass_scale = 1.0 }\n[grid]\ncontroller = ["passive"]\n'
+     '[monte_carlo]\nsamples = 2\n[monte_carlo.ranges]\nsprung_mass_scale = [0.8, 1.3]\n',
+     "campaign.nominal.sprung_mass_scale"),
 ])
 def test_bad_grids_and_nominal_values_are_named(tmp_path, text, field):
     with pytest.raises(ConfigError) as err:
