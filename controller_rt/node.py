@@ -7,10 +7,14 @@ compute time, checked against `deadline_fraction` of the period. With the previe
 each sensor frame (lost ones too) takes one reading of the last PreviewFrame the monitor
 vouched for, so a preview law sees the same reading per cycle as offline.
 
-Lifecycle: configure -> wait (ControllerStatus until sensor frames are valid; frames are filtered
-but answered with zero force) -> active -> degraded (sensor frames stale or invalid: zero force,
+Lifecycle: configure -> wait (ControllerStatus; the plant's wait frames, SensorClipFlags
+`SENSOR_WAIT`, are answered with zero force and nothing else, and the run's frames count from
+the first without it) -> active -> degraded (sensor frames stale or invalid: zero force,
 sent on the node's own clock when no frames come; the estimator restarts when they return) ->
-stopped (the plant says so, or is silent for `lost_peer_s`, or a signal).
+stopped (the plant says so, or is silent for `lost_peer_s`, or a signal). A stop request it
+acts on is recorded with the frames that carried it (`stop_request`), and the moment of the
+stop (`stopped_at`, time.monotonic(), the clock every process of the host shares), so the rig
+can tell a controller that stopped while the plant ran on.
 """
 from __future__ import annotations
 
@@ -26,7 +30,7 @@ from suspension_hil.can.link import Link, LinkConfig
 from suspension_hil.can.preview import PreviewQueue, preview_readings
 from suspension_hil.runtime.cycle import TimingConfig, percentiles_us
 from suspension_hil.runtime.realtime import realtime_setup
-from suspension_hil.runtime.lifecycle import Mode, StopReason
+from suspension_hil.runtime.lifecycle import SENSOR_WAIT, Mode, StopReason
 from suspension_hil.runtime.record import Columns, write_json
 from suspension_hil.signals import ESTIMATE_COLUMNS, MEASURED_COLUMNS, law_columns, rerun_signals
 
@@ -68,7 +72,12 @@ class ControllerNode:
         self._estimator_ready = False
         self.compromised = False                 # a second sender of a frame it receives seen
         self._poll_s = timing.poll_us * 1e-6
-        self._stop_requests = 0
+        self._stop_requests: list[dict] = []   # the PlantStatus frames saying stopped, in a row
+        self.stop_request: list[dict] | None = None   # those it stopped on
+        self._run_base = 0               # the monitor's index of the run's first sensor frame
+        self.wait_frames = 0             # the plant's wait frames answered
+        self.discarded_before_ready = 0  # frames that waited on the bus before the run loop
+        self.stopped_at: float | None = None
         self._force_range = link.codec.signal_range("ForceCommand", "Force")
         self._next_status = 0.0
         self._next_degraded_send = 0.0
@@ -95,7 +104,7 @@ class ControllerNode:
             elif frame.name == "PreviewFrame":
                 self._on_preview(frame)
             elif frame.name == "PlantStatus":
-                self._on_plant_status(frame.values["PlantMode"])
+                self._on_plant_status(frame)
         self._check_second_sender(now)
         sensors = self.link.monitor("SensorFrame")
         if not sensors.poll(now) and self.mode == Mode.ACTIVE:
@@ -121,12 +130,19 @@ class ControllerNode:
                 log.warning("controller: a second sender of %s; degraded for the rest", name)
                 return
 
-    def _on_plant_status(self, mode: int) -> None:
+    def _on_plant_status(self, frame) -> None:
         """The contract's stop request: PlantMode = stopped in two accepted PlantStatus frames in
         a row (the plant sends three) while that message's monitor is valid; a single frame,
-        spoofed or not, stops nothing."""
-        self._stop_requests = self._stop_requests + 1 if mode == Mode.STOPPED else 0
-        if self._stop_requests >= 2 and self.link.monitor("PlantStatus").valid:
+        spoofed or not, stops nothing. The frames it stops on are kept in the report."""
+        if frame.values["PlantMode"] != Mode.STOPPED:
+            self._stop_requests.clear()
+            return
+        self._stop_requests.append({"id": f"0x{frame.frame_id:X}", "data": frame.data.hex().upper(),
+                                    "counter": frame.counter, "at_monotonic_s": time.monotonic(),
+                                    "last_sensor_index": self._last_index})
+        if len(self._stop_requests) >= 2 and self.link.monitor("PlantStatus").valid:
+            if self.stopped_by is None:
+                self.stop_request = self._stop_requests[-2:]
             self.stop(StopReason.PEER_STOPPED, "the plant stopped")
 
     def quiet_s(self) -> float:
@@ -155,9 +171,23 @@ class ControllerNode:
     def _reading(self) -> float:
         return self.preview.take() if self.preview is not None else math.nan
 
+    def _on_wait_frame(self, frame, now: float) -> None:
+        """The plant waits for an answer to start its run: zero force, echoing the frame; the
+        run's frames count from the next one. Outside the wait, such a frame is ignored."""
+        if self.mode not in (Mode.CONFIGURE, Mode.WAIT):
+            return
+        self._run_base = self.link.monitor("SensorFrame").index + 1
+        self._last_frame_at = now
+        self._last_echo = frame.counter
+        self.wait_frames += 1
+        self._send_command(0.0, False)
+
     def _on_sensor(self, frame, now: float, cpu_at_receive: float) -> None:
+        if int(frame.values["SensorClipFlags"]) & SENSOR_WAIT:
+            self._on_wait_frame(frame, now)
+            return
         monitor = self.link.monitor("SensorFrame")
-        index = monitor.index
+        index = monitor.index - self._run_base
         skipped = 0 if self._last_index is None else max(index - self._last_index - 1, 0)
         self._last_index, self._last_frame_at = index, now
         ctrl = self.controller
@@ -279,6 +309,7 @@ class ControllerNode:
                                         timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze)
         self.mode = Mode.WAIT
         self._running = self.stopped_by is None      # a stop before the run is kept
+        self.discarded_before_ready = self.link.discard_waiting()
         start = self.clock()
         self._cpu_at_start = time.thread_time()
         while self._running:
@@ -295,6 +326,7 @@ class ControllerNode:
         """End the run (the first reason given is the one reported)."""
         if self.stopped_by is None:
             self.stopped_by, self.stop_detail = why, detail or why.value
+            self.stopped_at = time.monotonic()
             log.info("controller stopping: %s", self.stop_detail)
         self._running = False
 
@@ -302,7 +334,10 @@ class ControllerNode:
         n = self.trace.rows
         return {"node": "controller", "law": self.config.law, "frames_answered": n,
                 "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,
-                "stop_detail": self.stop_detail, "realtime": self.rt_report,
+                "stop_detail": self.stop_detail, "stopped_at": self.stopped_at,
+                "stop_request": self.stop_request, "last_sensor_index": self._last_index,
+                "wait_frames_answered": self.wait_frames,
+                "discarded_before_ready": self.discarded_before_ready, "realtime": self.rt_report,
                 "compute_us": percentiles_us(self.trace["compute_us"][:n]),
                 "cpu_us": {"work": {"mean": float(np.mean(self.trace["cpu_work_us"][:n]))
                                     if n else float("nan"),

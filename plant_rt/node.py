@@ -8,8 +8,12 @@ sensor frame whose counter it echoes). At the start of cycle k the command answe
 must be there, else it is a deadline miss and the last command is held; once the monitor times
 out, the fail-safe (zero force) engages until valid commands return.
 
-Lifecycle: configure -> wait (PlantStatus until the controller's status is heard) -> active
-(degraded while the fail-safe is engaged) -> stopped. No force is applied before the command
+Lifecycle: configure -> wait -> active (degraded while the fail-safe is engaged) -> stopped.
+In wait the plant sends, at the control rate, SensorFrames at rest marked with
+SensorClipFlags bit 3 (`SENSOR_WAIT`: no run cycle) and PlantStatus (wait); its run starts
+only once a valid ForceCommand has answered the latest of them, so a status frame alone (a
+forged one, say) starts nothing, and any ECU that answers sensor frames is a peer. The frame
+that started the run is recorded (`start_signal`). No force is applied before the command
 monitor is valid the first time.
 """
 from __future__ import annotations
@@ -25,7 +29,7 @@ from suspension_hil.can.link import Link, LinkConfig
 from suspension_hil.can.preview import HEIGHTS, SAMPLES, preview_values
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig, percentiles_us
 from suspension_hil.runtime.realtime import realtime_setup
-from suspension_hil.runtime.lifecycle import Mode, StopReason
+from suspension_hil.runtime.lifecycle import SENSOR_WAIT, Mode, StopReason
 from suspension_hil.runtime.record import Columns, write_json
 from suspension_hil.signals import MEASURED_COLUMNS, STATE_COLUMNS, TRUE_OUTPUT_COLUMNS, rerun_signals
 
@@ -69,7 +73,12 @@ class PlantNode:
         self.fail_safe = False
         self.compromised = False                   # a second sender of a frame it receives
         self.saturated = False                     # the last applied force at the limit
-        self.peer_seen = False
+        self.peer_seen = False                     # a ControllerStatus heard (informative)
+        self.peer_answered = False                 # a command answered the latest wait frame
+        self._wait_counter: int | None = None      # counter of the latest wait SensorFrame
+        self.start_signal: dict | None = None      # the frame that started the run
+        self.run_started_at: float | None = None   # time.monotonic(): shared by the nodes
+        self.run_ended_at: float | None = None
         self.loop = PeriodicLoop(self.period, timing, steps, wait=self.handle, clock=clock)
         self._last_latency_us = float("nan")
         self._link_ranges = [link.codec.signal_range("SensorFrame", s) for s in SENSOR_SIGNALS]
@@ -82,6 +91,7 @@ class PlantNode:
         self.rt_report: dict = {}
         self.stopped_by: StopReason | None = None
         self.stop_detail = ""
+        self.stopped_at: float | None = None       # time.monotonic() of the stop
 
     # frames ----------------------------------------------------------------------------
     def handle(self, timeout: float) -> bool:
@@ -91,7 +101,9 @@ class PlantNode:
         came, frame = self.link.receive(timeout, self.clock, poll)
         if frame is None:
             return came
-        if frame.name == "ForceCommand":
+        if frame.name == "ForceCommand" and self.mode == Mode.WAIT:
+            self._on_wait_answer(frame)
+        elif frame.name == "ForceCommand":
             now = self.clock()
             v = frame.values
             self._command, self._command_echo = float(v["Force"]), int(v["CmdEchoCounter"])
@@ -104,6 +116,18 @@ class PlantNode:
         elif frame.name == "ControllerStatus":
             self.peer_seen = True
         return True
+
+    def _on_wait_answer(self, frame) -> None:
+        """A command in the wait phase starts the run if the monitor takes it and it echoes
+        the latest wait frame (so the peer has that frame, and the run's first is next)."""
+        echo = int(frame.values["CmdEchoCounter"])
+        if self.peer_answered or echo != self._wait_counter \
+                or not self.link.monitor("ForceCommand").valid:
+            return
+        self.peer_answered = True
+        self.start_signal = {"frame": frame.name, "id": f"0x{frame.frame_id:X}",
+                             "data": frame.data.hex().upper(), "counter": frame.counter,
+                             "echo": echo, "at_monotonic_s": time.monotonic()}
 
     def quiet_s(self) -> float:
         """Seconds the loop stays idle from now: until its spin before the next due time, once
@@ -225,16 +249,28 @@ class PlantNode:
             "PlantInvalidFrames": invalid})
 
     # the run ---------------------------------------------------------------------------
-    def wait_for_peer(self) -> bool:
-        """Send PlantStatus (wait) until the controller's status is heard or time runs out."""
+    def wait_step(self) -> None:
+        """One cycle of the wait phase: PlantStatus (wait) when due, and a SensorFrame at rest
+        marked `SENSOR_WAIT`, whose answer starts the run (the fault bus injects nothing
+        before its `start`, so faults act on the run alone)."""
         self.mode = Mode.WAIT
+        self.status(self.clock())
+        sent = self.link.send("SensorFrame", {"BodyAcc": 0.0, "SuspTravel": 0.0,
+                                              "TyreDefl": 0.0, "SensorClipFlags": SENSOR_WAIT})
+        self._wait_counter = None if sent is None else sent.counter
+
+    def wait_for_peer(self) -> bool:
+        """Wait phase at the control rate until a command answers, the node is stopped or
+        `peer_timeout_s` runs out."""
         start = self.clock()
-        while not self.peer_seen and self.clock() - start < self.link_config.peer_timeout_s:
+        while not self.peer_answered and self.clock() - start < self.link_config.peer_timeout_s:
             if self.stopped_by is not None:
                 return False
-            self.status(self.clock(), Mode.WAIT)
-            self.handle(self.link_config.status_period_s / 2)
-        return self.peer_seen
+            self.wait_step()
+            due = self.clock() + self.period
+            while not self.peer_answered and (left := due - self.clock()) > 0:
+                self.handle(left)
+        return self.peer_answered
 
     def run(self) -> dict:
         t = self.timing
@@ -247,7 +283,9 @@ class PlantNode:
             return self.finish()
         if self.faults is not None:
             self.faults.start()                    # fault windows count from cycle 0
+        self.run_started_at = time.monotonic()
         self.loop.run(self.cycle)
+        self.run_ended_at = time.monotonic()
         if self.loop.stats.halted:
             self.stop(StopReason.HALTED, self.loop.stats.halted)
         return self.finish()
@@ -256,6 +294,7 @@ class PlantNode:
         """End the run (the first reason given is the one reported)."""
         if self.stopped_by is None:
             self.stopped_by, self.stop_detail = why, detail or why.value
+            self.stopped_at = time.monotonic()
             log.info("plant stopping: %s", self.stop_detail)
         self.loop.stop()
 
@@ -271,6 +310,8 @@ class PlantNode:
         return {"node": "plant", "cycles": self.trace.rows, "steps_planned": self.steps,
                 "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,
                 "stop_detail": self.stop_detail, "realtime": self.rt_report,
+                "start_signal": self.start_signal, "run_started_at": self.run_started_at,
+                "run_ended_at": self.run_ended_at, "stopped_at": self.stopped_at,
                 "loop": loop, "latency_us": percentiles_us(self.latency_us[:self._latencies]),
                 "deadline_misses": e.deadline_misses, "fail_safe_engaged": e.fail_safe_engaged,
                 "fail_safe_released": e.fail_safe_released,

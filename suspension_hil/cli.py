@@ -194,11 +194,14 @@ def cmd_replay(a: argparse.Namespace) -> int:
                           "no scenario beside the log: name the run's scenario.toml")
     overrides = {"controller": {"law": a.controller}} if a.controller else {}
     s = resolve(load_toml(scenario_path), overrides)
-    frames = read_log(a.log)
+    contents = read_log(a.log)
     from controller_rt.controller import build_controller
     build_controller(s.controller)         # a bad law or plugin is named before the replay
-    result = replay(frames, s, pace=a.pace)
+    print(f"hil replay: {contents.summary(a.log)}", file=sys.stderr)
+    result = replay(contents.frames, s, pace=a.pace)
     summary = {k: v for k, v in result.items() if not k.endswith("_force")}
+    summary["log"] = {"frames": len(contents.frames), "lines": contents.lines,
+                      "cut_last_line": contents.cut or None}
     if a.out:
         output_folder(a.out).mkdir(parents=True, exist_ok=True)
         write_json(a.out / "replay.json", summary)

@@ -36,14 +36,19 @@ def test_nodes_on_the_virtual_bus_match_hil_sim(law, road):
     assert ctrl.mode == Mode.ACTIVE and plant.mode == Mode.ACTIVE
 
 
-def test_no_force_before_both_monitors_are_valid():
+def test_the_wait_phase_makes_both_monitors_valid_with_zero_force_before_the_run():
+    """The plant's wait frames are answered with zero force until its command monitor is
+    valid; then the run's first frame is answered at once, and its answer is the first force."""
     s = resolve({"run": {"duration_s": 0.05}, "plant": {"road": "step:0.05"},
                  "controller": {"law": "lqr"}})
     plant, ctrl = lockstep(s)
     recover = s.link.monitor.recover_frames
-    assert np.all(plant.trace["force_used"][:recover] == 0)
-    assert np.all(ctrl.trace["force_cmd"][:recover - 1] == 0)
-    assert np.any(plant.trace["force_used"][recover + 2:] != 0)
+    assert ctrl.wait_frames == recover                # answered until the monitor took them
+    assert plant.start_signal["frame"] == "ForceCommand"
+    assert plant.trace["force_used"][0] == 0          # nothing answers frame 0 before cycle 0
+    assert ctrl.trace["index"][0] == 0                # the run counts from its first frame
+    assert plant.trace["force_used"][1] == pytest.approx(ctrl.trace["force_cmd"][0], abs=0.2)
+    assert plant.events.deadline_misses == 0
 
 
 def test_command_drops_engage_and_release_the_fail_safe_with_exact_counts():

@@ -32,7 +32,7 @@ def test_a_log_without_plant_frames_is_refused(tmp_path):
     log = tmp_path / "can.log"
     log.write_text("(1.000000) can0 101#0011223344556677\n")
     with pytest.raises(ConfigError, match="holds no frame the plant sends"):
-        replay(read_log(log), resolve({}))
+        replay(read_log(log).frames, resolve({}))
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,8 @@
 
 A message is end-to-end protected when its DBC has a `...CRC` signal at bits 0-7 and a
 `...Counter` signal at bits 8-11 (suspension_hil.can.e2e). Encoding clamps every value to its signal's DBC
-range and reports which were clamped (never wrapped); the counter of each protected message is
+range, and to what its bit field can hold where the DBC range is absent or wider, and reports
+which were clamped (never wrapped); the counter of each protected message is
 kept here, so a sender only gives the physical values. Decoding never raises: malformed input
 comes back as a `Decoded` whose `DecodeStatus` says what was wrong.
 """
@@ -44,6 +45,17 @@ class Decoded(NamedTuple):
     name: str = ""
     values: dict | None = None
     counter: int | None = None
+    data: bytes = b""               # the payload, on a frame that decoded
+
+
+def field_range(sig) -> tuple[float, float]:
+    """The physical values a signal's bit field can hold (its raw range, scaled)."""
+    if sig.is_float:
+        return -float("inf"), float("inf")
+    lo, hi = (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) if sig.is_signed \
+        else (0, (1 << sig.length) - 1)
+    a, b = lo * sig.scale + sig.offset, hi * sig.scale + sig.offset
+    return min(a, b), max(a, b)
 
 
 class _Message:
@@ -57,10 +69,13 @@ class _Message:
                           and ctr is not None and ctr.name.endswith("Counter")
                           and ctr.length == 4)
         e2e_signals = {crc.name, ctr.name} if self.protected else set()
-        inf = float("inf")
-        self.ranges = [(s.name, -inf if s.minimum is None else s.minimum,
-                        inf if s.maximum is None else s.maximum)
-                       for s in msg.signals if s.name not in e2e_signals]
+        self.ranges = []             # what is sent unclamped: the DBC range within the field
+        for s in msg.signals:
+            if s.name in e2e_signals:
+                continue
+            lo, hi = field_range(s)
+            self.ranges.append((s.name, lo if s.minimum is None else max(s.minimum, lo),
+                                hi if s.maximum is None else min(s.maximum, hi)))
         self.range_of = {name: (lo, hi) for name, lo, hi in self.ranges}
         self.template = {s.name: 0 for s in msg.signals}
         self.layout = Layout.of(msg)        # None: cantools packs this one
@@ -72,7 +87,9 @@ class Codec:
     def __init__(self, db, key: bytes | None = None):
         self.db = db
         self._by_name = {m.name: _Message(m) for m in db.messages}
-        self._by_id = {m.msg.frame_id: m for m in self._by_name.values()}
+        # keyed by (ID, extended): a standard and an extended ID of one number are two IDs
+        self._by_id = {(m.msg.frame_id, m.msg.is_extended_frame): m
+                       for m in self._by_name.values()}
         # with a key, the frames that have room carry a MAC (suspension_hil.can.secoc)
         self.auth = Authenticator(key) if key else None
         for name, m in self._by_name.items():
@@ -120,8 +137,8 @@ class Codec:
     def checked_counter(self, frame_id: int, data: bytes, extended: bool = False) -> int | None:
         """The E2E counter of a protected frame whose length and CRC are right, else None (a
         cheap look for whoever needs only the sequence, not the values)."""
-        m = self._by_id.get(frame_id)
-        if m is None or m.msg.is_extended_frame != extended or not m.protected or len(data) != m.msg.length \
+        m = self._by_id.get((frame_id, extended))
+        if m is None or not m.protected or len(data) != m.msg.length \
                 or not e2e.check(data, frame_id):
             return None
         return e2e.counter_of(data)
@@ -129,8 +146,8 @@ class Codec:
     def decode(self, frame_id: int, data: bytes, extended: bool = False) -> Decoded:
         """Physical values of a received payload, or a status naming what was wrong. An
         extended ID is another ID than the standard one of the same number."""
-        m = self._by_id.get(frame_id)
-        if m is None or m.msg.is_extended_frame != extended:
+        m = self._by_id.get((frame_id, extended))
+        if m is None:
             return Decoded(DecodeStatus.UNKNOWN_ID, frame_id)
         if len(data) != m.msg.length:
             return Decoded(DecodeStatus.BAD_LENGTH, frame_id, m.msg.name)
@@ -142,9 +159,10 @@ class Codec:
             if m.mac_at and not self.auth.verify(frame_id, data, counter, m.mac_at):
                 return Decoded(DecodeStatus.BAD_MAC, frame_id, m.msg.name, counter=counter)
         if m.layout is not None:
-            return Decoded(DecodeStatus.OK, frame_id, m.msg.name, m.layout.decode(data), counter)
+            return Decoded(DecodeStatus.OK, frame_id, m.msg.name, m.layout.decode(data), counter,
+                           data)
         try:
             values = m.msg.decode(data, decode_choices=False, scaling=True)
         except (DecodeError, ValueError):    # what cantools and bitstruct raise on a payload
             return Decoded(DecodeStatus.UNDECODABLE, frame_id, m.msg.name, counter=counter)
-        return Decoded(DecodeStatus.OK, frame_id, m.msg.name, values, counter)
+        return Decoded(DecodeStatus.OK, frame_id, m.msg.name, values, counter, data)

@@ -125,7 +125,8 @@ class FaultBus(can.BusABC):
     """Wraps `bus`; `counts[kind][frame_id]` says what was injected."""
 
     def __init__(self, bus: can.BusABC, rules: Iterable[FaultRule], seed: int,
-                 protected_ids: Iterable[int] = (), clock: Callable[[], float] = time.monotonic):
+                 protected_ids: Iterable[int] = (), clock: Callable[[], float] = time.monotonic,
+                 armed: bool = True):
         self.bus = bus
         rules = tuple(rules)
         self._protected = frozenset(protected_ids)
@@ -141,6 +142,7 @@ class FaultBus(can.BusABC):
         self._delays = [_RuleState(r, seed, i) for i, r in enumerate(rules) if r.kind == "delay"]
         self._clock = clock
         self._t0 = clock()
+        self._started = armed                  # unarmed: every frame passes until start()
         self.counts: dict[str, dict[int, int]] = {k: defaultdict(int) for k in KINDS}
         self._history: dict[tuple[str, int], deque] = defaultdict(lambda: deque(maxlen=64))
         self._held: dict[tuple[str, int], can.Message] = {}
@@ -202,8 +204,10 @@ class FaultBus(can.BusABC):
 
     # injection ----------------------------------------------------------------------------
     def start(self) -> None:
-        """Windows count from now (a node calls this when its run begins)."""
+        """Windows count from now (a node calls this when its run begins); before, nothing is
+        injected, so a handshake or a peer's slow start draws nothing from the seeded rules."""
         self._t0 = self._clock()
+        self._started = True
 
     def report(self) -> dict[str, dict[str, int]]:
         """Injected faults per kind and frame ID (hex), for run folders and tests."""
@@ -215,6 +219,8 @@ class FaultBus(can.BusABC):
         return by_id.get(frame_id, 0) if frame_id is not None else sum(by_id.values())
 
     def _inject(self, msg: can.Message, now: float, direction: str) -> list[can.Message]:
+        if not self._started:
+            return [msg]
         t = now - self._t0
         fid = msg.arbitration_id
         key = (direction, fid)
@@ -277,7 +283,7 @@ class FaultBus(can.BusABC):
         key = (direction, msg.arbitration_id)
         delay = 0.0
         t = now - self._t0
-        for state in self._delays:
+        for state in self._delays if self._started else ():
             rule = state.rule
             if rule.touches(msg.arbitration_id, direction, t) and state.fires(msg.arbitration_id):
                 delay += rule.delay_s + rule.jitter_s * state.rng.random()

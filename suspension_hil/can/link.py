@@ -103,6 +103,18 @@ class Link:
             return False, None
         return True, self.receiver.receive(msg, now())
 
+    def discard_waiting(self) -> int:
+        """Drop, unjudged, what waited on the bus before the node was ready to serve it (a
+        backlog its socket overflowed on is no loss of the link); returns how many."""
+        n = 0
+        while True:
+            try:
+                if self.bus.recv(0) is None:
+                    return n
+            except RECEIVE_ERRORS:
+                pass
+            n += 1
+
     def monitor(self, name: str):
         return self.receiver.monitors[name]
 

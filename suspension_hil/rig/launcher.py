@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from suspension_hil.can.bus import open_bus, resolve as resolve_bus
+from suspension_hil.can.bus import LEAN, open_bus, resolve as resolve_bus
 from suspension_hil.rig.canlog import CanLog
 from suspension_hil.rig.memory import MemorySampler
 from suspension_hil.rig.runfolder import write_scenario
@@ -28,6 +28,7 @@ log = logging.getLogger(__name__)
 EXIT_OK, EXIT_NODE_FAILED = 0, 1
 NODES = ("controller", "plant")      # the controller first: the plant waits for it
 HANG_S = 5.0                        # no frame on the bus this long while running: hung
+LOG_BUFFER_BYTES = 8 << 20          # the CAN log's receive buffer per socket
 
 
 def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
@@ -54,7 +55,9 @@ def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
     out.mkdir(parents=True, exist_ok=True)
     bus_kwargs = resolve_bus(scenario.link.bus)        # a bad transport fails before any start
     scenario_file = write_scenario(out, scenario.to_dict())
-    log_bus = open_bus(scenario.link.bus)
+    # the logger's sockets hold seconds of frames, so a busy moment of its threads loses none
+    log_bus = open_bus(scenario.link.bus, **({"receive_buffer_bytes": LOG_BUFFER_BYTES}
+                                             if bus_kwargs["interface"] == LEAN else {}))
     # the log's channel is the logger's own: the SocketCAN device, else can0 for canplayer
     channel = bus_kwargs["channel"] if bus_kwargs["interface"] == "socketcan" else "can0"
     watcher = BusWatcher(scenario.plant.rate_hz)

@@ -9,7 +9,8 @@ commands back exactly; a changed one shows where and by how much it differs. A c
 change can so be checked against a recorded drive without a plant.
 
 LOG is a candump `-l` file (`can.log` of a run folder) or any file python-can reads (BLF, ASC,
-TRC, MF4). A malformed line is a `ConfigError` naming the file and the line.
+TRC, MF4). A malformed line is a `ConfigError` naming the file and the line, except a last line
+with no end (a log cut by a full disk or a kill): it is left out and said (`LogContents.cut`).
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import dataclasses
 import time
 import uuid
 from pathlib import Path
+from typing import NamedTuple
 
 import can
 import numpy as np
@@ -31,26 +33,41 @@ PLANT_IDS = (0x100, 0x200)                    # SensorFrame, PlantStatus: what t
 COMMAND_ID = 0x101
 
 
-def read_log(path: Path) -> list[can.Message]:
+class LogContents(NamedTuple):
+    frames: list[can.Message]
+    lines: int = 0                 # whole lines read (candump logs)
+    cut: str = ""                  # the cut last line left out, if any
+
+    def summary(self, path) -> str:
+        return (f"read {len(self.frames)} frames from {path}"
+                + (f" ({self.lines} lines; the last line, cut short, left out: {self.cut!r})"
+                   if self.cut else ""))
+
+
+def read_log(path: Path) -> LogContents:
     """Every frame of a recorded log, in order, with its timestamp."""
     path = Path(path)
     if not path.is_file():
-        raise ConfigError("log", str(path), "no such file")
+        raise ConfigError("log", str(path), "no such file" if not path.exists()
+                          else "not a regular file")
     if path.suffix.lower() == ".log":
         return _read_candump(path)
     try:
-        return list(can.LogReader(str(path)))
+        return LogContents(list(can.LogReader(str(path))))
     except (ValueError, OSError, ImportError) as err:
         raise ConfigError("log", str(path), f"python-can cannot read it: {err}") from None
 
 
-def _read_candump(path: Path) -> list[can.Message]:
+def _read_candump(path: Path) -> LogContents:
     frames = []
     try:
         text = path.read_text()
     except UnicodeDecodeError as err:
         raise ConfigError("log", str(path), f"not a text file ({err})") from None
-    for number, line in enumerate(text.splitlines(), 1):
+    end = text.rfind("\n") + 1
+    text, cut = text[:end], text[end:]
+    lines = text.splitlines()
+    for number, line in enumerate(lines, 1):
         if not line.strip():
             continue
         try:
@@ -63,7 +80,7 @@ def _read_candump(path: Path) -> list[can.Message]:
             raise ConfigError("log", f"{path}:{number}", f"not a candump -l line "
                               f"'(seconds) CHANNEL ID#DATA': {line[:80]!r} ({err})") from None
         frames.append(msg)
-    return frames
+    return LogContents(frames, len(lines), cut[:80])
 
 
 @dataclasses.dataclass
@@ -79,7 +96,9 @@ class Commands:
             if msg.arbitration_id != COMMAND_ID or msg.is_extended_id:
                 continue
             d = codec.decode(msg.arbitration_id, bytes(msg.data))
-            if d.status is DecodeStatus.OK:
+            # the answers to the plant's wait frames are not the run's (and the recorded
+            # controller may have come up after the first of them)
+            if d.status is DecodeStatus.OK and int(d.values["CmdMode"]) != Mode.WAIT:
                 out.force.append(d.values["Force"])
                 out.echo.append(int(d.values["CmdEchoCounter"]))
                 out.mode.append(int(d.values["CmdMode"]))

@@ -19,6 +19,7 @@ from suspension_hil.can.preview import SAMPLES as PREVIEW_SAMPLES
 from suspension_hil.can.codec import Codec
 from suspension_hil.runtime.record import save_npz
 from suspension_hil.checks import evaluate, failed, table_md
+from suspension_hil.rig.lives import early_stop, lives
 from suspension_hil.rig.verdict import INTEGRITY, link_verdict
 from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.sim.metrics import physical_metrics
@@ -37,11 +38,44 @@ def _load(path: Path):
     return dict(np.load(path)) if path.is_file() else None
 
 
+def log_completeness(observed: dict[str, int], logger: dict | None, plant: dict | None,
+                     controller: dict | None) -> dict:
+    """can.log against what the nodes sent, per message: the frames of the nodes that are not
+    in the log (`missing`), with what the logger says of its own losses (the kernel's drops,
+    frames received but not written). Frames the plant's fault bus dropped on sending never
+    reached the bus, so they are allowed for; frames it added (duplicates, stale repeats) are
+    not needed to explain a shortfall."""
+    codec = Codec.from_file(SUSPENSION_DBC)
+    faults = (plant or {}).get("faults") or {}
+    per: dict[str, dict] = {}
+    for node in (plant, controller):
+        for name, n in ((node or {}).get("link") or {}).get("sent", {}).items():
+            fid = f"{codec.message(name).frame_id:03X}"
+            hexid = f"0x{codec.message(name).frame_id:X}"
+            not_on_bus = sum((faults.get(k) or {}).get(hexid, 0) for k in ("drop", "burst"))
+            logged = observed.get(fid, 0)
+            per[name] = {"sent": n, "logged": logged,
+                         "missing": max(n - not_on_bus - logged, 0)}
+    missing = sum(p["missing"] for p in per.values())
+    sent = sum(p["sent"] for p in per.values())
+    logger = logger or {}
+    verdict = "complete" if not missing and not logger.get("not_written") else (
+        f"incomplete: {missing} of the {sent} frames the nodes sent are not in can.log"
+        + (f" ({logger['kernel_drops']} dropped by the kernel)" if logger.get("kernel_drops")
+           else "")
+        + (f"; {logger['not_written']} received frames not written" if logger.get("not_written")
+           else ""))
+    return {"messages": per, "missing": missing, "verdict": verdict,
+            "compared": bool(per)}
+
+
 def log_counts(path: Path) -> dict[str, int]:
-    """Frames per ID in a candump -l log."""
+    """Frames per ID in a candump -l log (a cut last line, of a full disk, is not counted)."""
     counts: dict[str, int] = {}
     if path.is_file():
-        for line in path.read_text().splitlines():
+        text = path.read_text(errors="replace")
+        whole = text[:text.rfind("\n") + 1]
+        for line in whole.splitlines():
             parts = line.split()
             # (time) channel ID#DATA, and python-can 4.6 adds a fourth field (R or T)
             if len(parts) in (3, 4) and "#" in parts[2]:
@@ -69,8 +103,10 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
                              {"SensorFrame": rate, "ForceCommand": rate,
                               "PreviewFrame": rate / PREVIEW_SAMPLES
                               if scenario.plant.preview.enabled else 0.0})
+    observed = log_counts(out / "can.log")
     metrics["bus"] = {**bus_load(frames, scenario.link.nominal_bitrate),
-                      "observed_frames": log_counts(out / "can.log"), "logger": logger}
+                      "observed_frames": observed, "logger": logger,
+                      "log": log_completeness(observed, logger, plant_report, ctrl_report)}
     if plant_report:
         metrics["timing"] = {
             "plant_loop": plant_report["loop"], "sensor_to_command_us": plant_report["latency_us"],
@@ -92,6 +128,10 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
             "controller": {k: (ctrl_report or {}).get(k) for k in (
                 "stopped_by", "degraded_entered", "recovered", "events", "frames_answered",
                 "predictions_only", "preview")}}
+        metrics["lives"] = lives(plant_report, ctrl_report)
+        stopped_early = early_stop(plant_report, ctrl_report, rate)
+        if stopped_early and not metrics["failure"]:
+            metrics["failure"] = stopped_early
     if plant_trace is not None:            # however short the run was (no cycle: no rows)
         trace = merged_trace(plant_trace, ctrl_trace)
         unwritten = _attempt(unwritten, "traces.npz",
@@ -112,6 +152,7 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
     verdict = link_verdict(metrics.get("link") or {}, metrics.get("faults") or {},
                            metrics.get("lifecycle"), metrics["complete"],
                            scenario.link.monitor.max_errors)
+    verdict["log"] = metrics["bus"]["log"]["verdict"]
     metrics["link_verdict"] = verdict
     if verdict["failure"] and not metrics["failure"]:
         metrics["failure"] = verdict["failure"]
@@ -334,6 +375,9 @@ def report_md(scenario, m: dict) -> str:
               f"{100 * m['bus']['load']:.1f} %.", ""]
     logger = m["bus"].get("logger") or {}
     if logger.get("cpu_us_per_frame"):
-        lines += [f"CAN log: {logger['frames']} frames, {logger['cpu_us_per_frame']:.1f} µs of "
-                  f"the logger thread's CPU per frame.", ""]
+        lines += [f"CAN log: {logger['frames']} frames received, {logger.get('written')} "
+                  f"written, {logger['cpu_us_per_frame']:.1f} µs of the logger's CPU per frame; "
+                  f"against what the nodes sent: **{m['bus']['log']['verdict']}**"
+                  + "".join(f"; {name}: {n} frames" for name, n in
+                            (logger.get("desk_written") or {}).items()) + ".", ""]
     return "\n".join(lines)

@@ -21,6 +21,12 @@ class Mode(IntEnum):
     STOPPED = 4
 
 
+# SensorClipFlags bit 3 (the DBC says so): a SensorFrame of the plant's wait phase, at rest and
+# no run cycle. The answer to one starts the plant's run; the controller's run counts from the
+# first frame without it.
+SENSOR_WAIT = 8
+
+
 class StopReason(StrEnum):
     """Why a node's run ended (the value is what its report says)."""
     END_OF_RUN = "end of run"

@@ -48,7 +48,7 @@ def build_plant(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
     if scenario.faults:
         protected = [m.frame_id for m in codec.db.messages if codec.protected(m.name)]
         bus = faults = FaultBus(bus, scenario.faults, scenario.run.seed + FAULT_SEED_OFFSET,
-                                protected_ids=protected, clock=clock)
+                                protected_ids=protected, clock=clock, armed=False)
     period = 1.0 / scenario.plant.rate_hz
     link = Link(bus, codec, {"ForceCommand": period,
                              "ControllerStatus": status_cycle_s(codec, "ControllerStatus")},
@@ -87,9 +87,14 @@ def lockstep(scenario, answer_at=0.5, inject=None):
     plant = build_plant(scenario, plant_bus, clock, frame_timestamps=False)
     ctrl = build_controller_node(scenario, ctrl_bus, clock, frame_timestamps=False)
     ctrl.mode = Mode.WAIT
-    ctrl.service(0)                       # its status frame announces it
-    plant.drain()
-    assert plant.peer_seen
+    for _ in range(2 * scenario.link.monitor.recover_frames):   # the wait phase, as in the rig
+        plant.wait_step()                 # a wait frame, answered; the run starts once the
+        while ctrl.service(0):            # command monitor is valid
+            pass
+        plant.drain()
+        if plant.peer_answered:
+            break
+    assert plant.peer_answered
     if plant.faults is not None:
         plant.faults.start()
     dt = 1 / scenario.plant.rate_hz
