@@ -5,7 +5,8 @@ folder (both nodes read that file), records the bus into `can.log` (candump -l f
 third socket, shows a live status line, and watches the nodes: a node that exits with an error
 or a bus that goes silent stops the other, and the failure is written to the run folder and
 the exit code. SIGINT/SIGTERM to the launcher stop both nodes cleanly; the folder is written
-whatever ended the run.
+whatever ended the run. A signal that comes after the run but before metrics.json is written is
+recorded there as the interruption it is (exit 130); one after it changes nothing.
 """
 from __future__ import annotations
 
@@ -137,11 +138,13 @@ def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
     metrics = write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger, traced=trace,
                                memory=memory.summary(running_since=watcher.first_frame)
                                if memory else None,
-                               extra_files=desk_logs, external="controller" not in nodes)
+                               extra_files=desk_logs, external="controller" not in nodes,
+                               stops=interrupted)
     if junit is not None:
         from suspension_hil.checks import write_junit
         write_junit(junit, f"hil rig {out.name}", metrics["checks"])
-    if interrupted:
+    # the exit code says what metrics.json says: a signal after it was written changes neither
+    if metrics["interrupted"]:
         return EXIT_INTERRUPTED
     return EXIT_NODE_FAILED if metrics["failure"] else EXIT_OK
 

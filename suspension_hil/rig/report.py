@@ -87,10 +87,12 @@ def log_counts(path: Path) -> dict[str, int]:
 def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs: dict,
                      logger: dict | None = None, traced: bool = True,
                      memory: dict | None = None, extra_files: tuple[Path, ...] = (),
-                     external: bool = False) -> dict:
+                     external: bool = False, stops: list[str] | None = None) -> dict:
     """The run folder's metrics.json and report.md from what the nodes wrote. `external`: the
     controller was an ECU of its own, so there is no controller report, and no `hil sim`
-    reference (the scenario's law is not what ran)."""
+    reference (the scenario's law is not what ran). `stops`: the stop signals the launcher has
+    noted, read just before metrics.json is written (a signal while the folder is written is
+    an interruption of the run, said there)."""
     from suspension_hil.reports.plots import run_plots
     plant_report, ctrl_report = _load(out / "plant.json"), _load(out / "controller.json")
     plant_trace, ctrl_trace = _load(out / "plant_trace.npz"), _load(out / "controller_trace.npz")
@@ -165,6 +167,10 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
     if unwritten and not metrics["failure"]:
         metrics["failure"] = f"writing the run folder {out} failed: {unwritten}"
     metrics["files"] = file_states(out, traced, extra_files, external)
+    metrics["interrupted"] = (stops or [None])[0]
+    if metrics["interrupted"] and "interrupted" not in (metrics["failure"] or ""):
+        metrics["failure"] = (f"interrupted by {metrics['interrupted']} while the run folder was "
+                              f"written" + (f"; {metrics['failure']}" if metrics["failure"] else ""))
     try:
         write_json(out / "metrics.json", metrics)
         write_text(out / "report.md", report_md(scenario, metrics))

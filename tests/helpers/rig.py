@@ -55,9 +55,17 @@ def wait_for(predicate, timeout=60.0):
 
 
 def rig_running(out):
-    """The run's CAN log has filled: both nodes are up and exchanging frames."""
+    """The run has begun: the CAN log's tail holds a ForceCommand in mode active (the wait
+    phase's are in mode wait), so both nodes are up and exchanging the run's frames."""
     log = out / "can.log"
-    return log.is_file() and log.stat().st_size > 20000
+    try:
+        with log.open("rb") as f:
+            f.seek(max(log.stat().st_size - 8192, 0))
+            tail = f.read().decode(errors="replace")
+    except OSError:
+        return False
+    return any(line.split()[2][:4] == "101#" and line.split()[2][13:14] == "2"
+               for line in tail.splitlines()[1:-1] if len(line.split()) >= 3)
 
 
 def start_rig(tmp_path, duration, port=PORT, name="run", wait=True, extra=""):
@@ -142,14 +150,17 @@ class Injector(_ThirdParty):
 
 class Follower(_ThirdParty):
     """A spoofer that listens to the bus and answers what it hears: `answer(msg)` returns a
-    frame to send at once, or None; it stops after `count` sends."""
+    frame (or a list of frames) to send at once, or None; it stops after `count` answers.
+    `early`: it starts as soon as the bus has frames, in the plant's wait phase."""
 
-    def __init__(self, port, out, answer, count):
+    def __init__(self, port, out, answer, count, early=False):
         super().__init__(port, out)
-        self.answer, self.count = answer, count
+        self.answer, self.count, self.early = answer, count, early
 
     def _run(self):
-        assert wait_for(lambda: rig_running(self.out))
+        started = (lambda: (self.out / "can.log").is_file()) if self.early else \
+            (lambda: rig_running(self.out))
+        assert wait_for(started)
         while self.bus.recv(0) is not None:        # what came before: it follows from now on
             pass
         end = time.monotonic() + 30
@@ -157,7 +168,8 @@ class Follower(_ThirdParty):
             msg = self.bus.recv(0.1)
             spoof = self.answer(msg) if msg is not None else None
             if spoof is not None:
-                self.bus.send(spoof)
+                for one in spoof if isinstance(spoof, list) else [spoof]:
+                    self.bus.send(one)
                 self.sent += 1
 
 
