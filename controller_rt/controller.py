@@ -20,7 +20,7 @@ from controller_rt import design, plugins
 from controller_rt.kalman import KalmanFilter, process_noise
 from controller_rt.laws import AdaptationConfig, Fapismc, Passive, Skyhook, StateFeedback
 from controller_rt.preview import FapismcPreview, LqrPreview, PreviewLawConfig, preview_design
-from suspension_hil.config import finite, loop_rate, require
+from suspension_hil.config import finite, loop_rate, require, within
 from suspension_hil.vehicle.iso8608 import road_velocity_intensity
 from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, discretise
 
@@ -48,8 +48,8 @@ class KalmanConfig:
 
     def __post_init__(self):
         road_velocity_intensity(self.road_class, 1.0)
-        finite("speed_kmh", self.speed_kmh, positive=True)
-        finite("force_std_n", self.force_std_n, nonneg=True)
+        within("speed_kmh", self.speed_kmh, 0.0, 400.0, "km/h", open_low=True)
+        within("force_std_n", self.force_std_n, 0.0, 1e6, "N")
         require(len(self.measurement_std) == 3, "measurement_std", self.measurement_std,
                 "needs three values (body acc, travel, tyre)")
         for i, s in enumerate(self.measurement_std):
@@ -112,8 +112,8 @@ class ControllerConfig:
         require(isinstance(self.options, dict), "options", self.options,
                 "must be a table ([controller.options])")
         loop_rate("rate_hz", self.rate_hz)
-        finite("force_limit_n", self.force_limit_n, positive=True)
-        finite("skyhook_c_n_s_per_m", self.skyhook_c_n_s_per_m, nonneg=True)
+        within("force_limit_n", self.force_limit_n, 0.0, 1e6, "N", open_low=True)
+        within("skyhook_c_n_s_per_m", self.skyhook_c_n_s_per_m, 0.0, 1e6, "N s/m")
 
 
 class ControlStep(NamedTuple):

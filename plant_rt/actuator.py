@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from suspension_hil.config import finite
+from suspension_hil.config import within
 
 
 @dataclass(frozen=True)
@@ -18,9 +18,9 @@ class ActuatorConfig:
     lag_s: float = 0.0
 
     def __post_init__(self):
-        finite("force_limit_n", self.force_limit_n, positive=True)
-        finite("rate_limit_n_per_s", self.rate_limit_n_per_s, positive=True)
-        finite("lag_s", self.lag_s, nonneg=True)
+        within("force_limit_n", self.force_limit_n, 0.0, 1e6, "N", open_low=True)
+        within("rate_limit_n_per_s", self.rate_limit_n_per_s, 0.0, 1e15, "N/s", open_low=True)
+        within("lag_s", self.lag_s, 0.0, 10.0, "s")
 
 
 class Actuator:

@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from suspension_hil.config import finite, loop_rate
+from suspension_hil.config import loop_rate, within
 from plant_rt.actuator import Actuator, ActuatorConfig
 from plant_rt.preview import PreviewConfig, preview_heights
 from plant_rt.quarter_car import QuarterCar
@@ -34,7 +34,8 @@ class PlantConfig:
 
     def __post_init__(self):
         loop_rate("rate_hz", self.rate_hz)
-        finite("sprung_mass_scale", self.sprung_mass_scale, positive=True)
+        within("sprung_mass_scale", self.sprung_mass_scale, 0.0, 20.0, "(times ms)",
+               open_low=True)
         parse_road(self.road, self.speed_kmh, 0)  # validates road and speed
 
     def actual_params(self) -> QuarterCarParams:

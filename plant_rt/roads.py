@@ -10,7 +10,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from suspension_hil.config import ConfigError, finite, require
+from suspension_hil.config import ConfigError, finite, require, within
 from suspension_hil.vehicle.iso8608 import ISO_BAND, iso_gd_n0, iso_psd
 
 ISO_DX = 0.01                # spatial grid, m (fixed, so a seed gives one road at any rate)
@@ -68,6 +68,7 @@ class RoadSpec:
         raise ConfigError("road", self.kind, "unknown road kind")
 
 
+MAX_SPEED_KMH = 400.0              # faster than any road vehicle; the road's arrays stay finite
 ROAD_HELP = ("bump | bump:HEIGHT_M:LENGTH_M | iso8608:CLASS (A-H) | step:HEIGHT_M | "
              "sine:AMPLITUDE_M:FREQUENCY_HZ")
 
@@ -75,7 +76,7 @@ ROAD_HELP = ("bump | bump:HEIGHT_M:LENGTH_M | iso8608:CLASS (A-H) | step:HEIGHT_
 def parse_road(spec: str, speed_kmh: float, seed: int) -> RoadSpec:
     """Turn `iso8608:C` and friends into a RoadSpec, or a ConfigError naming `road`."""
     require(isinstance(spec, str) and spec != "", "road", spec, f"must be one of {ROAD_HELP}")
-    finite("speed_kmh", speed_kmh, positive=True)
+    within("speed_kmh", speed_kmh, 0.0, MAX_SPEED_KMH, "km/h", open_low=True)
     kind, *args = spec.split(":")
     v = speed_kmh / 3.6
 
@@ -90,17 +91,24 @@ def parse_road(spec: str, speed_kmh: float, seed: int) -> RoadSpec:
             finite("road", out[-1], positive=True)
         return out
 
+    def sized(vals, names_limits):
+        for v, (what, hi, unit) in zip(vals, names_limits):
+            require(v <= hi, "road", spec, f"{what} {v:g} {unit} is beyond {hi:g} {unit}")
+        return vals
+
     if kind == "bump":
-        vals = numbers(2) + [0.1, 2.5][len(args):]
+        vals = sized(numbers(2) + [0.1, 2.5][len(args):], (("height", 1.0, "m"),
+                                                           ("length", 1000.0, "m")))
         return RoadSpec("bump", v, seed, height_m=vals[0], length_m=vals[1])
     if kind == "iso8608":
         require(len(args) == 1, "road", spec, "iso8608 needs a class, e.g. iso8608:C")
         iso_gd_n0(args[0])
         return RoadSpec("iso8608", v, seed, road_class=args[0])
     if kind == "step":
-        vals = numbers(1) + [0.05][len(args):]
+        vals = sized(numbers(1) + [0.05][len(args):], (("height", 1.0, "m"),))
         return RoadSpec("step", v, seed, height_m=vals[0])
     if kind == "sine":
-        vals = numbers(2) + [0.01, 1.0][len(args):]
+        vals = sized(numbers(2) + [0.01, 1.0][len(args):], (("amplitude", 1.0, "m"),
+                                                            ("frequency", 1000.0, "Hz")))
         return RoadSpec("sine", v, seed, height_m=vals[0], frequency_hz=vals[1])
     raise ConfigError("road", spec, f"unknown road; expected {ROAD_HELP}")

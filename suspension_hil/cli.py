@@ -6,7 +6,7 @@ import signal
 import sys
 from pathlib import Path
 
-from suspension_hil.config import ConfigError, load_toml, output_folder
+from suspension_hil.config import ConfigError, load_toml, output_file, output_folder
 from suspension_hil.runtime.lifecycle import (EXIT_INTERRUPTED, LOG_LEVELS, STOPS,
                                               note_stop_signals, raise_on_stop_signals,
                                               setup_logging)
@@ -22,6 +22,13 @@ OPTION_PATHS = {
     "sprung_mass_scale": [("plant", "sprung_mass_scale")],
     "controller": [("controller", "law")],
 }
+
+
+def path_arg(text: str) -> Path:
+    """A path option: an empty one names nothing (Path('') would be the current folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("is empty: name a file or folder")
+    return Path(text)
 
 
 def _sim_overrides(a: argparse.Namespace) -> dict:
@@ -44,7 +51,7 @@ def _sim_overrides(a: argparse.Namespace) -> dict:
 def add_scenario_options(p: argparse.ArgumentParser) -> None:
     from controller_rt.controller import LAWS
     from plant_rt.roads import ROAD_HELP
-    p.add_argument("--scenario", type=Path, help="scenario TOML file (options below override it)")
+    p.add_argument("--scenario", type=path_arg, help="scenario TOML file (options below override it)")
     p.add_argument("--road", help=ROAD_HELP)
     p.add_argument("--controller", help=" | ".join(LAWS) + " | a plugin law's name"
                    + (" | external (an ECU of its own: only the plant is started)"
@@ -82,6 +89,8 @@ def cmd_sim(a: argparse.Namespace) -> int:
     _note_blind_preview("hil sim", s)
     if a.out:
         output_folder(a.out)
+    if a.junit:
+        output_file(a.junit, "junit")
     trace = simulate(s)
     result = {"metrics": physical_metrics(trace, s.plant.rate_hz), "scenario": s.to_dict()}
     result["checks"] = evaluate(s.checks, result["metrics"])          # offline: metrics only
@@ -142,6 +151,9 @@ def cmd_rig(a: argparse.Namespace) -> int:
     elif s.controller.law not in LAWS:    # a plugin law: loaded and probed before any start
         build_controller(s.controller)
     out = output_folder(a.out or Path("runs") / time.strftime("rig-%Y%m%d-%H%M%S"))
+    _check_rig_outputs(out, a.junit, a.log or ())
+    from suspension_hil.can.bus import probe
+    probe(s.link.bus)                     # the bus opens (an interface scope, say) or is named
     viewer = None
     if a.viewer:
         from suspension_hil.runtime.viewer import grpc_url, serve, web_url
@@ -170,6 +182,18 @@ def cmd_rig(a: argparse.Namespace) -> int:
     return code
 
 
+def _check_rig_outputs(out: Path, junit: Path | None, desk_logs) -> None:
+    """Every file the run will write after it, checked writable before it starts."""
+    if junit is not None:
+        output_file(junit, "junit")
+    for log in desk_logs:
+        path = out / log                  # relative ones go into the run folder
+        if path.parent.is_dir():
+            output_file(path, "--log")
+        else:
+            output_folder(path.parent, "--log")
+
+
 def cmd_campaign(a: argparse.Namespace) -> int:
     from suspension_hil.campaign import run as runner, spec, summary
     campaign = spec.load(a.spec)                 # every point resolved: bad input fails here
@@ -188,6 +212,8 @@ def cmd_replay(a: argparse.Namespace) -> int:
     from suspension_hil.rig.replay import read_log, replay
     from suspension_hil.runtime.record import dumps_json, save_npz, write_json
     from suspension_hil.scenario import resolve
+    from suspension_hil.config import regular_file
+    regular_file(a.log, "log")             # a FIFO or a device is refused unread
     scenario_path = a.scenario or a.log.parent / "scenario.toml"
     if not scenario_path.is_file():
         raise ConfigError("--scenario", str(scenario_path),
@@ -306,19 +332,19 @@ def _main(argv: list[str] | None) -> int:
     p.add_argument("--link", action="store_true",
                    help="through the rig's link: the DBC's quantization, the monitors, the "
                         "scenario's [[faults]] (both nodes in lockstep; some 35x slower)")
-    p.add_argument("--out", type=Path, help="write the run folder here")
+    p.add_argument("--out", type=path_arg, help="write the run folder here")
     p.add_argument("--no-trace", action="store_true", help="no recording.rrd in the run folder")
-    p.add_argument("--junit", type=Path, help="the scenario's [[checks]] as JUnit XML here")
+    p.add_argument("--junit", type=path_arg, help="the scenario's [[checks]] as JUnit XML here")
     p.set_defaults(func=cmd_sim)
     p = sub.add_parser("reproduce", help="every preset on the paper's roads, with report.md")
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=path_arg, required=True)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--quick", action="store_true", help="shorter runs (for tests)")
     p.set_defaults(func=cmd_reproduce)
     p = sub.add_parser("rig", help="both nodes as real-time processes over CAN")
     add_scenario_options(p)
-    p.add_argument("--faults", type=Path, help="TOML file of [[faults]] rules (plant's bus)")
-    p.add_argument("--out", type=Path, help="run folder (default runs/rig-<time>)")
+    p.add_argument("--faults", type=path_arg, help="TOML file of [[faults]] rules (plant's bus)")
+    p.add_argument("--out", type=path_arg, help="run folder (default runs/rig-<time>)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--no-trace", action="store_true", help="no Rerun recording")
     p.add_argument("--viewer", action="store_true",
@@ -327,15 +353,15 @@ def _main(argv: list[str] | None) -> int:
     p.add_argument("--viewer-web-port", type=int, default=9090, help="its HTTP port")
     from suspension_hil.can.bus import add_bus_arguments
     add_bus_arguments(p)
-    p.add_argument("--junit", type=Path, help="the scenario's [[checks]] as JUnit XML here")
-    p.add_argument("--log", type=Path, action="append", metavar="FILE",
+    p.add_argument("--junit", type=path_arg, help="the scenario's [[checks]] as JUnit XML here")
+    p.add_argument("--log", type=path_arg, action="append", metavar="FILE",
                    help="the bus also as FILE (.blf, .asc, .trc or .mf4, by python-can's "
                         "writers; relative to the run folder); repeatable")
     p.set_defaults(func=cmd_rig)
     p = sub.add_parser("campaign", help="many hil sim runs from one spec: a table, a summary "
                                         "over seeds, plots; a rerun resumes")
-    p.add_argument("spec", type=Path, help="campaign TOML (base scenario, grid, Monte Carlo)")
-    p.add_argument("--out", type=Path, required=True, help="the campaign folder")
+    p.add_argument("spec", type=path_arg, help="campaign TOML (base scenario, grid, Monte Carlo)")
+    p.add_argument("--out", type=path_arg, required=True, help="the campaign folder")
     p.add_argument("--workers", type=int, help="local processes (default: every core)")
     p.add_argument("--scheduler", help="run on Dask: tcp://HOST:PORT of a scheduler whose "
                                        "workers have this package, or `local` for a "
@@ -346,19 +372,19 @@ def _main(argv: list[str] | None) -> int:
     p.set_defaults(func=cmd_campaign)
     p = sub.add_parser("replay", help="a recorded run's sensor frames into a controller; "
                                       "its commands against the recorded ones")
-    p.add_argument("log", type=Path, help="can.log of a run folder, or a BLF/ASC/TRC/MF4 file")
+    p.add_argument("log", type=path_arg, help="can.log of a run folder, or a BLF/ASC/TRC/MF4 file")
     p.add_argument("--controller", help="the law to replay (default: the recorded run's)")
-    p.add_argument("--scenario", type=Path, help="default: scenario.toml beside the log")
+    p.add_argument("--scenario", type=path_arg, help="default: scenario.toml beside the log")
     p.add_argument("--pace", choices=("fast", "recorded"), default="fast",
                    help="as fast as possible (default) or with the recorded timing")
     p.add_argument("--tolerance", type=float,
                    help="exit 1 if a command differs by more than this many N (or one is "
                         "missing); without it the comparison is reported only")
-    p.add_argument("--out", type=Path, help="folder for replay.json and replay.npz")
+    p.add_argument("--out", type=path_arg, help="folder for replay.json and replay.npz")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_replay)
     p = sub.add_parser("view", help="serve a run's recording.rrd in Rerun's web viewer")
-    p.add_argument("run", type=Path, help="run folder (or an .rrd file)")
+    p.add_argument("run", type=path_arg, help="run folder (or an .rrd file)")
     p.add_argument("--port", type=int, default=9876, help="gRPC port")
     p.add_argument("--web-port", type=int, default=9090, help="HTTP port of the web viewer")
     p.set_defaults(func=cmd_view)
@@ -370,14 +396,17 @@ def _main(argv: list[str] | None) -> int:
                    help="instead: hil rig in real time, deadline misses and latency")
     p.add_argument("--rig-duration", type=float, default=30.0, help="seconds (with --rig)")
     p.add_argument("--rate", type=float, help="control rate, Hz (with --rig; default 1000)")
-    p.add_argument("--out", type=Path,
+    p.add_argument("--out", type=path_arg,
                    help="where bench.json and bench.md go (default runs/bench); with --rig, "
                         "rig_bench.json, rig_bench.md and the rigs' run folders (default "
                         "runs/bench-rig)")
     p.add_argument("--rounds", type=int, default=3,
                    help="with --rig: interleaved rounds of floor, hil_udp and udp_multicast")
     p.set_defaults(func=cmd_bench)
-    a = ap.parse_args(argv)
+    try:
+        a = ap.parse_args(argv)
+    except SystemExit as done:            # argparse's usage error (exit 2) or --help (0)
+        return done.code if isinstance(done.code, int) else 2
     setup_logging(a.log_level)
     if a.command != "rig":
         raise_on_stop_signals()

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import stat
 import tomllib
 import types
 import typing
@@ -41,10 +43,23 @@ def finite(field: str, value: float, *, positive: bool = False, nonneg: bool = F
         require(value >= 0, field, value, "must be >= 0")
 
 
+def within(field: str, value: float, lo: float, hi: float, unit: str, *,
+           open_low: bool = False) -> None:
+    """A physical setting: a finite number in [lo, hi] (or (lo, hi] with `open_low`) of `unit`.
+    The bounds are generous for any road vehicle; they keep out what overflows the models."""
+    finite(field, value)
+    ok = (lo < value if open_low else lo <= value) and value <= hi
+    require(ok, field, value, f"must be within {'(' if open_low else '['}{lo:g}, {hi:g}] {unit}")
+
+
+MAX_RATE_HZ = 100_000.0
+
+
 def loop_rate(field: str, rate_hz: float) -> None:
-    """A loop rate must be a finite number of at least 1 Hz."""
+    """A loop rate must be a finite number from 1 Hz to 100 kHz."""
     finite(field, rate_hz)
     require(rate_hz >= 1.0, field, rate_hz, "must be at least 1 Hz")
+    require(rate_hz <= MAX_RATE_HZ, field, rate_hz, f"must be at most {MAX_RATE_HZ:g} Hz")
 
 
 def _coerce(tp: Any, value: Any, field: str) -> Any:
@@ -108,9 +123,28 @@ def as_dict(obj: Any) -> dict:
     return dataclasses.asdict(obj)
 
 
+MAX_INPUT_BYTES = 16 << 20       # a scenario, faults or key file: far beyond any real one
+
+
+def regular_file(path: str | Path, what: str) -> Path:
+    """An input file that is a regular file of sane size: a FIFO would block the read, a device
+    (/dev/zero) never end it; either is a `ConfigError` naming `what`."""
+    p = Path(path)
+    require(str(path) != "", what, str(path), "is empty: name a file")
+    try:
+        st = p.stat()
+    except OSError as err:
+        raise ConfigError(what, str(p), f"cannot be read ({err.strerror})") from None
+    require(stat.S_ISREG(st.st_mode), what, str(p),
+            "is not a regular file (a folder, a FIFO or a device cannot be read as one)")
+    require(st.st_size <= MAX_INPUT_BYTES, what, str(p),
+            f"is {st.st_size} bytes; at most {MAX_INPUT_BYTES} are read")
+    return p
+
+
 def load_toml(path: str | Path, what: str = "scenario") -> dict:
     """Read a TOML file; an unreadable or malformed file is a `ConfigError` naming it."""
-    p = Path(path)
+    p = regular_file(path, what)
     try:
         with p.open("rb") as fh:
             return tomllib.load(fh)
@@ -124,11 +158,40 @@ def load_toml(path: str | Path, what: str = "scenario") -> dict:
 
 
 def output_folder(path: str | Path, field: str = "out") -> Path:
-    """A folder to write into: it may exist as a folder, never as a file."""
+    """A folder to write into: it may exist as a folder, never as a file, and its nearest
+    existing folder must take writing (a read-only file system, say, is found here)."""
+    require(str(path).strip() != "", field, str(path), "is empty: name a folder")
     p = Path(path)
     require(not p.exists() or p.is_dir(), field, str(p), "is a file, not a folder")
-    for parent in p.parents:
+    for parent in (p, *p.parents):
         if parent.exists():
             require(parent.is_dir(), field, str(p), f"{parent} is a file, not a folder")
+            require(os.access(parent, os.W_OK | os.X_OK) and not _read_only_fs(parent), field,
+                    str(p), f"{parent} cannot be written")
             break
     return p
+
+
+def output_file(path: str | Path, field: str) -> Path:
+    """A file to write after a run (JUnit XML, say), checked before it: its folder exists and
+    takes writing, and the path is no folder; nothing is left behind by the check."""
+    require(str(path).strip() != "", field, str(path), "is empty: name a file")
+    p = Path(path)
+    require(not p.is_dir(), field, str(p), "is a folder, not a file")
+    require(p.parent.is_dir(), field, str(p), f"its folder {p.parent} does not exist")
+    existed = p.exists()
+    try:
+        with open(p, "a"):
+            pass
+    except OSError as err:
+        raise ConfigError(field, str(p), f"cannot be written ({err.strerror})") from None
+    if not existed:
+        p.unlink(missing_ok=True)
+    return p
+
+
+def _read_only_fs(path: Path) -> bool:
+    try:
+        return bool(os.statvfs(path).f_flag & os.ST_RDONLY)
+    except OSError:
+        return False

@@ -13,11 +13,10 @@ import sys
 import time
 
 import can
-import numpy as np
 import pytest
 
 from suspension_hil.runtime.lifecycle import Mode
-from tests.helpers.rig import (HIL, PORT, ROOT, Follower, codec, frame, metrics, node_pid,
+from tests.helpers.rig import (PORT, Follower, codec, frame, metrics, node_pid,
                                parse_log, rig, scenario_file, start_rig, wait_for)
 
 pytestmark = pytest.mark.rig

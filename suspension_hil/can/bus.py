@@ -147,6 +147,12 @@ def open_bus(config: BusConfig = BusConfig(), **extra) -> can.BusABC:
     return OwnFrameFilter(bus) if kwargs["interface"] == "udp_multicast" else bus
 
 
+def probe(config: BusConfig = BusConfig()) -> None:
+    """Open the bus once and close it: what only opening finds (an interface scope that names
+    no interface, say) is a ConfigError before anything starts."""
+    open_bus(config).shutdown()
+
+
 class OwnFrameFilter(can.BusABC):
     """Drops the frames a bus hears of its own sending (multicast loops them back)."""
 

@@ -18,7 +18,7 @@ from suspension_hil.can.busload import DEFAULT_BITRATE
 from suspension_hil.can.codec import Codec, Decoded, Encoded
 from suspension_hil.can.monitor import MonitorConfig, Receiver
 from suspension_hil.can.secoc import load_key
-from suspension_hil.config import finite, require
+from suspension_hil.config import require, within
 
 log = logging.getLogger(__name__)
 # What python-can transports raise on what came off the wire (udp_multicast's msgpack unpacking
@@ -39,8 +39,9 @@ class LinkConfig:
 
     def __post_init__(self):
         require(self.nominal_bitrate > 0, "nominal_bitrate", self.nominal_bitrate, "must be > 0")
-        for name in ("status_period_s", "peer_timeout_s", "lost_peer_s", "startup_timeout_s"):
-            finite(name, getattr(self, name), positive=True)
+        within("status_period_s", self.status_period_s, 0.0, 10.0, "s", open_low=True)
+        for name in ("peer_timeout_s", "lost_peer_s", "startup_timeout_s"):
+            within(name, getattr(self, name), 0.0, 3600.0, "s", open_low=True)
         load_key(self.secoc_key_file)        # a bad key file is named before any run
 
     @property

@@ -19,9 +19,8 @@ from __future__ import annotations
 import hashlib
 import hmac
 import struct
-from pathlib import Path
 
-from suspension_hil.config import ConfigError
+from suspension_hil.config import ConfigError, regular_file
 
 AUTHENTICATED = {"ForceCommand": (6, 2)}    # message -> (first byte, bytes) of its MAC
 MAC_FROM, MAC_TO = 1, 6                    # the bytes the MAC covers besides ID and freshness
@@ -33,7 +32,7 @@ def load_key(path: str | None) -> bytes | None:
     if path is None:
         return None
     try:
-        text = Path(path).read_text().strip()
+        text = regular_file(path, "link.secoc_key_file").read_text().strip()
         key = bytes.fromhex(text)
     except (OSError, UnicodeDecodeError, ValueError) as err:
         raise ConfigError("link.secoc_key_file", path, f"not a readable hex key ({err})") from None

@@ -15,9 +15,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.linalg import expm
 
-from suspension_hil.config import finite
+from suspension_hil.config import finite, within
 
 GRAVITY = 9.81  # m/s^2
+
+
+# what any road vehicle's quarter car lies within (a motorbike's to a truck's, generously)
+PHYSICAL_RANGES = {"ms_kg": (0.0, 20_000.0, "kg"), "mu_kg": (0.0, 5_000.0, "kg"),
+                   "ks_n_per_m": (0.0, 1e7, "N/m"), "kt_n_per_m": (0.0, 1e8, "N/m"),
+                   "cs_n_s_per_m": (0.0, 1e6, "N s/m"), "ct_n_s_per_m": (0.0, 1e5, "N s/m")}
 
 
 @dataclass(frozen=True)
@@ -32,14 +38,13 @@ class QuarterCarParams:
     ct_n_s_per_m: float = 0.0     # tyre damping (not in Table 2)
 
     def __post_init__(self):
-        for name in ("ms_kg", "mu_kg", "ks_n_per_m", "kt_n_per_m"):
-            finite(name, getattr(self, name), positive=True)
-        for name in ("cs_n_s_per_m", "ct_n_s_per_m"):
-            finite(name, getattr(self, name), nonneg=True)
+        for name, (lo, hi, unit) in PHYSICAL_RANGES.items():
+            within(name, getattr(self, name), lo, hi, unit, open_low=lo == 0 and name in (
+                "ms_kg", "mu_kg", "ks_n_per_m", "kt_n_per_m"))
 
     def with_sprung_mass_scale(self, scale: float) -> "QuarterCarParams":
         """The same car carrying a payload: ms multiplied by `scale`."""
-        finite("sprung_mass_scale", scale, positive=True)
+        within("sprung_mass_scale", scale, 0.0, 20.0, "(times ms)", open_low=True)
         return replace(self, ms_kg=self.ms_kg * scale)
 
 
