@@ -179,3 +179,41 @@ def test_the_layout_follows_the_dbc_file(tmp_path):
     back = codec.decode(enc.frame_id, enc.data).values
     assert back == msg.decode(enc.data, decode_choices=False)
     assert back["BodyAcc"] == pytest.approx(12.3, abs=0.002)
+
+
+_ODD_DBC = """VERSION ""
+NS_ :
+BS_:
+BU_: A B
+BO_ 291 Odd: 8 A
+ SG_ Wide : 0|8@1+ (1,0) [0|1000] "" B
+ SG_ Absent : 8|12@1- (0.1,0) [0|0] "" B
+ SG_ Fine : 24|16@1+ (0.5,10) [10|20] "" B
+BO_ 2147483939 OddExt: 8 A
+ SG_ Other : 0|8@1+ (1,0) [0|255] "" B
+"""
+
+
+def test_a_value_beyond_the_bit_field_is_clamped_to_it_never_wrapped(tmp_path):
+    """Where the DBC range is absent (Absent) or wider than the field can hold (Wide), the
+    codec clamps to the field and says so; cantools itself refuses such a value."""
+    import cantools
+    path = tmp_path / "odd.dbc"
+    path.write_text(_ODD_DBC)
+    codec = Codec.from_file(path)
+    enc = codec.encode("Odd", {"Wide": 700, "Absent": -1e6, "Fine": 15.5})
+    assert set(enc.clamped) == {"Wide", "Absent"}
+    back = codec.decode(0x123, enc.data).values
+    assert back["Wide"] == 255 and back["Absent"] == pytest.approx(-204.8) and back["Fine"] == 15.5
+    msg = cantools.database.load_file(str(path)).get_message_by_name("Odd")
+    with pytest.raises(Exception):
+        msg.encode({"Wide": 700, "Absent": 0, "Fine": 15.5}, strict=False)
+
+
+def test_a_standard_and_an_extended_id_of_one_number_are_two_messages(tmp_path):
+    path = tmp_path / "odd.dbc"
+    path.write_text(_ODD_DBC)
+    codec = Codec.from_file(path)
+    assert codec.decode(0x123, bytes(8)).name == "Odd"
+    assert codec.decode(0x123, bytes(8), extended=True).name == "OddExt"
+    assert codec.decode(0x124, bytes(8), extended=True).status is DecodeStatus.UNKNOWN_ID

@@ -434,3 +434,22 @@ def test_the_verdict_holds_against_the_link_only_what_its_frames_did():
     tripped = link_verdict(link(1), {}, lifecycle, complete=True)
     assert tripped["control_touched"] == ["the controller degraded"]
     assert tripped["failure"] == "link disturbed by frames nobody injected and the controller degraded"
+
+
+def test_an_unarmed_fault_bus_injects_nothing_until_its_run_starts():
+    """The plant's fault bus is built unarmed: its wait phase draws nothing from the seeded
+    rules, so a run's faults do not depend on how long the peer took to come up."""
+    channel = uuid.uuid4().hex
+    rules = parse_rules([{"kind": "drop", "ids": [0x100], "probability": 1.0}])
+    tx = FaultBus(can.Bus(interface="virtual", channel=channel), rules, 1, armed=False)
+    rx = can.Bus(interface="virtual", channel=channel)
+    try:
+        msg = can.Message(arbitration_id=0x100, data=b"\x01", is_extended_id=False)
+        tx.send(msg)
+        assert rx.recv(0.1) is not None and tx.total("drop") == 0
+        tx.start()
+        tx.send(msg)
+        assert rx.recv(0.1) is None and tx.total("drop") == 1
+    finally:
+        tx.shutdown()
+        rx.shutdown()

@@ -78,3 +78,61 @@ def test_another_controller_replayed_shows_where_and_how_much_it_differs(recorde
     assert r.returncode == 1, r.stderr                    # commands differ by more than 1 N
     assert result["law"] == "lqr-comfort" and result["identical"] < result["recorded"] // 2
     assert result["max_abs_diff_n"] > 1.0 and result["first_difference"] is not None
+
+
+@pytest.mark.unit
+def test_a_log_cut_in_its_last_line_is_read_to_its_last_whole_line_and_says_so(tmp_path):
+    log = tmp_path / "can.log"
+    log.write_text("(1.000000) can0 100#0011223344556677\n(1.001000) can0 101#0011223344556677\n"
+                   "(1.002000) can0 100#00112")
+    contents = read_log(log)
+    assert len(contents.frames) == 2 and contents.lines == 2
+    assert contents.cut == "(1.002000) can0 100#00112"
+    assert "cut short, left out" in contents.summary(log)
+    from suspension_hil.rig.report import log_counts
+    assert log_counts(log) == {"100": 1, "101": 1}
+
+
+@pytest.mark.unit
+def test_a_can_log_write_that_fails_is_cut_back_to_its_last_whole_line(tmp_path, monkeypatch):
+    """The second batch's write gets half through and then the disk is full: can.log keeps
+    the first batch whole, the logger says how many frames it received and did not write."""
+    import errno
+    import os
+    import uuid
+
+    import can
+
+    from suspension_hil.rig import canlog
+    from suspension_hil.rig.watcher import BusWatcher
+    channel = uuid.uuid4().hex
+    rx, tx = (can.Bus(interface="virtual", channel=channel) for _ in range(2))
+    calls = []
+    real_write = os.write
+
+    def failing_write(fd, data):
+        calls.append(len(data))
+        if len(calls) == 2:
+            real_write(fd, bytes(data[:len(data) // 2]))
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_write(fd, data)
+    monkeypatch.setattr(canlog.os, "write", failing_write)
+    path = tmp_path / "can.log"
+    log = canlog.CanLog(rx, path, "can0", BusWatcher(1000.0), batch_s=0.01)
+    log._stop.set()                    # one batch per drain, driven here by hand
+    for batch in range(3):
+        for k in range(5):
+            tx.send(can.Message(arbitration_id=0x100, data=bytes([batch, k]),
+                                is_extended_id=False))
+        log._queue.put(log._drain())
+        log.frames += 5
+    log._queue.put(None)
+    log._write()
+    log._threads = ()
+    figures = log.stop()
+    rx.shutdown()
+    tx.shutdown()
+    contents = read_log(path)
+    assert len(contents.frames) == 5 and not contents.cut
+    assert figures["written"] == 5 and figures["not_written"] == 10
+    assert "No space left on device" in figures["failure"]

@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 import uuid
 from pathlib import Path
 
@@ -240,4 +241,88 @@ def test_hil_udp_takes_no_unicast_and_counts_datagrams_that_are_not_frames():
         assert msg is not None and msg.arbitration_id == 0x100 and bytes(msg.data) == b"\x01"
         assert listener.garbage == 4
     finally:
+        listener.shutdown()
+
+
+@pytest.mark.rig
+@pytest.mark.parametrize("kwargs, words", [
+    ({"channel": "vcan0"}, "not an IPv6 address"),
+    ({"channel": "ff02::1"}, "not an interface-local"),
+    ({"channel": LOOPBACK_GROUP, "port": "abc"}, "port 'abc' is not a number"),
+    ({"channel": LOOPBACK_GROUP, "port": 0}, "not a UDP port"),
+    ({"channel": LOOPBACK_GROUP, "interface_name": "lo"}, "carries no multicast"),
+    ({"channel": LOOPBACK_GROUP, "interface_name": "nosuchif"}, "no such network interface"),
+    ({"channel": LOOPBACK_GROUP + "%nosuchif"}, "no such network interface"),
+    ({"channel": LOOPBACK_GROUP, "sender": "nobody"}, "sender 'nobody' unknown"),
+])
+def test_hil_udp_refuses_bad_options_with_python_cans_typed_error(kwargs, words):
+    from suspension_hil.can.lean import LeanUdpBus
+    with pytest.raises(can.CanInitializationError, match=words):
+        LeanUdpBus(**kwargs)
+
+
+@pytest.mark.rig
+@pytest.mark.parametrize("msg, words", [
+    (can.Message(arbitration_id=1 << 32, data=b""), "beyond a 29-bit"),
+    (can.Message(arbitration_id=0x12345, is_extended_id=False, data=b""), "beyond a 11-bit"),
+    (can.Message(arbitration_id=0x100, is_extended_id=False, dlc=8, data=b"\x01\x02"),
+     "DLC 8 but 2 data bytes"),
+    (can.Message(arbitration_id=0x100, is_extended_id=False, is_fd=True, data=bytes(12)),
+     "classic CAN"),
+])
+def test_hil_udp_refuses_at_send_what_it_cannot_carry(msg, words):
+    bus = _lean("tool", port=41700 + os.getpid() % 10000)
+    try:
+        with pytest.raises(can.CanOperationError, match=words):
+            bus.send(msg)
+    finally:
+        bus.shutdown()
+
+
+@pytest.mark.rig
+def test_hil_udp_takes_unknown_flag_bits_and_ids_beyond_their_format_for_garbage():
+    import socket as so
+    from suspension_hil.can.lean import HEADER, MAGIC, group_of, multicast_interface
+    port = 41900 + os.getpid() % 10000
+    listener = _lean(port=port)
+    try:
+        index = multicast_interface()
+        with so.socket(so.AF_INET6, so.SOCK_DGRAM) as s:
+            s.setsockopt(so.IPPROTO_IPV6, so.IPV6_MULTICAST_HOPS, 0)
+            s.setsockopt(so.IPPROTO_IPV6, so.IPV6_MULTICAST_IF, index)
+            to = (group_of(LOOPBACK_GROUP, "tool"), port, 0, index)
+            for junk in (HEADER.pack(MAGIC, 0x80, 1, 0x100) + b"\x01",     # unknown flag bit
+                         HEADER.pack(MAGIC, 0, 1, 0x800) + b"\x01",        # standard ID > 0x7FF
+                         HEADER.pack(MAGIC, 1, 1, 0x20000000) + b"\x01"):  # extended > 29 bits
+                s.sendto(junk, to)
+            s.sendto(HEADER.pack(MAGIC, 0, 1, 0x7FF) + b"\x01", to)
+        msg = listener.recv(1.0)
+        assert msg is not None and msg.arbitration_id == 0x7FF
+        assert listener.garbage == 3 and listener.kernel_drops == 0
+    finally:
+        listener.shutdown()
+
+
+@pytest.mark.rig
+def test_hil_udp_counts_what_the_kernel_dropped_on_a_full_socket():
+    """A listener with a small buffer that nobody reads while 5000 frames come: the kernel
+    drops most, and SO_RXQ_OVFL says how many, which with those read adds up to those sent."""
+    port = 42100 + os.getpid() % 10000
+    from suspension_hil.can.lean import LeanUdpBus
+    listener = LeanUdpBus(LOOPBACK_GROUP, port=port, receive_buffer_bytes=4096)
+    sender = _lean("tool", port=port)
+    try:
+        for k in range(5000):
+            sender.send(can.Message(arbitration_id=0x100, data=k.to_bytes(2, "big"),
+                                    is_extended_id=False))
+        time.sleep(0.2)
+        got = len(listener.drain())
+        # the kernel tells the count with the next datagram it queues
+        sender.send(can.Message(arbitration_id=0x101, data=b"\x00", is_extended_id=False))
+        time.sleep(0.2)
+        got += len(listener.drain())
+        assert listener.kernel_drops > 0 and got + listener.kernel_drops == 5001, (
+            got, listener.kernel_drops)
+    finally:
+        sender.shutdown()
         listener.shutdown()
