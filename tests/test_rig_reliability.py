@@ -345,6 +345,11 @@ def test_a_disk_that_fills_stops_the_rig_with_a_clear_error_and_no_traceback(tmp
             codes = set(found.groups()) if found else {"none in the message"}
         # stopped, not killed: each wrote its files or said it could not (5)
         assert codes <= {"0", "5"}, r.stderr
+        log = out / "can.log"                # cut back to its last whole line, readable
+        assert log.read_bytes().endswith(b"\n")
+        from suspension_hil.rig.replay import read_log
+        contents = read_log(log)
+        assert contents.frames and not contents.cut and contents.lines == len(parse_log(log))
     finally:
         if mounted:
             subprocess.run(["umount", str(disk)])
