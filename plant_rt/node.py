@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from plant_rt.plant import Plant, PlantConfig, PlantSample
+from suspension_hil.fmu.model import FmuStepError
 from suspension_hil.can.link import Link, LinkConfig
 from suspension_hil.can.preview import HEIGHTS, SAMPLES, preview_values
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig, percentiles_us
@@ -79,6 +80,7 @@ class PlantNode:
         self.start_signal: dict | None = None      # the frame that started the run
         self.run_started_at: float | None = None   # time.monotonic(): shared by the nodes
         self.run_ended_at: float | None = None
+        self.fmu_report: dict | None = None        # a vehicle FMU's, kept when it is freed
         self.loop = PeriodicLoop(self.period, timing, steps, wait=self.handle, clock=clock)
         self._last_latency_us = float("nan")
         self._link_ranges = [link.codec.signal_range("SensorFrame", s) for s in SENSOR_SIGNALS]
@@ -171,7 +173,11 @@ class PlantNode:
         force_cmd = self._command if valid else 0.0
         self.events.commands_applied += valid
         self.mode = Mode.DEGRADED if self.fail_safe else Mode.ACTIVE
-        sample = self.plant.cycle(force_cmd)
+        try:
+            sample = self.plant.cycle(force_cmd)
+        except FmuStepError as err:            # the vehicle FMU failed: safe state, then stop
+            self._model_failed(k, str(err))
+            return
         self.saturated = abs(sample.force) >= self.config.actuator.force_limit_n
         flags = sample.clip_flags | self._beyond_link(sample.measured)
         if self.plant.preview is not None and k % SAMPLES == 0:
@@ -190,6 +196,18 @@ class PlantNode:
         self._awaiting_answer = sent is not None
         self._record(k, force_cmd, sample, flags, miss)
         self.status(now)
+
+    def _model_failed(self, k: int, why: str) -> None:
+        """No vehicle to step: the fail-safe is engaged and said on the bus, and the run ends
+        here, named; the files are written as after any stop."""
+        if not self.fail_safe:
+            self.fail_safe = True
+            self.events.fail_safe_engaged += 1
+        self.events.log.append((k, f"fail-safe engaged: {why}"))
+        self.mode = Mode.DEGRADED
+        self.status(self.clock(), Mode.DEGRADED)
+        log.error("plant: %s", why)
+        self.stop(StopReason.MODEL_FAILED, why)
 
     def _beyond_link(self, measured) -> int:
         """SensorClipFlags bits of the values the link's range clamps (DBC: "clipped by the ADC
@@ -300,6 +318,10 @@ class PlantNode:
 
     def finish(self) -> dict:
         self.mode = Mode.STOPPED
+        close = getattr(self.plant.car, "close", None)
+        if close is not None:                      # a vehicle FMU: terminated, freed
+            self.fmu_report = self.plant.car.model.report()
+            close()
         for _ in range(3):
             self.status(self.clock(), Mode.STOPPED)
         return self.report()
@@ -319,11 +341,16 @@ class PlantNode:
                 "events": e.log,
                 "sensor_clipped": self.plant.sensors.clipped.tolist(),
                 "link": self.link.report(),
-                "faults": self.faults.report() if self.faults is not None else {}}
+                "faults": self.faults.report() if self.faults is not None else {},
+                "fmu": self.fmu_report if self.fmu_report is not None else (
+                    self.plant.car.model.report() if self.plant.config_fmu else None)}
 
     def save(self, out) -> None:
         stats = self.loop.stats                 # the loop's own per-cycle figures beside the trace
         for name in ("lateness_us", "compute_us", "cpu_work_us", "cpu_wait_us"):
             self.trace.arrays[f"loop_{name}"] = getattr(stats, name)
         self.trace.save(out / "plant_trace.npz")
-        write_json(out / "plant.json", self.report())
+        report = self.report()
+        write_json(out / "plant.json", report)
+        if report["fmu"]:                       # what repeats the run: file, hash, start values
+            write_json(out / "fmu.json", report["fmu"])

@@ -12,7 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from suspension_hil.config import loop_rate, within
+from suspension_hil.config import loop_rate, require, within
+from suspension_hil.fmu.vehicle import FmuVariables, check_start
 from plant_rt.actuator import Actuator, ActuatorConfig
 from plant_rt.preview import PreviewConfig, preview_heights
 from plant_rt.quarter_car import QuarterCar
@@ -31,9 +32,17 @@ class PlantConfig:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
     preview: PreviewConfig = field(default_factory=PreviewConfig)   # the road ahead (optional)
+    fmu: str | None = None           # a vehicle FMU in the quarter car's place (fmu.vehicle)
+    fmu_start: dict = field(default_factory=dict)    # its start values by variable name
+    fmu_variables: FmuVariables = field(default_factory=FmuVariables)   # its names for roles
 
     def __post_init__(self):
         loop_rate("rate_hz", self.rate_hz)
+        require(self.fmu is None or (isinstance(self.fmu, str) and self.fmu != ""), "fmu",
+                self.fmu, "must name an .fmu file")
+        require(isinstance(self.fmu_start, dict), "fmu_start", self.fmu_start,
+                "must be a table of start values")
+        check_start(self.fmu_start)
         within("sprung_mass_scale", self.sprung_mass_scale, 0.0, 20.0, "(times ms)",
                open_low=True)
         parse_road(self.road, self.speed_kmh, 0)  # validates road and speed
@@ -75,7 +84,12 @@ class Plant:
         self.cfg = cfg
         self.dt = 1.0 / cfg.rate_hz
         road_seed, noise_seed = seeds(seed)
-        self.car = QuarterCar(cfg.actual_params(), self.dt)
+        if cfg.fmu:
+            from suspension_hil.fmu.vehicle import FmuVehicle
+            self.car = FmuVehicle(cfg, self.dt, steps)
+        else:
+            self.car = QuarterCar(cfg.actual_params(), self.dt)
+        self._fmu = self.config_fmu = bool(cfg.fmu)
         self.actuator = Actuator(cfg.actuator, self.dt)
         self.sensors = Sensors(cfg.sensors, noise_seed)
         road = cfg.road_spec(road_seed)
@@ -86,7 +100,7 @@ class Plant:
         if cfg.preview.enabled:
             self.preview = preview_heights(cfg.preview, road, road.speed_mps, self.dt, steps,
                                            preview_seed(seed)).tolist()
-        p = self.car.params
+        p = cfg.actual_params()          # the tyre's load from the scenario's car
         self._kt_ct = (p.kt_n_per_m / static_tyre_load(p), p.ct_n_s_per_m / static_tyre_load(p))
         self.k = 0
 
@@ -96,7 +110,9 @@ class Plant:
         force = self.actuator.step(command)
         car = self.car
         x = car.x
-        y_true = car.outputs(force)
+        if self._fmu:
+            car.height = self.road[min(self.k, len(self.road) - 1)]
+        y_true = car.sample(force, w)
         measured, flags = self.sensors.measure(y_true)
         car.step(force, w)
         self.k += 1

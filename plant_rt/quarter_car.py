@@ -36,6 +36,10 @@ class QuarterCar:
         return tuple(c0 * x0 + c1 * x1 + c2 * x2 + c3 * x3 + d * force
                      for c0, c1, c2, c3, d in self._output_rows)
 
+    def sample(self, force: float, road_velocity: float) -> tuple[float, float, float]:
+        """The outputs at this cycle (the road velocity does not feed through here)."""
+        return self.outputs(force)
+
     def step(self, force: float, road_velocity: float) -> tuple[float, float, float, float]:
         x0, x1, x2, x3 = self.x
         self.x = tuple(a0 * x0 + a1 * x1 + a2 * x2 + a3 * x3 + b * force + e * road_velocity

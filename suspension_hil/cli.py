@@ -21,6 +21,7 @@ OPTION_PATHS = {
     "rate": [("plant", "rate_hz"), ("controller", "rate_hz")],
     "sprung_mass_scale": [("plant", "sprung_mass_scale")],
     "controller": [("controller", "law")],
+    "plant_fmu": [("plant", "fmu")],
 }
 
 
@@ -38,6 +39,8 @@ def _sim_overrides(a: argparse.Namespace) -> dict:
         out["run"]["offline_link"] = True
     for option, paths in OPTION_PATHS.items():
         value = getattr(a, option)
+        if option == "plant_fmu" and value is not None:
+            value = str(Path(value).resolve())     # the nodes read it from the run folder
         if value is not None:
             for section, key in paths:
                 out[section][key] = value
@@ -64,12 +67,32 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
                    help="payload the controller does not know: plant ms times this")
     p.add_argument("--adaptation", choices=("literal", "bounded"),
                    help="adaptive law of both FAPISMC presets")
+    p.add_argument("--plant-fmu", type=path_arg, metavar="FILE",
+                   help="a vehicle FMU (FMI 2.0/3.0 co-simulation) in the quarter car's place")
+
+
+def scenario_data(path: Path | None) -> dict:
+    """A scenario file's tables, its plant's FMU path made absolute from the file's folder
+    (the run folder's resolved scenario must find it from anywhere)."""
+    data = load_toml(path) if path else {}
+    fmu = (data.get("plant") or {}).get("fmu") if isinstance(data.get("plant"), dict) else None
+    if isinstance(fmu, str) and fmu and not Path(fmu).is_absolute():
+        data["plant"]["fmu"] = str((Path(path).parent / fmu).resolve())
+    return data
 
 
 def scenario_from_args(a: argparse.Namespace):
     from suspension_hil.scenario import resolve
-    data = load_toml(a.scenario) if a.scenario else {}
-    return resolve(data, _sim_overrides(a))
+    s = resolve(scenario_data(a.scenario), _sim_overrides(a))
+    _check_fmu(s)
+    return s
+
+
+def _check_fmu(s) -> None:
+    """A plant FMU is loaded, checked against its roles and instantiated once before a run."""
+    if s.plant.fmu:
+        from suspension_hil.fmu.vehicle import FmuVehicle
+        FmuVehicle(s.plant, 1.0 / s.plant.rate_hz, 1).close()
 
 
 def _note_blind_preview(command: str, s) -> None:
@@ -83,7 +106,7 @@ def cmd_sim(a: argparse.Namespace) -> int:
     from suspension_hil.checks import evaluate, failed, table_md, write_junit
     from suspension_hil.sim.metrics import physical_metrics
     from suspension_hil.rig.runfolder import write_run
-    from suspension_hil.runtime.record import dumps_json
+    from suspension_hil.runtime.record import dumps_json, write_json
     from suspension_hil.sim.lockstep import simulate
     s = scenario_from_args(a)
     _note_blind_preview("hil sim", s)
@@ -91,13 +114,23 @@ def cmd_sim(a: argparse.Namespace) -> int:
         output_folder(a.out)
     if a.junit:
         output_file(a.junit, "junit")
-    trace = simulate(s)
+    from suspension_hil.fmu.model import FmuStepError
+    try:
+        trace = simulate(s)
+    except FmuStepError as err:
+        print(f"hil sim: the plant's FMU failed: {err}", file=sys.stderr)
+        return 1
     result = {"metrics": physical_metrics(trace, s.plant.rate_hz), "scenario": s.to_dict()}
     result["checks"] = evaluate(s.checks, result["metrics"])          # offline: metrics only
     if a.junit:
         write_junit(a.junit, f"hil sim {s.controller.law}", result["checks"])
     if a.out:
         write_run(a.out, s.to_dict(), result["metrics"], trace)
+        if s.plant.fmu:
+            from suspension_hil.fmu.vehicle import FmuVehicle
+            vehicle = FmuVehicle(s.plant, 1.0 / s.plant.rate_hz, 1)
+            write_json(a.out / "fmu.json", vehicle.model.info.to_dict())
+            vehicle.close()
         if not a.no_trace:
             from suspension_hil.rig.launcher import recording_id
             from suspension_hil.sim.lockstep import record
@@ -129,7 +162,7 @@ def cmd_rig(a: argparse.Namespace) -> int:
     if external:
         a.controller = None
     a_overrides = _sim_overrides(a)
-    data = load_toml(a.scenario) if a.scenario else {}
+    data = scenario_data(a.scenario)
     if a.faults:
         faults = load_toml(a.faults, "faults")
         if set(faults) != {"faults"}:
@@ -138,6 +171,7 @@ def cmd_rig(a: argparse.Namespace) -> int:
         data = {**data, "faults": faults.get("faults", [])}
     from suspension_hil.scenario import resolve
     s = resolve(data, _merge(a_overrides, bus_overrides(a)))
+    _check_fmu(s)
     from suspension_hil.rig.canlog import check_desk_log
     for path in a.log or ():
         check_desk_log(path)
@@ -192,6 +226,21 @@ def _check_rig_outputs(out: Path, junit: Path | None, desk_logs) -> None:
             output_file(path, "--log")
         else:
             output_folder(path.parent, "--log")
+
+
+def cmd_export_fmu(a: argparse.Namespace) -> int:
+    from fmpy.validation import validate_fmu
+    from suspension_hil.fmu.build import FmuBuildError, build_fmu, quarter_car_spec
+    output_file(a.out, "out")
+    try:
+        path = build_fmu(quarter_car_spec(), a.out, a.fmi_version)
+    except FmuBuildError as err:
+        print(f"hil export-fmu: error: {err}", file=sys.stderr)
+        return 1
+    problems = validate_fmu(str(path))
+    print(f"{path}: the quarter car as an FMI {a.fmi_version} co-simulation FMU; validated by "
+          f"FMPy: {'no problems' if not problems else '; '.join(problems)}")
+    return 1 if problems else 0
 
 
 def cmd_campaign(a: argparse.Namespace) -> int:
@@ -383,6 +432,10 @@ def _main(argv: list[str] | None) -> int:
     p.add_argument("--out", type=path_arg, help="folder for replay.json and replay.npz")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_replay)
+    p = sub.add_parser("export-fmu", help="the plant's quarter car as an FMU any FMI tool loads")
+    p.add_argument("out", type=path_arg, help="the .fmu file to write")
+    p.add_argument("--fmi-version", choices=("2.0", "3.0"), default="2.0")
+    p.set_defaults(func=cmd_export_fmu)
     p = sub.add_parser("view", help="serve a run's recording.rrd in Rerun's web viewer")
     p.add_argument("run", type=path_arg, help="run folder (or an .rrd file)")
     p.add_argument("--port", type=int, default=9876, help="gRPC port")

@@ -224,3 +224,40 @@ def trace_bench(cycles: int = 5000, rig_duration_s: float = 20.0) -> dict:
         print(f"rig {'with' if trace else 'without'} the recorder:")
         result["rig"][label] = rig_run(rig_duration_s, 1000.0, trace=trace)
     return result
+
+
+def plant_cycle_us(cycles: int, out_dir) -> dict:
+    """Thread CPU time (µs) of one plant cycle (actuator, vehicle, sensors) with the native
+    quarter car and with the same car as an FMI 2.0 and a 3.0 co-simulation FMU (built here),
+    in interleaved blocks of 100 cycles with a 1 ms sleep before each, as in the real-time loop
+    (caches are cold after the sleep). The FMU's cost over the native one is the difference of
+    the medians, in this one run."""
+    from pathlib import Path
+    from plant_rt.plant import Plant
+    from suspension_hil.fmu.build import build_fmu, quarter_car_spec
+    out_dir = Path(out_dir)
+    fmus = {v: build_fmu(quarter_car_spec(), out_dir / f"quarter_car{v[0]}.fmu", v)
+            for v in ("2.0", "3.0")}
+    s = _scenario("passive", cycles / 1000.0)
+    plants = {"native": Plant(s.plant, s.run.seed, cycles)}
+    for v, path in fmus.items():
+        cfg = resolve({"plant": {"road": "iso8608:C", "fmu": str(path)},
+                       "run": {"duration_s": cycles / 1000.0}}).plant
+        plants[f"fmu_{v}"] = Plant(cfg, s.run.seed, cycles)
+    samples = {k: np.empty(cycles) for k in plants}
+    cpu = time.thread_time
+    for block in range(0, cycles, 100):
+        for name, plant in plants.items():
+            for k in range(block, min(block + 100, cycles)):
+                time.sleep(0.001)
+                t0 = cpu()
+                plant.cycle(100.0 * np.sin(k / 50.0))
+                samples[name][k] = cpu() - t0
+    for plant in plants.values():
+        close = getattr(plant.car, "close", None)
+        if close:
+            close()
+    res = {k: percentiles_us(v * 1e6) for k, v in samples.items()}
+    for v in fmus:
+        res[f"fmu_{v}"]["over_native_p50_us"] = res[f"fmu_{v}"]["p50"] - res["native"]["p50"]
+    return res

@@ -160,6 +160,11 @@ def loop_timing(n: int) -> dict:
             "periodic_loop_with_recorder": periodic(True)}
 
 
+def plant_cycle(cycles: int, out: Path) -> dict:
+    from suspension_hil.bench.measures import plant_cycle_us
+    return plant_cycle_us(cycles, out / "fmus")
+
+
 def rig_rates(duration_s: float) -> dict:
     out = {}
     for rate in (500.0, 1000.0, 2000.0):
@@ -188,6 +193,7 @@ def run_suite(quick: bool, out: Path) -> dict:
              ("loop_lateness_us", lambda: loop_timing(n)),
              ("rig", lambda: rig_rates(2.0 if quick else 10.0)),
              ("campaigns", lambda: campaigns(quick)),
+             ("plant_cycle_us", lambda: plant_cycle(2000 if quick else 10000, out)),
              ("bus_load", bus_loads)]
     for name, fn in steps:
         print(f"bench: {name} ...", flush=True)
@@ -300,6 +306,20 @@ def report(r: dict) -> str:
           "everything `hil campaign` does (resolving 4 controllers × Monte Carlo draws × 10 seeds, "
           "road synthesis, the runs, the table, summary and plots). The launcher's peak is the "
           "whole bench process's so far.", ""]
+    pc = r.get("plant_cycle_us")
+    if pc:
+        L += ["## A plant cycle, native and as an FMU", "",
+              "| vehicle | p50 µs | p99 µs | over native at p50 |", "|---|---|---|---|"]
+        for k, label in (("native", "native quarter car (plant_rt.quarter_car)"),
+                         ("fmu_2.0", "the same car, FMI 2.0 co-simulation FMU"),
+                         ("fmu_3.0", "the same car, FMI 3.0 co-simulation FMU")):
+            over = pc[k].get("over_native_p50_us")
+            L.append(f"| {label} | {_f(pc[k]['p50'], '.1f')} | {_f(pc[k]['p99'], '.1f')} | "
+                     f"{'' if over is None else _f(over, '+.1f') + ' µs'} |")
+        worst = max(pc["fmu_2.0"]["over_native_p50_us"], pc["fmu_3.0"]["over_native_p50_us"])
+        L += ["", f"Thread CPU per cycle (actuator, vehicle, sensors) after a 1 ms sleep, "
+              f"interleaved blocks. Target: an FMU adds at most 30 µs per cycle: "
+              f"+{_f(worst, '.1f')} µs, **{'met' if worst <= 30 else 'missed'}**.", ""]
     L += ["## The rig", "", "| rate | deadline misses | sensor→command p50 / p99 µs | plant lateness p99 µs |",
           "|---|---|---|---|"]
     for rate, g in r["rig"].items():

@@ -100,6 +100,7 @@ def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
             bad = [n for n, c in codes.items() if c not in (None, 0)]
             if bad:
                 failure = f"{bad[0]} node exited with code {codes[bad[0]]}"
+                failure += _said(out, bad[0])
                 break
             if all(c == 0 for c in codes.values()):
                 break
@@ -147,6 +148,20 @@ def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
     if metrics["interrupted"]:
         return EXIT_INTERRUPTED
     return EXIT_NODE_FAILED if metrics["failure"] else EXIT_OK
+
+
+def _said(out: Path, node: str, wait_s: float = 2.0) -> str:
+    """What a node that failed said of its stop in its report (it may still be writing it)."""
+    import json
+    path = out / f"{node}.json"
+    end = time.monotonic() + wait_s
+    while time.monotonic() < end:
+        try:
+            detail = json.loads(path.read_text()).get("stop_detail")
+            return f": {detail}" if detail else ""
+        except (OSError, ValueError):
+            time.sleep(0.05)
+    return ""
 
 
 def recording_id(out: Path) -> str:

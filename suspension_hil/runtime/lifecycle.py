@@ -35,13 +35,16 @@ class StopReason(StrEnum):
     PEER_STOPPED = "peer stopped"
     PEER_SILENT = "peer silent"
     HALTED = "overruns in a row"
+    MODEL_FAILED = "plant model failed"       # a plant FMU's step failed (fail-safe, then stop)
 
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_NO_PEER, EXIT_HALTED, EXIT_UNWRITTEN = 0, 2, 3, 4, 5
+EXIT_MODEL_FAILED = 6
 EXIT_INTERRUPTED = 130              # the launcher's, as a shell's for SIGINT
 EXIT_CODES = {StopReason.END_OF_RUN: EXIT_OK, StopReason.SIGNAL: EXIT_OK,
               StopReason.PEER_STOPPED: EXIT_OK, StopReason.PEER_SILENT: EXIT_OK,
-              StopReason.PEER_NEVER_APPEARED: EXIT_NO_PEER, StopReason.HALTED: EXIT_HALTED}
+              StopReason.PEER_NEVER_APPEARED: EXIT_NO_PEER, StopReason.HALTED: EXIT_HALTED,
+              StopReason.MODEL_FAILED: EXIT_MODEL_FAILED}
 
 
 STOPS: list[str] = []           # the stop signals this process received (names), in order

@@ -10,8 +10,8 @@ bit for bit): the actuator's lag, rate and force limits, the sensors' noise (dra
 same seeded generator, in the same blocks), bias, clipping and ADC rounding, the steady-state
 Kalman filter, the built-in laws with their adaptation, the controller's force limit.
 
-What it does not do: plugin laws, the preview laws and runs through the rig's link
-(`run.offline_link`); those are not `batchable` and a campaign runs them one by one with `simulate`.
+What it does not do: plugin laws, the preview laws, a vehicle FMU and runs through the rig's
+link (`run.offline_link`); those are not `batchable` and a campaign runs them one by one with `simulate`.
 """
 from __future__ import annotations
 
@@ -49,7 +49,7 @@ def available() -> bool:
 
 def batchable(scenario) -> bool:
     """Whether the kernel can run this point (built-in law, no link between the nodes)."""
-    return (available() and not scenario.run.offline_link
+    return (available() and not scenario.run.offline_link and not scenario.plant.fmu
             and scenario.controller.law in FEEDBACK_LAWS)
 
 

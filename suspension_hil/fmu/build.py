@@ -1,0 +1,220 @@
+"""FMUs made here: the project's quarter car for any tool that loads FMUs, and the tests' own.
+
+A `ModelSpec` names a model's C source (`csrc/`) and its variables, every one a Float64 at its
+index as value reference; from it come `vars.h` (the value references and start values the C
+code uses) and the model description, for FMI 2.0 or 3.0 co-simulation, so the two can never
+disagree. `build_fmu` compiles the model with the C compiler (`cc`, default gcc) against the
+FMI headers FMPy ships, beside the sources (a source FMU too: another platform can rebuild it),
+and zips it. The GUID / instantiation token is a hash of the spec, so one spec builds one FMU.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import uuid
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+CSRC = Path(__file__).parent / "csrc"
+CAUSALITIES = ("independent", "parameter", "input", "output")
+
+
+class FmuBuildError(RuntimeError):
+    """The FMU could not be built (no compiler, a compile error): the message says which."""
+
+
+@dataclass(frozen=True)
+class Variable:
+    name: str
+    causality: str                  # independent | parameter | input | output
+    start: float | None = None      # parameters and inputs have one, outputs are calculated
+    unit: str = ""
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    identifier: str                 # modelIdentifier: the binary's name, a C identifier
+    source: str                     # the model's C file in csrc/
+    variables: tuple[Variable, ...]
+    description: str = ""
+    header: tuple[str, ...] = ()    # more lines for vars.h (a model's own macros)
+    step_size: float = 1e-3         # DefaultExperiment
+    stop_time: float = 10.0
+    version: str = "1"
+
+    def vr(self, name: str) -> int:
+        return [v.name for v in self.variables].index(name)
+
+    def token(self) -> str:
+        text = repr((self.identifier, self.source, self.variables, self.header, self.version,
+                     (CSRC / self.source).read_text()))
+        return "{" + str(uuid.UUID(hashlib.sha256(text.encode()).hexdigest()[:32])) + "}"
+
+
+TIME = Variable("time", "independent", description="simulation time")
+
+
+def quarter_car_spec(test_failure: bool = False) -> ModelSpec:
+    """The plant's quarter car (the paper's Table 2 by default); `test_failure` adds a
+    parameter `fail_at_s` whose step fails from that time on (the tests' failing FMU)."""
+    from suspension_hil.vehicle.model import QuarterCarParams
+    p = QuarterCarParams()
+    params = [Variable(name, "parameter", getattr(p, name), unit) for name, unit in (
+        ("ms_kg", "kg"), ("mu_kg", "kg"), ("ks_n_per_m", "N/m"), ("kt_n_per_m", "N/m"),
+        ("cs_n_s_per_m", "N.s/m"), ("ct_n_s_per_m", "N.s/m"))]
+    if test_failure:
+        params.append(Variable("fail_at_s", "parameter", -1.0, "s",
+                               "doStep fails from this time on (negative: never)"))
+    states = [Variable(f"x{i + 1}", "output", unit=u, description=d) for i, (u, d) in enumerate((
+        ("m", "suspension deflection zs - zu"), ("m/s", "body velocity"),
+        ("m", "tyre deflection zu - zr"), ("m/s", "wheel velocity")))]
+    return ModelSpec(
+        "QuarterCarFailing" if test_failure else "QuarterCar", "quarter_car.c",
+        (TIME, *params,
+         Variable("force", "input", 0.0, "N", "actuator force between body and wheel"),
+         Variable("road_velocity", "input", 0.0, "m/s", "the road's mean rise over the step"),
+         Variable("body_acc", "output", unit="m/s2", description="body acceleration"),
+         Variable("susp_travel", "output", unit="m", description="suspension travel"),
+         Variable("tyre_defl", "output", unit="m", description="tyre deflection"),
+         *states),
+        "suspension-hil's quarter car: exact zero-order hold of the paper's eq (1)-(5)")
+
+
+def passthrough_spec(pairs: int = 3, identifier: str = "PassThrough") -> ModelSpec:
+    """in_1..in_n -> out_1..out_n, each output its input's value one step later."""
+    ins = [Variable(f"in_{i + 1}", "input", 0.0) for i in range(pairs)]
+    outs = [Variable(f"out_{i + 1}", "output") for i in range(pairs)]
+    variables = (TIME, *ins, *outs)
+    names = [v.name for v in variables]
+    copy = " ".join(f"(v)[{names.index(f'out_{i + 1}')}] = (v)[{names.index(f'in_{i + 1}')}];"
+                    for i in range(pairs))
+    return ModelSpec(identifier, "passthrough.c", variables,
+                     "outputs equal to the inputs one communication step later",
+                     header=(f"#define PASS_THROUGH(v) do {{ {copy} }} while (0)",))
+
+
+def vars_header(spec: ModelSpec) -> str:
+    starts = ", ".join(repr(float(v.start)) if v.start is not None else "0.0"
+                       for v in spec.variables)
+    lines = ["/* generated by suspension_hil/fmu/build.py from the model spec: do not edit */",
+             "#ifndef HIL_VARS_H", "#define HIL_VARS_H",
+             f"#define N_VARS {len(spec.variables)}",
+             f'#define MODEL_GUID "{spec.token()}"',
+             f"#define START_VALUES {{{starts}}}"]
+    lines += [f"#define VR_{v.name} {i}" for i, v in enumerate(spec.variables)]
+    return "\n".join(lines + list(spec.header) + ["#endif", ""])
+
+
+def _attrs(**kw) -> str:
+    return " ".join(f"{k}={quoteattr(str(v))}" for k, v in kw.items() if v not in (None, ""))
+
+
+def model_description(spec: ModelSpec, fmi_version: str) -> str:
+    """modelDescription.xml for FMI 2.0 or 3.0 co-simulation."""
+    outputs = [i for i, v in enumerate(spec.variables) if v.causality == "output"]
+    sources = [spec.source, f"fmi{fmi_version[0]}.c", f"fmi{fmi_version[0]}_unsupported.c"]
+    head = _attrs(modelName=spec.identifier, description=spec.description,
+                  generationTool="suspension-hil", variableNamingConvention="flat")
+    units = sorted({v.unit for v in spec.variables if v.unit})
+    experiment = ((["  <UnitDefinitions>", *[f"    <Unit {_attrs(name=u)}/>" for u in units],
+                    "  </UnitDefinitions>"] if units else [])
+                  + [f'  <DefaultExperiment startTime="0" stopTime="{spec.stop_time:g}" '
+                     f'stepSize="{spec.step_size:g}"/>'])
+    if fmi_version == "2.0":
+        lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+                 f'<fmiModelDescription fmiVersion="2.0" {head} guid="{spec.token()}" '
+                 f'numberOfEventIndicators="0">',
+                 f'  <CoSimulation modelIdentifier="{spec.identifier}" '
+                 f'canHandleVariableCommunicationStepSize="true" '
+                 f'canNotUseMemoryManagementFunctions="true">',
+                 "    <SourceFiles>", *[f'      <File name="{s}"/>' for s in sources],
+                 "    </SourceFiles>", "  </CoSimulation>", *experiment, "  <ModelVariables>"]
+        for i, v in enumerate(spec.variables):
+            variability = "tunable" if v.causality == "parameter" else "continuous"
+            initial = {"parameter": "exact", "output": "calculated"}.get(v.causality)
+            real = f"<Real {_attrs(start=v.start, unit=v.unit)}/>".replace("<Real />", "<Real/>")
+            lines.append(f"    <ScalarVariable {_attrs(name=v.name, valueReference=i, description=v.description, causality=v.causality, variability=variability, initial=initial)}>{real}</ScalarVariable>")  # noqa: E501
+        lines += ["  </ModelVariables>", "  <ModelStructure>", "    <Outputs>",
+                  *[f'      <Unknown index="{i + 1}"/>' for i in outputs], "    </Outputs>",
+                  "    <InitialUnknowns>",
+                  *[f'      <Unknown index="{i + 1}"/>' for i in outputs],
+                  "    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>", ""]
+        return "\n".join(lines)
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+             f'<fmiModelDescription fmiVersion="3.0" {head} '
+             f'instantiationToken="{spec.token()}">',
+             f'  <CoSimulation modelIdentifier="{spec.identifier}" '
+             f'canHandleVariableCommunicationStepSize="true" providesIntermediateUpdate="false"'
+             f' canReturnEarlyAfterIntermediateUpdate="false" hasEventMode="false"/>',
+             *experiment, "  <ModelVariables>"]
+    for i, v in enumerate(spec.variables):
+        variability = "tunable" if v.causality == "parameter" else "continuous"
+        initial = {"parameter": "exact", "output": "calculated"}.get(v.causality)
+        lines.append(f"    <Float64 {_attrs(name=v.name, valueReference=i, description=v.description, causality=v.causality, variability=variability, initial=initial, start=v.start, unit=v.unit)}/>")  # noqa: E501
+    lines += ["  </ModelVariables>", "  <ModelStructure>",
+              *[f'    <Output valueReference="{i}"/>' for i in outputs],
+              *[f'    <InitialUnknown valueReference="{i}"/>' for i in outputs],
+              "  </ModelStructure>", "</fmiModelDescription>", ""]
+    return "\n".join(lines)
+
+
+def build_description(spec: ModelSpec) -> str:
+    files = "\n".join(f'      <SourceFile name="{s}"/>' for s in
+                      (spec.source, "fmi3.c", "fmi3_unsupported.c"))
+    return ('<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
+            f'  <BuildConfiguration modelIdentifier="{spec.identifier}">\n'
+            f'    <SourceFileSet language="C99">\n{files}\n    </SourceFileSet>\n'
+            '  </BuildConfiguration>\n</fmiBuildDescription>\n')
+
+
+def build_fmu(spec: ModelSpec, out: Path, fmi_version: str = "2.0",
+              cc: str | None = None) -> Path:
+    """Build `spec` as an FMI 2.0 or 3.0 co-simulation FMU at `out` and return it."""
+    import fmpy
+    if fmi_version not in ("2.0", "3.0"):
+        raise ValueError(f"fmi_version {fmi_version!r}: 2.0 or 3.0")
+    cc = cc or os.environ.get("CC", "gcc")
+    if shutil.which(cc) is None:
+        raise FmuBuildError(f"no C compiler {cc!r} on PATH (set CC, or install gcc)")
+    major = fmi_version[0]
+    sources = [spec.source, f"fmi{major}.c", f"fmi{major}_unsupported.c"]
+    platform = fmpy.platform if major == "2" else fmpy.platform_tuple
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        src = root / "sources"
+        src.mkdir()
+        for name in sources + ["model.h"]:
+            shutil.copy(CSRC / name, src / name)
+        (src / "vars.h").write_text(vars_header(spec))
+        if major == "3":
+            (src / "buildDescription.xml").write_text(build_description(spec))
+        binary = root / "binaries" / platform / f"{spec.identifier}.so"
+        binary.parent.mkdir(parents=True)
+        headers = Path(fmpy.__file__).parent / "c-code"
+        cmd = [cc, "-shared", "-fPIC", "-O2", "-std=c99", "-fvisibility=default",
+               f"-I{src}", f"-I{headers}", *[str(src / s) for s in sources], "-o", str(binary),
+               "-lm"]
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode:
+            raise FmuBuildError(f"compiling {spec.identifier} failed: {r.stderr[-2000:]}")
+        (root / "modelDescription.xml").write_text(model_description(spec, fmi_version))
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
+            for path in sorted(p for p in root.rglob("*") if p.is_file()):
+                z.write(path, path.relative_to(root).as_posix())
+    return out
+
+
+@dataclass
+class Built:
+    """What `hil export-fmu` reports."""
+    path: Path
+    fmi_version: str
+    problems: list = field(default_factory=list)     # FMPy's validation; empty: accepted
