@@ -3,7 +3,6 @@ co-simulation FMUs (built here from their C source, nothing downloaded), FMPy's 
 FMU plant against the native one in lockstep, a pass-through FMU bit for bit, every kind of bad
 FMU refused before a run, and a step that fails mid-run on the live rig."""
 import json
-import shutil
 import subprocess
 import zipfile
 
@@ -17,7 +16,6 @@ from suspension_hil.scenario import resolve
 from suspension_hil.sim.lockstep import simulate, simulate_objects
 from tests.helpers.rig import HIL, PORT, ROOT, metrics, rig, scenario_file
 
-needs_cc = pytest.mark.skipif(shutil.which("gcc") is None, reason="no C compiler to build FMUs")
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +32,6 @@ def fmus(tmp_path_factory):
 
 
 @pytest.mark.unit
-@needs_cc
 @pytest.mark.parametrize("name", ["qc2", "qc3", "pt2", "pt3"])
 def test_the_fmus_built_here_pass_fmpys_validation(fmus, name):
     from fmpy.validation import validate_fmu
@@ -49,7 +46,6 @@ def _close(a, b, rtol=1e-9):
 
 
 @pytest.mark.unit
-@needs_cc
 @pytest.mark.parametrize("version", ["2", "3"])
 @pytest.mark.parametrize("road, law", [("bump", "fapismc-designed"), ("iso8608:C", "lqr-comfort")])
 def test_the_quarter_car_fmu_equals_the_native_plant_in_lockstep(fmus, version, road, law):
@@ -63,7 +59,6 @@ def test_the_quarter_car_fmu_equals_the_native_plant_in_lockstep(fmus, version, 
 
 
 @pytest.mark.unit
-@needs_cc
 @pytest.mark.parametrize("version", ["2", "3"])
 def test_a_pass_through_fmu_gives_each_input_back_one_step_later_bit_for_bit(fmus, version):
     from suspension_hil.fmu.model import FmuModel
@@ -91,7 +86,6 @@ def _zip(path, files):
 
 
 @pytest.mark.unit
-@needs_cc
 def test_every_bad_fmu_is_refused_before_a_run_naming_what_is_wrong(fmus, tmp_path, capsys):
     good = zipfile.ZipFile(fmus["qc2"])
     md = good.read("modelDescription.xml").decode()
@@ -117,7 +111,6 @@ def test_every_bad_fmu_is_refused_before_a_run_naming_what_is_wrong(fmus, tmp_pa
 
 
 @pytest.mark.unit
-@needs_cc
 def test_a_mapping_to_variables_the_fmu_lacks_or_an_input_nobody_drives_is_refused(fmus,
                                                                                      tmp_path):
     with pytest.raises(ConfigError, match="has no variable 'bodyacc'"):
@@ -135,7 +128,6 @@ def test_a_mapping_to_variables_the_fmu_lacks_or_an_input_nobody_drives_is_refus
 
 
 @pytest.mark.unit
-@needs_cc
 def test_the_fmu_start_values_set_the_fmus_parameters_and_are_recorded(fmus, tmp_path, capsys):
     out = tmp_path / "sim"
     code = main(["sim", "--plant-fmu", str(fmus["qc2"]), "--duration", "0.5", "--out", str(out),
@@ -152,7 +144,6 @@ def test_the_fmu_start_values_set_the_fmus_parameters_and_are_recorded(fmus, tmp
 
 
 @pytest.mark.unit
-@needs_cc
 def test_hil_export_fmu_writes_the_quarter_car_that_fmpy_accepts(tmp_path, capsys):
     for version in ("2.0", "3.0"):
         path = tmp_path / f"qc{version}.fmu"
@@ -161,7 +152,6 @@ def test_hil_export_fmu_writes_the_quarter_car_that_fmpy_accepts(tmp_path, capsy
         assert zipfile.is_zipfile(path)
 
 
-@needs_cc
 @pytest.mark.rig
 def test_the_fmu_plant_on_the_rig_is_within_the_rig_vs_sim_bounds(fmus, tmp_path):
     r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=PORT + 70)),
@@ -175,7 +165,6 @@ def test_the_fmu_plant_on_the_rig_is_within_the_rig_vs_sim_bounds(fmus, tmp_path
         assert abs(m["rig_vs_sim"][key]) < 0.05, m["rig_vs_sim"]
 
 
-@needs_cc
 @pytest.mark.rig
 def test_an_fmu_whose_step_fails_mid_run_gives_a_fail_safe_and_a_complete_folder(fmus,
                                                                                  tmp_path):
@@ -194,7 +183,6 @@ def test_an_fmu_whose_step_fails_mid_run_gives_a_fail_safe_and_a_complete_folder
 
 
 @pytest.mark.unit
-@needs_cc
 def test_the_plant_fmu_on_the_command_line_of_a_subprocess(fmus, tmp_path):
     r = subprocess.run(HIL + ["sim", "--plant-fmu", str(fmus["qc2"]), "--duration", "1",
                               "--json"], cwd=ROOT, capture_output=True, text=True, timeout=300)

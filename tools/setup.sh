@@ -15,6 +15,14 @@ extras=dev
 if [ "${1:-}" = "--rig" ]; then
   extras=trace
 fi
+if ! command -v "${CC:-gcc}" >/dev/null; then   # builds the FMUs (hil export-fmu, the tests)
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    DEBIAN_FRONTEND=noninteractive apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends gcc libc6-dev >/dev/null
+  else
+    echo "building FMUs needs a C compiler: sudo apt-get install gcc" >&2
+  fi
+fi
 if [ ! -x "$venv/bin/python" ]; then
   "$python" -m venv "$venv"
 fi
