@@ -81,6 +81,7 @@ class PlantNode:
         self.run_started_at: float | None = None   # time.monotonic(): shared by the nodes
         self.run_ended_at: float | None = None
         self.fmu_report: dict | None = None        # a vehicle FMU's, kept when it is freed
+        self.discarded_before_ready = 0            # frames that waited before the run loop
         self.loop = PeriodicLoop(self.period, timing, steps, wait=self.handle, clock=clock)
         self._last_latency_us = float("nan")
         self._link_ranges = [link.codec.signal_range("SensorFrame", s) for s in SENSOR_SIGNALS]
@@ -294,6 +295,8 @@ class PlantNode:
         t = self.timing
         self.rt_report = realtime_setup("plant", t.plant, mlockall=t.mlockall,
                                         timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze)
+        # what queued while the node started (an external ECU already sending) is not judged
+        self.discarded_before_ready = self.link.discard_waiting()
         if not self.wait_for_peer():
             self.stop(StopReason.PEER_NEVER_APPEARED, "the controller never appeared")
             return self.finish()
@@ -333,6 +336,7 @@ class PlantNode:
                 "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,
                 "stop_detail": self.stop_detail, "realtime": self.rt_report,
                 "start_signal": self.start_signal, "run_started_at": self.run_started_at,
+                "discarded_before_ready": self.discarded_before_ready,
                 "run_ended_at": self.run_ended_at, "stopped_at": self.stopped_at,
                 "loop": loop, "latency_us": percentiles_us(self.latency_us[:self._latencies]),
                 "deadline_misses": e.deadline_misses, "fail_safe_engaged": e.fail_safe_engaged,

@@ -8,7 +8,9 @@ reports) or one of the rig's link and timing quantities (RIG_QUANTITIES), which
 - `corrupt_accepted`: frames the fault bus corrupted that no receiver rejected (E2E missed);
 - `fail_safe_cycles`: the longest run of missed commands before the fail-safe engaged;
 - `recovery_cycles`: the most cycles with commands back before the fail-safe released;
-- `frames_nobody_injected`: bad, foreign and out-of-sequence frames the faults do not explain.
+- `frames_nobody_injected`: bad, foreign and out-of-sequence frames the faults do not explain;
+- `signals.MESSAGE.SIGNAL.STAT`: a mapped signal's min, max, mean, rms or abs_max over the run
+  (a plant on a user's contract, suspension_hil.mapping).
 
 A check passes, fails, or is `not measured` (a metric a run that never cycled has none of),
 which fails too: a verdict that could not be reached is not a pass. In `hil sim` the rig
@@ -33,6 +35,22 @@ OPS = {"<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge,
 RIG_QUANTITIES = ("miss_rate", "corrupt_accepted", "fail_safe_cycles", "recovery_cycles",
                   "frames_nobody_injected")
 PASS, FAIL, NOT_MEASURED, OFFLINE = "pass", "fail", "not measured", "not applicable offline"
+SIGNAL_STATS = ("min", "max", "mean", "rms", "abs_max")
+
+
+def signal_statistics(columns: Mapping[str, "np.ndarray"]) -> dict:
+    """`signals.COLUMN.STAT` for every column (NaN samples, of a message not valid, left out)."""
+    import numpy as np
+    out = {}
+    for name, values in columns.items():
+        v = np.asarray(values, float)
+        v = v[np.isfinite(v)]
+        if not v.size:
+            continue
+        stats = {"min": v.min(), "max": v.max(), "mean": v.mean(),
+                 "rms": np.sqrt(np.mean(v ** 2)), "abs_max": np.abs(v).max()}
+        out.update({f"signals.{name}.{k}": float(x) for k, x in stats.items()})
+    return out
 
 
 @dataclass(frozen=True)
@@ -44,8 +62,16 @@ class Check:
 
     def __post_init__(self):
         known = [f"metrics.{m}" for m in METRIC_NAMES] + list(RIG_QUANTITIES)
-        require(self.quantity in known, "quantity", self.quantity,
-                f"unknown (known: {', '.join(known)})")
+        if self.quantity.startswith("signals."):
+            # a mapped signal's statistic: signals.MESSAGE.SIGNAL.STAT (the mapping is checked
+            # to have the signal before a run; suspension_hil.mapping)
+            parts = self.quantity.split(".")
+            require(len(parts) == 4 and parts[3] in SIGNAL_STATS, "quantity", self.quantity,
+                    f"a mapped signal's statistic is signals.MESSAGE.SIGNAL.STAT with STAT one "
+                    f"of {', '.join(SIGNAL_STATS)}")
+        else:
+            require(self.quantity in known, "quantity", self.quantity,
+                    f"unknown (known: {', '.join(known)}, or signals.MESSAGE.SIGNAL.STAT)")
         require(self.op in OPS, "op", self.op, f"must be one of {' '.join(OPS)}")
         finite("value", self.value)
 

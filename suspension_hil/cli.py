@@ -22,6 +22,8 @@ OPTION_PATHS = {
     "sprung_mass_scale": [("plant", "sprung_mass_scale")],
     "controller": [("controller", "law")],
     "plant_fmu": [("plant", "fmu")],
+    "dbc": [("link", "dbc")],
+    "map": [("link", "map")],
 }
 
 
@@ -34,12 +36,12 @@ def path_arg(text: str) -> Path:
 
 def _sim_overrides(a: argparse.Namespace) -> dict:
     """Only what was given on the command line overrides the scenario file."""
-    out: dict = {"run": {}, "plant": {}, "controller": {}}
+    out: dict = {"run": {}, "plant": {}, "controller": {}, "link": {}}
     if getattr(a, "link", False):
         out["run"]["offline_link"] = True
     for option, paths in OPTION_PATHS.items():
-        value = getattr(a, option)
-        if option == "plant_fmu" and value is not None:
+        value = getattr(a, option, None)
+        if option in ("plant_fmu", "dbc", "map") and value is not None:
             value = str(Path(value).resolve())     # the nodes read it from the run folder
         if value is not None:
             for section, key in paths:
@@ -75,9 +77,11 @@ def scenario_data(path: Path | None) -> dict:
     """A scenario file's tables, its plant's FMU path made absolute from the file's folder
     (the run folder's resolved scenario must find it from anywhere)."""
     data = load_toml(path) if path else {}
-    fmu = (data.get("plant") or {}).get("fmu") if isinstance(data.get("plant"), dict) else None
-    if isinstance(fmu, str) and fmu and not Path(fmu).is_absolute():
-        data["plant"]["fmu"] = str((Path(path).parent / fmu).resolve())
+    for section, key in (("plant", "fmu"), ("link", "dbc"), ("link", "map")):
+        table = data.get(section)
+        value = table.get(key) if isinstance(table, dict) else None
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            table[key] = str((Path(path).parent / value).resolve())
     return data
 
 
@@ -171,7 +175,10 @@ def cmd_rig(a: argparse.Namespace) -> int:
         data = {**data, "faults": faults.get("faults", [])}
     from suspension_hil.scenario import resolve
     s = resolve(data, _merge(a_overrides, bus_overrides(a)))
-    _check_fmu(s)
+    if s.link.map:
+        _check_mapping(s, external)
+    else:
+        _check_fmu(s)
     from suspension_hil.rig.canlog import check_desk_log
     for path in a.log or ():
         check_desk_log(path)
@@ -214,6 +221,26 @@ def cmd_rig(a: argparse.Namespace) -> int:
             from suspension_hil.runtime.viewer import stop
             stop(viewer)
     return code
+
+
+def _check_mapping(s, external: bool) -> None:
+    """A plant on a user's contract: the mapping against its DBC and FMU, the FMU instantiated
+    once, every [[checks]] signal mapped; the ECU is the user's own."""
+    if not external:
+        raise ConfigError("--controller", s.controller.law, "the plant on a user's DBC "
+                          "(--dbc, --map) runs against their ECU: --controller external")
+    from suspension_hil.fmu.model import FmuModel
+    from suspension_hil.sim.linked import load_mapping
+    m = load_mapping(s)
+    FmuModel(m.fmu, m.fmu_inputs, m.fmu_outputs, m.start, 1.0 / s.plant.rate_hz, 1,
+             field="fmu.path").close()
+    columns = set(m.columns())
+    for i, c in enumerate(s.checks):
+        if c.quantity.startswith("signals."):
+            column = c.quantity.removeprefix("signals.").rsplit(".", 1)[0]
+            if column not in columns:
+                raise ConfigError(f"checks[{i}].quantity", c.quantity,
+                                  f"{column} is not mapped (mapped: {', '.join(sorted(columns))})")
 
 
 def _check_rig_outputs(out: Path, junit: Path | None, desk_logs) -> None:
@@ -403,6 +430,10 @@ def _main(argv: list[str] | None) -> int:
     from suspension_hil.can.bus import add_bus_arguments
     add_bus_arguments(p)
     p.add_argument("--junit", type=path_arg, help="the scenario's [[checks]] as JUnit XML here")
+    p.add_argument("--dbc", type=path_arg, metavar="FILE",
+                   help="a user's contract: the plant FMU's signals in this DBC (with --map)")
+    p.add_argument("--map", type=path_arg, metavar="MAP.toml",
+                   help="the FMU-to-DBC mapping (suspension_hil.mapping)")
     p.add_argument("--log", type=path_arg, action="append", metavar="FILE",
                    help="the bus also as FILE (.blf, .asc, .trc or .mf4, by python-can's "
                         "writers; relative to the run folder); repeatable")

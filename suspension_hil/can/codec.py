@@ -61,13 +61,14 @@ def field_range(sig) -> tuple[float, float]:
 class _Message:
     """What the codec needs of one DBC message, worked out once."""
 
-    def __init__(self, msg):
+    def __init__(self, msg, protected: bool | None = None):
         self.msg = msg
         by_start = {s.start: s for s in msg.signals}
         crc, ctr = by_start.get(0), by_start.get(8)
-        self.protected = (crc is not None and crc.name.endswith("CRC") and crc.length == 8
-                          and ctr is not None and ctr.name.endswith("Counter")
-                          and ctr.length == 4)
+        at_p01 = (crc is not None and crc.length == 8 and ctr is not None and ctr.length == 4)
+        # our contract says so by the signals' names; a mapping (suspension_hil.mapping) says so
+        self.protected = (at_p01 and crc.name.endswith("CRC") and ctr.name.endswith("Counter")
+                          if protected is None else protected and at_p01)
         e2e_signals = {crc.name, ctr.name} if self.protected else set()
         self.ranges = []             # what is sent unclamped: the DBC range within the field
         for s in msg.signals:
@@ -84,9 +85,12 @@ class _Message:
 
 
 class Codec:
-    def __init__(self, db, key: bytes | None = None):
+    def __init__(self, db, key: bytes | None = None, protected: set[str] | None = None):
+        """`protected`: the messages with E2E profile 1 (a mapping's); None: by the names of
+        their CRC and counter signals, as in the project's contract."""
         self.db = db
-        self._by_name = {m.name: _Message(m) for m in db.messages}
+        self._by_name = {m.name: _Message(m, None if protected is None else m.name in protected)
+                         for m in db.messages}
         # keyed by (ID, extended): a standard and an extended ID of one number are two IDs
         self._by_id = {(m.msg.frame_id, m.msg.is_extended_frame): m
                        for m in self._by_name.values()}
@@ -96,9 +100,13 @@ class Codec:
             m.mac_at = AUTHENTICATED.get(name) if self.auth and m.protected else None
 
     @classmethod
-    def from_file(cls, path: str | Path, key: bytes | None = None) -> "Codec":
+    def from_file(cls, path: str | Path, key: bytes | None = None,
+                  protected: set[str] | None = None) -> "Codec":
         """Load a DBC with cantools' strict checks (overlapping signals, ranges)."""
-        return cls(cantools.database.load_file(str(path), strict=True), key)
+        return cls(cantools.database.load_file(str(path), strict=True), key, protected)
+
+    def extended(self, name: str) -> bool:
+        return self._by_name[name].msg.is_extended_frame
 
     def message(self, name: str):
         return self._by_name[name].msg

@@ -36,6 +36,8 @@ class LinkConfig:
     lost_peer_s: float = 2.0                 # silence after which a node ends its run
     startup_timeout_s: float = 60.0          # launch to a node's first frame (imports, design)
     secoc_key_file: str | None = None        # a shared key: ForceCommand authenticated (secoc)
+    dbc: str | None = None                   # a user's contract, with `map`: the mapped plant
+    map: str | None = None                   # the FMU-to-DBC mapping (suspension_hil.mapping)
 
     def __post_init__(self):
         require(self.nominal_bitrate > 0, "nominal_bitrate", self.nominal_bitrate, "must be > 0")
@@ -43,6 +45,8 @@ class LinkConfig:
         for name in ("peer_timeout_s", "lost_peer_s", "startup_timeout_s"):
             within(name, getattr(self, name), 0.0, 3600.0, "s", open_low=True)
         load_key(self.secoc_key_file)        # a bad key file is named before any run
+        require((self.dbc is None) == (self.map is None), "map", self.map,
+                "a user's contract needs both link.dbc and link.map (--dbc and --map)")
 
     @property
     def key(self) -> bytes | None:
@@ -57,6 +61,7 @@ class Link:
         self.codec = codec
         self.receiver = Receiver(self.codec, listens, monitor, frame_timestamps, static_payload)
         self.sent: dict[str, int] = {}
+        self._extended = {m.name: True for m in codec.db.messages if m.is_extended_frame}
         self.send_errors = 0
         self.cpu_at_frame = 0.0
 
@@ -66,7 +71,7 @@ class Link:
         enc = self.codec.encode(name, values)
         try:
             self.bus.send(can.Message(arbitration_id=enc.frame_id, data=enc.data,
-                                      is_extended_id=False))
+                                      is_extended_id=self._extended.get(name, False)))
         except can.CanError as err:
             self.send_errors += 1              # a full queue or a gone bus degrades, never kills
             if self.send_errors == 1:

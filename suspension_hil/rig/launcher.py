@@ -136,11 +136,15 @@ def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
     if failure:
         log.warning("rig run failed: %s", failure)
     failure = failure or (f"CAN log: {logger['failure']}" if logger["failure"] else "")
-    metrics = write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger, traced=trace,
-                               memory=memory.summary(running_since=watcher.first_frame)
-                               if memory else None,
-                               extra_files=desk_logs, external="controller" not in nodes,
-                               stops=interrupted)
+    mem = memory.summary(running_since=watcher.first_frame) if memory else None
+    if scenario.link.map:                 # a user's contract: its own folder of figures
+        from suspension_hil.rig.mapped_report import write_mapped_folder
+        metrics = write_mapped_folder(out, scenario, codes, failure, bus_kwargs, logger, trace,
+                                      mem, desk_logs, interrupted)
+    else:
+        metrics = write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger,
+                                   traced=trace, memory=mem, extra_files=desk_logs,
+                                   external="controller" not in nodes, stops=interrupted)
     if junit is not None:
         from suspension_hil.checks import write_junit
         write_junit(junit, f"hil rig {out.name}", metrics["checks"])

@@ -42,6 +42,8 @@ def status_cycle_s(codec: Codec, name: str) -> float:
 # node that handles a backlog late does not mistake it for a burst of losses. Off only when a
 # test drives the nodes with a fake clock.
 def build_plant(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
+    if scenario.link.map:
+        return build_mapped_plant(scenario, bus, clock, frame_timestamps)
     from plant_rt.node import PlantNode
     codec = Codec.from_file(SUSPENSION_DBC, scenario.link.key)
     faults = None
@@ -56,6 +58,29 @@ def build_plant(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
     node = PlantNode(scenario.plant, scenario.link, scenario.timing, link, scenario.run.seed,
                      scenario.steps, clock=clock, faults=faults)
     return node
+
+
+def load_mapping(scenario):
+    """The scenario's mapping checked against its DBC and FMU (ConfigError if not)."""
+    from suspension_hil.mapping import load
+    return load(scenario.link.map, scenario.link.dbc, scenario.plant.fmu,
+                scenario.plant.fmu_start)
+
+
+def build_mapped_plant(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
+    """The plant on a user's contract: an FMU mapped onto their DBC (plant_rt.mapped)."""
+    from plant_rt.mapped import MappedPlantNode
+    mapping = load_mapping(scenario)
+    codec = Codec.from_file(mapping.dbc, protected=mapping.protected())
+    faults = None
+    if scenario.faults:
+        bus = faults = FaultBus(bus, scenario.faults, scenario.run.seed + FAULT_SEED_OFFSET,
+                                protected_ids=[codec.message(n).frame_id
+                                               for n in mapping.protected()],
+                                clock=clock, armed=False)
+    link = Link(bus, codec, {n: mapping.cycle_s[n] for n in mapping.received},
+                scenario.link.monitor, frame_timestamps)
+    return MappedPlantNode(scenario, mapping, link, clock=clock, faults=faults)
 
 
 def build_controller_node(scenario, bus, clock=time.perf_counter, frame_timestamps=True):

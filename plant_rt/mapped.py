@@ -1,0 +1,241 @@
+"""The plant node for a user's contract: an FMU stepped at the rig's rate, its outputs sent in
+the signals of any DBC and its inputs taken from received ones, as a mapping says
+(suspension_hil.mapping).
+
+Each cycle k, as the quarter-car plant does: poll the monitors of the messages it receives; set
+each FMU input from the newest frame its message's monitor vouches for (through the entry's
+conversion), or its `fail_safe` value while that message is not valid (the fail-safe, counted
+and said in the events), or from the rig's road and clock; read the outputs at t[k] (with
+those inputs: direct feedthrough) and send every mapped message whose cycle time is due; then
+step the FMU to t[k+1]. A value received before cycle k is so sent back, by a pass-through FMU,
+at cycle k + 1. Between cycles it waits on the bus, so a frame is judged the moment it arrives.
+
+Lifecycle: configure -> wait (the sent messages go out at their cycle time, with the FMU's
+initial outputs, until every received message is valid: the ECU has answered) -> active
+(degraded while a fail-safe is engaged) -> stopped. The same real-time loop, deadline counts,
+overrun policy and stop reporting as the quarter-car plant (plant_rt.node).
+"""
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from suspension_hil.fmu.model import FmuModel, FmuStepError
+from suspension_hil.mapping import Mapping, convert
+from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig
+from suspension_hil.runtime.lifecycle import Mode, StopReason
+from suspension_hil.runtime.realtime import realtime_setup
+from suspension_hil.runtime.record import Columns, write_json
+
+log = logging.getLogger(__name__)
+
+
+class MappedPlantNode:
+    def __init__(self, scenario, mapping: Mapping, link, clock=time.perf_counter, faults=None):
+        self.mapping, self.link, self.clock, self.faults = mapping, link, clock, faults
+        self.timing: TimingConfig = scenario.timing
+        self.link_config = scenario.link
+        self.rate_hz = scenario.plant.rate_hz
+        self.period = 1.0 / self.rate_hz
+        self.steps = scenario.steps
+        self.model = FmuModel(mapping.fmu, mapping.fmu_inputs, mapping.fmu_outputs,
+                              mapping.start, self.period, self.steps, field="fmu.path")
+        road = scenario.plant.road_spec(scenario.run.seed)
+        self.road = road.heights(np.arange(self.steps + 1) * self.period)
+        self.road_velocity = np.diff(self.road) / self.period
+        self._out_index = {v: i for i, v in enumerate(mapping.fmu_outputs)}
+        self._every = {name: max(1, round(mapping.cycle_s[name] / self.period))
+                       for name in mapping.sent}
+        self._latest: dict[str, dict] = {}       # message -> newest values its monitor took
+        self._ever_valid = {name: False for name in mapping.received}
+        self.columns = mapping.columns()
+        self.trace = Columns(self.steps, ("t", "wall_time", "fail_safe", "mode",
+                                          *self.columns))
+        self.loop = PeriodicLoop(self.period, self.timing, self.steps, wait=self.handle,
+                                 clock=clock)
+        self.mode = Mode.CONFIGURE
+        self.fail_safe = False
+        self.fail_safe_engaged = self.fail_safe_released = 0
+        self.events: list = []
+        self.stopped_by: StopReason | None = None
+        self.stop_detail = ""
+        self.stopped_at = self.run_started_at = self.run_ended_at = None
+        self.start_signal: dict | None = None
+        self.rt_report: dict = {}
+        self.fmu_report: dict | None = None
+        self.discarded_before_ready = 0
+
+    # frames -----------------------------------------------------------------------------
+    def handle(self, timeout: float) -> bool:
+        came, frame = self.link.receive(timeout, self.clock)
+        if frame is not None and frame.name in self._ever_valid:
+            self._latest[frame.name] = frame.values
+            if self.mode == Mode.WAIT and self.start_signal is None and self._all_valid():
+                self.start_signal = {"frame": frame.name, "id": f"0x{frame.frame_id:X}",
+                                     "data": frame.data.hex().upper(),
+                                     "at_monotonic_s": time.monotonic()}
+        return came
+
+    def _all_valid(self) -> bool:
+        return all(self.link.monitor(n).valid for n in self.mapping.received)
+
+    def quiet_s(self) -> float:
+        return max(self.loop.next_due - self.loop.spin - time.perf_counter(), 0.0)
+
+    # one cycle --------------------------------------------------------------------------
+    def cycle(self, k: int, _due: float = 0.0) -> None:
+        now = self.clock()
+        valid = {name: self.link.monitor(name).poll(now) for name in self.mapping.received}
+        for name, ok in valid.items():
+            self._ever_valid[name] |= ok
+        lost = [n for n, ok in valid.items() if not ok]
+        if lost and not self.fail_safe:
+            self.fail_safe, self.fail_safe_engaged = True, self.fail_safe_engaged + 1
+            self.events.append((k, f"fail-safe engaged: {', '.join(lost)} not valid"))
+        elif not lost and self.fail_safe:
+            self.fail_safe, self.fail_safe_released = False, self.fail_safe_released + 1
+            self.events.append((k, "fail-safe released"))
+        self.mode = Mode.DEGRADED if self.fail_safe else Mode.ACTIVE
+        row = self._inputs(k, valid)
+        try:
+            self.model.read()               # y[k] with u[k] set (the FMU's direct feedthrough)
+            out = list(self.model.values_out)
+            for name, every in self._every.items():
+                if k % every == 0:
+                    self._send(name, out)
+            self.model.step()               # to t[k+1]
+        except FmuStepError as err:
+            self._model_failed(k, str(err))
+            return
+        self._record(k, row, out)
+
+    def _inputs(self, k: int, valid: dict) -> dict:
+        """Every FMU input for this cycle; returns the trace's input columns."""
+        vi, row = self.model.values_in, {}
+        sources = {"road_height": self.road[min(k, len(self.road) - 1)],
+                   "road_velocity": self.road_velocity[min(k, len(self.road_velocity) - 1)],
+                   "time": k * self.period}
+        for i, m in enumerate(self.mapping.inputs):
+            if m.source:
+                value = sources[m.source]
+                row[m.source] = value
+            else:
+                values = self._latest.get(m.message)
+                signal = values[m.signal] if values is not None and valid[m.message] else None
+                row[f"{m.message}.{m.signal}"] = np.nan if signal is None else signal
+                value = m.fail_safe if signal is None else convert(m, signal)
+            vi[i] = value
+        return row
+
+    def _send(self, name: str, out) -> None:
+        values = {m.signal: convert(m, out[self._out_index[m.variable]])
+                  for m in self.mapping.outputs if m.message == name}
+        self.link.send(name, values)
+
+    def _record(self, k: int, row: dict, out) -> None:
+        tr = self.trace
+        tr["t"][k], tr["wall_time"][k] = k * self.period, time.time()
+        tr["fail_safe"][k], tr["mode"][k] = self.fail_safe, int(self.mode)
+        for column, value in row.items():
+            tr[column][k] = value
+        for m in self.mapping.outputs:
+            tr[f"{m.message}.{m.signal}"][k] = convert(m, out[self._out_index[m.variable]])
+        tr.rows = k + 1
+
+    def _model_failed(self, k: int, why: str) -> None:
+        if not self.fail_safe:
+            self.fail_safe, self.fail_safe_engaged = True, self.fail_safe_engaged + 1
+        self.events.append((k, f"fail-safe engaged: {why}"))
+        log.error("plant: %s", why)
+        self.stop(StopReason.MODEL_FAILED, why)
+
+    # the run ----------------------------------------------------------------------------
+    def wait_for_peer(self) -> bool:
+        """Send the mapped messages at their cycle time (the FMU's initial outputs) until
+        every received message is valid, the node is stopped or `peer_timeout_s` runs out."""
+        self.mode = Mode.WAIT
+        self.model.read()
+        start, k = self.clock(), 0
+        while self.clock() - start < self.link_config.peer_timeout_s:
+            if self.stopped_by is not None:
+                return False
+            if self.mapping.received and self._all_valid() or not self.mapping.received:
+                return True
+            for name, every in self._every.items():
+                if k % every == 0:
+                    self._send(name, self.model.values_out)
+            due = start + (k + 1) * self.period
+            while (left := due - self.clock()) > 0:
+                self.handle(left)
+            k += 1
+        return False
+
+    def run(self) -> dict:
+        t = self.timing
+        self.rt_report = realtime_setup("plant", t.plant, mlockall=t.mlockall,
+                                        timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze)
+        # frames that queued (an ECU already sending) while the FMU loaded are not judged
+        self.discarded_before_ready = self.link.discard_waiting()
+        if not self.wait_for_peer():
+            if self.stopped_by is None:
+                self.stop(StopReason.PEER_NEVER_APPEARED,
+                          f"no valid {', '.join(self.mapping.received)} within "
+                          f"{self.link_config.peer_timeout_s:g} s (link.peer_timeout_s)")
+            return self.finish()
+        if self.faults is not None:
+            self.faults.start()
+        self.run_started_at = time.monotonic()
+        self.loop.run(self.cycle)
+        self.run_ended_at = time.monotonic()
+        if self.loop.stats.halted:
+            self.stop(StopReason.HALTED, self.loop.stats.halted)
+        return self.finish()
+
+    def stop(self, why: StopReason = StopReason.SIGNAL, detail: str = "") -> None:
+        if self.stopped_by is None:
+            self.stopped_by, self.stop_detail = why, detail or why.value
+            self.stopped_at = time.monotonic()
+        self.loop.stop()
+
+    def finish(self) -> dict:
+        self.mode = Mode.STOPPED
+        self.fmu_report = self.model.report()
+        self.model.close()
+        return self.report()
+
+    def trace_rows(self) -> int:
+        return min(self.trace.rows, self.loop.stats.cycles)
+
+    def trace_signals(self) -> dict:
+        """Rerun: every mapped signal under plant/signals, and the plant's state."""
+        arrays = self.trace.arrays
+        return {"plant/signals": {c: arrays[c] for c in self.columns},
+                "plant/state": {"fail_safe": arrays["fail_safe"], "mode": arrays["mode"]}}
+
+    def report(self) -> dict:
+        from suspension_hil.runtime.cycle import percentiles_us  # noqa: F401 (loop summary)
+        return {"node": "plant", "mapped": True, "cycles": self.trace.rows,
+                "steps_planned": self.steps,
+                "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,
+                "stop_detail": self.stop_detail, "stopped_at": self.stopped_at,
+                "run_started_at": self.run_started_at, "run_ended_at": self.run_ended_at,
+                "start_signal": self.start_signal, "realtime": self.rt_report,
+                "discarded_before_ready": self.discarded_before_ready,
+                "loop": self.loop.stats.summary(), "fail_safe_engaged": self.fail_safe_engaged,
+                "fail_safe_released": self.fail_safe_released, "events": self.events,
+                "deadline_misses": 0, "latency_us": {},
+                "link": self.link.report(),
+                "faults": self.faults.report() if self.faults is not None else {},
+                "fmu": self.fmu_report or self.model.report(),
+                "mapping": {"dbc": self.mapping.dbc, "map": self.mapping.map_file}}
+
+    def save(self, out) -> None:
+        stats = self.loop.stats
+        for name in ("lateness_us", "compute_us", "cpu_work_us", "cpu_wait_us"):
+            self.trace.arrays[f"loop_{name}"] = getattr(stats, name)
+        self.trace.save(out / "plant_trace.npz")
+        report = self.report()
+        write_json(out / "plant.json", report)
+        write_json(out / "fmu.json", report["fmu"])
