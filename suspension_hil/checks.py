@@ -38,7 +38,7 @@ PASS, FAIL, NOT_MEASURED, OFFLINE = "pass", "fail", "not measured", "not applica
 SIGNAL_STATS = ("min", "max", "mean", "rms", "abs_max")
 
 
-def signal_statistics(columns: Mapping[str, "np.ndarray"]) -> dict:
+def signal_statistics(columns: Mapping) -> dict:
     """`signals.COLUMN.STAT` for every column (NaN samples, of a message not valid, left out)."""
     import numpy as np
     out = {}
