@@ -11,6 +11,10 @@ when the plant's status says it stopped in two valid frames in a row, or the bus
 
     python skyhook_ecu.py --dbc ../../dbc/suspension.dbc --interface hil_udp --port 43113
     python skyhook_ecu.py --dbc suspension.dbc --interface socketcan --channel can0
+
+Another contract is a matter of options: examples/fmu-plant runs it on its own DBC with
+`--sensor ChassisSensors:BodyAccel --command DamperDemand:ForceDemand --echo '' --set
+DemandMode=1 --status '' --plant-status ''`.
 """
 import argparse
 import math
@@ -54,6 +58,11 @@ class Sender:
                                   is_extended_id=False))
 
 
+def _pair(text: str) -> tuple[str, str]:
+    message, _, signal = text.partition(":")
+    return message, signal
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dbc", required=True)
@@ -63,6 +72,16 @@ def main(argv=None) -> int:
     ap.add_argument("--c-sky", type=float, default=2500.0, help="N s/m")
     ap.add_argument("--silence-s", type=float, default=2.0, help="stop after this long silent")
     ap.add_argument("--wait-s", type=float, default=60.0, help="give up if no plant by then")
+    # the contract: the project's by default, any DBC whose frames carry E2E profile 1
+    ap.add_argument("--sensor", default="SensorFrame:BodyAcc", help="MESSAGE:SIGNAL, m/s^2")
+    ap.add_argument("--command", default="ForceCommand:Force", help="MESSAGE:SIGNAL, N")
+    ap.add_argument("--echo", default="CmdEchoCounter",
+                    help="the command's signal that echoes the sensor frame's counter ('' none)")
+    ap.add_argument("--set", default="CmdMode=2,CmdFlags=2,CmdLaw=255",
+                    help="more command signals, NAME=VALUE,...")
+    ap.add_argument("--status", default="ControllerStatus", help="its status frame ('' none)")
+    ap.add_argument("--plant-status", default="PlantStatus",
+                    help="the plant's status frame that says it stopped ('' none)")
     a = ap.parse_args(argv)
     db = cantools.database.load_file(a.dbc)
     kwargs = {"interface": a.interface}
@@ -74,9 +93,12 @@ def main(argv=None) -> int:
         kwargs["sender"] = "controller"          # its frames go out in the controller's group
         kwargs.setdefault("channel", "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173")
     bus = can.Bus(**kwargs)
-    command, status = Sender(bus, db, "ForceCommand"), Sender(bus, db, "ControllerStatus")
-    sensor = db.get_message_by_name("SensorFrame")
-    plant_status = db.get_message_by_name("PlantStatus")
+    (sensor_name, accel), (command_name, force_signal) = _pair(a.sensor), _pair(a.command)
+    command = Sender(bus, db, command_name)
+    status = Sender(bus, db, a.status) if a.status else None
+    sensor = db.get_message_by_name(sensor_name)
+    plant_status = db.get_message_by_name(a.plant_status) if a.plant_status else None
+    extra = {k: float(v) for k, v in (kv.split("=") for kv in a.set.split(",") if kv)}
     dt, tau = 1e-3, 1 / (2 * math.pi * 0.2)
     velocity, answered, stops = 0.0, 0, 0
     last_frame = next_status = time.monotonic()
@@ -84,7 +106,7 @@ def main(argv=None) -> int:
     try:
         while True:
             now = time.monotonic()
-            if now >= next_status:
+            if status is not None and now >= next_status:
                 status.send({"CtrlMode": mode, "CtrlEstimatorValid": int(answered > 0),
                              "CtrlAdaptiveGainLog": -12.8})
                 next_status = now + 0.1
@@ -95,24 +117,25 @@ def main(argv=None) -> int:
                 continue
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or not intact(msg):
                 continue
-            if msg.arbitration_id == plant_status.frame_id:
+            if plant_status is not None and msg.arbitration_id == plant_status.frame_id:
                 stopped = plant_status.decode(bytes(msg.data))["PlantMode"] == STOPPED
                 stops = stops + 1 if stopped else 0
                 if stops >= 2:
                     break
             elif msg.arbitration_id == sensor.frame_id:
                 values = sensor.decode(bytes(msg.data), decode_choices=False)
-                velocity += dt * (values["BodyAcc"] - velocity / tau)
+                velocity += dt * (values[accel] - velocity / tau)
                 mode, last_frame = ACTIVE, now
-                command.send({"Force": max(-3000.0, min(3000.0, -a.c_sky * velocity)),
-                              "CmdEchoCounter": msg.data[1] & 0x0F, "CmdMode": ACTIVE,
-                              "CmdFlags": 2, "CmdLaw": 255})
+                force = max(-3000.0, min(3000.0, -a.c_sky * velocity))
+                echo = {a.echo: msg.data[1] & 0x0F} if a.echo else {}
+                command.send({force_signal: force, **echo, **extra})
                 answered += 1
     except KeyboardInterrupt:
         pass
     finally:
         mode = STOPPED
-        status.send({"CtrlMode": STOPPED, "CtrlAdaptiveGainLog": -12.8})
+        if status is not None:
+            status.send({"CtrlMode": STOPPED, "CtrlAdaptiveGainLog": -12.8})
         bus.shutdown()
     print(f"skyhook ECU: {answered} sensor frames answered", file=sys.stderr)
     return 0

@@ -72,10 +72,13 @@ def add_bus_arguments(parser) -> None:
                             "(socketcan:vcan0 if it exists, else the loopback hil_udp bus)")
     group.add_argument("-c", "--channel", help="channel, e.g. vcan0 or a multicast group")
     group.add_argument("-b", "--bitrate", type=int, help="bitrate of a real adapter")
+    group.add_argument("--port", type=int, help="UDP port of hil_udp / udp_multicast "
+                                                "(default 43113; [link.bus] port)")
 
 
 def bus_config_from_args(args) -> BusConfig:
-    return BusConfig(interface=args.interface, channel=args.channel, bitrate=args.bitrate)
+    return BusConfig(interface=args.interface, channel=args.channel, bitrate=args.bitrate,
+                     port=getattr(args, "port", None) or LOOPBACK_PORT)
 
 
 def has_netdev(name: str) -> bool:

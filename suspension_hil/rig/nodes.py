@@ -30,7 +30,7 @@ log = logging.getLogger(__name__)
 
 
 def bus_overrides(a: argparse.Namespace) -> dict:
-    bus = {k: getattr(a, k) for k in ("interface", "channel", "bitrate")
+    bus = {k: getattr(a, k) for k in ("interface", "channel", "bitrate", "port")
            if getattr(a, k, None) is not None}
     return {"link": {"bus": bus}} if bus else {}
 
