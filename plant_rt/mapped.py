@@ -22,17 +22,18 @@ import time
 
 import numpy as np
 
+from plant_rt.run import PlantRun
 from suspension_hil.fmu.model import FmuModel, FmuStepError
 from suspension_hil.mapping import Mapping, convert
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig
 from suspension_hil.runtime.lifecycle import Mode, StopReason
 from suspension_hil.runtime.realtime import realtime_setup
-from suspension_hil.runtime.record import Columns, write_json
+from suspension_hil.runtime.record import Columns
 
 log = logging.getLogger(__name__)
 
 
-class MappedPlantNode:
+class MappedPlantNode(PlantRun):
     def __init__(self, scenario, mapping: Mapping, link, clock=time.perf_counter, faults=None):
         self.mapping, self.link, self.clock, self.faults = mapping, link, clock, faults
         self.timing: TimingConfig = scenario.timing
@@ -61,7 +62,7 @@ class MappedPlantNode:
         self.events: list = []
         self.stopped_by: StopReason | None = None
         self.stop_detail = ""
-        self.stopped_at = self.run_started_at = self.run_ended_at = None
+        self.deadline_misses = 0         # cycles a received message was not valid (once it was)
         self.start_signal: dict | None = None
         self.rt_report: dict = {}
         self.fmu_report: dict | None = None
@@ -91,6 +92,7 @@ class MappedPlantNode:
         for name, ok in valid.items():
             self._ever_valid[name] |= ok
         lost = [n for n, ok in valid.items() if not ok]
+        self.deadline_misses += any(self._ever_valid[n] for n in lost)
         if lost and not self.fail_safe:
             self.fail_safe, self.fail_safe_engaged = True, self.fail_safe_engaged + 1
             self.events.append((k, f"fail-safe engaged: {', '.join(lost)} not valid"))
@@ -184,20 +186,7 @@ class MappedPlantNode:
                           f"no valid {', '.join(self.mapping.received)} within "
                           f"{self.link_config.peer_timeout_s:g} s (link.peer_timeout_s)")
             return self.finish()
-        if self.faults is not None:
-            self.faults.start()
-        self.run_started_at = time.monotonic()
-        self.loop.run(self.cycle)
-        self.run_ended_at = time.monotonic()
-        if self.loop.stats.halted:
-            self.stop(StopReason.HALTED, self.loop.stats.halted)
-        return self.finish()
-
-    def stop(self, why: StopReason = StopReason.SIGNAL, detail: str = "") -> None:
-        if self.stopped_by is None:
-            self.stopped_by, self.stop_detail = why, detail or why.value
-            self.stopped_at = time.monotonic()
-        self.loop.stop()
+        return self.timed_run()
 
     def finish(self) -> dict:
         self.mode = Mode.STOPPED
@@ -215,7 +204,6 @@ class MappedPlantNode:
                 "plant/state": {"fail_safe": arrays["fail_safe"], "mode": arrays["mode"]}}
 
     def report(self) -> dict:
-        from suspension_hil.runtime.cycle import percentiles_us  # noqa: F401 (loop summary)
         return {"node": "plant", "mapped": True, "cycles": self.trace.rows,
                 "steps_planned": self.steps,
                 "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,
@@ -225,17 +213,8 @@ class MappedPlantNode:
                 "discarded_before_ready": self.discarded_before_ready,
                 "loop": self.loop.stats.summary(), "fail_safe_engaged": self.fail_safe_engaged,
                 "fail_safe_released": self.fail_safe_released, "events": self.events,
-                "deadline_misses": 0, "latency_us": {},
+                "deadline_misses": self.deadline_misses, "latency_us": {},
                 "link": self.link.report(),
                 "faults": self.faults.report() if self.faults is not None else {},
                 "fmu": self.fmu_report or self.model.report(),
                 "mapping": {"dbc": self.mapping.dbc, "map": self.mapping.map_file}}
-
-    def save(self, out) -> None:
-        stats = self.loop.stats
-        for name in ("lateness_us", "compute_us", "cpu_work_us", "cpu_wait_us"):
-            self.trace.arrays[f"loop_{name}"] = getattr(stats, name)
-        self.trace.save(out / "plant_trace.npz")
-        report = self.report()
-        write_json(out / "plant.json", report)
-        write_json(out / "fmu.json", report["fmu"])

@@ -25,13 +25,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from plant_rt.plant import Plant, PlantConfig, PlantSample
+from plant_rt.run import PlantRun
 from suspension_hil.fmu.model import FmuStepError
 from suspension_hil.can.link import Link, LinkConfig
 from suspension_hil.can.preview import HEIGHTS, SAMPLES, preview_values
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig, percentiles_us
 from suspension_hil.runtime.realtime import realtime_setup
 from suspension_hil.runtime.lifecycle import SENSOR_WAIT, Mode, StopReason
-from suspension_hil.runtime.record import Columns, write_json
+from suspension_hil.runtime.record import Columns
 from suspension_hil.signals import MEASURED_COLUMNS, STATE_COLUMNS, TRUE_OUTPUT_COLUMNS, rerun_signals
 
 log = logging.getLogger(__name__)
@@ -53,7 +54,7 @@ class PlantEvents:
     log: list = field(default_factory=list)     # (cycle, what)
 
 
-class PlantNode:
+class PlantNode(PlantRun):
     def __init__(self, config: PlantConfig, link_config: LinkConfig, timing: TimingConfig,
                  link: Link, seed: int, steps: int, clock=time.perf_counter, faults=None):
         self.config, self.link_config, self.timing = config, link_config, timing
@@ -78,8 +79,6 @@ class PlantNode:
         self.peer_answered = False                 # a command answered the latest wait frame
         self._wait_counter: int | None = None      # counter of the latest wait SensorFrame
         self.start_signal: dict | None = None      # the frame that started the run
-        self.run_started_at: float | None = None   # time.monotonic(): shared by the nodes
-        self.run_ended_at: float | None = None
         self.fmu_report: dict | None = None        # a vehicle FMU's, kept when it is freed
         self.discarded_before_ready = 0            # frames that waited before the run loop
         self.loop = PeriodicLoop(self.period, timing, steps, wait=self.handle, clock=clock)
@@ -94,7 +93,6 @@ class PlantNode:
         self.rt_report: dict = {}
         self.stopped_by: StopReason | None = None
         self.stop_detail = ""
-        self.stopped_at: float | None = None       # time.monotonic() of the stop
 
     # frames ----------------------------------------------------------------------------
     def handle(self, timeout: float) -> bool:
@@ -302,22 +300,7 @@ class PlantNode:
             return self.finish()
         if self.stopped_by is not None:
             return self.finish()
-        if self.faults is not None:
-            self.faults.start()                    # fault windows count from cycle 0
-        self.run_started_at = time.monotonic()
-        self.loop.run(self.cycle)
-        self.run_ended_at = time.monotonic()
-        if self.loop.stats.halted:
-            self.stop(StopReason.HALTED, self.loop.stats.halted)
-        return self.finish()
-
-    def stop(self, why: StopReason = StopReason.SIGNAL, detail: str = "") -> None:
-        """End the run (the first reason given is the one reported)."""
-        if self.stopped_by is None:
-            self.stopped_by, self.stop_detail = why, detail or why.value
-            self.stopped_at = time.monotonic()
-            log.info("plant stopping: %s", self.stop_detail)
-        self.loop.stop()
+        return self.timed_run()
 
     def finish(self) -> dict:
         self.mode = Mode.STOPPED
@@ -348,13 +331,3 @@ class PlantNode:
                 "faults": self.faults.report() if self.faults is not None else {},
                 "fmu": self.fmu_report if self.fmu_report is not None else (
                     self.plant.car.model.report() if self.plant.config_fmu else None)}
-
-    def save(self, out) -> None:
-        stats = self.loop.stats                 # the loop's own per-cycle figures beside the trace
-        for name in ("lateness_us", "compute_us", "cpu_work_us", "cpu_wait_us"):
-            self.trace.arrays[f"loop_{name}"] = getattr(stats, name)
-        self.trace.save(out / "plant_trace.npz")
-        report = self.report()
-        write_json(out / "plant.json", report)
-        if report["fmu"]:                       # what repeats the run: file, hash, start values
-            write_json(out / "fmu.json", report["fmu"])

@@ -1,0 +1,49 @@
+"""What both plant nodes share once their peer has answered: the timed run, the stop and the
+files (plant_rt.node for the quarter-car contract, plant_rt.mapped for a user's)."""
+from __future__ import annotations
+
+import logging
+import time
+
+from suspension_hil.runtime.lifecycle import StopReason
+from suspension_hil.runtime.record import write_json
+
+log = logging.getLogger(__name__)
+
+
+class PlantRun:
+    """Needs `loop`, `faults`, `cycle`, `finish`, `report`, `trace`; sets the run's times."""
+
+    stopped_by: StopReason | None = None
+    stop_detail = ""
+    stopped_at: float | None = None          # time.monotonic(), the clock the host's nodes share
+    run_started_at: float | None = None
+    run_ended_at: float | None = None
+
+    def timed_run(self) -> dict:
+        if self.faults is not None:
+            self.faults.start()                    # fault windows count from cycle 0
+        self.run_started_at = time.monotonic()
+        self.loop.run(self.cycle)
+        self.run_ended_at = time.monotonic()
+        if self.loop.stats.halted:
+            self.stop(StopReason.HALTED, self.loop.stats.halted)
+        return self.finish()
+
+    def stop(self, why: StopReason = StopReason.SIGNAL, detail: str = "") -> None:
+        """End the run (the first reason given is the one reported)."""
+        if self.stopped_by is None:
+            self.stopped_by, self.stop_detail = why, detail or why.value
+            self.stopped_at = time.monotonic()
+            log.info("plant stopping: %s", self.stop_detail)
+        self.loop.stop()
+
+    def save(self, out) -> None:
+        stats = self.loop.stats                 # the loop's own per-cycle figures beside the trace
+        for name in ("lateness_us", "compute_us", "cpu_work_us", "cpu_wait_us"):
+            self.trace.arrays[f"loop_{name}"] = getattr(stats, name)
+        self.trace.save(out / "plant_trace.npz")
+        report = self.report()
+        write_json(out / "plant.json", report)
+        if report.get("fmu"):                   # what repeats the run: file, hash, start values
+            write_json(out / "fmu.json", report["fmu"])
