@@ -27,7 +27,6 @@ from suspension_hil.fmu.model import FmuModel, FmuStepError
 from suspension_hil.mapping import Mapping, convert
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig
 from suspension_hil.runtime.lifecycle import Mode, StopReason
-from suspension_hil.runtime.realtime import realtime_setup
 from suspension_hil.runtime.record import Columns
 
 log = logging.getLogger(__name__)
@@ -175,11 +174,7 @@ class MappedPlantNode(PlantRun):
         return False
 
     def run(self) -> dict:
-        t = self.timing
-        self.rt_report = realtime_setup("plant", t.plant, mlockall=t.mlockall,
-                                        timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze)
-        # frames that queued (an ECU already sending) while the FMU loaded are not judged
-        self.discarded_before_ready = self.link.discard_waiting()
+        self.get_ready()
         if not self.wait_for_peer():
             if self.stopped_by is None:
                 self.stop(StopReason.PEER_NEVER_APPEARED,

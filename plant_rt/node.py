@@ -30,7 +30,6 @@ from suspension_hil.fmu.model import FmuStepError
 from suspension_hil.can.link import Link, LinkConfig
 from suspension_hil.can.preview import HEIGHTS, SAMPLES, preview_values
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig, percentiles_us
-from suspension_hil.runtime.realtime import realtime_setup
 from suspension_hil.runtime.lifecycle import SENSOR_WAIT, Mode, StopReason
 from suspension_hil.runtime.record import Columns
 from suspension_hil.signals import MEASURED_COLUMNS, STATE_COLUMNS, TRUE_OUTPUT_COLUMNS, rerun_signals
@@ -290,11 +289,7 @@ class PlantNode(PlantRun):
         return self.peer_answered
 
     def run(self) -> dict:
-        t = self.timing
-        self.rt_report = realtime_setup("plant", t.plant, mlockall=t.mlockall,
-                                        timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze)
-        # what queued while the node started (an external ECU already sending) is not judged
-        self.discarded_before_ready = self.link.discard_waiting()
+        self.get_ready()
         if not self.wait_for_peer():
             self.stop(StopReason.PEER_NEVER_APPEARED, "the controller never appeared")
             return self.finish()

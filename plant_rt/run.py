@@ -6,19 +6,29 @@ import logging
 import time
 
 from suspension_hil.runtime.lifecycle import StopReason
+from suspension_hil.runtime.realtime import realtime_setup
 from suspension_hil.runtime.record import write_json
 
 log = logging.getLogger(__name__)
 
 
 class PlantRun:
-    """Needs `loop`, `faults`, `cycle`, `finish`, `report`, `trace`; sets the run's times."""
+    """Needs `loop`, `faults`, `link`, `timing`, `cycle`, `finish`, `report`, `trace`; sets the
+    run's times."""
 
     stopped_by: StopReason | None = None
     stop_detail = ""
     stopped_at: float | None = None          # time.monotonic(), the clock the host's nodes share
     run_started_at: float | None = None
     run_ended_at: float | None = None
+
+    def get_ready(self) -> None:
+        """The OS's real-time settings, then drop unjudged what queued on the bus while the
+        node started (an ECU already sending: a backlog its socket overflowed on is no loss)."""
+        t = self.timing
+        self.rt_report = realtime_setup("plant", t.plant, mlockall=t.mlockall,
+                                        timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze)
+        self.discarded_before_ready = self.link.discard_waiting()
 
     def timed_run(self) -> dict:
         if self.faults is not None:
