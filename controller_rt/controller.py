@@ -112,7 +112,7 @@ class ControllerConfig:
         require(isinstance(self.options, dict), "options", self.options,
                 "must be a table ([controller.options])")
         loop_rate("rate_hz", self.rate_hz)
-        within("force_limit_n", self.force_limit_n, 0.0, 1e6, "N", open_low=True)
+        within("force_limit_n", self.force_limit_n, 0.0, 1e12, "N", open_low=True)
         within("skyhook_c_n_s_per_m", self.skyhook_c_n_s_per_m, 0.0, 1e6, "N s/m")
 
 

@@ -77,6 +77,8 @@ class PlantNode(PlantRun):
         self.peer_seen = False                     # a ControllerStatus heard (informative)
         self.peer_answered = False                 # a command answered the latest wait frame
         self._wait_counter: int | None = None      # counter of the latest wait SensorFrame
+        self.wait_frames_sent = 0                  # SensorFrames of the wait phase (SENSOR_WAIT)
+        self.wait_answers = 0                      # commands the monitor took in the wait phase
         self.start_signal: dict | None = None      # the frame that started the run
         self.fmu_report: dict | None = None        # a vehicle FMU's, kept when it is freed
         self.discarded_before_ready = 0            # frames that waited before the run loop
@@ -121,6 +123,7 @@ class PlantNode(PlantRun):
         """A command in the wait phase starts the run if the monitor takes it and it echoes
         the latest wait frame (so the peer has that frame, and the run's first is next)."""
         echo = int(frame.values["CmdEchoCounter"])
+        self.wait_answers += 1
         if self.peer_answered or echo != self._wait_counter \
                 or not self.link.monitor("ForceCommand").valid:
             return
@@ -274,6 +277,7 @@ class PlantNode(PlantRun):
         sent = self.link.send("SensorFrame", {"BodyAcc": 0.0, "SuspTravel": 0.0,
                                               "TyreDefl": 0.0, "SensorClipFlags": SENSOR_WAIT})
         self._wait_counter = None if sent is None else sent.counter
+        self.wait_frames_sent += sent is not None
 
     def wait_for_peer(self) -> bool:
         """Wait phase at the control rate until a command answers, the node is stopped or
@@ -315,6 +319,7 @@ class PlantNode(PlantRun):
                 "stop_detail": self.stop_detail, "realtime": self.rt_report,
                 "start_signal": self.start_signal, "run_started_at": self.run_started_at,
                 "discarded_before_ready": self.discarded_before_ready,
+                "wait_frames_sent": self.wait_frames_sent, "wait_answers": self.wait_answers,
                 "run_ended_at": self.run_ended_at, "stopped_at": self.stopped_at,
                 "loop": loop, "latency_us": percentiles_us(self.latency_us[:self._latencies]),
                 "deadline_misses": e.deadline_misses, "fail_safe_engaged": e.fail_safe_engaged,

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from suspension_hil.dbc import SUSPENSION_DBC
-from suspension_hil.runtime.lifecycle import Mode
+from suspension_hil.runtime.lifecycle import SENSOR_WAIT, Mode
 from suspension_hil.signals import MEASURED_COLUMNS, STATE_COLUMNS
 
 from tests.helpers.rig import HIL, PORT, ROOT, parse_log, rig, scenario_file
@@ -172,15 +172,19 @@ def test_run_folder_holds_timing_link_faults_and_bus(clean_run):
     assert t["plant_loop"]["cycles"] == 3000
     link = m["link"]
     commands = link["plant"]["received"]["ForceCommand"]
-    # a latency for every accepted command (degraded ones sent on the controller's own clock
-    # too), as many as the run has cycles to hold them
-    assert t["sensor_to_command_us"]["n"] == min(commands["accepted"], 3000)
+    plant = json.loads((out / "plant.json").read_text())
+    # a latency for every accepted command of the run (degraded ones sent on the controller's
+    # own clock too; not the wait phase's answers), as many as the run has cycles to hold them
+    assert t["sensor_to_command_us"]["n"] == min(commands["accepted"] - plant["wait_answers"],
+                                                 3000)
     assert t["sensor_to_command_us"]["p50"] > 0
     for key in ("p50", "p99", "p99.9", "max"):
         assert key in t["plant_loop"]["lateness_us"] and key in t["controller_compute_us"]
-    assert link["plant"]["sent"]["SensorFrame"] == 3000
+    ctrl = json.loads((out / "controller.json").read_text())
+    # the wait phase's SensorFrames (SENSOR_WAIT) come before the run's 3000
+    assert link["plant"]["sent"]["SensorFrame"] == 3000 + plant["wait_frames_sent"]
     sensors = link["controller"]["received"]["SensorFrame"]
-    assert sensors["accepted"] + sensors["lost"] == 3000
+    assert sensors["accepted"] + sensors["lost"] == 3000 + ctrl["wait_frames_answered"]
     for counts in (commands, sensors):
         # no fault injected: nothing the counter proves lost; a sender stall of 15+ cycles can
         # read as a lap of 15 by time alone, and then only within the time that passed
@@ -287,9 +291,11 @@ def test_every_status_signal_carries_what_the_node_counted(clean_run):
         assert np.all(np.diff([f[counter] for f in decoded[name]]) % 15 == 1), name
     # the flags, frame by frame: SensorClipFlags as the plant recorded them, CmdFlags as the
     # controller did (bit 0 clamped: some, since the limit is 2.4 kN; bit 1 estimator ready)
-    clip = [f["SensorClipFlags"] for f in decoded["SensorFrame"]]
+    # (the wait phase's frames, SENSOR_WAIT, and their answers in mode wait are no run cycle)
+    clip = [f["SensorClipFlags"] for f in decoded["SensorFrame"]
+            if not f["SensorClipFlags"] & SENSOR_WAIT]
     assert clip == ptrace["sensor_flags"].astype(int).tolist()
-    commands = decoded["ForceCommand"]        # answers, and zero-force sends while degraded
+    commands = [f for f in decoded["ForceCommand"] if f["CmdMode"] != Mode.WAIT]
     flags = [f["CmdFlags"] for f in commands]
     assert sum(f & 1 for f in flags) == ctrl["commands_clamped"] == \
         int(np.sum(ctrace["cmd_flags"].astype(int) & 1)) > 0

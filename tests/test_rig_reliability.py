@@ -102,7 +102,10 @@ def test_a_bad_crc_flood_nobody_injected_fails_the_run_and_says_why(tmp_path):
     # a flood on a loaded loopback: the logger saw a similar share); the controller degraded,
     # so the run is not a success
     sensors = m["link"]["controller"]["received"]["SensorFrame"]
-    assert sensors["accepted"] == 8000 and sensors["frames"] - 8000 == sensors["bad_crc"] > 1000
+    waited = json.loads((out / "controller.json").read_text())["wait_frames_answered"]
+    accepted = 8000 + waited                  # the run's and the wait phase's it answered
+    assert sensors["accepted"] == accepted
+    assert sensors["frames"] - accepted == sensors["bad_crc"] > 1000
     assert v["control_touched"] and r.returncode == 1 and "link disturbed" in m["failure"]
     assert m["exit_codes"] == {"controller": 0, "plant": 0}
 

@@ -27,12 +27,11 @@ def serve(bus: can.BusABC, idle_timeout_s: float = 20.0) -> int:
 def main(argv=None) -> int:
     from suspension_hil.can.bus import BusConfig, add_bus_arguments, bus_config_from_args, open_bus
     parser = argparse.ArgumentParser()
-    add_bus_arguments(parser)
-    parser.add_argument("--port", type=int, default=BusConfig().port)
+    add_bus_arguments(parser)                    # with --port
     parser.add_argument("--sender", default="controller", help="hil_udp: the slot it sends on")
     args = parser.parse_args(argv)
     config = bus_config_from_args(args)
-    bus = open_bus(BusConfig(config.interface, config.channel, config.bitrate, args.port,
+    bus = open_bus(BusConfig(config.interface, config.channel, config.bitrate, config.port,
                              sender=args.sender))
     print("ready", flush=True)
     try:
