@@ -1,4 +1,5 @@
-"""`hil`: the rig's command line. `hil sim`, `hil rig`, `hil view`, `hil reproduce`, `hil bench`."""
+"""`hil`: the rig's command line. `hil sim`, `hil rig`, `hil replay`, `hil campaign`, `hil view`,
+`hil reproduce`, `hil bench`, `hil export-fmu`."""
 from __future__ import annotations
 
 import argparse
