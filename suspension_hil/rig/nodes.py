@@ -15,8 +15,10 @@ if __name__ == "__main__":   # as the launcher starts it: a stop during the impo
 import argparse  # noqa: E402 (after the stop signals are noted)
 import dataclasses
 import logging
+import os
 import signal
 import sys
+import threading
 from pathlib import Path
 
 from suspension_hil.can.bus import add_bus_arguments, open_bus
@@ -78,18 +80,43 @@ def node_main(which: str, argv: list[str] | None = None) -> int:
     recorder = None if a.no_trace else start_trace(node, a.out / f"{which}.rrd",
                                                    a.recording_id or a.out.name, a.viewer_url,
                                                    scenario.run.trace_segment_s)
+    closed = True
     try:
         report = node.run()
     finally:
         if recorder is not None:
-            recorder.close()
+            closed = _close(recorder, which)
         bus.shutdown()
         saved = _save(node, a.out, which)
-    if not saved:
-        return EXIT_UNWRITTEN
-    reason = node.stopped_by or StopReason.END_OF_RUN
-    log.info("%s-rt: %s", which, report["stop_detail"] or reason.value)
-    return EXIT_CODES[reason]
+    code = EXIT_UNWRITTEN if not saved else EXIT_CODES[node.stopped_by or StopReason.END_OF_RUN]
+    if saved:
+        log.info("%s-rt: %s", which, report["stop_detail"] or
+                 (node.stopped_by or StopReason.END_OF_RUN).value)
+    if not closed:                     # rerun-sdk's sink is stuck: its exit hooks would be too
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except OSError:
+                pass
+        os._exit(code)
+    return code
+
+
+def _close(recorder, which: str, timeout_s: float = 5.0) -> bool:
+    """Close the Rerun recorder within `timeout_s`: on a full disk rerun-sdk's file sink can
+    block for ever in its flush, and the node must still write its files and exit with its
+    code (the launcher would otherwise kill it)."""
+    done = threading.Thread(target=recorder.close, name="close-recorder", daemon=True)
+    done.start()
+    done.join(timeout_s)
+    if done.is_alive():
+        try:
+            print(f"{which}-rt: error: the Rerun recording did not close within {timeout_s:g} s "
+                  f"(a full disk?); it is left as it is", file=sys.stderr, flush=True)
+        except OSError:
+            pass
+        return False
+    return True
 
 
 def _save(node, out: Path, which: str) -> bool:
