@@ -71,6 +71,7 @@ class PlantNode(PlantRun):
         self._command = 0.0
         self._command_echo: int | None = None
         self._ever_valid = False
+        self._run_answered = False                 # a command came in the run (not the wait)
         self.fail_safe = False
         self.compromised = False                   # a second sender of a frame it receives
         self.saturated = False                     # the last applied force at the limit
@@ -106,6 +107,7 @@ class PlantNode(PlantRun):
         if frame.name == "ForceCommand" and self.mode == Mode.WAIT:
             self._on_wait_answer(frame)
         elif frame.name == "ForceCommand":
+            self._run_answered = True
             now = self.clock()
             v = frame.values
             self._command, self._command_echo = float(v["Force"]), int(v["CmdEchoCounter"])
@@ -154,7 +156,9 @@ class PlantNode(PlantRun):
                     self.compromised = True    # held for the rest of the run
                     self.events.log.append((k, f"second sender of {name}: fail-safe held"))
                     log.warning("plant: a second sender of %s; fail-safe for the rest", name)
-        valid = command_monitor.poll(now) and not self.compromised
+        # the run's own commands count, not the wait phase's answers: a controller slow over
+        # its first run frames (a start-up stall) is not yet late
+        valid = command_monitor.poll(now) and not self.compromised and self._run_answered
         miss = False
         if valid:
             self._ever_valid = True
