@@ -51,6 +51,8 @@ class MappedPlantNode(PlantRun):
         self._latest: dict[str, dict] = {}       # message -> newest values its monitor took
         self._ever_valid = {name: False for name in mapping.received}
         self.columns = mapping.columns()
+        self._row: dict = {}                     # this cycle's input columns, reused
+        self._out = [0.0] * len(mapping.fmu_outputs)   # y[k] as sent, reused
         self.trace = Columns(self.steps, ("t", "wall_time", "fail_safe", "mode",
                                           *self.columns))
         self.loop = PeriodicLoop(self.period, self.timing, self.steps, wait=self.handle,
@@ -102,7 +104,8 @@ class MappedPlantNode(PlantRun):
         row = self._inputs(k, valid)
         try:
             self.model.read()               # y[k] with u[k] set (the FMU's direct feedthrough)
-            out = list(self.model.values_out)
+            out = self._out
+            out[:] = self.model.values_out[:len(out)]
             for name, every in self._every.items():
                 if k % every == 0:
                     self._send(name, out)
@@ -114,13 +117,12 @@ class MappedPlantNode(PlantRun):
 
     def _inputs(self, k: int, valid: dict) -> dict:
         """Every FMU input for this cycle; returns the trace's input columns."""
-        vi, row = self.model.values_in, {}
-        sources = {"road_height": self.road[min(k, len(self.road) - 1)],
-                   "road_velocity": self.road_velocity[min(k, len(self.road_velocity) - 1)],
-                   "time": k * self.period}
+        vi, row = self.model.values_in, self._row
         for i, m in enumerate(self.mapping.inputs):
             if m.source:
-                value = sources[m.source]
+                value = (self.road[min(k, len(self.road) - 1)] if m.source == "road_height"
+                         else self.road_velocity[min(k, len(self.road_velocity) - 1)]
+                         if m.source == "road_velocity" else k * self.period)
                 row[m.source] = value
             else:
                 values = self._latest.get(m.message)

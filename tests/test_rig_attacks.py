@@ -137,7 +137,7 @@ def test_every_desk_log_on_a_loaded_machine_holds_every_frame_or_says_how_many_i
     """A 1 kHz rig with all four desk logs and a CPU burner beside it: each log holds what the
     logger says it wrote, and either every frame the nodes sent is in every log or the verdict
     says the log is incomplete, with the count that is missing."""
-    pytest.importorskip("asammdf")
+    import asammdf  # noqa: F401  (the dev extra installs it: MF4 is one of the four logs)
     burner = _burner()
     try:
         r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=PORT + 64)),
