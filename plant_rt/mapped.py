@@ -1,6 +1,6 @@
-"""The plant node for a user's contract: an FMU stepped at the rig's rate, its outputs sent in
-the signals of any DBC and its inputs taken from received ones, as a mapping says
-(suspension_hil.mapping).
+"""The plant node for a user's contract: an FMU (or, with none, the native quarter car under
+its exported FMU's variable names) stepped at the rig's rate, its outputs sent in the signals
+of any DBC and its inputs taken from received ones, as a mapping says (suspension_hil.mapping).
 
 Each cycle k, as the quarter-car plant does: poll the monitors of the messages it receives; set
 each FMU input from the newest frame its message's monitor vouches for (through the entry's
@@ -24,12 +24,24 @@ import numpy as np
 
 from plant_rt.run import PlantRun
 from suspension_hil.fmu.model import FmuModel, FmuStepError
+from suspension_hil.fmu.native import NativeModel
 from suspension_hil.mapping import Mapping, convert
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig
 from suspension_hil.runtime.lifecycle import Mode, StopReason
 from suspension_hil.runtime.record import Columns
 
 log = logging.getLogger(__name__)
+
+
+def build_model(mapping: Mapping, scenario, steps: int):
+    """The mapping's FMU, instantiated once; or the native quarter car when it names none."""
+    period = 1.0 / scenario.plant.rate_hz
+    if not mapping.fmu:
+        return NativeModel(scenario.plant.actual_params(), mapping.fmu_inputs,
+                           mapping.fmu_outputs, mapping.start, period, steps)
+    return FmuModel(mapping.fmu, mapping.fmu_inputs, mapping.fmu_outputs, mapping.start,
+                    period, steps, field="fmu.path", interface=mapping.interface,
+                    substeps=mapping.substeps)
 
 
 class MappedPlantNode(PlantRun):
@@ -40,8 +52,7 @@ class MappedPlantNode(PlantRun):
         self.rate_hz = scenario.plant.rate_hz
         self.period = 1.0 / self.rate_hz
         self.steps = scenario.steps
-        self.model = FmuModel(mapping.fmu, mapping.fmu_inputs, mapping.fmu_outputs,
-                              mapping.start, self.period, self.steps, field="fmu.path")
+        self.model = build_model(mapping, scenario, self.steps)
         road = scenario.plant.road_spec(scenario.run.seed)
         self.road = road.heights(np.arange(self.steps + 1) * self.period)
         self.road_velocity = np.diff(self.road) / self.period

@@ -35,6 +35,8 @@ class PlantConfig:
     fmu: str | None = None           # a vehicle FMU in the quarter car's place (fmu.vehicle)
     fmu_start: dict = field(default_factory=dict)    # its start values by variable name
     fmu_variables: FmuVariables = field(default_factory=FmuVariables)   # its names for roles
+    fmu_interface: str = "auto"      # auto (co-simulation if it has it) | co-simulation |
+    fmu_substeps: int = 1            # model-exchange; Euler steps per cycle (model exchange)
 
     def __post_init__(self):
         loop_rate("rate_hz", self.rate_hz)
@@ -43,6 +45,10 @@ class PlantConfig:
         require(isinstance(self.fmu_start, dict), "fmu_start", self.fmu_start,
                 "must be a table of start values")
         check_start(self.fmu_start)
+        from suspension_hil.fmu.model import INTERFACES
+        require(self.fmu_interface in INTERFACES, "fmu_interface", self.fmu_interface,
+                f"one of {', '.join(INTERFACES)}")
+        within("fmu_substeps", self.fmu_substeps, 1, 1000, "(Euler steps per cycle)")
         within("sprung_mass_scale", self.sprung_mass_scale, 0.0, 20.0, "(times ms)",
                open_low=True)
         parse_road(self.road, self.speed_kmh, 0)  # validates road and speed

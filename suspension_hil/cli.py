@@ -230,11 +230,10 @@ def _check_mapping(s, external: bool) -> None:
     if not external:
         raise ConfigError("--controller", s.controller.law, "the plant on a user's DBC "
                           "(--dbc, --map) runs against their ECU: --controller external")
-    from suspension_hil.fmu.model import FmuModel
+    from plant_rt.mapped import build_model
     from suspension_hil.sim.linked import load_mapping
     m = load_mapping(s)
-    FmuModel(m.fmu, m.fmu_inputs, m.fmu_outputs, m.start, 1.0 / s.plant.rate_hz, 1,
-             field="fmu.path").close()
+    build_model(m, s, 1).close()
     columns = set(m.columns())
     for i, c in enumerate(s.checks):
         if c.quantity.startswith("signals."):
@@ -298,6 +297,8 @@ def cmd_replay(a: argparse.Namespace) -> int:
     overrides = {"controller": {"law": a.controller}} if a.controller else {}
     s = resolve(load_toml(scenario_path), overrides)
     contents = read_log(a.log)
+    if s.link.map:
+        return _replay_plant(a, s, contents)
     from controller_rt.controller import build_controller
     build_controller(s.controller)         # a bad law or plugin is named before the replay
     print(f"hil replay: {contents.summary(a.log)}", file=sys.stderr)
@@ -318,6 +319,39 @@ def cmd_replay(a: argparse.Namespace) -> int:
               f"{summary['max_abs_diff_n']:.6g} N, rms {summary['rms_diff_n']:.6g} N")
     if a.tolerance is not None:
         off = summary["recorded"] != summary["replayed"] or summary["max_abs_diff_n"] > a.tolerance
+        return 1 if off else 0
+    return 0
+
+
+def _replay_plant(a: argparse.Namespace, s, contents) -> int:
+    """A run on a user's contract: the recorded ECU frames into the mapped plant."""
+    from suspension_hil.rig.replay_plant import contract_cycles, replay_plant
+    from suspension_hil.runtime.record import dumps_json, write_json
+    if a.controller:
+        raise ConfigError("--controller", a.controller, "a run on a user's contract (link.map) "
+                          "replays the plant against the recorded ECU frames, not a law")
+    cycles = contract_cycles(a.log.parent, s)
+    print(f"hil replay: {contents.summary(a.log)}; the plant of {s.link.map} over "
+          f"{cycles} cycles", file=sys.stderr)
+    summary = replay_plant(contents.frames, s, cycles)
+    summary["log"] = {"frames": len(contents.frames), "lines": contents.lines,
+                      "cut_last_line": contents.cut or None}
+    if a.out:
+        output_folder(a.out).mkdir(parents=True, exist_ok=True)
+        write_json(a.out / "replay.json", summary)
+    if a.json:
+        print(dumps_json(summary))
+    else:
+        print(f"plant: {summary['identical']} of {summary['recorded']} recorded frames "
+              f"identical ({summary['replayed']} replayed); max |d signal| "
+              f"{summary['max_abs_diff']:.6g}")
+        for name, p in summary["messages"].items():
+            print(f"  {name}: {p['identical']} of {p['recorded']} identical"
+                  + (f", first difference at frame {p['first_difference']}: "
+                     + ", ".join(f"{k} {v:.6g}" for k, v in p["max_abs_diff"].items())
+                     if p["first_difference"] is not None else ""))
+    if a.tolerance is not None:
+        off = summary["recorded"] != summary["replayed"] or summary["max_abs_diff"] > a.tolerance
         return 1 if off else 0
     return 0
 
@@ -451,16 +485,18 @@ def _main(argv: list[str] | None) -> int:
                    help="vehicles per batch of the batched engine (0: every point through "
                         "hil sim's own loop; the table is the same); default 250")
     p.set_defaults(func=cmd_campaign)
-    p = sub.add_parser("replay", help="a recorded run's sensor frames into a controller; "
-                                      "its commands against the recorded ones")
+    p = sub.add_parser("replay", help="a recorded run's sensor frames into a controller, its "
+                                      "commands against the recorded ones (on a user's "
+                                      "contract: the ECU's frames into the mapped plant)")
     p.add_argument("log", type=path_arg, help="can.log of a run folder, or a BLF/ASC/TRC/MF4 file")
     p.add_argument("--controller", help="the law to replay (default: the recorded run's)")
     p.add_argument("--scenario", type=path_arg, help="default: scenario.toml beside the log")
     p.add_argument("--pace", choices=("fast", "recorded"), default="fast",
                    help="as fast as possible (default) or with the recorded timing")
     p.add_argument("--tolerance", type=float,
-                   help="exit 1 if a command differs by more than this many N (or one is "
-                        "missing); without it the comparison is reported only")
+                   help="exit 1 if a command differs by more than this many N (a mapped "
+                        "plant's signal by more than this, in its unit), or one is missing; "
+                        "without it the comparison is reported only")
     p.add_argument("--out", type=path_arg, help="folder for replay.json and replay.npz")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_replay)

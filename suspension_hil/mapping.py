@@ -2,8 +2,10 @@
 signal (or which of the rig's own sources) drives each FMU input, and how each message is
 protected. The mapping is data (TOML), checked against both sides before any run.
 
-    [fmu]                         # optional: else [plant] fmu / --plant-fmu
-    path = "model.fmu"
+    [fmu]                         # optional: else [plant] fmu / --plant-fmu; with neither,
+    path = "model.fmu"            #   the native quarter car (its exported FMU's variables)
+    interface = "auto"            # auto | co-simulation | model-exchange
+    substeps = 1                  # model exchange: forward-Euler steps per cycle
     [fmu.start]                   # start values by FMU variable name
     gain = 2.0
 
@@ -33,7 +35,10 @@ Every mapped message the plant sends goes out at its cycle time; every one it re
 monitored (timeout of `link.monitor.timeout_cycles` cycles, and counter and CRC with profile 1).
 A wrong name on either side, an FMU input nobody drives, a message both sent and received, a
 protection the message's layout cannot carry, or a message with no cycle time is a
-`ConfigError` naming the field and both sides.
+`ConfigError` naming the field and both sides. So is an Integer, Enumeration or Boolean
+variable and a signal that cannot carry each other's values (`check_types`): every value the
+sender can give must land, through the conversion, on the receiver's grid, within its range
+and (a signal with choices) among its choices.
 """
 from __future__ import annotations
 
@@ -90,6 +95,15 @@ class MessageSpec:
 class FmuSection:
     path: str = ""
     start: dict = field(default_factory=dict)
+    interface: str = "auto"
+    substeps: int = 1
+
+    def __post_init__(self):
+        from suspension_hil.fmu.model import INTERFACES
+        require(self.interface in INTERFACES, "interface", self.interface,
+                f"one of {', '.join(INTERFACES)}")
+        require(1 <= self.substeps <= 1000, "substeps", self.substeps,
+                "an integer 1-1000 (Euler steps per cycle)")
 
 
 @dataclass(frozen=True)
@@ -105,7 +119,7 @@ class Mapping:
     """A mapping checked against its DBC and FMU, with what the plant node needs."""
     dbc: str
     map_file: str
-    fmu: str
+    fmu: str                         # "" : the native quarter car
     start: dict
     outputs: tuple[SignalMap, ...]
     inputs: tuple[SignalMap, ...]
@@ -113,6 +127,8 @@ class Mapping:
     sent: tuple[str, ...]            # messages the plant sends, in order
     received: tuple[str, ...]        # messages it receives
     cycle_s: dict                    # message -> cycle time, s
+    interface: str = "auto"
+    substeps: int = 1
 
     @property
     def fmu_inputs(self) -> tuple[str, ...]:
@@ -141,9 +157,11 @@ def _entries(data: dict, key: str) -> list:
 def load(map_path: str | Path, dbc_path: str | Path, fmu_path: str | None = None,
          start: dict | None = None) -> Mapping:
     """The mapping file checked against the DBC and the FMU. `fmu_path` and `start` (the
-    scenario's) are used where the mapping's [fmu] gives none."""
+    scenario's) are used where the mapping's [fmu] gives none; with no FMU at all, the native
+    quarter car is the plant."""
     import cantools
     from suspension_hil.fmu.model import describe
+    from suspension_hil.fmu.native import NATIVE, native_description
     map_path = regular_file(map_path, "map")
     data = load_toml(map_path, "map")
     for key in data:
@@ -155,9 +173,7 @@ def load(map_path: str | Path, dbc_path: str | Path, fmu_path: str | None = None
         tuple(build(SignalMap, e, f"inputs[{i}]") for i, e in enumerate(_entries(data, "inputs"))),
         {name: build(MessageSpec, m, f"messages.{name}")
          for name, m in (data.get("messages") or {}).items()})
-    fmu = spec.fmu.path or fmu_path
-    require(bool(fmu), "fmu.path", fmu, "no FMU: give [fmu] path in the mapping or "
-                                        "[plant] fmu / --plant-fmu")
+    fmu = spec.fmu.path or fmu_path or ""
     if spec.fmu.path and not Path(fmu).is_absolute():
         fmu = str((map_path.parent / fmu).resolve())
     dbc_file = regular_file(dbc_path, "dbc")
@@ -165,12 +181,17 @@ def load(map_path: str | Path, dbc_path: str | Path, fmu_path: str | None = None
         db = cantools.database.load_file(str(dbc_file), strict=True)
     except Exception as err:                 # cantools' parse and strictness errors
         raise ConfigError("dbc", str(dbc_file), f"cantools cannot load it: {err}") from None
-    md = describe(fmu, "fmu.path")
+    md = describe(fmu, "fmu.path", spec.fmu.interface) if fmu else native_description()
     variables = {v.name: v for v in md.modelVariables}
     messages = {m.name: m for m in db.messages}
-    _check_side(spec.outputs, "outputs", messages, variables, dbc_file, fmu,
+    who = f"FMU {Path(fmu).name}" if fmu else NATIVE
+    _check_side(spec.outputs, "outputs", messages, variables, dbc_file, who,
                 ("output", "local"))
-    _check_side(spec.inputs, "inputs", messages, variables, dbc_file, fmu, ("input",))
+    _check_side(spec.inputs, "inputs", messages, variables, dbc_file, who, ("input",))
+    for side, entries in (("outputs", spec.outputs), ("inputs", spec.inputs)):
+        for i, m in enumerate(entries):
+            check_types(md, variables[m.variable], m, messages.get(m.message), f"{side}[{i}]",
+                        side == "outputs", who, dbc_file.name)
     sent = tuple(dict.fromkeys(m.message for m in spec.outputs))
     received = tuple(dict.fromkeys(m.message for m in spec.inputs if m.message))
     both = set(sent) & set(received)
@@ -179,7 +200,7 @@ def load(map_path: str | Path, dbc_path: str | Path, fmu_path: str | None = None
     driven = {m.variable for m in spec.inputs}
     undriven = [v.name for v in md.modelVariables if v.causality == "input"
                 and v.name not in driven]
-    require(not undriven, "inputs", undriven, f"FMU {Path(fmu).name} inputs that no [[inputs]] "
+    require(not undriven, "inputs", undriven, f"{who} inputs that no [[inputs]] "
                                              f"entry drives (map each to a signal of {dbc_file.name} "
                                              f"or to a source: {', '.join(SOURCES)})")
     twice = [v for v in driven if [m.variable for m in spec.inputs].count(v) > 1]
@@ -198,19 +219,20 @@ def load(map_path: str | Path, dbc_path: str | Path, fmu_path: str | None = None
     start_values = {**(start or {}), **spec.fmu.start}
     for name, value in start_values.items():
         require(name in variables, f"fmu.start.{name}", value,
-                f"FMU {Path(fmu).name} has no variable {name!r}")
+                f"{who} has no variable {name!r}")
     return Mapping(str(dbc_file.resolve()), str(map_path.resolve()), str(fmu), start_values,
-                   spec.outputs, spec.inputs, specs, sent, received, cycle_s)
+                   spec.outputs, spec.inputs, specs, sent, received, cycle_s,
+                   spec.fmu.interface, spec.fmu.substeps)
 
 
-def _check_side(entries, side, messages, variables, dbc_file, fmu, causalities) -> None:
+def _check_side(entries, side, messages, variables, dbc_file, who, causalities) -> None:
     for i, m in enumerate(entries):
         where = f"{side}[{i}]"
         require(m.variable in variables, f"{where}.variable", m.variable,
-                f"FMU {Path(fmu).name} has no such variable")
+                f"{who} has no such variable (it has: {', '.join(sorted(variables)[:30])})")
         v = variables[m.variable]
         require(v.causality in causalities, f"{where}.variable", m.variable,
-                f"is a {v.causality} of FMU {Path(fmu).name}, not an "
+                f"is a {v.causality} of {who}, not an "
                 f"{'output' if side == 'outputs' else 'input'}")
         if side == "outputs":
             require(not m.source, f"{where}.source", m.source, "outputs go into signals")
@@ -222,8 +244,6 @@ def _check_side(entries, side, messages, variables, dbc_file, fmu, causalities) 
         require(m.signal in signals, f"{where}.signal", m.signal,
                 f"not in message {m.message} of {dbc_file.name} (it has: "
                 f"{', '.join(sorted(signals))})")
-        # FMU variables are Real here (fmu.model refuses the other types), so any signal takes
-        # one: the codec clamps it to the signal's range and field, choices are raw values
 
 
 def _check_protection(msg, ms: MessageSpec, spec, dbc_file) -> None:
@@ -243,6 +263,86 @@ def _check_protection(msg, ms: MessageSpec, spec, dbc_file) -> None:
     mapped = {m.signal for m in (*spec.outputs, *spec.inputs) if m.message == msg.name}
     require(not mapped & {ms.crc, ms.counter}, where, sorted(mapped & {ms.crc, ms.counter}),
             "the CRC and counter are the link's, not the FMU's")
+
+
+def _signal_values(sig) -> tuple[float, float, float | None]:
+    """A signal's physical (low, high, grid step) over its field and its minimum/maximum; the
+    step is None for an IEEE float signal."""
+    if sig.is_float:
+        lo, hi = (-3.4e38, 3.4e38) if sig.length == 32 else (-1.7e308, 1.7e308)
+        step = None
+    else:
+        raw = ((-(2 ** (sig.length - 1)), 2 ** (sig.length - 1) - 1) if sig.is_signed
+               else (0, 2 ** sig.length - 1))
+        ends = sorted(r * sig.scale + sig.offset for r in raw)
+        lo, hi, step = ends[0], ends[1], abs(sig.scale)
+    if sig.minimum is not None:
+        lo = max(lo, sig.minimum)
+    if sig.maximum is not None:
+        hi = min(hi, sig.maximum)
+    return lo, hi, step
+
+
+def _integral(x: float) -> bool:
+    return abs(x - round(x)) <= 1e-9 * max(1.0, abs(x))
+
+
+def check_types(md, var, entry: SignalMap, msg, where: str, output: bool, who: str,
+                dbc_name: str) -> None:
+    """An Integer, Enumeration or Boolean variable and its signal can carry each other's
+    values. Real variables need no check: the codec clamps a value to the signal's field."""
+    from suspension_hil.fmu.model import type_range
+    span = type_range(md, var)
+    if span is None:
+        return
+    kind = f"{var.type} {var.name!r} of {who}"
+    if entry.source:
+        raise ConfigError(f"{where}.source", entry.source,
+                          f"the rig's {entry.source} is a real number: it cannot drive {kind}")
+    sig = msg.get_signal_by_name(entry.signal)
+    name = f"{msg.name}.{sig.name} of {dbc_name}"
+    lo, hi, step = _signal_values(sig)
+    a, b = span
+    if output:
+        # the variable's values a..b, through `signal = v * scale + offset`, onto the signal
+        ends = sorted((a * entry.scale + entry.offset, b * entry.scale + entry.offset))
+        whence = ("declared" if var.min is not None or var.type == "Boolean"
+                  else "its type's: the FMU declares no min/max")
+        require(lo - 1e-9 * abs(lo) <= ends[0] and ends[1] <= hi + 1e-9 * abs(hi),
+                f"{where}.signal", entry.signal,
+                f"{kind} takes {a:g}..{b:g} ({whence}), {ends[0]:g}..{ends[1]:g} through the "
+                f"conversion; {name} carries {lo:g}..{hi:g}")
+        if step is not None:
+            require(_integral(entry.scale / step) and _integral((ends[0] - sig.offset) / step),
+                    f"{where}.scale", entry.scale,
+                    f"{kind}'s values, times {entry.scale:g} plus {entry.offset:g}, fall off "
+                    f"{name}'s grid (steps of {step:g} from {sig.offset:g})")
+        if sig.choices:
+            require(b - a <= 4096, f"{where}.signal", entry.signal,
+                    f"{kind} takes {b - a + 1:g} values: too many to check against the choices "
+                    f"of {name}")
+            raws = {round((v * entry.scale + entry.offset - sig.offset) / sig.scale)
+                    for v in range(int(a), int(b) + 1)}
+            missing = sorted(raws - {int(k) for k in sig.choices})
+            require(not missing, f"{where}.signal", entry.signal,
+                    f"{kind} can send raw values {missing[:8]} that {name} has no choice for "
+                    f"(its choices: {sorted(int(k) for k in sig.choices)[:16]})")
+        return
+    # a received signal drives the variable: `variable = signal * scale + offset`
+    require(step is not None, f"{where}.signal", entry.signal,
+            f"{name} is a floating-point signal: it cannot drive {kind} (map it to a Real)")
+    if sig.choices:
+        values = [int(k) * sig.scale + sig.offset for k in sig.choices]
+        lo, hi = min(values), max(values)
+    ends = sorted((lo * entry.scale + entry.offset, hi * entry.scale + entry.offset))
+    require(_integral(step * entry.scale) and _integral(ends[0]), f"{where}.scale", entry.scale,
+            f"{name} (steps of {step:g}) times {entry.scale:g} plus {entry.offset:g} gives "
+            f"values that are not whole numbers: it cannot drive {kind}")
+    require(a <= ends[0] and ends[1] <= b, f"{where}.signal", entry.signal,
+            f"{name} gives {ends[0]:g}..{ends[1]:g} through the conversion"
+            f"{' (over its choices)' if sig.choices else ''}; {kind} takes {a:g}..{b:g}")
+    require(_integral(entry.fail_safe) and a <= entry.fail_safe <= b, f"{where}.fail_safe",
+            entry.fail_safe, f"{kind} takes whole values {a:g}..{b:g}")
 
 
 def convert(entry: SignalMap, value: float) -> float:

@@ -178,3 +178,39 @@ def test_an_ecu_that_falls_silent_engages_the_mapped_plants_fail_safe(fmus, tmp_
     safe = trace["fail_safe"] > 0
     assert safe.any() and np.all(trace["PlantOut.Level"][1:][safe[:-1]] == 0.0)
     assert r.returncode in (0, 1) and "Traceback" not in r.stderr
+
+
+@pytest.mark.rig
+def test_the_native_plant_on_a_users_dbc_with_desk_logs_and_a_replay_of_its_log(tmp_path):
+    """No FMU: the native quarter car, mapped by its exported FMU's variable names, against the
+    ECU on the user's DBC; a BLF desk log beside can.log holds every frame; `hil replay` of
+    can.log feeds the recorded ECU into the plant again and gets the recorded frames back."""
+    port = PORT + 86
+    mapping = _map(tmp_path, '[[inputs]]\nvariable = "force"\nmessage = "EcuCmd"\n'
+                             'signal = "SpeedReq"\nscale = 100.0\n'
+                             '[[inputs]]\nvariable = "road_velocity"\nsource = "road_velocity"\n'
+                             '[[outputs]]\nvariable = "body_acc"\nmessage = "PlantOut"\n'
+                             'signal = "Speed"\n'
+                             '[[outputs]]\nvariable = "susp_travel"\nmessage = "PlantOut"\n'
+                             'signal = "Level"\nscale = 1000.0\n'
+                             '[messages.PlantOut]\ne2e = "profile1"\ncrc = "OutCrc"\n'
+                             'counter = "OutCnt"\n'
+                             '[messages.EcuCmd]\ne2e = "profile1"\ncrc = "CmdCrc"\n'
+                             'counter = "CmdCnt"\n')
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(f'[run]\nduration_s = 2.0\n[plant]\nroad = "bump"\n'
+                        f'[link]\npeer_timeout_s = 30.0\n[link.bus]\nport = {port}\n')
+    with EcuOnTheBus(port, 25, tmp_path / "ecu.json"):
+        r, out = rig(tmp_path, "--scenario", str(scenario), "--dbc", str(DBC), "--map",
+                     str(mapping), "--controller", "external", "--no-trace",
+                     "--log", str(tmp_path / "bus.blf"))
+    m = metrics(out)
+    assert r.returncode == 0, (r.stderr, m["failure"])
+    assert m["bus"]["log"]["verdict"] == "complete" and m["fmu"]["model"] == "the native quarter car"
+    assert "the native quarter car on other.dbc" in (out / "report.md").read_text()
+    log_frames = (out / "can.log").read_text().count("\n")
+    assert len(list(can.BLFReader(str(tmp_path / "bus.blf")))) == log_frames
+    trace = np.load(out / "plant_trace.npz")
+    assert np.abs(trace["PlantOut.Speed"]).max() > 0.1        # the body moves on the bump
+    r2 = main(["replay", str(out / "can.log"), "--json"])
+    assert r2 == 0

@@ -1,8 +1,9 @@
 """FMUs made here: the project's quarter car for any tool that loads FMUs, and the tests' own.
 
-A `ModelSpec` names a model's C source (`csrc/`) and its variables, every one a Float64 at its
-index as value reference; from it come `vars.h` (the value references and start values the C
-code uses) and the model description, for FMI 2.0 or 3.0 co-simulation, so the two can never
+A `ModelSpec` names a model's C source (`csrc/`) and its variables (Real, Integer or Boolean,
+each held as a double in the C model at its index as value reference); from it come `vars.h`
+(the value references and start values the C code uses) and the model description, for FMI 2.0
+or 3.0, co-simulation or model exchange (a model with continuous states), so the two can never
 disagree. `build_fmu` compiles the model with the C compiler (`cc`, default gcc) against the
 FMI headers FMPy ships, beside the sources (a source FMU too: another platform can rebuild it),
 and zips it. The GUID / instantiation token is a hash of the spec, so one spec builds one FMU.
@@ -21,7 +22,9 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 CSRC = Path(__file__).parent / "csrc"
-CAUSALITIES = ("independent", "parameter", "input", "output")
+CAUSALITIES = ("independent", "parameter", "input", "output", "local")
+KINDS = ("cs", "me")                # co-simulation, model exchange
+FMI3_TYPE = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
 
 
 class FmuBuildError(RuntimeError):
@@ -31,10 +34,14 @@ class FmuBuildError(RuntimeError):
 @dataclass(frozen=True)
 class Variable:
     name: str
-    causality: str                  # independent | parameter | input | output
+    causality: str                  # independent | parameter | input | output | local
     start: float | None = None      # parameters and inputs have one, outputs are calculated
     unit: str = ""
     description: str = ""
+    type: str = "Real"              # Real | Integer | Boolean (FMI 3: Float64, Int32, Boolean)
+    min: float | None = None
+    max: float | None = None
+    derivative: int | None = None   # model exchange: the index of the state it is the rate of
 
 
 @dataclass(frozen=True)
@@ -47,14 +54,34 @@ class ModelSpec:
     step_size: float = 1e-3         # DefaultExperiment
     stop_time: float = 10.0
     version: str = "1"
+    states: tuple[str, ...] = ()    # the continuous states, for model exchange
+    kind: str = "cs"
 
     def vr(self, name: str) -> int:
         return [v.name for v in self.variables].index(name)
 
     def token(self) -> str:
         text = repr((self.identifier, self.source, self.variables, self.header, self.version,
-                     (CSRC / self.source).read_text()))
+                     self.kind, (CSRC / self.source).read_text()))
         return "{" + str(uuid.UUID(hashlib.sha256(text.encode()).hexdigest()[:32])) + "}"
+
+    def for_kind(self, kind: str) -> "ModelSpec":
+        """This model as co-simulation, or as model exchange with a `der(x)` variable for each
+        state appended (value references after the others)."""
+        if kind not in KINDS:
+            raise ValueError(f"kind {kind!r}: one of {', '.join(KINDS)}")
+        if kind == "cs":
+            return self
+        if not self.states:
+            raise ValueError(f"{self.identifier} has no continuous states: co-simulation only")
+        ders = tuple(Variable(f"der({s})", "local", unit=f"{self.variables[self.vr(s)].unit}/s",
+                              description=f"the rate of {s}", derivative=self.vr(s))
+                     for s in self.states)
+        n = len(self.variables)
+        header = (*self.header, "#define HIL_ME 1", f"#define N_STATES {len(self.states)}",
+                  f"#define DER_VRS {{{', '.join(str(n + i) for i in range(len(ders)))}}}")
+        return ModelSpec(self.identifier, self.source, (*self.variables, *ders), self.description,
+                         header, self.step_size, self.stop_time, self.version, self.states, "me")
 
 
 TIME = Variable("time", "independent", description="simulation time")
@@ -68,6 +95,7 @@ def quarter_car_spec(test_failure: bool = False) -> ModelSpec:
     params = [Variable(name, "parameter", getattr(p, name), unit) for name, unit in (
         ("ms_kg", "kg"), ("mu_kg", "kg"), ("ks_n_per_m", "N/m"), ("kt_n_per_m", "N/m"),
         ("cs_n_s_per_m", "N.s/m"), ("ct_n_s_per_m", "N.s/m"))]
+    states_names = ("x1", "x2", "x3", "x4")
     if test_failure:
         params.append(Variable("fail_at_s", "parameter", -1.0, "s",
                                "doStep fails from this time on (negative: never)"))
@@ -83,13 +111,20 @@ def quarter_car_spec(test_failure: bool = False) -> ModelSpec:
          Variable("susp_travel", "output", unit="m", description="suspension travel"),
          Variable("tyre_defl", "output", unit="m", description="tyre deflection"),
          *states),
-        "suspension-hil's quarter car: exact zero-order hold of the paper's eq (1)-(5)")
+        "suspension-hil's quarter car: exact zero-order hold of the paper's eq (1)-(5)",
+        states=states_names)
 
 
-def passthrough_spec(pairs: int = 3, identifier: str = "PassThrough") -> ModelSpec:
-    """in_1..in_n -> out_1..out_n, each output its input's value one step later."""
-    ins = [Variable(f"in_{i + 1}", "input", 0.0) for i in range(pairs)]
-    outs = [Variable(f"out_{i + 1}", "output") for i in range(pairs)]
+def passthrough_spec(pairs: int = 3, identifier: str = "PassThrough",
+                     types: tuple = (), ranges: tuple = ()) -> ModelSpec:
+    """in_1..in_n -> out_1..out_n, each output its input's value one step later; `types` (Real
+    by default) and `ranges` ((min, max) or None) per pair."""
+    types = tuple(types) or ("Real",) * pairs
+    ranges = tuple(ranges) or (None,) * pairs
+    ins = [Variable(f"in_{i + 1}", "input", 0.0, type=t, min=r and r[0], max=r and r[1])
+           for i, (t, r) in enumerate(zip(types, ranges))]
+    outs = [Variable(f"out_{i + 1}", "output", type=t, min=r and r[0], max=r and r[1])
+            for i, (t, r) in enumerate(zip(types, ranges))]
     variables = (TIME, *ins, *outs)
     names = [v.name for v in variables]
     copy = " ".join(f"(v)[{names.index(f'out_{i + 1}')}] = (v)[{names.index(f'in_{i + 1}')}];"
@@ -107,7 +142,8 @@ def vars_header(spec: ModelSpec) -> str:
              f"#define N_VARS {len(spec.variables)}",
              f'#define MODEL_GUID "{spec.token()}"',
              f"#define START_VALUES {{{starts}}}"]
-    lines += [f"#define VR_{v.name} {i}" for i, v in enumerate(spec.variables)]
+    lines += [f"#define VR_{v.name} {i}" for i, v in enumerate(spec.variables)
+              if v.name.isidentifier()]
     return "\n".join(lines + list(spec.header) + ["#endif", ""])
 
 
@@ -115,10 +151,33 @@ def _attrs(**kw) -> str:
     return " ".join(f"{k}={quoteattr(str(v))}" for k, v in kw.items() if v not in (None, ""))
 
 
+def _sources(spec: ModelSpec, major: str) -> list[str]:
+    return [spec.source, f"fmi{major}.c", f"fmi{major}_unsupported.c"]
+
+
+def _start_text(v: Variable):
+    if v.start is None:
+        return None
+    if v.type == "Boolean":
+        return "true" if v.start else "false"
+    return int(v.start) if v.type == "Integer" else v.start
+
+
+def _variability(v: Variable) -> str:
+    if v.causality == "parameter":
+        return "tunable" if v.type == "Real" else "fixed"
+    return "continuous" if v.type == "Real" else "discrete"
+
+
 def model_description(spec: ModelSpec, fmi_version: str) -> str:
-    """modelDescription.xml for FMI 2.0 or 3.0 co-simulation."""
+    """modelDescription.xml for FMI 2.0 or 3.0, co-simulation or (spec.kind "me") model
+    exchange."""
+    me = spec.kind == "me"
     outputs = [i for i, v in enumerate(spec.variables) if v.causality == "output"]
-    sources = [spec.source, f"fmi{fmi_version[0]}.c", f"fmi{fmi_version[0]}_unsupported.c"]
+    ders = [i for i, v in enumerate(spec.variables) if v.derivative is not None]
+    states = {v.derivative for v in spec.variables if v.derivative is not None}
+    # a state starts at its start value (exact); the other outputs and derivatives are calculated
+    initial_unknowns = [i for i in outputs if i not in states] + ders
     head = _attrs(modelName=spec.identifier, description=spec.description,
                   generationTool="suspension-hil", variableNamingConvention="flat")
     units = sorted({v.unit for v in spec.variables if v.unit})
@@ -126,47 +185,63 @@ def model_description(spec: ModelSpec, fmi_version: str) -> str:
                     "  </UnitDefinitions>"] if units else [])
                   + [f'  <DefaultExperiment startTime="0" stopTime="{spec.stop_time:g}" '
                      f'stepSize="{spec.step_size:g}"/>'])
+
+    def initial(i: int, v: Variable):
+        if v.causality == "parameter" or i in states:
+            return "exact"
+        return "calculated" if v.causality in ("output", "local") else None
+
+    def start(i: int, v: Variable):
+        return 0.0 if i in states and v.start is None else _start_text(v)
+
     if fmi_version == "2.0":
+        kind = (f'  <ModelExchange modelIdentifier="{spec.identifier}" '
+                f'completedIntegratorStepNotNeeded="true" '
+                f'canNotUseMemoryManagementFunctions="true">' if me else
+                f'  <CoSimulation modelIdentifier="{spec.identifier}" '
+                f'canHandleVariableCommunicationStepSize="true" '
+                f'canNotUseMemoryManagementFunctions="true">')
         lines = ['<?xml version="1.0" encoding="UTF-8"?>',
                  f'<fmiModelDescription fmiVersion="2.0" {head} guid="{spec.token()}" '
-                 f'numberOfEventIndicators="0">',
-                 f'  <CoSimulation modelIdentifier="{spec.identifier}" '
-                 f'canHandleVariableCommunicationStepSize="true" '
-                 f'canNotUseMemoryManagementFunctions="true">',
-                 "    <SourceFiles>", *[f'      <File name="{s}"/>' for s in sources],
-                 "    </SourceFiles>", "  </CoSimulation>", *experiment, "  <ModelVariables>"]
+                 f'numberOfEventIndicators="0">', kind,
+                 "    <SourceFiles>", *[f'      <File name="{s}"/>' for s in _sources(spec, "2")],
+                 "    </SourceFiles>", "  </ModelExchange>" if me else "  </CoSimulation>",
+                 *experiment, "  <ModelVariables>"]
         for i, v in enumerate(spec.variables):
-            variability = "tunable" if v.causality == "parameter" else "continuous"
-            initial = {"parameter": "exact", "output": "calculated"}.get(v.causality)
-            real = f"<Real {_attrs(start=v.start, unit=v.unit)}/>".replace("<Real />", "<Real/>")
-            lines.append(f"    <ScalarVariable {_attrs(name=v.name, valueReference=i, description=v.description, causality=v.causality, variability=variability, initial=initial)}>{real}</ScalarVariable>")  # noqa: E501
+            element = f"<{v.type} " + _attrs(
+                start=start(i, v), unit=v.unit if v.type == "Real" else None,
+                min=v.min, max=v.max,
+                derivative=v.derivative + 1 if v.derivative is not None else None) + "/>"
+            element = element.replace(" />", "/>")
+            lines.append(f"    <ScalarVariable {_attrs(name=v.name, valueReference=i, description=v.description, causality=v.causality, variability=_variability(v), initial=initial(i, v))}>{element}</ScalarVariable>")  # noqa: E501
         lines += ["  </ModelVariables>", "  <ModelStructure>", "    <Outputs>",
                   *[f'      <Unknown index="{i + 1}"/>' for i in outputs], "    </Outputs>",
+                  *(["    <Derivatives>", *[f'      <Unknown index="{i + 1}"/>' for i in ders],
+                     "    </Derivatives>"] if ders else []),
                   "    <InitialUnknowns>",
-                  *[f'      <Unknown index="{i + 1}"/>' for i in outputs],
+                  *[f'      <Unknown index="{i + 1}"/>' for i in sorted(initial_unknowns)],
                   "    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>", ""]
         return "\n".join(lines)
+    kind = (f'  <ModelExchange modelIdentifier="{spec.identifier}" '
+            f'needsCompletedIntegratorStep="false"/>' if me else
+            f'  <CoSimulation modelIdentifier="{spec.identifier}" '
+            f'canHandleVariableCommunicationStepSize="true" providesIntermediateUpdate="false"'
+            f' canReturnEarlyAfterIntermediateUpdate="false" hasEventMode="false"/>')
     lines = ['<?xml version="1.0" encoding="UTF-8"?>',
              f'<fmiModelDescription fmiVersion="3.0" {head} '
-             f'instantiationToken="{spec.token()}">',
-             f'  <CoSimulation modelIdentifier="{spec.identifier}" '
-             f'canHandleVariableCommunicationStepSize="true" providesIntermediateUpdate="false"'
-             f' canReturnEarlyAfterIntermediateUpdate="false" hasEventMode="false"/>',
-             *experiment, "  <ModelVariables>"]
+             f'instantiationToken="{spec.token()}">', kind, *experiment, "  <ModelVariables>"]
     for i, v in enumerate(spec.variables):
-        variability = "tunable" if v.causality == "parameter" else "continuous"
-        initial = {"parameter": "exact", "output": "calculated"}.get(v.causality)
-        lines.append(f"    <Float64 {_attrs(name=v.name, valueReference=i, description=v.description, causality=v.causality, variability=variability, initial=initial, start=v.start, unit=v.unit)}/>")  # noqa: E501
+        lines.append(f"    <{FMI3_TYPE[v.type]} {_attrs(name=v.name, valueReference=i, description=v.description, causality=v.causality, variability=_variability(v), initial=initial(i, v), start=start(i, v), min=v.min, max=v.max, unit=v.unit if v.type == 'Real' else None, derivative=v.derivative)}/>")  # noqa: E501
     lines += ["  </ModelVariables>", "  <ModelStructure>",
               *[f'    <Output valueReference="{i}"/>' for i in outputs],
-              *[f'    <InitialUnknown valueReference="{i}"/>' for i in outputs],
+              *[f'    <ContinuousStateDerivative valueReference="{i}"/>' for i in ders],
+              *[f'    <InitialUnknown valueReference="{i}"/>' for i in sorted(initial_unknowns)],
               "  </ModelStructure>", "</fmiModelDescription>", ""]
     return "\n".join(lines)
 
 
 def build_description(spec: ModelSpec) -> str:
-    files = "\n".join(f'      <SourceFile name="{s}"/>' for s in
-                      (spec.source, "fmi3.c", "fmi3_unsupported.c"))
+    files = "\n".join(f'      <SourceFile name="{s}"/>' for s in _sources(spec, "3"))
     return ('<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
             f'  <BuildConfiguration modelIdentifier="{spec.identifier}">\n'
             f'    <SourceFileSet language="C99">\n{files}\n    </SourceFileSet>\n'
@@ -174,16 +249,18 @@ def build_description(spec: ModelSpec) -> str:
 
 
 def build_fmu(spec: ModelSpec, out: Path, fmi_version: str = "2.0",
-              cc: str | None = None) -> Path:
-    """Build `spec` as an FMI 2.0 or 3.0 co-simulation FMU at `out` and return it."""
+              cc: str | None = None, kind: str = "cs") -> Path:
+    """Build `spec` as an FMI 2.0 or 3.0 FMU at `out`, co-simulation (`kind` "cs") or model
+    exchange ("me"), and return it."""
     import fmpy
     if fmi_version not in ("2.0", "3.0"):
         raise ValueError(f"fmi_version {fmi_version!r}: 2.0 or 3.0")
     cc = cc or os.environ.get("CC", "gcc")
     if shutil.which(cc) is None:
         raise FmuBuildError(f"no C compiler {cc!r} on PATH (set CC, or install gcc)")
+    spec = spec.for_kind(kind)
     major = fmi_version[0]
-    sources = [spec.source, f"fmi{major}.c", f"fmi{major}_unsupported.c"]
+    sources = _sources(spec, major)
     platform = fmpy.platform if major == "2" else fmpy.platform_tuple
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)

@@ -2,10 +2,14 @@
 once, then per cycle one set of the inputs, one step and one get of the outputs, by value
 references resolved before the loop into ctypes arrays (no list is made per cycle).
 
-FMI 2.0 and 3.0 co-simulation FMUs with Float64 (Real) inputs, outputs and parameters are
-supported. Model exchange, other variable types, arrays, events and clocks are not: such an
-FMU is refused by `load` with a `ConfigError` naming the FMU and what it has. Every fault of the
-file (not a zip, no binary for this platform, a model description that does not parse, a failed
+Supported: FMI 2.0 and 3.0; co-simulation, and model exchange through FMPy's fixed-step solver
+(`fmpy.simulation.ForwardEuler`, `substeps` Euler steps per cycle, events handled at the
+solver's step ends); scalar variables of the numeric types (FMI 2: Real, Integer, Enumeration,
+Boolean; FMI 3: Float64/32, Int8-64, UInt8-64, Enumeration, Boolean). The node sees every
+variable as a float (`values_in`, `values_out`); an integer input is rounded and clamped to its
+type, a Boolean is `value != 0`. Not supported, and refused by name before any loop: String,
+Binary and Clock variables among those used, arrays, FMI 1.0. Every fault of the file (not a
+zip, no binary for this platform, a model description that does not parse, a failed
 instantiation) is a `ConfigError` before any loop; a step that fails mid-run raises
 `FmuStepError`, which the plant turns into its fail-safe and an early, named stop.
 """
@@ -22,7 +26,18 @@ import numpy as np
 
 from suspension_hil.config import ConfigError, regular_file
 
-REAL_TYPES = ("Real", "Float64")
+INTERFACES = ("auto", "co-simulation", "model-exchange")
+C = ctypes
+# variable type -> (ctypes type, the FMI get/set function's type name)
+FMI2_TYPES = {"Real": (C.c_double, "Real"), "Integer": (C.c_int32, "Integer"),
+              "Enumeration": (C.c_int32, "Integer"), "Boolean": (C.c_int32, "Boolean")}
+FMI3_TYPES = {"Float64": (C.c_double, "Float64"), "Float32": (C.c_float, "Float32"),
+              "Int8": (C.c_int8, "Int8"), "UInt8": (C.c_uint8, "UInt8"),
+              "Int16": (C.c_int16, "Int16"), "UInt16": (C.c_uint16, "UInt16"),
+              "Int32": (C.c_int32, "Int32"), "UInt32": (C.c_uint32, "UInt32"),
+              "Int64": (C.c_int64, "Int64"), "UInt64": (C.c_uint64, "UInt64"),
+              "Enumeration": (C.c_int64, "Int64"), "Boolean": (C.c_bool, "Boolean")}
+REAL_TYPES = ("Real", "Float64", "Float32")
 
 
 class FmuStepError(RuntimeError):
@@ -35,12 +50,15 @@ class FmuInfo:
     path: str
     sha256: str
     fmi_version: str
+    interface: str                   # co-simulation | model-exchange
+    solver: str                      # "" (the FMU's own) | "ForwardEuler x N per cycle"
     model_name: str
     model_identifier: str
     token: str
     start: dict                      # every parameter's start value as set, by name
     inputs: tuple[str, ...]
     outputs: tuple[str, ...]
+    types: dict                      # type of each input and output, by name
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
@@ -50,10 +68,39 @@ def _fail(field: str, path, why: str) -> ConfigError:
     return ConfigError(field, str(path), why)
 
 
-def describe(path: str | Path, field: str = "plant.fmu"):
+def type_range(md, variable) -> tuple[float, float] | None:
+    """The values an integer or Boolean variable can take: (min, max) from its declared
+    min/max where it has them, else its type's; None for a floating-point one."""
+    if variable.type == "Boolean":
+        return (0.0, 1.0)
+    if variable.type in REAL_TYPES:
+        return None
+    ctype = (FMI2_TYPES if md.fmiVersion == "2.0" else FMI3_TYPES)[variable.type][0]
+    bits = 8 * ctypes.sizeof(ctype)
+    signed = ctype(-1).value < 0
+    lo, hi = (-(2 ** (bits - 1)), 2 ** (bits - 1) - 1) if signed else (0, 2 ** bits - 1)
+    declared_type = getattr(variable, "declaredType", None)
+    vmin = variable.min if variable.min is not None else getattr(declared_type, "min", None)
+    vmax = variable.max if variable.max is not None else getattr(declared_type, "max", None)
+    if variable.type == "Enumeration" and declared_type is not None and declared_type.items:
+        values = [int(item.value) for item in declared_type.items]
+        lo, hi = min(values), max(values)
+    return (float(max(lo, int(float(vmin)))) if vmin is not None else float(lo),
+            float(min(hi, int(float(vmax)))) if vmax is not None else float(hi))
+
+
+def chosen_interface(md, interface: str = "auto") -> str:
+    if interface == "auto":
+        return "co-simulation" if md.coSimulation is not None else "model-exchange"
+    return interface
+
+
+def describe(path: str | Path, field: str = "plant.fmu", interface: str = "auto"):
     """The FMU's model description, checked for what this rig can run; ConfigError if not."""
     import fmpy
     from fmpy.model_description import read_model_description
+    if interface not in INTERFACES:
+        raise _fail(f"{field}_interface", interface, f"one of {', '.join(INTERFACES)}")
     path = regular_file(path, field)
     if not zipfile.is_zipfile(path):
         raise _fail(field, path, "is not an FMU: not a zip archive")
@@ -62,46 +109,92 @@ def describe(path: str | Path, field: str = "plant.fmu"):
     except Exception as err:            # FMPy raises its own, lxml's and zipfile's kinds
         raise _fail(field, path, f"its modelDescription.xml does not parse or validate: "
                                  f"{str(err).strip()[:500]}") from None
-    if md.coSimulation is None:
-        raise _fail(field, path, "has no co-simulation interface (model exchange FMUs are not "
-                                 "supported: export it for co-simulation)")
     if md.fmiVersion not in ("2.0", "3.0"):
         raise _fail(field, path, f"is FMI {md.fmiVersion}; FMI 2.0 and 3.0 are supported")
+    kind = chosen_interface(md, interface)
+    component = md.coSimulation if kind == "co-simulation" else md.modelExchange
+    if component is None:
+        have = [n for n, c in (("co-simulation", md.coSimulation),
+                               ("model-exchange", md.modelExchange)) if c is not None]
+        raise _fail(field, path, f"has no {kind} interface (it has: {', '.join(have) or 'none'})")
     platform = fmpy.platform if md.fmiVersion == "2.0" else fmpy.platform_tuple
-    identifier = md.coSimulation.modelIdentifier
+    identifier = component.modelIdentifier
     with zipfile.ZipFile(path) as z:
         names = z.namelist()
     have = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") > 1})
     if f"binaries/{platform}/{identifier}{fmpy.sharedLibraryExtension}" not in names:
         raise _fail(field, path, f"has no binary for this platform ({platform}); it has: "
                                  f"{', '.join(have) or 'none'}")
-    odd = [v.name for v in md.modelVariables if v.type not in REAL_TYPES
-           and v.causality in ("input", "output", "parameter")]
-    if odd:
-        raise _fail(field, path, f"variables of other types than Real/Float64 are not "
-                                 f"supported yet: {', '.join(odd[:8])}")
     arrays = [v.name for v in md.modelVariables if getattr(v, "dimensions", None)]
     if arrays:
         raise _fail(field, path, f"array variables are not supported: {', '.join(arrays[:8])}")
     return md
 
 
+class _Typed:
+    """The variables of one type among the inputs or outputs: their positions in the node's
+    float arrays, their value references, a buffer of their C type and its FMI function."""
+
+    def __init__(self, fmu_fn, version: str, positions, vrs, ctype, is_bool: bool):
+        self.positions = tuple(positions)
+        self.n = len(self.positions)
+        self.vr = (C.c_uint32 * self.n)(*vrs)
+        self.buf = (ctype * self.n)()
+        self.is_float = ctype in (C.c_double, C.c_float)
+        self.is_bool = is_bool
+        if not self.is_float and not is_bool:
+            bits = 8 * C.sizeof(ctype)
+            signed = ctype(-1).value < 0
+            self.lo, self.hi = ((-(2 ** (bits - 1)), 2 ** (bits - 1) - 1) if signed
+                                else (0, 2 ** bits - 1))
+        n = self.n
+        self.call = ((lambda c: fmu_fn(c, self.vr, n, self.buf)) if version == "2.0"
+                     else (lambda c: fmu_fn(c, self.vr, n, self.buf, n)))
+
+    def load(self, values) -> None:
+        """From the node's floats into the buffer, in the variables' type."""
+        buf = self.buf
+        for j, i in enumerate(self.positions):
+            x = values[i]
+            if self.is_float:
+                buf[j] = x
+            elif self.is_bool:
+                buf[j] = 1 if x != 0 else 0
+            else:
+                buf[j] = min(max(int(round(x)), self.lo), self.hi)
+
+    def store(self, values) -> None:
+        buf = self.buf
+        for j, i in enumerate(self.positions):
+            values[i] = float(buf[j])
+
+
 class FmuModel:
-    """One instance of a co-simulation FMU: `inputs` set each cycle, `outputs` read each cycle
-    (their names), `start` start values by name, set before initialisation."""
+    """One instance of an FMU: `inputs` set each cycle, `outputs` read each cycle (their
+    names), `start` start values by name, set in initialisation mode. A model-exchange FMU is
+    integrated with `substeps` forward-Euler steps per `step_size`."""
 
     def __init__(self, path: str | Path, inputs: tuple[str, ...], outputs: tuple[str, ...],
                  start: dict | None = None, step_size: float = 1e-3, steps: int = 0,
-                 field: str = "plant.fmu", instance: str = "plant"):
+                 field: str = "plant.fmu", instance: str = "plant", interface: str = "auto",
+                 substeps: int = 1):
         from fmpy import extract
+        if not (isinstance(substeps, int) and 1 <= substeps <= 1000):
+            raise _fail(f"{field}_substeps", substeps, "an integer 1-1000 (Euler steps a cycle)")
         self.path = Path(path)
-        self.md = md = describe(path, field)
+        self.md = md = describe(path, field, interface)
+        self.interface = chosen_interface(md, interface)
+        self.substeps = substeps if self.interface == "model-exchange" else 1
         by_name = {v.name: v for v in md.modelVariables}
+        types = FMI2_TYPES if md.fmiVersion == "2.0" else FMI3_TYPES
         start = dict(start or {})
         for name in (*inputs, *outputs, *start):
             if name not in by_name:
                 raise _fail(field, path, f"has no variable {name!r} (it has: "
                                          f"{', '.join(sorted(by_name)[:30])})")
+            if by_name[name].type not in types:
+                raise _fail(field, path, f"{name!r} is a {by_name[name].type} variable; "
+                                         f"supported: {', '.join(types)}")
         for name in inputs:
             if by_name[name].causality != "input":
                 raise _fail(field, path, f"{name!r} is a {by_name[name].causality}, not an input")
@@ -121,76 +214,155 @@ class FmuModel:
                                      f"(the plant drives {', '.join(inputs) or 'none'})")
         self.version = md.fmiVersion
         self.step_size = step_size
-        self.start = {v.name: float(start.get(v.name, v.start)) for v in md.modelVariables
-                      if v.causality == "parameter" and v.start is not None}
+        self._by_name, self._types = by_name, types
+        self.start = {v.name: _number(v.start) for v in md.modelVariables
+                      if v.causality == "parameter" and v.start is not None
+                      and v.type in types and _number(v.start) is not None}
         self.start.update({k: float(v) for k, v in start.items()})
-        self._vr_in = _vrs(by_name, inputs)
-        self._vr_out = _vrs(by_name, outputs)
-        self.values_in = (ctypes.c_double * max(len(inputs), 1))()
-        self.values_out = (ctypes.c_double * max(len(outputs), 1))()
-        self._n_in, self._n_out = len(inputs), len(outputs)
+        self.values_in = (C.c_double * max(len(inputs), 1))()
+        self.values_out = (C.c_double * max(len(outputs), 1))()
         self.inputs, self.outputs = tuple(inputs), tuple(outputs)
         self.cost_us = np.zeros(max(steps, 1))        # thread CPU per cycle: set, step, get
         self.cycles = 0
         self.t = 0.0
+        self.events = 0                               # model exchange: event iterations
         self._unzipped = extract(str(path))
+        component = md.coSimulation if self.interface == "co-simulation" else md.modelExchange
+        self.identifier = component.modelIdentifier
         self.info = FmuInfo(str(self.path.resolve()), _sha256(self.path), md.fmiVersion,
-                            md.modelName, md.coSimulation.modelIdentifier, md.guid
+                            self.interface, f"ForwardEuler x {self.substeps} per cycle"
+                            if self.interface == "model-exchange" else "",
+                            md.modelName, self.identifier, md.guid
                             if md.fmiVersion == "2.0" else md.instantiationToken,
-                            dict(self.start), self.inputs, self.outputs)
+                            dict(self.start), self.inputs, self.outputs,
+                            {n: by_name[n].type for n in (*inputs, *outputs)})
         try:
             self._open(instance)
         except Exception as err:           # FMPy: "Failed to instantiate", FMICallException
             raise _fail(field, path, f"failed to instantiate or initialise: {err}") from None
 
+    # opening ---------------------------------------------------------------------------
+    def _groups(self, fmu, names, prefix: str) -> list[_Typed]:
+        by_type: dict = {}
+        for i, name in enumerate(names):
+            by_type.setdefault(self._by_name[name].type, []).append(i)
+        out = []
+        for vtype, positions in by_type.items():
+            ctype, fn = self._types[vtype]
+            function = getattr(fmu, f"fmi{self.version[0]}{prefix}{fn}")
+            out.append(_Typed(function, self.version, positions,
+                              [self._by_name[names[i]].valueReference for i in positions], ctype,
+                              vtype == "Boolean"))
+        return out
+
     def _open(self, instance: str) -> None:
-        md = self.md
-        if self.version == "2.0":
-            from fmpy.fmi2 import FMU2Slave
-            fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipped,
-                            modelIdentifier=md.coSimulation.modelIdentifier,
-                            instanceName=instance)
+        md, v2 = self.md, self.version == "2.0"
+        me = self.interface == "model-exchange"
+        if v2:
+            from fmpy.fmi2 import FMU2Model, FMU2Slave
+            cls = FMU2Model if me else FMU2Slave
+            fmu = cls(guid=md.guid, unzipDirectory=self._unzipped,
+                      modelIdentifier=self.identifier, instanceName=instance)
             fmu.instantiate()
             fmu.setupExperiment(startTime=0.0)
             fmu.enterInitializationMode()
-            self._set_start(fmu)
-            fmu.exitInitializationMode()
-            self._set, self._get = fmu.fmi2SetReal, fmu.fmi2GetReal
-            step = fmu.fmi2DoStep
-            component = fmu.component
-
-            def do_step(t, h):
-                step(component, t, h, 1)
         else:
-            from fmpy.fmi3 import FMU3Slave
-            fmu = FMU3Slave(guid=md.instantiationToken, unzipDirectory=self._unzipped,
-                            modelIdentifier=md.coSimulation.modelIdentifier,
-                            instanceName=instance)
+            from fmpy.fmi3 import FMU3Model, FMU3Slave
+            cls = FMU3Model if me else FMU3Slave
+            fmu = cls(guid=md.instantiationToken, unzipDirectory=self._unzipped,
+                      modelIdentifier=self.identifier, instanceName=instance)
             fmu.instantiate()
             fmu.enterInitializationMode(startTime=0.0)
-            self._set_start(fmu)
-            fmu.exitInitializationMode()
-            set3, get3, step3 = fmu.fmi3SetFloat64, fmu.fmi3GetFloat64, fmu.fmi3DoStep
-            component = fmu.component
-            flags = [ctypes.c_bool() for _ in range(3)]
-            last = ctypes.c_double()
-            refs = [ctypes.byref(f) for f in flags] + [ctypes.byref(last)]
-            self._set = lambda c, vr, n, values: set3(c, vr, n, values, n)
-            self._get = lambda c, vr, n, values: get3(c, vr, n, values, n)
+        self.fmu, self._component = fmu, fmu.component
+        self._set_start(fmu)
+        fmu.exitInitializationMode()
+        self._in = self._groups(fmu, self.inputs, "Set")
+        self._out = self._groups(fmu, self.outputs, "Get")
+        # the common case, every input and output a Float64: straight from/into the node's arrays
+        if len(self._in) == 1 and self._in[0].is_float and self._in[0].buf._type_ is C.c_double:
+            self._in[0].buf = self.values_in
+        if len(self._out) == 1 and self._out[0].is_float \
+                and self._out[0].buf._type_ is C.c_double:
+            self._out[0].buf = self.values_out
+        self._in_direct = [g.buf is self.values_in for g in self._in]
+        self._out_direct = [g.buf is self.values_out for g in self._out]
+        if me:
+            self._open_me(fmu)
+        elif v2:
+            step, c = fmu.fmi2DoStep, self._component
+            self._do_step = lambda t, h: step(c, t, h, 1)
+        else:
+            step3, c = fmu.fmi3DoStep, self._component
+            flags = [C.c_bool() for _ in range(3)]
+            last = C.c_double()
+            refs = [C.byref(f) for f in flags] + [C.byref(last)]
+            self._do_step = lambda t, h: step3(c, t, h, True, *refs)
 
-            def do_step(t, h):
-                step3(component, t, h, True, *refs)
-        self.fmu, self._component, self._do_step = fmu, component, do_step
+    def _open_me(self, fmu) -> None:
+        from fmpy.simulation import ForwardEuler
+        md, v2 = self.md, self.version == "2.0"
+        self._next_event = self._event_iteration()
+        fmu.enterContinuousTimeMode()
+        self._solver = ForwardEuler(md.numberOfContinuousStates, md.numberOfEventIndicators,
+                                    fmu.getContinuousStates, fmu.setContinuousStates,
+                                    fmu.getDerivatives if v2
+                                    else fmu.getContinuousStateDerivatives,
+                                    fmu.getEventIndicators, None)
+        self._completed = md.modelExchange.needsCompletedIntegratorStep
+        h = self.step_size / self.substeps
+        set_time, solve = fmu.setTime, self._solver.step
+
+        def do_step(t, _h):
+            for i in range(self.substeps):
+                t0, t1 = t + i * h, t + (i + 1) * h
+                state_event = solve(t0, t1)[0]
+                set_time(t1)
+                step_event = terminate = False
+                if self._completed:
+                    step_event, terminate = fmu.completedIntegratorStep()
+                if terminate:
+                    raise RuntimeError(f"the FMU asked to terminate at t = {t1:.6g} s")
+                time_event = self._next_event is not None and t1 >= self._next_event - 1e-12
+                if state_event or step_event or time_event:
+                    fmu.enterEventMode()
+                    self._next_event = self._event_iteration()
+                    fmu.enterContinuousTimeMode()
+        self._do_step = do_step
+
+    def _event_iteration(self) -> float | None:
+        """Discrete states updated until they settle; the next time event, if any."""
+        update = (self.fmu.newDiscreteStates if self.version == "2.0"
+                  else self.fmu.updateDiscreteStates)
+        self.events += 1
+        for _ in range(1000):
+            need, terminate, _nominals, _values, defined, next_time = update()
+            if terminate:
+                raise RuntimeError(f"the FMU asked to terminate at t = {self.t:.6g} s")
+            if not need:
+                return next_time if defined else None
+        raise RuntimeError(f"the FMU's event iteration at t = {self.t:.6g} s did not settle "
+                           f"in 1000 rounds")
 
     def _set_start(self, fmu) -> None:
-        names = {v.name: v for v in self.md.modelVariables}
         if not self.start:
             return
-        vrs = [names[n].valueReference for n in self.start]
-        if self.version == "2.0":
-            fmu.setReal(vrs, list(self.start.values()))
-        else:
-            fmu.setFloat64(vrs, list(self.start.values()))
+        names = list(self.start)
+        for g in self._groups(fmu, names, "Set"):
+            g.load([self.start[n] for n in names])
+            g.call(self._component)
+
+    # each cycle ------------------------------------------------------------------------
+    def _set_inputs(self, c) -> None:
+        for g, direct in zip(self._in, self._in_direct):
+            if not direct:
+                g.load(self.values_in)
+            g.call(c)
+
+    def _get_outputs(self, c) -> None:
+        for g, direct in zip(self._out, self._out_direct):
+            g.call(c)
+            if not direct:
+                g.store(self.values_out)
 
     def step(self) -> None:
         """Inputs (`values_in`, set by the caller) in, one step of `step_size`, outputs
@@ -198,11 +370,9 @@ class FmuModel:
         cpu = time.thread_time()
         c = self._component
         try:
-            if self._n_in:
-                self._set(c, self._vr_in, self._n_in, self.values_in)
+            self._set_inputs(c)
             self._do_step(self.t, self.step_size)
-            if self._n_out:
-                self._get(c, self._vr_out, self._n_out, self.values_out)
+            self._get_outputs(c)
         except Exception as err:            # FMPy raises FMICallException on an error status
             raise FmuStepError(f"the FMU's step at t = {self.t:.6g} s failed: {err}") from None
         self.t = (self.cycles + 1) * self.step_size
@@ -214,10 +384,8 @@ class FmuModel:
         """The outputs now (with the inputs set): for direct feedthrough before a step."""
         c = self._component
         try:
-            if self._n_in:
-                self._set(c, self._vr_in, self._n_in, self.values_in)
-            if self._n_out:
-                self._get(c, self._vr_out, self._n_out, self.values_out)
+            self._set_inputs(c)
+            self._get_outputs(c)
         except Exception as err:
             raise FmuStepError(f"reading the FMU's outputs at t = {self.t:.6g} s failed: "
                                f"{err}") from None
@@ -226,6 +394,8 @@ class FmuModel:
         from suspension_hil.runtime.cycle import percentiles_us
         cost = self.cost_us[:min(self.cycles, self.cost_us.size)]
         return {**self.info.to_dict(), "cycles": self.cycles,
+                **({"event_iterations": self.events}
+                   if self.interface == "model-exchange" else {}),
                 "cost_us": {"mean": float(cost.mean()) if cost.size else None,
                             **percentiles_us(cost)}}
 
@@ -243,8 +413,14 @@ class FmuModel:
             pass
 
 
-def _vrs(by_name: dict, names) -> ctypes.Array:
-    return (ctypes.c_uint32 * max(len(names), 1))(*[by_name[n].valueReference for n in names])
+def _number(value) -> float | None:
+    """A start value as a float (FMPy gives strings; Booleans as 'true'/'false')."""
+    if isinstance(value, str) and value.lower() in ("true", "false"):
+        return 1.0 if value.lower() == "true" else 0.0
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None
 
 
 def _sha256(path: Path) -> str:

@@ -67,10 +67,11 @@ class FmuVehicle:
     def __init__(self, cfg, dt: float, steps: int):
         from suspension_hil.fmu.model import FmuModel, describe
         names = cfg.fmu_variables
-        md = describe(cfg.fmu)
+        md = describe(cfg.fmu, interface=cfg.fmu_interface)
         variables = {v.name for v in md.modelVariables}
         self.model = FmuModel(cfg.fmu, names.inputs, names.outputs,
-                              start_values(cfg, variables), dt, steps)
+                              start_values(cfg, variables), dt, steps,
+                              interface=cfg.fmu_interface, substeps=cfg.fmu_substeps)
         self._has_w, self._has_h = bool(names.road_velocity), bool(names.road_height)
         self._n_states = len(names.states)
         self.x = self._states()

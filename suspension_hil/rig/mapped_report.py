@@ -99,15 +99,18 @@ def _rig_quantities(m: dict, plant: dict | None) -> dict:
 
 def report_md(scenario, m: dict) -> str:
     c = m["contract"]
-    lines = [f"# Rig run: an FMU on {Path(c['dbc']).name} against an external ECU, "
+    fmu = m.get("fmu") or {}
+    plant = "an FMU" if fmu.get("path") else "the native quarter car"
+    lines = [f"# Rig run: {plant} on {Path(c['dbc']).name} against an external ECU, "
              f"{scenario.plant.rate_hz:g} Hz, {scenario.run.duration_s:g} s", "",
              f"Mapping {c['map']}. Exit codes: {m['exit_codes']}."
              + (f" **Failure: {m['failure']}.**" if m.get("failure") else ""), ""]
-    fmu = m.get("fmu") or {}
     if fmu.get("cost_us"):
         cost = fmu["cost_us"]
-        lines += [f"FMU {Path(fmu['path']).name} (FMI {fmu['fmi_version']}): {fmu['cycles']} "
-                  f"steps, set + step + get {cost.get('p50', float('nan')):.1f} µs p50, "
+        what = (f"FMU {Path(fmu['path']).name} (FMI {fmu['fmi_version']} {fmu['interface']}"
+                f"{', ' + fmu['solver'] if fmu.get('solver') else ''})" if fmu.get("path")
+                else "The native quarter car")
+        lines += [f"{what}: {fmu['cycles']} steps, set + step + get {cost.get('p50', float('nan')):.1f} µs p50, "
                   f"{cost.get('p99', float('nan')):.1f} µs p99 of thread CPU.", ""]
     v = m.get("link_verdict")
     if v:

@@ -145,3 +145,18 @@ int model_step(ModelData* m, double t, double h, const char** why) {
     model_outputs(m);
     return 0;
 }
+
+#ifdef HIL_ME
+double* model_states(ModelData* m) { return &m->ws[X]; }
+
+void model_derivatives(ModelData* m, double dx[N_STATES]) {
+    double p[6], A[16], B[4], B1[4];
+    params(m, p);
+    continuous(p, A, B, B1);
+    const double* x = &m->ws[X];
+    double u = m->v[VR_force], w = m->v[VR_road_velocity];
+    for (int i = 0; i < 4; i++)
+        dx[i] = A[4 * i] * x[0] + A[4 * i + 1] * x[1] + A[4 * i + 2] * x[2] + A[4 * i + 3] * x[3]
+                + B[i] * u + B1[i] * w;
+}
+#endif
