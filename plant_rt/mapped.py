@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import time
+import zlib
 
 import numpy as np
 
@@ -62,10 +63,14 @@ class MappedPlantNode(PlantRun):
         self._latest: dict[str, dict] = {}       # message -> newest values its monitor took
         self._ever_valid = {name: False for name in mapping.received}
         self.columns = mapping.columns()
+        # per received message, the CRC-32 of the newest frame taken at each cycle: which frame
+        # of a log the plant had, for `hil replay` (rig.replay_plant)
+        self._taken = {name: float("nan") for name in mapping.received}
+        self.taken_columns = tuple(f"{name}.frame" for name in mapping.received)
         self._row: dict = {}                     # this cycle's input columns, reused
         self._out = [0.0] * len(mapping.fmu_outputs)   # y[k] as sent, reused
         self.trace = Columns(self.steps, ("t", "wall_time", "fail_safe", "mode",
-                                          *self.columns))
+                                          *self.columns, *self.taken_columns))
         self.loop = PeriodicLoop(self.period, self.timing, self.steps, wait=self.handle,
                                  clock=clock)
         self.mode = Mode.CONFIGURE
@@ -79,12 +84,14 @@ class MappedPlantNode(PlantRun):
         self.rt_report: dict = {}
         self.fmu_report: dict | None = None
         self.discarded_before_ready = 0
+        self.recorded_valid: dict | None = None  # replay: each message's validity per cycle
 
     # frames -----------------------------------------------------------------------------
     def handle(self, timeout: float) -> bool:
         came, frame = self.link.receive(timeout, self.clock)
         if frame is not None and frame.name in self._ever_valid:
             self._latest[frame.name] = frame.values
+            self._taken[frame.name] = float(zlib.crc32(frame.data))
             if self.mode == Mode.WAIT and self.start_signal is None and self._all_valid():
                 self.start_signal = {"frame": frame.name, "id": f"0x{frame.frame_id:X}",
                                      "data": frame.data.hex().upper(),
@@ -101,6 +108,8 @@ class MappedPlantNode(PlantRun):
     def cycle(self, k: int, _due: float = 0.0) -> None:
         now = self.clock()
         valid = {name: self.link.monitor(name).poll(now) for name in self.mapping.received}
+        if self.recorded_valid is not None:      # a replay takes the recorded plant's judgement
+            valid = {name: bool(v[k]) for name, v in self.recorded_valid.items()}
         for name, ok in valid.items():
             self._ever_valid[name] |= ok
         lost = [n for n, ok in valid.items() if not ok]
@@ -156,6 +165,8 @@ class MappedPlantNode(PlantRun):
             tr[column][k] = value
         for m in self.mapping.outputs:
             tr[f"{m.message}.{m.signal}"][k] = convert(m, out[self._out_index[m.variable]])
+        for name, column in zip(self.mapping.received, self.taken_columns):
+            tr[column][k] = self._taken[name]
         tr.rows = k + 1
 
     def _model_failed(self, k: int, why: str) -> None:

@@ -35,8 +35,9 @@ class PlantConfig:
     fmu: str | None = None           # a vehicle FMU in the quarter car's place (fmu.vehicle)
     fmu_start: dict = field(default_factory=dict)    # its start values by variable name
     fmu_variables: FmuVariables = field(default_factory=FmuVariables)   # its names for roles
-    fmu_interface: str = "auto"      # auto (co-simulation if it has it) | co-simulation |
-    fmu_substeps: int = 1            # model-exchange; Euler steps per cycle (model exchange)
+    # auto (co-simulation where the FMU has it) | co-simulation | model-exchange
+    fmu_interface: str = "auto"
+    fmu_substeps: int = 1            # model exchange: forward-Euler steps per cycle
 
     def __post_init__(self):
         loop_rate("rate_hz", self.rate_hz)

@@ -325,15 +325,19 @@ def cmd_replay(a: argparse.Namespace) -> int:
 
 def _replay_plant(a: argparse.Namespace, s, contents) -> int:
     """A run on a user's contract: the recorded ECU frames into the mapped plant."""
-    from suspension_hil.rig.replay_plant import contract_cycles, replay_plant
+    from suspension_hil.rig.replay_plant import contract_cycles, recorded_taken, replay_plant
     from suspension_hil.runtime.record import dumps_json, write_json
+    from suspension_hil.sim.linked import load_mapping
     if a.controller:
         raise ConfigError("--controller", a.controller, "a run on a user's contract (link.map) "
                           "replays the plant against the recorded ECU frames, not a law")
     cycles = contract_cycles(a.log.parent, s)
+    taken = recorded_taken(a.log.parent, load_mapping(s))
     print(f"hil replay: {contents.summary(a.log)}; the plant of {s.link.map} over "
-          f"{cycles} cycles", file=sys.stderr)
-    summary = replay_plant(contents.frames, s, cycles)
+          f"{cycles} cycles, placed by "
+          f"{'the plant trace beside it' if taken else 'its timestamps (no plant trace)'}",
+          file=sys.stderr)
+    summary = replay_plant(contents.frames, s, cycles, taken)
     summary["log"] = {"frames": len(contents.frames), "lines": contents.lines,
                       "cut_last_line": contents.cut or None}
     if a.out:

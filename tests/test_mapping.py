@@ -212,5 +212,4 @@ def test_the_native_plant_on_a_users_dbc_with_desk_logs_and_a_replay_of_its_log(
     assert len(list(can.BLFReader(str(tmp_path / "bus.blf")))) == log_frames
     trace = np.load(out / "plant_trace.npz")
     assert np.abs(trace["PlantOut.Speed"]).max() > 0.1        # the body moves on the bump
-    r2 = main(["replay", str(out / "can.log"), "--json"])
-    assert r2 == 0
+    assert main(["replay", str(out / "can.log"), "--tolerance", "0"]) == 0   # frame for frame

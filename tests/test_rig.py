@@ -402,13 +402,18 @@ def test_rig_benchmark_runs_the_floor_and_both_transports_interleaved(tmp_path):
     b = json.loads((tmp_path / "bench/rig_bench.json").read_text())
     assert b["floor"]["cyclic"][0]["cycles"] == 2000
     assert b["floor"]["pingpong"][0]["rtt_us"]["n"] > 1900
-    for t in ("hil_udp", "udp_multicast"):
+    for t, interface in (("hil_udp", "hil_udp"), ("udp_multicast", "udp_multicast"),
+                         ("hil_udp, FMU plant", "hil_udp")):
         (run,) = b["rig"][t]
         m = json.loads((Path(run["folder"]) / "metrics.json").read_text())
-        assert m["transport"]["interface"] == t and m["timing"]["plant_loop"]["cycles"] == 2000
+        assert m["transport"]["interface"] == interface
+        assert m["timing"]["plant_loop"]["cycles"] == 2000
         assert run["plant_cpu_work_us"] > 0 and run["controller_cpu_work_us"] > 0
+    fmu = json.loads((Path(b["rig"]["hil_udp, FMU plant"][0]["folder"]) / "fmu.json").read_text())
+    assert fmu["fmi_version"] == "2.0" and fmu["cycles"] == 2000
     md = (tmp_path / "bench/rig_bench.md").read_text()
-    for needle in ("ping-pong", "hil_udp", "udp_multicast", "controller CPU work p50 <= 80 us"):
+    for needle in ("ping-pong", "hil_udp", "udp_multicast", "controller CPU work p50 <= 80 us",
+                   "FMU plant: miss rate <= 2x the floor pair's"):
         assert needle in md, needle
 
 

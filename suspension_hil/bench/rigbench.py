@@ -2,7 +2,8 @@
 
 Each round runs, one after the other and with the rig's real-time settings: the cyclictest-like
 loop and the plain-UDP ping-pong pair (suspension_hil.bench.floor), then the rig on the lean
-`hil_udp` transport and on python-can's `udp_multicast`. Rounds repeat (three by default), so
+`hil_udp` transport, on python-can's `udp_multicast`, and on `hil_udp` with the plant's quarter
+car as an FMU (its own export, FMI 2.0 co-simulation, built for the bench). Rounds repeat (three by default), so
 a noisy minute of the machine hits every subject alike; the report gives the medians over the
 rounds and judges the targets against the floor measured in the same run.
 """
@@ -19,8 +20,9 @@ from pathlib import Path
 from suspension_hil.runtime.record import write_json, write_text
 
 TRANSPORTS = ("hil_udp", "udp_multicast")
+FMU_SUBJECT = "hil_udp, FMU plant"
 TARGETS = {"miss_vs_floor": 2.0, "p99_vs_floor": 2.0, "p99_us": 500.0,
-           "plant_cpu_work_us": 120.0, "controller_cpu_work_us": 80.0}
+           "plant_cpu_work_us": 120.0, "controller_cpu_work_us": 80.0, "fmu_extra_cpu_us": 30.0}
 
 
 def _load() -> list[float]:
@@ -36,11 +38,12 @@ def _floor(what: str, rate_hz: float, duration_s: float, port: int) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def _rig(transport: str, rate_hz: float, duration_s: float, folder: Path, port: int) -> dict:
+def _rig(transport: str, rate_hz: float, duration_s: float, folder: Path, port: int,
+         fmu: Path | None = None) -> dict:
     from suspension_hil.rig.launcher import run_rig
     from suspension_hil.scenario import resolve
-    scenario = resolve({"run": {"duration_s": duration_s},
-                        "plant": {"road": "iso8608:C", "rate_hz": rate_hz},
+    plant = {"road": "iso8608:C", "rate_hz": rate_hz, **({"fmu": str(fmu)} if fmu else {})}
+    scenario = resolve({"run": {"duration_s": duration_s}, "plant": plant,
                         "controller": {"law": "fapismc-designed", "rate_hz": rate_hz},
                         "link": {"bus": {"interface": transport, "port": port}}})
     code = run_rig(scenario, folder, live=False)
@@ -79,13 +82,17 @@ def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, rounds: int = 3
     result: dict = {"rate_hz": rate_hz, "duration_s": duration_s, "rounds": rounds,
                     "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "cores": os.cpu_count(),
                     "load_average_start": _load(), "floor": {"cyclic": [], "pingpong": []},
-                    "rig": {t: [] for t in TRANSPORTS}}
+                    "rig": {t: [] for t in (*TRANSPORTS, FMU_SUBJECT)}}
+    from suspension_hil.fmu.build import build_fmu, quarter_car_spec
+    fmu = build_fmu(quarter_car_spec(), out / "quarter_car.fmu", "2.0")
     for i in range(rounds):
         print(f"bench --rig: round {i + 1}/{rounds} (load average {_load()})", flush=True)
         result["floor"]["cyclic"].append(_floor("cyclic", rate_hz, duration_s, port))
         result["floor"]["pingpong"].append(_floor("pingpong", rate_hz, duration_s, port + 1))
         for t in TRANSPORTS:
             result["rig"][t].append(_rig(t, rate_hz, duration_s, out / f"{t}-{i + 1}", port + 2))
+        result["rig"][FMU_SUBJECT].append(_rig("hil_udp", rate_hz, duration_s,
+                                               out / f"fmu-{i + 1}", port + 2, fmu))
     result["load_average_end"] = _load()
     result["summary"] = summarise(result)
     write_json(out / "rig_bench.json", result)
@@ -110,7 +117,7 @@ def summarise(r: dict) -> dict:
         rigs[t]["latency_p99_us"] = _median(runs, "latency_us", "p99")
         rigs[t]["rig_vs_sim_max"] = _median([x for x in runs if x["rig_vs_sim_max"] is not None],
                                             "rig_vs_sim_max")
-    lean = rigs["hil_udp"]
+    lean, fmu = rigs["hil_udp"], rigs.get(FMU_SUBJECT)
     miss_floor = max(floor["pingpong_miss_rate"], 1.0 / (r["rate_hz"] * r["duration_s"]))
     targets = {
         "miss rate <= 2x the floor pair's": (lean["miss_rate"] <= TARGETS["miss_vs_floor"] * miss_floor),
@@ -120,6 +127,11 @@ def summarise(r: dict) -> dict:
         "plant CPU work p50 <= 120 us": lean["plant_cpu_work_us"] <= TARGETS["plant_cpu_work_us"],
         "controller CPU work p50 <= 80 us": (
             lean["controller_cpu_work_us"] <= TARGETS["controller_cpu_work_us"])}
+    if fmu:
+        targets["FMU plant: miss rate <= 2x the floor pair's"] = (
+            fmu["miss_rate"] <= TARGETS["miss_vs_floor"] * miss_floor)
+        targets["FMU plant: CPU work p50 <= the native plant's + 30 us"] = (
+            fmu["plant_cpu_work_us"] <= lean["plant_cpu_work_us"] + TARGETS["fmu_extra_cpu_us"])
     return {"floor": floor, "rig": rigs, "targets": targets}
 
 
@@ -150,6 +162,7 @@ def report(r: dict) -> str:
                      f"{_f(g['plant_cpu_wait_us'])} | {_f(g['controller_cpu_work_us'])} / "
                      f"{_f(g['controller_cpu_per_frame_us'])} | {_f(g['logger_cpu_us_per_frame'])} | "
                      f"{_f(100 * g['rig_vs_sim_max'] if g['rig_vs_sim_max'] == g['rig_vs_sim_max'] else None)} % |")
-    lines += ["", "| target (hil_udp) | reached |", "|---|---|"]
+    lines += ["", "| target (hil_udp; the FMU plant's beside the native one) | reached |",
+              "|---|---|"]
     lines += [f"| {name} | {'yes' if ok else '**no**'} |" for name, ok in s["targets"].items()]
     return "\n".join(lines) + "\n"

@@ -41,9 +41,12 @@ def run_pattern(mapping, every: dict, cycles: int) -> list[tuple[int, str]]:
     return [(k, name) for k in range(cycles) for name in mapping.sent if k % every[name] == 0]
 
 
-def replay_plant(frames: list[can.Message], scenario, cycles: int) -> dict:
+def replay_plant(frames: list[can.Message], scenario, cycles: int,
+                 taken: dict | None = None) -> dict:
     """Feed the ECU's frames of a recorded run of `cycles` plant cycles into the mapped plant
-    of `scenario`; compare the frames it sends with the recorded ones."""
+    of `scenario`; compare the frames it sends with the recorded ones. `taken` (the recorded
+    plant trace's `MESSAGE.frame` columns: the CRC-32 of the newest frame of each message the
+    plant had at each cycle) places every cycle exactly; without it, the log's timestamps do."""
     from suspension_hil.sim.linked import build_mapped_plant, load_mapping
     mapping = load_mapping(scenario)
     frames = sorted(frames, key=lambda m: m.timestamp)       # stable: ties keep the log's order
@@ -77,16 +80,21 @@ def replay_plant(frames: list[can.Message], scenario, cycles: int) -> dict:
         period = 1.0 / scenario.plant.rate_hz
         start = min(frames[i].timestamp - k * period for (k, _), i in zip(pattern, run_at))
         due = [start + k * period for k in range(cycles)]
-        starts = _cycle_starts(frames, run_at, pattern, due, received_ids)
+        wait_frames = set(plant_at[:len(plant_at) - len(pattern)])
+        if taken:
+            first = max(wait_frames, default=-1) + 1
+            starts = _starts_by_taken(frames, mapping, codec, taken["frames"], cycles, first)
+            node.recorded_valid = taken["valid"]
+        else:
+            starts = _cycle_starts(frames, run_at, pattern, due, received_ids)
         node.mode = Mode.WAIT
         node.model.read()
-        wait_frames = set(plant_at[:len(plant_at) - len(pattern)])
-        for i, msg in enumerate(frames):
+        for i, msg in enumerate([*frames, None]):
             for k in starts.get(i, ()):
                 clock.t = due[k]
                 node.mode = Mode.DEGRADED if node.fail_safe else Mode.ACTIVE
                 node.cycle(k)
-            if node.stopped_by is not None:
+            if node.stopped_by is not None or msg is None:
                 break
             if i in wait_frames:
                 clock.t = msg.timestamp
@@ -106,6 +114,7 @@ def replay_plant(frames: list[can.Message], scenario, cycles: int) -> dict:
     replayed_run = [m for m in replayed if _key(m) in sent_ids][len(wait_frames):]
     return compare(recorded, replayed_run, codec, sent_ids) | {
         "cycles": cycles, "wait_frames": len(wait_frames),
+        "placed_by": "the plant trace's taken frames" if taken else "the log's timestamps",
         "plant": mapping.fmu or "the native quarter car"}
 
 
@@ -122,6 +131,34 @@ def _cycle_starts(frames, run_at, pattern, due, received_ids) -> dict[int, list[
         j = bisect.bisect_left(stamps, due[k])
         at = min(own, ecu_at[j]) if j < len(ecu_at) else own
         starts.setdefault(at, []).append(k)   # cycles in order, each before frame `at`
+    return starts
+
+
+def _starts_by_taken(frames, mapping, codec, taken: dict, cycles: int,
+                     first: int) -> dict[int, list[int]]:
+    """Log index -> the cycles that begin just before it, each just after the newest frame of
+    every received message that the recorded plant had taken by then (matched by CRC-32,
+    forward through each message's frames in the log's order)."""
+    import zlib
+    of: dict = {}
+    for name in mapping.received:
+        key = (codec.message(name).frame_id, codec.extended(name))
+        at = [i for i, m in enumerate(frames) if _key(m) == key]
+        of[name] = (at, [float(zlib.crc32(bytes(frames[i].data))) for i in at], [0])
+    starts: dict[int, list[int]] = {}
+    place = first
+    for k in range(cycles):
+        for name, (at, crcs, pointer) in of.items():
+            want = taken[name][k] if k < len(taken[name]) else float("nan")
+            if want != want:                     # NaN: no frame of it taken yet
+                continue
+            j = pointer[0]
+            while j < len(crcs) and crcs[j] != want:
+                j += 1
+            if j < len(crcs):
+                pointer[0] = j
+                place = max(place, at[j] + 1)
+        starts.setdefault(min(place, len(frames)), []).append(k)
     return starts
 
 
@@ -163,6 +200,25 @@ def compare(recorded, replayed, codec: Codec, sent_ids: dict) -> dict:
             "identical": identical, "max_abs_diff": float(worst), "messages": per,
             "same": identical == recorded_n and all(p["recorded"] == p["replayed"]
                                                     for p in per.values())}
+
+
+def recorded_taken(log_dir, mapping) -> dict | None:
+    """From the plant trace beside the log, if there is one: per received message, the frame
+    taken (CRC-32) and whether it was valid (its first mapped signal not NaN) at each cycle."""
+    import numpy as np
+    path = log_dir / "plant_trace.npz"
+    if not path.is_file():
+        return None
+    first = {}
+    for m in mapping.inputs:
+        if m.message:
+            first.setdefault(m.message, f"{m.message}.{m.signal}")
+    try:
+        with np.load(path) as z:
+            return {"frames": {n: z[f"{n}.frame"] for n in mapping.received},
+                    "valid": {n: np.isfinite(z[first[n]]) for n in mapping.received}}
+    except (KeyError, ValueError, OSError):
+        return None
 
 
 def contract_cycles(log_dir, scenario) -> int:
