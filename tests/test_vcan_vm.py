@@ -1,6 +1,7 @@
 """The real SocketCAN path, in the VM that tools/vcan-vm boots (this machine's kernel has no
-CAN): `hil rig` on socketcan/vcan0 with `candump -l vcan0` beside it, and the transport contract
-suite on socketcan. The emulated machine is ~13x slower, so the rig runs at 50 Hz there; its
+CAN): `hil rig` on socketcan/vcan0 with `candump -l vcan0` beside it; the FMU plant on a user's
+DBC (examples/fmu-plant) against the skyhook ECU on vcan0, its candump log decoded with that
+DBC and replayed into the plant on the host; and the transport contract suite on socketcan. The emulated machine is ~13x slower, so the rig runs at 50 Hz there; its
 physics are still checked against `hil sim` at the same rate. Never skipped: when the VM cannot
 be set up, these tests fail with the tool's message."""
 import json
@@ -13,12 +14,14 @@ import numpy as np
 import pytest
 
 from suspension_hil.dbc import SUSPENSION_DBC
+from suspension_hil.fmu.build import build_fmu, quarter_car_spec
 
 pytestmark = pytest.mark.vm
 
 ROOT = Path(__file__).resolve().parents[1]
 VM = ROOT / "tools" / "vcan-vm"
 RATE_HZ, DURATION_S = 50, 4
+EXAMPLE = ROOT / "examples" / "fmu-plant"
 
 
 @pytest.fixture(scope="module")
@@ -29,6 +32,13 @@ def vm(tmp_path_factory):
     # the emulated machine starts Python ~13x slower (more when the host is loaded): the nodes
     # get minutes to come up and meet, then run in real time
     (share / "slow_start.toml").write_text("[link]\nstartup_timeout_s = 900\npeer_timeout_s = 300\n")
+    # the example's FMU plant on chassis.dbc; its messages at the VM's 50 Hz, not the DBC's 1 ms
+    fmu = build_fmu(quarter_car_spec(), share / "quarter_car.fmu", "2.0")
+    (share / "map.toml").write_text(
+        (EXAMPLE / "map.toml").read_text().replace('path = "quarter_car.fmu"', f'path = "{fmu}"')
+        .replace('counter = "SensCnt"', 'counter = "SensCnt"\ncycle_ms = 20.0')
+        .replace('counter = "DemCnt"', 'counter = "DemCnt"\ncycle_ms = 20.0'))
+    ecu = ROOT / "examples" / "external-ecu" / "skyhook_ecu.py"
     (share / "vm.sh").write_text(f"""
 cd {share}
 candump -l vcan0 & CD=$!
@@ -36,6 +46,17 @@ candump -l vcan0 & CD=$!
     --duration {DURATION_S} --controller lqr-comfort \\
     --road bump --no-trace --quiet --out rig > rig.out 2>&1
 echo $? > rig.status
+sleep 0.5; kill -INT $CD; wait $CD
+mkdir -p fmu; cd fmu
+candump -l vcan0 & CD=$!
+{sys.executable} {ecu} --dbc {EXAMPLE / "chassis.dbc"} --interface socketcan --channel vcan0 \
+    --sensor ChassisSensors:BodyAccel --command DamperDemand:ForceDemand --echo '' \
+    --set DemandMode=1 --status '' --plant-status '' --wait-s 900 > ecu.out 2>&1 & ECU=$!
+{hil} rig --scenario {share}/slow_start.toml -i socketcan -c vcan0 --rate {RATE_HZ} \
+    --duration {DURATION_S} --road bump --dbc {EXAMPLE / "chassis.dbc"} --map {share}/map.toml \
+    --controller external --no-trace --quiet --out rig > rig.out 2>&1
+echo $? > rig.status
+wait $ECU
 sleep 0.5; kill -INT $CD; wait $CD
 cd {ROOT}
 {sys.executable} -m pytest -v -p no:cacheprovider tests/test_transport.py --transports socketcan \\
@@ -60,6 +81,33 @@ def test_rig_on_socketcan_vcan0_matches_hil_sim(vm):
     assert miss_rate < 0.05, ("too many misses in the VM to compare with hil sim", t)
     for key, diff in m["rig_vs_sim"].items():
         assert abs(diff) <= 0.05, (key, diff, miss_rate)
+
+
+def test_the_fmu_plant_on_a_users_dbc_runs_on_vcan0_against_an_ecu(vm):
+    """examples/fmu-plant in the VM: the quarter car FMU mapped to chassis.dbc, the skyhook ECU
+    on vcan0; candump's log holds both messages with continuous E2E counters, decodes with
+    chassis.dbc, and the recorded ECU fed into the plant again gives its frames back."""
+    import cantools
+    rig = vm / "fmu"
+    assert (rig / "rig.status").read_text().strip() == "0", (
+        (rig / "rig.out").read_text(), (rig / "ecu.out").read_text())
+    m = json.loads((rig / "rig/metrics.json").read_text())
+    assert m["transport"] == {"interface": "socketcan", "channel": "vcan0"}
+    assert m["complete"] and m["fmu"]["fmi_version"] == "2.0"
+    assert m["bus"]["log"]["verdict"] == "complete", m["bus"]["log"]
+    db = cantools.database.load_file(str(EXAMPLE / "chassis.dbc"))
+    (log,) = rig.glob("candump-*.log")
+    frames = [line.split()[2].split("#") for line in log.read_text().splitlines()]
+    for name, counter in (("ChassisSensors", "SensCnt"), ("DamperDemand", "DemCnt")):
+        msg = db.get_message_by_name(name)
+        counters = [msg.decode(bytes.fromhex(d))[counter] for f, d in frames
+                    if int(f, 16) == msg.frame_id]
+        assert len(counters) >= RATE_HZ * DURATION_S, name
+        assert np.all(np.diff(counters) % 15 == 1), name
+    r = subprocess.run([sys.executable, "-m", "suspension_hil.cli", "replay",
+                        str(rig / "rig/can.log"), "--tolerance", "0"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
 
 
 def test_the_vms_working_files_stay_out_of_git(vm):
