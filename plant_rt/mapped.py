@@ -39,7 +39,8 @@ def build_model(mapping: Mapping, scenario, steps: int):
     period = 1.0 / scenario.plant.rate_hz
     if not mapping.fmu:
         return NativeModel(scenario.plant.actual_params(), mapping.fmu_inputs,
-                           mapping.fmu_outputs, mapping.start, period, steps)
+                           mapping.fmu_outputs, mapping.start, period, steps,
+                           contact=scenario.plant.tyre_contact)
     return FmuModel(mapping.fmu, mapping.fmu_inputs, mapping.fmu_outputs, mapping.start,
                     period, steps, field="fmu.path", interface=mapping.interface,
                     substeps=mapping.substeps)

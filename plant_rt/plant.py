@@ -38,6 +38,9 @@ class PlantConfig:
     # auto (co-simulation where the FMU has it) | co-simulation | model-exchange
     fmu_interface: str = "auto"
     fmu_substeps: int = 1            # model exchange: forward-Euler steps per cycle
+    # the tyre pushes and never pulls (unilateral: a wheel with no load leaves the road), or
+    # the paper's linear tyre, which pulls it back (its reproduction uses it)
+    tyre_contact: str = "unilateral"
 
     def __post_init__(self):
         loop_rate("rate_hz", self.rate_hz)
@@ -50,6 +53,9 @@ class PlantConfig:
         require(self.fmu_interface in INTERFACES, "fmu_interface", self.fmu_interface,
                 f"one of {', '.join(INTERFACES)}")
         within("fmu_substeps", self.fmu_substeps, 1, 1000, "(Euler steps per cycle)")
+        from suspension_hil.vehicle.model import TYRE_CONTACTS
+        require(self.tyre_contact in TYRE_CONTACTS, "tyre_contact", self.tyre_contact,
+                f"one of {', '.join(TYRE_CONTACTS)}")
         within("sprung_mass_scale", self.sprung_mass_scale, 0.0, 20.0, "(times ms)",
                open_low=True)
         parse_road(self.road, self.speed_kmh, 0)  # validates road and speed
@@ -95,7 +101,7 @@ class Plant:
             from suspension_hil.fmu.vehicle import FmuVehicle
             self.car = FmuVehicle(cfg, self.dt, steps)
         else:
-            self.car = QuarterCar(cfg.actual_params(), self.dt)
+            self.car = QuarterCar(cfg.actual_params(), self.dt, cfg.tyre_contact)
         self._fmu = self.config_fmu = bool(cfg.fmu)
         self.actuator = Actuator(cfg.actuator, self.dt)
         self.sensors = Sensors(cfg.sensors, noise_seed)
@@ -109,6 +115,7 @@ class Plant:
                                            preview_seed(seed)).tolist()
         p = cfg.actual_params()          # the tyre's load from the scenario's car
         self._kt_ct = (p.kt_n_per_m / static_tyre_load(p), p.ct_n_s_per_m / static_tyre_load(p))
+        self._unilateral = cfg.tyre_contact == "unilateral"   # its load is never below 0
         self.k = 0
 
     def cycle(self, command: float) -> PlantSample:
@@ -125,6 +132,8 @@ class Plant:
         self.k += 1
         kt, ct = self._kt_ct
         ratio = -(kt * x[2] + ct * (x[3] - w))
+        if self._unilateral and ratio < -1.0:
+            ratio = -1.0                 # off the road: no load, not a negative one
         if self.preview is None:
             return PlantSample(measured, y_true, x, force, flags, ratio)
         ahead = self.preview[min(self.k - 1, len(self.preview) - 1)]

@@ -1,7 +1,8 @@
 """The plant: the shared quarter-car model stepped exactly at the plant rate."""
 from __future__ import annotations
 
-from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, discretise
+from suspension_hil.vehicle.model import (QuarterCarParams, contact_correction, continuous_model,
+                                          discretise, static_tyre_load)
 
 
 def _rows(matrix) -> tuple:
@@ -15,15 +16,23 @@ class QuarterCar:
     deflection tracks the sampled road height exactly whatever the profile. A step is the exact
     ZOH x' = Ad x + Bd u + Ed w written out in floats: no numpy call per cycle, which after a
     1 ms sleep would cost far more than the arithmetic (`discretise` keeps the matrices).
+
+    The tyre is unilateral by default (`contact`): it pushes, never pulls, so a wheel whose
+    load is gone leaves the road (vehicle.model.contact_correction); "linear" keeps the paper's
+    tyre, which pulls the wheel back down.
     """
 
-    def __init__(self, params: QuarterCarParams, dt: float):
+    def __init__(self, params: QuarterCarParams, dt: float, contact: str = "unilateral"):
         self.params = params
         self.ss = continuous_model(params)
         self.model = discretise(self.ss, dt)
         m = self.model
-        self._step_rows = tuple((*a, b, e) for a, b, e in zip(_rows(m.Ad), m.Bd.tolist(),
-                                                               m.Ed.tolist()))
+        self._step_rows = tuple((*a, b, e, g) for a, b, e, g in zip(
+            _rows(m.Ad), m.Bd.tolist(), m.Ed.tolist(), m.Gd.tolist()))
+        fs = static_tyre_load(params)
+        # kt / F_static, ct / F_static, F_static, unilateral: the batched kernel's row too
+        self.contact = (params.kt_n_per_m / fs, params.ct_n_s_per_m / fs, fs,
+                        contact == "unilateral")
         self._output_rows = tuple((*c, d) for c, d in zip(_rows(self.ss.C), self.ss.D.tolist()))
         self.x = (0.0, 0.0, 0.0, 0.0)
 
@@ -42,6 +51,7 @@ class QuarterCar:
 
     def step(self, force: float, road_velocity: float) -> tuple[float, float, float, float]:
         x0, x1, x2, x3 = self.x
+        g = contact_correction(x2, x3, road_velocity, *self.contact)
         self.x = tuple(a0 * x0 + a1 * x1 + a2 * x2 + a3 * x3 + b * force + e * road_velocity
-                       for a0, a1, a2, a3, b, e in self._step_rows)
+                       + gd * g for a0, a1, a2, a3, b, e, gd in self._step_rows)
         return self.x

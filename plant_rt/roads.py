@@ -69,7 +69,7 @@ class RoadSpec:
 
 
 MAX_SPEED_KMH = 400.0              # faster than any road vehicle; the road's arrays stay finite
-ROAD_HELP = ("bump | bump:HEIGHT_M:LENGTH_M | iso8608:CLASS (A-H) | step:HEIGHT_M | "
+ROAD_HELP = ("bump | bump:HEIGHT_M:LENGTH_M | iso8608:CLASS (A-H) | step:HEIGHT_M (negative: down) | "
              "sine:AMPLITUDE_M:FREQUENCY_HZ")
 
 
@@ -80,7 +80,7 @@ def parse_road(spec: str, speed_kmh: float, seed: int) -> RoadSpec:
     kind, *args = spec.split(":")
     v = speed_kmh / 3.6
 
-    def numbers(count: int) -> list[float]:
+    def numbers(count: int, signed: bool = False) -> list[float]:
         require(len(args) <= count, "road", spec, f"too many fields; expected {ROAD_HELP}")
         out = []
         for a in args:
@@ -88,12 +88,13 @@ def parse_road(spec: str, speed_kmh: float, seed: int) -> RoadSpec:
                 out.append(float(a))
             except ValueError:
                 raise ConfigError("road", spec, f"{a!r} is not a number") from None
-            finite("road", out[-1], positive=True)
+            finite("road", out[-1], positive=not signed)
+            require(out[-1] != 0, "road", spec, "a step of 0 m is no step")
         return out
 
     def sized(vals, names_limits):
         for v, (what, hi, unit) in zip(vals, names_limits):
-            require(v <= hi, "road", spec, f"{what} {v:g} {unit} is beyond {hi:g} {unit}")
+            require(abs(v) <= hi, "road", spec, f"{what} {v:g} {unit} is beyond {hi:g} {unit}")
         return vals
 
     if kind == "bump":
@@ -105,7 +106,8 @@ def parse_road(spec: str, speed_kmh: float, seed: int) -> RoadSpec:
         iso_gd_n0(args[0])
         return RoadSpec("iso8608", v, seed, road_class=args[0])
     if kind == "step":
-        vals = sized(numbers(1) + [0.05][len(args):], (("height", 1.0, "m"),))
+        # a step up, or down (a negative height: a kerb down, where a wheel can leave the road)
+        vals = sized(numbers(1, signed=True) + [0.05][len(args):], (("height", 1.0, "m"),))
         return RoadSpec("step", v, seed, height_m=vals[0])
     if kind == "sine":
         vals = sized(numbers(2) + [0.01, 1.0][len(args):], (("amplitude", 1.0, "m"),

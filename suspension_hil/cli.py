@@ -21,6 +21,7 @@ OPTION_PATHS = {
     "speed": [("plant", "speed_kmh")],
     "rate": [("plant", "rate_hz"), ("controller", "rate_hz")],
     "sprung_mass_scale": [("plant", "sprung_mass_scale")],
+    "tyre_contact": [("plant", "tyre_contact")],
     "controller": [("controller", "law")],
     "plant_fmu": [("plant", "fmu")],
     "dbc": [("link", "dbc")],
@@ -68,6 +69,8 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed", type=float, help="vehicle speed, km/h")
     p.add_argument("--sprung-mass-scale", type=float,
                    help="payload the controller does not know: plant ms times this")
+    p.add_argument("--tyre-contact", choices=("unilateral", "linear"),
+                   help="the tyre pushes and never pulls (default), or the paper's linear tyre")
     p.add_argument("--adaptation", choices=("literal", "bounded"),
                    help="adaptive law of both FAPISMC presets")
     p.add_argument("--plant-fmu", type=path_arg, metavar="FILE",

@@ -72,6 +72,8 @@ def test_an_out_that_is_a_file_is_named(tmp_path, capsys, command):
 BAD_VALUES = [
     ("[plant]\nspeed_kmh = 1e308\n", "plant.speed_kmh"),
     ("[plant]\nspeed_kmh = 0.0\n", "plant.speed_kmh"),
+    ('[plant]\ntyre_contact = "sticky"\n', "plant.tyre_contact"),
+    ('[plant]\nroad = "step:0"\n', "plant.road"),
     ("[plant]\nspeed_kmh = -50.0\n", "plant.speed_kmh"),
     ("[plant]\nspeed_kmh = inf\n", "plant.speed_kmh"),
     ("[plant]\nspeed_kmh = nan\n", "plant.speed_kmh"),

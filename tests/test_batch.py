@@ -25,6 +25,7 @@ POINTS = [point(law, seed, sprung_mass_scale=scale, **HARSH)
           for law, seed, scale in [("passive", 1, 1.0), ("lqr", 2, 1.3), ("lqr-comfort", 3, 0.8),
                                    ("skyhook", 1, 1.1), ("fapismc-paper", 2, 1.0),
                                    ("fapismc-designed", 3, 1.25), ("fapismc-designed", 4, 0.7)]]
+POINTS.append(point("lqr-comfort", 5, tyre_contact="linear", **HARSH))   # the paper's tyre
 
 
 def test_each_run_of_a_batch_is_its_objects_run_column_by_column():
@@ -44,6 +45,9 @@ def test_each_run_of_a_batch_is_its_objects_run_column_by_column():
     assert rec[batch.QUANTITIES.index("y_meas0")].max() == pytest.approx(4.0, abs=1e-3)
     k_hat = rec[batch.QUANTITIES.index("k_hat")][4]
     assert k_hat[-1] > k_hat[0]
+    # the wheels left the road: the unilateral tyre's load stops at 0, the linear one pulls
+    ratio = rec[batch.QUANTITIES.index("tyre_load_ratio")]
+    assert ratio[:-1].min() == -1.0 and ratio[-1].min() < -1.0
 
 
 def _column(trace, name):

@@ -47,7 +47,8 @@ def _close(a, b, rtol=1e-9):
 
 @pytest.mark.unit
 @pytest.mark.parametrize("version", ["2", "3"])
-@pytest.mark.parametrize("road, law", [("bump", "fapismc-designed"), ("iso8608:C", "lqr-comfort")])
+@pytest.mark.parametrize("road, law", [("bump", "fapismc-designed"), ("iso8608:C", "lqr-comfort"),
+                                       ("step:-0.05", "passive")])    # a wheel that lifts
 def test_the_quarter_car_fmu_equals_the_native_plant_in_lockstep(fmus, version, road, law):
     base = {"run": {"duration_s": 3.0}, "plant": {"road": road, "sprung_mass_scale": 1.1},
             "controller": {"law": law}}

@@ -11,15 +11,20 @@ from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, tyr
 pytestmark = pytest.mark.unit
 
 
-def test_discrete_plant_matches_scipy_continuous_simulation():
-    """ZOH-discretised plant vs solve_ivp on eq (2), bump road and a held force signal."""
+@pytest.mark.parametrize("contact, tolerance, tyre_m", [("linear", 5e-3, 1e-4),
+                                                        ("unilateral", 4e-2, 2e-3)])
+def test_discrete_plant_matches_scipy_continuous_simulation(contact, tolerance, tyre_m):
+    """ZOH-discretised plant vs solve_ivp on eq (2), bump road (the 10 cm bump lifts the wheel)
+    and a held force signal; the unilateral tyre against the continuous model with the tyre's
+    force max(0, F_static + dF), which the plant holds over each step."""
+    from suspension_hil.vehicle.model import static_tyre_load
     p = QuarterCarParams(ct_n_s_per_m=50.0)  # ct != 0 exercises B1's second entry
     dt, n = 1e-3, 1500
     road = parse_road("bump", 50.0, 0)
     t = np.arange(n + 1) * dt
     zr = road.heights(t)
     force = 400 * np.sign(np.sin(2 * np.pi * 3 * t[:-1]))  # piecewise constant over steps
-    car = QuarterCar(p, dt)
+    car = QuarterCar(p, dt, contact)
     xs = [car.x]
     for k in range(n):
         xs.append(car.step(force[k], (zr[k + 1] - zr[k]) / dt))
@@ -34,23 +39,31 @@ def test_discrete_plant_matches_scipy_continuous_simulation():
             return 0.5 * A * (2 * np.pi * V / L) * np.sin(2 * np.pi * V / L * (tt - t0))
         return 0.0
 
+    fs = static_tyre_load(p)
+
     def f(tt, x):
         k = min(int(tt / dt), n - 1)
-        return ss.A @ x + ss.B * force[k] + ss.B1 * zr_dot(tt)
+        lift = fs - (p.kt_n_per_m * x[2] + p.ct_n_s_per_m * (x[3] - zr_dot(tt)))
+        g = -lift if contact == "unilateral" and lift < 0 else 0.0
+        return ss.A @ x + ss.B * force[k] + ss.B1 * zr_dot(tt) + ss.G * g
 
     sol = solve_ivp(f, (0, t[-1]), np.zeros(4), t_eval=t, rtol=1e-9, atol=1e-12,
                     max_step=dt / 4)
     ref = sol.y.T
     scale = np.max(np.abs(ref), axis=0)
     err = np.max(np.abs(xs - ref), axis=0) / scale
-    # The only approximation is the road's mean velocity per step (exact in height).
-    assert np.all(err < 5e-3), err
-    assert np.max(np.abs(xs[:, 2] - ref[:, 2])) < 1e-4
+    # The only approximation is the road's mean velocity per step (exact in height), and the
+    # lifted tyre's correction held over the step: first order where the wheel lifts and lands
+    # (2.8 % of the tyre deflection's scale, 1.3 mm, at 1 kHz: a wheel landing at ~1 m/s a
+    # step early or late)
+    assert np.all(err < tolerance), err
+    assert np.max(np.abs(xs[:, 2] - ref[:, 2])) < tyre_m
 
 
 def test_the_scalar_step_is_the_discrete_model_to_rounding():
-    """The plant steps the ZOH model in plain floats; numpy's matrix products agree."""
-    car = QuarterCar(QuarterCarParams(ct_n_s_per_m=30.0), 1e-3)
+    """The plant steps the ZOH model in plain floats; numpy's matrix products agree (the linear
+    tyre: these random states are metres off the road)."""
+    car = QuarterCar(QuarterCarParams(ct_n_s_per_m=30.0), 1e-3, "linear")
     m, rng = car.model, np.random.default_rng(4)
     x = rng.normal(size=4)
     car.reset(x)
@@ -137,3 +150,36 @@ def test_actuator_limits_force_and_rate_and_lags():
     lag = Actuator(ActuatorConfig(lag_s=0.01, rate_limit_n_per_s=1e9), 1e-3)
     f = [lag.step(100.0) for _ in range(10)]
     assert f[-1] == pytest.approx(100 * (1 - np.exp(-0.01 / 0.01)), rel=1e-6)
+
+
+def test_the_tyre_pushes_and_never_pulls_and_a_step_down_lifts_the_wheel():
+    """Off a 5 cm kerb at 80 km/h: the unilateral tyre's load never goes below 0 (ratio -1) and
+    the lift-off metrics count the flight; the paper's linear tyre pulls the wheel back (its
+    unloading past 1 is a state no tyre can be in) and lands it sooner."""
+    from suspension_hil.scenario import resolve
+    from suspension_hil.sim.lockstep import simulate_objects
+    from suspension_hil.sim.metrics import physical_metrics
+    runs = {}
+    for contact in ("unilateral", "linear"):
+        s = resolve({"run": {"duration_s": 2.0}, "plant": {"road": "step:-0.05",
+                                                          "speed_kmh": 80.0,
+                                                          "tyre_contact": contact},
+                     "controller": {"law": "passive"}})
+        tr = simulate_objects(s)
+        runs[contact] = (tr, physical_metrics(tr, s.plant.rate_hz))
+    tr, m = runs["unilateral"]
+    assert tr.tyre_load_ratio.min() == -1.0 and m["tyre_unloading_max"] == 1.0
+    assert m["tyre_liftoff_events"] >= 1 and m["tyre_liftoff_time_s"] > 0.01
+    assert m["tyre_liftoff_longest_s"] <= m["tyre_liftoff_time_s"]
+    lin_tr, lin = runs["linear"]
+    assert lin["tyre_unloading_max"] > 2.0                       # the linear tyre's pull
+    assert lin["tyre_liftoff_longest_s"] < m["tyre_liftoff_longest_s"]   # pulled back sooner
+    before = tr.x[:400]                                          # on the road: the same car
+    np.testing.assert_array_equal(before, lin_tr.x[:400])
+
+
+def test_liftoff_counts_each_flight_and_its_length():
+    from suspension_hil.sim.metrics import liftoff
+    ratio = np.array([0, -1, -1, 0, 0, -1, -1, -1, 0.5, -1.0])
+    assert liftoff(ratio, 1000.0) == {"tyre_liftoff_events": 3.0, "tyre_liftoff_time_s": 0.006,
+                                      "tyre_liftoff_longest_s": 0.003}

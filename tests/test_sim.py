@@ -22,10 +22,11 @@ def test_seeded_closed_loop_regression():
     stored = json.loads((ROOT / "tests/data/closed_loop_regression.json").read_text())
     fresh = regression_metrics()
     assert fresh["scenario"] == stored["scenario"]
-    for law, metrics in stored["metrics"].items():
-        for key, value in metrics.items():
-            assert fresh["metrics"][law][key] == pytest.approx(value, rel=1e-6, abs=1e-12), \
-                (law, key)
+    for block in ("metrics", "metrics_linear_tyre"):
+        for law, metrics in stored[block].items():
+            for key, value in metrics.items():
+                assert fresh[block][law][key] == pytest.approx(value, rel=1e-6, abs=1e-12), \
+                    (block, law, key)
 
 
 @pytest.mark.unit

@@ -39,7 +39,10 @@ def vm(tmp_path_factory):
         .replace('counter = "SensCnt"', 'counter = "SensCnt"\ncycle_ms = 20.0')
         .replace('counter = "DemCnt"', 'counter = "DemCnt"\ncycle_ms = 20.0'))
     ecu = ROOT / "examples" / "external-ecu" / "skyhook_ecu.py"
+    # no numba compilation in the emulated machine (minutes there, and nothing to cache it in):
+    # the rig's hil sim reference of 200 cycles runs its kernel as plain Python
     (share / "vm.sh").write_text(f"""
+export NUMBA_DISABLE_JIT=1
 cd {share}
 candump -l vcan0 & CD=$!
 {hil} rig --scenario slow_start.toml -i socketcan -c vcan0 --rate {RATE_HZ} \\

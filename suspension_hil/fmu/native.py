@@ -33,7 +33,7 @@ class NativeVariable:
 def native_description() -> SimpleNamespace:
     """The native plant's variables, as `fmu.model.describe` gives an FMU's."""
     from suspension_hil.fmu.build import quarter_car_spec
-    variables = [NativeVariable(v.name, v.causality, i, v.start,
+    variables = [NativeVariable(v.name, v.causality, i, v.start, v.type,
                                 variability="tunable" if v.causality == "parameter"
                                 else "continuous")
                  for i, v in enumerate(quarter_car_spec().variables)]
@@ -48,7 +48,7 @@ class NativeModel:
 
     def __init__(self, params, inputs: tuple[str, ...], outputs: tuple[str, ...],
                  start: dict | None = None, step_size: float = 1e-3, steps: int = 0,
-                 field: str = "fmu.path"):
+                 field: str = "fmu.path", contact: str = "unilateral"):
         from dataclasses import fields, replace
 
         from plant_rt.quarter_car import QuarterCar
@@ -57,13 +57,17 @@ class NativeModel:
             if name not in names:
                 raise ConfigError(field, NATIVE, f"has no variable {name!r} (no FMU given; its "
                                                  f"variables: {', '.join(names)})")
+        start = dict(start or {})
+        if "tyre_unilateral" in start:
+            contact = "unilateral" if start.pop("tyre_unilateral") else "linear"
         settable = {f.name for f in fields(params)}
-        odd = sorted(set(start or {}) - settable)
+        odd = sorted(set(start) - settable)
         if odd:
             raise ConfigError(f"fmu.start.{odd[0]}", start[odd[0]],
-                              f"{NATIVE} takes start values for {', '.join(sorted(settable))}")
-        self.params = replace(params, **{k: float(v) for k, v in (start or {}).items()})
-        self.car = QuarterCar(self.params, step_size)
+                              f"{NATIVE} takes start values for {', '.join(sorted(settable))}"
+                              f" and tyre_unilateral")
+        self.params = replace(params, **{k: float(v) for k, v in start.items()})
+        self.car = QuarterCar(self.params, step_size, contact)
         self._in = tuple(("force", "road_velocity").index(n) for n in inputs)
         self._out = tuple(self.OUTPUTS.index(n) for n in outputs)
         self.inputs, self.outputs = tuple(inputs), tuple(outputs)
@@ -99,7 +103,8 @@ class NativeModel:
     def report(self) -> dict:
         from suspension_hil.runtime.cycle import percentiles_us
         cost = self.cost_us[:min(self.cycles, self.cost_us.size)]
-        return {"model": NATIVE, "params": dict(self.params.__dict__), "inputs": list(self.inputs),
+        return {"model": NATIVE, "params": dict(self.params.__dict__),
+                "tyre_unilateral": self.car.contact[3], "inputs": list(self.inputs),
                 "outputs": list(self.outputs), "cycles": self.cycles,
                 "cost_us": {"mean": float(cost.mean()) if cost.size else None,
                             **percentiles_us(cost)}}

@@ -7,7 +7,8 @@ measured quantities (body acceleration, suspension travel, tyre deflection) and,
 has them, the four states (for the tyre load and the traces; NaN otherwise). `FmuVariables`
 names the FMU's variables for these roles; the defaults are the names of the project's own
 quarter-car FMU (`hil export-fmu`). `[plant.params]` (times `sprung_mass_scale`) go to the
-FMU's parameters of the same names unless `[plant.fmu_start]` sets them.
+FMU's parameters of the same names, and `[plant] tyre_contact` to its `tyre_unilateral`, unless
+`[plant.fmu_start]` sets them.
 """
 from __future__ import annotations
 
@@ -57,6 +58,8 @@ def start_values(cfg, names) -> dict:
     those names that it does not set."""
     params = cfg.actual_params()
     out = {k: getattr(params, k) for k in params.__dataclass_fields__ if k in names}
+    if "tyre_unilateral" in names:          # the project's own quarter car FMU
+        out["tyre_unilateral"] = 1.0 if cfg.tyre_contact == "unilateral" else 0.0
     out.update(cfg.fmu_start)
     return out
 

@@ -62,7 +62,7 @@ class FrontPoint:
         return 1.0 - self.unloading_max
 
 
-def _points(fams, roads, seeds, duration_s, speed_kmh) -> list[Point]:
+def _points(fams, roads, seeds, duration_s, speed_kmh, tyre_contact) -> list[Point]:
     out = []
     for family, sweep in fams.items():
         for label, ctrl in sweep:
@@ -71,7 +71,8 @@ def _points(fams, roads, seeds, duration_s, speed_kmh) -> list[Point]:
                 for seed in seeds:
                     s = resolve({"run": {"duration_s": duration_s, "seed": seed},
                                  "plant": {"road": f"iso8608:{road}", "speed_kmh": speed_kmh,
-                                           "preview": plant_preview},
+                                           "preview": plant_preview,
+                                           "tyre_contact": tyre_contact},
                                  "controller": ctrl})
                     out.append(Point((("family", family), ("label", label), ("road", road)),
                                      seed, s))
@@ -88,10 +89,11 @@ def _pool(rows: list[dict]) -> dict:
 
 
 def compute(roads=ROADS, seeds=(1, 2, 3, 4, 5), duration_s=60.0, speed_kmh=50.0,
-            fams=None, workers=None) -> list[FrontPoint]:
+            fams=None, workers=None, tyre_contact: str = "unilateral") -> list[FrontPoint]:
     """Every family's sweep on every road, seeds pooled (batched where the kernel can)."""
     fams = fams or families()
-    rows = run_points(_points(fams, roads, seeds, duration_s, speed_kmh), workers)
+    rows = run_points(_points(fams, roads, seeds, duration_s, speed_kmh, tyre_contact),
+                      workers)
     grouped: dict[tuple, list] = {}
     for r in rows:
         grouped.setdefault((r["family"], r["label"], r["road"]), []).append(r)

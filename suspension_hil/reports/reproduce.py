@@ -66,12 +66,17 @@ GAPS = """\
     per column ({paper_n}). Our SSE/MAE/MSE below are on a named signal.
 12. **No actuator limits, sample rate or delay are given.** We use ±3000 N, 200 kN/s, 1 kHz and
     the one-sample command delay a CAN round trip has.
+13. **The tyre is linear** (eq (1): kt (zu − zr) both ways), so it pulls a wheel whose load is
+    gone back onto the road. This report, its fronts included, keeps the paper's tyre
+    (`tyre_contact = "linear"`); every figure past unloading 1 is therefore a state no tyre can
+    be in. The rig's default is the unilateral tyre, which pushes and never pulls.
 """
 
 
 def _scenario(road: str, duration: float, seed: int, law: str, ms_scale: float = 1.0) -> Scenario:
     return resolve({"run": {"duration_s": duration, "seed": seed},
-                    "plant": {"road": road, "sprung_mass_scale": ms_scale},
+                    "plant": {"road": road, "sprung_mass_scale": ms_scale,
+                              "tyre_contact": "linear"},       # the paper's tyre (gap 13)
                     "controller": {"law": law}})
 
 
@@ -216,7 +221,8 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
                      f"{'yes' if m['tyre_unloading_max'] < 1 else 'no'} |")
     front_seeds, front_s = ((1,), 2.0) if quick else ((1, 2, 3, 4, 5), 60.0)
     fams = fronts.families((1.0, 3.5), (2500.0,)) if quick else fronts.families()
-    front_points = fronts.compute(fronts.ROADS, front_seeds, front_s, fams=fams)
+    front_points = fronts.compute(fronts.ROADS, front_seeds, front_s, fams=fams,
+                                  tyre_contact="linear")     # the paper's tyre (gap 13)
     plots.fronts(front_points, fronts.ROADS, fig / "fig12_fronts.png")
     lines += ["", "## Comfort against road holding: the fronts of each family", ""]
     lines += fronts.report_lines(front_points, fronts.ROADS, front_seeds, front_s)

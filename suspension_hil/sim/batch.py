@@ -66,11 +66,12 @@ class _Vehicles:
         n = len(scenarios)
         self.roads = []                            # the road heights, where a trace needs them
         self.steps = scenarios[0].steps
-        self.plant_step = np.zeros((n, 4, 6))      # Ad | Bd | Ed rows
+        self.plant_step = np.zeros((n, 4, 7))      # Ad | Bd | Ed | Gd rows
         self.plant_out = np.zeros((n, 3, 5))       # C | D rows
         self.actuator = np.zeros((n, 3))           # lag factor, max step, force limit
         self.sensor = np.zeros((n, 3, 3))          # bias, full scale, lsb per channel
-        self.ratio = np.zeros((n, 2))              # kt / F_static, ct / F_static
+        # kt / F_static, ct / F_static, F_static, unilateral tyre (1.0) or linear (0.0)
+        self.ratio = np.zeros((n, 4))
         self.road_velocity = np.zeros((n, self.steps))
         self.kf_out = np.zeros((n, 3, 5))
         self.kf_gain = np.zeros((n, 4, 3))
@@ -94,7 +95,7 @@ class _Vehicles:
             self.actuator[i] = a._alpha, a._max_step, a.config.force_limit_n
             sensors = plant.sensors
             self.sensor[i] = np.array([sensors._bias, sensors._fs, sensors._lsb]).T
-            self.ratio[i] = plant._kt_ct
+            self.ratio[i] = plant.car.contact
             self.road_velocity[i] = plant.road_velocity[:s.steps]
             if keep_roads:
                 self.roads.append(plant.road[:s.steps])
@@ -146,7 +147,7 @@ def _kernel(k0, k1, noise, road_velocity, plant_step, plant_out, actuator, senso
     for i in range(x.shape[0]):
         ps, po, kfo, kfg, kfs = plant_step[i], plant_out[i], kf_out[i], kf_gain[i], kf_step[i]
         alpha, max_step, limit = actuator[i, 0], actuator[i, 1], actuator[i, 2]
-        kt, ct = ratio[i, 0], ratio[i, 1]
+        kt, ct, f_static, unilateral = ratio[i, 0], ratio[i, 1], ratio[i, 2], ratio[i, 3] > 0
         x0, x1, x2, x3 = x[i, 0], x[i, 1], x[i, 2], x[i, 3]
         h0, h1, h2, h3 = x_kf[i, 0], x_kf[i, 1], x_kf[i, 2], x_kf[i, 3]
         f, u_prev, integ, kh = force[i], command[i], integral[i], k_hat[i]
@@ -170,13 +171,15 @@ def _kernel(k0, k1, noise, road_velocity, plant_step, plant_out, actuator, senso
                 y[c] = np.rint(v / sensor[i, c, 2]) * sensor[i, c, 2]
                 q[7 + c] = y[c]
             q[3], q[4], q[5], q[6] = x0, x1, x2, x3
-            q[18] = -(kt * x2 + ct * (x3 - w))
+            r = -(kt * x2 + ct * (x3 - w))
+            g = f_static * (-1.0 - r) if unilateral and r < -1.0 else 0.0   # contact_correction
+            q[18] = -1.0 if unilateral and r < -1.0 else r
             q[15] = f
             # the step to the next sample (QuarterCar.step)
-            n0 = ps[0, 0] * x0 + ps[0, 1] * x1 + ps[0, 2] * x2 + ps[0, 3] * x3 + ps[0, 4] * f + ps[0, 5] * w
-            n1 = ps[1, 0] * x0 + ps[1, 1] * x1 + ps[1, 2] * x2 + ps[1, 3] * x3 + ps[1, 4] * f + ps[1, 5] * w
-            n2 = ps[2, 0] * x0 + ps[2, 1] * x1 + ps[2, 2] * x2 + ps[2, 3] * x3 + ps[2, 4] * f + ps[2, 5] * w
-            n3 = ps[3, 0] * x0 + ps[3, 1] * x1 + ps[3, 2] * x2 + ps[3, 3] * x3 + ps[3, 4] * f + ps[3, 5] * w
+            n0 = ps[0, 0] * x0 + ps[0, 1] * x1 + ps[0, 2] * x2 + ps[0, 3] * x3 + ps[0, 4] * f + ps[0, 5] * w + ps[0, 6] * g
+            n1 = ps[1, 0] * x0 + ps[1, 1] * x1 + ps[1, 2] * x2 + ps[1, 3] * x3 + ps[1, 4] * f + ps[1, 5] * w + ps[1, 6] * g
+            n2 = ps[2, 0] * x0 + ps[2, 1] * x1 + ps[2, 2] * x2 + ps[2, 3] * x3 + ps[2, 4] * f + ps[2, 5] * w + ps[2, 6] * g
+            n3 = ps[3, 0] * x0 + ps[3, 1] * x1 + ps[3, 2] * x2 + ps[3, 3] * x3 + ps[3, 4] * f + ps[3, 5] * w + ps[3, 6] * g
             x0, x1, x2, x3 = n0, n1, n2, n3
             # the filter's update with y (KalmanFilter.update), then its prediction
             e0 = y[0] - (kfo[0, 0] * h0 + kfo[0, 1] * h1 + kfo[0, 2] * h2 + kfo[0, 3] * h3 + kfo[0, 4] * u_prev)

@@ -11,8 +11,11 @@ nears Nyquist and no bilinear section can hold it. Up to 20 Hz, where ride comfo
 stays within 0.006 dB at 1 kHz, 0.03 dB at 500 Hz, 0.17 dB at 200 Hz and 0.8 dB at 100 Hz.
 
 Tyre load: `tyre_load_ratio_rms` and `_max` are the RMS and peak of |dF| / F_static (both
-signs), `tyre_unloading_max` the largest unloading (-dF / F_static; above 1 the wheel leaves
-the road) and `tyre_liftoff_fraction` the share of samples with the wheel off the road.
+signs), `tyre_unloading_max` the largest unloading (-dF / F_static; at 1 the wheel leaves the
+road: the unilateral tyre stops there, the paper's linear one goes past it, into a state no
+tyre can be in) and `tyre_liftoff_fraction` the share of samples with the wheel off the road.
+Lift-off: `tyre_liftoff_events` counts the times the wheel left the road, `tyre_liftoff_time_s`
+the time it spent off it and `tyre_liftoff_longest_s` its longest flight.
 """
 from __future__ import annotations
 
@@ -93,10 +96,22 @@ def physical_metrics(trace, rate_hz: float) -> dict[str, float]:
         "tyre_load_ratio_max": float(np.max(np.abs(trace.tyre_load_ratio))),
         "tyre_unloading_max": float(np.max(-trace.tyre_load_ratio)),
         "tyre_liftoff_fraction": float(np.mean(trace.tyre_load_ratio <= -1.0)),
+        **liftoff(trace.tyre_load_ratio, rate_hz),
         "force_rms": rms(trace.force),
         "force_peak": float(np.max(np.abs(trace.force))),
         "kf_rmse_body_vel": rms(kf_error) if kf_error.size else float("nan"),
     }
+
+
+def liftoff(tyre_load_ratio: np.ndarray, rate_hz: float) -> dict[str, float]:
+    """The wheel's flights: how often it left the road, for how long in all and at most."""
+    off = np.asarray(tyre_load_ratio) <= -1.0
+    edges = np.diff(np.concatenate(([0], off.astype(np.int8), [0])))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    longest = int((ends - starts).max()) if starts.size else 0
+    return {"tyre_liftoff_events": float(starts.size),
+            "tyre_liftoff_time_s": float(off.sum()) / rate_hz,
+            "tyre_liftoff_longest_s": longest / rate_hz}
 
 
 def error_criteria(error: np.ndarray) -> dict[str, float]:

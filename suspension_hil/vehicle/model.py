@@ -57,6 +57,7 @@ class StateSpace:
     B1: np.ndarray  # (4,)
     C: np.ndarray   # (3, 4)
     D: np.ndarray   # (3,)
+    G: np.ndarray | None = None   # (4,): an upward force on the wheel (the lifted tyre's)
 
 
 def continuous_model(p: QuarterCarParams) -> StateSpace:
@@ -73,7 +74,8 @@ def continuous_model(p: QuarterCarParams) -> StateSpace:
     B1 = np.array([0.0, 0.0, -1.0, ct / mu])
     C = np.vstack([A[1], [1.0, 0, 0, 0], [0, 0, 1.0, 0]])
     D = np.array([1.0 / ms, 0.0, 0.0])
-    return StateSpace(A, B, B1, C, D)
+    G = np.array([0.0, 0.0, 0.0, 1.0 / mu])
+    return StateSpace(A, B, B1, C, D, G)
 
 
 def static_tyre_load(p: QuarterCarParams) -> float:
@@ -93,9 +95,24 @@ def tyre_load_ratio(p: QuarterCarParams, x: np.ndarray, road_velocity) -> np.nda
     return df / static_tyre_load(p)
 
 
+TYRE_CONTACTS = ("unilateral", "linear")
+
+
+def contact_correction(x2: float, x3: float, w: float, kt_fs: float, ct_fs: float, fs: float,
+                       unilateral: bool) -> float:
+    """The upward force on the wheel that cancels the linear tyre's pull once its load is gone.
+
+    The linear tyre pushes with F_static + dF, dF = -(kt x3 + ct (x4 - w)); a real one pushes
+    with max(0, F_static + dF): when F_static + dF < 0 the wheel is off the road and the model
+    adds -(F_static + dF) on the wheel (held over the step, like every input). `kt_fs`, `ct_fs`
+    are kt / F_static and ct / F_static; x2, x3 the states x3 and x4 (0-based)."""
+    r = -(kt_fs * x2 + ct_fs * (x3 - w))
+    return fs * (-1.0 - r) if unilateral and r < -1.0 else 0.0
+
+
 @dataclass(frozen=True)
 class DiscreteModel:
-    """Zero-order-hold discretisation at period dt: x[k+1] = Ad x + Bd u + Ed w."""
+    """Zero-order-hold discretisation at period dt: x[k+1] = Ad x + Bd u + Ed w + Gd g."""
 
     dt: float
     Ad: np.ndarray
@@ -103,10 +120,12 @@ class DiscreteModel:
     Ed: np.ndarray
     C: np.ndarray
     D: np.ndarray
+    Gd: np.ndarray | None = None
 
 
 def discretise(ss: StateSpace, dt: float) -> DiscreteModel:
-    """Exact ZOH of [A | B B1] via one matrix exponential of the augmented system."""
+    """Exact ZOH of [A | B B1] via one matrix exponential of the augmented system, and of G
+    (the wheel's contact force) by one of its own, so Ad, Bd and Ed keep their bits."""
     finite("dt", dt, positive=True)
     n = ss.A.shape[0]
     M = np.zeros((n + 2, n + 2))
@@ -114,4 +133,8 @@ def discretise(ss: StateSpace, dt: float) -> DiscreteModel:
     M[:n, n] = ss.B
     M[:n, n + 1] = ss.B1
     E = expm(M * dt)
-    return DiscreteModel(dt, E[:n, :n], E[:n, n].copy(), E[:n, n + 1].copy(), ss.C, ss.D)
+    MG = np.zeros((n + 1, n + 1))
+    MG[:n, :n] = ss.A
+    MG[:n, n] = ss.G if ss.G is not None else np.zeros(n)
+    Gd = expm(MG * dt)[:n, n].copy()
+    return DiscreteModel(dt, E[:n, :n], E[:n, n].copy(), E[:n, n + 1].copy(), ss.C, ss.D, Gd)

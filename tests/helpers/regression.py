@@ -18,11 +18,15 @@ REGRESSION_SCENARIO = {"run": {"duration_s": 2.0, "seed": 42},
 
 
 def regression_metrics() -> dict:
-    out = {}
-    for law in LAWS:
-        s = resolve({**REGRESSION_SCENARIO, "controller": {"law": law}})
-        out[law] = physical_metrics(simulate(s), s.plant.rate_hz)
-    return {"scenario": REGRESSION_SCENARIO, "metrics": out}
+    """Every law on the unilateral tyre (the default; ISO D lifts the wheel) and on the paper's
+    linear one."""
+    out: dict = {"metrics": {}, "metrics_linear_tyre": {}}
+    for key, contact in (("metrics", "unilateral"), ("metrics_linear_tyre", "linear")):
+        for law in LAWS:
+            s = resolve({**REGRESSION_SCENARIO, "controller": {"law": law}},
+                        {"plant": {"tyre_contact": contact}})
+            out[key][law] = physical_metrics(simulate(s), s.plant.rate_hz)
+    return {"scenario": REGRESSION_SCENARIO, **out}
 
 
 if __name__ == "__main__":

@@ -1,6 +1,8 @@
-/* The quarter car of suspension-hil as an FMU: x' = A x + B u + B1 w, y = C x + D u (the
- * paper's eq (1)-(5)), stepped by the exact zero-order hold of [A | B B1] over the step,
+/* The quarter car of suspension-hil as an FMU: x' = A x + B u + B1 w + G g, y = C x + D u (the
+ * paper's eq (1)-(5)), stepped by the exact zero-order hold of [A | B B1 G] over the step,
  * with the same floating-point order as plant_rt/quarter_car.py, so the two agree to rounding.
+ * g is the unilateral tyre's correction (tyre_unilateral): once the tyre's load F_static + dF
+ * is gone, -(F_static + dF) upward on the wheel, held over the step (vehicle.model).
  * States: x1 = zs - zu, x2 = zs', x3 = zu - zr, x4 = zu'. Inputs: force (N), road_velocity
  * (m/s, the road's mean rise over the step). Outputs: body_acc, susp_travel, tyre_defl, x1-x4.
  */
@@ -9,15 +11,25 @@
 #include "model.h"
 
 #define X 0          /* ws[0..3]: the states */
-#define AD 8         /* ws[8..23] Ad, ws[24..27] Bd, ws[28..31] Ed */
+#define AD 8         /* ws[8..23] Ad, ws[24..27] Bd, ws[28..31] Ed, ws[32..35] Gd */
 #define BD 24
 #define ED 28
-#define H 32         /* ws[32] the step the matrices are for; ws[33..38] the parameters */
-#define PAR 33
+#define GD 32
+#define H 36         /* ws[36] the step the matrices are for; ws[37..42] the parameters */
+#define PAR 37
+#define N 7          /* the augmented system: 4 states, force, road velocity, wheel force */
+#define GRAVITY 9.81
 
 static void params(const ModelData* m, double p[6]) {
     p[0] = m->v[VR_ms_kg]; p[1] = m->v[VR_mu_kg]; p[2] = m->v[VR_ks_n_per_m];
     p[3] = m->v[VR_kt_n_per_m]; p[4] = m->v[VR_cs_n_s_per_m]; p[5] = m->v[VR_ct_n_s_per_m];
+}
+
+/* the upward force on the wheel that cancels the linear tyre's pull once its load is gone */
+static double contact(const ModelData* m, const double p[6], const double* x, double w) {
+    double fs = (p[0] + p[1]) * GRAVITY;
+    double r = -((p[3] / fs) * x[2] + (p[5] / fs) * (x[3] - w));
+    return m->v[VR_tyre_unilateral] != 0.0 && r < -1.0 ? fs * (-1.0 - r) : 0.0;
 }
 
 static void continuous(const double p[6], double A[16], double B[4], double B1[4]) {
@@ -31,31 +43,31 @@ static void continuous(const double p[6], double A[16], double B[4], double B1[4
     memcpy(A, a, sizeof a); memcpy(B, b, sizeof b); memcpy(B1, b1, sizeof b1);
 }
 
-static void matmul6(const double A[36], const double B[36], double C[36]) {
-    for (int i = 0; i < 6; i++)
-        for (int j = 0; j < 6; j++) {
+static void matmul(const double A[N * N], const double B[N * N], double C[N * N]) {
+    for (int i = 0; i < N; i++)
+        for (int j = 0; j < N; j++) {
             double s = 0.0;
-            for (int k = 0; k < 6; k++) s += A[6 * i + k] * B[6 * k + j];
-            C[6 * i + j] = s;
+            for (int k = 0; k < N; k++) s += A[N * i + k] * B[N * k + j];
+            C[N * i + j] = s;
         }
 }
 
 /* exp(M): scaling to a norm of at most 1/2, Taylor to convergence, squaring back */
-static void expm6(const double M[36], double E[36]) {
-    double norm = 0.0, A[36], term[36], next[36];
-    for (int i = 0; i < 6; i++) {
+static void expm(const double M[N * N], double E[N * N]) {
+    double norm = 0.0, A[N * N], term[N * N], next[N * N];
+    for (int i = 0; i < N; i++) {
         double row = 0.0;
-        for (int j = 0; j < 6; j++) row += fabs(M[6 * i + j]);
+        for (int j = 0; j < N; j++) row += fabs(M[N * i + j]);
         if (row > norm) norm = row;
     }
     int s = 0;
     while (norm > 0.5) { norm *= 0.5; s++; }
     double scale = ldexp(1.0, -s);
-    for (int i = 0; i < 36; i++) { A[i] = M[i] * scale; term[i] = E[i] = (i % 7 == 0); }
+    for (int i = 0; i < N * N; i++) { A[i] = M[i] * scale; term[i] = E[i] = (i % (N + 1) == 0); }
     for (int k = 1; k <= 40; k++) {
-        matmul6(term, A, next);
+        matmul(term, A, next);
         double big = 0.0;
-        for (int i = 0; i < 36; i++) {
+        for (int i = 0; i < N * N; i++) {
             term[i] = next[i] / k;
             E[i] += term[i];
             if (fabs(term[i]) > big) big = fabs(term[i]);
@@ -63,25 +75,27 @@ static void expm6(const double M[36], double E[36]) {
         if (big < 1e-300 || big < 1e-18 * 1e-3) break;
     }
     for (int i = 0; i < s; i++) {
-        matmul6(E, E, next);
+        matmul(E, E, next);
         memcpy(E, next, sizeof next);
     }
 }
 
 static void discretise(ModelData* m, double h) {
-    double p[6], A[16], B[4], B1[4], M[36] = {0}, E[36];
+    double p[6], A[16], B[4], B1[4], M[N * N] = {0}, E[N * N];
     params(m, p);
     continuous(p, A, B, B1);
     for (int i = 0; i < 4; i++) {
-        for (int j = 0; j < 4; j++) M[6 * i + j] = A[4 * i + j] * h;
-        M[6 * i + 4] = B[i] * h;
-        M[6 * i + 5] = B1[i] * h;
+        for (int j = 0; j < 4; j++) M[N * i + j] = A[4 * i + j] * h;
+        M[N * i + 4] = B[i] * h;
+        M[N * i + 5] = B1[i] * h;
     }
-    expm6(M, E);
+    M[N * 3 + 6] = (1.0 / p[1]) * h;          /* G = [0 0 0 1/mu]: a force on the wheel */
+    expm(M, E);
     for (int i = 0; i < 4; i++) {
-        for (int j = 0; j < 4; j++) m->ws[AD + 4 * i + j] = E[6 * i + j];
-        m->ws[BD + i] = E[6 * i + 4];
-        m->ws[ED + i] = E[6 * i + 5];
+        for (int j = 0; j < 4; j++) m->ws[AD + 4 * i + j] = E[N * i + j];
+        m->ws[BD + i] = E[N * i + 4];
+        m->ws[ED + i] = E[N * i + 5];
+        m->ws[GD + i] = E[N * i + 6];
     }
     m->ws[H] = h;
     memcpy(&m->ws[PAR], p, sizeof p);
@@ -136,10 +150,11 @@ int model_step(ModelData* m, double t, double h, const char** why) {
     }
     double* x = &m->ws[X];
     double u = m->v[VR_force], w = m->v[VR_road_velocity], nx[4];
+    double g = contact(m, p, x, w);
     for (int i = 0; i < 4; i++) {
         const double* a = &m->ws[AD + 4 * i];
         nx[i] = a[0] * x[0] + a[1] * x[1] + a[2] * x[2] + a[3] * x[3] + m->ws[BD + i] * u
-                + m->ws[ED + i] * w;
+                + m->ws[ED + i] * w + m->ws[GD + i] * g;
     }
     memcpy(x, nx, sizeof nx);
     model_outputs(m);
@@ -155,8 +170,9 @@ void model_derivatives(ModelData* m, double dx[N_STATES]) {
     continuous(p, A, B, B1);
     const double* x = &m->ws[X];
     double u = m->v[VR_force], w = m->v[VR_road_velocity];
+    double g = contact(m, p, x, w);
     for (int i = 0; i < 4; i++)
         dx[i] = A[4 * i] * x[0] + A[4 * i + 1] * x[1] + A[4 * i + 2] * x[2] + A[4 * i + 3] * x[3]
-                + B[i] * u + B1[i] * w;
+                + B[i] * u + B1[i] * w + (i == 3 ? g / p[1] : 0.0);
 }
 #endif
