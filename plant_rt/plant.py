@@ -38,9 +38,9 @@ class PlantConfig:
     # auto (co-simulation where the FMU has it) | co-simulation | model-exchange
     fmu_interface: str = "auto"
     fmu_substeps: int = 1            # model exchange: forward-Euler steps per cycle
-    # the tyre pushes and never pulls (unilateral: a wheel with no load leaves the road), or
-    # the paper's linear tyre, which pulls it back (its reproduction uses it)
-    tyre_contact: str = "unilateral"
+    # the paper's linear tyre (it pulls a wheel with no load back onto the road), or the
+    # unilateral one that pushes and never pulls (the wheel leaves the road)
+    tyre_contact: str = "linear"
 
     def __post_init__(self):
         loop_rate("rate_hz", self.rate_hz)

@@ -17,12 +17,12 @@ class QuarterCar:
     ZOH x' = Ad x + Bd u + Ed w written out in floats: no numpy call per cycle, which after a
     1 ms sleep would cost far more than the arithmetic (`discretise` keeps the matrices).
 
-    The tyre is unilateral by default (`contact`): it pushes, never pulls, so a wheel whose
-    load is gone leaves the road (vehicle.model.contact_correction); "linear" keeps the paper's
-    tyre, which pulls the wheel back down.
+    `contact` "unilateral": the tyre pushes, never pulls, so a wheel whose load is gone leaves
+    the road (vehicle.model.contact_correction); "linear" (the default) keeps the paper's tyre,
+    which pulls the wheel back down.
     """
 
-    def __init__(self, params: QuarterCarParams, dt: float, contact: str = "unilateral"):
+    def __init__(self, params: QuarterCarParams, dt: float, contact: str = "linear"):
         self.params = params
         self.ss = continuous_model(params)
         self.model = discretise(self.ss, dt)

@@ -70,7 +70,7 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sprung-mass-scale", type=float,
                    help="payload the controller does not know: plant ms times this")
     p.add_argument("--tyre-contact", choices=("unilateral", "linear"),
-                   help="the tyre pushes and never pulls (default), or the paper's linear tyre")
+                   help="the paper's linear tyre (default), or one that pushes and never pulls")
     p.add_argument("--adaptation", choices=("literal", "bounded"),
                    help="adaptive law of both FAPISMC presets")
     p.add_argument("--plant-fmu", type=path_arg, metavar="FILE",

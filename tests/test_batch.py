@@ -25,7 +25,7 @@ POINTS = [point(law, seed, sprung_mass_scale=scale, **HARSH)
           for law, seed, scale in [("passive", 1, 1.0), ("lqr", 2, 1.3), ("lqr-comfort", 3, 0.8),
                                    ("skyhook", 1, 1.1), ("fapismc-paper", 2, 1.0),
                                    ("fapismc-designed", 3, 1.25), ("fapismc-designed", 4, 0.7)]]
-POINTS.append(point("lqr-comfort", 5, tyre_contact="linear", **HARSH))   # the paper's tyre
+POINTS.append(point("lqr-comfort", 5, tyre_contact="unilateral", **HARSH))   # wheels that fly
 
 
 def test_each_run_of_a_batch_is_its_objects_run_column_by_column():
@@ -47,7 +47,7 @@ def test_each_run_of_a_batch_is_its_objects_run_column_by_column():
     assert k_hat[-1] > k_hat[0]
     # the wheels left the road: the unilateral tyre's load stops at 0, the linear one pulls
     ratio = rec[batch.QUANTITIES.index("tyre_load_ratio")]
-    assert ratio[:-1].min() == -1.0 and ratio[-1].min() < -1.0
+    assert ratio[-1].min() == -1.0 and ratio[:-1].min() < -1.0
 
 
 def _column(trace, name):

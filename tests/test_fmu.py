@@ -52,6 +52,8 @@ def _close(a, b, rtol=1e-9):
 def test_the_quarter_car_fmu_equals_the_native_plant_in_lockstep(fmus, version, road, law):
     base = {"run": {"duration_s": 3.0}, "plant": {"road": road, "sprung_mass_scale": 1.1},
             "controller": {"law": law}}
+    if road.startswith("step"):                     # the wheel flies: the tyre that lets it
+        base["plant"]["tyre_contact"] = "unilateral"
     native = simulate_objects(resolve(base))
     fmu = simulate(resolve(base, {"plant": {"fmu": str(fmus[f"qc{version}"])}}))
     for field in ("x", "y_true", "tyre_load_ratio", "force"):

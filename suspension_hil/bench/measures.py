@@ -229,6 +229,7 @@ def trace_bench(cycles: int = 5000, rig_duration_s: float = 20.0) -> dict:
 def plant_cycle_us(cycles: int, out_dir) -> dict:
     """Thread CPU time (µs) of one plant cycle (actuator, vehicle, sensors) with the native
     quarter car and with the same car as an FMI 2.0 and a 3.0 co-simulation FMU (built here),
+    and as an FMI 2.0 model-exchange one (FMPy's forward Euler, one step a cycle),
     in interleaved blocks of 100 cycles with a 1 ms sleep before each, as in the real-time loop
     (caches are cold after the sleep). The FMU's cost over the native one is the difference of
     the medians, in this one run."""
@@ -238,6 +239,8 @@ def plant_cycle_us(cycles: int, out_dir) -> dict:
     out_dir = Path(out_dir)
     fmus = {v: build_fmu(quarter_car_spec(), out_dir / f"quarter_car{v[0]}.fmu", v)
             for v in ("2.0", "3.0")}
+    fmus["me_2.0"] = build_fmu(quarter_car_spec(), out_dir / "quarter_car_me2.fmu", "2.0",
+                               kind="me")
     s = _scenario("passive", cycles / 1000.0)
     plants = {"native": Plant(s.plant, s.run.seed, cycles)}
     for v, path in fmus.items():

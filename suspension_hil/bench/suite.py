@@ -312,7 +312,11 @@ def report(r: dict) -> str:
               "| vehicle | p50 µs | p99 µs | over native at p50 |", "|---|---|---|---|"]
         for k, label in (("native", "native quarter car (plant_rt.quarter_car)"),
                          ("fmu_2.0", "the same car, FMI 2.0 co-simulation FMU"),
-                         ("fmu_3.0", "the same car, FMI 3.0 co-simulation FMU")):
+                         ("fmu_3.0", "the same car, FMI 3.0 co-simulation FMU"),
+                         ("fmu_me_2.0", "the same car, FMI 2.0 model exchange (FMPy's Euler, "
+                                        "1 step a cycle; no target)")):
+            if k not in pc:
+                continue
             over = pc[k].get("over_native_p50_us")
             L.append(f"| {label} | {_f(pc[k]['p50'], '.1f')} | {_f(pc[k]['p99'], '.1f')} | "
                      f"{'' if over is None else _f(over, '+.1f') + ' µs'} |")

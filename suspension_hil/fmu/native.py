@@ -48,7 +48,7 @@ class NativeModel:
 
     def __init__(self, params, inputs: tuple[str, ...], outputs: tuple[str, ...],
                  start: dict | None = None, step_size: float = 1e-3, steps: int = 0,
-                 field: str = "fmu.path", contact: str = "unilateral"):
+                 field: str = "fmu.path", contact: str = "linear"):
         from dataclasses import fields, replace
 
         from plant_rt.quarter_car import QuarterCar

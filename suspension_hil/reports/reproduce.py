@@ -69,7 +69,7 @@ GAPS = """\
 13. **The tyre is linear** (eq (1): kt (zu − zr) both ways), so it pulls a wheel whose load is
     gone back onto the road. This report, its fronts included, keeps the paper's tyre
     (`tyre_contact = "linear"`); every figure past unloading 1 is therefore a state no tyre can
-    be in. The rig's default is the unilateral tyre, which pushes and never pulls.
+    be in. `tyre_contact = "unilateral"` gives the tyre that pushes and never pulls.
 """
 
 
