@@ -22,14 +22,8 @@ import can
 
 from suspension_hil.can.codec import Codec, DecodeStatus
 from suspension_hil.config import ConfigError
+from suspension_hil.rig.replay import _Clock, _drain    # the controller replay's own
 from suspension_hil.runtime.lifecycle import Mode
-
-
-class _Clock:
-    t = 0.0
-
-    def __call__(self) -> float:
-        return self.t
 
 
 def _key(msg: can.Message) -> tuple[int, bool]:
@@ -160,13 +154,6 @@ def _starts_by_taken(frames, mapping, codec, taken: dict, cycles: int,
                 place = max(place, at[j] + 1)
         starts.setdefault(min(place, len(frames)), []).append(k)
     return starts
-
-
-def _drain(bus) -> list[can.Message]:
-    out = []
-    while (msg := bus.recv(0)) is not None:
-        out.append(msg)
-    return out
 
 
 def compare(recorded, replayed, codec: Codec, sent_ids: dict) -> dict:
