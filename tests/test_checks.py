@@ -107,7 +107,8 @@ def test_the_shipped_fault_campaign_passes_its_checks_and_a_failed_check_fails_t
     r, out = rig(tmp_path, "--scenario", str(campaign), "--no-trace",
                  "--junit", str(tmp_path / "campaign.xml"), name="campaign")
     m = metrics(out)
-    assert r.returncode == 0, (r.stderr, m["checks"], m.get("failure"))
+    assert r.returncode == 0, (r.stderr, m["checks"], m.get("failure"), m.get("link_verdict"),
+                               m.get("faults"))
     assert [c["state"] for c in m["checks"]] == ["pass"] * 4, m["checks"]
     assert m["rig_quantities"]["fail_safe_cycles"] >= 5          # it did engage, on time
     assert ET.parse(tmp_path / "campaign.xml").getroot().get("failures") == "0"

@@ -96,6 +96,12 @@ def test_clean_link_accepts_every_frame_and_becomes_valid():
     ([FaultRule("reorder", probability=0.05)], "reorder", "out_of_order"),
     ([FaultRule("freeze_counter", ids=(SENSOR,), start_s=0.5, stop_s=0.537)],
      "freeze_counter", "frozen"),
+    # 15 and 30 frames in the window: the counter comes out of it at the frozen value (CI saw
+    # it when a loaded plant sent 15 frames in a 20-ms freeze: the rig called it a 2nd sender)
+    ([FaultRule("freeze_counter", ids=(SENSOR,), start_s=0.5, stop_s=0.5145)],
+     "freeze_counter", "frozen"),
+    ([FaultRule("freeze_counter", ids=(SENSOR,), start_s=0.5, stop_s=0.5295)],
+     "freeze_counter", "frozen"),
 ])
 def test_every_injected_fault_is_detected_as_such(rules, kind, detected):
     link = Link(rules).run(3000)

@@ -228,8 +228,11 @@ class FaultBus(can.BusABC):
         for state in self._events:
             rule = state.rule
             if not rule.touches(fid, direction, t):
-                if rule.kind == "freeze_counter":
-                    state.frozen.pop(fid, None)
+                if rule.kind == "freeze_counter" and fid in state.frozen:
+                    # a freeze over 15k frames leaves the true counter at the frozen value: the
+                    # first frame after it looks frozen too, and that is the freeze's doing
+                    if e2e.counter_of(msg.data) == state.frozen.pop(fid):
+                        self.counts["freeze_counter"][fid] += 1
                 continue
             if rule.kind == "freeze_counter":
                 if fid not in state.frozen:

@@ -25,8 +25,8 @@ from suspension_hil.can.bus import add_bus_arguments, open_bus
 from suspension_hil.sim.linked import build_controller_node, build_plant
 from suspension_hil.config import ConfigError, load_toml, output_folder
 from suspension_hil.runtime.lifecycle import (EXIT_BAD_INPUT, EXIT_CODES, EXIT_UNWRITTEN,
-                                              LOG_LEVELS, STOPS, StopReason, on_stop_signals,
-                                              setup_logging)
+                                              LOG_LEVELS, STOPS, StopReason, ignore_stop_signals,
+                                              on_stop_signals, setup_logging)
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +88,7 @@ def node_main(which: str, argv: list[str] | None = None) -> int:
             closed = _close(recorder, which)
         bus.shutdown()
         saved = _save(node, a.out, which)
+        ignore_stop_signals()          # all is written: a late stop must not change the code
     code = EXIT_UNWRITTEN if not saved else EXIT_CODES[node.stopped_by or StopReason.END_OF_RUN]
     if saved:
         log.info("%s-rt: %s", which, report["stop_detail"] or

@@ -78,6 +78,15 @@ def on_stop_signals(stop: Callable[[], None]) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+def ignore_stop_signals() -> None:
+    """From here on SIGINT and SIGTERM are ignored: for a process whose files are written and
+    which is about to exit. CPython puts its own handlers back to SIG_DFL while it finalizes,
+    so a stop arriving then (a launcher stopping a node that had just stopped by itself) would
+    otherwise end a finished process with -15 instead of its exit code."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_IGN)
+
+
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
 
