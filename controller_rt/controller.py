@@ -22,7 +22,8 @@ from controller_rt.laws import AdaptationConfig, Fapismc, Passive, Skyhook, Stat
 from controller_rt.preview import FapismcPreview, LqrPreview, PreviewLawConfig, preview_design
 from suspension_hil.config import finite, loop_rate, require, within
 from suspension_hil.vehicle.iso8608 import road_velocity_intensity
-from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, discretise
+from suspension_hil.vehicle.model import (TYRE_CONTACTS, QuarterCarParams, continuous_model,
+                                          discretise)
 
 LAWS = ("passive", "lqr", "lqr-comfort", "skyhook", "fapismc-paper", "fapismc-designed",
         "lqr-preview", "fapismc-preview")
@@ -45,9 +46,13 @@ class KalmanConfig:
     # std per sample incl. quantization (body acc m/s^2, travel m, tyre m); the rig fills
     # these in from the plant's sensor model when a scenario leaves them out.
     measurement_std: tuple[float, ...] = (0.05, 5e-4, 2e-4)
+    # the tyre its prediction assumes; the rig gives it the plant's [plant] tyre_contact
+    tyre_contact: str = "linear"
 
     def __post_init__(self):
         road_velocity_intensity(self.road_class, 1.0)
+        require(self.tyre_contact in TYRE_CONTACTS, "tyre_contact", self.tyre_contact,
+                f"choose from {', '.join(TYRE_CONTACTS)}")
         within("speed_kmh", self.speed_kmh, 0.0, 400.0, "km/h", open_low=True)
         within("force_std_n", self.force_std_n, 0.0, 1e6, "N")
         require(len(self.measurement_std) == 3, "measurement_std", self.measurement_std,
@@ -65,6 +70,9 @@ class SmcConfig:
     adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)
     # eq 19's measured term alpha1 L (y - D u - C x); the designed preset leaves it out.
     innovation_term: bool = True
+    # no integration nor adaptation while the command is beyond the force limit (laws.Fapismc);
+    # the paper's law has none, the designed preset has it
+    anti_windup: bool = False
 
     def __post_init__(self):
         finite("phi", self.phi, positive=True)
@@ -88,6 +96,7 @@ class DesignedSmcConfig(SmcConfig):
     w: float = 1.0
     adaptation: DesignedAdaptationConfig = field(default_factory=DesignedAdaptationConfig)
     innovation_term: bool = False
+    anti_windup: bool = True
 
 
 @dataclass(frozen=True)
@@ -133,6 +142,7 @@ class Controller:
         self.kf, self.law, self.limit = kf, law, force_limit_n
         self.force = 0.0   # the command now acting on the plant
         self.previews = hasattr(law, "push_preview")
+        self.told_airborne = hasattr(law, "airborne")    # a law that holds still in flight
 
     def reset(self) -> None:
         self.kf.reset()
@@ -154,6 +164,8 @@ class Controller:
             law.push_preview(preview)
             road = law.road_velocity_now()
         x_next = kf.predict(self.force, road)
+        if self.told_airborne:
+            law.airborne = kf.airborne
         u = law.step(x_next, kf.innovation)
         clamped = not -self.limit <= u <= self.limit      # NaN and inf included
         if clamped:
@@ -171,7 +183,7 @@ def build_controller(cfg: ControllerConfig) -> Controller:
     q_road = road_velocity_intensity(kc.road_class, kc.speed_kmh / 3.6)
     R = np.diag(np.square(kc.measurement_std))
     Qd = process_noise(ss, dt, q_road, kc.force_std_n, model.Bd)
-    kf = KalmanFilter(model, Qd, R)
+    kf = KalmanFilter(model, Qd, R, cfg.params if kc.tyre_contact == "unilateral" else None)
 
     def innovation_gain(s: SmcConfig):
         if not s.innovation_term:
@@ -193,13 +205,15 @@ def build_controller(cfg: ControllerConfig) -> Controller:
     elif law == "fapismc-paper":
         s = cfg.fapismc_paper
         impl = Fapismc(PAPER_ALPHA1, PAPER_ALPHA2, model.Ad, model.Bd, dt, s.phi, s.w,
-                       s.adaptation, innovation_gain=innovation_gain(s))
+                       s.adaptation, innovation_gain=innovation_gain(s),
+                       force_limit=cfg.force_limit_n if s.anti_windup else None)
     elif law == "fapismc-designed":
         s = cfg.fapismc_designed
         K = design.comfort_lqr_gain(model, cfg.params, cfg.comfort)
         a1, a2 = design.integral_sliding_surface(model, ss, K)
         impl = Fapismc(a1, a2, model.Ad, model.Bd, dt, s.phi, s.w, s.adaptation,
-                       innovation_gain=innovation_gain(s))
+                       innovation_gain=innovation_gain(s),
+                       force_limit=cfg.force_limit_n if s.anti_windup else None)
     else:  # the preview laws: the comfort LQR's feedback and its optimal preview gains
         weights = cfg.preview.weights
         K = design.comfort_lqr_gain(model, cfg.params, weights)
@@ -210,5 +224,6 @@ def build_controller(cfg: ControllerConfig) -> Controller:
             s = cfg.fapismc_designed
             a1, a2 = design.integral_sliding_surface(model, ss, K)
             impl = FapismcPreview(a1, a2, model.Ad, model.Bd, dt, s.phi, s.w, s.adaptation,
-                                  innovation_gain=innovation_gain(s), preview=cfg.preview, Kw=Kw)
+                                  innovation_gain=innovation_gain(s), preview=cfg.preview, Kw=Kw,
+                                  force_limit=cfg.force_limit_n if s.anti_windup else None)
     return Controller(kf, impl, cfg.force_limit_n)

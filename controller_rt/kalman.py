@@ -16,7 +16,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm, solve_discrete_are
 
-from suspension_hil.vehicle.model import DiscreteModel, StateSpace
+from suspension_hil.vehicle.model import (DiscreteModel, QuarterCarParams, StateSpace,
+                                          contact_correction, static_tyre_load)
 
 
 def process_noise(ss: StateSpace, dt: float, road_intensity: float, force_std_n: float,
@@ -41,7 +42,12 @@ class KalmanFilter:
     Designed with numpy and scipy once; stepped in plain floats (the estimate and the innovation
     are tuples), since after a 1 ms sleep a numpy call costs far more than its arithmetic."""
 
-    def __init__(self, model: DiscreteModel, Qd: np.ndarray, R: np.ndarray):
+    def __init__(self, model: DiscreteModel, Qd: np.ndarray, R: np.ndarray,
+                 contact: QuarterCarParams | None = None):
+        """`contact`: the nominal car whose tyre cannot pull; its prediction then lets the
+        wheel leave the road as the plant's does (vehicle.model.contact_correction). A linear
+        tyre there would read a wheel in flight as a body and a wheel moving together, a
+        velocity the measurements hardly show, and every law would act on it for seconds."""
         self.model = model
         A, C = model.Ad, model.C
         self.P_prior = solve_discrete_are(A.T, C.T, Qd, R)
@@ -52,11 +58,17 @@ class KalmanFilter:
         self._gain = tuple(tuple(row) for row in self.K.tolist())
         self._step = tuple((*a, b) for a, b in zip(A.tolist(), model.Bd.tolist()))
         self._road = tuple(model.Ed.tolist())
+        self._contact = None
+        if contact is not None:
+            fs = static_tyre_load(contact)
+            self._contact = ((contact.kt_n_per_m / fs, contact.ct_n_s_per_m / fs, fs, True),
+                             tuple(model.Gd.tolist()))
         self.reset()
 
     def reset(self, x0=None) -> None:
         self.x = (0.0, 0.0, 0.0, 0.0) if x0 is None else tuple(float(v) for v in x0)
         self.innovation = (0.0, 0.0, 0.0)
+        self.airborne = False        # the last prediction had the wheel off the road
 
     def predict(self, force: float, road_velocity: float | None = None) -> tuple:
         """x[k+1|k] for `force` held over the step; the road's velocity over it is zero mean,
@@ -66,6 +78,12 @@ class KalmanFilter:
                        for a0, a1, a2, a3, b in self._step)
         if road_velocity is not None:
             self.x = tuple(xi + e * road_velocity for xi, e in zip(self.x, self._road))
+        if self._contact is not None:
+            ratio, gd = self._contact
+            g = contact_correction(x2, x3, road_velocity or 0.0, *ratio)
+            self.airborne = g != 0.0
+            if g:
+                self.x = tuple(xi + gi * g for xi, gi in zip(self.x, gd))
         return self.x
 
     def update(self, y, force: float) -> tuple:

@@ -95,11 +95,22 @@ class Fapismc:
     the innovation term dt alpha1 L (y - D u - C x) of eq 19 (its unmeasurable alpha1 L C x
     replaced by the measured y - D u) when `innovation_gain` is given, else 0. The switching
     part (alpha1 Bd)^-1 dt k_hat u_fs (eq 25) then moves sigma by dt k_hat u_fs per step.
+
+    `force_limit` (anti-windup; None is the paper's law): while the command is beyond the
+    actuator's limit, or the filter has the wheel off the road (`airborne`, which the
+    controller sets), k_hat stays and the surface is anchored anew at the state: the integral
+    is set so that sigma = 0, an integral sliding surface's own start. A wheel in flight, or a
+    bump the force cannot follow, drives sigma far from 0; an integral that remembers it makes
+    the law chase the trajectory the car would have had, at its limit, long after the cause is
+    gone (seen: +3000 N for seconds after one bump).
     """
 
     def __init__(self, alpha1, alpha2, Ad, Bd, dt: float, phi: float, w: float,
-                 adaptation: AdaptationConfig, innovation_gain: np.ndarray | None = None):
+                 adaptation: AdaptationConfig, innovation_gain: np.ndarray | None = None,
+                 force_limit: float | None = None):
         self.alpha1 = np.asarray(alpha1, float)
+        self.force_limit = force_limit
+        self.airborne = False
         self.alpha2 = np.asarray(alpha2, float)
         self.dt = dt
         self.phi = phi
@@ -121,21 +132,33 @@ class Fapismc:
     def reset(self) -> None:
         self.integral_term = 0.0   # alpha2 * integral of x
         self.k_hat = self.adapt.k0
-        self.sigma = 0.0
+        self.sigma = self._a1x = 0.0
 
     def step(self, x, innovation) -> float:
+        u, d_integral = self._command(x, innovation)
+        self._advance(u, d_integral)
+        return u
+
+    def _command(self, x, innovation) -> tuple[float, float]:
+        """The command and the integral's increment; sigma is kept for the trace."""
         x0, x1, x2, x3 = x
         a1x, d_integral, c = (r0 * x0 + r1 * x1 + r2 * x2 + r3 * x3
                               for r0, r1, r2, r3 in self._rows)
         sigma = a1x + self.integral_term
-        self.sigma = sigma
+        self.sigma, self._a1x = sigma, a1x
         if self._innov_row is not None:
             l0, l1, l2 = self._innov_row
             c += l0 * innovation[0] + l1 * innovation[1] + l2 * innovation[2]
-        u = self._inv_a1b * (-c + self.dt * self.k_hat * self.fuzzy(sigma))
-        self._adapt(sigma)
+        return self._inv_a1b * (-c + self.dt * self.k_hat * self.fuzzy(sigma)), d_integral
+
+    def _advance(self, u: float, d_integral: float) -> None:
+        """Adapt and integrate, unless `u` is beyond the limit (anti-windup: anchor anew)."""
+        limit = self.force_limit
+        if limit is not None and (self.airborne or not -limit <= u <= limit):
+            self.integral_term = -self._a1x
+            return
+        self._adapt(self.sigma)
         self.integral_term += d_integral
-        return u
 
     def _adapt(self, sigma: float) -> None:
         a = self.adapt

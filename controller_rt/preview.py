@@ -221,8 +221,9 @@ class FapismcPreview(_Preview, Fapismc):
         self._a1b = 1.0 / self._inv_a1b
 
     def step(self, x, innovation) -> float:
-        u = Fapismc.step(self, x, innovation)
+        u, d_integral = self._command(x, innovation)
         ff = self.feed_forward()
+        self._advance(u if ff is None else u + ff, d_integral)
         if ff is None:
             return u
         self.integral_term -= self._a1b * ff

@@ -111,6 +111,7 @@ def resolve(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
             ctrl.get("kalman"), "must be a table ([controller.kalman])")
     kalman = dict(ctrl.get("kalman") or {})
     kalman.setdefault("measurement_std", [c.variance ** 0.5 for c in plant.sensors.channels()])
+    kalman.setdefault("tyre_contact", plant.tyre_contact)
     ctrl["kalman"] = kalman
     controller = build(ControllerConfig, ctrl, "controller")
     if controller.rate_hz != plant.rate_hz:

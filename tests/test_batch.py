@@ -26,6 +26,9 @@ POINTS = [point(law, seed, sprung_mass_scale=scale, **HARSH)
                                    ("skyhook", 1, 1.1), ("fapismc-paper", 2, 1.0),
                                    ("fapismc-designed", 3, 1.25), ("fapismc-designed", 4, 0.7)]]
 POINTS.append(point("lqr-comfort", 5, tyre_contact="unilateral", **HARSH))   # wheels that fly
+# the filter's own tyre lets its wheel fly, and the sliding law anchors anew in flight and at
+# its limit (laws.Fapismc's anti-windup)
+POINTS.append(point("fapismc-designed", 6, tyre_contact="unilateral", **HARSH))
 
 
 def test_each_run_of_a_batch_is_its_objects_run_column_by_column():
@@ -47,7 +50,22 @@ def test_each_run_of_a_batch_is_its_objects_run_column_by_column():
     assert k_hat[-1] > k_hat[0]
     # the wheels left the road: the unilateral tyre's load stops at 0, the linear one pulls
     ratio = rec[batch.QUANTITIES.index("tyre_load_ratio")]
-    assert ratio[-1].min() == -1.0 and ratio[:-1].min() < -1.0
+    assert ratio[-2:].min() == -1.0 and ratio[:-2].min() < -1.0
+    flights = _flights_and_limits(POINTS[-1])
+    assert flights["airborne"] > 10 and flights["at_limit"] > 10, flights
+
+
+def _flights_and_limits(s):
+    """Cycles the objects' filter had the wheel off the road, and the law beyond its limit."""
+    from controller_rt.controller import build_controller
+    from plant_rt.plant import Plant
+    plant, ctrl = Plant(s.plant, s.run.seed, s.steps), build_controller(s.controller)
+    seen = {"airborne": 0, "at_limit": 0}
+    for _ in range(s.steps):
+        step = ctrl.step(plant.cycle(ctrl.force).measured)
+        seen["airborne"] += ctrl.kf.airborne
+        seen["at_limit"] += step.clamped
+    return seen
 
 
 def _column(trace, name):

@@ -7,6 +7,7 @@ from controller_rt import design
 from controller_rt.controller import ControllerConfig, build_controller
 from controller_rt.fuzzy import FuzzySwitching
 from controller_rt.kalman import KalmanFilter
+from suspension_hil.scenario import resolve
 from suspension_hil.sim.lockstep import simulate
 from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, discretise
 
@@ -102,3 +103,29 @@ def test_literal_adaptation_only_grows_and_bounded_stays_capped(scenario):
         "fapismc_paper": {"adaptation": {"bounded": True, "k_max": 0.06}}})
     b = simulate(bounded)
     assert np.max(b.k_hat) <= 0.06 + 1e-12
+
+
+@pytest.mark.parametrize("law", ["skyhook", "lqr-comfort", "fapismc-designed", "fapismc-preview"])
+def test_a_wheel_that_flies_over_the_bump_leaves_no_law_latched(law):
+    """On the unilateral tyre the bump throws the wheel off the road. The filter predicts the
+    flight with the plant's tyre, and the sliding laws anchor anew in flight and at their
+    limit; with the filter's linear tyre and no anti-windup the same run holds the actuator
+    near its limit for seconds (the filter reads the flight as body and wheel moving
+    together, and the integral and k_hat remember it)."""
+    def run(fixed):
+        ctrl = {"law": law}
+        if not fixed:
+            ctrl["kalman"] = {"tyre_contact": "linear"}
+            ctrl["fapismc_designed"] = {"anti_windup": False}
+        s = resolve({"run": {"duration_s": 3.0, "seed": 1},
+                     "plant": {"road": "bump", "tyre_contact": "unilateral"},
+                     "controller": ctrl})
+        tr = simulate(s)
+        assert tr.tyre_load_ratio.min() == -1.0            # the wheel did leave the road
+        late = tr.t >= 2.0
+        return (float(np.sqrt(np.mean(tr.force[late] ** 2))),
+                float(np.abs(tr.x_hat[late, 1] - tr.x[late, 1]).max()))
+    force_rms, vel_error = run(fixed=True)
+    assert force_rms < 150.0 and vel_error < 0.05, (force_rms, vel_error)
+    old_force_rms, old_vel_error = run(fixed=False)
+    assert old_force_rms > 1000.0 and old_vel_error > 0.3, (old_force_rms, old_vel_error)

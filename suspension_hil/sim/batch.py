@@ -76,11 +76,13 @@ class _Vehicles:
         self.kf_out = np.zeros((n, 3, 5))
         self.kf_gain = np.zeros((n, 4, 3))
         self.kf_step = np.zeros((n, 4, 5))
+        # the filter's tyre: kt / F_static, ct / F_static, F_static, unilateral, then Gd
+        self.kf_contact = np.zeros((n, 8))
         self.law = np.zeros(n, np.int64)
         self.feedback = np.zeros((n, 4))           # K of u = -K x, or c_sky in [1]
         self.smc_rows = np.zeros((n, 3, 4))        # alpha1 | dt alpha2 | equivalent-control row
         self.smc_innov = np.zeros((n, 3))
-        self.smc_flags = np.zeros((n, 2), np.int64)     # innovation term, bounded adaptation
+        self.smc_flags = np.zeros((n, 3), np.int64)     # innovation term, bounded, anti-windup
         # inv_a1b, dt, phi, w, gamma, k0, dead_zone, leakage, k_max, force limit
         self.smc = np.zeros((n, 10))
         self.noise_rngs, self.noise_std = [], np.zeros((n, 3))
@@ -109,6 +111,8 @@ class _Vehicles:
     def _controller(self, i, ctrl) -> None:
         kf, law = ctrl.kf, ctrl.law
         self.kf_out[i], self.kf_gain[i], self.kf_step[i] = kf._out, kf._gain, kf._step
+        if kf._contact is not None:
+            self.kf_contact[i] = (*kf._contact[0], *kf._contact[1])
         self.smc[i, 9] = ctrl.limit
         if isinstance(law, Passive):
             self.law[i] = PASSIVE
@@ -123,6 +127,9 @@ class _Vehicles:
             if law._innov_row is not None:
                 self.smc_innov[i], self.smc_flags[i, 0] = law._innov_row, 1
             self.smc_flags[i, 1] = int(a.bounded)
+            self.smc_flags[i, 2] = int(law.force_limit is not None)
+            if law.force_limit is not None and law.force_limit != ctrl.limit:
+                raise ValueError("the kernel's anti-windup limit is the controller's")
             self.smc[i, :9] = (law._inv_a1b, law.dt, law.fuzzy.phi, law.fuzzy.w, a.gamma, a.k0,
                                a.dead_zone, a.leakage_per_s, a.k_max)
         else:
@@ -137,7 +144,7 @@ class _Vehicles:
 
 
 def _kernel(k0, k1, noise, road_velocity, plant_step, plant_out, actuator, sensor, ratio,
-            kf_out, kf_gain, kf_step, law, feedback, smc_rows, smc_innov, smc_flags, smc,
+            kf_out, kf_gain, kf_step, kf_contact, law, feedback, smc_rows, smc_innov, smc_flags, smc,
             x, force, x_kf, innov, command, integral, k_hat, kept, rec):
     """Steps k0..k1 of every vehicle; the state arrays carry over to the next call. Each line
     is the scalar code's, in its order of operations (plant_rt.plant.Plant.cycle, then
@@ -194,6 +201,14 @@ def _kernel(k0, k1, noise, road_velocity, plant_step, plant_out, actuator, senso
             p1 = kfs[1, 0] * h0 + kfs[1, 1] * h1 + kfs[1, 2] * h2 + kfs[1, 3] * h3 + kfs[1, 4] * u_prev
             p2 = kfs[2, 0] * h0 + kfs[2, 1] * h1 + kfs[2, 2] * h2 + kfs[2, 3] * h3 + kfs[2, 4] * u_prev
             p3 = kfs[3, 0] * h0 + kfs[3, 1] * h1 + kfs[3, 2] * h2 + kfs[3, 3] * h3 + kfs[3, 4] * u_prev
+            kc = kf_contact[i]
+            airborne = False
+            if kc[3] > 0:                          # its tyre cannot pull (contact_correction)
+                r = -(kc[0] * h2 + kc[1] * (h3 - 0.0))
+                airborne = r < -1.0
+                if airborne:
+                    g = kc[2] * (-1.0 - r)
+                    p0, p1, p2, p3 = p0 + kc[4] * g, p1 + kc[5] * g, p2 + kc[6] * g, p3 + kc[7] * g
             h0, h1, h2, h3 = p0, p1, p2, p3
             # the law on the prediction (controller_rt.laws)
             kind = law[i]
@@ -222,14 +237,17 @@ def _kernel(k0, k1, noise, road_velocity, plant_step, plant_out, actuator, senso
                 zero = max(0.0, 1.0 - abs(s))
                 fz = (wf * neg + 0.0 * zero - wf * pos) / (neg + zero + pos)
                 u = p[0] * (-ceq + p[1] * kh * fz)
-                # Fapismc._adapt
-                if not smc_flags[i, 1]:
-                    kh += p[1] * abs(sigma) / p[4]
+                # Fapismc._advance: its anti-windup, then _adapt and the integral
+                if not smc_flags[i, 2] or (not airborne and -p[9] <= u <= p[9]):
+                    if not smc_flags[i, 1]:
+                        kh += p[1] * abs(sigma) / p[4]
+                    else:
+                        grow = abs(sigma) / p[4] if abs(sigma) > p[6] * phi else 0.0
+                        kh += p[1] * (grow - p[7] * (kh - p[5]))
+                        kh = min(max(kh, 0.0), p[8])
+                    integ += d_integral
                 else:
-                    grow = abs(sigma) / p[4] if abs(sigma) > p[6] * phi else 0.0
-                    kh += p[1] * (grow - p[7] * (kh - p[5]))
-                    kh = min(max(kh, 0.0), p[8])
-                integ += d_integral
+                    integ = -a1x
             # Controller.step's force limit
             lim = smc[i, 9]
             if not -lim <= u <= lim:
@@ -296,8 +314,8 @@ def simulate_batch(scenarios, compiled: bool = True, keep=METRIC_RECORDS,
         noise = v.noise(k0, k1)
         t1 = clock()
         kernel(k0, k1, noise, v.road_velocity, v.plant_step, v.plant_out,
-               v.actuator, v.sensor, v.ratio, v.kf_out, v.kf_gain, v.kf_step, v.law, v.feedback,
-               v.smc_rows, v.smc_innov, v.smc_flags, v.smc, x, force, x_kf, innov, command,
+               v.actuator, v.sensor, v.ratio, v.kf_out, v.kf_gain, v.kf_step, v.kf_contact, v.law,
+               v.feedback, v.smc_rows, v.smc_innov, v.smc_flags, v.smc, x, force, x_kf, innov, command,
                integral, k_hat, kept, rec)
         spent["noise"] += t1 - t0
         spent["kernel"] += clock() - t1
