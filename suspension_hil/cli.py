@@ -112,7 +112,7 @@ def _note_blind_preview(command: str, s) -> None:
 
 def cmd_sim(a: argparse.Namespace) -> int:
     from suspension_hil.checks import evaluate, failed, table_md, write_junit
-    from suspension_hil.sim.metrics import physical_metrics
+    from suspension_hil.sim.metrics import scenario_metrics
     from suspension_hil.rig.runfolder import write_run
     from suspension_hil.runtime.record import dumps_json, write_json
     from suspension_hil.sim.lockstep import simulate
@@ -128,7 +128,7 @@ def cmd_sim(a: argparse.Namespace) -> int:
     except FmuStepError as err:
         print(f"hil sim: the plant's FMU failed: {err}", file=sys.stderr)
         return 1
-    result = {"metrics": physical_metrics(trace, s.plant.rate_hz), "scenario": s.to_dict()}
+    result = {"metrics": scenario_metrics(trace, s), "scenario": s.to_dict()}
     result["checks"] = evaluate(s.checks, result["metrics"])          # offline: metrics only
     if a.junit:
         write_junit(a.junit, f"hil sim {s.controller.law}", result["checks"])

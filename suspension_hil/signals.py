@@ -47,7 +47,8 @@ RERUN: dict[str, dict[str, dict[str, str]]] = {
 METRIC_NAMES = ("body_acc_rms", "body_acc_peak", "body_acc_wk_rms", "susp_travel_max",
                 "susp_travel_rms", "tyre_load_ratio_rms", "tyre_load_ratio_max",
                 "tyre_unloading_max", "tyre_liftoff_fraction", "tyre_liftoff_events",
-                "tyre_liftoff_time_s", "tyre_liftoff_longest_s", "force_rms", "force_peak",
+                "tyre_liftoff_time_s", "tyre_liftoff_longest_s", "tyre_liftoff_events_per_km",
+                "tyre_liftoff_s_per_km", "force_rms", "force_peak",
                 "kf_rmse_body_vel")
 SIM_SOURCES = ("plant", "controller")
 # the roots of the layout's views; every entity above sits under one of them

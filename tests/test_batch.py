@@ -7,7 +7,7 @@ import pytest
 from suspension_hil.scenario import resolve
 from suspension_hil.sim import batch
 from suspension_hil.sim.lockstep import simulate, simulate_objects
-from suspension_hil.sim.metrics import physical_metrics
+from suspension_hil.sim.metrics import scenario_metrics
 
 pytestmark = pytest.mark.unit
 
@@ -78,7 +78,7 @@ def test_batch_metrics_are_hil_sims_and_the_kernel_is_the_python_it_compiles():
     got = batch.batch_metrics(POINTS)
     plain = batch.batch_metrics(POINTS[4:6], compiled=False)
     for s, m in zip(POINTS, got):
-        assert m == pytest.approx(physical_metrics(simulate_objects(s), s.plant.rate_hz),
+        assert m == pytest.approx(scenario_metrics(simulate_objects(s), s),
                                   rel=1e-9)
     assert plain == got[4:6]
 

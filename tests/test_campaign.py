@@ -10,7 +10,7 @@ from suspension_hil.campaign import run as runner, spec, summary
 from suspension_hil.cli import main
 from suspension_hil.config import ConfigError
 from suspension_hil.sim.lockstep import simulate
-from suspension_hil.sim.metrics import physical_metrics
+from suspension_hil.sim.metrics import scenario_metrics
 
 pytestmark = pytest.mark.unit
 
@@ -118,7 +118,7 @@ def test_rows_equal_hil_sim_workers_agree_and_a_rerun_resumes(tmp_path):
     assert all(fast for _, fast in runner.tasks(list(c.points), 2))
     _same_rows(two["rows"], one["rows"])
     for point, row in zip(c.points[:3], two["rows"]):
-        expected = physical_metrics(simulate(point.scenario), point.scenario.plant.rate_hz)
+        expected = scenario_metrics(simulate(point.scenario), point.scenario)
         assert row["metrics"] == pytest.approx(expected, rel=1e-9, nan_ok=True)
     assert runner.run(c, tmp_path / "two", workers=2)["run"] == 0            # all done
     lines = (tmp_path / "two/points.jsonl").read_text().splitlines()

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from suspension_hil.sim.metrics import error_criteria, physical_metrics, rms, wk_filter, wk_gain, wk_sos
+from suspension_hil.sim.metrics import error_criteria, scenario_metrics, rms, wk_filter, wk_gain, wk_sos
 
 pytestmark = pytest.mark.unit
 
@@ -54,4 +54,4 @@ def test_metric_names_are_the_keys_physical_metrics_gives():
     from suspension_hil.signals import METRIC_NAMES
     from suspension_hil.scenario import resolve
     s = resolve({"run": {"duration_s": 0.2}})
-    assert tuple(physical_metrics(simulate(s), s.plant.rate_hz)) == METRIC_NAMES
+    assert tuple(scenario_metrics(simulate(s), s)) == METRIC_NAMES

@@ -9,7 +9,7 @@ import pytest
 from tests.helpers.spoof import spoof_command
 
 from suspension_hil.runtime.lifecycle import Mode
-from suspension_hil.sim.metrics import physical_metrics
+from suspension_hil.sim.metrics import physical_metrics, scenario_metrics
 from suspension_hil.sim.linked import FakeClock, lockstep, merged_trace, rows  # noqa: F401
 from suspension_hil.scenario import resolve
 from suspension_hil.sim.lockstep import simulate
@@ -18,7 +18,8 @@ pytestmark = pytest.mark.unit
 
 
 def metrics_of(plant, ctrl, scenario):
-    return physical_metrics(merged_trace(rows(plant), rows(ctrl)), scenario.plant.rate_hz)
+    return physical_metrics(merged_trace(rows(plant), rows(ctrl)), scenario.plant.rate_hz,
+                            scenario.plant.speed_kmh)
 
 
 @pytest.mark.parametrize("law, road", [("fapismc-designed", "bump"), ("lqr-comfort", "iso8608:C"),
@@ -27,7 +28,7 @@ def test_nodes_on_the_virtual_bus_match_hil_sim(law, road):
     s = resolve({"run": {"duration_s": 2.0}, "plant": {"road": road},
                  "controller": {"law": law}})
     plant, ctrl = lockstep(s)
-    rig, sim = metrics_of(plant, ctrl, s), physical_metrics(simulate(s), s.plant.rate_hz)
+    rig, sim = metrics_of(plant, ctrl, s), scenario_metrics(simulate(s), s)
     # differences: the link's quantization and the first frames before both monitors are valid
     for key in ("body_acc_rms", "body_acc_wk_rms", "susp_travel_max", "tyre_load_ratio_max"):
         assert rig[key] == pytest.approx(sim[key], rel=0.01), key

@@ -107,11 +107,11 @@ def test_the_tyre_metrics_tell_compression_from_unloading():
     which says whether the wheel lifts, is smaller."""
     from suspension_hil.scenario import resolve
     from suspension_hil.sim.lockstep import simulate
-    from suspension_hil.sim.metrics import physical_metrics
+    from suspension_hil.sim.metrics import scenario_metrics
     s = resolve({"run": {"duration_s": 10.0, "seed": 1}, "plant": {"road": "iso8608:C"},
                  "controller": {"law": "passive"}})
     tr = simulate(s)
-    m = physical_metrics(tr, s.plant.rate_hz)
+    m = scenario_metrics(tr, s)
     assert m["tyre_load_ratio_max"] == pytest.approx(np.max(tr.tyre_load_ratio), rel=1e-12)
     assert m["tyre_load_ratio_max"] == pytest.approx(0.999, abs=1e-3)      # compression
     assert m["tyre_unloading_max"] == pytest.approx(0.738, abs=1e-3)      # the wheel stays down
@@ -158,7 +158,7 @@ def test_the_tyre_pushes_and_never_pulls_and_a_step_down_lifts_the_wheel():
     unloading past 1 is a state no tyre can be in) and lands it sooner."""
     from suspension_hil.scenario import resolve
     from suspension_hil.sim.lockstep import simulate_objects
-    from suspension_hil.sim.metrics import physical_metrics
+    from suspension_hil.sim.metrics import scenario_metrics
     runs = {}
     for contact in ("unilateral", "linear"):
         s = resolve({"run": {"duration_s": 2.0}, "plant": {"road": "step:-0.05",
@@ -166,7 +166,7 @@ def test_the_tyre_pushes_and_never_pulls_and_a_step_down_lifts_the_wheel():
                                                           "tyre_contact": contact},
                      "controller": {"law": "passive"}})
         tr = simulate_objects(s)
-        runs[contact] = (tr, physical_metrics(tr, s.plant.rate_hz))
+        runs[contact] = (tr, scenario_metrics(tr, s))
     tr, m = runs["unilateral"]
     assert tr.tyre_load_ratio.min() == -1.0 and m["tyre_unloading_max"] == 1.0
     assert m["tyre_liftoff_events"] >= 1 and m["tyre_liftoff_time_s"] > 0.01
@@ -181,5 +181,13 @@ def test_the_tyre_pushes_and_never_pulls_and_a_step_down_lifts_the_wheel():
 def test_liftoff_counts_each_flight_and_its_length():
     from suspension_hil.sim.metrics import liftoff
     ratio = np.array([0, -1, -1, 0, 0, -1, -1, -1, 0.5, -1.0])
-    assert liftoff(ratio, 1000.0) == {"tyre_liftoff_events": 3.0, "tyre_liftoff_time_s": 0.006,
-                                      "tyre_liftoff_longest_s": 0.003}
+    # 10 ms at 36 km/h is 0.1 m: 3 flights are 30 000 per km, their 6 ms 60 s per km
+    m = liftoff(ratio, 1000.0, 36.0)
+    assert m == pytest.approx({"tyre_liftoff_events": 3.0, "tyre_liftoff_time_s": 0.006,
+                               "tyre_liftoff_longest_s": 0.003,
+                               "tyre_liftoff_events_per_km": 30000.0,
+                               "tyre_liftoff_s_per_km": 60.0}, rel=1e-12)
+    # the same road twice as long, with the same flights per metre: the rates stay
+    long = liftoff(np.concatenate([ratio, ratio]), 1000.0, 36.0)
+    assert long["tyre_liftoff_events"] == 6.0
+    assert long["tyre_liftoff_events_per_km"] == pytest.approx(m["tyre_liftoff_events_per_km"])

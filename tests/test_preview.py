@@ -104,14 +104,14 @@ def test_dropouts_degrade_gracefully_no_step_beyond_the_rate_limit():
     rate_step = PlantConfig().actuator.rate_limit_n_per_s * dt
     for t in (clean, lossy):
         assert np.abs(np.diff(t.force_cmd)).max() <= rate_step
-    m_clean, m_lossy = (physical_metrics(t, 1000.0) for t in (clean, lossy))
+    m_clean, m_lossy = (physical_metrics(t, 1000.0, 50.0) for t in (clean, lossy))
     assert m_lossy["body_acc_wk_rms"] < 1.15 * m_clean["body_acc_wk_rms"]
 
 
 def test_on_a_short_seeded_iso_c_run_preview_buys_comfort_without_lifting_the_wheel():
-    passive = physical_metrics(simulate(scenario("passive")), 1000.0)
+    passive = physical_metrics(simulate(scenario("passive")), 1000.0, 50.0)
     for law in ("lqr-preview", "fapismc-preview"):
-        m = physical_metrics(simulate(scenario(law)), 1000.0)
+        m = physical_metrics(simulate(scenario(law)), 1000.0, 50.0)
         assert m["body_acc_wk_rms"] < 0.62 * passive["body_acc_wk_rms"], law     # >= 38 %
         assert m["tyre_load_ratio_rms"] <= passive["tyre_load_ratio_rms"], law
         assert m["tyre_unloading_max"] < 1.0 and m["susp_travel_max"] <= 0.08, law

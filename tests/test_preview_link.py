@@ -70,8 +70,8 @@ def test_the_preview_law_through_the_link_matches_the_plain_lockstep():
     sensor's resolution), so what differs is the sensor frames' quantization alone."""
     s = scenario()
     plant, ctrl = lockstep(s)
-    linked = physical_metrics(merged_trace(rows(plant), rows(ctrl)), 1000.0)
-    plain = physical_metrics(simulate(s), 1000.0)
+    linked = physical_metrics(merged_trace(rows(plant), rows(ctrl)), 1000.0, 50.0)
+    plain = physical_metrics(simulate(s), 1000.0, 50.0)
     for key in ("body_acc_wk_rms", "tyre_load_ratio_rms", "force_rms"):
         assert linked[key] == pytest.approx(plain[key], rel=0.02), key
     report = ctrl.report()

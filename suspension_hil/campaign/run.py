@@ -32,8 +32,8 @@ def run_task(points: list[Point], use_batch: bool) -> list[dict]:
         metrics = batched.batch_metrics([p.scenario for p in points])
     else:
         from suspension_hil.sim.lockstep import simulate
-        from suspension_hil.sim.metrics import physical_metrics
-        metrics = [physical_metrics(simulate(p.scenario), p.scenario.plant.rate_hz)
+        from suspension_hil.sim.metrics import scenario_metrics
+        metrics = [scenario_metrics(simulate(p.scenario), p.scenario)
                    for p in points]
     return [{"key": p.key, **p.row(), "metrics": m} for p, m in zip(points, metrics)]
 

@@ -13,7 +13,7 @@ import numpy as np
 from controller_rt import design
 from controller_rt.controller import FEEDBACK_LAWS as LAWS, PAPER_ALPHA1
 from suspension_hil.reports import fronts, plots
-from suspension_hil.sim.metrics import error_criteria, physical_metrics
+from suspension_hil.sim.metrics import error_criteria, scenario_metrics
 from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.scenario import Scenario, resolve
 from suspension_hil.sim.lockstep import simulate
@@ -127,7 +127,7 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
             s = _scenario(road, duration, seed, law)
             tr = simulate(s)
             traces[key][law] = tr
-            metrics[key][law] = physical_metrics(tr, s.plant.rate_hz)
+            metrics[key][law] = scenario_metrics(tr, s)
 
     # The designed preset's target: ISO C at 50 km/h, nominal and with +30 % sprung mass.
     target = {}
@@ -135,7 +135,7 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
     for scale in (1.0, 1.3):
         for law in ("passive", "lqr-comfort", "fapismc-designed"):
             s = _scenario("iso8608:C", dur, seed, law, scale)
-            target[f"{law} (ms×{scale:g})"] = physical_metrics(simulate(s), s.plant.rate_hz)
+            target[f"{law} (ms×{scale:g})"] = scenario_metrics(simulate(s), s)
 
     iso, bump = traces["iso"], traces["bump"]
     adaptive = ("fapismc-paper", "fapismc-designed")

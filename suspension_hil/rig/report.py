@@ -22,7 +22,7 @@ from suspension_hil.checks import evaluate, failed, table_md
 from suspension_hil.rig.lives import early_stop, lives
 from suspension_hil.rig.verdict import INTEGRITY, link_verdict
 from suspension_hil.runtime.record import write_json, write_text
-from suspension_hil.sim.metrics import physical_metrics
+from suspension_hil.sim.metrics import scenario_metrics
 from suspension_hil.sim.linked import merged_trace
 from suspension_hil.sim.lockstep import simulate
 
@@ -139,11 +139,11 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
         unwritten = _attempt(unwritten, "traces.npz",
                              lambda: save_npz(out / "traces.npz", trace.columns()))
     if plant_trace is not None and len(plant_trace["t"]) >= 1:
-        metrics["metrics"] = physical_metrics(trace, rate)
+        metrics["metrics"] = scenario_metrics(trace, scenario)
         complete = len(trace.t) == scenario.steps
         metrics["complete"] = complete
         if complete and not external:
-            ref = physical_metrics(simulate(scenario), rate)
+            ref = scenario_metrics(simulate(scenario), scenario)
             metrics["sim_reference"] = ref
             metrics["rig_vs_sim"] = {k: metrics["metrics"][k] / ref[k] - 1 for k in COMPARED
                                      if ref[k]}

@@ -25,7 +25,7 @@ from controller_rt.controller import FEEDBACK_LAWS, build_controller
 from controller_rt.laws import Fapismc, Passive, Skyhook, StateFeedback
 from plant_rt.plant import Plant
 from plant_rt.sensors import Sensors
-from suspension_hil.sim.metrics import physical_metrics
+from suspension_hil.sim.metrics import scenario_metrics
 from suspension_hil.sim.trace import Trace
 
 try:
@@ -342,5 +342,5 @@ def batch_metrics(scenarios, compiled: bool = True,
                   timings: dict | None = None) -> list[dict[str, float]]:
     """physical_metrics of every run of the batch, as `hil sim` reports them."""
     rec = simulate_batch(scenarios, compiled, timings=timings)
-    return [physical_metrics(_Records(rec[:, i]), s.plant.rate_hz)
+    return [scenario_metrics(_Records(rec[:, i]), s)
             for i, s in enumerate(scenarios)]

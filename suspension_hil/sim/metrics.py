@@ -15,7 +15,9 @@ signs), `tyre_unloading_max` the largest unloading (-dF / F_static; at 1 the whe
 road: the unilateral tyre stops there, the paper's linear one goes past it, into a state no
 tyre can be in) and `tyre_liftoff_fraction` the share of samples with the wheel off the road.
 Lift-off: `tyre_liftoff_events` counts the times the wheel left the road, `tyre_liftoff_time_s`
-the time it spent off it and `tyre_liftoff_longest_s` its longest flight.
+the time it spent off it and `tyre_liftoff_longest_s` its longest flight;
+`tyre_liftoff_events_per_km` and `tyre_liftoff_s_per_km` are the first two per km driven at the
+scenario's speed (a 20 s and a 60 s run of one road then give comparable figures).
 """
 from __future__ import annotations
 
@@ -80,8 +82,15 @@ def rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(a))))
 
 
-def physical_metrics(trace, rate_hz: float) -> dict[str, float]:
-    """The metrics table of every run (SI units: m/s^2, m, N; ratios plain)."""
+def scenario_metrics(trace, scenario) -> dict[str, float]:
+    """physical_metrics of a run of `scenario` (its rate and its speed)."""
+    return physical_metrics(trace, scenario.plant.rate_hz, scenario.plant.speed_kmh)
+
+
+def physical_metrics(trace, rate_hz: float, speed_kmh: float) -> dict[str, float]:
+    """The metrics table of every run (SI units: m/s^2, m, N; ratios plain). Lift-off is also
+    per km driven at `speed_kmh`: unlike counts and seconds, a rate does not grow with the
+    run's length, so runs of any length compare."""
     acc = trace.y_true[:, 0]
     travel = trace.x[:, 0]
     kf_error = trace.x_hat[:, 1] - trace.x[:, 1]
@@ -96,22 +105,26 @@ def physical_metrics(trace, rate_hz: float) -> dict[str, float]:
         "tyre_load_ratio_max": float(np.max(np.abs(trace.tyre_load_ratio))),
         "tyre_unloading_max": float(np.max(-trace.tyre_load_ratio)),
         "tyre_liftoff_fraction": float(np.mean(trace.tyre_load_ratio <= -1.0)),
-        **liftoff(trace.tyre_load_ratio, rate_hz),
+        **liftoff(trace.tyre_load_ratio, rate_hz, speed_kmh),
         "force_rms": rms(trace.force),
         "force_peak": float(np.max(np.abs(trace.force))),
         "kf_rmse_body_vel": rms(kf_error) if kf_error.size else float("nan"),
     }
 
 
-def liftoff(tyre_load_ratio: np.ndarray, rate_hz: float) -> dict[str, float]:
-    """The wheel's flights: how often it left the road, for how long in all and at most."""
+def liftoff(tyre_load_ratio: np.ndarray, rate_hz: float, speed_kmh: float) -> dict[str, float]:
+    """The wheel's flights: how often it left the road, for how long in all and at most, and
+    the first two per km driven."""
     off = np.asarray(tyre_load_ratio) <= -1.0
     edges = np.diff(np.concatenate(([0], off.astype(np.int8), [0])))
     starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
     longest = int((ends - starts).max()) if starts.size else 0
+    km = off.size / rate_hz * speed_kmh / 3600.0
     return {"tyre_liftoff_events": float(starts.size),
             "tyre_liftoff_time_s": float(off.sum()) / rate_hz,
-            "tyre_liftoff_longest_s": longest / rate_hz}
+            "tyre_liftoff_longest_s": longest / rate_hz,
+            "tyre_liftoff_events_per_km": float(starts.size) / km if km else float("nan"),
+            "tyre_liftoff_s_per_km": float(off.sum()) / rate_hz / km if km else float("nan")}
 
 
 def error_criteria(error: np.ndarray) -> dict[str, float]:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import sys
 
 from controller_rt.controller import LAWS
-from suspension_hil.sim.metrics import physical_metrics
+from suspension_hil.sim.metrics import scenario_metrics
 from suspension_hil.runtime.record import dumps_json
 from suspension_hil.scenario import resolve
 from suspension_hil.sim.lockstep import simulate
@@ -25,7 +25,7 @@ def regression_metrics() -> dict:
         for law in LAWS:
             s = resolve({**REGRESSION_SCENARIO, "controller": {"law": law}},
                         {"plant": {"tyre_contact": contact}})
-            out[key][law] = physical_metrics(simulate(s), s.plant.rate_hz)
+            out[key][law] = scenario_metrics(simulate(s), s)
     return {"scenario": REGRESSION_SCENARIO, **out}
 
 
