@@ -23,6 +23,22 @@ from suspension_hil.vehicle.model import QuarterCarParams, static_tyre_load
 
 
 @dataclass(frozen=True)
+class BumpStopConfig:
+    """The suspension's bump stops: a progressive spring k d^2 beyond `clearance_m` of travel
+    either way (vehicle.model.bump_stop_force). Off by default, as in the paper's model. The
+    default stiffness gives 5 kN at 2 cm into the stop (30 ks there)."""
+
+    enabled: bool = False
+    clearance_m: float = 0.08
+    stiffness_n_per_m2: float = 1.25e7
+
+    def __post_init__(self):
+        require(isinstance(self.enabled, bool), "enabled", self.enabled, "must be true or false")
+        within("clearance_m", self.clearance_m, 0.0, 1.0, "m", open_low=True)
+        within("stiffness_n_per_m2", self.stiffness_n_per_m2, 0.0, 1e12, "N/m^2", open_low=True)
+
+
+@dataclass(frozen=True)
 class PlantConfig:
     rate_hz: float = 1000.0
     road: str = "bump"
@@ -41,6 +57,7 @@ class PlantConfig:
     # the paper's linear tyre (it pulls a wheel with no load back onto the road), or the
     # unilateral one that pushes and never pulls (the wheel leaves the road)
     tyre_contact: str = "linear"
+    bump_stop: BumpStopConfig = field(default_factory=BumpStopConfig)
 
     def __post_init__(self):
         loop_rate("rate_hz", self.rate_hz)
@@ -59,6 +76,16 @@ class PlantConfig:
         within("sprung_mass_scale", self.sprung_mass_scale, 0.0, 20.0, "(times ms)",
                open_low=True)
         parse_road(self.road, self.speed_kmh, 0)  # validates road and speed
+        b = self.bump_stop
+        if b.enabled:
+            # The stop's force is held over a step, which is stable while its stiffness 5 cm
+            # into the stop stays well below what the wheel's mass can follow in one step.
+            stiff, bound = 2 * b.stiffness_n_per_m2 * 0.05, 0.1 * self.params.mu_kg * self.rate_hz ** 2
+            require(stiff <= bound, "bump_stop.stiffness_n_per_m2", b.stiffness_n_per_m2,
+                    f"too stiff for {self.rate_hz:g} Hz: 5 cm into the stop it is {stiff:.3g} N/m, "
+                    f"above 0.1 mu rate^2 = {bound:.3g} N/m, where the held force goes unstable")
+            require(not self.fmu, "bump_stop.enabled", b.enabled,
+                    "is the native quarter car's; an FMU plant models its own")
 
     def actual_params(self) -> QuarterCarParams:
         return self.params.with_sprung_mass_scale(self.sprung_mass_scale)
@@ -101,7 +128,9 @@ class Plant:
             from suspension_hil.fmu.vehicle import FmuVehicle
             self.car = FmuVehicle(cfg, self.dt, steps)
         else:
-            self.car = QuarterCar(cfg.actual_params(), self.dt, cfg.tyre_contact)
+            b = cfg.bump_stop
+            self.car = QuarterCar(cfg.actual_params(), self.dt, cfg.tyre_contact,
+                                  (b.clearance_m, b.stiffness_n_per_m2) if b.enabled else None)
         self._fmu = self.config_fmu = bool(cfg.fmu)
         self.actuator = Actuator(cfg.actuator, self.dt)
         self.sensors = Sensors(cfg.sensors, noise_seed)

@@ -1,8 +1,8 @@
 """The plant: the shared quarter-car model stepped exactly at the plant rate."""
 from __future__ import annotations
 
-from suspension_hil.vehicle.model import (QuarterCarParams, contact_correction, continuous_model,
-                                          discretise, static_tyre_load)
+from suspension_hil.vehicle.model import (QuarterCarParams, bump_stop_force, contact_correction,
+                                          continuous_model, discretise, static_tyre_load)
 
 
 def _rows(matrix) -> tuple:
@@ -19,11 +19,15 @@ class QuarterCar:
 
     `contact` "unilateral": the tyre pushes, never pulls, so a wheel whose load is gone leaves
     the road (vehicle.model.contact_correction); "linear" (the default) keeps the paper's tyre,
-    which pulls the wheel back down.
+    which pulls the wheel back down. `bump_stop` (clearance m, stiffness N/m^2), or None for
+    none: the force of vehicle.model.bump_stop_force adds to the actuator's, in the outputs
+    and the step alike.
     """
 
-    def __init__(self, params: QuarterCarParams, dt: float, contact: str = "linear"):
+    def __init__(self, params: QuarterCarParams, dt: float, contact: str = "linear",
+                 bump_stop: tuple[float, float] | None = None):
         self.params = params
+        self.bump_stop = bump_stop
         self.ss = continuous_model(params)
         self.model = discretise(self.ss, dt)
         m = self.model
@@ -42,6 +46,8 @@ class QuarterCar:
     def outputs(self, force: float) -> tuple[float, float, float]:
         """True (body acceleration, suspension deflection, tyre deflection) with `force` applied."""
         x0, x1, x2, x3 = self.x
+        if self.bump_stop is not None:
+            force = force + bump_stop_force(x0, *self.bump_stop)
         return tuple(c0 * x0 + c1 * x1 + c2 * x2 + c3 * x3 + d * force
                      for c0, c1, c2, c3, d in self._output_rows)
 
@@ -51,6 +57,8 @@ class QuarterCar:
 
     def step(self, force: float, road_velocity: float) -> tuple[float, float, float, float]:
         x0, x1, x2, x3 = self.x
+        if self.bump_stop is not None:
+            force = force + bump_stop_force(x0, *self.bump_stop)
         g = contact_correction(x2, x3, road_velocity, *self.contact)
         self.x = tuple(a0 * x0 + a1 * x1 + a2 * x2 + a3 * x3 + b * force + e * road_velocity
                        + gd * g for a0, a1, a2, a3, b, e, gd in self._step_rows)

@@ -29,6 +29,8 @@ POINTS.append(point("lqr-comfort", 5, tyre_contact="unilateral", **HARSH))   # w
 # the filter's own tyre lets its wheel fly, and the sliding law anchors anew in flight and at
 # its limit (laws.Fapismc's anti-windup)
 POINTS.append(point("fapismc-designed", 6, tyre_contact="unilateral", **HARSH))
+# bump stops that ISO D at 70 km/h reaches (3 cm clearance)
+POINTS.append(point("skyhook", 7, bump_stop={"enabled": True, "clearance_m": 0.03}, **HARSH))
 
 
 def test_each_run_of_a_batch_is_its_objects_run_column_by_column():
@@ -50,8 +52,10 @@ def test_each_run_of_a_batch_is_its_objects_run_column_by_column():
     assert k_hat[-1] > k_hat[0]
     # the wheels left the road: the unilateral tyre's load stops at 0, the linear one pulls
     ratio = rec[batch.QUANTITIES.index("tyre_load_ratio")]
-    assert ratio[-2:].min() == -1.0 and ratio[:-2].min() < -1.0
-    flights = _flights_and_limits(POINTS[-1])
+    assert ratio[-3:-1].min() == -1.0 and ratio[:-3].min() < -1.0
+    travel = rec[batch.QUANTITIES.index("x0")]
+    assert np.abs(travel[-1]).max() > 0.035               # well into the stops
+    flights = _flights_and_limits(POINTS[-2])
     assert flights["airborne"] > 10 and flights["at_limit"] > 10, flights
 
 

@@ -7,6 +7,8 @@ from plant_rt.quarter_car import QuarterCar
 from plant_rt.roads import parse_road
 from plant_rt.sensors import SensorConfig, Sensors
 from suspension_hil.vehicle.model import QuarterCarParams, continuous_model, tyre_load_ratio
+from suspension_hil.scenario import resolve
+from suspension_hil.sim.lockstep import simulate
 
 pytestmark = pytest.mark.unit
 
@@ -191,3 +193,29 @@ def test_liftoff_counts_each_flight_and_its_length():
     long = liftoff(np.concatenate([ratio, ratio]), 1000.0, 36.0)
     assert long["tyre_liftoff_events"] == 6.0
     assert long["tyre_liftoff_events_per_km"] == pytest.approx(m["tyre_liftoff_events_per_km"])
+
+
+def test_bump_stops_push_back_only_beyond_their_clearance_and_progressively():
+    from suspension_hil.vehicle.model import bump_stop_force
+    k = 1.25e7
+    assert bump_stop_force(0.079, 0.08, k) == 0.0 and bump_stop_force(-0.08, 0.08, k) == 0.0
+    assert bump_stop_force(0.10, 0.08, k) == pytest.approx(-5000.0)     # against the travel
+    assert bump_stop_force(-0.10, 0.08, k) == pytest.approx(5000.0)
+    assert bump_stop_force(0.12, 0.08, k) == pytest.approx(4 * bump_stop_force(0.10, 0.08, k))
+
+
+def test_with_bump_stops_the_bump_costs_force_not_travel():
+    """Passive over the paper's bump passes 0.08 m of travel; with the stops there the travel
+    beyond it is bought with body acceleration, and until the first touch the car is the
+    same bit for bit."""
+    def run(enabled):
+        s = resolve({"run": {"duration_s": 3.0, "seed": 1}, "plant": {
+            "road": "bump", "bump_stop": {"enabled": enabled, "clearance_m": 0.08}},
+            "controller": {"law": "passive"}})
+        return simulate(s)
+    free, stopped = run(False), run(True)
+    first = int(np.argmax(np.abs(free.x[:, 0]) > 0.08))
+    assert first > 0 and np.abs(free.x[:, 0]).max() > 0.10
+    np.testing.assert_array_equal(stopped.x[:first + 1], free.x[:first + 1])
+    assert np.abs(stopped.x[:, 0]).max() < np.abs(free.x[:, 0]).max() - 0.004
+    assert np.abs(stopped.y_true[:, 0]).max() > 1.5 * np.abs(free.y_true[:, 0]).max()

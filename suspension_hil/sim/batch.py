@@ -72,6 +72,7 @@ class _Vehicles:
         self.sensor = np.zeros((n, 3, 3))          # bias, full scale, lsb per channel
         # kt / F_static, ct / F_static, F_static, unilateral tyre (1.0) or linear (0.0)
         self.ratio = np.zeros((n, 4))
+        self.bump_stop = np.zeros((n, 3))          # on (1.0) or off, clearance, stiffness
         self.road_velocity = np.zeros((n, self.steps))
         self.kf_out = np.zeros((n, 3, 5))
         self.kf_gain = np.zeros((n, 4, 3))
@@ -98,6 +99,8 @@ class _Vehicles:
             sensors = plant.sensors
             self.sensor[i] = np.array([sensors._bias, sensors._fs, sensors._lsb]).T
             self.ratio[i] = plant.car.contact
+            if plant.car.bump_stop is not None:
+                self.bump_stop[i] = (1.0, *plant.car.bump_stop)
             self.road_velocity[i] = plant.road_velocity[:s.steps]
             if keep_roads:
                 self.roads.append(plant.road[:s.steps])
@@ -143,9 +146,9 @@ class _Vehicles:
         return out
 
 
-def _kernel(k0, k1, noise, road_velocity, plant_step, plant_out, actuator, sensor, ratio,
-            kf_out, kf_gain, kf_step, kf_contact, law, feedback, smc_rows, smc_innov, smc_flags, smc,
-            x, force, x_kf, innov, command, integral, k_hat, kept, rec):
+def _kernel(k0, k1, noise, road_velocity, plant_step, plant_out, actuator, sensor, ratio, bump,
+            kf_out, kf_gain, kf_step, kf_contact, law, feedback, smc_rows, smc_innov, smc_flags,
+            smc, x, force, x_kf, innov, command, integral, k_hat, kept, rec):
     """Steps k0..k1 of every vehicle; the state arrays carry over to the next call. Each line
     is the scalar code's, in its order of operations (plant_rt.plant.Plant.cycle, then
     controller_rt.controller.Controller.step). Quantity kept[j] goes to rec[j]."""
@@ -167,9 +170,14 @@ def _kernel(k0, k1, noise, road_velocity, plant_step, plant_out, actuator, senso
             f = f + delta
             if abs(f) >= limit:
                 f = math.copysign(limit, f)
+            fa = f                                 # with the bump stops' (bump_stop_force)
+            if bump[i, 0] > 0:
+                d = abs(x0) - bump[i, 1]
+                if d > 0.0:
+                    fa = f + (-bump[i, 2] * d * d if x0 > 0.0 else bump[i, 2] * d * d)
             # the sensors with that force acting (QuarterCar.outputs, Sensors.measure)
             for c in range(3):
-                yt = po[c, 0] * x0 + po[c, 1] * x1 + po[c, 2] * x2 + po[c, 3] * x3 + po[c, 4] * f
+                yt = po[c, 0] * x0 + po[c, 1] * x1 + po[c, 2] * x2 + po[c, 3] * x3 + po[c, 4] * fa
                 q[c] = yt
                 v = yt + sensor[i, c, 0] + noise[i, k - k0, c]
                 fs = sensor[i, c, 1]
@@ -183,10 +191,10 @@ def _kernel(k0, k1, noise, road_velocity, plant_step, plant_out, actuator, senso
             q[18] = -1.0 if unilateral and r < -1.0 else r
             q[15] = f
             # the step to the next sample (QuarterCar.step)
-            n0 = ps[0, 0] * x0 + ps[0, 1] * x1 + ps[0, 2] * x2 + ps[0, 3] * x3 + ps[0, 4] * f + ps[0, 5] * w + ps[0, 6] * g
-            n1 = ps[1, 0] * x0 + ps[1, 1] * x1 + ps[1, 2] * x2 + ps[1, 3] * x3 + ps[1, 4] * f + ps[1, 5] * w + ps[1, 6] * g
-            n2 = ps[2, 0] * x0 + ps[2, 1] * x1 + ps[2, 2] * x2 + ps[2, 3] * x3 + ps[2, 4] * f + ps[2, 5] * w + ps[2, 6] * g
-            n3 = ps[3, 0] * x0 + ps[3, 1] * x1 + ps[3, 2] * x2 + ps[3, 3] * x3 + ps[3, 4] * f + ps[3, 5] * w + ps[3, 6] * g
+            n0 = ps[0, 0] * x0 + ps[0, 1] * x1 + ps[0, 2] * x2 + ps[0, 3] * x3 + ps[0, 4] * fa + ps[0, 5] * w + ps[0, 6] * g
+            n1 = ps[1, 0] * x0 + ps[1, 1] * x1 + ps[1, 2] * x2 + ps[1, 3] * x3 + ps[1, 4] * fa + ps[1, 5] * w + ps[1, 6] * g
+            n2 = ps[2, 0] * x0 + ps[2, 1] * x1 + ps[2, 2] * x2 + ps[2, 3] * x3 + ps[2, 4] * fa + ps[2, 5] * w + ps[2, 6] * g
+            n3 = ps[3, 0] * x0 + ps[3, 1] * x1 + ps[3, 2] * x2 + ps[3, 3] * x3 + ps[3, 4] * fa + ps[3, 5] * w + ps[3, 6] * g
             x0, x1, x2, x3 = n0, n1, n2, n3
             # the filter's update with y (KalmanFilter.update), then its prediction
             e0 = y[0] - (kfo[0, 0] * h0 + kfo[0, 1] * h1 + kfo[0, 2] * h2 + kfo[0, 3] * h3 + kfo[0, 4] * u_prev)
@@ -313,10 +321,10 @@ def simulate_batch(scenarios, compiled: bool = True, keep=METRIC_RECORDS,
         t0 = clock()
         noise = v.noise(k0, k1)
         t1 = clock()
-        kernel(k0, k1, noise, v.road_velocity, v.plant_step, v.plant_out,
-               v.actuator, v.sensor, v.ratio, v.kf_out, v.kf_gain, v.kf_step, v.kf_contact, v.law,
-               v.feedback, v.smc_rows, v.smc_innov, v.smc_flags, v.smc, x, force, x_kf, innov, command,
-               integral, k_hat, kept, rec)
+        kernel(k0, k1, noise, v.road_velocity, v.plant_step, v.plant_out, v.actuator, v.sensor,
+               v.ratio, v.bump_stop, v.kf_out, v.kf_gain, v.kf_step, v.kf_contact, v.law,
+               v.feedback, v.smc_rows, v.smc_innov, v.smc_flags, v.smc, x, force, x_kf, innov,
+               command, integral, k_hat, kept, rec)
         spent["noise"] += t1 - t0
         spent["kernel"] += clock() - t1
     if timings is not None:

@@ -110,6 +110,17 @@ def contact_correction(x2: float, x3: float, w: float, kt_fs: float, ct_fs: floa
     return fs * (-1.0 - r) if unilateral and r < -1.0 else 0.0
 
 
+def bump_stop_force(x0: float, clearance_m: float, stiffness_n_per_m2: float) -> float:
+    """The bump stops' force on the body (minus it on the wheel, as the actuator's): none
+    within `clearance_m` of travel, then a progressive spring k d^2 against the travel beyond
+    it (d = |x0| - clearance), so travel past the limit costs force instead of being only a
+    number. It enters the step like the actuator's force, held over the step."""
+    d = abs(x0) - clearance_m
+    if d <= 0.0:
+        return 0.0
+    return -stiffness_n_per_m2 * d * d if x0 > 0.0 else stiffness_n_per_m2 * d * d
+
+
 @dataclass(frozen=True)
 class DiscreteModel:
     """Zero-order-hold discretisation at period dt: x[k+1] = Ad x + Bd u + Ed w + Gd g."""
