@@ -103,11 +103,25 @@ def _check_fmu(s) -> None:
         FmuVehicle(s.plant, 1.0 / s.plant.rate_hz, 1).close()
 
 
-def _note_blind_preview(command: str, s) -> None:
+def _note_preview(command: str, s) -> None:
+    """What a preview law runs on, said before the run: no road ahead, or the speed it times
+    its preview for (the scenario's, since no speed comes over the bus yet)."""
     from controller_rt.controller import PREVIEW_LAWS
-    if s.controller.law in PREVIEW_LAWS and not s.plant.preview.enabled:
-        print(f"{command}: note: {s.controller.law} sees no road ahead ([plant.preview] enabled "
+    law = s.controller.law
+    if law not in PREVIEW_LAWS:
+        return
+    if not s.plant.preview.enabled:
+        print(f"{command}: note: {law} sees no road ahead ([plant.preview] enabled "
               f"is false): it runs as its feedback law", file=sys.stderr)
+        return
+    assumed, driven = s.controller.preview.speed_kmh, s.plant.speed_kmh
+    if assumed == driven:
+        print(f"{command}: note: {law} times its preview for {assumed:g} km/h, the scenario's "
+              f"speed (plant.speed_kmh)", file=sys.stderr)
+    else:
+        print(f"{command}: note: {law} times its preview for {assumed:g} km/h "
+              f"(controller.preview.speed_kmh) while the plant drives {driven:g} km/h: its "
+              f"preview comes {100 * (driven / assumed - 1):+.1f} % off in time", file=sys.stderr)
 
 
 def cmd_sim(a: argparse.Namespace) -> int:
@@ -117,7 +131,7 @@ def cmd_sim(a: argparse.Namespace) -> int:
     from suspension_hil.runtime.record import dumps_json, write_json
     from suspension_hil.sim.lockstep import simulate
     s = scenario_from_args(a)
-    _note_blind_preview("hil sim", s)
+    _note_preview("hil sim", s)
     if a.out:
         output_folder(a.out)
     if a.junit:
@@ -187,7 +201,7 @@ def cmd_rig(a: argparse.Namespace) -> int:
     for path in a.log or ():
         check_desk_log(path)
     from controller_rt.controller import LAWS, build_controller
-    _note_blind_preview("hil rig", s)
+    _note_preview("hil rig", s)
     if external:
         from suspension_hil.can.bus import resolve as resolve_bus
         where = " ".join(f"{k}={v}" for k, v in resolve_bus(s.link.bus).items())

@@ -112,7 +112,12 @@ def resolve(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     kalman = dict(ctrl.get("kalman") or {})
     kalman.setdefault("measurement_std", [c.variance ** 0.5 for c in plant.sensors.channels()])
     kalman.setdefault("tyre_contact", plant.tyre_contact)
-    ctrl["kalman"] = kalman
+    ctrl["kalman"] = kalman      # its speed stays a design point (the road noise it assumes)
+    # the speed a preview law times the road ahead by is the plant's, unless a scenario sets it
+    # apart (a speed-error experiment, which the commands then say), never a silent 50
+    require(isinstance(ctrl.get("preview", {}), Mapping), "controller.preview",
+            ctrl.get("preview"), "must be a table ([controller.preview])")
+    ctrl["preview"] = {"speed_kmh": plant.speed_kmh, **(ctrl.get("preview") or {})}
     controller = build(ControllerConfig, ctrl, "controller")
     if controller.rate_hz != plant.rate_hz:
         raise ConfigError("controller.rate_hz", controller.rate_hz,

@@ -127,3 +127,25 @@ def test_a_preview_law_without_a_sensor_says_so_and_bad_settings_are_named(capsy
     build_controller(scenario("lqr-preview").controller)
     assert main(["sim", "--controller", "lqr-preview", "--duration", "0.2"]) == 0
     assert "sees no road ahead" in capsys.readouterr().err        # a preview law without one
+
+
+def test_the_preview_is_timed_for_the_scenarios_speed_and_a_different_one_is_said(capsys,
+                                                                                    tmp_path):
+    """`--speed 80` once left the preview laws timed for 50 km/h, silently (ISO B: -11 % Wk
+    at 1.2x tyre load instead of -37 %). The controller's speeds now follow the plant's; one
+    set apart on purpose is kept, and said before the run."""
+    s = resolve({"plant": {"speed_kmh": 80.0}, "controller": {"law": "lqr-preview"}})
+    assert s.controller.preview.speed_kmh == 80.0
+    apart = resolve({"plant": {"speed_kmh": 80.0},
+                     "controller": {"law": "lqr-preview", "preview": {"speed_kmh": 50.0}}})
+    assert apart.controller.preview.speed_kmh == 50.0
+    (tmp_path / "s.toml").write_text("[plant.preview]\nenabled = true\n"
+                                     "[controller.preview]\nspeed_kmh = 50.0\n")
+    args = ["sim", "--scenario", str(tmp_path / "s.toml"), "--speed", "80", "--controller",
+            "lqr-preview", "--duration", "0.2", "--no-trace", "--json"]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "times its preview for 50 km/h" in err and "drives 80 km/h" in err and "+60.0 %" in err
+    (tmp_path / "plain.toml").write_text("[plant.preview]\nenabled = true\n")
+    assert main(["sim", "--scenario", str(tmp_path / "plain.toml")] + args[3:]) == 0
+    assert "times its preview for 80 km/h, the scenario's speed" in capsys.readouterr().err
