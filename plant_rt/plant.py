@@ -43,6 +43,8 @@ class PlantConfig:
     rate_hz: float = 1000.0
     road: str = "bump"
     speed_kmh: float = 50.0
+    # constant (speed_kmh) | ramp:V0:V1[:S] | csv:PATH: the road is then laid out in space
+    speed_profile: str = "constant"
     params: QuarterCarParams = field(default_factory=QuarterCarParams)
     sprung_mass_scale: float = 1.0   # payload the controller does not know about
     sensors: SensorConfig = field(default_factory=SensorConfig)
@@ -76,6 +78,10 @@ class PlantConfig:
         within("sprung_mass_scale", self.sprung_mass_scale, 0.0, 20.0, "(times ms)",
                open_low=True)
         parse_road(self.road, self.speed_kmh, 0)  # validates road and speed
+        from plant_rt.speed import check_profile
+        check_profile(self.speed_profile)
+        if self.varying_speed:
+            self.road_spec(0).heights_at(np.zeros(1))    # a road with a layout in space
         b = self.bump_stop
         if b.enabled:
             # The stop's force is held over a step, which is stable while its stiffness 5 cm
@@ -90,8 +96,20 @@ class PlantConfig:
     def actual_params(self) -> QuarterCarParams:
         return self.params.with_sprung_mass_scale(self.sprung_mass_scale)
 
+    @property
+    def varying_speed(self) -> bool:
+        return self.speed_profile != "constant"
+
+    def speeds_kmh(self, t: np.ndarray, duration_s: float) -> np.ndarray:
+        """The car's speed at the times `t` of a run of `duration_s` (plant_rt.speed)."""
+        from plant_rt.speed import speeds_kmh
+        return speeds_kmh(self.speed_profile, self.speed_kmh, t, duration_s)
+
     def road_spec(self, seed: int) -> RoadSpec:
-        return parse_road(self.road, self.speed_kmh, seed)
+        """The road; with a speed profile its features start where the car is at the
+        profile's first speed."""
+        first = float(self.speeds_kmh(np.zeros(1), 1.0)[0]) if self.varying_speed else None
+        return parse_road(self.road, first or self.speed_kmh, seed)
 
 
 def seeds(seed: int) -> tuple[int, int]:
@@ -135,13 +153,22 @@ class Plant:
         self.actuator = Actuator(cfg.actuator, self.dt)
         self.sensors = Sensors(cfg.sensors, noise_seed)
         road = cfg.road_spec(road_seed)
-        self.road = road.heights(np.arange(steps + 1) * self.dt)
+        t = np.arange(steps + 1) * self.dt
+        self.distance_m = None                 # at each sample, with a speed profile
+        if cfg.varying_speed:
+            from plant_rt.speed import distance_m
+            self.speed_kmh = cfg.speeds_kmh(t, steps * self.dt)
+            self.distance_m = distance_m(self.speed_kmh, self.dt)
+            self.road = road.heights_at(self.distance_m)
+        else:
+            self.speed_kmh = np.full(steps + 1, cfg.speed_kmh)
+            self.road = road.heights(t)
         self.road_velocity = np.diff(self.road) / self.dt   # mean over each step (integrated)
         self._w = self.road_velocity.tolist()
         self.preview = None
         if cfg.preview.enabled:
             self.preview = preview_heights(cfg.preview, road, road.speed_mps, self.dt, steps,
-                                           preview_seed(seed)).tolist()
+                                           preview_seed(seed), self.distance_m).tolist()
         p = cfg.actual_params()          # the tyre's load from the scenario's car
         self._kt_ct = (p.kt_n_per_m / static_tyre_load(p), p.ct_n_s_per_m / static_tyre_load(p))
         self._unilateral = cfg.tyre_contact == "unilateral"   # its load is never below 0

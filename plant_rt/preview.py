@@ -39,11 +39,16 @@ class PreviewConfig:
 
 
 def preview_heights(cfg: PreviewConfig, road, speed_mps: float, dt: float, steps: int,
-                    seed: int) -> np.ndarray:
-    """What the sensor reads at each of `steps` cycles (NaN where its frame was lost)."""
-    t = np.arange(steps) * dt + cfg.look_ahead_m / speed_mps
+                    seed: int, distance_m: np.ndarray | None = None) -> np.ndarray:
+    """What the sensor reads at each of `steps` cycles (NaN where its frame was lost): at
+    constant `speed_mps`, or, given the distance driven at each cycle (a speed profile),
+    look_ahead_m in front of where the car is."""
     rng = np.random.default_rng(seed)
-    h = road.heights(t) + cfg.bias_m + cfg.noise_std_m * rng.standard_normal(steps)
+    if distance_m is None:
+        ahead = road.heights(np.arange(steps) * dt + cfg.look_ahead_m / speed_mps)
+    else:
+        ahead = road.heights_at(np.asarray(distance_m[:steps]) + cfg.look_ahead_m)
+    h = ahead + cfg.bias_m + cfg.noise_std_m * rng.standard_normal(steps)
     h = np.round(h / cfg.lsb_m) * cfg.lsb_m
     frames = -(-steps // SAMPLES)
     lost = np.repeat(rng.random(frames) < cfg.dropout_rate, SAMPLES)[:steps]

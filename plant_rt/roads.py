@@ -67,6 +67,28 @@ class RoadSpec:
             return self.height_m * np.sin(2 * np.pi * self.frequency_hz * t)
         raise ConfigError("road", self.kind, "unknown road kind")
 
+    def heights_at(self, x: np.ndarray) -> np.ndarray:
+        """Road height in m at the distances `x` (m) from the start: the road laid out in
+        space, for a car whose speed varies (plant_rt.speed). The bump and the step begin
+        where a car at `speed_mps` (the profile's first speed) is at `start_s`; a sine is a
+        vibration in time, not a road, and has no layout."""
+        x = np.asarray(x, float)
+        start = self.start_s * self.speed_mps
+        if self.kind == "bump":
+            inside = (x >= start) & (x <= start + self.length_m)
+            return np.where(inside, 0.5 * self.height_m
+                            * (1 - np.cos(2 * np.pi * (x - start) / self.length_m)), 0.0)
+        if self.kind == "iso8608":
+            z = iso_profile(self.road_class, self.seed)
+            g = x / ISO_DX
+            i = np.floor(g).astype(np.int64)
+            frac = g - i
+            return z[i % ISO_POINTS] * (1 - frac) + z[(i + 1) % ISO_POINTS] * frac
+        if self.kind == "step":
+            return np.where(x >= start, self.height_m, 0.0)
+        raise ConfigError("road", self.kind, "is defined in time (a frequency in Hz), so a "
+                          "speed profile cannot lay it out in space; use a constant speed")
+
 
 MAX_SPEED_KMH = 400.0              # faster than any road vehicle; the road's arrays stay finite
 ROAD_HELP = ("bump | bump:HEIGHT_M:LENGTH_M | iso8608:CLASS (A-H) | step:HEIGHT_M (negative: down) | "

@@ -115,7 +115,14 @@ def _note_preview(command: str, s) -> None:
               f"is false): it runs as its feedback law", file=sys.stderr)
         return
     assumed, driven = s.controller.preview.speed_kmh, s.plant.speed_kmh
-    if assumed == driven:
+    if s.plant.varying_speed:
+        import numpy as np
+        v = s.plant.speeds_kmh(np.linspace(0.0, s.run.duration_s, 201), s.run.duration_s)
+        print(f"{command}: note: {law} times its preview for {assumed:g} km/h "
+              f"(controller.preview.speed_kmh) while the plant's speed follows "
+              f"{s.plant.speed_profile} ({v.min():g}-{v.max():g} km/h): no speed comes over the "
+              f"bus yet, so its preview is off in time wherever the two differ", file=sys.stderr)
+    elif assumed == driven:
         print(f"{command}: note: {law} times its preview for {assumed:g} km/h, the scenario's "
               f"speed (plant.speed_kmh)", file=sys.stderr)
     else:

@@ -83,8 +83,16 @@ def rms(a: np.ndarray) -> float:
 
 
 def scenario_metrics(trace, scenario) -> dict[str, float]:
-    """physical_metrics of a run of `scenario` (its rate and its speed)."""
-    return physical_metrics(trace, scenario.plant.rate_hz, scenario.plant.speed_kmh)
+    """physical_metrics of a run of `scenario` (its rate, and its speed: with a speed profile
+    the mean speed over the run, the distance driven over the time)."""
+    plant = scenario.plant
+    speed = plant.speed_kmh
+    if plant.varying_speed:
+        from plant_rt.speed import distance_m
+        n, dt = len(trace.t), 1.0 / plant.rate_hz
+        t = np.arange(n + 1) * dt
+        speed = distance_m(plant.speeds_kmh(t, scenario.steps * dt), dt)[-1] / (n * dt) * 3.6
+    return physical_metrics(trace, plant.rate_hz, speed)
 
 
 def physical_metrics(trace, rate_hz: float, speed_kmh: float) -> dict[str, float]:
