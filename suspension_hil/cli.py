@@ -304,6 +304,8 @@ def cmd_campaign(a: argparse.Namespace) -> int:
     figures = summary.write_folder(out, campaign, result)
     print(f"campaign {campaign.name}: {figures['rows']} runs ({figures['run']} run now, "
           f"{figures['skipped']} already done): {out / 'summary.md'}")
+    from suspension_hil.seeds import seeds_note
+    print(f"campaign {campaign.name}: {seeds_note(p.seed for p in campaign.points)}")
     return 0
 
 

@@ -15,6 +15,7 @@ from scipy import stats
 
 from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.signals import METRIC_NAMES
+from suspension_hil.seeds import seeds_note
 
 SUMMARISED = ("body_acc_wk_rms", "tyre_load_ratio_rms", "tyre_unloading_max", "susp_travel_max")
 
@@ -57,7 +58,8 @@ def summary_md(name: str, table: list[dict], axes: tuple[str, ...], counts: dict
              f"{len(table)} runs ({counts['run']} run now, {counts['skipped']} found done); "
              f"axes: {', '.join(axes) or 'none'}; seeds: "
              f"{len({r['seed'] for r in table})}. Mean ± half-width of the 95 % interval "
-             f"over the seeds (Student's t).", ""]
+             f"over the seeds (Student's t).", "",
+             f"Seeds: {seeds_note(r['seed'] for r in table)}.", ""]
     if nominal:
         lines += ["One axis at a time: each table varies one axis, the others at their nominal "
                   "values (" + ", ".join(f"{a} = {v}" for a, v in nominal.items()) + "). "

@@ -17,6 +17,7 @@ from controller_rt.controller import PREVIEW_LAWS
 from suspension_hil.campaign.run import run_points
 from suspension_hil.campaign.spec import Point
 from suspension_hil.scenario import resolve
+from suspension_hil.seeds import seeds_note
 
 TRAVEL_LIMIT_M = 0.08
 ROADS = ("B", "C", "D")
@@ -134,7 +135,7 @@ def report_lines(points: list[FrontPoint], roads, seeds, duration_s) -> list[str
         "all samples; worst travel and unloading of any seed). The preview laws see the road "
         "3.5 m ahead with 2 mm RMS noise and 10 % of the sensor's frames lost. Admissible: "
         "travel ≤ 0.08 m and the wheel never lifting (lift-off margin 1 − unloading > 0). "
-        "`suspension_hil/reports/fronts.py`.", ""]
+        "`suspension_hil/reports/fronts.py`.", "", f"Seeds: {seeds_note(seeds)}.", ""]
     for road in roads:
         passive = by(points, road, "passive")[0]
         lines += [f"### ISO 8608 {road}: the best of each family at tyre-load RMS ≤ passive's", "",
