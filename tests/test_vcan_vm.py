@@ -44,12 +44,15 @@ def vm(tmp_path_factory):
     (share / "vm.sh").write_text(f"""
 export NUMBA_DISABLE_JIT=1
 cd {share}
+phase() {{ echo "$1 $(cat /proc/uptime | cut -d' ' -f1)" >> {share}/phases; }}
+phase rig
 candump -l vcan0 & CD=$!
 {hil} rig --scenario slow_start.toml -i socketcan -c vcan0 --rate {RATE_HZ} \\
     --duration {DURATION_S} --controller lqr-comfort \\
     --road bump --no-trace --quiet --out rig > rig.out 2>&1
 echo $? > rig.status
 sleep 0.5; kill -INT $CD; wait $CD
+phase fmu
 mkdir -p fmu; cd fmu
 candump -l vcan0 & CD=$!
 {sys.executable} {ecu} --dbc {EXAMPLE / "chassis.dbc"} --interface socketcan --channel vcan0 \
@@ -62,14 +65,18 @@ echo $? > rig.status
 wait $ECU
 sleep 0.5; kill -INT $CD; wait $CD
 cd {ROOT}
+phase transport
 {sys.executable} -m pytest -v -p no:cacheprovider tests/test_transport.py --transports socketcan \\
     -m vm > {share}/transport.out 2>&1
 echo $? > {share}/transport.status
+phase end
 """)
     r = subprocess.run([str(VM), "--share", str(share), "--timeout", "1200", "--",
                         "sh", str(share / "vm.sh")], capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, f"vcan-vm failed ({r.returncode}):\n{r.stdout}\n{r.stderr}"
     print(r.stderr.strip().splitlines()[-1])
+    if (share / "phases").exists():      # seconds of the VM's uptime at each phase's start
+        print("vcan-vm phases:", (share / "phases").read_text().replace("\n", "; "))
     return share
 
 
