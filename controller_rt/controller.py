@@ -19,7 +19,7 @@ import numpy as np
 from controller_rt import design, plugins
 from controller_rt.kalman import KalmanFilter, process_noise
 from controller_rt.laws import AdaptationConfig, Fapismc, Passive, Skyhook, StateFeedback
-from controller_rt.preview import FapismcPreview, LqrPreview, PreviewLawConfig, preview_design
+from controller_rt.preview import FapismcPreview, LqrPreview, PreviewLawConfig, preview_gains
 from suspension_hil.config import finite, loop_rate, require, within
 from suspension_hil.vehicle.iso8608 import road_velocity_intensity
 from suspension_hil.vehicle.model import (TYRE_CONTACTS, QuarterCarParams, continuous_model,
@@ -149,19 +149,20 @@ class Controller:
         self.law.reset()
         self.force = 0.0
 
-    def pass_preview(self, preview: float) -> None:
+    def pass_preview(self, preview: float, speed: float = math.nan) -> None:
         """A cycle not stepped (its frame lost, the estimator restarting): its preview reading
-        still moves a preview law's buffer along."""
+        and speed still move a preview law's buffer along."""
         if self.previews:
-            self.law.push_preview(preview)
+            self.law.push_preview(preview, speed)
 
-    def step(self, y, preview: float = math.nan) -> ControlStep:
-        """`preview`: the preview sensor's newest height (NaN: none), for the preview laws."""
+    def step(self, y, preview: float = math.nan, speed: float = math.nan) -> ControlStep:
+        """`preview`: the preview sensor's newest height (NaN: none), `speed`: a VehicleSpeed
+        reading in km/h (NaN: none this cycle), for the preview laws."""
         kf, law = self.kf, self.law
         x_post = kf.update(y, self.force)   # predict() makes a new array
         road = None
         if self.previews:
-            law.push_preview(preview)
+            law.push_preview(preview, speed)
             road = law.road_velocity_now()
         x_next = kf.predict(self.force, road)
         if self.told_airborne:
@@ -217,7 +218,7 @@ def build_controller(cfg: ControllerConfig) -> Controller:
     else:  # the preview laws: the comfort LQR's feedback and its optimal preview gains
         weights = cfg.preview.weights
         K = design.comfort_lqr_gain(model, cfg.params, weights)
-        Kw = preview_design(model, cfg.params, weights, cfg.preview.horizon(dt))["Kw"]
+        Kw = preview_gains(model, cfg.params, weights, cfg.preview.horizon(dt))
         if law == "lqr-preview":
             impl = LqrPreview(K, Kw, cfg.preview, dt)
         else:

@@ -27,7 +27,7 @@ import numpy as np
 from controller_rt.controller import LAWS, ControllerConfig, ControlStep, build_controller
 from suspension_hil.can import e2e
 from suspension_hil.can.link import Link, LinkConfig
-from suspension_hil.can.preview import PreviewQueue, preview_readings
+from suspension_hil.can.preview import PreviewQueue, SpeedReading, preview_readings
 from suspension_hil.runtime.cycle import TimingConfig, percentiles_us
 from suspension_hil.runtime.realtime import realtime_setup
 from suspension_hil.runtime.lifecycle import SENSOR_WAIT, Mode, StopReason
@@ -88,6 +88,7 @@ class ControllerNode:
         self.rt_report: dict = {}
         # the preview frame's readings, one per sensor frame, when the link monitors it
         self.preview = PreviewQueue() if "PreviewFrame" in link.receiver.monitors else None
+        self.speed = SpeedReading() if "VehicleSpeed" in link.receiver.monitors else None
         self.preview_lost = 0            # times a preview law fell back to its feedback law
         self._preview_valid = False
 
@@ -103,6 +104,9 @@ class ControllerNode:
                 self._on_sensor(frame, now, self.link.cpu_at_frame)
             elif frame.name == "PreviewFrame":
                 self._on_preview(frame)
+            elif frame.name == "VehicleSpeed":
+                if self.link.monitor("VehicleSpeed").valid:
+                    self.speed.put(frame.values)
             elif frame.name == "PlantStatus":
                 self._on_plant_status(frame)
         self._check_second_sender(now)
@@ -171,6 +175,9 @@ class ControllerNode:
     def _reading(self) -> float:
         return self.preview.take() if self.preview is not None else math.nan
 
+    def _speed(self) -> float:
+        return self.speed.take() if self.speed is not None else math.nan
+
     def _on_wait_frame(self, frame, now: float) -> None:
         """The plant waits for an answer to start its run: zero force, echoing the frame; the
         run's frames count from the next one. Outside the wait, such a frame is ignored."""
@@ -204,14 +211,14 @@ class ControllerNode:
             self.estimator_resets += 1
             skipped = 0
         for _ in range(lost - skipped):        # the lost frames' readings, not stepped
-            ctrl.pass_preview(self._reading())
+            ctrl.pass_preview(self._reading(), self._speed())
         for _ in range(skipped):               # carry the prediction across lost frames
-            ctrl.step(None, self._reading())
+            ctrl.step(None, self._reading(), self._speed())
         self.predictions_only += skipped
         v = frame.values
         y = (v["BodyAcc"], v["SuspTravel"], v["TyreDefl"])
         reading = self._reading()
-        step = ctrl.step(y, reading)
+        step = ctrl.step(y, reading, self._speed())
         self._note_preview(index, getattr(ctrl.law, "preview_valid", False))
         self._estimator_ready = True
         if self.mode in (Mode.CONFIGURE, Mode.WAIT) and monitor.valid:
@@ -233,7 +240,8 @@ class ControllerNode:
         event, and said in ControllerStatus (CtrlPreviewValid)."""
         if self._preview_valid and not valid:
             self.preview_lost += 1
-            self.events.append((index, "preview lost: feedback only"))
+            self.events.append((index, f"preview lost ({self.controller.law.preview_why_not()}):"
+                                       " feedback only"))
         elif valid and not self._preview_valid and self.preview_lost:
             self.events.append((index, "preview back"))
         self._preview_valid = valid
@@ -352,6 +360,10 @@ class ControllerNode:
                     "frames": self.preview.frames,
                     "readings_missing": self.preview.readings_missing,
                     "lost": self.preview_lost},
+                "speed": None if self.speed is None else {
+                    "frames": self.speed.frames, "invalid": self.speed.invalid,
+                    "losses": getattr(getattr(self.controller.law, "buffer", None),
+                                      "speed_losses", 0)},
                 "events": self.events, "link": self.link.report()}
 
     def save(self, out) -> None:

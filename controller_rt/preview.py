@@ -10,12 +10,18 @@ comfort LQR's, and the preview gains Kw come from the same solution:
 
     u = -Kx x - sum_j Kw[j] w[k+1+j]
 
-The sensor gives heights a look-ahead distance in front of the wheel; the law keeps them in a
-buffer and differentiates them over 2s+1 samples (a short centred difference, since a raw one
-of a noisy height is mostly noise). A lost sample repeats the last one, so after a dropout the
-feed-forward fades as the held stretch moves through the buffer instead of stepping; with no
-sample at all it is zero and the law is its feedback law exactly. The Kalman filter takes the
-previewed velocity now as a known road input while the buffer holds real samples.
+The sensor gives heights a look-ahead distance in front of the wheel; the law places them on
+the road by the distance driven, which it integrates from the vehicle speed on the bus
+(VehicleSpeed), and reads them back where the wheel will be at its coming steps, so a speed
+change moves the road under the wheel where it is. The horizon is what the look-ahead holds at
+that speed, M(v), and its gains are the first M(v) of one long design (`preview_gains`: the
+optimal finite-preview gains do not depend on the horizon's length). Velocities are centred
+differences over 2s+1 steps (a raw one of a noisy height is mostly noise). A lost sample
+repeats the last one, so after a dropout the feed-forward fades as the held stretch moves
+through the buffer instead of stepping. Without a valid preview (no reading ahead, no valid
+speed for `speed_timeout_s`, a speed below `min_speed_kmh`) the law is its feedback law
+exactly, and the node says so. The Kalman filter takes the previewed velocity now as a known
+road input while the preview is valid.
 """
 from __future__ import annotations
 
@@ -31,14 +37,20 @@ from suspension_hil.config import finite, require
 from suspension_hil.vehicle.model import DiscreteModel, QuarterCarParams
 
 
+SPEED_SOURCES = ("bus", "scenario")
+
+
 @dataclass(frozen=True)
 class PreviewLawConfig:
-    """What the controller assumes of the preview: the sensor's look-ahead and the speed
-    (their ratio is the preview time; a wrong speed is a timing error), the smoothing, and the
-    cost its gains minimise."""
+    """What the controller assumes of the preview: the sensor's look-ahead, where the speed
+    comes from (the VehicleSpeed frame, or the scenario's `speed_kmh`, said as such before a
+    run), the speeds it plans over, the smoothing, and the cost its gains minimise."""
 
     look_ahead_m: float = 3.5
-    speed_kmh: float = 50.0
+    speed_source: str = "bus"
+    speed_kmh: float = 50.0            # with speed_source = "scenario": the speed assumed
+    min_speed_kmh: float = 20.0        # below it the buffer cannot reach the wheel: feedback
+    speed_timeout_s: float = 0.05      # no valid VehicleSpeed for this long: feedback
     smoothing_samples: int = 10        # s: velocities from differences over 2s + 1 samples
     # the cost of both the feedback and the preview gains: the comfort cost with the tyre
     # weighted more (2 -> 3.5), so that the comfort preview buys is not paid in road holding
@@ -47,19 +59,26 @@ class PreviewLawConfig:
 
     def __post_init__(self):
         finite("look_ahead_m", self.look_ahead_m, positive=True)
+        require(self.speed_source in SPEED_SOURCES, "speed_source", self.speed_source,
+                f"one of {', '.join(SPEED_SOURCES)}")
         finite("speed_kmh", self.speed_kmh, positive=True)
+        finite("min_speed_kmh", self.min_speed_kmh, positive=True)
+        finite("speed_timeout_s", self.speed_timeout_s, positive=True)
         require(isinstance(self.smoothing_samples, int) and self.smoothing_samples >= 0,
                 "smoothing_samples", self.smoothing_samples, "must be a non-negative integer")
 
-    def delay_steps(self, dt: float) -> int:
-        """D: the preview time in control steps."""
-        return max(2, round(self.look_ahead_m / (self.speed_kmh / 3.6) / dt))
+    def horizon_at(self, speed_kmh: float, dt: float) -> int:
+        """M(v): the previewed velocities the look-ahead holds at this speed (the sensor's
+        reading of now is the last, less the smoothing window); may be below 1."""
+        ahead = math.floor(self.look_ahead_m / (speed_kmh / 3.6) / dt + 1e-9)   # steps
+        return ahead - 1 - self.smoothing_samples
 
     def horizon(self, dt: float) -> int:
-        """M: the previewed velocities the law plans with."""
-        m = self.delay_steps(dt) - 1 - self.smoothing_samples
+        """The longest horizon, at `min_speed_kmh`: the gains the law is designed with."""
+        m = self.horizon_at(self.min_speed_kmh, dt)
         require(m >= 1, "preview.look_ahead_m", self.look_ahead_m,
-                "gives no preview beyond the smoothing window at this speed and rate")
+                f"gives no preview beyond the smoothing window at {self.min_speed_kmh:g} km/h "
+                "and this rate")
         return m
 
 
@@ -100,30 +119,82 @@ def riccati_residual(d: dict) -> float:
     return float(np.linalg.norm(res) / np.linalg.norm(P))
 
 
+def preview_gains(model: DiscreteModel, params: QuarterCarParams,
+                  weights: design.ComfortWeights, M: int) -> np.ndarray:
+    """Kw (M,) without the augmented Riccati equation: with P, Kx the comfort LQR's and
+    Acl = Ad - Bd Kx, Kw[j] = (R + B'PB)^-1 B' (Acl')^j P Ed. A sample's gain depends on how
+    far ahead it is, not on how far the law looks, so the gains for any horizon up to M are
+    the first ones of these: the speed schedule is a truncation, exact at every speed (the
+    tests check it against preview_design's Riccati solution at the design points)."""
+    Q, R, N = design.comfort_cost(model, params, weights)
+    A, B, E = model.Ad, model.Bd.reshape(-1, 1), model.Ed
+    P = solve_discrete_are(A, B, Q, R, s=N)
+    S = R + B.T @ P @ B
+    Acl = A - B @ np.linalg.solve(S, B.T @ P @ A + N.T)
+    v, Kw = P @ E, np.empty(M)
+    row = np.linalg.solve(S, B.T).ravel()
+    for j in range(M):
+        Kw[j] = row @ v
+        v = Acl.T @ v
+    return Kw
+
+
 class PreviewBuffer:
-    """The previewed heights, newest last, and what the laws take from them.
+    """The previewed heights placed on the road by the distance driven, and what the laws take
+    from them.
 
-    A ring of 2 x size with each sample written twice, so the last `size` samples are always
-    one contiguous slice: a step writes two floats and the feed-forward is two dot products
-    over slices, with no array made or shifted in the loop."""
+    Each cycle the buffer advances the distance x by the speed it has (the last valid
+    VehicleSpeed reading, or a fixed speed) and stores the newest height at x + look-ahead. The
+    law needs the heights the wheel meets at its next steps, x + v dt m: those are interpolated
+    from the stored ones, so a change of speed moves the road under the wheel where it is, not
+    where a fixed time would put it. The horizon is M(v) (`PreviewLawConfig.horizon_at`), at
+    most the design's M. Two rings of twice the size (each sample written twice) keep the
+    stored samples one contiguous, oldest-first slice for the interpolation."""
 
-    def __init__(self, cfg: PreviewLawConfig, dt: float):
-        self.s = cfg.smoothing_samples
-        self.D = cfg.delay_steps(dt)
-        self.M = cfg.horizon(dt)
-        self.size = self.D + self.s + 1
-        self.dt = dt
+    def __init__(self, cfg: PreviewLawConfig, dt: float, fixed_speed_kmh: float | None = None):
+        self.cfg, self.dt, self.s = cfg, dt, cfg.smoothing_samples
+        self.M = cfg.horizon(dt)                    # the longest horizon (at the lowest speed)
+        self.look_ahead = cfg.look_ahead_m
+        # from s steps behind the wheel to the look-ahead, at the lowest speed
+        self.size = math.ceil(cfg.look_ahead_m / (cfg.min_speed_kmh / 3.6) / dt) + self.s + 2
         self._span = (2 * self.s + 1) * dt          # the centred differences' time base
-        self._ring = np.zeros(2 * self.size)
+        self._h = np.zeros(2 * self.size)
+        self._p = np.zeros(2 * self.size)
+        self._m = np.arange(-self.s, self.M + 2 + self.s, dtype=float)
+        self.fixed_speed = None if fixed_speed_kmh is None else fixed_speed_kmh / 3.6
+        self._timeout = max(1, round(cfg.speed_timeout_s / dt))
+        self.x = 0.0                   # the distance driven, as the speed tells it, m
+        self.speed = self.fixed_speed or 0.0      # m/s
+        self._speed_age = 0 if self.fixed_speed else math.inf
+        self.speed_losses = 0          # times the speed went invalid with samples held
         self.reset()
 
     def reset(self) -> None:
-        self.started = False           # no sample yet: no preview
+        self.started = False           # no sample yet (or the speed was lost): no preview
         self.age = math.inf            # steps since the last real sample
         self._pos = 0                  # where the next sample goes (and at +size)
         self._last = 0.0
+        self._last_real_at = -math.inf  # where on the road the last real sample is
+        self._w = None                 # w[k..k+M] for this step, computed on demand
 
-    def push(self, height: float) -> None:
+    @property
+    def speed_valid(self) -> bool:
+        return self._speed_age <= self._timeout and self.speed > 0.0
+
+    def push(self, height: float, speed_kmh: float = math.nan) -> None:
+        """One cycle: the newest speed reading (NaN: none this cycle) and preview height (NaN:
+        none; the last one is held)."""
+        if self.fixed_speed is None:
+            if speed_kmh == speed_kmh:
+                self.speed, self._speed_age = speed_kmh / 3.6, 0
+            else:
+                self._speed_age += 1
+        self._w = None
+        if not self.speed_valid:
+            if self.started:
+                self.speed_losses += 1
+                self.reset()
+            return
         if math.isnan(height):
             if not self.started:
                 self.age += 1
@@ -131,42 +202,69 @@ class PreviewBuffer:
             height = self._last        # the last one held
             self.age += 1
         else:
-            if not self.started:
-                self._ring[:] = height
-                self.started = True
-            self._last = float(height)
-            self.age = 0
-        p, ring = self._pos, self._ring
-        ring[p] = ring[p + self.size] = height
-        self._pos = p + 1 if p + 1 < self.size else 0
+            self._last, self.age = float(height), 0
+        v_dt = self.speed * self.dt
+        if not self.started:           # the road so far: flat at the first height
+            self.started = True
+            back = np.arange(self.size - 1, -1, -1) * v_dt
+            self._p[:self.size] = self._p[self.size:] = self.x + self.look_ahead - back
+            self._h[:] = height
+            self._pos = 0
+        else:
+            self.x += v_dt
+            p, at = self._pos, self.x + self.look_ahead
+            self._h[p] = self._h[p + self.size] = height
+            self._p[p] = self._p[p + self.size] = at
+            self._pos = p + 1 if p + 1 < self.size else 0
+        if self.age == 0:
+            self._last_real_at = self.x + self.look_ahead
+
+    @property
+    def horizon_now(self) -> int:
+        """M(v) at the speed the buffer has, at most the design's M."""
+        return min(self.M, self.cfg.horizon_at(self.speed * 3.6, self.dt))
 
     @property
     def valid(self) -> bool:
-        """Real samples still ahead of the wheel (a held stretch shorter than the preview)."""
-        return self.age < self.D
+        """Real samples still ahead of the wheel, a valid speed, and the road under the wheel
+        still in the buffer (at least `min_speed_kmh`)."""
+        return self.started and self._last_real_at > self.x and self.horizon_now >= 1 \
+            and self._p[self._pos] <= self.x - self.s * self.speed * self.dt
 
-    def _windows(self) -> tuple[int, int]:
-        """Where, in the ring, w[k+1]'s two ends are: lo and hi, M samples each from there."""
-        i0 = self._pos + self.size - self.D
-        return i0 - self.s, i0 + 1 + self.s
+    def why_not(self) -> str:
+        """Why the preview is not valid now, for the node's events."""
+        if not self.speed_valid:
+            return "no valid vehicle speed"
+        if not self.started or self._last_real_at <= self.x:
+            return "no preview reading ahead of the wheel"
+        return f"speed {self.speed * 3.6:.1f} km/h outside the preview's range"
+
+    def _velocities_all(self) -> np.ndarray:
+        """w[k..k+M(v)]: centred differences over 2s + 1 steps of the heights the wheel meets
+        at its coming steps (0 outside the buffer's validity)."""
+        if self._w is None:
+            M = self.horizon_now
+            if not self.started or M < 1:
+                self._w = np.zeros(1)
+                return self._w
+            lo, n = self._pos, self.size
+            q = self.x + self.speed * self.dt * self._m[:M + 2 + 2 * self.s]
+            h = np.interp(q, self._p[lo:lo + n], self._h[lo:lo + n])
+            self._w = (h[2 * self.s + 1:] - h[:-(2 * self.s + 1)]) / self._span
+        return self._w
 
     def velocities(self) -> np.ndarray:
-        """w[k+1..k+M], centred differences over 2s + 1 samples (a new array: for reading the
-        buffer, the laws use weighted_velocity)."""
-        lo, hi = self._windows()
-        ring, M = self._ring, self.M
-        return (ring[hi:hi + M] - ring[lo:lo + M]) / self._span
+        """w[k+1..k+M(v)], the previewed road velocities the law plans with."""
+        return self._velocities_all()[1:]
 
     def weighted_velocity(self, weights: np.ndarray) -> float:
-        """weights . w[k+1..k+M], without forming w: two dot products over the ring."""
-        lo, hi = self._windows()
-        ring, M = self._ring, self.M
-        return float(weights @ ring[hi:hi + M] - weights @ ring[lo:lo + M]) / self._span
+        """weights . w[k+1..k+M(v)], the first M(v) weights."""
+        w = self.velocities()
+        return float(weights[:len(w)] @ w)
 
     def velocity_now(self) -> float:
         """w[k], the road velocity under the wheel over the step being predicted."""
-        i = self._pos + self.size - self.D - 1
-        return float(self._ring[i + 1 + self.s] - self._ring[i - self.s]) / self._span
+        return float(self._velocities_all()[0])
 
 
 class _Preview:
@@ -175,24 +273,30 @@ class _Preview:
     the road ahead keep coming, one per cycle, whatever the estimator does."""
 
     def _init_preview(self, cfg: PreviewLawConfig, dt: float, Kw: np.ndarray):
-        self.buffer = PreviewBuffer(cfg, dt)
+        fixed = cfg.speed_kmh if cfg.speed_source == "scenario" else None
+        self.buffer = PreviewBuffer(cfg, dt, fixed)
         self.Kw = np.asarray(Kw, float)
         require(len(self.Kw) == self.buffer.M, "preview gains", len(self.Kw),
                 f"must be {self.buffer.M} long")
 
-    def push_preview(self, height: float) -> None:
-        self.buffer.push(height)
+    def push_preview(self, height: float, speed_kmh: float = math.nan) -> None:
+        self.buffer.push(height, speed_kmh)
 
     def road_velocity_now(self) -> float | None:
-        """For the Kalman filter's prediction; None without a preview."""
-        return self.buffer.velocity_now() if self.buffer.started else None
+        """For the Kalman filter's prediction; None without a valid preview."""
+        return self.buffer.velocity_now() if self.buffer.valid else None
 
     @property
     def preview_valid(self) -> bool:
-        return self.buffer.started and self.buffer.valid
+        return self.buffer.valid
+
+    def preview_why_not(self) -> str:
+        return self.buffer.why_not()
 
     def feed_forward(self) -> float | None:
-        if not self.buffer.started:
+        """-Kw . w over the horizon at this speed; None (feedback only) while the preview is
+        not valid (no reading ahead, no valid speed, a speed beyond the range)."""
+        if not self.buffer.valid:
             return None
         return -self.buffer.weighted_velocity(self.Kw)
 

@@ -28,7 +28,7 @@ from plant_rt.plant import Plant, PlantConfig, PlantSample
 from plant_rt.run import PlantRun
 from suspension_hil.fmu.model import FmuStepError
 from suspension_hil.can.link import Link, LinkConfig
-from suspension_hil.can.preview import HEIGHTS, SAMPLES, preview_values
+from suspension_hil.can.preview import HEIGHTS, SAMPLES, preview_values, speed_values
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig, percentiles_us
 from suspension_hil.runtime.lifecycle import SENSOR_WAIT, Mode, StopReason
 from suspension_hil.runtime.record import Columns
@@ -189,6 +189,9 @@ class PlantNode(PlantRun):
             # the readings of cycles k..k+3, ahead of SensorFrame k (the DBC's PreviewFrame)
             self.link.send("PreviewFrame", preview_values(self.plant.preview[k:k + SAMPLES],
                                                           self._preview_range))
+        if self.plant.speed_period and k % self.plant.speed_period == 0:
+            # the speed of cycle k, ahead of SensorFrame k (the DBC's VehicleSpeed)
+            self.link.send("VehicleSpeed", speed_values(sample.speed))
         sent = self.link.send("SensorFrame", {"BodyAcc": sample.measured[0],
                                               "SuspTravel": sample.measured[1],
                                               "TyreDefl": sample.measured[2],

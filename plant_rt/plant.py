@@ -19,6 +19,7 @@ from plant_rt.preview import PreviewConfig, preview_heights
 from plant_rt.quarter_car import QuarterCar
 from plant_rt.roads import RoadSpec, parse_road
 from plant_rt.sensors import SensorConfig, Sensors
+from plant_rt.speed import SpeedSensorConfig
 from suspension_hil.vehicle.model import QuarterCarParams, static_tyre_load
 
 
@@ -50,6 +51,7 @@ class PlantConfig:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
     preview: PreviewConfig = field(default_factory=PreviewConfig)   # the road ahead (optional)
+    speed_sensor: SpeedSensorConfig = field(default_factory=SpeedSensorConfig)  # VehicleSpeed
     fmu: str | None = None           # a vehicle FMU in the quarter car's place (fmu.vehicle)
     fmu_start: dict = field(default_factory=dict)    # its start values by variable name
     fmu_variables: FmuVariables = field(default_factory=FmuVariables)   # its names for roles
@@ -82,6 +84,8 @@ class PlantConfig:
         check_profile(self.speed_profile)
         if self.varying_speed:
             self.road_spec(0).heights_at(np.zeros(1))    # a road with a layout in space
+        if self.sends_speed:
+            self.speed_sensor.period_cycles(self.rate_hz)
         b = self.bump_stop
         if b.enabled:
             # The stop's force is held over a step, which is stable while its stiffness 5 cm
@@ -95,6 +99,12 @@ class PlantConfig:
 
     def actual_params(self) -> QuarterCarParams:
         return self.params.with_sprung_mass_scale(self.sprung_mass_scale)
+
+    @property
+    def sends_speed(self) -> bool:
+        """The plant sends VehicleSpeed: as set, else with the preview sensor."""
+        on = self.speed_sensor.enabled
+        return self.preview.enabled if on is None else on
 
     @property
     def varying_speed(self) -> bool:
@@ -123,6 +133,11 @@ def preview_seed(seed: int) -> int:
     return int(np.random.SeedSequence(seed).generate_state(3)[2])
 
 
+def speed_seed(seed: int) -> int:
+    """The speed sensor's seed: the fourth of the same stream."""
+    return int(np.random.SeedSequence(seed).generate_state(4)[3])
+
+
 class PlantSample(NamedTuple):
     """What one plant cycle produced, all at the sampling instant of cycle k."""
 
@@ -133,6 +148,7 @@ class PlantSample(NamedTuple):
     clip_flags: int                         # bit i: sensor channel i clipped in this sample
     tyre_load_ratio: float                  # signed dF / F_static (vehicle.model)
     preview: float = float("nan")           # the preview sensor's road height ahead, m (NaN: none)
+    speed: float = float("nan")             # VehicleSpeed's reading, km/h (NaN: no valid frame)
 
 
 class Plant:
@@ -169,6 +185,13 @@ class Plant:
         if cfg.preview.enabled:
             self.preview = preview_heights(cfg.preview, road, road.speed_mps, self.dt, steps,
                                            preview_seed(seed), self.distance_m).tolist()
+        self.speed_readings = None             # VehicleSpeed's, at its cycles (NaN elsewhere)
+        self.speed_period = 0
+        if cfg.sends_speed:
+            from plant_rt.speed import speed_readings
+            self.speed_period = cfg.speed_sensor.period_cycles(cfg.rate_hz)
+            self.speed_readings = speed_readings(cfg.speed_sensor, self.speed_kmh, cfg.rate_hz,
+                                                 steps, speed_seed(seed)).tolist()
         p = cfg.actual_params()          # the tyre's load from the scenario's car
         self._kt_ct = (p.kt_n_per_m / static_tyre_load(p), p.ct_n_s_per_m / static_tyre_load(p))
         self._unilateral = cfg.tyre_contact == "unilateral"   # its load is never below 0
@@ -190,7 +213,11 @@ class Plant:
         ratio = -(kt * x[2] + ct * (x[3] - w))
         if self._unilateral and ratio < -1.0:
             ratio = -1.0                 # off the road: no load, not a negative one
-        if self.preview is None:
+        if self.preview is None and self.speed_readings is None:
             return PlantSample(measured, y_true, x, force, flags, ratio)
-        ahead = self.preview[min(self.k - 1, len(self.preview) - 1)]
-        return PlantSample(measured, y_true, x, force, flags, ratio, ahead)
+        ahead = speed = float("nan")
+        if self.preview is not None:
+            ahead = self.preview[min(self.k - 1, len(self.preview) - 1)]
+        if self.speed_readings is not None and self.k - 1 < len(self.speed_readings):
+            speed = self.speed_readings[self.k - 1]
+        return PlantSample(measured, y_true, x, force, flags, ratio, ahead, speed)

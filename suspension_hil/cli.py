@@ -104,8 +104,8 @@ def _check_fmu(s) -> None:
 
 
 def _note_preview(command: str, s) -> None:
-    """What a preview law runs on, said before the run: no road ahead, or the speed it times
-    its preview for (the scenario's, since no speed comes over the bus yet)."""
+    """What a preview law runs on, said before the run: no road ahead, the measured speed it
+    places the road by, or the fixed speed it assumes instead (speed_source = "scenario")."""
     from controller_rt.controller import PREVIEW_LAWS
     law = s.controller.law
     if law not in PREVIEW_LAWS:
@@ -114,21 +114,31 @@ def _note_preview(command: str, s) -> None:
         print(f"{command}: note: {law} sees no road ahead ([plant.preview] enabled "
               f"is false): it runs as its feedback law", file=sys.stderr)
         return
-    assumed, driven = s.controller.preview.speed_kmh, s.plant.speed_kmh
+    p = s.controller.preview
+    if p.speed_source == "bus":
+        sensor = s.plant.speed_sensor
+        print(f"{command}: note: {law} places the road ahead by the measured speed "
+              f"(VehicleSpeed every {1e3 * sensor.period_s:g} ms, bias "
+              f"{100 * sensor.bias_fraction:+.1f} %, noise {sensor.noise_std_kmh:g} km/h); "
+              f"below {p.min_speed_kmh:g} km/h or without a valid speed for "
+              f"{1e3 * p.speed_timeout_s:g} ms it runs as its feedback law", file=sys.stderr)
+        return
+    assumed, driven = p.speed_kmh, s.plant.speed_kmh
     if s.plant.varying_speed:
         import numpy as np
         v = s.plant.speeds_kmh(np.linspace(0.0, s.run.duration_s, 201), s.run.duration_s)
         print(f"{command}: note: {law} times its preview for {assumed:g} km/h "
-              f"(controller.preview.speed_kmh) while the plant's speed follows "
-              f"{s.plant.speed_profile} ({v.min():g}-{v.max():g} km/h): no speed comes over the "
-              f"bus yet, so its preview is off in time wherever the two differ", file=sys.stderr)
+              f"(controller.preview.speed_kmh, speed_source = \"scenario\") while the plant's "
+              f"speed follows {s.plant.speed_profile} ({v.min():g}-{v.max():g} km/h): its "
+              f"preview is off in time wherever the two differ", file=sys.stderr)
     elif assumed == driven:
         print(f"{command}: note: {law} times its preview for {assumed:g} km/h, the scenario's "
-              f"speed (plant.speed_kmh)", file=sys.stderr)
+              f"speed (plant.speed_kmh, speed_source = \"scenario\")", file=sys.stderr)
     else:
         print(f"{command}: note: {law} times its preview for {assumed:g} km/h "
-              f"(controller.preview.speed_kmh) while the plant drives {driven:g} km/h: its "
-              f"preview comes {100 * (driven / assumed - 1):+.1f} % off in time", file=sys.stderr)
+              f"(controller.preview.speed_kmh, speed_source = \"scenario\") while the plant "
+              f"drives {driven:g} km/h: its preview comes {100 * (driven / assumed - 1):+.1f} % "
+              f"off in time", file=sys.stderr)
 
 
 def cmd_sim(a: argparse.Namespace) -> int:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-from controller_rt.controller import ControllerConfig
+from controller_rt.controller import PREVIEW_LAWS, ControllerConfig
 from suspension_hil.config import ConfigError, as_dict, build, finite, require
 from suspension_hil.runtime.cycle import TimingConfig
 from suspension_hil.can.faults import FaultRule, parse_rules
@@ -113,12 +113,18 @@ def resolve(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     kalman.setdefault("measurement_std", [c.variance ** 0.5 for c in plant.sensors.channels()])
     kalman.setdefault("tyre_contact", plant.tyre_contact)
     ctrl["kalman"] = kalman      # its speed stays a design point (the road noise it assumes)
-    # the speed a preview law times the road ahead by is the plant's, unless a scenario sets it
-    # apart (a speed-error experiment, which the commands then say), never a silent 50
+    # with speed_source = "scenario", the speed a preview law assumes is the plant's unless a
+    # scenario sets it apart (a speed-error experiment, which the commands then say)
     require(isinstance(ctrl.get("preview", {}), Mapping), "controller.preview",
             ctrl.get("preview"), "must be a table ([controller.preview])")
     ctrl["preview"] = {"speed_kmh": plant.speed_kmh, **(ctrl.get("preview") or {})}
     controller = build(ControllerConfig, ctrl, "controller")
+    if controller.law in PREVIEW_LAWS and plant.preview.enabled \
+            and controller.preview.speed_source == "bus":
+        require(plant.sends_speed, "controller.preview.speed_source", "bus",
+                "needs the VehicleSpeed frame, which [plant.speed_sensor] enabled = false turns "
+                "off: turn it on, or set speed_source = \"scenario\" to assume "
+                f"{controller.preview.speed_kmh:g} km/h")
     if controller.rate_hz != plant.rate_hz:
         raise ConfigError("controller.rate_hz", controller.rate_hz,
                           f"must equal plant.rate_hz ({plant.rate_hz}) in lockstep")

@@ -22,16 +22,18 @@ def test_dlc_beyond_classic_can_is_refused():
 
 def test_contract_load_at_500_kbit():
     load = bus_load(contract_frames(Codec.from_file(SUSPENSION_DBC)), 500_000)
-    # two 8-byte frames at 1 kHz, the preview frame at 250 Hz and two status frames at 10 Hz,
-    # 135 bits each: at most 70 % with the preview, as the preview issue asks
-    assert load["bit_s"] == pytest.approx(135 * (2 * 1000 + 250 + 2 * 10))
-    assert load["load"] == pytest.approx(0.6129) and load["load"] <= 0.70
+    # two 8-byte frames at 1 kHz, the preview frame at 250 Hz, the speed at 100 Hz and two
+    # status frames at 10 Hz, 135 bits each: at most 70 % with the preview and the speed
+    assert load["bit_s"] == pytest.approx(135 * (2 * 1000 + 250 + 100 + 2 * 10))
+    assert load["load"] == pytest.approx(0.6399) and load["load"] <= 0.70
+    assert load["frames"]["VehicleSpeed"]["load"] == pytest.approx(0.027)
     assert load["frames"]["SensorFrame"]["load"] == pytest.approx(0.27)
     assert load["frames"]["PreviewFrame"]["load"] == pytest.approx(0.0675)
 
 
 def test_rates_follow_the_control_rate_when_given():
     frames = contract_frames(Codec.from_file(SUSPENSION_DBC),
-                             {"SensorFrame": 500.0, "ForceCommand": 500.0, "PreviewFrame": 0})
+                             {"SensorFrame": 500.0, "ForceCommand": 500.0, "PreviewFrame": 0,
+                              "VehicleSpeed": 0})
     assert bus_load(frames, 250_000)["load"] == pytest.approx(135 * 1020 / 250_000)
     assert bus_load([CyclicFrame("x", 8, 4000.0)], 500_000)["load"] > 1   # overloaded

@@ -50,6 +50,22 @@ def test_the_sensor_reads_the_road_a_look_ahead_in_front_of_the_wheel():
         [off.cycle(0.0).measured for _ in range(50)]
 
 
+def test_the_speed_schedules_design_points_each_solve_their_riccati_equation():
+    """The law's gains at speed v are the first M(v) of one design at the lowest speed; at each
+    design point that truncation is the augmented problem's own Riccati solution."""
+    from controller_rt.preview import preview_gains
+    p, dt = QuarterCarParams(), 1e-3
+    model = discretise(continuous_model(p), dt)
+    cfg = PreviewLawConfig()
+    longest = preview_gains(model, p, cfg.weights, cfg.horizon(dt))
+    assert len(longest) == cfg.horizon(dt) == cfg.horizon_at(cfg.min_speed_kmh, dt) == 619
+    for speed in (40.0, 50.0, 80.0, 120.0):
+        M = cfg.horizon_at(speed, dt)
+        d = preview_design(model, p, cfg.weights, M)
+        assert riccati_residual(d) < 1e-9, speed
+        np.testing.assert_allclose(longest[:M], d["Kw"], rtol=1e-6, err_msg=str(speed))
+
+
 def test_the_preview_gains_solve_their_riccati_equation():
     from controller_rt import design
     p = QuarterCarParams()
@@ -80,21 +96,71 @@ def test_a_preview_law_without_a_preview_is_its_feedback_law(law, feedback):
 
 def test_a_dropout_fades_the_feed_forward_and_the_filter_keeps_the_last_samples():
     cfg, dt = PreviewLawConfig(), 1e-3
-    buf = PreviewBuffer(cfg, dt)
+    buf = PreviewBuffer(cfg, dt, fixed_speed_kmh=50.0)
     assert not buf.started and not buf.valid
     road = parse_road("iso8608:C", 50.0, 3)
     h = road.heights(np.arange(3000) * dt + 3.5 / road.speed_mps)
     for v in h[:1000]:
         buf.push(v)
     before = buf.velocities().copy()
+    assert len(before) == cfg.horizon_at(50.0, dt) == 241 < buf.M     # M(50 km/h) of M(20)
     for _ in range(40):                                    # ten frames lost
         buf.push(np.nan)
     assert buf.valid and buf.age == 40
-    np.testing.assert_array_equal(buf.velocities()[:-40], before[40:])   # moved on
+    np.testing.assert_allclose(buf.velocities()[:-40], before[40:], atol=1e-9)   # moved on
     assert not buf.velocities()[-(40 - 2 * cfg.smoothing_samples):].any()  # held: flat
-    for _ in range(buf.D):
+    for _ in range(252):                                   # the look-ahead, 3.5 m at 50 km/h
         buf.push(np.nan)
     assert not buf.valid and not buf.velocities().any() and buf.velocity_now() == 0.0
+    assert buf.why_not() == "no preview reading ahead of the wheel"
+
+
+def test_the_road_ahead_is_placed_by_the_distance_the_measured_speed_tells():
+    """On a ramp 30 -> 100 km/h in 12 s (1.6 m/s^2) the feed-forward the buffer gives is the
+    one of the velocities the wheel meets where it will be, to a few per cent (4.2 %: what is
+    left is the horizon's constant speed, 4.6 % alone); the old fixed 50 km/h is 135 % off."""
+    from controller_rt.preview import preview_gains
+    dt, n, L = 1e-3, 12_000, 3.5
+    p = QuarterCarParams()
+    from plant_rt.speed import distance_m, speeds_kmh
+    v = speeds_kmh("ramp:30:100", 50.0, np.arange(n + 400) * dt, n * dt)
+    x = distance_m(v, dt)
+    road = parse_road("iso8608:C", 30.0, 5)
+    cfg = PreviewLawConfig()
+    Kw = preview_gains(discretise(continuous_model(p), dt), p, cfg.weights, cfg.horizon(dt))
+    on_bus, fixed = PreviewBuffer(cfg, dt), PreviewBuffer(cfg, dt, fixed_speed_kmh=50.0)
+    s, ff = cfg.smoothing_samples, {"bus": [], "fixed": [], "truth": []}
+    for k in range(n):
+        height = float(road.heights_at(np.array([x[k] + L]))[0])
+        on_bus.push(height, v[k] if k % 10 == 0 else np.nan)   # VehicleSpeed every 10 ms
+        fixed.push(height)
+        if k > 1000 and k % 10 == 0:
+            j = np.arange(1, on_bus.horizon_now + 1)
+            hx = road.heights_at(np.concatenate((x[k + j + 1 + s], x[k + j - s])))
+            ff["truth"].append(Kw[:len(j)] @ (hx[:len(j)] - hx[len(j):]) / ((2 * s + 1) * dt))
+            ff["bus"].append(on_bus.weighted_velocity(Kw))
+            ff["fixed"].append(fixed.weighted_velocity(Kw))
+    truth = np.array(ff["truth"])
+
+    def error(name):
+        return np.sqrt(np.mean((np.array(ff[name]) - truth) ** 2) / np.mean(truth ** 2))
+    assert on_bus.valid and error("bus") < 0.06, error("bus")
+    assert error("fixed") > 0.3, error("fixed")
+
+
+def test_without_a_valid_speed_the_preview_law_is_its_feedback_law_and_says_why():
+    cfg, dt = PreviewLawConfig(), 1e-3
+    buf = PreviewBuffer(cfg, dt)
+    for k in range(500):
+        buf.push(0.01 * np.sin(k / 50), 50.0 if k % 10 == 0 else np.nan)
+    assert buf.valid
+    for k in range(round(cfg.speed_timeout_s / dt) + 1):         # VehicleSpeed stops
+        buf.push(0.0)
+    assert not buf.valid and not buf.started and buf.speed_losses == 1
+    assert buf.why_not() == "no valid vehicle speed"
+    for k in range(300):                                         # back, but at 15 km/h
+        buf.push(0.0, 15.0 if k % 10 == 0 else np.nan)
+    assert not buf.valid and "outside the preview's range" in buf.why_not()
 
 
 def test_dropouts_degrade_gracefully_no_step_beyond_the_rate_limit():
@@ -132,20 +198,32 @@ def test_a_preview_law_without_a_sensor_says_so_and_bad_settings_are_named(capsy
 def test_the_preview_is_timed_for_the_scenarios_speed_and_a_different_one_is_said(capsys,
                                                                                     tmp_path):
     """`--speed 80` once left the preview laws timed for 50 km/h, silently (ISO B: -11 % Wk
-    at 1.2x tyre load instead of -37 %). The controller's speeds now follow the plant's; one
-    set apart on purpose is kept, and said before the run."""
+    at 1.2x tyre load instead of -37 %). The speed now comes over the bus, and that is said;
+    a fixed speed (speed_source = "scenario") follows the plant's, or one set apart on purpose
+    is kept, and either is said before the run."""
     s = resolve({"plant": {"speed_kmh": 80.0}, "controller": {"law": "lqr-preview"}})
-    assert s.controller.preview.speed_kmh == 80.0
+    assert s.controller.preview.speed_source == "bus" and s.controller.preview.speed_kmh == 80.0
     apart = resolve({"plant": {"speed_kmh": 80.0},
                      "controller": {"law": "lqr-preview", "preview": {"speed_kmh": 50.0}}})
     assert apart.controller.preview.speed_kmh == 50.0
+    (tmp_path / "bus.toml").write_text("[plant.preview]\nenabled = true\n")
+    assert main(["sim", "--scenario", str(tmp_path / "bus.toml"), "--controller", "lqr-preview",
+                 "--duration", "0.2", "--no-trace", "--json", "--speed", "80"]) == 0
+    assert "places the road ahead by the measured speed (VehicleSpeed every 10 ms" \
+        in capsys.readouterr().err
+    with pytest.raises(ConfigError) as err:          # a preview law on the bus needs the frame
+        resolve({"plant": {"preview": {"enabled": True}, "speed_sensor": {"enabled": False}},
+                 "controller": {"law": "lqr-preview"}})
+    assert err.value.field == "controller.preview.speed_source"
     (tmp_path / "s.toml").write_text("[plant.preview]\nenabled = true\n"
-                                     "[controller.preview]\nspeed_kmh = 50.0\n")
+                                     "[controller.preview]\nspeed_kmh = 50.0\n"
+                                     "speed_source = \"scenario\"\n")
     args = ["sim", "--scenario", str(tmp_path / "s.toml"), "--speed", "80", "--controller",
             "lqr-preview", "--duration", "0.2", "--no-trace", "--json"]
     assert main(args) == 0
     err = capsys.readouterr().err
     assert "times its preview for 50 km/h" in err and "drives 80 km/h" in err and "+60.0 %" in err
-    (tmp_path / "plain.toml").write_text("[plant.preview]\nenabled = true\n")
+    (tmp_path / "plain.toml").write_text("[plant.preview]\nenabled = true\n"
+                                         "[controller.preview]\nspeed_source = \"scenario\"\n")
     assert main(["sim", "--scenario", str(tmp_path / "plain.toml")] + args[3:]) == 0
     assert "times its preview for 80 km/h, the scenario's speed" in capsys.readouterr().err

@@ -102,7 +102,8 @@ def test_a_preview_lost_on_the_bus_falls_back_to_feedback_and_says_so_smoothly()
     report = ctrl.report()
     assert report["preview"]["lost"] == 1
     events = [what for _, what in report["events"]]
-    assert events.count("preview lost: feedback only") == 1 and "preview back" in events
+    assert events.count("preview lost (no preview reading ahead of the wheel): feedback only") \
+        == 1 and "preview back" in events
     said = dict(zip(statuses[::2], statuses[1::2]))
     assert said and all(v == 1 for k, v in said.items() if 50 < k < 1000)
     assert any(v == 0 for k, v in said.items() if 1300 < k < 2000)
@@ -123,3 +124,41 @@ def test_the_estimator_restarting_after_lost_sensor_frames_keeps_the_road_ahead(
     assert report["recovered"] == 1 and report["degraded_entered"] == 1
     assert report["preview"]["lost"] == 0
     assert rows(ctrl)["preview_valid"][100:].all()
+
+
+def test_the_speed_frame_round_trips_through_the_codec_and_the_monitor():
+    from suspension_hil.can.preview import SpeedReading, speed_values
+    codec, rx_codec = Codec.from_file(SUSPENSION_DBC), Codec.from_file(SUSPENSION_DBC)
+    assert codec.protected("VehicleSpeed") and codec.message("VehicleSpeed").cycle_time == 10
+    receiver = Receiver(rx_codec, {"VehicleSpeed": 0.01})
+    taken = SpeedReading()
+    for k in range(20):
+        enc = codec.encode("VehicleSpeed", speed_values(math.nan if k == 5 else 50.0 + 0.017 * k))
+        if k == 12:
+            continue                                            # lost on the way
+        frame = receiver.receive(can.Message(arbitration_id=enc.frame_id, data=enc.data,
+                                             is_extended_id=False), 0.01 * k)
+        taken.put(frame.values)
+        got = taken.take()
+        if k == 5:
+            assert math.isnan(got)                              # the sensor had none
+        else:
+            assert got == pytest.approx(50.0 + 0.017 * k, abs=0.005)   # 0.01 km/h
+        assert math.isnan(taken.take())                         # one cycle's reading, once
+    counts = receiver.monitors["VehicleSpeed"].counts
+    assert counts["lost"] == 1 and counts["accepted"] == 19
+    assert taken.frames == 19 and taken.invalid == 1
+    assert not receiver.monitors["VehicleSpeed"].poll(0.25)     # timed out: no speed
+
+
+def test_a_speed_lost_on_the_bus_falls_back_to_feedback_and_says_why():
+    speed_id = Codec.from_file(SUSPENSION_DBC).message("VehicleSpeed").frame_id
+    drop = {"kind": "drop", "ids": [speed_id], "start_s": 1.0, "stop_s": 1.5}
+    plant, ctrl = lockstep(scenario(duration=2.5, faults=[drop], dropout_rate=0.0))
+    report = ctrl.report()
+    assert report["speed"]["frames"] >= 190 and report["speed"]["losses"] == 1
+    events = [what for _, what in report["events"]]
+    assert "preview lost (no valid vehicle speed): feedback only" in events
+    assert "preview back" in events
+    valid = rows(ctrl)["preview_valid"]
+    assert not valid[1100:1450].any() and valid[1700:].all() and valid[100:1000].all()

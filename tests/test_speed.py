@@ -72,3 +72,38 @@ def test_liftoff_per_km_counts_the_distance_a_profile_drives():
     assert m["tyre_liftoff_events"] > 0
     assert m["tyre_liftoff_events_per_km"] == pytest.approx(m["tyre_liftoff_events"] / km,
                                                             rel=1e-3)
+
+
+def test_the_speed_sensor_reads_every_period_with_its_noise_bias_and_resolution():
+    from plant_rt.speed import SpeedSensorConfig, speed_readings
+    true = np.full(20_001, 80.0)
+    cfg = SpeedSensorConfig(noise_std_kmh=0.2, bias_fraction=0.03, dropout_rate=0.1)
+    r = speed_readings(cfg, true, 1000.0, 20_000, seed=4)
+    at = np.arange(0, 20_000, 10)
+    assert np.isnan(np.delete(r, at)).all()                       # only at the frame's cycles
+    got = r[at]
+    lost = np.isnan(got)
+    assert 0.08 < lost.mean() < 0.12                              # marked invalid
+    assert np.mean(got[~lost]) == pytest.approx(80.0 * 1.03, abs=0.03)   # reads 3 % fast
+    assert np.std(got[~lost]) == pytest.approx(0.2, rel=0.1)
+    np.testing.assert_allclose(got[~lost] / 0.01, np.round(got[~lost] / 0.01), atol=1e-6)
+    np.testing.assert_array_equal(speed_readings(cfg, true, 1000.0, 20_000, seed=4), r)  # seeded
+    with pytest.raises(ConfigError) as err:
+        SpeedSensorConfig(period_s=0.0105).period_cycles(1000.0)
+    assert err.value.field == "speed_sensor.period_s"
+    with pytest.raises(ConfigError) as err:
+        resolve({"plant": {"speed_sensor": {"bias_fraction": 0.9}}})
+    assert err.value.field == "plant.speed_sensor.bias_fraction"
+
+
+def test_the_plant_sends_its_speed_with_the_preview_sensor_and_leaves_the_rest_untouched():
+    on = resolve({"plant": {"road": "iso8608:C", "preview": {"enabled": True}}})
+    off = resolve({"plant": {"road": "iso8608:C"}})
+    forced = resolve({"plant": {"road": "iso8608:C", "speed_sensor": {"enabled": True}}})
+    assert on.plant.sends_speed and not off.plant.sends_speed and forced.plant.sends_speed
+    a, b = Plant(forced.plant, 1, 100), Plant(off.plant, 1, 100)
+    sa, sb = [a.cycle(0.0) for _ in range(30)], [b.cycle(0.0) for _ in range(30)]
+    assert [s.measured for s in sa] == [s.measured for s in sb]   # other streams untouched
+    speeds = [s.speed for s in sa]
+    assert [k for k, v in enumerate(speeds) if v == v] == [0, 10, 20]
+    assert speeds[10] == pytest.approx(50.0, abs=0.5)

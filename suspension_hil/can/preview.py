@@ -1,4 +1,5 @@
-"""PreviewFrame: the preview sensor's readings on the bus, four plant cycles to a frame.
+"""PreviewFrame: the preview sensor's readings on the bus, four plant cycles to a frame; and
+VehicleSpeed, the speed they are placed on the road by.
 
 The sensor reads once per plant cycle; a frame per reading would add a third 1-kHz frame and
 take the contract to 81 % of 500 kbit/s. Four 12-bit heights (0.1 mm, +-0.2 m: ISO 8608 B-D
@@ -32,6 +33,35 @@ def preview_readings(values: dict) -> list[float]:
     """The readings of a decoded PreviewFrame, NaN where its valid bit is clear."""
     valid = int(values["PreviewValid"])
     return [values[name] if valid >> i & 1 else math.nan for i, name in enumerate(HEIGHTS)]
+
+
+def speed_values(reading: float) -> dict:
+    """VehicleSpeed's signals from a reading in km/h (NaN: the sensor has none)."""
+    if reading == reading:
+        return {"VehicleSpeed": reading, "SpeedValid": 1}
+    return {"VehicleSpeed": 0.0, "SpeedValid": 0}
+
+
+class SpeedReading:
+    """The controller's side of VehicleSpeed: the reading of the last accepted frame, handed to
+    the next sensor cycle once (NaN at the others), as offline the plant's sample carries it."""
+
+    def __init__(self):
+        self._reading = math.nan
+        self.frames = 0                   # VehicleSpeed frames taken
+        self.invalid = 0                  # of them, frames the sensor marked invalid
+
+    def put(self, values: dict) -> None:
+        self.frames += 1
+        if values["SpeedValid"]:
+            self._reading = float(values["VehicleSpeed"])
+        else:
+            self.invalid += 1
+            self._reading = math.nan
+
+    def take(self) -> float:
+        r, self._reading = self._reading, math.nan
+        return r
 
 
 class PreviewQueue:

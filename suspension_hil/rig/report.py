@@ -104,7 +104,9 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
     frames = contract_frames(Codec.from_file(SUSPENSION_DBC),
                              {"SensorFrame": rate, "ForceCommand": rate,
                               "PreviewFrame": rate / PREVIEW_SAMPLES
-                              if scenario.plant.preview.enabled else 0.0})
+                              if scenario.plant.preview.enabled else 0.0,
+                              "VehicleSpeed": 1.0 / scenario.plant.speed_sensor.period_s
+                              if scenario.plant.sends_speed else 0.0})
     observed = log_counts(out / "can.log")
     metrics["bus"] = {**bus_load(frames, scenario.link.nominal_bitrate),
                       "observed_frames": observed, "logger": logger,
@@ -129,7 +131,7 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
                                                    "fail_safe_released", "events", "cycles")},
             "controller": {k: (ctrl_report or {}).get(k) for k in (
                 "stopped_by", "degraded_entered", "recovered", "events", "frames_answered",
-                "predictions_only", "preview")}}
+                "predictions_only", "preview", "speed")}}
         metrics["lives"] = lives(plant_report, ctrl_report)
         stopped_early = early_stop(plant_report, ctrl_report, rate)
         if stopped_early and not metrics["failure"]:
@@ -354,6 +356,10 @@ def report_md(scenario, m: dict) -> str:
         if preview:
             lines += [f"Preview: {preview['frames']} frames taken, {preview['readings_missing']} "
                       f"cycles without a reading, fell back to feedback {preview['lost']}×.", ""]
+        speed = lc["controller"].get("speed")
+        if speed:
+            lines += [f"Vehicle speed: {speed['frames']} frames taken, {speed['invalid']} marked "
+                      f"invalid, the preview's speed lost {speed['losses']}×.", ""]
     if m.get("faults"):
         injected = {k: sum(v.values()) for k, v in m["faults"].items() if v}
         lines += [f"Faults injected: {injected or 'none'}.", ""]

@@ -90,6 +90,8 @@ def build_controller_node(scenario, bus, clock=time.perf_counter, frame_timestam
     listens = {"SensorFrame": period, "PlantStatus": status_cycle_s(codec, "PlantStatus")}
     if scenario.plant.preview.enabled:            # the plant sends a PreviewFrame every 4th cycle
         listens["PreviewFrame"] = SAMPLES * period
+    if scenario.plant.sends_speed:                # VehicleSpeed every speed_sensor.period_s
+        listens["VehicleSpeed"] = scenario.plant.speed_sensor.period_s
     link = Link(bus, codec, listens,
                 scenario.link.monitor, frame_timestamps, static_payload=("PlantStatus",))
     return ControllerNode(scenario.controller, scenario.link, scenario.timing, link,

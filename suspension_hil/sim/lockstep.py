@@ -40,7 +40,7 @@ def simulate_objects(s: Scenario) -> Trace:
     command = 0.0
     for _ in range(n):
         sample = plant.cycle(command)
-        step = ctrl.step(sample.measured, sample.preview)
+        step = ctrl.step(sample.measured, sample.preview, sample.speed)
         command = step.force
         samples.append(sample)
         steps.append(step)
