@@ -136,3 +136,32 @@ def test_a_can_log_write_that_fails_is_cut_back_to_its_last_whole_line(tmp_path,
     assert len(contents.frames) == 5 and not contents.cut
     assert figures["written"] == 5 and figures["not_written"] == 10
     assert "No space left on device" in figures["failure"]
+
+
+@pytest.mark.unit
+def test_a_preview_law_replays_exactly_from_the_plants_frames_preview_and_speed_included():
+    """The preview laws need the road ahead and the speed as the controller had them: the
+    replay feeds PreviewFrame and VehicleSpeed too (it once fed SensorFrame and PlantStatus
+    only, so a preview law replayed as its feedback law)."""
+    import can
+
+    from suspension_hil.rig.replay import replay
+    from suspension_hil.scenario import resolve
+    from suspension_hil.sim.linked import lockstep
+    s = resolve({"run": {"duration_s": 1.5, "seed": 3},
+                 "plant": {"road": "iso8608:C", "preview": {"enabled": True}},
+                 "controller": {"law": "lqr-preview"}})
+    log: list[can.Message] = []
+
+    def listen(k, bus, plant, ctrl):
+        while (msg := bus.recv(0)) is not None:
+            msg.timestamp = 100.0 + k / s.plant.rate_hz
+            log.append(msg)
+    lockstep(s, inject=listen)
+    ids = {m.arbitration_id for m in log}
+    assert {0x100, 0x101, 0x102, 0x103} <= ids
+    result = replay(log, s)
+    assert result["identical"] >= result["recorded"] - 2 and result["recorded"] >= 1400, \
+        {k: v for k, v in result.items() if not k.endswith("force")}
+    without = replay([m for m in log if m.arbitration_id not in (0x102, 0x103)], s)
+    assert without["identical"] < without["recorded"] // 2         # the law ran blind

@@ -117,7 +117,8 @@ def test_rig_physics_match_hil_sim_on_a_run_with_few_misses(clean_run, tmp_path)
 def test_the_preview_law_over_the_bus_is_within_5_percent_of_its_lockstep_result(tmp_path):
     """fapismc-preview on ISO C with the preview sensor's frame on the bus (the preview issue's
     target): on a quiet run, as above, Wk and force RMS within 5 % of hil sim's; the plant
-    sent a PreviewFrame every fourth cycle and the controller took them all."""
+    sent a PreviewFrame every fourth cycle and VehicleSpeed every tenth, and the controller
+    took them all."""
     path = tmp_path / "preview.toml"
     path.write_text((ROOT / "scenarios" / "preview_iso_c.toml").read_text()
                     + f"\n[link.bus]\nport = {PORT + 5}\n")
@@ -140,7 +141,13 @@ def test_the_preview_law_over_the_bus_is_within_5_percent_of_its_lockstep_result
     assert frames["accepted"] == 2000 and frames["lost"] == 0
     assert ctrl["preview"]["frames"] >= 1995 and ctrl["preview"]["lost"] == 0
     assert m["lifecycle"]["controller"]["preview"] == ctrl["preview"]
-    assert "Preview: " in (out / "report.md").read_text()
+    speed = m["link"]["controller"]["received"]["VehicleSpeed"]
+    assert speed["accepted"] == 800 and speed["lost"] == 0
+    assert m["bus"]["frames"]["VehicleSpeed"]["rate_hz"] == 100.0
+    assert ctrl["speed"]["frames"] >= 795 and ctrl["speed"]["losses"] == 0
+    assert m["lifecycle"]["controller"]["speed"] == ctrl["speed"]
+    report = (out / "report.md").read_text()
+    assert "Preview: " in report and "Vehicle speed: " in report
 
 
 def _quiet(m, streak) -> bool:

@@ -64,11 +64,14 @@ AXES = {
     "road_class": lambda v, _: {"plant": {"road": f"iso8608:{v}"}},
     "road": lambda v, _: {"plant": {"road": str(v)}},
     "speed_kmh": lambda v, _: {"plant": {"speed_kmh": float(v)}},
+    "speed_profile": lambda v, _: {"plant": {"speed_profile": str(v)}},
+    # the speed sensor's scale error (VehicleSpeed reads 1 + bias times the speed)
+    "speed_bias": lambda v, _: {"plant": {"speed_sensor": {"bias_fraction": float(v)}}},
+    "tyre_contact": lambda v, _: {"plant": {"tyre_contact": str(v)}},
     "sprung_mass_scale": lambda v, _: {"plant": {"sprung_mass_scale": float(v)}},
     "tyre_stiffness_scale": lambda v, _: {"plant": {"params": {
         "kt_n_per_m": QuarterCarParams().kt_n_per_m * float(v)}}},
-    # the preview sensor's conditions (README "Road preview"); a speed away from the
-    # controller's assumed one ([controller.preview] speed_kmh) is a preview timing error
+    # the preview sensor's conditions (README "Road preview")
     "preview_noise_m": lambda v, _: {"plant": {"preview": {"noise_std_m": float(v)}}},
     "preview_dropout_rate": lambda v, _: {"plant": {"preview": {"dropout_rate": float(v)}}},
     # the link axes: the offline run goes through the rig's link (and its quantization)
@@ -80,7 +83,7 @@ AXES = {
                                                  "delay_s": float(v) / rate} if v else None),
 }
 # what Monte Carlo can draw
-NUMERIC = ("speed_kmh", "sprung_mass_scale", "tyre_stiffness_scale", "drop_rate",
+NUMERIC = ("speed_kmh", "speed_bias", "sprung_mass_scale", "tyre_stiffness_scale", "drop_rate",
            "burst_drop_rate", "preview_noise_m", "preview_dropout_rate")
 
 

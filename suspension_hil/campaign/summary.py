@@ -17,7 +17,8 @@ from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.signals import METRIC_NAMES
 from suspension_hil.seeds import seeds_note
 
-SUMMARISED = ("body_acc_wk_rms", "tyre_load_ratio_rms", "tyre_unloading_max", "susp_travel_max")
+SUMMARISED = ("body_acc_wk_rms", "tyre_load_ratio_rms", "tyre_unloading_max", "susp_travel_max",
+              "tyre_liftoff_events_per_km")
 
 
 def flat(rows: list[dict], axes: tuple[str, ...]) -> list[dict]:
@@ -68,29 +69,40 @@ def summary_md(name: str, table: list[dict], axes: tuple[str, ...], counts: dict
     for axis in group_by or [None]:
         rows = _slice(table, axis, nominal) if axis else table
         title = f"By controller and {axis}" if axis else "By controller"
-        lines += [f"## {title}", ""] + _table(rows, axis, "controller" in axes) + [""]
+        lines += [f"## {title}", ""] + _table(rows, (axis,) if axis else (),
+                                              "controller" in axes) + [""]
+    if len(group_by) > 1 and not nominal:
+        lines += ["## By controller and condition", "",
+                  "Each combination of the other axes the campaign ran, on its own.", ""]
+        lines += _table(table, tuple(group_by), "controller" in axes) + [""]
     return "\n".join(lines)
 
 
-def _table(rows: list[dict], axis: str | None, has_controller: bool) -> list[str]:
+def _table(rows: list[dict], axes: tuple[str, ...], has_controller: bool) -> list[str]:
+    """One row per controller and value of `axes` (a condition); passive at the same
+    condition is the reference of the "vs passive" columns."""
     groups: dict = defaultdict(list)
     for r in rows:
         groups[(r.get("controller") if has_controller else "—",
-                r.get(axis) if axis else "—")].append(r)
-    passive = {value: mean_ci(r["body_acc_wk_rms"] for r in rs)[0]
+                tuple(r.get(a) for a in axes))].append(r)
+    passive = {value: {m: mean_ci(r.get(m) for r in rs)[0]
+                       for m in ("body_acc_wk_rms", "tyre_load_ratio_rms")}
                for (ctrl, value), rs in groups.items() if ctrl == "passive"}
-    lines = ["| controller | " + (f"{axis} | " if axis else "") + " | ".join(SUMMARISED)
-             + " | Wk vs passive | worst unloading | runs lifting | runs |",
-             "|---|" + ("---|" if axis else "") + "---|" * len(SUMMARISED) + "---|" * 4]
-    for (ctrl, value), rs in sorted(groups.items(), key=lambda kv: (str(kv[0][0]),
-                                                                     _sortable(kv[0][1]))):
-        stats = {m: mean_ci(r[m] for r in rs) for m in SUMMARISED}
+    head = "".join(f"{a} | " for a in axes)
+    lines = ["| controller | " + head + " | ".join(SUMMARISED)
+             + " | Wk vs passive | tyre load vs passive | worst unloading | runs lifting | runs |",
+             "|---|" + "---|" * len(axes) + "---|" * len(SUMMARISED) + "---|" * 5]
+    for (ctrl, value), rs in sorted(groups.items(), key=lambda kv: (
+            str(kv[0][0]), tuple(_sortable(v) for v in kv[0][1]))):
+        stats = {m: mean_ci(r.get(m) for r in rs) for m in SUMMARISED}
         cells = [f"{mean:.4g}" + (f" ± {half:.2g}" if math.isfinite(half) else "")
                  for mean, half in stats.values()]
-        ref, wk = passive.get(value), stats["body_acc_wk_rms"][0]
-        cells.append(f"{100 * (wk / ref - 1):+.1f} %" if ref and ctrl != "passive" else "")
+        ref = passive.get(value) if ctrl != "passive" else None
+        wk, load = stats["body_acc_wk_rms"][0], stats["tyre_load_ratio_rms"][0]
+        cells.append(f"{100 * (wk / ref['body_acc_wk_rms'] - 1):+.1f} %" if ref else "")
+        cells.append(f"×{load / ref['tyre_load_ratio_rms']:.3f}" if ref else "")
         unloading = [r["tyre_unloading_max"] for r in rs]
-        lines.append(f"| {ctrl} | " + (f"{value} | " if axis else "") + " | ".join(cells)
+        lines.append(f"| {ctrl} | " + "".join(f"{v} | " for v in value) + " | ".join(cells)
                      + f" | {max(unloading):.3g} | {sum(u >= 1.0 for u in unloading)} "
                      f"| {len(rs)} |")
     return lines

@@ -1,9 +1,9 @@
 """`hil replay LOG`: a recorded drive fed into a controller, its commands against the recorded.
 
-The plant's frames of a recorded run (SensorFrame, PlantStatus: what the controller received)
-go, with their recorded timestamps, into the controller node itself (`controller_rt.node`, on
-python-can's virtual bus, its clock set to each frame's time, its timers ticked every period
-between frames), as fast as possible or at the recorded pace. The commands it sends are
+The plant's frames of a recorded run (SensorFrame, PreviewFrame, VehicleSpeed, PlantStatus:
+what the controller received) go, with their recorded timestamps, into the controller node
+itself (`controller_rt.node`, on python-can's virtual bus, its clock set to each frame's time,
+its timers ticked every period between frames), as fast as possible or at the recorded pace. The commands it sends are
 compared one by one with the ForceCommands of the log: the same controller gives the recorded
 commands back exactly; a changed one shows where and by how much it differs. A controller
 change can so be checked against a recorded drive without a plant.
@@ -29,7 +29,8 @@ from suspension_hil.config import ConfigError
 from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.runtime.lifecycle import Mode
 
-PLANT_IDS = (0x100, 0x200)                    # SensorFrame, PlantStatus: what the plant sends
+# SensorFrame, PreviewFrame, VehicleSpeed, PlantStatus: what the plant sends
+PLANT_IDS = (0x100, 0x102, 0x103, 0x200)
 COMMAND_ID = 0x101
 
 
