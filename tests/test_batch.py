@@ -25,6 +25,9 @@ POINTS = [point(law, seed, sprung_mass_scale=scale, **HARSH)
           for law, seed, scale in [("passive", 1, 1.0), ("lqr", 2, 1.3), ("lqr-comfort", 3, 0.8),
                                    ("skyhook", 1, 1.1), ("fapismc-paper", 2, 1.0),
                                    ("fapismc-designed", 3, 1.25), ("fapismc-designed", 4, 0.7)]]
+# a speed profile: the road laid out in space, lift-off per km over the distance driven (the
+# batch's metrics once failed on it: its records carry no time)
+POINTS.append(point("lqr-comfort", 8, speed_profile="ramp:40:90", **HARSH))
 POINTS.append(point("lqr-comfort", 5, tyre_contact="unilateral", **HARSH))   # wheels that fly
 # the filter's own tyre lets its wheel fly, and the sliding law anchors anew in flight and at
 # its limit (laws.Fapismc's anti-windup)

@@ -53,6 +53,7 @@ class FrontPoint:
     travel_max: float
     unloading_max: float
     seeds_lifting: int
+    liftoff_per_km: float = 0.0         # flights per km, the mean over the seeds
 
     @property
     def admissible(self) -> bool:
@@ -86,7 +87,8 @@ def _pool(rows: list[dict]) -> dict:
     return {"wk_rms": rms("body_acc_wk_rms"), "tyre_rms": rms("tyre_load_ratio_rms"),
             "travel_max": max(x["susp_travel_max"] for x in m),
             "unloading_max": max(x["tyre_unloading_max"] for x in m),
-            "seeds_lifting": sum(x["tyre_unloading_max"] >= 1.0 for x in m)}
+            "seeds_lifting": sum(x["tyre_unloading_max"] >= 1.0 for x in m),
+            "liftoff_per_km": sum(x["tyre_liftoff_events_per_km"] for x in m) / len(m)}
 
 
 def compute(roads=ROADS, seeds=(1, 2, 3, 4, 5), duration_s=60.0, speed_kmh=50.0,
@@ -134,13 +136,16 @@ def report_lines(points: list[FrontPoint], roads, seeds, duration_s) -> list[str
         f"{duration_s:g} s on ISO 8608 {', '.join(roads)} at 50 km/h, seeds pooled (RMS over "
         "all samples; worst travel and unloading of any seed). The preview laws see the road "
         "3.5 m ahead with 2 mm RMS noise and 10 % of the sensor's frames lost. Admissible: "
-        "travel ≤ 0.08 m and the wheel never lifting (lift-off margin 1 − unloading > 0). "
+        "travel ≤ 0.08 m and the wheel never lifting (lift-off margin 1 − unloading > 0); "
+        "lift-off per km is the mean over the seeds of the flights per km driven (a rate a run's "
+        "length does not change, where the peak unloading grows with it). "
         "`suspension_hil/reports/fronts.py`.", "", f"Seeds: {seeds_note(seeds)}.", ""]
     for road in roads:
         passive = by(points, road, "passive")[0]
         lines += [f"### ISO 8608 {road}: the best of each family at tyre-load RMS ≤ passive's", "",
                   f"Passive: Wk {passive.wk_rms:.3f} m/s², tyre-load RMS {passive.tyre_rms:.3f}, "
-                  f"lift-off margin {_lift(passive)}, travel {passive.travel_max:.3f} m.", "",
+                  f"lift-off margin {_lift(passive)}, lift-off {passive.liftoff_per_km:.2f} per km, "
+                  f"travel {passive.travel_max:.3f} m.", "",
                   "| family | best at tyre load ≤ passive | Wk vs passive | lift-off margin | "
                   "travel max m | best of them also admissible | Wk vs passive |",
                   "|---|---|---|---|---|---|---|"]
@@ -157,7 +162,8 @@ def report_lines(points: list[FrontPoint], roads, seeds, duration_s) -> list[str
         lines += ["", f"Every point on ISO 8608 {road} (* on its family's front, ✗ not "
                   "admissible):", "",
                   "| family | point | Wk RMS m/s² | vs passive | tyre-load RMS (× passive) | "
-                  "lift-off margin | travel max m |", "|---|---|---|---|---|---|---|"]
+                  "lift-off margin | lift-off per km | travel max m |",
+                  "|---|---|---|---|---|---|---|---|"]
         for family in dict.fromkeys(p.family for p in by(points, road)):
             fam = by(points, road, family)
             on = set(map(id, front(fam)))
@@ -180,7 +186,7 @@ def _pct(p: FrontPoint, passive: FrontPoint) -> str:
 def _row(p: FrontPoint, passive: FrontPoint, family: str, mark: str = "") -> str:
     return (f"| {family} | {p.label}{mark} | {p.wk_rms:.3f} | {_pct(p, passive)} | "
             f"{p.tyre_rms:.3f} (×{p.tyre_rms / passive.tyre_rms:.2f}) | {_lift(p)} | "
-            f"{p.travel_max:.3f} |")
+            f"{p.liftoff_per_km:.2f} | {p.travel_max:.3f} |")
 
 
 def to_json(points: list[FrontPoint]) -> list[dict]:

@@ -13,6 +13,7 @@ import numpy as np
 from controller_rt import design
 from controller_rt.controller import FEEDBACK_LAWS as LAWS, PAPER_ALPHA1
 from suspension_hil.reports import fronts, plots
+from suspension_hil.seeds import HELD_OUT_SEEDS
 from suspension_hil.sim.metrics import error_criteria, scenario_metrics
 from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.scenario import Scenario, resolve
@@ -219,7 +220,8 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
         lines.append(f"| {name} | {100 * (1 - m['body_acc_wk_rms'] / ref):.1f} % | "
                      f"{'yes' if m['susp_travel_max'] <= 0.08 else 'no'} | "
                      f"{'yes' if m['tyre_unloading_max'] < 1 else 'no'} |")
-    front_seeds, front_s = ((1,), 2.0) if quick else ((1, 2, 3, 4, 5), 60.0)
+    # held-out seeds (suspension_hil.seeds): the preview laws' tyre weight was tuned on 1-5
+    front_seeds, front_s = ((11,), 2.0) if quick else (HELD_OUT_SEEDS, 20.0)
     fams = fronts.families((1.0, 3.5), (2500.0,)) if quick else fronts.families()
     front_points = fronts.compute(fronts.ROADS, front_seeds, front_s, fams=fams,
                                   tyre_contact="linear")     # the paper's tyre (gap 13)

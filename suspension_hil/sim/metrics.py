@@ -89,7 +89,7 @@ def scenario_metrics(trace, scenario) -> dict[str, float]:
     speed = plant.speed_kmh
     if plant.varying_speed:
         from plant_rt.speed import distance_m
-        n, dt = len(trace.t), 1.0 / plant.rate_hz
+        n, dt = scenario.steps, 1.0 / plant.rate_hz      # a batch's records have no time
         t = np.arange(n + 1) * dt
         speed = distance_m(plant.speeds_kmh(t, scenario.steps * dt), dt)[-1] / (n * dt) * 3.6
     return physical_metrics(trace, plant.rate_hz, speed)
