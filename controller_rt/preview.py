@@ -53,9 +53,12 @@ class PreviewLawConfig:
     speed_timeout_s: float = 0.05      # no valid VehicleSpeed for this long: feedback
     smoothing_samples: int = 10        # s: velocities from differences over 2s + 1 samples
     # the cost of both the feedback and the preview gains: the comfort cost with the tyre
-    # weighted more (2 -> 3.5), so that the comfort preview buys is not paid in road holding
+    # weighted more (2 -> 4), so that the comfort preview buys is not paid in road holding.
+    # Tuned on seeds 1-5 only (suspension_hil.seeds): the largest weight at which
+    # fapismc-preview keeps Wk >= 41 % below passive there (ISO C, 50 km/h, 60 s: 3.5 gave
+    # -42.8 % with the worst unloading 0.99, 4 gives -41.6 % at 0.95, 4.5 -40.5 % at 0.92)
     weights: design.ComfortWeights = field(
-        default_factory=lambda: design.ComfortWeights(w_tyre=3.5))
+        default_factory=lambda: design.ComfortWeights(w_tyre=4.0))
 
     def __post_init__(self):
         finite("look_ahead_m", self.look_ahead_m, positive=True)

@@ -28,13 +28,15 @@ def test_the_front_keeps_the_admissible_points_nothing_beats_in_both():
 
 def test_seeds_are_pooled_as_rms_over_all_samples_and_the_worst_seed():
     rows = [{"metrics": {"body_acc_wk_rms": 3.0, "tyre_load_ratio_rms": 0.1,
-                         "susp_travel_max": 0.02, "tyre_unloading_max": 0.7}},
+                         "susp_travel_max": 0.02, "tyre_unloading_max": 0.7,
+                         "tyre_liftoff_events_per_km": 0.0}},
             {"metrics": {"body_acc_wk_rms": 4.0, "tyre_load_ratio_rms": 0.2,
-                         "susp_travel_max": 0.05, "tyre_unloading_max": 1.1}}]
+                         "susp_travel_max": 0.05, "tyre_unloading_max": 1.1,
+                         "tyre_liftoff_events_per_km": 3.0}}]
     pooled = _pool(rows)
     assert pooled["wk_rms"] == pytest.approx(math.sqrt(12.5))
     assert pooled["travel_max"] == 0.05 and pooled["unloading_max"] == 1.1
-    assert pooled["seeds_lifting"] == 1
+    assert pooled["seeds_lifting"] == 1 and pooled["liftoff_per_km"] == 1.5   # the seeds' mean
 
 
 def test_every_family_sweeps_points_that_resolve():

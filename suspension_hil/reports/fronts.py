@@ -21,7 +21,7 @@ from suspension_hil.seeds import seeds_note
 
 TRAVEL_LIMIT_M = 0.08
 ROADS = ("B", "C", "D")
-TYRE_WEIGHTS = (0.5, 1.0, 2.0, 3.5, 6.0, 10.0, 20.0, 50.0)
+TYRE_WEIGHTS = (0.5, 1.0, 2.0, 4.0, 6.0, 10.0, 20.0, 50.0)   # 4: the preview laws'
 SKYHOOK_C = (500.0, 1000.0, 2500.0, 5000.0, 10000.0)
 
 

@@ -221,8 +221,8 @@ def reproduce(out: Path, seed: int = 1, quick: bool = False) -> Path:
                      f"{'yes' if m['susp_travel_max'] <= 0.08 else 'no'} | "
                      f"{'yes' if m['tyre_unloading_max'] < 1 else 'no'} |")
     # held-out seeds (suspension_hil.seeds): the preview laws' tyre weight was tuned on 1-5
-    front_seeds, front_s = ((11,), 2.0) if quick else (HELD_OUT_SEEDS, 20.0)
-    fams = fronts.families((1.0, 3.5), (2500.0,)) if quick else fronts.families()
+    front_seeds, front_s = ((11,), 2.0) if quick else (HELD_OUT_SEEDS, 15.0)
+    fams = fronts.families((1.0, 4.0), (2500.0,)) if quick else fronts.families()
     front_points = fronts.compute(fronts.ROADS, front_seeds, front_s, fams=fams,
                                   tyre_contact="linear")     # the paper's tyre (gap 13)
     plots.fronts(front_points, fronts.ROADS, fig / "fig12_fronts.png")
