@@ -388,6 +388,31 @@ def test_a_sender_whose_content_stands_still_is_not_taken_for_a_replay_after_los
     assert monitor.counts["second_sender"] == 1
 
 
+def test_a_command_back_at_the_same_force_after_15_frames_is_no_replay_after_a_corruption():
+    """Seen in the shipped fault campaign: a commanding law's force came back to the same
+    0.2 N 15 frames later, so that frame equalled the one accepted 15 counts back, counter and
+    echo included; the frame before it was corrupted (a CRC error), so the counter moved by 2,
+    and the monitor called a genuine command a replay: "compromised: second sender". It comes
+    in turn (two cycles after the last accepted frame), so it is new; a replay right after a
+    frame is still one."""
+    codec, rx_codec = Codec.from_file(SUSPENSION_DBC), Codec.from_file(SUSPENSION_DBC)
+    monitor = Receiver(rx_codec, {"ForceCommand": CYCLE}).monitors["ForceCommand"]
+    sent = []
+    for k in range(40):
+        force = -117.4 if k in (20, 35) else 10.0 * k
+        enc = codec.encode("ForceCommand", {"Force": force, "CmdEchoCounter": k % 15})
+        sent.append(enc)
+        data = enc.data if k != 34 else bytes([enc.data[0] ^ 0x10]) + enc.data[1:]   # bad CRC
+        monitor.on_frame(rx_codec.decode(enc.frame_id, data), data, k * CYCLE)
+    assert sent[35].data == sent[20].data                      # the same bytes, 15 counts on
+    assert monitor.counts["second_sender"] == 0 and monitor.counts["bad_crc"] == 1
+    assert monitor.counts["accepted"] == 39
+    old = sent[38]                                             # a replay right after frame 39
+    t = 39 * CYCLE + 1e-5
+    assert not monitor.on_frame(rx_codec.decode(old.frame_id, old.data), old.data, t, arrival=t)
+    assert monitor.counts["second_sender"] + monitor.counts["stale"] == 1
+
+
 def test_max_frames_limits_a_rule_to_a_burst_of_that_many_frames():
     link = Link([FaultRule("drop", ids=(SENSOR,), start_s=0.1, stop_s=0.5, max_frames=12)]).run(600)
     assert link.injected("drop") == 12

@@ -24,6 +24,7 @@ pytestmark = pytest.mark.rig
 
 MISS_BOUND = 0.02         # rig vs hil sim is compared only on a run with fewer misses than this
 MISS_STREAK = 5           # and none longer in a row than the monitor's 5-cycle timeout
+QUIET_TRIES = 5           # runs tried for a quiet one: this host stalls for seconds at times
 TOLERANCE = 0.10          # and then agrees within this (relative), whatever the machine
 EARLY = 2                 # cycles a frame may come early (suspension_hil.can.monitor._EARLY)
 
@@ -97,10 +98,11 @@ def test_rig_physics_match_hil_sim_on_a_run_with_few_misses(clean_run, tmp_path)
     """On a quiet run: fewer misses than MISS_BOUND and none in a row of more than
     MISS_STREAK (a stall of a few tens of ms while the 0.18-s bump passes changes the force's
     RMS by tens of per cent; seen once in CI at 0.2 % misses). A shared machine has loaded
-    minutes: the clean run, then up to two more, until one is quiet; the test says if none was."""
+    minutes: the clean run, then up to QUIET_TRIES - 1 more, until one is quiet; the test says
+    if none was."""
     out, m = clean_run
     tries = [(m, _longest_miss_streak(out))]
-    while not _quiet(*tries[-1]) and len(tries) < 3:
+    while not _quiet(*tries[-1]) and len(tries) < QUIET_TRIES:
         r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path)), "--no-trace",
                      name=f"try{len(tries)}")
         assert r.returncode == 0, r.stderr
@@ -123,7 +125,7 @@ def test_the_preview_law_over_the_bus_is_within_5_percent_of_its_lockstep_result
     path.write_text((ROOT / "scenarios" / "preview_iso_c.toml").read_text()
                     + f"\n[link.bus]\nport = {PORT + 5}\n")
     tries = []
-    while not tries or (not _quiet(*tries[-1][:2]) and len(tries) < 3):
+    while not tries or (not _quiet(*tries[-1][:2]) and len(tries) < QUIET_TRIES):
         r, out = rig(tmp_path, "--scenario", str(path), "--no-trace", "--duration", "8",
                      name=f"try{len(tries)}")
         assert r.returncode == 0, r.stderr

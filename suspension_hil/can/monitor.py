@@ -192,7 +192,8 @@ class MessageMonitor:
             else:
                 self._fault("stale")
             return False
-        if gap != 1 and self.payload_varies and self._replayed(data):
+        if gap != 1 and self.payload_varies and self._replayed(data) \
+                and not self._in_turn(gap, arrival):
             # a payload accepted lately, back out of turn: a replay, which one sender never sends
             self._fault("second_sender")
             return False
@@ -257,6 +258,14 @@ class MessageMonitor:
         content = data[E2E_BYTES:]
         return (any(d == data for _, d in self._recent)
                 and sum(d[E2E_BYTES:] == content for _, d in self._recent) == 1)
+
+    def _in_turn(self, gap: int, arrival: float) -> bool:
+        """Whether a frame `gap` counts on came when one that many frames later would: at
+        least gap - 1 cycles after the last accepted one. A genuine frame whose content
+        happens to equal the one 15 counts back (a force back at the same 0.2 N after 15 ms)
+        comes so after the frames between were lost or corrupted; a replay of an accepted
+        frame comes out of turn, right after the frame it follows."""
+        return arrival - self._last_arrival >= (gap - 1) * self.cycle_s
 
     def _seen_before(self, index: int, data: bytes) -> bool:
         """Whether a frame judged by time to be from the past can be: one counted lost (late),
