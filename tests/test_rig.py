@@ -120,13 +120,14 @@ def test_the_preview_law_over_the_bus_is_within_5_percent_of_its_lockstep_result
     """fapismc-preview on ISO C with the preview sensor's frame on the bus (the preview issue's
     target): on a quiet run, as above, Wk and force RMS within 5 % of hil sim's; the plant
     sent a PreviewFrame every fourth cycle and VehicleSpeed every tenth, and the controller
-    took them all."""
+    took them all. 4 s runs: on this shared host 10-ms stalls came a few times in every 8 s
+    (seen in CI, five 8-s runs in a row with streaks of 9-13 missed cycles)."""
     path = tmp_path / "preview.toml"
     path.write_text((ROOT / "scenarios" / "preview_iso_c.toml").read_text()
                     + f"\n[link.bus]\nport = {PORT + 5}\n")
     tries = []
     while not tries or (not _quiet(*tries[-1][:2]) and len(tries) < QUIET_TRIES):
-        r, out = rig(tmp_path, "--scenario", str(path), "--no-trace", "--duration", "8",
+        r, out = rig(tmp_path, "--scenario", str(path), "--no-trace", "--duration", "4",
                      name=f"try{len(tries)}")
         assert r.returncode == 0, r.stderr
         tries.append((json.loads((out / "metrics.json").read_text()), _longest_miss_streak(out),
@@ -140,13 +141,13 @@ def test_the_preview_law_over_the_bus_is_within_5_percent_of_its_lockstep_result
     assert m["bus"]["frames"]["PreviewFrame"]["rate_hz"] == 250.0 and m["bus"]["load"] <= 0.70
     ctrl = json.loads((out / "controller.json").read_text())
     frames = m["link"]["controller"]["received"]["PreviewFrame"]
-    assert frames["accepted"] == 2000 and frames["lost"] == 0
-    assert ctrl["preview"]["frames"] >= 1995 and ctrl["preview"]["lost"] == 0
+    assert frames["accepted"] == 1000 and frames["lost"] == 0
+    assert ctrl["preview"]["frames"] >= 995 and ctrl["preview"]["lost"] == 0
     assert m["lifecycle"]["controller"]["preview"] == ctrl["preview"]
     speed = m["link"]["controller"]["received"]["VehicleSpeed"]
-    assert speed["accepted"] == 800 and speed["lost"] == 0
+    assert speed["accepted"] == 400 and speed["lost"] == 0
     assert m["bus"]["frames"]["VehicleSpeed"]["rate_hz"] == 100.0
-    assert ctrl["speed"]["frames"] >= 795 and ctrl["speed"]["losses"] == 0
+    assert ctrl["speed"]["frames"] >= 395 and ctrl["speed"]["losses"] == 0
     assert m["lifecycle"]["controller"]["speed"] == ctrl["speed"]
     report = (out / "report.md").read_text()
     assert "Preview: " in report and "Vehicle speed: " in report
