@@ -100,8 +100,9 @@ def augmented_system(model: DiscreteModel, M: int) -> tuple[np.ndarray, np.ndarr
 def preview_design(model: DiscreteModel, params: QuarterCarParams,
                    weights: design.ComfortWeights, M: int) -> dict:
     """The augmented problem and its solution: Az, Bz, Qz, Rz, Nz, P, the full gain and the
-    preview gains Kw (M,). Kx is taken from comfort_lqr_gain, which the solution's x block
-    reproduces (tests check both that and the Riccati residual)."""
+    preview gains Kw (M,). The laws use `preview_gains` (the same gains without a 4 + M state
+    Riccati equation); this is the reference the tests hold it to, with the Riccati residual
+    and the x block equal to comfort_lqr_gain's."""
     Q, R, N = design.comfort_cost(model, params, weights)
     n = len(model.Bd)
     A, B = augmented_system(model, M)
