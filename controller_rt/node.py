@@ -314,7 +314,8 @@ class ControllerNode:
     def run(self) -> dict:
         t = self.timing
         self.rt_report = realtime_setup("controller", t.controller, mlockall=t.mlockall,
-                                        timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze)
+                                        timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze,
+                                        idle=t.idle)
         self.mode = Mode.WAIT
         self._running = self.stopped_by is None      # a stop before the run is kept
         self.discarded_before_ready = self.link.discard_waiting()

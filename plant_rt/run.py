@@ -27,7 +27,8 @@ class PlantRun:
         node started (an ECU already sending: a backlog its socket overflowed on is no loss)."""
         t = self.timing
         self.rt_report = realtime_setup("plant", t.plant, mlockall=t.mlockall,
-                                        timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze)
+                                        timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze,
+                                        idle=t.idle)
         self.discarded_before_ready = self.link.discard_waiting()
 
     def timed_run(self) -> dict:

@@ -3,11 +3,13 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from suspension_hil.config import ConfigError, build
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig
+from tests.helpers.rig import wait_for
 
 
 class Clock:
@@ -82,6 +84,7 @@ def test_statistics_are_percentiles_of_what_happened():
                                           ({"controller": {"rt_priority": 120}},
                                            "timing.controller.rt_priority"),
                                           ({"rt_priority": 10}, "timing.rt_priority"),
+                                          ({"idle": "spin"}, "timing.idle"),
                                           ({"spin_us": -1.0}, "timing.spin_us")])
 def test_bad_timing_is_rejected(entry, field):
     with pytest.raises(ConfigError) as err:
@@ -95,7 +98,8 @@ def _setup_in_a_child(node: str, timing: str = "TimingConfig()", user: int | Non
             "from suspension_hil.runtime.realtime import NodeRealtime, realtime_setup; "
             + (f"os.setuid({user}); " if user is not None else "")
             + f"t = {timing}; print(json.dumps(realtime_setup({node!r}, t.{node}, "
-            "mlockall=t.mlockall, timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze)))")
+            "mlockall=t.mlockall, timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze, "
+            "idle=t.idle)))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
@@ -125,3 +129,70 @@ def test_where_nothing_is_granted_the_node_is_told_why_and_goes_on():
     report = _setup_in_a_child("plant", user=65534)          # nobody: no CAP_SYS_NICE
     assert not report["sched_fifo"]
     assert any("SCHED_FIFO 50 refused" in n for n in report["notes"]), report
+
+
+def _pollers_of(pid: int) -> list[int]:
+    """The live children of `pid` (its idle pollers)."""
+    kids = []
+    for entry in Path("/proc").iterdir():
+        try:
+            if entry.name.isdigit() and int((entry / "stat").read_text().rsplit(")", 1)[1]
+                                            .split()[1]) == pid:
+                kids.append(int(entry.name))
+        except (OSError, IndexError):
+            pass
+    return kids
+
+
+@pytest.mark.rig
+@pytest.mark.parametrize("ending", ["exit", "kill"])
+def test_an_idle_poller_spins_on_each_node_cpu_at_sched_idle_and_ends_with_its_node(ending):
+    """idle = "poll": one SCHED_IDLE process per CPU of the node, pinned there, while the node
+    lives; gone when the node exits (atexit) and when it is killed (PR_SET_PDEATHSIG)."""
+    code = ("import json, sys; from suspension_hil.runtime.realtime import NodeRealtime, "
+            "realtime_setup; print(json.dumps(realtime_setup('plant', NodeRealtime(0, None), "
+            "mlockall=False, gc_freeze=False, idle='poll')), flush=True); sys.stdin.readline()")
+    node = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        report = json.loads(node.stdout.readline())
+        assert report["idle"] == {"mode": "poll", "cpus": report["affinity"]}, report
+
+        def settled():                          # each poller pinned and at SCHED_IDLE
+            pollers = _pollers_of(node.pid)
+            return (len(pollers) == len(report["affinity"])
+                    and {os.sched_getscheduler(p) for p in pollers} == {os.SCHED_IDLE}
+                    and sorted(c for p in pollers for c in os.sched_getaffinity(p))
+                    == report["affinity"])
+        assert wait_for(settled, 10), [(p, os.sched_getscheduler(p), os.sched_getaffinity(p))
+                                       for p in _pollers_of(node.pid)]
+        pollers = _pollers_of(node.pid)
+    finally:
+        if ending == "kill":
+            node.kill()
+        else:
+            node.stdin.close()
+        node.wait(30)
+    assert wait_for(lambda: not any(Path(f"/proc/{p}").exists() and
+                                    "Z" not in Path(f"/proc/{p}/stat").read_text().split()[2]
+                                    for p in pollers), 10), pollers
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("mode, expected", [("os", {"mode": "os"}),
+                                            ("shallow", {"mode": "shallow",
+                                                         "cpu_dma_latency_us": 0})])
+def test_the_other_idle_modes_start_no_poller_and_say_what_they_got(mode, expected):
+    code = ("import json, sys; from suspension_hil.runtime.realtime import NodeRealtime, "
+            "realtime_setup; print(json.dumps(realtime_setup('plant', NodeRealtime(0, ()), "
+            f"mlockall=False, gc_freeze=False, idle={mode!r})), flush=True); sys.stdin.readline()")
+    node = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        report = json.loads(node.stdout.readline())
+        assert _pollers_of(node.pid) == []
+    finally:
+        node.stdin.close()
+        node.wait(30)
+    refused = any("cpu_dma_latency refused" in n for n in report["notes"])
+    assert report["idle"] == (expected if not refused else {"mode": "os"}), report

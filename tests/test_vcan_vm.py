@@ -30,8 +30,10 @@ def vm(tmp_path_factory):
     subprocess.run(["git", "init", "-q", str(share)], check=True)   # its files must stay ignored
     hil = Path(sys.prefix) / "bin" / "hil"
     # the emulated machine starts Python ~13x slower (more when the host is loaded): the nodes
-    # get minutes to come up and meet, then run in real time
-    (share / "slow_start.toml").write_text("[link]\nstartup_timeout_s = 900\npeer_timeout_s = 300\n")
+    # get minutes to come up and meet, then run in real time; their emulated CPUs halt when
+    # idle (an idle poller in the guest would keep a host core busy emulating it for nothing)
+    (share / "slow_start.toml").write_text("[link]\nstartup_timeout_s = 900\npeer_timeout_s = 300\n"
+                                           "[timing]\nidle = \"os\"\n")
     # the example's FMU plant on chassis.dbc; its messages at the VM's 50 Hz, not the DBC's 1 ms
     fmu = build_fmu(quarter_car_spec(), share / "quarter_car.fmu", "2.0")
     (share / "map.toml").write_text(

@@ -1,8 +1,8 @@
 """The machine's own floor, measured with the rig's real-time settings, for `hil bench --rig`.
 
 - `cyclic`: a cyclictest-like loop: the plant's periodic loop (sleep, then spin) with no work,
-  at the plant's SCHED_FIFO priority, CPU, locked memory and timer slack. Its wake-up lateness
-  is what the scheduler alone costs.
+  at the plant's SCHED_FIFO priority, CPU, locked memory and timer slack, its CPU idling as
+  `--idle` says (`timing.idle`). Its wake-up lateness is what the scheduler alone costs.
 - `pingpong`: two processes with the plant's and the controller's settings exchange an 8-byte
   datagram each cycle over plain UDP sockets on the rig's own interface-local groups, the
   "plant" on its periodic loop, the "controller" answering at once, each busy-polling where the
@@ -28,19 +28,20 @@ import numpy as np
 from suspension_hil.can.bus import LOOPBACK_GROUP
 from suspension_hil.can.lean import group_of, multicast_interface
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig, percentiles_us
-from suspension_hil.runtime.realtime import realtime_setup
+from suspension_hil.runtime.realtime import IDLE_MODES, realtime_setup
 
 LATE_US = 500.0      # a cyclictest-like loop's "late": this many µs after its due time
 
 
-def _setup(node: str) -> dict:
-    t = TimingConfig()
+def _setup(node: str, idle: str | None = None) -> dict:
+    t = TimingConfig(**({"idle": idle} if idle else {}))
     return realtime_setup(node, getattr(t, node), mlockall=t.mlockall,
-                          timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze)
+                          timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze,
+                          idle=t.idle)
 
 
-def cyclic(rate_hz: float, duration_s: float) -> dict:
-    granted = _setup("plant")
+def cyclic(rate_hz: float, duration_s: float, idle: str | None = None) -> dict:
+    granted = _setup("plant", idle)
     cycles = int(rate_hz * duration_s)
     loop = PeriodicLoop(1.0 / rate_hz, TimingConfig(), cycles)
     stats = loop.run(lambda k, due: None)
@@ -151,9 +152,10 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--port", type=int, default=43190)
+    ap.add_argument("--idle", choices=IDLE_MODES, help="cyclic: how its CPU idles")
     a = ap.parse_args(argv)
     if a.what == "cyclic":
-        result = cyclic(a.rate, a.duration)
+        result = cyclic(a.rate, a.duration, a.idle)
     elif a.what == "pingpong":
         result = pingpong(a.rate, a.duration, a.port)
     else:

@@ -3,7 +3,9 @@
 Each round runs, one after the other and with the rig's real-time settings: the cyclictest-like
 loop and the plain-UDP ping-pong pair (suspension_hil.bench.floor), then the rig on the lean
 `hil_udp` transport, on python-can's `udp_multicast`, and on `hil_udp` with the plant's quarter
-car as an FMU (its own export, FMI 2.0 co-simulation, built for the bench). Rounds repeat (three by default), so
+car as an FMU (its own export, FMI 2.0 co-simulation, built for the bench), and on `hil_udp` with
+the nodes' CPUs left to halt when idle (`timing.idle = "os"`, beside the default "poll"); the
+cyclictest-like loop runs under each idle mode too. Rounds repeat (three by default), so
 a noisy minute of the machine hits every subject alike; the report gives the medians over the
 rounds and judges the targets against the floor measured in the same run.
 """
@@ -17,21 +19,36 @@ import sys
 import time
 from pathlib import Path
 
+from suspension_hil.runtime.realtime import IDLE_MODES
 from suspension_hil.runtime.record import write_json, write_text
 
 TRANSPORTS = ("hil_udp", "udp_multicast")
 FMU_SUBJECT = "hil_udp, FMU plant"
+IDLE_OS_SUBJECT = "hil_udp, CPUs halt when idle"
 TARGETS = {"miss_vs_floor": 2.0, "p99_vs_floor": 2.0, "p99_us": 500.0,
            "plant_cpu_work_us": 120.0, "controller_cpu_work_us": 80.0, "fmu_extra_cpu_us": 30.0}
+
+
+def cpu_model() -> str:
+    """The host's CPU as /proc/cpuinfo names it (figures differ 3-4x between hosts)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown"
 
 
 def _load() -> list[float]:
     return [round(v, 2) for v in os.getloadavg()]
 
 
-def _floor(what: str, rate_hz: float, duration_s: float, port: int) -> dict:
+def _floor(what: str, rate_hz: float, duration_s: float, port: int,
+           idle: str | None = None) -> dict:
     r = subprocess.run([sys.executable, "-m", "suspension_hil.bench.floor", what, "--rate",
-                        str(rate_hz), "--duration", str(duration_s), "--port", str(port)],
+                        str(rate_hz), "--duration", str(duration_s), "--port", str(port),
+                        *(["--idle", idle] if idle else [])],
                        capture_output=True, text=True, timeout=duration_s * 4 + 120)
     if r.returncode != 0:
         raise RuntimeError(f"floor {what} failed: {r.stderr[-2000:]}")
@@ -39,13 +56,14 @@ def _floor(what: str, rate_hz: float, duration_s: float, port: int) -> dict:
 
 
 def _rig(transport: str, rate_hz: float, duration_s: float, folder: Path, port: int,
-         fmu: Path | None = None) -> dict:
+         fmu: Path | None = None, timing: dict | None = None) -> dict:
     from suspension_hil.rig.launcher import run_rig
     from suspension_hil.scenario import resolve
     plant = {"road": "iso8608:C", "rate_hz": rate_hz, **({"fmu": str(fmu)} if fmu else {})}
     scenario = resolve({"run": {"duration_s": duration_s}, "plant": plant,
                         "controller": {"law": "fapismc-designed", "rate_hz": rate_hz},
-                        "link": {"bus": {"interface": transport, "port": port}}})
+                        "link": {"bus": {"interface": transport, "port": port}},
+                        **({"timing": timing} if timing else {})})
     code = run_rig(scenario, folder, live=False)
     m = json.loads((folder / "metrics.json").read_text())
     t = m["timing"]
@@ -81,18 +99,27 @@ def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, rounds: int = 3
     port = 42000 + os.getpid() % 5000
     result: dict = {"rate_hz": rate_hz, "duration_s": duration_s, "rounds": rounds,
                     "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "cores": os.cpu_count(),
-                    "load_average_start": _load(), "floor": {"cyclic": [], "pingpong": []},
-                    "rig": {t: [] for t in (*TRANSPORTS, FMU_SUBJECT)}}
+                    "cpu": cpu_model(),
+                    "load_average_start": _load(),
+                    "floor": {"cyclic": [], "pingpong": [],
+                              "cyclic_by_idle": {m: [] for m in IDLE_MODES}},
+                    "rig": {t: [] for t in (*TRANSPORTS, FMU_SUBJECT, IDLE_OS_SUBJECT)}}
     from suspension_hil.fmu.build import build_fmu, quarter_car_spec
     fmu = build_fmu(quarter_car_spec(), out / "quarter_car.fmu", "2.0")
     for i in range(rounds):
         print(f"bench --rig: round {i + 1}/{rounds} (load average {_load()})", flush=True)
         result["floor"]["cyclic"].append(_floor("cyclic", rate_hz, duration_s, port))
+        for mode in IDLE_MODES:
+            result["floor"]["cyclic_by_idle"][mode].append(
+                _floor("cyclic", rate_hz, duration_s, port, mode))
         result["floor"]["pingpong"].append(_floor("pingpong", rate_hz, duration_s, port + 1))
         for t in TRANSPORTS:
             result["rig"][t].append(_rig(t, rate_hz, duration_s, out / f"{t}-{i + 1}", port + 2))
         result["rig"][FMU_SUBJECT].append(_rig("hil_udp", rate_hz, duration_s,
                                                out / f"fmu-{i + 1}", port + 2, fmu))
+        result["rig"][IDLE_OS_SUBJECT].append(_rig("hil_udp", rate_hz, duration_s,
+                                                   out / f"idle-os-{i + 1}", port + 2,
+                                                   timing={"idle": "os"}))
     result["load_average_end"] = _load()
     result["summary"] = summarise(result)
     write_json(out / "rig_bench.json", result)
@@ -107,7 +134,11 @@ def summarise(r: dict) -> dict:
              "cyclic_lateness_p99_us": _median(cyc, "lateness_us", "p99"),
              "pingpong_miss_rate": _median(pp, "miss_rate"),
              "pingpong_rtt_p50_us": _median(pp, "rtt_us", "p50"),
-             "pingpong_rtt_p99_us": _median(pp, "rtt_us", "p99")}
+             "pingpong_rtt_p99_us": _median(pp, "rtt_us", "p99"),
+             "cyclic_by_idle": {m: {"late_share": _median(runs, "late_share"),
+                                    "lateness_p99_us": _median(runs, "lateness_us", "p99"),
+                                    "lateness_max_us": _median(runs, "lateness_us", "max")}
+                                for m, runs in r["floor"].get("cyclic_by_idle", {}).items()}}
     rigs = {}
     for t, runs in r["rig"].items():
         rigs[t] = {key: _median(runs, key) for key in (
@@ -144,7 +175,8 @@ def report(r: dict) -> str:
     fl, rigs = s["floor"], s["rig"]
     lines = [f"# The rig beside the machine's floor ({r['rate_hz']:g} Hz, {r['rounds']} rounds "
              f"of {r['duration_s']:g} s each, interleaved)", "",
-             f"{r['started']}; {r['cores']} cores; load average {r['load_average_start']} at "
+             f"{r['started']}; {r['cores']} cores ({r.get('cpu', 'unknown')}); "
+             f"load average {r['load_average_start']} at "
              f"the start, {r.get('load_average_end')} at the end. Medians over the rounds; "
              f"regenerate with `hil bench --rig --rig-duration {r['duration_s']:g} --out DIR`.",
              "", "| floor (same real-time settings) | figure |", "|---|---|",
@@ -152,7 +184,11 @@ def report(r: dict) -> str:
              f"| cyclictest-like loop, lateness p99 | {_f(fl['cyclic_lateness_p99_us'])} µs |",
              f"| plain-UDP ping-pong pair, misses by the rig's rule | {100 * fl['pingpong_miss_rate']:.3f} % |",
              f"| plain-UDP ping-pong pair, round trip p50 / p99 | {_f(fl['pingpong_rtt_p50_us'])} / "
-             f"{_f(fl['pingpong_rtt_p99_us'])} µs |", "",
+             f"{_f(fl['pingpong_rtt_p99_us'])} µs |",
+             *[f"| cyclictest-like loop, `idle = \"{m}\"`: > 500 µs late / p99 / max | "
+               f"{100 * g['late_share']:.3f} % / {_f(g['lateness_p99_us'])} / "
+               f"{_f(g['lateness_max_us'], '.0f')} µs |"
+               for m, g in fl.get("cyclic_by_idle", {}).items()], "",
              "| rig on | misses | sensor→command p50 / p99 µs | plant CPU work / wait p50 µs | "
              "controller CPU work p50 / per frame µs | CAN log µs/frame | max rig vs sim |",
              "|---|---|---|---|---|---|---|"]

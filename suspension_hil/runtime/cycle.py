@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 
 from suspension_hil.config import finite, require
-from suspension_hil.runtime.realtime import NodeRealtime
+from suspension_hil.runtime.realtime import IDLE_MODES, NodeRealtime
 
 OVERRUN_POLICIES = ("skip", "catch_up")
 
@@ -39,6 +39,7 @@ class TimingConfig:
     deadline_fraction: float = 0.8    # controller: answer within this share of the period
     mlockall: bool = True             # lock every page in memory (no page fault in the loop)
     timer_slack_ns: int = 1           # the loop thread's timer slack (Linux default 50 000)
+    idle: str = "poll"                # the node's CPUs between cycles: poll | shallow | os
     plant: NodeRealtime = field(default_factory=lambda: NodeRealtime(rt_priority=50))
     controller: NodeRealtime = field(default_factory=lambda: NodeRealtime(rt_priority=49))
 
@@ -51,6 +52,7 @@ class TimingConfig:
         require(self.catch_up_max >= 1, "catch_up_max", self.catch_up_max, "must be >= 1")
         require(self.timer_slack_ns >= 0, "timer_slack_ns", self.timer_slack_ns,
                 "must be >= 0 (0: leave it)")
+        require(self.idle in IDLE_MODES, "idle", self.idle, f"must be one of {IDLE_MODES}")
         finite("deadline_fraction", self.deadline_fraction, positive=True)
         require(self.deadline_fraction <= 1, "deadline_fraction", self.deadline_fraction,
                 "must be at most 1")

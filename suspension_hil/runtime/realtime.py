@@ -3,15 +3,26 @@
 Per node: SCHED_FIFO at its own priority, its own CPUs (plant and controller apart where there
 are two or more), every page locked in memory (`mlockall`), the loop thread's timer slack at
 its minimum (`prctl(PR_SET_TIMERSLACK)`: a sleep then wakes when asked, not up to 50 µs late),
-the garbage collector frozen, and the GIL handed back to the loop within 100 µs. Each is asked for, and each refusal is reported with the
+the garbage collector frozen, the GIL handed back to the loop within 100 µs, and the node's
+CPUs kept out of idle (`idle`). Each is asked for, and each refusal is reported with the
 kernel's reason; nothing here raises, so a machine that grants none of it still runs the rig.
+
+Why `idle = "poll"`: a CPU with nothing to run halts, and waking a halted CPU is what made the
+loop late here. In a VM the halted vCPU is descheduled by the hypervisor, and a 1 kHz SCHED_FIFO
+sleep loop woke more than 1 ms late 13-34 times in 10 s (up to 8 ms). A SCHED_IDLE process
+spinning on the node's CPU keeps the CPU from halting, yet yields to anything else at once; the
+same loop then woke at most 0.2-0.75 ms late. The rt-tests way, a PM QoS request of
+`/dev/cpu_dma_latency` = 0 (`idle = "shallow"`), left 4-5 wake-ups over 1 ms (up to 4 ms).
 """
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
 import gc
+import atexit
 import os
+import struct
+import subprocess
 import sys
 from dataclasses import dataclass
 
@@ -19,6 +30,23 @@ from suspension_hil.config import require
 
 _PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30
 _MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
+IDLE_MODES = ("poll", "shallow", "os")   # how a node's CPUs idle between its cycles
+
+# The idle poller: on one CPU at SCHED_IDLE, spinning while its node lives (the kernel kills
+# it when its node dies; the parent check covers a node that died before it asked).
+_POLLER = """
+import ctypes, os, signal, sys
+cpu, parent = int(sys.argv[1]), int(sys.argv[2])
+ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)   # PR_SET_PDEATHSIG
+os.sched_setaffinity(0, {cpu})
+try:
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+except OSError:
+    os.nice(19)
+while os.getppid() == parent:
+    for _ in range(20000):
+        pass
+"""
 
 
 @dataclass(frozen=True)
@@ -51,17 +79,51 @@ def _libc():
     return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
 
 
+def _keep_awake(mode: str, cpus: list[int], report: dict) -> None:
+    """`idle` as asked: pollers on `cpus` (stopped at the node's exit), or a PM QoS request
+    held open for the node's life, or nothing."""
+    if mode == "poll":
+        pollers = []
+        for cpu in cpus:
+            try:
+                pollers.append(subprocess.Popen(
+                    [sys.executable, "-I", "-S", "-c", _POLLER, str(cpu), str(os.getpid())],
+                    stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL, close_fds=True))
+            except OSError as err:
+                report["notes"].append(f"idle poller on CPU {cpu} refused: {err}")
+        atexit.register(_stop, pollers)
+        report["idle"] = {"mode": "poll", "cpus": [cpus[i] for i in range(len(pollers))]}
+    elif mode == "shallow":
+        try:
+            fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)   # held until the node exits
+            os.write(fd, struct.pack("i", 0))
+            report["idle"] = {"mode": "shallow", "cpu_dma_latency_us": 0}
+        except OSError as err:
+            report["notes"].append(f"cpu_dma_latency refused: {err}")
+            report["idle"] = {"mode": "os"}
+    else:
+        report["idle"] = {"mode": "os"}
+
+
+def _stop(pollers) -> None:
+    for p in pollers:
+        p.kill()
+        p.wait()
+
+
 def realtime_setup(node: str, rt: NodeRealtime, *, mlockall: bool = True,
                    timer_slack_ns: int = 1, gc_freeze: bool = True,
-                   gil_switch_s: float = 1e-4) -> dict:
+                   gil_switch_s: float = 1e-4, idle: str = "poll") -> dict:
     """Ask for what `rt` and the flags want, for the calling thread; report what was granted.
 
     `gil_switch_s`: how long another thread of the node (its Rerun recorder) may hold the GIL
-    while the loop waits for it (Python's default is 5 ms, five whole cycles)."""
+    while the loop waits for it (Python's default is 5 ms, five whole cycles). `idle`: one of
+    IDLE_MODES, for the CPUs the node ends up on."""
     report: dict = {"node": node, "sched_fifo": False, "priority": 0,
                     "affinity": sorted(os.sched_getaffinity(0)), "mlockall": False,
                     "timer_slack_ns": None, "gc_frozen": False,
-                    "gil_switch_interval_s": None, "notes": []}
+                    "gil_switch_interval_s": None, "idle": None, "notes": []}
     if gil_switch_s:
         sys.setswitchinterval(gil_switch_s)
         report["gil_switch_interval_s"] = sys.getswitchinterval()
@@ -81,6 +143,7 @@ def realtime_setup(node: str, rt: NodeRealtime, *, mlockall: bool = True,
     elif rt.cpus is None:
         report["notes"].append("one CPU: the nodes share it")
     report["affinity"] = sorted(os.sched_getaffinity(0))
+    _keep_awake(idle, report["affinity"], report)     # before mlockall: a lean fork
     if mlockall:
         # on fault: every page in use now and every page used later stays in memory, without
         # faulting in what is only reserved (a thread's malloc arena, 64 MiB each: prefaulting
