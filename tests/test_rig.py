@@ -419,10 +419,21 @@ def test_rig_benchmark_runs_the_floor_and_both_transports_interleaved(tmp_path):
         assert m["transport"]["interface"] == interface
         assert m["timing"]["plant_loop"]["cycles"] == 2000
         assert run["plant_cpu_work_us"] > 0 and run["controller_cpu_work_us"] > 0
+    for mode in ("poll", "shallow", "os"):
+        (run,) = b["floor"]["cyclic_by_idle"][mode]
+        assert run["cycles"] == 2000 and run["realtime"]["idle"]["mode"] in (mode, "os")
+    (run,) = b["rig"]["hil_udp, CPUs halt when idle"]
+    m = json.loads((Path(run["folder"]) / "metrics.json").read_text())
+    assert m["timing"]["plant_realtime"]["idle"] == {"mode": "os"}
+    assert m["timing"]["controller_realtime"]["idle"] == {"mode": "os"}
+    (run,) = b["rig"]["hil_udp"]
+    m = json.loads((Path(run["folder"]) / "metrics.json").read_text())
+    assert m["timing"]["plant_realtime"]["idle"]["mode"] == "poll"
     fmu = json.loads((Path(b["rig"]["hil_udp, FMU plant"][0]["folder"]) / "fmu.json").read_text())
     assert fmu["fmi_version"] == "2.0" and fmu["cycles"] == 2000
     md = (tmp_path / "bench/rig_bench.md").read_text()
     for needle in ("ping-pong", "hil_udp", "udp_multicast", "controller CPU work p50 <= 80 us",
+                   'idle = "shallow"', "CPUs halt when idle",
                    "FMU plant: miss rate <= 2x the floor pair's"):
         assert needle in md, needle
 
