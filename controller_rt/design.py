@@ -14,7 +14,8 @@
 
 python-control is imported where a gain is designed: it takes ~0.9 s to import (matplotlib
 among its imports), which the plant node, importing this package for its configuration only,
-should not pay.
+should not pay; and each gain is cached on disk (suspension_hil.designs), so a run whose design
+was made before imports it not at all.
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from suspension_hil.config import finite
+from suspension_hil.designs import cached
 from suspension_hil.vehicle.model import GRAVITY, DiscreteModel, QuarterCarParams, StateSpace
 
 PAPER_LQR_Q = 1e4
@@ -30,6 +32,7 @@ PAPER_LQR_R = 1e-4
 PAPER_PRINTED_GAIN = (2750.0, 9720.0, -206400.0, 8240.0)
 
 
+@cached
 def paper_lqr_gain(ss: StateSpace) -> np.ndarray:
     import control
     K, _, _ = control.lqr(ss.A, ss.B.reshape(4, 1), PAPER_LQR_Q * np.eye(4), PAPER_LQR_R)
@@ -68,6 +71,7 @@ def comfort_cost(model: DiscreteModel, params: QuarterCarParams,
     return Q, R, N
 
 
+@cached
 def comfort_lqr_gain(model: DiscreteModel, params: QuarterCarParams,
                      weights: ComfortWeights) -> np.ndarray:
     """Discrete LQR gain for the comfort cost (see module docstring)."""
@@ -95,6 +99,7 @@ def integral_sliding_surface(model: DiscreteModel, ss: StateSpace,
     return alpha1, alpha2
 
 
+@cached
 def continuous_kalman_gain(ss: StateSpace, road_intensity: float, force_std_n: float,
                            dt: float, R_discrete: np.ndarray) -> np.ndarray:
     """L of eqs 11-12 (continuous), for the innovation term of the paper's eq 19.

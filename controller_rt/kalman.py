@@ -14,8 +14,8 @@ Noise model (the paper gives neither G, Q nor R; its eq 12 means G Q G^T):
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm, solve_discrete_are
 
+from suspension_hil.designs import expm, solve_discrete_are
 from suspension_hil.vehicle.model import (DiscreteModel, QuarterCarParams, StateSpace,
                                           contact_correction, static_tyre_load)
 

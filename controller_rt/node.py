@@ -26,7 +26,8 @@ import numpy as np
 
 from controller_rt.controller import LAWS, ControllerConfig, ControlStep, build_controller
 from suspension_hil.can import e2e
-from suspension_hil.can.link import Link, LinkConfig
+from suspension_hil.can.link import Link
+from suspension_hil.can.settings import LinkConfig
 from suspension_hil.can.preview import PreviewQueue, SpeedReading, preview_readings
 from suspension_hil.runtime.cycle import TimingConfig, percentiles_us
 from suspension_hil.runtime.realtime import realtime_setup

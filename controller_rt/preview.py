@@ -29,10 +29,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
 from controller_rt import design
 from controller_rt.laws import Fapismc, StateFeedback
+from suspension_hil.designs import solve_discrete_are
 from suspension_hil.config import finite, require
 from suspension_hil.vehicle.model import DiscreteModel, QuarterCarParams
 

@@ -27,7 +27,8 @@ import numpy as np
 from plant_rt.plant import Plant, PlantConfig, PlantSample
 from plant_rt.run import PlantRun
 from suspension_hil.fmu.model import FmuStepError
-from suspension_hil.can.link import Link, LinkConfig
+from suspension_hil.can.link import Link
+from suspension_hil.can.settings import LinkConfig
 from suspension_hil.can.preview import HEIGHTS, SAMPLES, preview_values, speed_values
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig, percentiles_us
 from suspension_hil.runtime.lifecycle import SENSOR_WAIT, Mode, StopReason

@@ -502,7 +502,7 @@ def _main(argv: list[str] | None) -> int:
                    help="serve Rerun's web viewer on 127.0.0.1 and stream the run into it")
     p.add_argument("--viewer-port", type=int, default=9876, help="its gRPC port")
     p.add_argument("--viewer-web-port", type=int, default=9090, help="its HTTP port")
-    from suspension_hil.can.bus import add_bus_arguments
+    from suspension_hil.can.settings import add_bus_arguments
     add_bus_arguments(p)
     p.add_argument("--junit", type=path_arg, help="the scenario's [[checks]] as JUnit XML here")
     p.add_argument("--dbc", type=path_arg, metavar="FILE",

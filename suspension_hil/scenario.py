@@ -13,9 +13,8 @@ from typing import Any, Mapping
 from controller_rt.controller import PREVIEW_LAWS, ControllerConfig
 from suspension_hil.config import ConfigError, as_dict, build, finite, require
 from suspension_hil.runtime.cycle import TimingConfig
-from suspension_hil.can.faults import FaultRule, parse_rules
+from suspension_hil.can.settings import FaultRule, LinkConfig, parse_rules
 from suspension_hil.checks import Check, parse_checks
-from suspension_hil.can.link import LinkConfig
 from plant_rt.plant import PlantConfig
 
 

@@ -195,7 +195,7 @@ BAD_ARGS = [
     (["rig", "-c", "ff11::1%nosuchif", "-i", "hil_udp", "--out", "{tmp}/o"], "link.bus"),
     (["rig", "-c", "ff02::1", "-i", "hil_udp", "--out", "{tmp}/o"], "link.bus.channel"),
     (["rig", "-c", "vcan0", "-i", "hil_udp", "--out", "{tmp}/o"], "link.bus.channel"),
-    (["rig", "-i", "nosuch", "--out", "{tmp}/o"], "argument -i/--interface"),
+    (["rig", "-i", "nosuch", "--out", "{tmp}/o"], "link.bus.interface = 'nosuch'"),
     (["rig", "--faults", "{tmp}", "--out", "{tmp}/o"], "faults"),
     (["rig", "--faults", "/dev/zero", "--out", "{tmp}/o"], "faults"),
     (["rig", "--scenario", "/dev/zero", "--out", "{tmp}/o"], "scenario"),

@@ -12,7 +12,8 @@ import pytest
 from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.can.codec import Codec
 from suspension_hil.config import ConfigError
-from suspension_hil.can.faults import FaultBus, FaultRule, parse_rules
+from suspension_hil.can.faults import FaultBus
+from suspension_hil.can.settings import FaultRule, parse_rules
 from suspension_hil.can.monitor import FAULT_COUNTS, MonitorConfig, Receiver
 
 pytestmark = pytest.mark.unit

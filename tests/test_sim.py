@@ -135,7 +135,10 @@ def test_bench_suite_writes_its_report_with_every_section(tmp_path):
     assert c["runs"] == 200 and c["wall_s"] > 0 and c["peak_rss_mib"]["largest_worker"] > 0
     for k in ("native", "fmu_2.0", "fmu_3.0", "fmu_me_2.0"):       # the FMU plants, measured
         assert b["plant_cycle_us"][k]["p50"] > 0, k
+    st = b["startup"]                                              # whole processes, 2 rounds
+    assert all(len(v) == 2 and min(v) > 0 for v in st["wall_s"].values()), st
+    assert set(st["targets"]) == {"sim_vs_import_control", "help_vs_import_control"}
     md = (tmp_path / "bench.md").read_text()
-    for heading in ("Offline simulation", "Controller step", "Codec", "Round trips",
+    for heading in ("Start-up, whole processes", "Offline simulation", "Controller step", "Codec", "Round trips",
                     "Loop wake-up", "The rig", "Bus load", "Campaigns"):
         assert heading in md, heading

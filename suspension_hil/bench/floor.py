@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from suspension_hil.can.bus import LOOPBACK_GROUP
+from suspension_hil.can.settings import LOOPBACK_GROUP
 from suspension_hil.can.lean import group_of, multicast_interface
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig, percentiles_us
 from suspension_hil.runtime.realtime import IDLE_MODES, realtime_setup

@@ -186,7 +186,9 @@ def bus_loads() -> dict:
 def run_suite(quick: bool, out: Path) -> dict:
     n = 500 if quick else 3000
     res = {"quick": quick, "machine": machine()}
-    steps = [("simulation", lambda: simulation(2.0 if quick else 10.0, 1 if quick else 3)),
+    from suspension_hil.bench.startup import startup
+    steps = [("startup", lambda: startup(2 if quick else 5)),
+             ("simulation", lambda: simulation(2.0 if quick else 10.0, 1 if quick else 3)),
              ("controller_step_us", lambda: controller_steps(2000 if quick else 10000)),
              ("codec_frame_us", lambda: codec_frame_us(2000 if quick else 10000)),
              ("transport_rtt_us", lambda: transports(n)),
@@ -218,6 +220,9 @@ def report(r: dict) -> str:
          f"start, {' '.join(f'{x:.2f}' for x in m['load_average_end'])} at the end.",
          "Libraries: " + ", ".join(f"{k} {v}" for k, v in m["libraries"].items()) + ".",
          "Every figure below was measured in this run; regenerate with `hil bench --out DIR`.", ""]
+    if "startup" in r:
+        from suspension_hil.bench.startup import report as startup_report
+        L += startup_report(r["startup"])
     s = r["simulation"]
     L += ["## Offline simulation, 1 kHz, ISO 8608 C", "",
           "| closed loop | hil sim ×RT | the objects ×RT | python-control ×RT | scipy dlsim ×RT "

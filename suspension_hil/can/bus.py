@@ -14,72 +14,23 @@ bus returned here filters them out, so every transport behaves alike.
 """
 from __future__ import annotations
 
-import ipaddress
 import socket
 from collections import deque
-from dataclasses import dataclass
 from pathlib import Path
 
 import can
 import can.util
 
+from suspension_hil.can.settings import (AUTO, DATAGRAM_INTERFACES, LEAN, LOOPBACK_GROUP,
+                                          LOOPBACK_PORT, VCAN, BusConfig, add_bus_arguments,
+                                          bus_config_from_args, interface_local)
 from suspension_hil.config import ConfigError, require
 
-AUTO = "auto"
-VCAN = "vcan0"
-LEAN = "hil_udp"
-DATAGRAM_INTERFACES = ("udp_multicast", LEAN)   # on interface-local groups, with a port
-LOOPBACK_GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"   # scope 1: interface-local
-LOOPBACK_PORT = 43113
+__all__ = ["AUTO", "DATAGRAM_INTERFACES", "LEAN", "LOOPBACK_GROUP", "LOOPBACK_PORT", "VCAN",
+           "BusConfig", "add_bus_arguments", "bus_config_from_args", "interface_local",
+           "has_netdev", "kernel_has_can", "resolve", "open_bus", "probe", "OwnFrameFilter"]
 _VCAN_HELP = ("create it with: sudo modprobe vcan && sudo ip link add dev vcan0 type vcan "
               "&& sudo ip link set up vcan0")
-
-
-def interface_local(group: str) -> bool:
-    """True for an IPv6 multicast group of scope 1 (ffX1::/16): the kernel keeps it on the host.
-    Every other group (python-can's defaults among them: IPv4, or IPv6 scope 5) can leave it."""
-    try:
-        addr = ipaddress.ip_address(group)
-    except ValueError:
-        return False
-    return addr.version == 6 and addr.is_multicast and (addr.packed[1] & 0x0F) == 1
-
-
-@dataclass(frozen=True)
-class BusConfig:
-    interface: str | None = None   # None: python-can's environment / config file, else auto
-    channel: str | None = None
-    bitrate: int | None = None     # for real adapters; vcan and multicast have none
-    port: int = LOOPBACK_PORT      # udp_multicast and hil_udp only
-    sender: str | None = None      # hil_udp: which node sends (plant, controller; else a tool)
-
-    def __post_init__(self):
-        if self.interface not in (None, AUTO):
-            require(self.interface in can.VALID_INTERFACES, "interface",
-                    self.interface, f"unknown; use auto or one of {sorted(can.VALID_INTERFACES)}")
-        if self.bitrate is not None:
-            require(self.bitrate > 0, "bitrate", self.bitrate, "must be > 0")
-        require(0 < self.port < 65536, "port", self.port, "must be a UDP port")
-        require(self.sender in (None, "plant", "controller", "tool"), "sender", self.sender,
-                "must be plant, controller or tool (the nodes set it themselves)")
-
-
-def add_bus_arguments(parser) -> None:
-    """python-can's bus options (-i/-c/-b) on an argparse parser, with `auto` allowed."""
-    group = parser.add_argument_group("CAN bus (python-can conventions)")
-    group.add_argument("-i", "--interface", choices=[AUTO, *sorted(can.VALID_INTERFACES)],
-                       help="python-can interface; default: CAN_INTERFACE / can.ini, else auto "
-                            "(socketcan:vcan0 if it exists, else the loopback hil_udp bus)")
-    group.add_argument("-c", "--channel", help="channel, e.g. vcan0 or a multicast group")
-    group.add_argument("-b", "--bitrate", type=int, help="bitrate of a real adapter")
-    group.add_argument("--port", type=int, help="UDP port of hil_udp / udp_multicast "
-                                                "(default 43113; [link.bus] port)")
-
-
-def bus_config_from_args(args) -> BusConfig:
-    return BusConfig(interface=args.interface, channel=args.channel, bitrate=args.bitrate,
-                     port=getattr(args, "port", None) or LOOPBACK_PORT)
-
 
 def has_netdev(name: str) -> bool:
     return Path("/sys/class/net", name).exists()

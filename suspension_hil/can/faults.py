@@ -29,69 +29,16 @@ from __future__ import annotations
 
 import heapq
 import itertools
-import math
 import random
 import time
 from collections import defaultdict, deque
-from dataclasses import dataclass
 from typing import Callable, Iterable
 
 import can
 
 from suspension_hil.can import e2e
-from suspension_hil.config import build, finite, require
-
-EVENT_KINDS = ("drop", "burst", "duplicate", "reorder", "corrupt", "freeze_counter", "stale")
-KINDS = EVENT_KINDS + ("delay",)
-DIRECTIONS = ("tx", "rx", "both")
-
-
-@dataclass(frozen=True)
-class FaultRule:
-    kind: str
-    ids: tuple[int, ...] = ()      # frame IDs it touches; empty means all
-    direction: str = "both"        # tx: frames this node sends; rx: frames it receives
-    start_s: float = 0.0           # window, seconds after the wrapper starts
-    stop_s: float = math.inf
-    probability: float = 1.0       # per frame (burst: loss probability in the bad state)
-    p_enter: float = 0.0           # burst: good -> bad per frame
-    p_exit: float = 1.0            # burst: bad -> good per frame
-    bits: int = 1                  # corrupt: bits flipped per frame
-    age_frames: int = 2            # stale: how old the replayed frame is
-    delay_s: float = 0.0           # delay: fixed latency
-    jitter_s: float = 0.0          # delay: plus uniform [0, jitter_s)
-    max_frames: int = 0            # fire on at most this many frames per ID; 0: no limit
-
-    def __post_init__(self):
-        require(self.kind in KINDS, "kind", self.kind, f"must be one of {KINDS}")
-        require(self.direction in DIRECTIONS, "direction", self.direction,
-                f"must be one of {DIRECTIONS}")
-        for i in self.ids:
-            require(isinstance(i, int) and 0 <= i < 2**29, "ids", i,
-                    "must be a CAN identifier")
-        finite("start_s", self.start_s, nonneg=True)
-        require(self.stop_s > self.start_s, "stop_s", self.stop_s, "must be after start_s")
-        for name in ("probability", "p_enter", "p_exit"):
-            value = getattr(self, name)
-            finite(f"{name}", value)
-            require(0 <= value <= 1, f"{name}", value, "must be within [0, 1]")
-        require(1 <= self.bits <= 64, "bits", self.bits, "must be within 1..64")
-        require(self.age_frames >= 1, "age_frames", self.age_frames, "must be >= 1")
-        finite("delay_s", self.delay_s, nonneg=True)
-        finite("jitter_s", self.jitter_s, nonneg=True)
-        require(isinstance(self.max_frames, int) and self.max_frames >= 0, "max_frames",
-                self.max_frames, "must be a whole number >= 0 (0: no limit)")
-
-    def touches(self, frame_id: int, direction: str, t: float) -> bool:
-        return ((not self.ids or frame_id in self.ids)
-                and self.direction in (direction, "both")
-                and self.start_s <= t < self.stop_s)
-
-
-def parse_rules(entries: Iterable[dict], where: str = "faults") -> tuple[FaultRule, ...]:
-    """Fault rules from a list of mappings (a TOML array of tables)."""
-    return tuple(build(FaultRule, entry, f"{where}[{i}]") for i, entry in enumerate(entries))
-
+from suspension_hil.can.settings import EVENT_KINDS, KINDS, FaultRule
+from suspension_hil.config import require
 
 def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Message:
     return can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,

@@ -8,49 +8,18 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
 from typing import Callable
 
 import can
 
-from suspension_hil.can.bus import BusConfig
-from suspension_hil.can.busload import DEFAULT_BITRATE
 from suspension_hil.can.codec import Codec, Decoded, Encoded
-from suspension_hil.can.monitor import MonitorConfig, Receiver
-from suspension_hil.can.secoc import load_key
-from suspension_hil.config import require, within
+from suspension_hil.can.monitor import Receiver
+from suspension_hil.can.settings import MonitorConfig
 
 log = logging.getLogger(__name__)
 # What python-can transports raise on what came off the wire (udp_multicast's msgpack unpacking
 # raises ValueError and TypeError kinds): counted as malformed frames, never fatal.
 RECEIVE_ERRORS = (can.CanError, ValueError, TypeError, KeyError)
-
-
-@dataclass(frozen=True)
-class LinkConfig:
-    bus: BusConfig = field(default_factory=BusConfig)
-    monitor: MonitorConfig = field(default_factory=MonitorConfig)
-    nominal_bitrate: int = DEFAULT_BITRATE   # for the bus load figure; vcan has none
-    status_period_s: float = 0.1             # PlantStatus / ControllerStatus
-    peer_timeout_s: float = 15.0             # waiting for the other node to appear
-    lost_peer_s: float = 2.0                 # silence after which a node ends its run
-    startup_timeout_s: float = 60.0          # launch to a node's first frame (imports, design)
-    secoc_key_file: str | None = None        # a shared key: ForceCommand authenticated (secoc)
-    dbc: str | None = None                   # a user's contract, with `map`: the mapped plant
-    map: str | None = None                   # the FMU-to-DBC mapping (suspension_hil.mapping)
-
-    def __post_init__(self):
-        require(self.nominal_bitrate > 0, "nominal_bitrate", self.nominal_bitrate, "must be > 0")
-        within("status_period_s", self.status_period_s, 0.0, 10.0, "s", open_low=True)
-        for name in ("peer_timeout_s", "lost_peer_s", "startup_timeout_s"):
-            within(name, getattr(self, name), 0.0, 3600.0, "s", open_low=True)
-        load_key(self.secoc_key_file)        # a bad key file is named before any run
-        require((self.dbc is None) == (self.map is None), "map", self.map,
-                "a user's contract needs both link.dbc and link.map (--dbc and --map)")
-
-    @property
-    def key(self) -> bytes | None:
-        return load_key(self.secoc_key_file)
 
 
 class Link:

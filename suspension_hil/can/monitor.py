@@ -43,12 +43,12 @@ When the losses only the clock suggested are what spent the budget, the drop is 
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
 
 from suspension_hil.can import e2e
 import can
 
 from suspension_hil.can.codec import Codec, Decoded, DecodeStatus
+from suspension_hil.can.settings import MonitorConfig
 from suspension_hil.config import require
 
 FAULT_COUNTS = ("lost", "duplicated", "frozen", "out_of_order", "stale", "bad_crc",
@@ -56,21 +56,6 @@ FAULT_COUNTS = ("lost", "duplicated", "frozen", "out_of_order", "stale", "bad_cr
 _EARLY = 2.0                          # cycles a frame may come before its slot (jitter)
 _REMEMBERED = e2e.COUNTER_MODULO - 1   # how far back a late frame can be told from a replay
 E2E_BYTES = 2                          # CRC, then the counter (and an echo or flags) in byte 1
-
-
-@dataclass(frozen=True)
-class MonitorConfig:
-    timeout_cycles: float = 5.0   # freshness limit, in cycle times of the message
-    recover_frames: int = 3       # accepted frames in a row to regain validity
-    max_errors: int = 5           # leaky error budget that drops validity
-
-    def __post_init__(self):
-        require(self.timeout_cycles > 1, "timeout_cycles", self.timeout_cycles,
-                "must exceed 1 cycle")
-        require(self.recover_frames >= 1, "recover_frames", self.recover_frames,
-                "must be at least 1")
-        require(self.max_errors >= 1, "max_errors", self.max_errors,
-                "must be at least 1")
 
 
 class CycleStats:

@@ -24,7 +24,8 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
-from scipy import signal
+
+from suspension_hil.designs import cached
 
 WK = dict(f1=0.4, f2=100.0, f3=12.5, f4=12.5, q4=0.63, f5=2.37, q5=0.91, f6=3.35, q6=0.91)
 
@@ -49,10 +50,12 @@ def wk_analog() -> tuple[np.ndarray, np.ndarray]:
     return num, den
 
 
+@cached
 def wk_sos(fs: float) -> np.ndarray:
     """Second-order sections of the digital Wk at sample rate `fs`, each section prewarped at
     its natural frequency (s = w0 / tan(w0 / 2fs) (z - 1)/(z + 1)) where that lies below
     0.45 fs; a corner nearer Nyquist (the 100 Hz band limit at low rates) is mapped plainly."""
+    from scipy import signal
     sos = []
     for b, a, w0 in wk_sections():
         z, p, k = signal.tf2zpk(b, a)
@@ -63,19 +66,43 @@ def wk_sos(fs: float) -> np.ndarray:
 
 @lru_cache(maxsize=16)
 def _wk_sos_cached(fs: float) -> np.ndarray:
-    return wk_sos(fs)                    # one design per rate: it costs ~2 ms, a 10-s run ~0.1
+    return wk_sos(float(fs))             # one design per rate and process (and on disk)
 
 
 def wk_gain(f_hz: np.ndarray) -> np.ndarray:
     """|Wk| at the frequencies `f_hz` (analog)."""
+    from scipy import signal
     num, den = wk_analog()
     _, h = signal.freqs(num, den, worN=2 * np.pi * np.asarray(f_hz))
     return np.abs(h)
 
 
+def _sosfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """scipy.signal.sosfilt's direct form II transposed, operation for operation (so equal to
+    it bit for bit), from rest: without importing scipy.signal (0.5 s of a short `hil sim`)."""
+    y = np.empty_like(x)
+    zi = np.zeros((sos.shape[0], 2))
+    for n in range(x.shape[0]):
+        x_n = x[n]
+        for s in range(sos.shape[0]):
+            x_cur = sos[s, 0] * x_n + zi[s, 0]
+            zi[s, 0] = sos[s, 1] * x_n - sos[s, 4] * x_cur + zi[s, 1]
+            zi[s, 1] = sos[s, 2] * x_n - sos[s, 5] * x_cur
+            x_n = x_cur
+        y[n] = x_n
+    return y
+
+
+try:
+    from numba import njit
+    _sosfilt = njit(cache=True, nogil=True)(_sosfilt)
+except ImportError:                           # numba is a dependency; plain Python is slow
+    pass
+
+
 def wk_filter(acc: np.ndarray, fs: float) -> np.ndarray:
     """Wk-weighted acceleration, digital filter at sample rate fs."""
-    return signal.sosfilt(_wk_sos_cached(fs).copy(), acc)
+    return _sosfilt(_wk_sos_cached(fs), np.ascontiguousarray(acc, dtype=float))
 
 
 def rms(a: np.ndarray) -> float:

@@ -13,9 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.linalg import expm
-
 from suspension_hil.config import finite, within
+from suspension_hil.designs import expm
 
 GRAVITY = 9.81  # m/s^2
 

@@ -1,0 +1,177 @@
+"""Designs computed once: the numeric design steps (matrix exponentials, Riccati equations,
+python-control's LQR and Kalman designs, the Wk filter's sections) cached on disk.
+
+Each cached function is pure: its result depends on its arguments, on the source file that
+defines it and on the versions of numpy, scipy and python-control, and the key holds all of
+them (a SHA-256 of their exact bytes: floats bit for bit). A run that needs no new design so
+reads a few small `.npz` files and imports neither python-control nor scipy.signal (together
+~1 s of a `hil sim` that simulates for a few ms; numba still brings scipy.linalg's BLAS).
+
+The folder is `$SUSPENSION_HIL_CACHE` (`off`: no cache), else `$XDG_CACHE_HOME/suspension-hil/
+designs`, else `~/.cache/suspension-hil/designs`. Writes are atomic (a temporary file renamed),
+so campaign workers may fill it at once; an unreadable entry is designed anew, an unwritable
+folder means designing every time, never an error.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+_VERSIONS: str | None = None
+_SOURCES: dict[str, bytes] = {}
+
+
+def cache_folder() -> Path | None:
+    """Where designs are kept, or None when caching is off."""
+    env = os.environ.get("SUSPENSION_HIL_CACHE")
+    if env:
+        return None if env.lower() == "off" else Path(env) / "designs"
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "suspension-hil" / "designs"
+
+
+def _dist_version(dist: str) -> str:
+    """An installed distribution's version from its `NAME-VERSION.dist-info` folder name, the
+    first on sys.path (importlib.metadata says the same and costs 23 ms to import here)."""
+    prefix = f"{dist}-"
+    for entry in sys.path:
+        try:
+            names = os.listdir(entry or ".")
+        except OSError:
+            continue
+        for name in names:
+            if name.startswith(prefix) and name.endswith(".dist-info"):
+                return name[len(prefix):-len(".dist-info")]
+    from importlib import metadata              # an egg or an unusual layout
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return "none"
+
+
+def _versions() -> str:
+    global _VERSIONS
+    if _VERSIONS is None:
+        _VERSIONS = ";".join(f"{d}={_dist_version(d)}" for d in ("numpy", "scipy", "control"))
+    return _VERSIONS
+
+
+def _source(module: str) -> bytes:
+    """The bytes of the file that defines a cached function: a changed design is a new key."""
+    if module not in _SOURCES:
+        path = getattr(sys.modules.get(module), "__file__", None)
+        _SOURCES[module] = Path(path).read_bytes() if path else module.encode()
+    return _SOURCES[module]
+
+
+def _feed(h, value) -> None:
+    """Hash `value` exactly: arrays by dtype, shape and bytes, floats by their bits."""
+    if isinstance(value, np.ndarray):
+        a = np.ascontiguousarray(value)
+        h.update(f"nd{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    elif isinstance(value, bool) or value is None:
+        h.update(repr(value).encode())
+    elif isinstance(value, (int, np.integer)):
+        h.update(f"i{int(value)}".encode())
+    elif isinstance(value, (float, np.floating)):
+        h.update(f"f{float(value).hex()}".encode())
+    elif isinstance(value, str):
+        h.update(f"s{len(value)}:{value}".encode())
+    elif isinstance(value, (tuple, list)):
+        h.update(f"t{len(value)}(".encode())
+        for v in value:
+            _feed(h, v)
+        h.update(b")")
+    elif isinstance(value, dict):
+        h.update(f"d{len(value)}(".encode())
+        for k in sorted(value):
+            _feed(h, k)
+            _feed(h, value[k])
+        h.update(b")")
+    elif dataclasses.is_dataclass(value):
+        h.update(f"c{type(value).__qualname__}(".encode())
+        for f in dataclasses.fields(value):
+            _feed(h, f.name)
+            _feed(h, getattr(value, f.name))
+        h.update(b")")
+    else:
+        raise TypeError(f"cannot key a design on a {type(value).__name__}")
+
+
+def key(fn, args, kwargs) -> str:
+    h = hashlib.sha256()
+    h.update(f"{fn.__module__}.{fn.__qualname__};{_versions()};".encode())
+    h.update(hashlib.sha256(_source(fn.__module__)).digest())
+    _feed(h, list(args))
+    _feed(h, dict(kwargs))
+    return h.hexdigest()
+
+
+def _load(path: Path):
+    with np.load(path, allow_pickle=False) as z:
+        if "single" in z.files:
+            return z["single"].copy()
+        return tuple(z[f"r{i}"].copy() for i in range(len(z.files)))
+
+
+def _save(path: Path, result) -> None:
+    arrays = ({"single": np.asarray(result)} if isinstance(result, np.ndarray)
+              else {f"r{i}": np.asarray(r) for i, r in enumerate(result)})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def cached(fn):
+    """Cache a pure function returning an array or a tuple of arrays (module docstring)."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        folder = cache_folder()
+        if folder is None:
+            return fn(*args, **kwargs)
+        path = folder / f"{fn.__name__}-{key(fn, args, kwargs)[:40]}.npz"
+        try:
+            return _load(path)
+        except (OSError, ValueError, KeyError, EOFError):
+            pass                                  # not there yet, or unreadable: design it
+        result = fn(*args, **kwargs)
+        try:
+            _save(path, result)
+        except OSError:
+            pass                                  # a read-only home: design every time
+        return _load_like(result)
+
+    return wrapper
+
+
+def _load_like(result):
+    """What a later run would load: copies, so a caller never holds a shared array."""
+    if isinstance(result, np.ndarray):
+        return result.copy()
+    return tuple(np.asarray(r).copy() for r in result)
+
+
+@cached
+def expm(M: np.ndarray) -> np.ndarray:
+    from scipy.linalg import expm as scipy_expm
+    return scipy_expm(M)
+
+
+@cached
+def solve_discrete_are(A, B, Q, R, s=None) -> np.ndarray:
+    from scipy.linalg import solve_discrete_are as scipy_dare
+    return scipy_dare(A, B, Q, R, s=s)
