@@ -217,3 +217,30 @@ def test_a_standard_and_an_extended_id_of_one_number_are_two_messages(tmp_path):
     assert codec.decode(0x123, bytes(8)).name == "Odd"
     assert codec.decode(0x123, bytes(8), extended=True).name == "OddExt"
     assert codec.decode(0x124, bytes(8), extended=True).status is DecodeStatus.UNKNOWN_ID
+
+
+def test_value_tables_name_the_modes_laws_and_flags_and_match_the_code():
+    """VAL_ tables: cantools (and `cantools decode` of a candump log) shows names; they are
+    the code's own (Mode, LAWS, the plugin index), and the codec keeps its fast path."""
+    import cantools
+    from controller_rt.controller import LAWS
+    from controller_rt.node import PLUGIN_LAW_INDEX
+    from suspension_hil.runtime.lifecycle import Mode
+    db = cantools.database.load_file(str(DBC))
+    law = db.get_message_by_name("ForceCommand").get_signal_by_name("CmdLaw").choices
+    assert {int(k): str(v) for k, v in law.items()} == {**dict(enumerate(LAWS)),
+                                                        PLUGIN_LAW_INDEX: "plugin"}
+    for message, signal in (("ForceCommand", "CmdMode"), ("PlantStatus", "PlantMode"),
+                            ("ControllerStatus", "CtrlMode")):
+        choices = db.get_message_by_name(message).get_signal_by_name(signal).choices
+        assert {int(k): str(v) for k, v in choices.items()} == {m.value: m.name.lower()
+                                                                for m in Mode}, signal
+    codec = Codec.from_file(DBC)
+    assert all(codec._by_name[m.name].layout is not None for m in db.messages)
+    enc = codec.encode("ForceCommand", {"CmdEchoCounter": 3, "Force": 12.4,
+                                        "CmdMode": int(Mode.DEGRADED), "CmdFlags": 0,
+                                        "CmdLaw": LAWS.index("skyhook"), "CmdMAC": 0})
+    named = db.decode_message(enc.frame_id, enc.data)
+    assert (str(named["CmdMode"]), str(named["CmdLaw"])) == ("degraded", "skyhook")
+    d = codec.decode(enc.frame_id, enc.data)           # the codec: numbers, as before
+    assert d.values["CmdMode"] == 3 and d.values["CmdLaw"] == 3 and type(d.values["CmdLaw"]) is int

@@ -4,14 +4,17 @@ integer shifts: the codec's fast path.
 cantools stays the only reader of the DBC: `Layout.of(message)` takes each signal's start bit,
 length, signedness and conversion from the cantools `Message`, and returns None for what the
 fast path does not cover (big-endian or float signals, multiplexing, conversions other than
-cantools' identity and linear ones); the codec then uses cantools itself. The arithmetic is
+cantools' identity and linear ones and value tables); the codec then uses cantools itself. A
+signal with a value table (`VAL_`: modes, laws, flags) travels as its number, as
+`decode_choices=False` gives it; the names are for tools that print frames. The arithmetic is
 cantools' own (`round((v - offset) / scale)` to encode, `raw * scale + offset` to decode), so
 the bytes and values are the same; tests/test_codec.py proves it with Hypothesis over every
 signal's range, and with a changed DBC.
 """
 from __future__ import annotations
 
-from cantools.database.conversion import IdentityConversion, LinearConversion
+from cantools.database.conversion import (IdentityConversion, LinearConversion,
+                                          NamedSignalConversion)
 
 
 class Layout:
@@ -35,6 +38,8 @@ class Layout:
                 identity = True
             elif type(conv) is LinearConversion:
                 identity = False
+            elif type(conv) is NamedSignalConversion:     # a value table (VAL_): the raw
+                identity = conv.scale == 1 and conv.offset == 0   # numbers, names for tools
             else:
                 return None
             fields.append((s.name, s.start, (1 << s.length) - 1,
