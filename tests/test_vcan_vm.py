@@ -136,6 +136,7 @@ def test_candump_log_decodes_with_every_frame_type_and_continuous_counters(vm):
     assert r.returncode == 0, r.stderr
     for name in ("SensorFrame(", "ForceCommand(", "PlantStatus(", "ControllerStatus("):
         assert name in r.stdout, name
+    assert "CmdMode: active" in r.stdout and "PlantMode: active" in r.stdout   # value tables
     frames = []
     for line in logs[0].read_text().splitlines():
         fid, data = line.split()[2].split("#")
