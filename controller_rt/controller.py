@@ -16,24 +16,19 @@ from typing import NamedTuple
 
 import numpy as np
 
-from controller_rt import design, plugins
+from controller_rt import design, registry
+from controller_rt.builtin_laws import PAPER_ALPHA1, PAPER_ALPHA2, PAPER_PHI, PAPER_W  # noqa: F401
 from controller_rt.kalman import KalmanFilter, process_noise
-from controller_rt.laws import AdaptationConfig, Fapismc, Passive, Skyhook, StateFeedback
-from controller_rt.preview import FapismcPreview, LqrPreview, PreviewLawConfig, preview_gains
+from controller_rt.laws import AdaptationConfig, PreviewLaw
+from controller_rt.preview import PreviewLawConfig
 from suspension_hil.config import finite, loop_rate, require, within
 from suspension_hil.vehicle.iso8608 import road_velocity_intensity
 from suspension_hil.vehicle.model import (TYRE_CONTACTS, QuarterCarParams, continuous_model,
                                           discretise)
 
-LAWS = ("passive", "lqr", "lqr-comfort", "skyhook", "fapismc-paper", "fapismc-designed",
-        "lqr-preview", "fapismc-preview")
-PREVIEW_LAWS = ("lqr-preview", "fapismc-preview")     # use the plant's preview sensor
+LAWS = tuple(entry.name for entry in registry.builtin())   # CmdLaw's numbering
+PREVIEW_LAWS = tuple(e.name for e in registry.builtin() if e.preview)   # read the preview sensor
 FEEDBACK_LAWS = tuple(law for law in LAWS if law not in PREVIEW_LAWS)   # the paper's and kin
-
-PAPER_ALPHA1 = (5.0, 0.1, 0.1, 0.01)
-PAPER_ALPHA2 = (0.2, 0.01, 0.2, 0.01)
-PAPER_PHI = 0.09
-PAPER_W = 1.0
 
 
 @dataclass(frozen=True)
@@ -115,9 +110,8 @@ class ControllerConfig:
 
     def __post_init__(self):
         if self.law not in LAWS:          # a plugin law (looking them up costs a few ms)
-            known = (*LAWS, *plugins.available())
-            require(self.law in known, "law", self.law,
-                    f"unknown controller; known: {', '.join(known)}")
+            require(registry.find(self.law) is not None, "law", self.law,
+                    f"unknown controller; known: {', '.join(registry.known())}")
         require(isinstance(self.options, dict), "options", self.options,
                 "must be a table ([controller.options])")
         loop_rate("rate_hz", self.rate_hz)
@@ -141,7 +135,7 @@ class Controller:
     def __init__(self, kf: KalmanFilter, law, force_limit_n: float):
         self.kf, self.law, self.limit = kf, law, force_limit_n
         self.force = 0.0   # the command now acting on the plant
-        self.previews = hasattr(law, "push_preview")
+        self.previews = isinstance(law, PreviewLaw)
         self.told_airborne = hasattr(law, "airborne")    # a law that holds still in flight
 
     def reset(self) -> None:
@@ -186,45 +180,5 @@ def build_controller(cfg: ControllerConfig) -> Controller:
     Qd = process_noise(ss, dt, q_road, kc.force_std_n, model.Bd)
     kf = KalmanFilter(model, Qd, R, cfg.params if kc.tyre_contact == "unilateral" else None)
 
-    def innovation_gain(s: SmcConfig):
-        if not s.innovation_term:
-            return None
-        return design.continuous_kalman_gain(ss, q_road, kc.force_std_n, dt, R)
-
-    law = cfg.law
-    if law not in LAWS:
-        impl = plugins.load(law, plugins.LawContext(dt, cfg.params, model, cfg.force_limit_n,
-                                                    cfg.options), "controller.law")
-    elif law == "passive":
-        impl = Passive()
-    elif law == "lqr":
-        impl = StateFeedback(design.paper_lqr_gain(ss))
-    elif law == "lqr-comfort":
-        impl = StateFeedback(design.comfort_lqr_gain(model, cfg.params, cfg.comfort))
-    elif law == "skyhook":
-        impl = Skyhook(cfg.skyhook_c_n_s_per_m)
-    elif law == "fapismc-paper":
-        s = cfg.fapismc_paper
-        impl = Fapismc(PAPER_ALPHA1, PAPER_ALPHA2, model.Ad, model.Bd, dt, s.phi, s.w,
-                       s.adaptation, innovation_gain=innovation_gain(s),
-                       force_limit=cfg.force_limit_n if s.anti_windup else None)
-    elif law == "fapismc-designed":
-        s = cfg.fapismc_designed
-        K = design.comfort_lqr_gain(model, cfg.params, cfg.comfort)
-        a1, a2 = design.integral_sliding_surface(model, ss, K)
-        impl = Fapismc(a1, a2, model.Ad, model.Bd, dt, s.phi, s.w, s.adaptation,
-                       innovation_gain=innovation_gain(s),
-                       force_limit=cfg.force_limit_n if s.anti_windup else None)
-    else:  # the preview laws: the comfort LQR's feedback and its optimal preview gains
-        weights = cfg.preview.weights
-        K = design.comfort_lqr_gain(model, cfg.params, weights)
-        Kw = preview_gains(model, cfg.params, weights, cfg.preview.horizon(dt))
-        if law == "lqr-preview":
-            impl = LqrPreview(K, Kw, cfg.preview, dt)
-        else:
-            s = cfg.fapismc_designed
-            a1, a2 = design.integral_sliding_surface(model, ss, K)
-            impl = FapismcPreview(a1, a2, model.Ad, model.Bd, dt, s.phi, s.w, s.adaptation,
-                                  innovation_gain=innovation_gain(s), preview=cfg.preview, Kw=Kw,
-                                  force_limit=cfg.force_limit_n if s.anti_windup else None)
+    impl = registry.find(cfg.law).build(registry.Design(cfg, dt, ss, model, q_road, R))
     return Controller(kf, impl, cfg.force_limit_n)

@@ -9,11 +9,38 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from controller_rt.fuzzy import FuzzySwitching
 from suspension_hil.config import finite, require
+
+
+@runtime_checkable
+class Law(Protocol):
+    """The contract of every control law, built-in or a plugin's (controller_rt.plugins).
+
+    Optional: `sigma` and `k_hat` (floats the traces show, NaN where a law has none),
+    `signals` (a plugin's own named floats), `airborne` (set each cycle to whether the Kalman
+    filter has the wheel off the road, for a law that holds its integrator then)."""
+
+    def reset(self) -> None:
+        """Back to the state of a fresh start (the node calls it when its estimator restarts)."""
+
+    def step(self, x: np.ndarray, innovation: np.ndarray) -> float:
+        """The force in N from the estimate `x` at the instant the command acts and the
+        filter's innovation (body_acc, susp_travel, tyre_defl measured minus predicted)."""
+
+
+@runtime_checkable
+class PreviewLaw(Law, Protocol):
+    """A law that reads the road ahead: the Controller feeds it each cycle's preview height
+    and vehicle speed before it steps, and its filter predicts with the road it reports."""
+
+    def push_preview(self, height: float, speed_kmh: float) -> None: ...
+
+    def road_velocity_now(self) -> float | None: ...
 
 
 class Passive:

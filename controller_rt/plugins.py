@@ -7,7 +7,8 @@ A package declares a law in the entry-point group `suspension_hil.laws`:
 
 `make(context)` gets a `LawContext` (the control period, the nominal quarter-car parameters and
 their discrete model, the force limit, and the scenario's `[controller.options]` table) and
-returns a law with the built-in laws' protocol (`controller_rt.laws`):
+returns a law with the built-in laws' contract (`controller_rt.laws.Law`), found through the
+same registry as they are (`controller_rt.registry.find`):
 
 - `reset()`: back to the state of a fresh start (the node calls it when its estimator restarts);
 - `step(x, innovation) -> float`: the force in N, from `x`, the Kalman estimate
@@ -33,6 +34,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from controller_rt.laws import Law
 from suspension_hil.config import ConfigError
 
 GROUP = "suspension_hil.laws"
@@ -64,9 +66,9 @@ def load(name: str, context: LawContext, field_name: str = "law"):
     except Exception as err:          # noqa: BLE001 - any failure of foreign code is named
         raise ConfigError(field_name, name,
                           f"{where} failed to load: {type(err).__name__}: {err}") from err
-    for method in ("reset", "step"):
-        if not callable(getattr(law, method, None)):
-            raise ConfigError(field_name, name, f"{where} gives a law without {method}()")
+    if not isinstance(law, Law):          # controller_rt.laws.Law: reset() and step()
+        missing = [m for m in ("reset", "step") if not callable(getattr(law, m, None))]
+        raise ConfigError(field_name, name, f"{where} gives a law without {missing[0]}()")
     try:
         law.reset()
         u = law.step(np.zeros(4), np.zeros(3))
