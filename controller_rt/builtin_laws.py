@@ -1,4 +1,5 @@
-"""The built-in control laws, each registered with the design it is built from.
+"""The built-in control laws: each a builder from the `Design`, listed with `@law` in BUILDERS
+(controller_rt.registry serves them with the plugins).
 
 The order here numbers them (`CmdLaw` on the bus; the DBC's value table names them, and
 tests/test_codec.py holds the two equal). A law the batched kernel also runs has its step
@@ -6,15 +7,50 @@ there too (suspension_hil.sim.batch); one it does not runs on the objects.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
 from controller_rt import design
 from controller_rt.laws import Fapismc, Passive, Skyhook, StateFeedback
 from controller_rt.preview import FapismcPreview, LqrPreview, preview_gains
-from controller_rt.registry import Design, law
 
 PAPER_ALPHA1 = (5.0, 0.1, 0.1, 0.01)
 PAPER_ALPHA2 = (0.2, 0.01, 0.2, 0.01)
 PAPER_PHI = 0.09
 PAPER_W = 1.0
+
+
+@dataclass(frozen=True)
+class Design:
+    """What a law is built from, made once by build_controller: the controller's settings
+    (`cfg`, a ControllerConfig), the period, the nominal continuous and discrete models, the
+    Kalman filter's design road intensity and measurement covariance."""
+
+    cfg: Any
+    dt: float
+    ss: Any                    # suspension_hil.vehicle.model.StateSpace
+    model: Any                 # its DiscreteModel at dt
+    q_road: float
+    R: np.ndarray
+
+    def innovation_gain(self, smc) -> np.ndarray | None:
+        """eq 19's measured term's gain, for a sliding law whose preset asks for it."""
+        if not smc.innovation_term:
+            return None
+        return design.continuous_kalman_gain(self.ss, self.q_road, self.cfg.kalman.force_std_n,
+                                             self.dt, self.R)
+
+
+BUILDERS: list[tuple] = []          # (name, build, reads the preview sensor), in CmdLaw order
+
+
+def law(name: str, *, preview: bool = False):
+    def listed(build):
+        BUILDERS.append((name, build, preview))
+        return build
+    return listed
 
 
 def _anti_windup(d: Design, smc) -> float | None:

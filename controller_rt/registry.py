@@ -1,8 +1,8 @@
 """One registry of control laws: the built-in ones and users' plugin laws are found alike.
 
-A built-in law is registered with `@law(name)` on its builder (controller_rt.builtin_laws, in
-the order that numbers them: `CmdLaw` on the bus is the index, and the DBC's value table names
-them); a plugin law is an entry point of `suspension_hil.laws` (controller_rt.plugins). Both
+A built-in law is a builder in controller_rt.builtin_laws (in the order that numbers them:
+`CmdLaw` on the bus is the index, and the DBC's value table names them); `@law(name)` adds
+one more from elsewhere, after them; a plugin law is an entry point of `suspension_hil.laws` (controller_rt.plugins). Both
 build from the same `Design` and give an object of the same contract, `controller_rt.laws.Law`.
 `find(name)` is the one lookup everything uses: the scenario's check, `build_controller`, the
 command line's list.
@@ -12,31 +12,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable
 
-import numpy as np
+from controller_rt import builtin_laws, plugins
+from controller_rt.builtin_laws import Design
 
-from controller_rt import plugins
-
-
-@dataclass(frozen=True)
-class Design:
-    """What a law is built from, made once by build_controller: the controller's settings
-    (`cfg`, a ControllerConfig), the period, the nominal continuous and discrete models, the
-    Kalman filter's design road intensity and measurement covariance."""
-
-    cfg: Any
-    dt: float
-    ss: Any                    # suspension_hil.vehicle.model.StateSpace
-    model: Any                 # its DiscreteModel at dt
-    q_road: float
-    R: np.ndarray
-
-    def innovation_gain(self, smc) -> np.ndarray | None:
-        """eq 19's measured term's gain, for a sliding law whose preset asks for it."""
-        if not smc.innovation_term:
-            return None
-        from controller_rt import design
-        return design.continuous_kalman_gain(self.ss, self.q_road, self.cfg.kalman.force_std_n,
-                                             self.dt, self.R)
+__all__ = ["Design", "LawEntry", "law", "builtin", "find", "known"]
 
 
 @dataclass(frozen=True)
@@ -47,11 +26,12 @@ class LawEntry:
     plugin: bool = False
 
 
-_BUILTIN: dict[str, LawEntry] = {}
+_BUILTIN: dict[str, LawEntry] = {name: LawEntry(name, build, preview)
+                                  for name, build, preview in builtin_laws.BUILDERS}
 
 
 def law(name: str, *, preview: bool = False):
-    """Register the decorated `build(design) -> Law` as the built-in law `name`."""
+    """Register the decorated `build(design) -> Law` as the law `name`, after the others."""
     def register(build):
         if name in _BUILTIN:
             raise ValueError(f"a built-in law {name!r} is registered already")
@@ -62,7 +42,6 @@ def law(name: str, *, preview: bool = False):
 
 def builtin() -> tuple[LawEntry, ...]:
     """The built-in laws, in the order that numbers them (CmdLaw)."""
-    import controller_rt.builtin_laws  # noqa: F401 - registers them
     return tuple(_BUILTIN.values())
 
 
