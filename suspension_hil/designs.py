@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import io
 import os
 import sys
 import tempfile
@@ -115,54 +116,68 @@ def key(fn, args, kwargs) -> str:
     return h.hexdigest()
 
 
-def _load(path: Path):
-    with np.load(path, allow_pickle=False) as z:
+def _encode(result) -> bytes:
+    arrays = ({"single": result} if isinstance(result, np.ndarray)
+              else {f"r{i}": r for i, r in enumerate(result)})
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return buffer.getvalue()
+
+
+def _decode(data: bytes):
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
         if "single" in z.files:
-            return z["single"].copy()
-        return tuple(z[f"r{i}"].copy() for i in range(len(z.files)))
+            return z["single"]
+        return tuple(z[f"r{i}"] for i in range(len(z.files)))
 
 
-def _save(path: Path, result) -> None:
-    arrays = ({"single": np.asarray(result)} if isinstance(result, np.ndarray)
-              else {f"r{i}": np.asarray(r) for i, r in enumerate(result)})
+def _store(path: Path, data: bytes) -> bytes:
+    """Keep `data` at `path` unless another process stored it first; return what is kept.
+    First writer wins, so every process that asks uses one and the same design."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
+            f.write(data)
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            data = path.read_bytes()
+    finally:
         Path(tmp).unlink(missing_ok=True)
-        raise
+    return data
 
 
 def cached(fn):
-    """Cache a pure function returning an array or a tuple of arrays (module docstring)."""
+    """Cache a pure function returning an array or a tuple of arrays (module docstring).
+
+    What it returns is always the stored form read back (a fresh design too), so a run that
+    designs and a run that reads the cache compute with the very same arrays, memory layout
+    included (a Fortran-ordered gain read back C-ordered changed a rig's commands in the last
+    bits within 150 cycles)."""
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         folder = cache_folder()
         if folder is None:
-            return fn(*args, **kwargs)
+            return _decode(_encode(fn(*args, **kwargs)))
         path = folder / f"{fn.__name__}-{key(fn, args, kwargs)[:40]}.npz"
+        unreadable = False
         try:
-            return _load(path)
+            return _decode(path.read_bytes())
+        except FileNotFoundError:
+            pass                                  # not there yet: design it
         except (OSError, ValueError, KeyError, EOFError):
-            pass                                  # not there yet, or unreadable: design it
-        result = fn(*args, **kwargs)
+            unreadable = True                     # a broken entry: design it, replace it
+        data = _encode(fn(*args, **kwargs))
         try:
-            _save(path, result)
+            if unreadable:
+                path.unlink(missing_ok=True)
+            data = _store(path, data)
         except OSError:
             pass                                  # a read-only home: design every time
-        return _load_like(result)
+        return _decode(data)
 
     return wrapper
-
-
-def _load_like(result):
-    """What a later run would load: copies, so a caller never holds a shared array."""
-    if isinstance(result, np.ndarray):
-        return result.copy()
-    return tuple(np.asarray(r).copy() for r in result)
 
 
 @cached

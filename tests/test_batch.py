@@ -1,6 +1,7 @@
 """The batched engine (sim.batch) against `hil sim`: every run of a batch, the nonlinear laws
 with their adaptation, the actuator's lag, rate and force limits, sensor clipping and the
-controller's force limit included, within 1e-9 of its own lockstep run."""
+controller's force limit included: bit for bit its own lockstep run on the objects (the
+recorded quantities of a batch within 1e-9)."""
 import numpy as np
 import pytest
 
@@ -40,10 +41,12 @@ def test_each_run_of_a_batch_is_its_objects_run_column_by_column():
     rec = batch.simulate_batch(POINTS, keep=batch.QUANTITIES)
     for i, s in enumerate(POINTS):
         ref = simulate_objects(s)
-        got = simulate(s)                   # hil sim: the kernel, a batch of one
+        got = batch.simulate_one(s)         # hil sim's kernel, a batch of one
         for name, a in ref.columns().items():
-            np.testing.assert_allclose(got.columns()[name], a, rtol=1e-9, atol=1e-12,
-                                       err_msg=f"{s.controller.law}: {name}")
+            # bit for bit: hil sim runs either (sim.lockstep.KERNEL_FROM_STEPS) and must not
+            # give another result for it
+            np.testing.assert_array_equal(got.columns()[name], a,
+                                          err_msg=f"{s.controller.law}: {name}")
         for j, name in enumerate(batch.QUANTITIES):
             np.testing.assert_allclose(rec[j, i], _column(ref, name), rtol=1e-9, atol=1e-12,
                                        err_msg=f"{s.controller.law}: {name}")

@@ -165,3 +165,39 @@ def test_a_preview_law_replays_exactly_from_the_plants_frames_preview_and_speed_
         {k: v for k, v in result.items() if not k.endswith("force")}
     without = replay([m for m in log if m.arbitration_id not in (0x102, 0x103)], s)
     assert without["identical"] < without["recorded"] // 2         # the law ran blind
+
+
+@pytest.mark.unit
+def test_a_replay_that_pauses_judges_the_frames_by_their_recorded_times(monkeypatch):
+    """The node under replay sees each frame's recorded stamp: a pause of the replaying
+    process (a lazy import, the collector, a loaded machine) is no stall of the plant. The
+    virtual bus once stamped the frames anew, and a 30 ms pause degraded the replay."""
+    import time
+
+    import can
+    from can.interfaces.virtual import VirtualBus
+
+    from suspension_hil.rig.replay import replay
+    from suspension_hil.scenario import resolve
+    from suspension_hil.sim.linked import lockstep
+    s = resolve({"run": {"duration_s": 0.5, "seed": 3}, "plant": {"road": "iso8608:C"},
+                 "controller": {"law": "fapismc-designed"}})
+    log: list[can.Message] = []
+
+    def listen(k, bus, plant, ctrl):
+        while (msg := bus.recv(0)) is not None:
+            msg.timestamp = 100.0 + k / s.plant.rate_hz
+            log.append(msg)
+    lockstep(s, inject=listen)
+    send, calls = VirtualBus.send, []
+
+    def pausing(self, msg, timeout=None):
+        calls.append(1)
+        if len(calls) == 200:
+            time.sleep(0.03)
+        return send(self, msg, timeout)
+    monkeypatch.setattr(VirtualBus, "send", pausing)
+    result = replay(log, s)
+    assert len(calls) > 200
+    assert result["identical"] >= result["recorded"] - 2 and result["recorded"] >= 480, \
+        {k: v for k, v in result.items() if not k.endswith("force")}

@@ -122,7 +122,10 @@ def replay(frames: list[can.Message], scenario, pace: str = "fast") -> dict:
     if not plant_frames:
         raise ConfigError("log", "", "holds no frame the plant sends (0x100, 0x200)")
     channel, clock = uuid.uuid4().hex, _Clock()
-    feed = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    # the frames keep their recorded stamps (the virtual bus stamps anew with the wall clock
+    # unless told not to, and a replay pausing 15 ms then looked like the plant stalling)
+    feed = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
+                   preserve_timestamps=True)
     node_bus = can.Bus(interface="virtual", channel=channel)
     listen = can.Bus(interface="virtual", channel=channel)
     sent = []

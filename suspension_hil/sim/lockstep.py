@@ -4,9 +4,15 @@ Deterministic for a scenario (seeded road and noise) and as fast as the machine 
 command computed from y[k] acts from cycle k+1, as it will over the bus. `simulate_objects`
 steps the very objects the real-time nodes run; `simulate` runs the same arithmetic compiled
 (sim.batch, a batch of one) wherever it can, and the objects elsewhere (plugin laws).
+
+Which of the two runs a run changes no bit of its result (tests/test_batch.py holds them equal
+column by column). Loading numba and its cached kernel costs a new process about 0.4 s here,
+while the objects step 10 s of the slowest law in about 0.2 s: so a short run in a process that
+has not loaded numba yet (a `hil sim` of less than KERNEL_FROM_STEPS cycles) runs the objects.
 """
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,15 +23,18 @@ from suspension_hil.scenario import Scenario
 from suspension_hil.signals import SIM_SOURCES, law_columns, rerun_signals
 from suspension_hil.sim.trace import Trace
 
+KERNEL_FROM_STEPS = 30_000       # 30 s at 1 kHz: from here the kernel pays for loading numba
+
 
 def simulate(s: Scenario) -> Trace:
     """The lockstep run; with `run.offline_link`, through the rig's link (sim.linked)."""
     if s.run.offline_link:
         from suspension_hil.sim.linked import simulate_linked
         return simulate_linked(s)
-    from suspension_hil.sim import batch
-    if batch.batchable(s):
-        return batch.simulate_one(s)
+    if s.steps >= KERNEL_FROM_STEPS or "numba" in sys.modules:
+        from suspension_hil.sim import batch
+        if batch.batchable(s):
+            return batch.simulate_one(s)
     return simulate_objects(s)
 
 

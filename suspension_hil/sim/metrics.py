@@ -21,6 +21,7 @@ scenario's speed (a 20 s and a 60 s run of one road then give comparable figures
 """
 from __future__ import annotations
 
+import sys
 from functools import lru_cache
 
 import numpy as np
@@ -77,7 +78,7 @@ def wk_gain(f_hz: np.ndarray) -> np.ndarray:
     return np.abs(h)
 
 
-def _sosfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+def _sosfilt_loop(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
     """scipy.signal.sosfilt's direct form II transposed, operation for operation (so equal to
     it bit for bit), from rest: without importing scipy.signal (0.5 s of a short `hil sim`)."""
     y = np.empty_like(x)
@@ -93,11 +94,37 @@ def _sosfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
     return y
 
 
-try:
-    from numba import njit
-    _sosfilt = njit(cache=True, nogil=True)(_sosfilt)
-except ImportError:                           # numba is a dependency; plain Python is slow
-    pass
+def _sosfilt_floats(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """The same operations on Python floats (IEEE doubles, so the same bits): for a short
+    signal in a process without numba, where compiling or loading the loop costs more."""
+    rows = [tuple(map(float, r)) for r in sos]
+    z = [[0.0, 0.0] for _ in rows]
+    out = []
+    for x_n in x.tolist():
+        for (b0, b1, b2, _a0, a1, a2), zs in zip(rows, z):
+            x_cur = b0 * x_n + zs[0]
+            zs[0] = b1 * x_n - a1 * x_cur + zs[1]
+            zs[1] = b2 * x_n - a2 * x_cur
+            x_n = x_cur
+        out.append(x_n)
+    return np.array(out, dtype=float)
+
+
+_compiled_sosfilt = None
+COMPILED_FROM = 30_000              # samples from which the compiled loop pays for itself
+
+
+def _sosfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+    global _compiled_sosfilt
+    if x.shape[0] < COMPILED_FROM and "numba" not in sys.modules:
+        return _sosfilt_floats(sos, x)
+    if _compiled_sosfilt is None:
+        try:
+            from numba import njit
+            _compiled_sosfilt = njit(cache=True, nogil=True)(_sosfilt_loop)
+        except ImportError:                   # numba is a dependency; plain Python is slow
+            _compiled_sosfilt = _sosfilt_floats
+    return _compiled_sosfilt(sos, x)
 
 
 def wk_filter(acc: np.ndarray, fs: float) -> np.ndarray:
