@@ -40,6 +40,9 @@ def machine() -> dict:
 # -- sections ---------------------------------------------------------------------------------
 
 def simulation(duration_s: float, repeats: int) -> dict:
+    # numba loaded first: `simulate` then runs the kernel at any length (sim.lockstep: a short
+    # run in a fresh process steps the objects, whose cost the start-up section shows)
+    from suspension_hil.sim import batch  # noqa: F401
     out = {"duration_s": duration_s, "agreement": {}, "x_realtime": {}}
     for law in ("passive", "lqr"):
         walls = {}
