@@ -40,11 +40,19 @@ def test_commands_verify_across_losses_and_forged_or_replayed_ones_never_do():
     assert command(plain)[6:8] == b"\0\0" and plain.decode(0x101, forged).status is DecodeStatus.OK
 
 
-@pytest.mark.parametrize("content, why", [("zz", "not a readable hex key"),
-                                          ("00" * 8, "a key needs 16 or more")])
-def test_a_bad_key_file_is_named_before_any_run(tmp_path, content, why):
-    key = tmp_path / "key.hex"
-    key.write_text(content)
+def key_file(path, content):
+    path.write_text(content)
+    path.chmod(0o600)
+    return path
+
+
+@pytest.mark.parametrize("content, mode, why", [
+    ("zz", 0o600, "not a readable hex key"), ("00" * 8, 0o600, "a key needs 16 or more"),
+    (KEY.hex(), 0o644, "mode 0644: others may read it"),
+    (KEY.hex(), 0o640, "mode 0640: others may read it")])
+def test_a_bad_key_file_is_named_before_any_run(tmp_path, content, mode, why):
+    key = key_file(tmp_path / "key.hex", content)
+    key.chmod(mode)
     with pytest.raises(ConfigError, match=why) as err:
         resolve({"link": {"secoc_key_file": str(key)}})
     assert err.value.field == "link.secoc_key_file"
@@ -53,8 +61,7 @@ def test_a_bad_key_file_is_named_before_any_run(tmp_path, content, why):
 
 
 def test_with_a_key_a_counter_following_spoofer_never_acts_and_the_run_is_unchanged(tmp_path):
-    key = tmp_path / "key.hex"
-    key.write_text(KEY.hex())
+    key = key_file(tmp_path / "key.hex", KEY.hex())
     s = resolve({"run": {"duration_s": 1.2}, "plant": {"road": "iso8608:C"},
                  "controller": {"law": "lqr-comfort"}, "link": {"secoc_key_file": str(key)}})
     spoofer = Codec.from_file(SUSPENSION_DBC)
@@ -70,3 +77,19 @@ def test_with_a_key_a_counter_following_spoofer_never_acts_and_the_run_is_unchan
     assert counts["second_sender"] == 0, counts
     assert not plant.compromised and plant.events.fail_safe_engaged == 0
     np.testing.assert_array_equal(rows(plant)["force_used"], rows(clean)["force_used"])
+
+
+def test_the_key_is_nowhere_in_a_run_folder(tmp_path):
+    """The resolved scenario, metrics and report name the key file; the key's bytes appear in
+    no file of the run folder, as hex or raw."""
+    from suspension_hil.cli import main
+    key = key_file(tmp_path / "key.hex", KEY.hex())
+    out = tmp_path / "run"
+    assert main(["sim", "--duration", "0.5", "--link", "--out", str(out), "--scenario",
+                 str(key_file(tmp_path / "s.toml",
+                              f'[link]\nsecoc_key_file = "{key}"\n'))]) == 0
+    files = [p for p in out.rglob("*") if p.is_file()]
+    assert files and str(key) in (out / "scenario.toml").read_text()
+    for p in files:
+        data = p.read_bytes()
+        assert KEY.hex().encode() not in data.lower() and KEY not in data, p

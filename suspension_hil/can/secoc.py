@@ -11,8 +11,8 @@ wraps (60 frames) ahead. A frame whose MAC fits no such value is `bad_mac`: a fo
 in 65 536 passes by chance) and a replayed one (its freshness is spent) never act. SensorFrame
 and the status frames have no free bytes: they keep E2E only (the README says so).
 
-The key file holds the key as hex (at least 16 bytes); the run folder records the file's name,
-never the key.
+The key file holds the key as hex (at least 16 bytes) and must be its owner's alone (mode 600
+or stricter); the run folder records the file's name, never the key.
 """
 from __future__ import annotations
 
@@ -29,10 +29,19 @@ COUNTER_MODULO = 15
 
 
 def load_key(path: str | None) -> bytes | None:
+    """The key of a key file: a regular file only its owner may read or write (as ssh asks of
+    a private key), holding at least 16 bytes as hex. Anything else is a ConfigError naming
+    the file, never the key."""
     if path is None:
         return None
     try:
-        text = regular_file(path, "link.secoc_key_file").read_text().strip()
+        file = regular_file(path, "link.secoc_key_file")
+        mode = file.stat().st_mode & 0o777
+        if mode & 0o077:
+            raise ConfigError("link.secoc_key_file", path,
+                              f"mode {mode:04o}: others may read it; a key file must be its "
+                              f"owner's alone (chmod 600 {path})")
+        text = file.read_text().strip()
         key = bytes.fromhex(text)
     except (OSError, UnicodeDecodeError, ValueError) as err:
         raise ConfigError("link.secoc_key_file", path, f"not a readable hex key ({err})") from None
