@@ -64,7 +64,7 @@ def loop_rate(field: str, rate_hz: float) -> None:
 
 def _coerce(tp: Any, value: Any, field: str) -> Any:
     origin = typing.get_origin(tp)
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return build(tp, value, field)
     if origin in (typing.Union, types.UnionType):
         args = typing.get_args(tp)
@@ -118,7 +118,7 @@ def build(cls: type, mapping: Mapping[str, Any] | None, where: str = "") -> Any:
         raise
 
 
-def as_dict(obj: Any) -> dict:
+def as_dict(obj: Any) -> dict[str, Any]:
     """The dataclass as plain data (for JSON and TOML records of a run)."""
     return dataclasses.asdict(obj)
 
@@ -142,7 +142,7 @@ def regular_file(path: str | Path, what: str) -> Path:
     return p
 
 
-def load_toml(path: str | Path, what: str = "scenario") -> dict:
+def load_toml(path: str | Path, what: str = "scenario") -> dict[str, Any]:
     """Read a TOML file; an unreadable or malformed file is a `ConfigError` naming it."""
     p = regular_file(path, what)
     try:

@@ -22,6 +22,7 @@ import os
 import sys
 import tempfile
 from pathlib import Path
+from typing import Any, Callable, TypeVar
 
 import numpy as np
 
@@ -72,7 +73,7 @@ def _source(module: str) -> bytes:
     return _SOURCES[module]
 
 
-def _feed(h, value) -> None:
+def _feed(h: Any, value: Any) -> None:
     """Hash `value` exactly: arrays by dtype, shape and bytes, floats by their bits."""
     if isinstance(value, np.ndarray):
         a = np.ascontiguousarray(value)
@@ -107,7 +108,7 @@ def _feed(h, value) -> None:
         raise TypeError(f"cannot key a design on a {type(value).__name__}")
 
 
-def key(fn, args, kwargs) -> str:
+def key(fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any]) -> str:
     h = hashlib.sha256()
     h.update(f"{fn.__module__}.{fn.__qualname__};{_versions()};".encode())
     h.update(hashlib.sha256(_source(fn.__module__)).digest())
@@ -116,7 +117,10 @@ def key(fn, args, kwargs) -> str:
     return h.hexdigest()
 
 
-def _encode(result) -> bytes:
+Design = Any                                 # an ndarray or a tuple of them
+
+
+def _encode(result: Design) -> bytes:
     arrays = ({"single": result} if isinstance(result, np.ndarray)
               else {f"r{i}": r for i, r in enumerate(result)})
     buffer = io.BytesIO()
@@ -124,7 +128,7 @@ def _encode(result) -> bytes:
     return buffer.getvalue()
 
 
-def _decode(data: bytes):
+def _decode(data: bytes) -> Design:
     with np.load(io.BytesIO(data), allow_pickle=False) as z:
         if "single" in z.files:
             return z["single"]
@@ -148,7 +152,10 @@ def _store(path: Path, data: bytes) -> bytes:
     return data
 
 
-def cached(fn):
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def cached(fn: F) -> F:
     """Cache a pure function returning an array or a tuple of arrays (module docstring).
 
     What it returns is always the stored form read back (a fresh design too), so a run that
@@ -156,7 +163,7 @@ def cached(fn):
     included (a Fortran-ordered gain read back C-ordered changed a rig's commands in the last
     bits within 150 cycles)."""
     @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
+    def wrapper(*args: Any, **kwargs: Any) -> Design:
         folder = cache_folder()
         if folder is None:
             return _decode(_encode(fn(*args, **kwargs)))
@@ -177,16 +184,17 @@ def cached(fn):
             pass                                  # a read-only home: design every time
         return _decode(data)
 
-    return wrapper
+    return wrapper  # type: ignore[return-value]
 
 
 @cached
 def expm(M: np.ndarray) -> np.ndarray:
     from scipy.linalg import expm as scipy_expm
-    return scipy_expm(M)
+    return np.asarray(scipy_expm(M))
 
 
 @cached
-def solve_discrete_are(A, B, Q, R, s=None) -> np.ndarray:
+def solve_discrete_are(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
+                       s: np.ndarray | None = None) -> np.ndarray:
     from scipy.linalg import solve_discrete_are as scipy_dare
-    return scipy_dare(A, B, Q, R, s=s)
+    return np.asarray(scipy_dare(A, B, Q, R, s=s))

@@ -7,7 +7,7 @@ which column each Rerun series shows; `rerun_signals` picks the ones a trace has
 """
 from __future__ import annotations
 
-from typing import Mapping
+from typing import Any, Iterable, Mapping
 
 STATES = ("susp_travel", "body_vel", "tyre_defl", "wheel_vel")   # x, as vehicle.model orders it
 OUTPUTS = ("body_acc", "susp_travel", "tyre_defl")               # y, as the sensors measure it
@@ -65,14 +65,15 @@ LAW_PREFIX = "law_"          # a plugin law's own named signals: trace columns l
 LAW_ENTITY = "/control/law"  # and their Rerun entity
 
 
-def law_columns(names) -> tuple[str, ...]:
+def law_columns(names: Iterable[str]) -> tuple[str, ...]:
     return tuple(LAW_PREFIX + name for name in names)
 
 
-def rerun_signals(columns: Mapping, *sources: str, skip: tuple[str, ...] = ()) -> dict:
+def rerun_signals(columns: Mapping[str, Any], *sources: str,
+                  skip: tuple[str, ...] = ()) -> dict[str, dict[str, Any]]:
     """Entity -> {series -> array} for the RERUN entries of `sources` whose column is in
     `columns` (entities listed in `skip` are left out), and a law's own signals (law_*)."""
-    out: dict[str, dict] = {}
+    out: dict[str, dict[str, Any]] = {}
     for source in sources:
         for entity, series in RERUN[source].items():
             if entity in skip:
@@ -86,7 +87,7 @@ def rerun_signals(columns: Mapping, *sources: str, skip: tuple[str, ...] = ()) -
     return out
 
 
-def blueprint():
+def blueprint() -> Any:
     """Rerun's default layout of a run: the VIEWS as tabs of time-series views."""
     import rerun.blueprint as rrb
     tabs = [rrb.Vertical(*(rrb.TimeSeriesView(origin=origin, name=name) for origin, name in views),

@@ -7,7 +7,7 @@ import pytest
 
 from suspension_hil.scenario import resolve
 from suspension_hil.sim import batch
-from suspension_hil.sim.lockstep import simulate, simulate_objects
+from suspension_hil.sim.lockstep import simulate_objects
 from suspension_hil.sim.metrics import scenario_metrics
 
 pytestmark = pytest.mark.unit

@@ -11,6 +11,7 @@ g + 8n + 13 + floor((g + 8n - 1) / 4) bits: 135 for 8 bytes with a standard ID (
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 DEFAULT_BITRATE = 500_000
 _UNSTUFFED_TAIL = 13
@@ -32,7 +33,7 @@ class CyclicFrame:
     extended: bool = False
 
 
-def bus_load(frames: list[CyclicFrame], bitrate: int = DEFAULT_BITRATE) -> dict:
+def bus_load(frames: list[CyclicFrame], bitrate: int = DEFAULT_BITRATE) -> dict[str, Any]:
     """Bits per second and share of `bitrate` per frame and in total (1.0 = saturated)."""
     if bitrate <= 0:
         raise ValueError(f"bitrate = {bitrate!r}: must be > 0")
@@ -45,7 +46,7 @@ def bus_load(frames: list[CyclicFrame], bitrate: int = DEFAULT_BITRATE) -> dict:
     return {"bitrate": bitrate, "frames": per, "bit_s": total, "load": total / bitrate}
 
 
-def contract_frames(codec, rates_hz: dict[str, float] | None = None) -> list[CyclicFrame]:
+def contract_frames(codec: Any, rates_hz: dict[str, float] | None = None) -> list[CyclicFrame]:
     """The cyclic frames of a codec's DBC at their GenMsgCycleTime, or at `rates_hz[name]`."""
     rates_hz = rates_hz or {}
     out = []

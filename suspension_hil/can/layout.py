@@ -13,6 +13,8 @@ signal's range, and with a changed DBC.
 """
 from __future__ import annotations
 
+from typing import Any, Mapping
+
 from cantools.database.conversion import (IdentityConversion, LinearConversion,
                                           NamedSignalConversion)
 
@@ -20,13 +22,13 @@ from cantools.database.conversion import (IdentityConversion, LinearConversion,
 class Layout:
     """Per signal: name, start bit, mask, sign bit (0 if unsigned), scale, offset, identity."""
 
-    def __init__(self, length: int, fields: list[tuple]):
+    def __init__(self, length: int, fields: list[tuple[Any, ...]]) -> None:
         self.length = length
         self.fields = fields
         self.names = tuple(f[0] for f in fields)
 
     @classmethod
-    def of(cls, message) -> "Layout | None":
+    def of(cls, message: Any) -> "Layout | None":
         if message.is_multiplexed():
             return None
         fields = []
@@ -47,7 +49,7 @@ class Layout:
                            conv.scale, conv.offset, identity))
         return cls(message.length, fields)
 
-    def encode(self, values: dict) -> bytearray:
+    def encode(self, values: Mapping[str, float]) -> bytearray:
         """Payload from physical values (every signal given, already within its range)."""
         word = 0
         for name, start, mask, _sign, scale, offset, identity in self.fields:
@@ -56,7 +58,7 @@ class Layout:
             word |= (raw & mask) << start
         return bytearray(word.to_bytes(self.length, "little"))
 
-    def decode(self, data: bytes) -> dict:
+    def decode(self, data: bytes) -> dict[str, float]:
         """Physical values of a payload of the right length."""
         word = int.from_bytes(data, "little")
         out = {}

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Callable
+from typing import Any, Callable
 
 import can
 
 from suspension_hil.can.codec import Codec, Decoded, Encoded
-from suspension_hil.can.monitor import Receiver
+from suspension_hil.can.monitor import MessageMonitor, Receiver
 from suspension_hil.can.settings import MonitorConfig
 
 log = logging.getLogger(__name__)
@@ -34,7 +34,7 @@ class Link:
         self.send_errors = 0
         self.cpu_at_frame = 0.0
 
-    def send(self, name: str, values: dict) -> Encoded | None:
+    def send(self, name: str, values: dict[str, Any]) -> Encoded | None:
         """Encode and send; returns the frame sent (ID, payload, clamped signals, E2E counter),
         None if the bus refused it (the counter moved on all the same, as a lost frame's)."""
         enc = self.codec.encode(name, values)
@@ -90,10 +90,10 @@ class Link:
                 pass
             n += 1
 
-    def monitor(self, name: str):
+    def monitor(self, name: str) -> MessageMonitor:
         return self.receiver.monitors[name]
 
-    def report(self) -> dict:
+    def report(self) -> dict[str, Any]:
         bus = self.bus
         while not hasattr(bus, "garbage") and hasattr(bus, "bus"):   # under a fault bus
             bus = bus.bus

@@ -10,13 +10,16 @@ one reading per sensor frame from the last accepted preview frame (`PreviewQueue
 """
 from __future__ import annotations
 
+from typing import Mapping, Sequence
+
 import math
 
 SAMPLES = 4                                           # readings per frame (the DBC's)
 HEIGHTS = tuple(f"PreviewHeight{i}" for i in range(SAMPLES))
 
 
-def preview_values(readings, height_range: tuple[float, float]) -> dict:
+def preview_values(readings: Sequence[float], height_range: tuple[float, float]
+                   ) -> dict[str, float]:
     """PreviewFrame's signals from up to SAMPLES readings (NaN: a dropout). A reading beyond
     the signal's range is sent invalid, not clamped: a clamped height is a false road."""
     lo, hi = height_range
@@ -29,13 +32,13 @@ def preview_values(readings, height_range: tuple[float, float]) -> dict:
     return values
 
 
-def preview_readings(values: dict) -> list[float]:
+def preview_readings(values: Mapping[str, float]) -> list[float]:
     """The readings of a decoded PreviewFrame, NaN where its valid bit is clear."""
     valid = int(values["PreviewValid"])
     return [values[name] if valid >> i & 1 else math.nan for i, name in enumerate(HEIGHTS)]
 
 
-def speed_values(reading: float) -> dict:
+def speed_values(reading: float) -> dict[str, float]:
     """VehicleSpeed's signals from a reading in km/h (NaN: the sensor has none)."""
     if reading == reading:
         return {"VehicleSpeed": reading, "SpeedValid": 1}
@@ -46,12 +49,12 @@ class SpeedReading:
     """The controller's side of VehicleSpeed: the reading of the last accepted frame, handed to
     the next sensor cycle once (NaN at the others), as offline the plant's sample carries it."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self._reading = math.nan
         self.frames = 0                   # VehicleSpeed frames taken
         self.invalid = 0                  # of them, frames the sensor marked invalid
 
-    def put(self, values: dict) -> None:
+    def put(self, values: Mapping[str, float]) -> None:
         self.frames += 1
         if values["SpeedValid"]:
             self._reading = float(values["VehicleSpeed"])
@@ -69,7 +72,7 @@ class PreviewQueue:
     per sensor cycle in order; NaN when none is left (a lost or invalid frame, which the law
     holds over). A new frame replaces what is left of the old one."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self._readings: list[float] = []
         self._next = 0                    # the next reading of the frame to hand out
         self.frames = 0                   # preview frames taken

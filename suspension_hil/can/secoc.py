@@ -58,7 +58,7 @@ class Authenticator:
         self._sent: dict[int, int] = {}         # frame ID -> freshness of the next frame
         self._accepted: dict[int, int] = {}     # frame ID -> freshness last accepted
 
-    def _mac(self, frame_id: int, freshness: int, data) -> bytes:
+    def _mac(self, frame_id: int, freshness: int, data: bytes | bytearray) -> bytes:
         msg = struct.pack(">HI", frame_id, freshness & 0xFFFFFFFF) + bytes(data[MAC_FROM:MAC_TO])
         return hmac.new(self.key, msg, hashlib.sha256).digest()
 

@@ -5,10 +5,11 @@ scenario, `hil sim` and `hil --help` do not import python-can (0.3-0.4 s here wi
 support installed)."""
 from __future__ import annotations
 
+import argparse
 import ipaddress
 import math
 from dataclasses import dataclass, field
-from typing import Iterable
+from typing import Any, Iterable
 
 from suspension_hil.can.busload import DEFAULT_BITRATE
 from suspension_hil.can.secoc import load_key
@@ -40,7 +41,7 @@ class BusConfig:
     port: int = LOOPBACK_PORT      # udp_multicast and hil_udp only
     sender: str | None = None      # hil_udp: which node sends (plant, controller; else a tool)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.interface not in (None, AUTO, LEAN):
             import can                        # python-can knows its interfaces and plugins
             require(self.interface in can.VALID_INTERFACES, "interface",
@@ -52,7 +53,7 @@ class BusConfig:
                 "must be plant, controller or tool (the nodes set it themselves)")
 
 
-def add_bus_arguments(parser) -> None:
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """python-can's bus options (-i/-c/-b) on an argparse parser, with `auto` allowed."""
     group = parser.add_argument_group("CAN bus (python-can conventions)")
     group.add_argument("-i", "--interface",
@@ -66,7 +67,7 @@ def add_bus_arguments(parser) -> None:
                                                 "(default 43113; [link.bus] port)")
 
 
-def bus_config_from_args(args) -> BusConfig:
+def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
     return BusConfig(interface=args.interface, channel=args.channel, bitrate=args.bitrate,
                      port=getattr(args, "port", None) or LOOPBACK_PORT)
 
@@ -77,7 +78,7 @@ class MonitorConfig:
     recover_frames: int = 3       # accepted frames in a row to regain validity
     max_errors: int = 5           # leaky error budget that drops validity
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         require(self.timeout_cycles > 1, "timeout_cycles", self.timeout_cycles,
                 "must exceed 1 cycle")
         require(self.recover_frames >= 1, "recover_frames", self.recover_frames,
@@ -99,7 +100,7 @@ class LinkConfig:
     dbc: str | None = None                   # a user's contract, with `map`: the mapped plant
     map: str | None = None                   # the FMU-to-DBC mapping (suspension_hil.mapping)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         require(self.nominal_bitrate > 0, "nominal_bitrate", self.nominal_bitrate, "must be > 0")
         within("status_period_s", self.status_period_s, 0.0, 10.0, "s", open_low=True)
         for name in ("peer_timeout_s", "lost_peer_s", "startup_timeout_s"):
@@ -134,7 +135,7 @@ class FaultRule:
     jitter_s: float = 0.0          # delay: plus uniform [0, jitter_s)
     max_frames: int = 0            # fire on at most this many frames per ID; 0: no limit
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         require(self.kind in KINDS, "kind", self.kind, f"must be one of {KINDS}")
         require(self.direction in DIRECTIONS, "direction", self.direction,
                 f"must be one of {DIRECTIONS}")
@@ -160,6 +161,6 @@ class FaultRule:
                 and self.start_s <= t < self.stop_s)
 
 
-def parse_rules(entries: Iterable[dict], where: str = "faults") -> tuple[FaultRule, ...]:
+def parse_rules(entries: Iterable[dict[str, Any]], where: str = "faults") -> tuple[FaultRule, ...]:
     """Fault rules from a list of mappings (a TOML array of tables)."""
     return tuple(build(FaultRule, entry, f"{where}[{i}]") for i, entry in enumerate(entries))

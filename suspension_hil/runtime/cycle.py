@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -43,7 +43,7 @@ class TimingConfig:
     plant: NodeRealtime = field(default_factory=lambda: NodeRealtime(rt_priority=50))
     controller: NodeRealtime = field(default_factory=lambda: NodeRealtime(rt_priority=49))
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         finite("spin_us", self.spin_us, nonneg=True)
         finite("poll_us", self.poll_us, nonneg=True)
         require(self.overrun in OVERRUN_POLICIES, "overrun", self.overrun,
@@ -58,7 +58,7 @@ class TimingConfig:
                 "must be at most 1")
 
 
-def percentiles_us(samples) -> dict[str, float]:
+def percentiles_us(samples: Any) -> dict[str, float]:
     """n, p50, p99, p99.9 and max of a sequence of µs figures (NaN when empty)."""
     samples = np.asarray(samples, float)
     if samples.size == 0:
@@ -82,11 +82,11 @@ class LoopStats:
     skipped: int = 0
     halted: str = ""
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("lateness_us", "compute_us", "cpu_work_us", "cpu_wait_us", "cpu_spin_us"):
             setattr(self, name, np.full(self.capacity, 0.0))    # touched now, not in the loop
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         n = min(self.cycles, self.capacity)
         cpu = {name: {"mean": float(np.mean(a[:n])) if n else float("nan"),
                       **percentiles_us(a[:n])}

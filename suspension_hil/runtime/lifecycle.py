@@ -9,7 +9,7 @@ import logging
 import signal
 import sys
 from enum import IntEnum, StrEnum
-from typing import Callable
+from typing import Any, Callable
 
 
 class Mode(IntEnum):
@@ -50,11 +50,11 @@ EXIT_CODES = {StopReason.END_OF_RUN: EXIT_OK, StopReason.SIGNAL: EXIT_OK,
 STOPS: list[str] = []           # the stop signals this process received (names), in order
 
 
-def note_stop_signals() -> dict:
+def note_stop_signals() -> dict[signal.Signals, Any]:
     """From here on SIGINT and SIGTERM are noted in STOPS, not raised, so that a stop at any
     moment is acted on where the caller checks, with everything recorded written (a raised
     KeyboardInterrupt would cut a file or an import in half). Returns the old handlers."""
-    def note(signum, _frame):
+    def note(signum: int, _frame: Any) -> None:
         STOPS.append(signal.Signals(signum).name)
     return {s: signal.signal(s, note) for s in (signal.SIGINT, signal.SIGTERM)}
 
@@ -62,7 +62,7 @@ def note_stop_signals() -> dict:
 def raise_on_stop_signals() -> None:
     """From here on SIGINT and SIGTERM raise KeyboardInterrupt naming the signal (a long
     computation with nothing to save stops at once); one already noted raises now."""
-    def interrupt(signum, _frame):
+    def interrupt(signum: int, _frame: Any) -> None:
         raise KeyboardInterrupt(signal.Signals(signum).name)
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, interrupt)
@@ -72,7 +72,7 @@ def raise_on_stop_signals() -> None:
 
 def on_stop_signals(stop: Callable[[], None]) -> None:
     """SIGINT and SIGTERM call `stop` (the loop then ends and the node writes its files)."""
-    def handler(_signum, _frame):
+    def handler(_signum: int, _frame: Any) -> None:
         stop()
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)

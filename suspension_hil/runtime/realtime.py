@@ -25,6 +25,7 @@ import struct
 import subprocess
 import sys
 from dataclasses import dataclass
+from typing import Any
 
 from suspension_hil.config import require
 
@@ -57,7 +58,7 @@ class NodeRealtime:
     rt_priority: int = 50
     cpus: tuple[int, ...] | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         require(isinstance(self.rt_priority, int) and 0 <= self.rt_priority <= 99,
                 "rt_priority", self.rt_priority, "must be within 0..99 (0: no SCHED_FIFO)")
         for c in self.cpus or ():
@@ -75,11 +76,11 @@ def node_cpus(node: str, rt: NodeRealtime) -> tuple[int, ...]:
     return (allowed[-1],) if node == "plant" else (allowed[-2],)
 
 
-def _libc():
+def _libc() -> ctypes.CDLL:
     return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
 
 
-def _keep_awake(mode: str, cpus: list[int], report: dict) -> None:
+def _keep_awake(mode: str, cpus: list[int], report: dict[str, Any]) -> None:
     """`idle` as asked: pollers on `cpus` (stopped at the node's exit), or a PM QoS request
     held open for the node's life, or nothing."""
     if mode == "poll":
@@ -106,7 +107,7 @@ def _keep_awake(mode: str, cpus: list[int], report: dict) -> None:
         report["idle"] = {"mode": "os"}
 
 
-def _stop(pollers) -> None:
+def _stop(pollers: list[subprocess.Popen[bytes]]) -> None:
     for p in pollers:
         p.kill()
         p.wait()
@@ -114,13 +115,13 @@ def _stop(pollers) -> None:
 
 def realtime_setup(node: str, rt: NodeRealtime, *, mlockall: bool = True,
                    timer_slack_ns: int = 1, gc_freeze: bool = True,
-                   gil_switch_s: float = 1e-4, idle: str = "poll") -> dict:
+                   gil_switch_s: float = 1e-4, idle: str = "poll") -> dict[str, Any]:
     """Ask for what `rt` and the flags want, for the calling thread; report what was granted.
 
     `gil_switch_s`: how long another thread of the node (its Rerun recorder) may hold the GIL
     while the loop waits for it (Python's default is 5 ms, five whole cycles). `idle`: one of
     IDLE_MODES, for the CPUs the node ends up on."""
-    report: dict = {"node": node, "sched_fifo": False, "priority": 0,
+    report: dict[str, Any] = {"node": node, "sched_fifo": False, "priority": 0,
                     "affinity": sorted(os.sched_getaffinity(0)), "mlockall": False,
                     "timer_slack_ns": None, "gc_frozen": False,
                     "gil_switch_interval_s": None, "idle": None, "notes": []}

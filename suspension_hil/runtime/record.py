@@ -9,6 +9,7 @@ import json
 import math
 import os
 from pathlib import Path
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -26,7 +27,7 @@ class Columns:
         return save_npz(path, {k: v[:self.rows] for k, v in self.arrays.items()})
 
 
-def _atomically(path: Path, suffix: str, write) -> Path:
+def _atomically(path: Path, suffix: str, write: Callable[[Path], Any]) -> Path:
     """`write(tmp)`, then rename tmp to `path`: a reader never sees half a file, and a write
     that fails (a full disk) leaves no temporary file behind."""
     path = Path(path)
@@ -40,12 +41,12 @@ def _atomically(path: Path, suffix: str, write) -> Path:
     return path
 
 
-def save_npz(path: Path, columns: dict) -> Path:
+def save_npz(path: Path, columns: Mapping[str, Any]) -> Path:
     """Named columns as a compressed .npz, written atomically."""
     return _atomically(path, ".tmp.npz", lambda tmp: np.savez_compressed(tmp, **columns))
 
 
-def plain(obj):
+def plain(obj: Any) -> Any:
     """Plain JSON data: NumPy scalars unwrapped, NaN and inf as None."""
     if isinstance(obj, dict):
         return {str(k): plain(v) for k, v in obj.items()}
@@ -58,7 +59,7 @@ def plain(obj):
     return obj
 
 
-def dumps_json(obj) -> str:
+def dumps_json(obj: Any) -> str:
     """Plain JSON text (NaN/inf as null), keys sorted, indented."""
     return json.dumps(plain(obj), indent=2, sort_keys=True)
 
@@ -68,6 +69,6 @@ def write_text(path: Path, text: str) -> Path:
     return _atomically(path, ".tmp", lambda tmp: tmp.write_text(text))
 
 
-def write_json(path: Path, obj) -> Path:
+def write_json(path: Path, obj: Any) -> Path:
     """JSON with NaN/inf as null, written atomically."""
     return write_text(path, dumps_json(obj) + "\n")

@@ -15,7 +15,7 @@ def iso_gd_n0(road_class: str) -> float:
     """Gd(n0) in m^3 for an ISO 8608 class letter (A..H)."""
     require(isinstance(road_class, str) and len(road_class) == 1 and road_class in ISO_CLASSES,
             "road.class", road_class, f"must be one of {', '.join(ISO_CLASSES)}")
-    return ISO_GD_A * 4 ** ISO_CLASSES.index(road_class)
+    return float(ISO_GD_A * 4 ** ISO_CLASSES.index(road_class))
 
 
 def iso_psd(n: np.ndarray, road_class: str, waviness: float = 2.0) -> np.ndarray:

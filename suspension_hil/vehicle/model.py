@@ -36,7 +36,7 @@ class QuarterCarParams:
     cs_n_s_per_m: float = 1000.0  # suspension damper
     ct_n_s_per_m: float = 0.0     # tyre damping (not in Table 2)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name, (lo, hi, unit) in PHYSICAL_RANGES.items():
             within(name, getattr(self, name), lo, hi, unit, open_low=lo == 0 and name in (
                 "ms_kg", "mu_kg", "ks_n_per_m", "kt_n_per_m"))
@@ -82,7 +82,8 @@ def static_tyre_load(p: QuarterCarParams) -> float:
     return (p.ms_kg + p.mu_kg) * GRAVITY
 
 
-def tyre_load_ratio(p: QuarterCarParams, x: np.ndarray, road_velocity) -> np.ndarray:
+def tyre_load_ratio(p: QuarterCarParams, x: np.ndarray, road_velocity: "float | np.ndarray"
+                    ) -> np.ndarray:
     """Signed dynamic tyre load over the static load, dF / F_static, per row of states `x`.
 
     dF = -(kt x3 + ct (x4 - dzr/dt)) is the tyre's extra push on the road (x3 = zu - zr > 0 is
@@ -91,7 +92,7 @@ def tyre_load_ratio(p: QuarterCarParams, x: np.ndarray, road_velocity) -> np.nda
     one cannot)."""
     x = np.asarray(x, float)
     df = -(p.kt_n_per_m * x[..., 2] + p.ct_n_s_per_m * (x[..., 3] - np.asarray(road_velocity)))
-    return df / static_tyre_load(p)
+    return np.asarray(df / static_tyre_load(p))
 
 
 TYRE_CONTACTS = ("unilateral", "linear")
