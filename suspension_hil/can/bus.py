@@ -17,6 +17,7 @@ from __future__ import annotations
 import socket
 from collections import deque
 from pathlib import Path
+from typing import Any
 
 import can
 import can.util
@@ -44,16 +45,16 @@ def kernel_has_can() -> bool:
         return False
 
 
-def _python_can_settings() -> dict:
+def _python_can_settings() -> dict[str, Any]:
     """What python-can's can.rc, environment and config file say, in python-can's order."""
-    settings: dict = {}
+    settings: dict[str, Any] = {}
     for source in (can.rc, can.util.load_environment_config(), can.util.load_file_config()):
         for key, value in source.items():
             settings.setdefault("interface" if key == "bustype" else key, value)
     return settings
 
 
-def resolve(config: BusConfig = BusConfig()) -> dict:
+def resolve(config: BusConfig = BusConfig()) -> dict[str, Any]:
     """The keyword arguments for `can.Bus`, with `auto` decided; raises ConfigError."""
     given = {k: v for k, v in (("interface", config.interface), ("channel", config.channel),
                                ("bitrate", config.bitrate)) if v is not None}
@@ -91,7 +92,7 @@ def resolve(config: BusConfig = BusConfig()) -> dict:
     return kwargs
 
 
-def open_bus(config: BusConfig = BusConfig(), **extra) -> can.BusABC:
+def open_bus(config: BusConfig = BusConfig(), **extra: Any) -> can.BusABC:
     """A python-can bus for `config`; ConfigError names what is wrong if it cannot open."""
     kwargs = {**resolve(config), **extra}
     try:
@@ -120,7 +121,7 @@ class OwnFrameFilter(can.BusABC):
         self.bus.send(msg, timeout)
         self._sent.append((msg.arbitration_id, bytes(msg.data)))
 
-    def _recv_internal(self, timeout: float | None):
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         msg = self.bus.recv(timeout)
         while msg is not None and self._is_own(msg):
             msg = self.bus.recv(0)             # drain on without waiting; BusABC waits on

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, Mapping, NamedTuple
 
 import cantools
 from cantools.database import DecodeError
@@ -43,12 +43,12 @@ class Decoded(NamedTuple):
     status: DecodeStatus
     frame_id: int
     name: str = ""
-    values: dict | None = None
+    values: dict[str, Any] | None = None
     counter: int | None = None
     data: bytes = b""               # the payload, on a frame that decoded
 
 
-def field_range(sig) -> tuple[float, float]:
+def field_range(sig: Any) -> tuple[float, float]:
     """The physical values a signal's bit field can hold (its raw range, scaled)."""
     if sig.is_float:
         return -float("inf"), float("inf")
@@ -61,15 +61,16 @@ def field_range(sig) -> tuple[float, float]:
 class _Message:
     """What the codec needs of one DBC message, worked out once."""
 
-    def __init__(self, msg, protected: bool | None = None):
+    def __init__(self, msg: Any, protected: bool | None = None) -> None:
         self.msg = msg
         by_start = {s.start: s for s in msg.signals}
         crc, ctr = by_start.get(0), by_start.get(8)
         at_p01 = (crc is not None and crc.length == 8 and ctr is not None and ctr.length == 4)
         # our contract says so by the signals' names; a mapping (suspension_hil.mapping) says so
-        self.protected = (at_p01 and crc.name.endswith("CRC") and ctr.name.endswith("Counter")
-                          if protected is None else protected and at_p01)
-        e2e_signals = {crc.name, ctr.name} if self.protected else set()
+        self.protected: bool = bool(
+            at_p01 and crc.name.endswith("CRC") and ctr.name.endswith("Counter")  # type: ignore[union-attr]
+            if protected is None else protected and at_p01)
+        e2e_signals = {crc.name, ctr.name} if self.protected else set()  # type: ignore[union-attr]
         self.ranges = []             # what is sent unclamped: the DBC range within the field
         for s in msg.signals:
             if s.name in e2e_signals:
@@ -85,7 +86,8 @@ class _Message:
 
 
 class Codec:
-    def __init__(self, db, key: bytes | None = None, protected: set[str] | None = None):
+    def __init__(self, db: Any, key: bytes | None = None,
+                 protected: set[str] | None = None) -> None:
         """`protected`: the messages with E2E profile 1 (a mapping's); None: by the names of
         their CRC and counter signals, as in the project's contract."""
         self.db = db
@@ -106,9 +108,9 @@ class Codec:
         return cls(cantools.database.load_file(str(path), strict=True), key, protected)
 
     def extended(self, name: str) -> bool:
-        return self._by_name[name].msg.is_extended_frame
+        return bool(self._by_name[name].msg.is_extended_frame)
 
-    def message(self, name: str):
+    def message(self, name: str) -> Any:
         return self._by_name[name].msg
 
     def protected(self, name: str) -> bool:
@@ -118,10 +120,10 @@ class Codec:
         """The DBC range of a signal: what the link carries without clamping."""
         return self._by_name[message].range_of[signal]
 
-    def encode(self, name: str, values: dict) -> Encoded:
+    def encode(self, name: str, values: Mapping[str, Any]) -> Encoded:
         """Payload of `name` from physical values; missing signals are 0, E2E applied."""
         m = self._by_name[name]
-        out, clamped = dict(m.template), ()
+        out, clamped = dict(m.template), ()  # type: tuple[dict[str, Any], tuple[str, ...]]
         for sig, lo, hi in m.ranges:
             v = values.get(sig)
             if v is None:
@@ -135,7 +137,7 @@ class Codec:
         counter = None
         if m.protected:
             counter = m.counter
-            if m.mac_at:
+            if m.mac_at and self.auth is not None:             # mac_at: there is a key
                 data[1] = (data[1] & 0xF0) | counter        # the MAC covers the counter
                 self.auth.sign(m.msg.frame_id, data, m.mac_at)
             e2e.protect(data, m.msg.frame_id, counter)
@@ -164,7 +166,8 @@ class Codec:
             counter = e2e.counter_of(data)
             if not e2e.check(data, frame_id):
                 return Decoded(DecodeStatus.BAD_CRC, frame_id, m.msg.name, counter=counter)
-            if m.mac_at and not self.auth.verify(frame_id, data, counter, m.mac_at):
+            if m.mac_at and self.auth is not None \
+                    and not self.auth.verify(frame_id, data, counter, m.mac_at):
                 return Decoded(DecodeStatus.BAD_MAC, frame_id, m.msg.name, counter=counter)
         if m.layout is not None:
             return Decoded(DecodeStatus.OK, frame_id, m.msg.name, m.layout.decode(data), counter,

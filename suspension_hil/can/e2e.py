@@ -27,7 +27,7 @@ def check(data: bytes, data_id: int) -> bool:
     return p01.e2e_p01_check(bytearray(data), data_id)   # default mode: DATAID_BOTH
 
 
-def counter_of(data: bytes) -> int:
+def counter_of(data: bytes | bytearray) -> int:
     return data[1] & 0x0F
 
 

@@ -49,12 +49,12 @@ def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Messag
 
 
 class _RuleState:
-    def __init__(self, rule: FaultRule, seed: int, index: int):
+    def __init__(self, rule: FaultRule, seed: int, index: int) -> None:
         self.rule = rule
         self.rng = random.Random(seed * 1_000_003 + index)
-        self.bad = defaultdict(bool)           # burst: Gilbert-Elliott state per ID
+        self.bad: defaultdict[int, bool] = defaultdict(bool)   # burst: Gilbert-Elliott state per ID
         self.frozen: dict[int, int] = {}       # freeze_counter: counter held per ID
-        self.fired = defaultdict(int)          # frames acted on, per ID (for max_frames)
+        self.fired: defaultdict[int, int] = defaultdict(int)   # frames acted on, per ID (for max_frames)
 
     def fires(self, frame_id: int) -> bool:
         r = self.rule
@@ -91,10 +91,11 @@ class FaultBus(can.BusABC):
         self._t0 = clock()
         self._started = armed                  # unarmed: every frame passes until start()
         self.counts: dict[str, dict[int, int]] = {k: defaultdict(int) for k in KINDS}
-        self._history: dict[tuple[str, int], deque] = defaultdict(lambda: deque(maxlen=64))
+        self._history: dict[tuple[str, int], deque[can.Message]] = defaultdict(
+            lambda: deque(maxlen=64))
         self._held: dict[tuple[str, int], can.Message] = {}
         self._last_due: dict[tuple[str, int], float] = defaultdict(float)
-        self._pending: list = []               # heap of (due, seq, direction, msg)
+        self._pending: list[tuple[float, int, str, can.Message]] = []   # a heap, by due
         self._seq = itertools.count()
         self._ready: deque[can.Message] = deque()
         super().__init__(channel=getattr(bus, "channel_info", "fault bus"))
@@ -107,7 +108,7 @@ class FaultBus(can.BusABC):
         for m in self._inject(msg, now, "tx"):
             self._schedule(m, now, "tx", timeout)
 
-    def _recv_internal(self, timeout: float | None):
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         deadline = None if timeout is None else self._clock() + timeout
         while True:
             now = self._clock()
@@ -142,8 +143,8 @@ class FaultBus(can.BusABC):
         super().shutdown()
         self.bus.shutdown()
 
-    @property
-    def state(self):
+    @property  # type: ignore[misc]
+    def state(self) -> can.BusState:
         return self.bus.state
 
     def fileno(self) -> int:
@@ -223,13 +224,14 @@ class FaultBus(can.BusABC):
         return out
 
     @staticmethod
-    def _flip(data, bits: int, rng: random.Random) -> bytearray:
+    def _flip(data: bytes | bytearray, bits: int, rng: random.Random) -> bytearray:
         out = bytearray(data)
         for bit in rng.sample(range(8 * len(out)), min(bits, 8 * len(out))):
             out[bit // 8] ^= 1 << (bit % 8)
         return out
 
-    def _schedule(self, msg: can.Message, now: float, direction: str, timeout):
+    def _schedule(self, msg: can.Message, now: float, direction: str,
+                  timeout: float | None) -> None:
         key = (direction, msg.arbitration_id)
         delay = 0.0
         t = now - self._t0
@@ -249,7 +251,7 @@ class FaultBus(can.BusABC):
         else:
             heapq.heappush(self._pending, (due, next(self._seq), direction, msg))
 
-    def _release(self, now: float):
+    def _release(self, now: float) -> None:
         while self._pending and self._pending[0][0] <= now:
             _, _, direction, msg = heapq.heappop(self._pending)
             if direction == "tx":

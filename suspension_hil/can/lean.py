@@ -31,6 +31,7 @@ import struct
 import time
 from collections import deque
 from pathlib import Path
+from typing import Any
 
 import can
 
@@ -118,7 +119,7 @@ class LeanUdpBus(can.BusABC):
 
     def __init__(self, channel: str, port: int = 43113, sender: str | None = None,
                  interface_name: str | None = None, receive_own_messages: bool = False,
-                 receive_buffer_bytes: int | None = None, **kwargs):
+                 receive_buffer_bytes: int | None = None, **kwargs: Any) -> None:
         try:
             base = ipaddress.IPv6Address(str(channel))
         except ValueError:
@@ -248,7 +249,7 @@ class LeanUdpBus(can.BusABC):
         self._ready.clear()
         return out if self._filters is None else [m for m in out if self._matches_filters(m)]
 
-    def _recv_internal(self, timeout: float | None):
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         return self.recv(timeout), True
 
     def _read(self, sock: socket.socket, i: int) -> None:
@@ -266,7 +267,7 @@ class LeanUdpBus(can.BusABC):
         else:
             self._ready.append(msg)
 
-    def _frame(self, datagram: bytes, ancillary, i: int) -> can.Message | None:
+    def _frame(self, datagram: bytes, ancillary: Any, i: int) -> can.Message | None:
         stamp = None
         for level, kind, data in ancillary:
             if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:

@@ -43,6 +43,7 @@ When the losses only the clock suggested are what spent the budget, the drop is 
 from __future__ import annotations
 
 from collections import deque
+from typing import Any
 
 from suspension_hil.can import e2e
 import can
@@ -78,7 +79,7 @@ class CycleStats:
         if interval_s > 1.5 * self.cycle_s:
             self.late += 1
 
-    def report(self) -> dict:
+    def report(self) -> dict[str, Any]:
         std = (self._m2 / (self.n - 1)) ** 0.5 if self.n > 1 else float("nan")
         return {"cycle_ms": self.cycle_s * 1e3, "intervals": self.n,
                 "mean_ms": self.mean * 1e3 if self.n else float("nan"),
@@ -108,10 +109,10 @@ class MessageMonitor:
         self._last_data: bytes | None = None
         self._index = 0                          # sequence number of the last accepted frame
         self._missing: set[int] = set()          # sequence numbers counted lost, recent ones
-        self._recent: deque = deque(maxlen=2 * _REMEMBERED)   # (index, payload) that came lately
+        self._recent: deque[tuple[int, bytes]] = deque(maxlen=2 * _REMEMBERED)   # (index, payload) that came lately
         self._stand_ins = 0
         self._by_time = 0                        # lost frames the last accept added on time alone
-        self.losses: list[tuple] = []            # first 64: (index, counter gap, lost, elapsed)
+        self.losses: list[tuple[int, int, int, float]] = []            # first 64: (index, counter gap, lost, elapsed)
         self.interval = CycleStats(cycle_s)      # arrival intervals of accepted frames
         self._errors = 0
         self._good_run = 0
@@ -153,7 +154,7 @@ class MessageMonitor:
         if not self.protected or self._last_counter is None:
             self._accept(frame.counter, data, now, arrival, lost=0)
             return True
-        gap = e2e.counter_gap(self._last_counter, frame.counter)
+        gap = e2e.counter_gap(self._last_counter, frame.counter or 0)   # protected: set
         repeat = data == self._last_data
         if gap == 0 and not repeat and arrival - self._last_arrival < 0.5 * self.cycle_s:
             # two payloads with one counter within half a cycle: no single sender does that
@@ -258,7 +259,8 @@ class MessageMonitor:
         early, as frames do when a stalled sender catches up."""
         return index in self._missing or (index, data) in self._recent
 
-    def _accept(self, counter, data, now, arrival, lost):
+    def _accept(self, counter: int | None, data: bytes, now: float, arrival: float,
+                lost: int) -> None:
         if self.counts["accepted"]:
             self.interval.add(arrival - self._last_arrival)
         self.counts["accepted"] += 1
@@ -279,13 +281,13 @@ class MessageMonitor:
         if not self.valid and self._good_run >= self.config.recover_frames and not self._errors:
             self.valid = True
 
-    def _fault(self, kind: str):
+    def _fault(self, kind: str) -> None:
         self.counts[kind] += 1
         self._errors = min(self._errors + 1, self.config.max_errors)
         self._good_run = 0
         self._check_budget()
 
-    def _check_budget(self, by_time: bool = False):
+    def _check_budget(self, by_time: bool = False) -> None:
         """Drop validity when the budget is spent. Counted `invalid_by_time` when it took the
         losses that only the clock suggested to spend it (the receiver stalled past 15 cycles),
         else `invalid_by_errors`: the frames took validity away, not the machine's timing."""
@@ -294,7 +296,7 @@ class MessageMonitor:
                 self.counts["invalid_by_time" if by_time else "invalid_by_errors"] += 1
             self._invalidate()
 
-    def _invalidate(self):
+    def _invalidate(self) -> None:
         if self.valid:
             self.counts["invalid_episodes"] += 1
         self.valid = False
@@ -316,7 +318,7 @@ class Receiver:
         self.counts = dict.fromkeys(("error_frames", "remote_frames", "unknown_id",
                                      "unmonitored", "malformed"), 0)
 
-    def receive(self, msg, now: float) -> Decoded | None:
+    def receive(self, msg: Any, now: float) -> Decoded | None:
         """The decoded frame if it carries new, intact data of a monitored message, else None."""
         if not isinstance(msg, can.Message):      # whatever a transport let through
             self.counts["malformed"] += 1
@@ -342,7 +344,7 @@ class Receiver:
     def poll(self, now: float) -> dict[str, bool]:
         return {name: m.poll(now) for name, m in self.monitors.items()}
 
-    def report(self) -> dict:
+    def report(self) -> dict[str, Any]:
         return {"receiver": dict(self.counts),
                 **{name: {**m.counts, "valid": m.valid, "losses": m.losses,
                           "cycle": m.interval.report()}

@@ -27,7 +27,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -78,8 +78,8 @@ class TraceRecorder:
     def __init__(self, path: Path, recording_id: str,
                  signals: Mapping[str, Mapping[str, np.ndarray]],
                  sim_time: np.ndarray, wall_time: np.ndarray | None, rows: Callable[[], int],
-                 viewer_url: str | None = None, period_s: float = 0.2, blueprint=None,
-                 quiet: Callable[[], float] | None = None, segment_s: float = 300.0):
+                 viewer_url: str | None = None, period_s: float = 0.2, blueprint: Any = None,
+                 quiet: Callable[[], float] | None = None, segment_s: float = 300.0) -> None:
         import rerun as rr
         self.rr = rr
         self.path = Path(path)
@@ -128,7 +128,7 @@ class TraceRecorder:
         self.parts.append(path)
 
     @classmethod
-    def create(cls, *args, **kwargs) -> "TraceRecorder | None":
+    def create(cls, *args: Any, **kwargs: Any) -> "TraceRecorder | None":
         if not rerun_available():
             log.warning("rerun-sdk is not installed; no .rrd is written")
             return None
@@ -152,7 +152,7 @@ class TraceRecorder:
             self._guarded(self.flush, pause_s=self.period_s / (2 * max(len(self.signals), 1)))
             self.cpu_s += time.thread_time() - cpu
 
-    def _guarded(self, call, **kwargs) -> None:
+    def _guarded(self, call: Callable[..., Any], **kwargs: Any) -> None:
         """A recording that cannot be written (a full disk) is the recorder's failure, said
         once; the node's loop and its other files go on."""
         try:
@@ -215,6 +215,6 @@ def merge(parts: list[Path], blueprint: Path, out: Path) -> Path:
     return out
 
 
-def verify(path: Path) -> subprocess.CompletedProcess:
+def verify(path: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(rerun_command() + ["rrd", "verify", str(path)], capture_output=True,
                           text=True, timeout=300)

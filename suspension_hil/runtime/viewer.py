@@ -13,6 +13,7 @@ import subprocess
 import time
 import urllib.request
 from pathlib import Path
+from typing import Any, Sequence
 
 from suspension_hil.runtime.trace import disable_analytics, rerun_command
 
@@ -28,8 +29,8 @@ def web_url(grpc_port: int = GRPC_PORT, web_port: int = WEB_PORT) -> str:
     return f"http://{BIND}:{web_port}/?url={grpc_url(grpc_port).replace('+', '%2B')}"
 
 
-def serve(recordings: list[Path] = (), grpc_port: int = GRPC_PORT, web_port: int = WEB_PORT,
-          log=None) -> subprocess.Popen:
+def serve(recordings: Sequence[Path] = (), grpc_port: int = GRPC_PORT,
+          web_port: int = WEB_PORT, log: Any = None) -> subprocess.Popen[bytes]:
     """Start the web viewer (and its gRPC proxy) on 127.0.0.1; waits until it answers."""
     disable_analytics()
     cmd = rerun_command() + ["--serve-web", "--bind", BIND, "--port", str(grpc_port),
@@ -50,7 +51,7 @@ def serve(recordings: list[Path] = (), grpc_port: int = GRPC_PORT, web_port: int
     raise RuntimeError("the Rerun viewer did not answer within 60 s")
 
 
-def stop(proc: subprocess.Popen) -> None:
+def stop(proc: subprocess.Popen[bytes]) -> None:
     """End the viewer and anything it started."""
     if proc.poll() is None:
         try:
