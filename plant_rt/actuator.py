@@ -17,7 +17,7 @@ class ActuatorConfig:
     rate_limit_n_per_s: float = 200000.0
     lag_s: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         within("force_limit_n", self.force_limit_n, 0.0, 1e12, "N", open_low=True)
         within("rate_limit_n_per_s", self.rate_limit_n_per_s, 0.0, 1e15, "N/s", open_low=True)
         within("lag_s", self.lag_s, 0.0, 10.0, "s")

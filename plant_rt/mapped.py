@@ -19,11 +19,14 @@ from __future__ import annotations
 
 import logging
 import time
+from typing import Any, Callable
 import zlib
 
 import numpy as np
 
 from plant_rt.run import PlantRun
+from suspension_hil.can.faults import FaultBus
+from suspension_hil.can.link import Link
 from suspension_hil.fmu.model import FmuModel, FmuStepError
 from suspension_hil.fmu.native import NativeModel
 from suspension_hil.mapping import Mapping, convert
@@ -34,7 +37,7 @@ from suspension_hil.runtime.record import Columns
 log = logging.getLogger(__name__)
 
 
-def build_model(mapping: Mapping, scenario, steps: int):
+def build_model(mapping: Mapping, scenario: Any, steps: int) -> Any:
     """The mapping's FMU, instantiated once; or the native quarter car when it names none."""
     period = 1.0 / scenario.plant.rate_hz
     if not mapping.fmu:
@@ -47,7 +50,9 @@ def build_model(mapping: Mapping, scenario, steps: int):
 
 
 class MappedPlantNode(PlantRun):
-    def __init__(self, scenario, mapping: Mapping, link, clock=time.perf_counter, faults=None):
+    def __init__(self, scenario: Any, mapping: Mapping, link: Link,
+                 clock: Callable[[], float] = time.perf_counter,
+                 faults: FaultBus | None = None) -> None:
         self.mapping, self.link, self.clock, self.faults = mapping, link, clock, faults
         self.timing: TimingConfig = scenario.timing
         self.link_config = scenario.link
@@ -61,14 +66,14 @@ class MappedPlantNode(PlantRun):
         self._out_index = {v: i for i, v in enumerate(mapping.fmu_outputs)}
         self._every = {name: max(1, round(mapping.cycle_s[name] / self.period))
                        for name in mapping.sent}
-        self._latest: dict[str, dict] = {}       # message -> newest values its monitor took
+        self._latest: dict[str, dict[str, Any] | None] = {}       # message -> newest values its monitor took
         self._ever_valid = {name: False for name in mapping.received}
         self.columns = mapping.columns()
         # per received message, the CRC-32 of the newest frame taken at each cycle: which frame
         # of a log the plant had, for `hil replay` (rig.replay_plant)
         self._taken = {name: float("nan") for name in mapping.received}
         self.taken_columns = tuple(f"{name}.frame" for name in mapping.received)
-        self._row: dict = {}                     # this cycle's input columns, reused
+        self._row: dict[str, Any] = {}                     # this cycle's input columns, reused
         self._out = [0.0] * len(mapping.fmu_outputs)   # y[k] as sent, reused
         self.trace = Columns(self.steps, ("t", "wall_time", "fail_safe", "mode",
                                           *self.columns, *self.taken_columns))
@@ -77,15 +82,15 @@ class MappedPlantNode(PlantRun):
         self.mode = Mode.CONFIGURE
         self.fail_safe = False
         self.fail_safe_engaged = self.fail_safe_released = 0
-        self.events: list = []
+        self.events: list[Any] = []
         self.stopped_by: StopReason | None = None
         self.stop_detail = ""
         self.deadline_misses = 0         # cycles a received message was not valid (once it was)
-        self.start_signal: dict | None = None
-        self.rt_report: dict = {}
-        self.fmu_report: dict | None = None
+        self.start_signal: dict[str, Any] | None = None
+        self.rt_report: dict[str, Any] = {}
+        self.fmu_report: dict[str, Any] | None = None
         self.discarded_before_ready = 0
-        self.recorded_valid: dict | None = None  # replay: each message's validity per cycle
+        self.recorded_valid: dict[str, Any] | None = None  # replay: each message's validity per cycle
 
     # frames -----------------------------------------------------------------------------
     def handle(self, timeout: float) -> bool:
@@ -136,7 +141,7 @@ class MappedPlantNode(PlantRun):
             return
         self._record(k, row, out)
 
-    def _inputs(self, k: int, valid: dict) -> dict:
+    def _inputs(self, k: int, valid: dict[str, Any]) -> dict[str, Any]:
         """Every FMU input for this cycle; returns the trace's input columns."""
         vi, row = self.model.values_in, self._row
         for i, m in enumerate(self.mapping.inputs):
@@ -153,12 +158,12 @@ class MappedPlantNode(PlantRun):
             vi[i] = value
         return row
 
-    def _send(self, name: str, out) -> None:
+    def _send(self, name: str, out: Any) -> None:
         values = {m.signal: convert(m, out[self._out_index[m.variable]])
                   for m in self.mapping.outputs if m.message == name}
         self.link.send(name, values)
 
-    def _record(self, k: int, row: dict, out) -> None:
+    def _record(self, k: int, row: dict[str, Any], out: Any) -> None:
         tr = self.trace
         tr["t"][k], tr["wall_time"][k] = k * self.period, time.time()
         tr["fail_safe"][k], tr["mode"][k] = self.fail_safe, int(self.mode)
@@ -198,7 +203,7 @@ class MappedPlantNode(PlantRun):
             k += 1
         return False
 
-    def run(self) -> dict:
+    def run(self) -> dict[str, Any]:
         self.get_ready()
         if not self.wait_for_peer():
             if self.stopped_by is None:
@@ -208,7 +213,7 @@ class MappedPlantNode(PlantRun):
             return self.finish()
         return self.timed_run()
 
-    def finish(self) -> dict:
+    def finish(self) -> dict[str, Any]:
         self.mode = Mode.STOPPED
         self.fmu_report = self.model.report()
         self.model.close()
@@ -217,13 +222,13 @@ class MappedPlantNode(PlantRun):
     def trace_rows(self) -> int:
         return min(self.trace.rows, self.loop.stats.cycles)
 
-    def trace_signals(self) -> dict:
+    def trace_signals(self) -> dict[str, Any]:
         """Rerun: every mapped signal under plant/signals, and the plant's state."""
         arrays = self.trace.arrays
         return {"plant/signals": {c: arrays[c] for c in self.columns},
                 "plant/state": {"fail_safe": arrays["fail_safe"], "mode": arrays["mode"]}}
 
-    def report(self) -> dict:
+    def report(self) -> dict[str, Any]:
         return {"node": "plant", "mapped": True, "cycles": self.trace.rows,
                 "steps_planned": self.steps,
                 "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,

@@ -20,12 +20,15 @@ from __future__ import annotations
 
 import logging
 import time
+from typing import Any, Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from plant_rt.plant import Plant, PlantConfig, PlantSample
 from plant_rt.run import PlantRun
+from suspension_hil.can.codec import Decoded
+from suspension_hil.can.faults import FaultBus
 from suspension_hil.fmu.model import FmuStepError
 from suspension_hil.can.link import Link
 from suspension_hil.can.settings import LinkConfig
@@ -51,12 +54,13 @@ class PlantEvents:
     deadline_misses: int = 0
     commands_applied: int = 0
     link_clamped: int = 0                       # sensor frames with a value beyond the DBC
-    log: list = field(default_factory=list)     # (cycle, what)
+    log: list[Any] = field(default_factory=list)     # (cycle, what)
 
 
 class PlantNode(PlantRun):
     def __init__(self, config: PlantConfig, link_config: LinkConfig, timing: TimingConfig,
-                 link: Link, seed: int, steps: int, clock=time.perf_counter, faults=None):
+                 link: Link, seed: int, steps: int, clock: Callable[[], float] = time.perf_counter,
+                 faults: FaultBus | None = None) -> None:
         self.config, self.link_config, self.timing = config, link_config, timing
         self.link, self.clock, self.steps = link, clock, steps
         self.faults = faults                       # the FaultBus under `link`, if any
@@ -81,8 +85,8 @@ class PlantNode(PlantRun):
         self._wait_counter: int | None = None      # counter of the latest wait SensorFrame
         self.wait_frames_sent = 0                  # SensorFrames of the wait phase (SENSOR_WAIT)
         self.wait_answers = 0                      # commands the monitor took in the wait phase
-        self.start_signal: dict | None = None      # the frame that started the run
-        self.fmu_report: dict | None = None        # a vehicle FMU's, kept when it is freed
+        self.start_signal: dict[str, Any] | None = None      # the frame that started the run
+        self.fmu_report: dict[str, Any] | None = None        # a vehicle FMU's, kept when it is freed
         self.discarded_before_ready = 0            # frames that waited before the run loop
         self.loop = PeriodicLoop(self.period, timing, steps, wait=self.handle, clock=clock)
         self._last_latency_us = float("nan")
@@ -93,7 +97,7 @@ class PlantNode(PlantRun):
         self._poll_s = timing.poll_us * 1e-6
         self._awaiting_answer = False
         self._next_status = 0.0
-        self.rt_report: dict = {}
+        self.rt_report: dict[str, Any] = {}
         self.stopped_by: StopReason | None = None
         self.stop_detail = ""
 
@@ -111,7 +115,7 @@ class PlantNode(PlantRun):
             self._run_answered = True
             now = self.clock()
             v = frame.values
-            self._command, self._command_echo = float(v["Force"]), int(v["CmdEchoCounter"])
+            self._command, self._command_echo = float(v["Force"]), int(v["CmdEchoCounter"])  # type: ignore[index]
             self._awaiting_answer = False
             sent = self._sent_at.get(self._command_echo)
             if sent is not None and self._latencies < self.latency_us.size:
@@ -122,10 +126,10 @@ class PlantNode(PlantRun):
             self.peer_seen = True
         return True
 
-    def _on_wait_answer(self, frame) -> None:
+    def _on_wait_answer(self, frame: Decoded) -> None:
         """A command in the wait phase starts the run if the monitor takes it and it echoes
         the latest wait frame (so the peer has that frame, and the run's first is next)."""
-        echo = int(frame.values["CmdEchoCounter"])
+        echo = int(frame.values["CmdEchoCounter"])  # type: ignore[index]  # a taken frame
         self.wait_answers += 1
         if self.peer_answered or echo != self._wait_counter \
                 or not self.link.monitor("ForceCommand").valid:
@@ -199,7 +203,7 @@ class PlantNode(PlantRun):
                                               "SensorClipFlags": flags})
         if sent is not None:
             self.events.link_clamped += bool(sent.clamped)
-            self._sent_at[sent.counter] = self.clock()
+            self._sent_at[sent.counter] = self.clock()  # type: ignore[index]  # protected
         # a frame the bus refused cannot be answered: the next command is a miss whatever it echoes
         self._last_sensor_counter = None if sent is None else sent.counter
         self._awaiting_answer = sent is not None
@@ -218,7 +222,7 @@ class PlantNode(PlantRun):
         log.error("plant: %s", why)
         self.stop(StopReason.MODEL_FAILED, why)
 
-    def _beyond_link(self, measured) -> int:
+    def _beyond_link(self, measured: tuple[float, ...]) -> int:
         """SensorClipFlags bits of the values the link's range clamps (DBC: "clipped by the ADC
         or the link range")."""
         flags = 0
@@ -227,7 +231,8 @@ class PlantNode(PlantRun):
                 flags |= 1 << i
         return flags
 
-    def _record(self, k: int, force_used: float, s: PlantSample, flags: int, miss: bool):
+    def _record(self, k: int, force_used: float, s: PlantSample, flags: int,
+                miss: bool) -> None:
         tr = self.trace
         tr["t"][k] = k * self.period
         tr["road"][k] = self.plant.road[k]
@@ -252,7 +257,7 @@ class PlantNode(PlantRun):
         """Rows complete in every traced array (the loop's statistics come last)."""
         return min(self.trace.rows, self.loop.stats.cycles)
 
-    def trace_signals(self) -> dict:
+    def trace_signals(self) -> dict[str, Any]:
         """Entity -> {series -> per-cycle array}, for runtime.trace.TraceRecorder."""
         stats = self.loop.stats
         columns = {**self.trace.arrays, "lateness_us": stats.lateness_us,
@@ -300,7 +305,7 @@ class PlantNode(PlantRun):
                 self.handle(left)
         return self.peer_answered
 
-    def run(self) -> dict:
+    def run(self) -> dict[str, Any]:
         self.get_ready()
         if not self.wait_for_peer():
             self.stop(StopReason.PEER_NEVER_APPEARED, "the controller never appeared")
@@ -309,7 +314,7 @@ class PlantNode(PlantRun):
             return self.finish()
         return self.timed_run()
 
-    def finish(self) -> dict:
+    def finish(self) -> dict[str, Any]:
         self.mode = Mode.STOPPED
         close = getattr(self.plant.car, "close", None)
         if close is not None:                      # a vehicle FMU: terminated, freed
@@ -319,7 +324,7 @@ class PlantNode(PlantRun):
             self.status(self.clock(), Mode.STOPPED)
         return self.report()
 
-    def report(self) -> dict:
+    def report(self) -> dict[str, Any]:
         e = self.events
         loop = self.loop.stats.summary()
         return {"node": "plant", "cycles": self.trace.rows, "steps_planned": self.steps,

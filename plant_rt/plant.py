@@ -8,7 +8,7 @@ returns everything the cycle produced as one `PlantSample`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -33,7 +33,7 @@ class BumpStopConfig:
     clearance_m: float = 0.08
     stiffness_n_per_m2: float = 1.25e7
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         require(isinstance(self.enabled, bool), "enabled", self.enabled, "must be true or false")
         within("clearance_m", self.clearance_m, 0.0, 1.0, "m", open_low=True)
         within("stiffness_n_per_m2", self.stiffness_n_per_m2, 0.0, 1e12, "N/m^2", open_low=True)
@@ -53,7 +53,7 @@ class PlantConfig:
     preview: PreviewConfig = field(default_factory=PreviewConfig)   # the road ahead (optional)
     speed_sensor: SpeedSensorConfig = field(default_factory=SpeedSensorConfig)  # VehicleSpeed
     fmu: str | None = None           # a vehicle FMU in the quarter car's place (fmu.vehicle)
-    fmu_start: dict = field(default_factory=dict)    # its start values by variable name
+    fmu_start: dict[str, Any] = field(default_factory=dict)    # its start values by variable name
     fmu_variables: FmuVariables = field(default_factory=FmuVariables)   # its names for roles
     # auto (co-simulation where the FMU has it) | co-simulation | model-exchange
     fmu_interface: str = "auto"
@@ -63,7 +63,7 @@ class PlantConfig:
     tyre_contact: str = "linear"
     bump_stop: BumpStopConfig = field(default_factory=BumpStopConfig)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         loop_rate("rate_hz", self.rate_hz)
         require(self.fmu is None or (isinstance(self.fmu, str) and self.fmu != ""), "fmu",
                 self.fmu, "must name an .fmu file")
@@ -158,6 +158,7 @@ class Plant:
         self.cfg = cfg
         self.dt = 1.0 / cfg.rate_hz
         road_seed, noise_seed = seeds(seed)
+        self.car: Any                           # a QuarterCar, or an FMU in its place
         if cfg.fmu:
             from suspension_hil.fmu.vehicle import FmuVehicle
             self.car = FmuVehicle(cfg, self.dt, steps)

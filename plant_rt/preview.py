@@ -13,6 +13,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from typing import Any
+
 import numpy as np
 
 from suspension_hil.can.preview import SAMPLES
@@ -28,7 +30,7 @@ class PreviewConfig:
     lsb_m: float = 1e-4
     dropout_rate: float = 0.1         # of the frames of readings
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         require(isinstance(self.enabled, bool), "enabled", self.enabled, "must be true or false")
         finite("look_ahead_m", self.look_ahead_m, positive=True)
         finite("noise_std_m", self.noise_std_m, nonneg=True)
@@ -38,7 +40,7 @@ class PreviewConfig:
         require(self.dropout_rate < 1, "dropout_rate", self.dropout_rate, "must be below 1")
 
 
-def preview_heights(cfg: PreviewConfig, road, speed_mps: float, dt: float, steps: int,
+def preview_heights(cfg: PreviewConfig, road: Any, speed_mps: float, dt: float, steps: int,
                     seed: int, distance_m: np.ndarray | None = None) -> np.ndarray:
     """What the sensor reads at each of `steps` cycles (NaN where its frame was lost): at
     constant `speed_mps`, or, given the distance driven at each cycle (a speed profile),
@@ -53,4 +55,4 @@ def preview_heights(cfg: PreviewConfig, road, speed_mps: float, dt: float, steps
     frames = -(-steps // SAMPLES)
     lost = np.repeat(rng.random(frames) < cfg.dropout_rate, SAMPLES)[:steps]
     h[lost] = np.nan
-    return h
+    return np.asarray(h)

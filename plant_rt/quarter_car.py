@@ -1,11 +1,13 @@
 """The plant: the shared quarter-car model stepped exactly at the plant rate."""
 from __future__ import annotations
 
+from typing import Any
+
 from suspension_hil.vehicle.model import (QuarterCarParams, bump_stop_force, contact_correction,
                                           continuous_model, discretise, static_tyre_load)
 
 
-def _rows(matrix) -> tuple:
+def _rows(matrix: Any) -> tuple[tuple[float, ...], ...]:
     return tuple(tuple(float(v) for v in row) for row in matrix)
 
 
@@ -25,22 +27,22 @@ class QuarterCar:
     """
 
     def __init__(self, params: QuarterCarParams, dt: float, contact: str = "linear",
-                 bump_stop: tuple[float, float] | None = None):
+                 bump_stop: tuple[float, float] | None = None) -> None:
         self.params = params
         self.bump_stop = bump_stop
         self.ss = continuous_model(params)
         self.model = discretise(self.ss, dt)
         m = self.model
         self._step_rows = tuple((*a, b, e, g) for a, b, e, g in zip(
-            _rows(m.Ad), m.Bd.tolist(), m.Ed.tolist(), m.Gd.tolist()))
+            _rows(m.Ad), m.Bd.tolist(), m.Ed.tolist(), m.Gd.tolist()))  # type: ignore[union-attr]
         fs = static_tyre_load(params)
         # kt / F_static, ct / F_static, F_static, unilateral: the batched kernel's row too
         self.contact = (params.kt_n_per_m / fs, params.ct_n_s_per_m / fs, fs,
                         contact == "unilateral")
         self._output_rows = tuple((*c, d) for c, d in zip(_rows(self.ss.C), self.ss.D.tolist()))
-        self.x = (0.0, 0.0, 0.0, 0.0)
+        self.x: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
 
-    def reset(self, x0=None) -> None:
+    def reset(self, x0: Any = None) -> None:
         self.x = (0.0, 0.0, 0.0, 0.0) if x0 is None else tuple(float(v) for v in x0)
 
     def outputs(self, force: float) -> tuple[float, float, float]:
@@ -55,7 +57,7 @@ class QuarterCar:
         """The outputs at this cycle (the road velocity does not feed through here)."""
         return self.outputs(force)
 
-    def step(self, force: float, road_velocity: float) -> tuple[float, float, float, float]:
+    def step(self, force: float, road_velocity: float) -> tuple[float, ...]:
         x0, x1, x2, x3 = self.x
         if self.bump_stop is not None:
             force = force + bump_stop_force(x0, *self.bump_stop)

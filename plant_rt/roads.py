@@ -114,7 +114,7 @@ def parse_road(spec: str, speed_kmh: float, seed: int) -> RoadSpec:
             require(out[-1] != 0, "road", spec, "a step of 0 m is no step")
         return out
 
-    def sized(vals, names_limits):
+    def sized(vals: list[float], names_limits: tuple[tuple[str, float, str], ...]) -> list[float]:
         for v, (what, hi, unit) in zip(vals, names_limits):
             require(abs(v) <= hi, "road", spec, f"{what} {v:g} {unit} is beyond {hi:g} {unit}")
         return vals

@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import logging
 import time
+from pathlib import Path
+from typing import Any, Callable
 
+from suspension_hil.can.faults import FaultBus
+from suspension_hil.can.link import Link
+from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig
 from suspension_hil.runtime.lifecycle import StopReason
+from suspension_hil.runtime.record import Columns
 from suspension_hil.runtime.realtime import realtime_setup
 from suspension_hil.runtime.record import write_json
 
@@ -15,6 +21,18 @@ log = logging.getLogger(__name__)
 class PlantRun:
     """Needs `loop`, `faults`, `link`, `timing`, `cycle`, `finish`, `report`, `trace`; sets the
     run's times."""
+
+    # what the node classes give it (plant_rt.node, plant_rt.mapped)
+    loop: PeriodicLoop
+    faults: FaultBus | None
+    link: Link
+    timing: TimingConfig
+    trace: Columns
+    rt_report: dict[str, Any]
+    discarded_before_ready: int
+    cycle: Callable[[int, float], None]
+    finish: Callable[[], dict[str, Any]]
+    report: Callable[[], dict[str, Any]]
 
     stopped_by: StopReason | None = None
     stop_detail = ""
@@ -31,7 +49,7 @@ class PlantRun:
                                         idle=t.idle)
         self.discarded_before_ready = self.link.discard_waiting()
 
-    def timed_run(self) -> dict:
+    def timed_run(self) -> dict[str, Any]:
         if self.faults is not None:
             self.faults.start()                    # fault windows count from cycle 0
         self.run_started_at = time.monotonic()
@@ -49,7 +67,7 @@ class PlantRun:
             log.info("plant stopping: %s", self.stop_detail)
         self.loop.stop()
 
-    def save(self, out) -> None:
+    def save(self, out: Path) -> None:
         stats = self.loop.stats                 # the loop's own per-cycle figures beside the trace
         for name in ("lateness_us", "compute_us", "cpu_work_us", "cpu_wait_us"):
             self.trace.arrays[f"loop_{name}"] = getattr(stats, name)

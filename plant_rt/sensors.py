@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from typing import Any
+
 import numpy as np
 
 from suspension_hil.config import finite, require
@@ -23,7 +25,7 @@ class ChannelConfig:
     full_scale: float  # ADC range is +-full_scale, channel unit
     bits: int          # ADC resolution
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         finite("noise_std", self.noise_std, nonneg=True)
         finite("bias", self.bias)
         finite("full_scale", self.full_scale, positive=True)
@@ -33,7 +35,7 @@ class ChannelConfig:
     @property
     def lsb(self) -> float:
         """One ADC step in the channel's unit."""
-        return 2.0 * self.full_scale / 2 ** self.bits
+        return float(2.0 * self.full_scale / 2 ** self.bits)
 
     @property
     def variance(self) -> float:
@@ -101,11 +103,11 @@ class Sensors:
         self._fs = [c.full_scale for c in ch]
         self._lsb = [c.lsb for c in ch]
         self._rng = np.random.default_rng(seed)
-        self._noise: list = []
+        self._noise: list[list[float]] = []
         self._next = 0
         self.clipped = np.zeros(3, dtype=np.int64)
 
-    def measure(self, y_true) -> tuple[tuple[float, float, float], int]:
+    def measure(self, y_true: Any) -> tuple[tuple[float, float, float], int]:
         """What the ADCs read of `y_true`, and the clip flags of this sample (bit i: channel i
         clipped)."""
         if self._next == len(self._noise):
@@ -124,4 +126,4 @@ class Sensors:
                 flags |= 1 << i
                 y = fs if y > 0 else -fs
             out[i] = round(y / self._lsb[i]) * self._lsb[i]
-        return tuple(out), flags
+        return (out[0], out[1], out[2]), flags

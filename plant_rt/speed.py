@@ -39,7 +39,8 @@ def _read_csv(path: Path, spec: str) -> tuple[np.ndarray, np.ndarray]:
         text = path.read_text()
     except OSError as err:
         raise ConfigError("speed_profile", spec, f"cannot read {path}: {err.strerror}") from None
-    times, speeds = [], []
+    times: list[float] = []
+    speeds: list[float] = []
     for n, row in enumerate(csv.reader(text.splitlines()), start=1):
         if not row or row[0].strip().startswith("#"):
             continue
@@ -86,7 +87,7 @@ def speeds_kmh(spec: str, speed_kmh: float, t: np.ndarray, duration_s: float) ->
     if kind == "csv":
         require(rest != "", "speed_profile", spec, "csv: needs a file, csv:PATH")
         times, speeds = _read_csv(Path(rest), spec)
-        return np.interp(t, times, speeds)
+        return np.asarray(np.interp(t, times, speeds))
     raise ConfigError("speed_profile", spec, f"unknown profile; expected {HELP}")
 
 
@@ -111,7 +112,7 @@ class SpeedSensorConfig:
     lsb_kmh: float = 0.01
     dropout_rate: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         require(self.enabled is None or isinstance(self.enabled, bool), "enabled", self.enabled,
                 "must be true or false")
         within("period_s", self.period_s, 0.0, 1.0, "s", open_low=True)

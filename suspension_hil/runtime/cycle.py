@@ -101,7 +101,7 @@ class PeriodicLoop:
     """Runs `work(k, due_s)` once per period for `cycles` cycles or until `stop()`."""
 
     def __init__(self, period_s: float, config: TimingConfig, cycles: int,
-                 wait: Callable[[float], None] | None = None,
+                 wait: Callable[[float], object] | None = None,
                  clock: Callable[[], float] = time.perf_counter):
         require(period_s > 0, "period_s", period_s, "must be positive")
         self.period, self.config, self.cycles = period_s, config, cycles
