@@ -8,12 +8,12 @@ there too (suspension_hil.sim.batch); one it does not runs on the objects.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from controller_rt import design
-from controller_rt.laws import Fapismc, Passive, Skyhook, StateFeedback
+from controller_rt.laws import Fapismc, Law, Passive, Skyhook, StateFeedback
 from controller_rt.preview import FapismcPreview, LqrPreview, preview_gains
 
 PAPER_ALPHA1 = (5.0, 0.1, 0.1, 0.01)
@@ -35,7 +35,7 @@ class Design:
     q_road: float
     R: np.ndarray
 
-    def innovation_gain(self, smc) -> np.ndarray | None:
+    def innovation_gain(self, smc: Any) -> np.ndarray | None:
         """eq 19's measured term's gain, for a sliding law whose preset asks for it."""
         if not smc.innovation_term:
             return None
@@ -43,43 +43,44 @@ class Design:
                                              self.dt, self.R)
 
 
-BUILDERS: list[tuple] = []          # (name, build, reads the preview sensor), in CmdLaw order
+Builder = Callable[[Design], Law]
+BUILDERS: list[tuple[str, Builder, bool]] = []          # (name, build, reads the preview sensor), in CmdLaw order
 
 
-def law(name: str, *, preview: bool = False):
-    def listed(build):
+def law(name: str, *, preview: bool = False) -> Callable[[Builder], Builder]:
+    def listed(build: Builder) -> Builder:
         BUILDERS.append((name, build, preview))
         return build
     return listed
 
 
-def _anti_windup(d: Design, smc) -> float | None:
+def _anti_windup(d: Design, smc: Any) -> float | None:
     return d.cfg.force_limit_n if smc.anti_windup else None
 
 
 @law("passive")
-def passive(d: Design):
+def passive(d: Design) -> Law:
     return Passive()
 
 
 @law("lqr")
-def lqr(d: Design):
+def lqr(d: Design) -> Law:
     """The paper's LQR (Q = 1e4 I, R = 1e-4 on the continuous model)."""
     return StateFeedback(design.paper_lqr_gain(d.ss))
 
 
 @law("lqr-comfort")
-def lqr_comfort(d: Design):
+def lqr_comfort(d: Design) -> Law:
     return StateFeedback(design.comfort_lqr_gain(d.model, d.cfg.params, d.cfg.comfort))
 
 
 @law("skyhook")
-def skyhook(d: Design):
+def skyhook(d: Design) -> Law:
     return Skyhook(d.cfg.skyhook_c_n_s_per_m)
 
 
 @law("fapismc-paper")
-def fapismc_paper(d: Design):
+def fapismc_paper(d: Design) -> Law:
     """The paper's FAPISMC: its printed surface, boundary layer and fuzzy output."""
     s = d.cfg.fapismc_paper
     return Fapismc(PAPER_ALPHA1, PAPER_ALPHA2, d.model.Ad, d.model.Bd, d.dt, s.phi, s.w,
@@ -88,7 +89,7 @@ def fapismc_paper(d: Design):
 
 
 @law("fapismc-designed")
-def fapismc_designed(d: Design):
+def fapismc_designed(d: Design) -> Law:
     """FAPISMC on the integral sliding surface of the comfort LQR (controller_rt.design)."""
     s = d.cfg.fapismc_designed
     K = design.comfort_lqr_gain(d.model, d.cfg.params, d.cfg.comfort)
@@ -97,7 +98,7 @@ def fapismc_designed(d: Design):
                    innovation_gain=d.innovation_gain(s), force_limit=_anti_windup(d, s))
 
 
-def _preview_design(d: Design):
+def _preview_design(d: Design) -> tuple[np.ndarray, np.ndarray]:
     """The comfort LQR's feedback and its optimal preview gains (controller_rt.preview)."""
     weights = d.cfg.preview.weights
     K = design.comfort_lqr_gain(d.model, d.cfg.params, weights)
@@ -105,13 +106,13 @@ def _preview_design(d: Design):
 
 
 @law("lqr-preview", preview=True)
-def lqr_preview(d: Design):
+def lqr_preview(d: Design) -> Law:
     K, Kw = _preview_design(d)
     return LqrPreview(K, Kw, d.cfg.preview, d.dt)
 
 
 @law("fapismc-preview", preview=True)
-def fapismc_preview(d: Design):
+def fapismc_preview(d: Design) -> Law:
     K, Kw = _preview_design(d)
     s = d.cfg.fapismc_designed
     a1, a2 = design.integral_sliding_surface(d.model, d.ss, K)

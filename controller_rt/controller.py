@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -21,7 +21,7 @@ from controller_rt.builtin_laws import PAPER_ALPHA1, PAPER_ALPHA2, PAPER_PHI, PA
 from controller_rt.kalman import KalmanFilter, process_noise
 from controller_rt.laws import AdaptationConfig, PreviewLaw
 from controller_rt.preview import PreviewLawConfig
-from suspension_hil.config import finite, loop_rate, require, within
+from suspension_hil.config import ConfigError, finite, loop_rate, require, within
 from suspension_hil.vehicle.iso8608 import road_velocity_intensity
 from suspension_hil.vehicle.model import (TYRE_CONTACTS, QuarterCarParams, continuous_model,
                                           discretise)
@@ -44,7 +44,7 @@ class KalmanConfig:
     # the tyre its prediction assumes; the rig gives it the plant's [plant] tyre_contact
     tyre_contact: str = "linear"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         road_velocity_intensity(self.road_class, 1.0)
         require(self.tyre_contact in TYRE_CONTACTS, "tyre_contact", self.tyre_contact,
                 f"choose from {', '.join(TYRE_CONTACTS)}")
@@ -69,7 +69,7 @@ class SmcConfig:
     # the paper's law has none, the designed preset has it
     anti_windup: bool = False
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         finite("phi", self.phi, positive=True)
         finite("w", self.w, positive=True)
 
@@ -105,10 +105,10 @@ class ControllerConfig:
     comfort: design.ComfortWeights = field(default_factory=design.ComfortWeights)
     fapismc_paper: SmcConfig = field(default_factory=SmcConfig)
     fapismc_designed: DesignedSmcConfig = field(default_factory=DesignedSmcConfig)
-    options: dict = field(default_factory=dict)     # for a plugin law (controller_rt.plugins)
+    options: dict[str, Any] = field(default_factory=dict)     # for a plugin law (controller_rt.plugins)
     preview: PreviewLawConfig = field(default_factory=PreviewLawConfig)   # the preview laws'
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.law not in LAWS:          # a plugin law (looking them up costs a few ms)
             require(registry.find(self.law) is not None, "law", self.law,
                     f"unknown controller; known: {', '.join(registry.known())}")
@@ -124,7 +124,7 @@ class ControlStep(NamedTuple):
 
     force: float              # the command, within the force limit, N
     clamped: bool             # the law asked for more than the limit (or for NaN)
-    estimate: np.ndarray      # x[k|k], before the one-step prediction
+    estimate: tuple[float, ...]   # x[k|k], before the one-step prediction
     sigma: float              # the law's sliding variable (NaN for laws without)
     k_hat: float              # its adaptive gain (NaN for laws without)
 
@@ -132,7 +132,7 @@ class ControlStep(NamedTuple):
 class Controller:
     """One cycle: filter update with y (None if missing), one-step prediction, law, limit."""
 
-    def __init__(self, kf: KalmanFilter, law, force_limit_n: float):
+    def __init__(self, kf: KalmanFilter, law: Any, force_limit_n: float) -> None:
         self.kf, self.law, self.limit = kf, law, force_limit_n
         self.force = 0.0   # the command now acting on the plant
         self.previews = isinstance(law, PreviewLaw)
@@ -149,7 +149,7 @@ class Controller:
         if self.previews:
             self.law.push_preview(preview, speed)
 
-    def step(self, y, preview: float = math.nan, speed: float = math.nan) -> ControlStep:
+    def step(self, y: Any, preview: float = math.nan, speed: float = math.nan) -> ControlStep:
         """`preview`: the preview sensor's newest height (NaN: none), `speed`: a VehicleSpeed
         reading in km/h (NaN: none this cycle), for the preview laws."""
         kf, law = self.kf, self.law
@@ -180,5 +180,8 @@ def build_controller(cfg: ControllerConfig) -> Controller:
     Qd = process_noise(ss, dt, q_road, kc.force_std_n, model.Bd)
     kf = KalmanFilter(model, Qd, R, cfg.params if kc.tyre_contact == "unilateral" else None)
 
-    impl = registry.find(cfg.law).build(registry.Design(cfg, dt, ss, model, q_road, R))
+    entry = registry.find(cfg.law)
+    if entry is None:                     # ControllerConfig checked it; a law uninstalled since
+        raise ConfigError("controller.law", cfg.law, "no such law")
+    impl = entry.build(registry.Design(cfg, dt, ss, model, q_road, R))
     return Controller(kf, impl, cfg.force_limit_n)

@@ -50,7 +50,7 @@ class ComfortWeights:
     w_tyre: float = 2.0
     w_force: float = 0.05
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("acc_ref_m_s2", "travel_ref_m", "force_ref_n"):
             finite(name, getattr(self, name), positive=True)
         for name in ("w_travel", "w_tyre", "w_force"):
@@ -86,7 +86,7 @@ def surface_direction(ss: StateSpace) -> np.ndarray:
     """G: B projected away from the road input B1, scaled so G B = 1 (sigma in N s)."""
     b1 = ss.B1 / np.linalg.norm(ss.B1)
     g = ss.B - b1 * (b1 @ ss.B)
-    return g / float(g @ ss.B)
+    return np.asarray(g / float(g @ ss.B))
 
 
 def integral_sliding_surface(model: DiscreteModel, ss: StateSpace,

@@ -13,6 +13,8 @@ Noise model (the paper gives neither G, Q nor R; its eq 12 means G Q G^T):
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from suspension_hil.designs import expm, solve_discrete_are
@@ -33,7 +35,7 @@ def process_noise(ss: StateSpace, dt: float, road_intensity: float, force_std_n:
     Phi = E[n:, n:].T
     Qd = Phi @ E[:n, n:]
     Qd = 0.5 * (Qd + Qd.T)
-    return Qd + np.outer(Bd, Bd) * force_std_n ** 2
+    return np.asarray(Qd + np.outer(Bd, Bd) * force_std_n ** 2)
 
 
 class KalmanFilter:
@@ -62,15 +64,15 @@ class KalmanFilter:
         if contact is not None:
             fs = static_tyre_load(contact)
             self._contact = ((contact.kt_n_per_m / fs, contact.ct_n_s_per_m / fs, fs, True),
-                             tuple(model.Gd.tolist()))
+                             tuple(model.Gd.tolist()))  # type: ignore[union-attr]
         self.reset()
 
-    def reset(self, x0=None) -> None:
+    def reset(self, x0: Any = None) -> None:
         self.x = (0.0, 0.0, 0.0, 0.0) if x0 is None else tuple(float(v) for v in x0)
         self.innovation = (0.0, 0.0, 0.0)
         self.airborne = False        # the last prediction had the wheel off the road
 
-    def predict(self, force: float, road_velocity: float | None = None) -> tuple:
+    def predict(self, force: float, road_velocity: float | None = None) -> tuple[float, ...]:
         """x[k+1|k] for `force` held over the step; the road's velocity over it is zero mean,
         or `road_velocity` where a preview knows it."""
         x0, x1, x2, x3 = self.x
@@ -86,7 +88,7 @@ class KalmanFilter:
                 self.x = tuple(xi + gi * g for xi, gi in zip(self.x, gd))
         return self.x
 
-    def update(self, y, force: float) -> tuple:
+    def update(self, y: Any, force: float) -> tuple[float, ...]:
         """Correct with y[k] measured while `force` acted; None keeps the prediction."""
         if y is None:
             self.innovation = (0.0, 0.0, 0.0)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -52,7 +52,7 @@ class Passive:
     def reset(self) -> None:
         pass
 
-    def step(self, x, innovation) -> float:
+    def step(self, x: Any, innovation: Any) -> float:
         return 0.0
 
 
@@ -69,9 +69,9 @@ class StateFeedback:
     def reset(self) -> None:
         pass
 
-    def step(self, x, innovation) -> float:
+    def step(self, x: Any, innovation: Any) -> float:
         k0, k1, k2, k3 = self._k
-        return -(k0 * x[0] + k1 * x[1] + k2 * x[2] + k3 * x[3])
+        return -(k0 * x[0] + k1 * x[1] + k2 * x[2] + k3 * x[3])  # type: ignore[no-any-return]
 
 
 class Skyhook:
@@ -86,8 +86,8 @@ class Skyhook:
     def reset(self) -> None:
         pass
 
-    def step(self, x, innovation) -> float:
-        return -self.c_sky * x[1]
+    def step(self, x: Any, innovation: Any) -> float:
+        return -self.c_sky * x[1]  # type: ignore[no-any-return]
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,7 @@ class AdaptationConfig:
     leakage_per_s: float = 0.5
     k_max: float = 1.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         finite("gamma", self.gamma, positive=True)
         finite("k0", self.k0, nonneg=True)
         finite("dead_zone", self.dead_zone, nonneg=True)
@@ -132,9 +132,10 @@ class Fapismc:
     gone (seen: +3000 N for seconds after one bump).
     """
 
-    def __init__(self, alpha1, alpha2, Ad, Bd, dt: float, phi: float, w: float,
-                 adaptation: AdaptationConfig, innovation_gain: np.ndarray | None = None,
-                 force_limit: float | None = None):
+    def __init__(self, alpha1: Any, alpha2: Any, Ad: np.ndarray, Bd: np.ndarray, dt: float,
+                 phi: float, w: float, adaptation: AdaptationConfig,
+                 innovation_gain: np.ndarray | None = None,
+                 force_limit: float | None = None) -> None:
         self.alpha1 = np.asarray(alpha1, float)
         self.force_limit = force_limit
         self.airborne = False
@@ -161,12 +162,12 @@ class Fapismc:
         self.k_hat = self.adapt.k0
         self.sigma = self._a1x = 0.0
 
-    def step(self, x, innovation) -> float:
+    def step(self, x: Any, innovation: Any) -> float:
         u, d_integral = self._command(x, innovation)
         self._advance(u, d_integral)
         return u
 
-    def _command(self, x, innovation) -> tuple[float, float]:
+    def _command(self, x: Any, innovation: Any) -> tuple[float, float]:
         """The command and the integral's increment; sigma is kept for the trace."""
         x0, x1, x2, x3 = x
         a1x, d_integral, c = (r0 * x0 + r1 * x1 + r2 * x2 + r3 * x3

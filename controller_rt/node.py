@@ -21,11 +21,14 @@ from __future__ import annotations
 import logging
 import math
 import time
+from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
 from controller_rt.controller import LAWS, ControllerConfig, ControlStep, build_controller
 from suspension_hil.can import e2e
+from suspension_hil.can.codec import Decoded
 from suspension_hil.can.link import Link
 from suspension_hil.can.settings import LinkConfig
 from suspension_hil.can.preview import PreviewQueue, SpeedReading, preview_readings
@@ -47,7 +50,7 @@ FLAG_ESTIMATOR_INITIALISED = 2   # CmdFlags bit 1: the estimator has a measureme
 
 class ControllerNode:
     def __init__(self, config: ControllerConfig, link_config: LinkConfig, timing: TimingConfig,
-                 link: Link, capacity: int, clock=time.perf_counter):
+                 link: Link, capacity: int, clock: Callable[[], float] = time.perf_counter) -> None:
         self.config, self.link_config, self.timing = config, link_config, timing
         self.link, self.clock = link, clock
         self.period = 1.0 / config.rate_hz
@@ -66,15 +69,15 @@ class ControllerNode:
         self.degraded_entered = 0
         self.recovered = 0
         self.estimator_resets = 0
-        self.events: list = []
+        self.events: list[tuple[int | None, str]] = []
         self._last_index: int | None = None
         self._last_frame_at: float | None = None
         self._last_echo = 0
         self._estimator_ready = False
         self.compromised = False                 # a second sender of a frame it receives seen
         self._poll_s = timing.poll_us * 1e-6
-        self._stop_requests: list[dict] = []   # the PlantStatus frames saying stopped, in a row
-        self.stop_request: list[dict] | None = None   # those it stopped on
+        self._stop_requests: list[dict[str, Any]] = []   # the PlantStatus frames saying stopped, in a row
+        self.stop_request: list[dict[str, Any]] | None = None   # those it stopped on
         self._run_base = 0               # the monitor's index of the run's first sensor frame
         self.wait_frames = 0             # the plant's wait frames answered
         self.discarded_before_ready = 0  # frames that waited on the bus before the run loop
@@ -86,7 +89,7 @@ class ControllerNode:
         self._cpu_at_start = self._cpu_total_s = 0.0
         self.stopped_by: StopReason | None = None
         self.stop_detail = ""
-        self.rt_report: dict = {}
+        self.rt_report: dict[str, Any] = {}
         # the preview frame's readings, one per sensor frame, when the link monitors it
         self.preview = PreviewQueue() if "PreviewFrame" in link.receiver.monitors else None
         self.speed = SpeedReading() if "VehicleSpeed" in link.receiver.monitors else None
@@ -107,7 +110,7 @@ class ControllerNode:
                 self._on_preview(frame)
             elif frame.name == "VehicleSpeed":
                 if self.link.monitor("VehicleSpeed").valid:
-                    self.speed.put(frame.values)
+                    self.speed.put(frame.values)  # type: ignore[union-attr, arg-type]
             elif frame.name == "PlantStatus":
                 self._on_plant_status(frame)
         self._check_second_sender(now)
@@ -135,11 +138,11 @@ class ControllerNode:
                 log.warning("controller: a second sender of %s; degraded for the rest", name)
                 return
 
-    def _on_plant_status(self, frame) -> None:
+    def _on_plant_status(self, frame: Decoded) -> None:
         """The contract's stop request: PlantMode = stopped in two accepted PlantStatus frames in
         a row (the plant sends three) while that message's monitor is valid; a single frame,
         spoofed or not, stops nothing. The frames it stops on are kept in the report."""
-        if frame.values["PlantMode"] != Mode.STOPPED:
+        if frame.values["PlantMode"] != Mode.STOPPED:  # type: ignore[index]
             self._stop_requests.clear()
             return
         self._stop_requests.append({"id": f"0x{frame.frame_id:X}", "data": frame.data.hex().upper(),
@@ -166,12 +169,12 @@ class ControllerNode:
             return min(timeout, until_poll), 0.0
         return timeout, min(timeout, 2 * self._poll_s)
 
-    def _on_preview(self, frame) -> None:
+    def _on_preview(self, frame: Decoded) -> None:
         """Readings for the next four sensor frames, if the preview monitor vouches for them."""
         if self.link.monitor("PreviewFrame").valid:
-            self.preview.put(preview_readings(frame.values))
+            self.preview.put(preview_readings(frame.values))  # type: ignore[union-attr, arg-type]
         else:
-            self.preview.clear()
+            self.preview.clear()  # type: ignore[union-attr]
 
     def _reading(self) -> float:
         return self.preview.take() if self.preview is not None else math.nan
@@ -179,19 +182,19 @@ class ControllerNode:
     def _speed(self) -> float:
         return self.speed.take() if self.speed is not None else math.nan
 
-    def _on_wait_frame(self, frame, now: float) -> None:
+    def _on_wait_frame(self, frame: Decoded, now: float) -> None:
         """The plant waits for an answer to start its run: zero force, echoing the frame; the
         run's frames count from the next one. Outside the wait, such a frame is ignored."""
         if self.mode not in (Mode.CONFIGURE, Mode.WAIT):
             return
         self._run_base = self.link.monitor("SensorFrame").index + 1
         self._last_frame_at = now
-        self._last_echo = frame.counter
+        self._last_echo = frame.counter  # type: ignore[assignment]  # protected
         self.wait_frames += 1
         self._send_command(0.0, False)
 
-    def _on_sensor(self, frame, now: float, cpu_at_receive: float) -> None:
-        if int(frame.values["SensorClipFlags"]) & SENSOR_WAIT:
+    def _on_sensor(self, frame: Decoded, now: float, cpu_at_receive: float) -> None:
+        if int(frame.values["SensorClipFlags"]) & SENSOR_WAIT:  # type: ignore[index]
             self._on_wait_frame(frame, now)
             return
         monitor = self.link.monitor("SensorFrame")
@@ -217,7 +220,7 @@ class ControllerNode:
             ctrl.step(None, self._reading(), self._speed())
         self.predictions_only += skipped
         v = frame.values
-        y = (v["BodyAcc"], v["SuspTravel"], v["TyreDefl"])
+        y = (v["BodyAcc"], v["SuspTravel"], v["TyreDefl"])  # type: ignore[index]
         reading = self._reading()
         step = ctrl.step(y, reading, self._speed())
         self._note_preview(index, getattr(ctrl.law, "preview_valid", False))
@@ -228,7 +231,7 @@ class ControllerNode:
         elif self.mode == Mode.ACTIVE and not monitor.valid:
             self._enter_degraded(now, "sensor frames invalid")
         active = self.mode == Mode.ACTIVE
-        self._last_echo = frame.counter
+        self._last_echo = frame.counter  # type: ignore[assignment]  # protected
         flags = self._send_command(step.force if active else 0.0, active and step.clamped)
         compute = self.clock() - now
         self.deadline_misses += compute > self.deadline_s
@@ -265,7 +268,8 @@ class ControllerNode:
                                         "CmdLaw": self.law_index})
         return flags
 
-    def _record(self, index, now, y, step: ControlStep, flags: int, compute, cpu, reading):
+    def _record(self, index: int, now: float, y: Any, step: ControlStep, flags: int,
+                compute: float, cpu: float, reading: float) -> None:
         tr = self.trace
         r = tr.rows
         if r >= tr.capacity:
@@ -291,7 +295,7 @@ class ControllerNode:
     def trace_rows(self) -> int:
         return self.trace.rows
 
-    def trace_signals(self) -> dict:
+    def trace_signals(self) -> dict[str, Any]:
         """Entity -> {series -> per-frame array}, for runtime.trace.TraceRecorder."""
         return rerun_signals(self.trace.arrays, "controller")
 
@@ -312,7 +316,7 @@ class ControllerNode:
             "CtrlInvalidFrames": invalid,
             "CtrlAdaptiveGainLog": math.log10(k_hat) if k_hat == k_hat and k_hat > 0 else -12.8})
 
-    def run(self) -> dict:
+    def run(self) -> dict[str, Any]:
         t = self.timing
         self.rt_report = realtime_setup("controller", t.controller, mlockall=t.mlockall,
                                         timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze,
@@ -340,7 +344,7 @@ class ControllerNode:
             log.info("controller stopping: %s", self.stop_detail)
         self._running = False
 
-    def report(self) -> dict:
+    def report(self) -> dict[str, Any]:
         n = self.trace.rows
         return {"node": "controller", "law": self.config.law, "frames_answered": n,
                 "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,
@@ -368,6 +372,6 @@ class ControllerNode:
                                       "speed_losses", 0)},
                 "events": self.events, "link": self.link.report()}
 
-    def save(self, out) -> None:
+    def save(self, out: Path) -> None:
         self.trace.save(out / "controller_trace.npz")
         write_json(out / "controller.json", self.report())

@@ -54,7 +54,7 @@ def available() -> dict[str, EntryPoint]:
     return {ep.name: ep for ep in entry_points(group=GROUP)}
 
 
-def load(name: str, context: LawContext, field_name: str = "law"):
+def load(name: str, context: LawContext, field_name: str = "law") -> "_Traced":
     """The plugin's law, checked against the protocol; a ConfigError naming it otherwise."""
     ep = available().get(name)
     if ep is None:
@@ -90,7 +90,7 @@ def load(name: str, context: LawContext, field_name: str = "law"):
 class _Traced:
     """The law with the `sigma` and `k_hat` every law shows (NaN where the plugin has none)."""
 
-    def __init__(self, law):
+    def __init__(self, law: Any) -> None:
         self.law = law
         self._step, self.reset = law.step, law.reset
         self.signal_names = tuple(getattr(law, "signals", None) or ())
@@ -99,7 +99,7 @@ class _Traced:
         signals = self.law.signals
         return tuple(float(signals.get(name, math.nan)) for name in self.signal_names)
 
-    def step(self, x, innovation) -> float:
+    def step(self, x: Any, innovation: Any) -> float:
         return float(self._step(x, innovation))
 
     @property

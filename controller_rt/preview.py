@@ -25,6 +25,8 @@ road input while the preview is valid.
 """
 from __future__ import annotations
 
+from typing import Any
+
 import math
 from dataclasses import dataclass, field
 
@@ -60,7 +62,7 @@ class PreviewLawConfig:
     weights: design.ComfortWeights = field(
         default_factory=lambda: design.ComfortWeights(w_tyre=4.0))
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         finite("look_ahead_m", self.look_ahead_m, positive=True)
         require(self.speed_source in SPEED_SOURCES, "speed_source", self.speed_source,
                 f"one of {', '.join(SPEED_SOURCES)}")
@@ -98,7 +100,7 @@ def augmented_system(model: DiscreteModel, M: int) -> tuple[np.ndarray, np.ndarr
 
 
 def preview_design(model: DiscreteModel, params: QuarterCarParams,
-                   weights: design.ComfortWeights, M: int) -> dict:
+                   weights: design.ComfortWeights, M: int) -> dict[str, Any]:
     """The augmented problem and its solution: Az, Bz, Qz, Rz, Nz, P, the full gain and the
     preview gains Kw (M,). The laws use `preview_gains` (the same gains without a 4 + M state
     Riccati equation); this is the reference the tests hold it to, with the Riccati residual
@@ -115,7 +117,7 @@ def preview_design(model: DiscreteModel, params: QuarterCarParams,
     return {"A": A, "B": B, "Q": Qz, "R": R, "N": Nz, "P": P, "K": K, "Kw": K[n:].copy()}
 
 
-def riccati_residual(d: dict) -> float:
+def riccati_residual(d: dict[str, Any]) -> float:
     """||A'PA - P - (A'PB + N)(R + B'PB)^-1 (B'PA + N') + Q|| / ||P|| for a preview_design."""
     A, B, Q, R, N, P = (d[k] for k in "ABQRNP")
     G = A.T @ P @ B + N
@@ -179,7 +181,7 @@ class PreviewBuffer:
         self._pos = 0                  # where the next sample goes (and at +size)
         self._last = 0.0
         self._last_real_at = -math.inf  # where on the road the last real sample is
-        self._w = None                 # w[k..k+M] for this step, computed on demand
+        self._w: np.ndarray | None = None   # w[k..k+M] for this step, computed on demand
 
     @property
     def speed_valid(self) -> bool:
@@ -276,7 +278,7 @@ class _Preview:
     (the node restarting its estimator after lost frames) keeps the buffer: the readings of
     the road ahead keep coming, one per cycle, whatever the estimator does."""
 
-    def _init_preview(self, cfg: PreviewLawConfig, dt: float, Kw: np.ndarray):
+    def _init_preview(self, cfg: PreviewLawConfig, dt: float, Kw: np.ndarray) -> None:
         fixed = cfg.speed_kmh if cfg.speed_source == "scenario" else None
         self.buffer = PreviewBuffer(cfg, dt, fixed)
         self.Kw = np.asarray(Kw, float)
@@ -312,7 +314,7 @@ class LqrPreview(_Preview, StateFeedback):
         StateFeedback.__init__(self, K)
         self._init_preview(cfg, dt, Kw)
 
-    def step(self, x, innovation) -> float:
+    def step(self, x: Any, innovation: Any) -> float:
         u = StateFeedback.step(self, x, innovation)
         ff = self.feed_forward()
         return u if ff is None else u + ff
@@ -323,12 +325,13 @@ class FapismcPreview(_Preview, Fapismc):
     surface holds still under u = -K x; the feed-forward would move sigma by alpha1 Bd u_ff a
     step and the switching term would push it back, so sigma's integral part books it."""
 
-    def __init__(self, *args, preview: PreviewLawConfig, Kw: np.ndarray, **kwargs):
+    def __init__(self, *args: Any, preview: PreviewLawConfig, Kw: np.ndarray,
+                 **kwargs: Any) -> None:
         Fapismc.__init__(self, *args, **kwargs)
         self._init_preview(preview, self.dt, Kw)
         self._a1b = 1.0 / self._inv_a1b
 
-    def step(self, x, innovation) -> float:
+    def step(self, x: Any, innovation: Any) -> float:
         u, d_integral = self._command(x, innovation)
         ff = self.feed_forward()
         self._advance(u if ff is None else u + ff, d_integral)

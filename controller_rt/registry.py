@@ -26,13 +26,14 @@ class LawEntry:
     plugin: bool = False
 
 
+Builder = Callable[[Design], Any]
 _BUILTIN: dict[str, LawEntry] = {name: LawEntry(name, build, preview)
                                   for name, build, preview in builtin_laws.BUILDERS}
 
 
-def law(name: str, *, preview: bool = False):
+def law(name: str, *, preview: bool = False) -> Callable[[Builder], Builder]:
     """Register the decorated `build(design) -> Law` as the law `name`, after the others."""
-    def register(build):
+    def register(build: Builder) -> Builder:
         if name in _BUILTIN:
             raise ValueError(f"a built-in law {name!r} is registered already")
         _BUILTIN[name] = LawEntry(name, build, preview)
@@ -53,7 +54,7 @@ def find(name: str) -> LawEntry | None:
     if name not in plugins.available():      # looking plugins up costs a few ms
         return None
 
-    def build(d: Design):
+    def build(d: Design) -> Any:
         context = plugins.LawContext(d.dt, d.cfg.params, d.model, d.cfg.force_limit_n,
                                      d.cfg.options)
         return plugins.load(name, context, "controller.law")
