@@ -53,6 +53,7 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
 
 def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
          desk_logs, nodes) -> int:
+    """Start, supervise, stop, then the post-run steps: the folder whatever ended the run."""
     out.mkdir(parents=True, exist_ok=True)
     bus_kwargs = resolve_bus(scenario.link.bus)        # a bad transport fails before any start
     scenario_file = write_scenario(out, scenario.to_dict())
@@ -64,58 +65,18 @@ def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
     watcher = BusWatcher(scenario.plant.rate_hz)
     can_log = CanLog(log_bus, out / "can.log", channel, watcher, desk=desk_logs).start()
     procs: dict[str, subprocess.Popen] = {}
+    stderr: dict = {}
     memory = None
-    stderr = {}
     failure = ""
-    start = time.monotonic()
     try:
+        start = time.monotonic()
         for name in nodes:
             stderr[name] = open(out / f"{name}.stderr.txt", "w")
-            procs[name] = subprocess.Popen(
-                [sys.executable, "-m", "suspension_hil.rig.nodes", name, "--scenario",
-                 str(scenario_file), "--out", str(out), "--recording-id", recording_id(out),
-                 "--log-level", log_level]
-                + ([] if trace else ["--no-trace"])
-                + (["--viewer-url", viewer_url] if viewer_url else []),
-                stdout=subprocess.DEVNULL, stderr=stderr[name])
-        # starting (imports, design) is timed apart from the run: a slow machine may take long
-        # to start and still run in real time once it has
-        startup_limit = scenario.link.startup_timeout_s
-        run_limit = scenario.run.duration_s + 2 * scenario.link.peer_timeout_s + 30
+            procs[name] = _start_node(name, scenario_file, out, trace, viewer_url, log_level,
+                                      stderr[name])
         memory = MemorySampler({n: p.pid for n, p in procs.items()})
-        while True:
-            time.sleep(0.2)
-            if not watcher.plant_stopped:
-                memory.poll()
-            if live:
-                sys.stderr.write("\r" + watcher.line(scenario.run.duration_s))
-                sys.stderr.flush()
-            codes = {n: p.poll() for n, p in procs.items()}
-            if interrupted:
-                failure = f"interrupted by {interrupted[0]}"
-                break
-            if can_log.failure:                   # a full disk, say: the record is lost
-                failure = f"CAN log: {can_log.failure}"
-                break
-            bad = [n for n, c in codes.items() if c not in (None, 0)]
-            if bad:
-                failure = f"{bad[0]} node exited with code {codes[bad[0]]}"
-                failure += _said(out, bad[0])
-                break
-            if all(c == 0 for c in codes.values()):
-                break
-            if watcher.frames and time.monotonic() - watcher.last_frame > HANG_S \
-                    and any(c is None for c in codes.values()) and not watcher.plant_stopped:
-                failure = f"bus silent for {HANG_S:g} s while a node was running (hung)"
-                break
-            now = time.monotonic()
-            if watcher.first_frame is None and now - start > startup_limit:
-                failure = (f"no node on the bus within {startup_limit:g} s of starting them "
-                           f"(link.startup_timeout_s)")
-                break
-            if watcher.first_frame is not None and now - watcher.first_frame > run_limit:
-                failure = f"run took longer than {run_limit:.0f} s"
-                break
+        failure = _supervise(scenario, procs, watcher, can_log, memory, live, interrupted,
+                             out, start)
     finally:
         codes = _stop(procs)
         for f in stderr.values():
@@ -124,6 +85,67 @@ def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
             sys.stderr.write("\n")
         logger = can_log.stop()
         log_bus.shutdown()
+    return _after_run(scenario, out, nodes, codes, failure, bus_kwargs, logger, memory, watcher,
+                      trace, desk_logs, interrupted, junit)
+
+
+def _start_node(name, scenario_file, out, trace, viewer_url, log_level, stderr):
+    return subprocess.Popen(
+        [sys.executable, "-m", "suspension_hil.rig.nodes", name, "--scenario",
+         str(scenario_file), "--out", str(out), "--recording-id", recording_id(out),
+         "--log-level", log_level]
+        + ([] if trace else ["--no-trace"])
+        + (["--viewer-url", viewer_url] if viewer_url else []),
+        stdout=subprocess.DEVNULL, stderr=stderr)
+
+
+def _supervise(scenario, procs, watcher, can_log, memory, live, interrupted, out,
+               start) -> str:
+    """Watch the nodes until the run ends; returns why it failed ('' if it ended well).
+    Starting (imports, design) is timed apart from the run: a slow machine may take long to
+    start and still run in real time once it has."""
+    startup_limit = scenario.link.startup_timeout_s
+    run_limit = scenario.run.duration_s + 2 * scenario.link.peer_timeout_s + 30
+    while True:
+        time.sleep(0.2)
+        if not watcher.plant_stopped:
+            memory.poll()
+        if live:
+            sys.stderr.write("\r" + watcher.line(scenario.run.duration_s))
+            sys.stderr.flush()
+        codes = {n: p.poll() for n, p in procs.items()}
+        if interrupted:
+            return f"interrupted by {interrupted[0]}"
+        if can_log.failure:                       # a full disk, say: the record is lost
+            return f"CAN log: {can_log.failure}"
+        bad = [n for n, c in codes.items() if c not in (None, 0)]
+        if bad:
+            return f"{bad[0]} node exited with code {codes[bad[0]]}" + _said(out, bad[0])
+        if all(c == 0 for c in codes.values()):
+            return ""
+        late = _overdue(watcher, codes, start, startup_limit, run_limit)
+        if late:
+            return late
+
+
+def _overdue(watcher, codes, start, startup_limit, run_limit) -> str:
+    """A bus gone silent under a running node, no node after the start-up limit, or a run
+    past its limit; '' while none of these."""
+    now = time.monotonic()
+    if watcher.frames and now - watcher.last_frame > HANG_S \
+            and any(c is None for c in codes.values()) and not watcher.plant_stopped:
+        return f"bus silent for {HANG_S:g} s while a node was running (hung)"
+    if watcher.first_frame is None and now - start > startup_limit:
+        return (f"no node on the bus within {startup_limit:g} s of starting them "
+                f"(link.startup_timeout_s)")
+    if watcher.first_frame is not None and now - watcher.first_frame > run_limit:
+        return f"run took longer than {run_limit:.0f} s"
+    return ""
+
+
+def _after_run(scenario, out, nodes, codes, failure, bus_kwargs, logger, memory, watcher,
+               trace, desk_logs, interrupted, junit) -> int:
+    """The post-run steps: memory, traces merged, the folder, JUnit; returns the exit code."""
     from suspension_hil.rig.report import write_rig_folder
     if memory is not None:
         try:
