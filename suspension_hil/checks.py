@@ -24,7 +24,7 @@ import math
 import operator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Mapping
+from typing import Any, Iterable, Mapping
 from xml.etree import ElementTree as ET
 
 from suspension_hil.config import build, finite, require
@@ -38,7 +38,7 @@ PASS, FAIL, NOT_MEASURED, OFFLINE = "pass", "fail", "not measured", "not applica
 SIGNAL_STATS = ("min", "max", "mean", "rms", "abs_max")
 
 
-def signal_statistics(columns: Mapping) -> dict:
+def signal_statistics(columns: Mapping[str, Any]) -> dict[str, Any]:
     """`signals.COLUMN.STAT` for every column (NaN samples, of a message not valid, left out)."""
     import numpy as np
     out = {}
@@ -60,7 +60,7 @@ class Check:
     value: float
     name: str = ""
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         known = [f"metrics.{m}" for m in METRIC_NAMES] + list(RIG_QUANTITIES)
         if self.quantity.startswith("signals."):
             # a mapped signal's statistic: signals.MESSAGE.SIGNAL.STAT (the mapping is checked
@@ -80,7 +80,7 @@ class Check:
         return self.name or f"{self.quantity} {self.op} {self.value:g}"
 
 
-def parse_checks(entries: Iterable[Mapping], where: str = "checks") -> tuple[Check, ...]:
+def parse_checks(entries: Iterable[Mapping[str, Any]], where: str = "checks") -> tuple[Check, ...]:
     checks = tuple(build(Check, entry, f"{where}[{i}]") for i, entry in enumerate(entries))
     labels = [c.label for c in checks]
     for label in labels:
@@ -89,7 +89,7 @@ def parse_checks(entries: Iterable[Mapping], where: str = "checks") -> tuple[Che
 
 
 def evaluate(checks: Iterable[Check], metrics: Mapping[str, float],
-             rig: Mapping[str, float] | None = None) -> list[dict]:
+             rig: Mapping[str, float] | None = None) -> list[dict[str, Any]]:
     """One result per check: its measured value (None: not measured) and its state. `rig`
     None: an offline run, where the rig's quantities do not exist."""
     results = []
@@ -109,11 +109,11 @@ def evaluate(checks: Iterable[Check], metrics: Mapping[str, float],
     return results
 
 
-def failed(results: Iterable[dict]) -> list[str]:
+def failed(results: Iterable[dict[str, Any]]) -> list[str]:
     return [r["name"] for r in results if r["state"] in (FAIL, NOT_MEASURED)]
 
 
-def table_md(results: list[dict]) -> list[str]:
+def table_md(results: list[dict[str, Any]]) -> list[str]:
     if not results:
         return []
     lines = ["| check | measured | verdict |", "|---|---|---|"]
@@ -124,7 +124,7 @@ def table_md(results: list[dict]) -> list[str]:
     return lines + [""]
 
 
-def write_junit(path: Path, suite: str, results: list[dict]) -> Path:
+def write_junit(path: Path, suite: str, results: list[dict[str, Any]]) -> Path:
     """JUnit XML, one test case per check, as CI systems read it."""
     from suspension_hil.runtime.record import write_text
     bad = failed(results)

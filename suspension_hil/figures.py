@@ -3,6 +3,7 @@ the run plots, the reproduction report and a campaign's plots all use)."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -10,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
-def save_figure(fig, path: Path) -> Path:
+def save_figure(fig: Any, path: Path) -> Path:
     """Tight layout, 110 dpi, the folder made, the figure closed."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()

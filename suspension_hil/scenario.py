@@ -25,7 +25,7 @@ class RunConfig:
     trace_segment_s: float = 300.0    # a rig node's .rrd is written in files of this much
     offline_link: bool = False        # hil sim through the rig's link and [[faults]] (sim.linked)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         finite("duration_s", self.duration_s, positive=True)
         finite("trace_segment_s", self.trace_segment_s, positive=True)
         require(isinstance(self.seed, int) and self.seed >= 0, "seed", self.seed,
@@ -46,7 +46,7 @@ class Scenario:
     def steps(self) -> int:
         return int(round(self.run.duration_s * self.plant.rate_hz))
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         rate = self.plant.rate_hz
         require(self.steps >= 1, "run.duration_s", self.run.duration_s,
                 f"gives no cycle at {rate:g} Hz (at least {1 / rate:g} s)")
@@ -55,7 +55,7 @@ class Scenario:
                 f"{TRACE_BYTES_PER_STEP} bytes a cycle), so a run is at most {MAX_STEPS} cycles "
                 f"({MAX_STEPS / rate:.0f} s at {rate:g} Hz)")
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return as_dict(self)
 
 
@@ -67,7 +67,7 @@ TRACE_BYTES_PER_STEP = 320
 MAX_STEPS = 7_200_000           # two hours at 1 kHz
 
 
-def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict:
+def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for k, v in over.items():
         if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
