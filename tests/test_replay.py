@@ -143,21 +143,10 @@ def test_a_preview_law_replays_exactly_from_the_plants_frames_preview_and_speed_
     """The preview laws need the road ahead and the speed as the controller had them: the
     replay feeds PreviewFrame and VehicleSpeed too (it once fed SensorFrame and PlantStatus
     only, so a preview law replayed as its feedback law)."""
-    import can
-
     from suspension_hil.rig.replay import replay
-    from suspension_hil.scenario import resolve
-    from suspension_hil.sim.linked import lockstep
-    s = resolve({"run": {"duration_s": 1.5, "seed": 3},
-                 "plant": {"road": "iso8608:C", "preview": {"enabled": True}},
-                 "controller": {"law": "lqr-preview"}})
-    log: list[can.Message] = []
-
-    def listen(k, bus, plant, ctrl):
-        while (msg := bus.recv(0)) is not None:
-            msg.timestamp = 100.0 + k / s.plant.rate_hz
-            log.append(msg)
-    lockstep(s, inject=listen)
+    s, log = _lockstep_log({"run": {"duration_s": 1.5, "seed": 3},
+                            "plant": {"road": "iso8608:C", "preview": {"enabled": True}},
+                            "controller": {"law": "lqr-preview"}})
     ids = {m.arbitration_id for m in log}
     assert {0x100, 0x101, 0x102, 0x103} <= ids
     result = replay(log, s)
@@ -174,21 +163,11 @@ def test_a_replay_that_pauses_judges_the_frames_by_their_recorded_times(monkeypa
     virtual bus once stamped the frames anew, and a 30 ms pause degraded the replay."""
     import time
 
-    import can
     from can.interfaces.virtual import VirtualBus
 
     from suspension_hil.rig.replay import replay
-    from suspension_hil.scenario import resolve
-    from suspension_hil.sim.linked import lockstep
-    s = resolve({"run": {"duration_s": 0.5, "seed": 3}, "plant": {"road": "iso8608:C"},
-                 "controller": {"law": "fapismc-designed"}})
-    log: list[can.Message] = []
-
-    def listen(k, bus, plant, ctrl):
-        while (msg := bus.recv(0)) is not None:
-            msg.timestamp = 100.0 + k / s.plant.rate_hz
-            log.append(msg)
-    lockstep(s, inject=listen)
+    s, log = _lockstep_log({"run": {"duration_s": 0.5, "seed": 3}, "plant": {"road": "iso8608:C"},
+                            "controller": {"law": "fapismc-designed"}})
     send, calls = VirtualBus.send, []
 
     def pausing(self, msg, timeout=None):
@@ -201,3 +180,21 @@ def test_a_replay_that_pauses_judges_the_frames_by_their_recorded_times(monkeypa
     assert len(calls) > 200
     assert result["identical"] >= result["recorded"] - 2 and result["recorded"] >= 480, \
         {k: v for k, v in result.items() if not k.endswith("force")}
+
+
+def _lockstep_log(entries):
+    """A scenario's lockstep run (both nodes on the virtual bus) as a CAN log: every frame,
+    stamped with its cycle's time from 100 s."""
+    import can
+
+    from suspension_hil.scenario import resolve
+    from suspension_hil.sim.linked import lockstep
+    s = resolve(entries)
+    log: list[can.Message] = []
+
+    def listen(k, bus, plant, ctrl):
+        while (msg := bus.recv(0)) is not None:
+            msg.timestamp = 100.0 + k / s.plant.rate_hz
+            log.append(msg)
+    lockstep(s, inject=listen)
+    return s, log
