@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from controller_rt import design, registry
-from controller_rt.builtin_laws import PAPER_ALPHA1, PAPER_ALPHA2, PAPER_PHI, PAPER_W  # noqa: F401
+from controller_rt.builtin_laws import PAPER_PHI, PAPER_W
 from controller_rt.kalman import KalmanFilter, process_noise
 from controller_rt.laws import AdaptationConfig, PreviewLaw
 from controller_rt.preview import PreviewLawConfig

@@ -8,9 +8,10 @@ reads a few small `.npz` files and imports neither python-control nor scipy.sign
 ~1 s of a `hil sim` that simulates for a few ms; numba still brings scipy.linalg's BLAS).
 
 The folder is `$SUSPENSION_HIL_CACHE` (`off`: no cache), else `$XDG_CACHE_HOME/suspension-hil/
-designs`, else `~/.cache/suspension-hil/designs`. Writes are atomic (a temporary file renamed),
-so campaign workers may fill it at once; an unreadable entry is designed anew, an unwritable
-folder means designing every time, never an error.
+designs`, else `~/.cache/suspension-hil/designs`. An entry is written whole (a temporary file
+linked into place) and the first writer wins, so campaign workers may fill it at once and all
+use one design; an unreadable entry is designed anew, an unwritable folder means designing
+every time, never an error.
 """
 from __future__ import annotations
 

@@ -43,7 +43,7 @@ def test_each_run_of_a_batch_is_its_objects_run_column_by_column():
         ref = simulate_objects(s)
         got = batch.simulate_one(s)         # hil sim's kernel, a batch of one
         for name, a in ref.columns().items():
-            # bit for bit: hil sim runs either (sim.lockstep.KERNEL_FROM_STEPS) and must not
+            # bit for bit: hil sim runs either (sim.metrics.compiled_pays) and must not
             # give another result for it
             np.testing.assert_array_equal(got.columns()[name], a,
                                           err_msg=f"{s.controller.law}: {name}")

@@ -122,7 +122,7 @@ def _imports(args, env):
 @pytest.mark.unit
 def test_a_run_with_its_designs_cached_imports_neither_control_scipy_signal_nor_python_can(tmp_path):
     """...and a short one not numba either: the objects give the kernel's bits
-    (sim.lockstep.KERNEL_FROM_STEPS, tests/test_batch.py)."""
+    (sim.metrics.compiled_pays, tests/test_batch.py)."""
     env = {"SUSPENSION_HIL_CACHE": str(tmp_path)}
     args = ["sim", "--duration", "1", "--controller", "fapismc-designed"]
     first, imported = _imports(args, env)

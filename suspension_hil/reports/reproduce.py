@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from controller_rt import design
-from controller_rt.controller import FEEDBACK_LAWS as LAWS, PAPER_ALPHA1
+from controller_rt.builtin_laws import PAPER_ALPHA1
+from controller_rt.controller import FEEDBACK_LAWS as LAWS
 from suspension_hil.reports import fronts, plots
 from suspension_hil.seeds import HELD_OUT_SEEDS
 from suspension_hil.sim.metrics import error_criteria, scenario_metrics

@@ -8,11 +8,11 @@ steps the very objects the real-time nodes run; `simulate` runs the same arithme
 Which of the two runs a run changes no bit of its result (tests/test_batch.py holds them equal
 column by column). Loading numba and its cached kernel costs a new process about 0.4 s here,
 while the objects step 10 s of the slowest law in about 0.2 s: so a short run in a process that
-has not loaded numba yet (a `hil sim` of less than KERNEL_FROM_STEPS cycles) runs the objects.
+has not loaded numba yet (a `hil sim` of less than metrics.COMPILED_FROM cycles) runs the
+objects (metrics.compiled_pays).
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +21,8 @@ from controller_rt.controller import build_controller
 from plant_rt.plant import Plant
 from suspension_hil.scenario import Scenario
 from suspension_hil.signals import SIM_SOURCES, law_columns, rerun_signals
+from suspension_hil.sim.metrics import compiled_pays
 from suspension_hil.sim.trace import Trace
-
-KERNEL_FROM_STEPS = 30_000       # 30 s at 1 kHz: from here the kernel pays for loading numba
 
 
 def simulate(s: Scenario) -> Trace:
@@ -31,7 +30,7 @@ def simulate(s: Scenario) -> Trace:
     if s.run.offline_link:
         from suspension_hil.sim.linked import simulate_linked
         return simulate_linked(s)
-    if s.steps >= KERNEL_FROM_STEPS or "numba" in sys.modules:
+    if compiled_pays(s.steps):
         from suspension_hil.sim import batch
         if batch.batchable(s):
             return batch.simulate_one(s)

@@ -111,12 +111,19 @@ def _sosfilt_floats(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 _compiled_sosfilt = None
-COMPILED_FROM = 30_000              # samples from which the compiled loop pays for itself
+COMPILED_FROM = 30_000       # steps (30 s at 1 kHz) from which numba pays for loading itself
+
+
+def compiled_pays(steps: int) -> bool:
+    """Whether compiled code is worth it for `steps` steps: loading numba and a cached kernel
+    costs a new process about 0.4 s here, so from COMPILED_FROM steps, or at once where numba
+    is loaded already. The kernel (sim.lockstep) and the Wk filter here both ask this."""
+    return steps >= COMPILED_FROM or "numba" in sys.modules
 
 
 def _sosfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
     global _compiled_sosfilt
-    if x.shape[0] < COMPILED_FROM and "numba" not in sys.modules:
+    if not compiled_pays(x.shape[0]):
         return _sosfilt_floats(sos, x)
     if _compiled_sosfilt is None:
         try:
