@@ -73,7 +73,12 @@ def test_a_forged_controller_status_in_the_wait_phase_starts_nothing(tmp_path):
             seen["controller"] = True
         if seen["controller"] or _mode(msg, "PlantStatus", "PlantMode") != Mode.WAIT:
             return None
-        return frame("ControllerStatus", {"CtrlMode": int(Mode.ACTIVE), "CtrlEstimatorValid": 1})
+        # counter 14, the one before the controller's first (0): the forgery is judged only
+        # as the frame it is. With the controller's own first counter it is a second sender
+        # when the controller comes up within half a status cycle of it (it now starts that
+        # fast, its designs cached), and the plant then rightly holds its fail-safe all run
+        return frame("ControllerStatus", {"CtrlMode": int(Mode.ACTIVE), "CtrlEstimatorValid": 1},
+                     counter=14)
     out = tmp_path / "run"
     with Follower(port, out, answer, 1, early=True) as forger:
         r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=port)),
