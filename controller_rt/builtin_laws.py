@@ -15,6 +15,7 @@ import numpy as np
 from controller_rt import design
 from controller_rt.laws import Fapismc, Law, Passive, Skyhook, StateFeedback
 from controller_rt.preview import FapismcPreview, LqrPreview, preview_gains
+from controller_rt.tyre_guard import TyreGuard
 
 PAPER_ALPHA1 = (5.0, 0.1, 0.1, 0.01)
 PAPER_ALPHA2 = (0.2, 0.01, 0.2, 0.01)
@@ -105,10 +106,15 @@ def _preview_design(d: Design) -> tuple[np.ndarray, np.ndarray]:
     return K, preview_gains(d.model, d.cfg.params, weights, d.cfg.preview.horizon(d.dt))
 
 
+def _tyre_guard(d: Design) -> TyreGuard | None:
+    g = d.cfg.preview.guard
+    return TyreGuard(g, d.model, d.cfg.params) if g.enabled else None
+
+
 @law("lqr-preview", preview=True)
 def lqr_preview(d: Design) -> Law:
     K, Kw = _preview_design(d)
-    return LqrPreview(K, Kw, d.cfg.preview, d.dt)
+    return LqrPreview(K, Kw, d.cfg.preview, d.dt, _tyre_guard(d))
 
 
 @law("fapismc-preview", preview=True)
@@ -118,4 +124,4 @@ def fapismc_preview(d: Design) -> Law:
     a1, a2 = design.integral_sliding_surface(d.model, d.ss, K)
     return FapismcPreview(a1, a2, d.model.Ad, d.model.Bd, d.dt, s.phi, s.w, s.adaptation,
                           innovation_gain=d.innovation_gain(s), preview=d.cfg.preview, Kw=Kw,
-                          force_limit=_anti_windup(d, s))
+                          guard=_tyre_guard(d), force_limit=_anti_windup(d, s))

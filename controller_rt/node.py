@@ -365,7 +365,9 @@ class ControllerNode:
                 "preview": None if self.preview is None else {
                     "frames": self.preview.frames,
                     "readings_missing": self.preview.readings_missing,
-                    "lost": self.preview_lost},
+                    "lost": self.preview_lost,
+                    "tyre_guard_cycles": getattr(getattr(self.controller.law, "guard", None),
+                                                 "active", None)},
                 "speed": None if self.speed is None else {
                     "frames": self.speed.frames, "invalid": self.speed.invalid,
                     "losses": getattr(getattr(self.controller.law, "buffer", None),

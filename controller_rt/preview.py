@@ -34,6 +34,7 @@ import numpy as np
 
 from controller_rt import design
 from controller_rt.laws import Fapismc, StateFeedback
+from controller_rt.tyre_guard import TyreGuard, TyreGuardConfig
 from suspension_hil.designs import solve_discrete_are
 from suspension_hil.config import finite, require
 from suspension_hil.vehicle.model import DiscreteModel, QuarterCarParams
@@ -61,6 +62,7 @@ class PreviewLawConfig:
     # -42.8 % with the worst unloading 0.99, 4 gives -41.6 % at 0.95, 4.5 -40.5 % at 0.92)
     weights: design.ComfortWeights = field(
         default_factory=lambda: design.ComfortWeights(w_tyre=4.0))
+    guard: TyreGuardConfig = field(default_factory=TyreGuardConfig)   # controller_rt.tyre_guard
 
     def __post_init__(self) -> None:
         finite("look_ahead_m", self.look_ahead_m, positive=True)
@@ -278,12 +280,14 @@ class _Preview:
     (the node restarting its estimator after lost frames) keeps the buffer: the readings of
     the road ahead keep coming, one per cycle, whatever the estimator does."""
 
-    def _init_preview(self, cfg: PreviewLawConfig, dt: float, Kw: np.ndarray) -> None:
+    def _init_preview(self, cfg: PreviewLawConfig, dt: float, Kw: np.ndarray,
+                      guard: TyreGuard | None) -> None:
         fixed = cfg.speed_kmh if cfg.speed_source == "scenario" else None
         self.buffer = PreviewBuffer(cfg, dt, fixed)
         self.Kw = np.asarray(Kw, float)
         require(len(self.Kw) == self.buffer.M, "preview gains", len(self.Kw),
                 f"must be {self.buffer.M} long")
+        self.guard = guard
 
     def push_preview(self, height: float, speed_kmh: float = math.nan) -> None:
         self.buffer.push(height, speed_kmh)
@@ -299,24 +303,29 @@ class _Preview:
     def preview_why_not(self) -> str:
         return self.buffer.why_not()
 
-    def feed_forward(self) -> float | None:
-        """-Kw . w over the horizon at this speed; None (feedback only) while the preview is
-        not valid (no reading ahead, no valid speed, a speed beyond the range)."""
+    def feed_forward(self, x: Any, u: float) -> float | None:
+        """-Kw . w over the horizon at this speed, plus the tyre guard's correction of the
+        command u + that for the state x; None (feedback only) while the preview is not valid
+        (no reading ahead, no valid speed, a speed beyond the range)."""
         if not self.buffer.valid:
             return None
-        return -self.buffer.weighted_velocity(self.Kw)
+        ff = -self.buffer.weighted_velocity(self.Kw)
+        if self.guard is not None:
+            ff += self.guard.correction(x, u + ff, self.buffer.velocities())
+        return ff
 
 
 class LqrPreview(_Preview, StateFeedback):
     """lqr-comfort plus optimal preview of the road (module docstring)."""
 
-    def __init__(self, K: np.ndarray, Kw: np.ndarray, cfg: PreviewLawConfig, dt: float):
+    def __init__(self, K: np.ndarray, Kw: np.ndarray, cfg: PreviewLawConfig, dt: float,
+                 guard: TyreGuard | None = None):
         StateFeedback.__init__(self, K)
-        self._init_preview(cfg, dt, Kw)
+        self._init_preview(cfg, dt, Kw, guard)
 
     def step(self, x: Any, innovation: Any) -> float:
         u = StateFeedback.step(self, x, innovation)
-        ff = self.feed_forward()
+        ff = self.feed_forward(x, u)
         return u if ff is None else u + ff
 
 
@@ -326,14 +335,14 @@ class FapismcPreview(_Preview, Fapismc):
     step and the switching term would push it back, so sigma's integral part books it."""
 
     def __init__(self, *args: Any, preview: PreviewLawConfig, Kw: np.ndarray,
-                 **kwargs: Any) -> None:
+                 guard: TyreGuard | None = None, **kwargs: Any) -> None:
         Fapismc.__init__(self, *args, **kwargs)
-        self._init_preview(preview, self.dt, Kw)
+        self._init_preview(preview, self.dt, Kw, guard)
         self._a1b = 1.0 / self._inv_a1b
 
     def step(self, x: Any, innovation: Any) -> float:
         u, d_integral = self._command(x, innovation)
-        ff = self.feed_forward()
+        ff = self.feed_forward(x, u)
         self._advance(u if ff is None else u + ff, d_integral)
         if ff is None:
             return u

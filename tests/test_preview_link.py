@@ -76,6 +76,7 @@ def test_the_preview_law_through_the_link_matches_the_plain_lockstep():
         assert linked[key] == pytest.approx(plain[key], rel=0.02), key
     report = ctrl.report()
     assert report["preview"]["frames"] >= s.steps // SAMPLES - 3 and report["preview"]["lost"] == 0
+    assert report["preview"]["tyre_guard_cycles"] == ctrl.controller.law.guard.active >= 0
     # the readings it used are the plant's, cycle by cycle, apart from the first frames (before
     # the preview monitor was valid)
     used, sensed = rows(ctrl)["preview"], np.asarray(plant.plant.preview)

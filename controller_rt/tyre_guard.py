@@ -1,0 +1,88 @@
+"""A tyre-load guard for the preview laws: the road ahead says when the wheel is about to lift.
+
+Why: the preview laws' comfort gain is bought with tyre load, and where the road excites the
+wheel's hop the tyre's load can reach zero (a flight: no grip, the wheel lands hard). A larger
+tyre weight in the cost keeps the wheel down everywhere at a price in comfort everywhere; a
+constraint costs only where it acts. The guard is a one-step reference governor on the
+dynamic tyre load ratio r = dF / F_static (vehicle.model.tyre_load_ratio; -1 is lift-off):
+
+    r(k + 1 + m) = c . x + b u + sum_i e_i w[k + 1 + i]     (the nominal model, u held m steps)
+
+is predicted `lead_s` ahead from the filter's estimate and the previewed road velocities; where
+it falls below -`unloading`, the command is raised (u pushes the wheel down) by `gain` times
+the force that would bring it back to -`unloading`. Elsewhere it adds nothing, so the law is
+the optimal preview law wherever the tyre has margin.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from suspension_hil.config import finite, within
+from suspension_hil.vehicle.model import DiscreteModel, QuarterCarParams, static_tyre_load
+
+
+@dataclass(frozen=True)
+class TyreGuardConfig:
+    """When the guard acts (a predicted unloading beyond `unloading`), how far ahead it looks
+    and how much of the missing force it adds; `enabled = false` leaves the preview law as
+    designed.
+
+    Tuned on seeds 1-5 only (suspension_hil.seeds; ISO C at 50 km/h with the speed sensor
+    exact and 3 % off either way, the ramp 30 -> 100 km/h, 60 s, both preview laws): of the
+    settings tried (unloading 0.6-0.8, windows from 3-20 ms to 15-40 ms, gains 0.5 and 1),
+    the one with the widest margin to lift-off there (worst unloading 0.95 with the 3 % bias,
+    where the law alone lifts) at half a point of Wk at 50 km/h. A nearer window (from 3-6
+    ms) asks for forces that come too late to help and costs comfort; a threshold of 0.75 or
+    more let the biased runs lift."""
+
+    enabled: bool = True
+    unloading: float = 0.65            # the predicted -dF / F_static at which it acts, (0, 1]
+    lead_s: float = 0.04               # the farthest instant it checks, s
+    from_s: float = 0.02               # the nearest, s (<= lead_s)
+    gain: float = 1.0                  # the share of the missing force it adds, (0, 1]
+
+    def __post_init__(self) -> None:
+        within("unloading", self.unloading, 0.0, 1.0, "(of the static load)", open_low=True)
+        finite("lead_s", self.lead_s, positive=True)
+        within("from_s", self.from_s, 0.0, self.lead_s, "s", open_low=True)
+        within("gain", self.gain, 0.0, 1.0, "(share)", open_low=True)
+
+
+class TyreGuard:
+    """The guard of one law: the prediction's rows, built once from the nominal model."""
+
+    def __init__(self, cfg: TyreGuardConfig, model: DiscreteModel, params: QuarterCarParams):
+        self.cfg = cfg
+        dt = model.dt
+        self.steps = m = max(1, round(cfg.lead_s / dt))
+        first = min(m, max(1, round(cfg.from_s / dt)))
+        fs = static_tyre_load(params)
+        row = -np.array([0.0, 0.0, params.kt_n_per_m, params.ct_n_s_per_m]) / fs
+        powers = [np.eye(len(model.Bd))]
+        for _ in range(m):
+            powers.append(model.Ad @ powers[-1])
+        # r(k+1+j) for j = first..m: c_j . x + b_j u + e_j . w[k+1 .. k+m]
+        js = range(first, m + 1)
+        self.c = np.array([row @ powers[j] for j in js])
+        self.b = np.array([sum(row @ powers[j - 1 - i] @ model.Bd for i in range(j)) for j in js])
+        self.e = np.zeros((len(self.b), m))
+        for n, j in enumerate(js):
+            self.e[n, :j] = [row @ powers[j - 1 - i] @ model.Ed for i in range(j)]
+            self.e[n, j - 1] += params.ct_n_s_per_m / fs   # the tyre's damper sees w itself
+        if not (self.b > 0).all():
+            raise ValueError("tyre guard: the actuator must load the tyre (b > 0)")
+        self.limit = -cfg.unloading
+        self.active = 0                    # cycles it has raised the command, for the trace
+
+    def correction(self, x: tuple[float, ...] | np.ndarray, u: float, w: np.ndarray) -> float:
+        """The force to add to `u` (>= 0) for estimate `x` and previewed velocities `w`
+        (w[k+1 ..], as many as the horizon holds; the road beyond it counts as still)."""
+        n = min(len(w), self.steps)
+        r = self.c @ np.asarray(x, float) + self.b * u + self.e[:, :n] @ w[:n]
+        need = float(np.max((self.limit - r) / self.b))
+        if need <= 0.0:
+            return 0.0
+        self.active += 1
+        return self.cfg.gain * need
