@@ -306,9 +306,12 @@ class _Preview:
     def feed_forward(self, x: Any, u: float) -> float | None:
         """-Kw . w over the horizon at this speed, plus the tyre guard's correction of the
         command u + that for the state x; None (feedback only) while the preview is not valid
-        (no reading ahead, no valid speed, a speed beyond the range)."""
+        (no reading ahead, no valid speed, a speed beyond the range) and the guard's last
+        correction has ramped out."""
         if not self.buffer.valid:
-            return None
+            if self.guard is None or self.guard.force == 0.0:
+                return None
+            return self.guard.release()
         ff = -self.buffer.weighted_velocity(self.Kw)
         if self.guard is not None:
             ff += self.guard.correction(x, u + ff, self.buffer.velocities())

@@ -42,12 +42,16 @@ class TyreGuardConfig:
     lead_s: float = 0.04               # the farthest instant it checks, s
     from_s: float = 0.02               # the nearest, s (<= lead_s)
     gain: float = 1.0                  # the share of the missing force it adds, (0, 1]
+    # how fast its correction may change: half the default actuator's 200 kN/s, so the
+    # command it shapes keeps within the actuator's rate limit with the law's own changes
+    rate_n_per_s: float = 100_000.0
 
     def __post_init__(self) -> None:
         within("unloading", self.unloading, 0.0, 1.0, "(of the static load)", open_low=True)
         finite("lead_s", self.lead_s, positive=True)
         within("from_s", self.from_s, 0.0, self.lead_s, "s", open_low=True)
         within("gain", self.gain, 0.0, 1.0, "(share)", open_low=True)
+        finite("rate_n_per_s", self.rate_n_per_s, positive=True)
 
 
 class TyreGuard:
@@ -74,15 +78,31 @@ class TyreGuard:
         if not (self.b > 0).all():
             raise ValueError("tyre guard: the actuator must load the tyre (b > 0)")
         self.limit = -cfg.unloading
-        self.active = 0                    # cycles it has raised the command, for the trace
+        self.max_step = cfg.rate_n_per_s * dt
+        self.active = 0                    # cycles it has asked for force, for the report
+        self.reset()
+
+    def reset(self) -> None:
+        self.force = 0.0                   # the correction it gave last cycle, N
 
     def correction(self, x: tuple[float, ...] | np.ndarray, u: float, w: np.ndarray) -> float:
         """The force to add to `u` (>= 0) for estimate `x` and previewed velocities `w`
-        (w[k+1 ..], as many as the horizon holds; the road beyond it counts as still)."""
+        (w[k+1 ..], as many as the horizon holds; the road beyond it counts as still): the
+        share `gain` of what brings the worst predicted unloading back to the limit, reached
+        at no more than `rate_n_per_s` from the last cycle's."""
         n = min(len(w), self.steps)
         r = self.c @ np.asarray(x, float) + self.b * u + self.e[:, :n] @ w[:n]
         need = float(np.max((self.limit - r) / self.b))
-        if need <= 0.0:
-            return 0.0
-        self.active += 1
-        return self.cfg.gain * need
+        if need > 0.0:
+            self.active += 1
+        target = self.cfg.gain * need if need > 0.0 else 0.0
+        return self._ramp(target)
+
+    def release(self) -> float:
+        """The correction ramping out, for a cycle without a preview to predict with."""
+        return self._ramp(0.0)
+
+    def _ramp(self, target: float) -> float:
+        last = self.force
+        self.force = min(max(target, last - self.max_step), last + self.max_step)
+        return self.force

@@ -44,7 +44,7 @@ def test_the_prediction_is_the_model_stepped_with_the_command_held():
 
 
 def test_the_correction_brings_the_worst_predicted_unloading_to_its_limit():
-    cfg = TyreGuardConfig(unloading=0.7, lead_s=0.02, from_s=0.005)
+    cfg = TyreGuardConfig(unloading=0.7, lead_s=0.02, from_s=0.005, rate_n_per_s=1e9)
     guard = TyreGuard(cfg, MODEL, PARAMS)
     w = np.zeros(40)
     # the wheel moving up fast off a compressed tyre: the load falls towards lift-off
@@ -62,8 +62,23 @@ def test_the_correction_brings_the_worst_predicted_unloading_to_its_limit():
         guard.correction(x, u, np.r_[w3, np.zeros(40)]), abs=1e-9)
 
 
+def test_the_correction_ramps_in_and_out_within_its_rate():
+    cfg = TyreGuardConfig(unloading=0.7, lead_s=0.02, from_s=0.005)    # 100 kN/s: 100 N a cycle
+    guard = TyreGuard(cfg, MODEL, PARAMS)
+    x, u, w = np.array([0.0, 0.0, 0.006, 0.8]), -500.0, np.zeros(40)
+    full = TyreGuard(TyreGuardConfig(unloading=0.7, lead_s=0.02, from_s=0.005,
+                                     rate_n_per_s=1e9), MODEL, PARAMS).correction(x, u, w)
+    assert full > 300.0
+    ramp = [guard.correction(x, u, w) for _ in range(10)]
+    assert ramp[:3] == pytest.approx([100.0, 200.0, 300.0])
+    assert ramp[-1] == pytest.approx(full)
+    out = [guard.release() for _ in range(int(full // 100) + 2)]
+    assert np.all(np.diff([full, *out]) >= -100.0 - 1e-9) and out[-1] == 0.0
+
+
 @pytest.mark.parametrize("field, value", [("unloading", 0.0), ("unloading", 1.5),
-                                          ("gain", 0.0), ("lead_s", -0.01), ("from_s", 0.5)])
+                                          ("gain", 0.0), ("lead_s", -0.01), ("from_s", 0.5),
+                                          ("rate_n_per_s", 0.0)])
 def test_bad_guard_settings_are_named(field, value):
     with pytest.raises(ConfigError, match=field):
         resolve({"controller": {"law": "lqr-preview",
