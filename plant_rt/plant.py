@@ -58,9 +58,9 @@ class PlantConfig:
     # auto (co-simulation where the FMU has it) | co-simulation | model-exchange
     fmu_interface: str = "auto"
     fmu_substeps: int = 1            # model exchange: forward-Euler steps per cycle
-    # the paper's linear tyre (it pulls a wheel with no load back onto the road), or the
-    # unilateral one that pushes and never pulls (the wheel leaves the road)
-    tyre_contact: str = "linear"
+    # the tyre that pushes and never pulls (a wheel with no load leaves the road), or the
+    # paper's linear one (it pulls that wheel back onto the road: its reproduction keeps it)
+    tyre_contact: str = "unilateral"
     bump_stop: BumpStopConfig = field(default_factory=BumpStopConfig)
 
     def __post_init__(self) -> None:

@@ -17,6 +17,7 @@ HARSH = {"actuator": {"lag_s": 0.002, "rate_limit_n_per_s": 40000.0},
 
 
 def point(law, seed, **plant):
+    plant.setdefault("tyre_contact", "linear")       # the paper's; two points below fly
     return resolve({"run": {"duration_s": 1.5, "seed": seed},
                     "plant": {"road": "iso8608:D", "speed_kmh": 70.0, **plant},
                     "controller": {"law": law, "force_limit_n": 1200.0}})

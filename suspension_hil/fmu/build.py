@@ -95,7 +95,7 @@ def quarter_car_spec(test_failure: bool = False) -> ModelSpec:
     params = [Variable(name, "parameter", getattr(p, name), unit) for name, unit in (
         ("ms_kg", "kg"), ("mu_kg", "kg"), ("ks_n_per_m", "N/m"), ("kt_n_per_m", "N/m"),
         ("cs_n_s_per_m", "N.s/m"), ("ct_n_s_per_m", "N.s/m"))]
-    params.append(Variable("tyre_unilateral", "parameter", 0.0, type="Boolean",
+    params.append(Variable("tyre_unilateral", "parameter", 1.0, type="Boolean",
                            description="true: the tyre pushes, never pulls (a wheel with no "
                                        "load leaves the road); false: the paper's linear tyre"))
     states_names = ("x1", "x2", "x3", "x4")
