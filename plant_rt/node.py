@@ -154,16 +154,39 @@ class PlantNode(PlantRun):
     # one cycle -------------------------------------------------------------------------
     def cycle(self, k: int, _due: float = 0.0) -> None:
         now = self.clock()
-        command_monitor = self.link.monitor("ForceCommand")
         if not self.compromised:
-            for name, m in self._monitors:
-                if m.counts["second_sender"]:
-                    self.compromised = True    # held for the rest of the run
-                    self.events.log.append((k, f"second sender of {name}: fail-safe held"))
-                    log.warning("plant: a second sender of %s; fail-safe for the rest", name)
-        # the run's own commands count, not the wait phase's answers: a controller slow over
-        # its first run frames (a start-up stall) is not yet late
-        valid = command_monitor.poll(now) and not self.compromised and self._run_answered
+            self._check_senders(k)
+        valid, miss = self._judge_command(k, now)
+        self.events.deadline_misses += miss
+        force_cmd = self._command if valid else 0.0
+        self.events.commands_applied += valid
+        self.mode = Mode.DEGRADED if self.fail_safe else Mode.ACTIVE
+        try:
+            sample = self.plant.cycle(force_cmd)
+        except FmuStepError as err:            # the vehicle FMU failed: safe state, then stop
+            self._model_failed(k, str(err))
+            return
+        self.saturated = abs(sample.force) >= self.config.actuator.force_limit_n
+        flags = sample.clip_flags | self._beyond_link(sample.measured)
+        self._send_frames(k, sample, flags)
+        self._record(k, force_cmd, sample, flags, miss)
+        self.status(now)
+
+    def _check_senders(self, k: int) -> None:
+        """A second sender on any message the plant receives holds the fail-safe for the rest
+        of the run."""
+        for name, m in self._monitors:
+            if m.counts["second_sender"]:
+                self.compromised = True
+                self.events.log.append((k, f"second sender of {name}: fail-safe held"))
+                log.warning("plant: a second sender of %s; fail-safe for the rest", name)
+
+    def _judge_command(self, k: int, now: float) -> tuple[bool, bool]:
+        """(the command is valid and applied, this cycle missed its deadline); engages or
+        releases the fail-safe. The run's own commands count, not the wait phase's answers: a
+        controller slow over its first run frames (a start-up stall) is not yet late."""
+        valid = self.link.monitor("ForceCommand").poll(now) and not self.compromised \
+            and self._run_answered
         miss = False
         if valid:
             self._ever_valid = True
@@ -179,17 +202,11 @@ class PlantNode(PlantRun):
             self.events.log.append((k, "fail-safe engaged"))
         if self._ever_valid and not valid:
             miss = True
-        self.events.deadline_misses += miss
-        force_cmd = self._command if valid else 0.0
-        self.events.commands_applied += valid
-        self.mode = Mode.DEGRADED if self.fail_safe else Mode.ACTIVE
-        try:
-            sample = self.plant.cycle(force_cmd)
-        except FmuStepError as err:            # the vehicle FMU failed: safe state, then stop
-            self._model_failed(k, str(err))
-            return
-        self.saturated = abs(sample.force) >= self.config.actuator.force_limit_n
-        flags = sample.clip_flags | self._beyond_link(sample.measured)
+        return valid, miss
+
+    def _send_frames(self, k: int, sample: PlantSample, flags: int) -> None:
+        """PreviewFrame and VehicleSpeed where due, then SensorFrame k; a frame the bus refused
+        cannot be answered: the next command is a miss whatever it echoes."""
         if self.plant.preview is not None and k % SAMPLES == 0:
             # the readings of cycles k..k+3, ahead of SensorFrame k (the DBC's PreviewFrame)
             self.link.send("PreviewFrame", preview_values(self.plant.preview[k:k + SAMPLES],
@@ -204,11 +221,8 @@ class PlantNode(PlantRun):
         if sent is not None:
             self.events.link_clamped += bool(sent.clamped)
             self._sent_at[sent.counter] = self.clock()  # type: ignore[index]  # protected
-        # a frame the bus refused cannot be answered: the next command is a miss whatever it echoes
         self._last_sensor_counter = None if sent is None else sent.counter
         self._awaiting_answer = sent is not None
-        self._record(k, force_cmd, sample, flags, miss)
-        self.status(now)
 
     def _model_failed(self, k: int, why: str) -> None:
         """No vehicle to step: the fail-safe is engaged and said on the bus, and the run ends

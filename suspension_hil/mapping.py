@@ -159,31 +159,16 @@ def load(map_path: str | Path, dbc_path: str | Path, fmu_path: str | None = None
     """The mapping file checked against the DBC and the FMU. `fmu_path` and `start` (the
     scenario's) are used where the mapping's [fmu] gives none; with no FMU at all, the native
     quarter car is the plant."""
-    import cantools
     from suspension_hil.fmu.model import describe
     from suspension_hil.fmu.native import NATIVE, native_description
     map_path = regular_file(map_path, "map")
-    data = load_toml(map_path, "map")
-    for key in data:
-        require(key in ("fmu", "outputs", "inputs", "messages"), key, data[key],
-                "unknown table (known: fmu, outputs, inputs, messages)")
-    spec = MappingFile(
-        build(FmuSection, data.get("fmu"), "fmu"),
-        tuple(build(SignalMap, e, f"outputs[{i}]") for i, e in enumerate(_entries(data, "outputs"))),
-        tuple(build(SignalMap, e, f"inputs[{i}]") for i, e in enumerate(_entries(data, "inputs"))),
-        {name: build(MessageSpec, m, f"messages.{name}")
-         for name, m in (data.get("messages") or {}).items()})
+    spec = _read(map_path)
     fmu = spec.fmu.path or fmu_path or ""
     if spec.fmu.path and not Path(fmu).is_absolute():
         fmu = str((map_path.parent / fmu).resolve())
-    dbc_file = regular_file(dbc_path, "dbc")
-    try:
-        db = cantools.database.load_file(str(dbc_file), strict=True)
-    except Exception as err:                 # cantools' parse and strictness errors
-        raise ConfigError("dbc", str(dbc_file), f"cantools cannot load it: {err}") from None
+    dbc_file, messages = _load_dbc(dbc_path)
     md = describe(fmu, "fmu.path", spec.fmu.interface) if fmu else native_description()
     variables = {v.name: v for v in md.modelVariables}
-    messages = {m.name: m for m in db.messages}
     who = f"FMU {Path(fmu).name}" if fmu else NATIVE
     _check_side(spec.outputs, "outputs", messages, variables, dbc_file, who,
                 ("output", "local"))
@@ -192,30 +177,8 @@ def load(map_path: str | Path, dbc_path: str | Path, fmu_path: str | None = None
         for i, m in enumerate(entries):
             check_types(md, variables[m.variable], m, messages.get(m.message), f"{side}[{i}]",
                         side == "outputs", who, dbc_file.name)
-    sent = tuple(dict.fromkeys(m.message for m in spec.outputs))
-    received = tuple(dict.fromkeys(m.message for m in spec.inputs if m.message))
-    both = set(sent) & set(received)
-    require(not both, "inputs", sorted(both), "a message the plant sends cannot also drive "
-                                              "its inputs")
-    driven = {m.variable for m in spec.inputs}
-    undriven = [v.name for v in md.modelVariables if v.causality == "input"
-                and v.name not in driven]
-    require(not undriven, "inputs", undriven, f"{who} inputs that no [[inputs]] "
-                                             f"entry drives (map each to a signal of {dbc_file.name} "
-                                             f"or to a source: {', '.join(SOURCES)})")
-    twice = [v for v in driven if [m.variable for m in spec.inputs].count(v) > 1]
-    require(not twice, "inputs", sorted(twice), "an FMU input is driven by one entry only")
-    for name in spec.messages:
-        require(name in sent or name in received, f"messages.{name}", name,
-                "is not mapped in [[outputs]] or [[inputs]]")
-    specs, cycle_s = {}, {}
-    for name in sent + received:
-        ms = spec.messages.get(name, MessageSpec())
-        _check_protection(messages[name], ms, spec, dbc_file)
-        cycle = ms.cycle_ms if ms.cycle_ms is not None else messages[name].cycle_time
-        require(cycle is not None and cycle > 0, f"messages.{name}.cycle_ms", cycle,
-                f"{name} has no GenMsgCycleTime in {dbc_file.name}: give cycle_ms")
-        specs[name], cycle_s[name] = ms, cycle / 1000.0
+    sent, received = _check_wiring(spec, md, who, dbc_file.name)
+    specs, cycle_s = _message_specs(spec, sent + received, messages, dbc_file)
     start_values = {**(start or {}), **spec.fmu.start}
     for name, value in start_values.items():
         require(name in variables, f"fmu.start.{name}", value,
@@ -223,6 +186,67 @@ def load(map_path: str | Path, dbc_path: str | Path, fmu_path: str | None = None
     return Mapping(str(dbc_file.resolve()), str(map_path.resolve()), str(fmu), start_values,
                    spec.outputs, spec.inputs, specs, sent, received, cycle_s,
                    spec.fmu.interface, spec.fmu.substeps)
+
+
+def _read(map_path: Path) -> MappingFile:
+    """The mapping file's tables, each checked as a scenario's sections are."""
+    data = load_toml(map_path, "map")
+    for key in data:
+        require(key in ("fmu", "outputs", "inputs", "messages"), key, data[key],
+                "unknown table (known: fmu, outputs, inputs, messages)")
+    return MappingFile(
+        build(FmuSection, data.get("fmu"), "fmu"),
+        tuple(build(SignalMap, e, f"outputs[{i}]") for i, e in enumerate(_entries(data, "outputs"))),
+        tuple(build(SignalMap, e, f"inputs[{i}]") for i, e in enumerate(_entries(data, "inputs"))),
+        {name: build(MessageSpec, m, f"messages.{name}")
+         for name, m in (data.get("messages") or {}).items()})
+
+
+def _load_dbc(dbc_path: str | Path) -> tuple[Path, dict]:
+    import cantools
+    dbc_file = regular_file(dbc_path, "dbc")
+    try:
+        db = cantools.database.load_file(str(dbc_file), strict=True)
+    except Exception as err:                 # cantools' parse and strictness errors
+        raise ConfigError("dbc", str(dbc_file), f"cantools cannot load it: {err}") from None
+    return dbc_file, {m.name: m for m in db.messages}
+
+
+def _check_wiring(spec: MappingFile, md, who: str, dbc_name: str
+                  ) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The messages sent and received; none both, every FMU input driven once, every
+    [messages] table about a mapped message."""
+    sent = tuple(dict.fromkeys(m.message for m in spec.outputs))
+    received = tuple(dict.fromkeys(m.message for m in spec.inputs if m.message))
+    both = set(sent) & set(received)
+    require(not both, "inputs", sorted(both), "a message the plant sends cannot also drive "
+                                              "its inputs")
+    driven = [m.variable for m in spec.inputs]
+    undriven = [v.name for v in md.modelVariables if v.causality == "input"
+                and v.name not in driven]
+    require(not undriven, "inputs", undriven, f"{who} inputs that no [[inputs]] "
+                                             f"entry drives (map each to a signal of {dbc_name} "
+                                             f"or to a source: {', '.join(SOURCES)})")
+    twice = sorted({v for v in driven if driven.count(v) > 1})
+    require(not twice, "inputs", twice, "an FMU input is driven by one entry only")
+    for name in spec.messages:
+        require(name in sent or name in received, f"messages.{name}", name,
+                "is not mapped in [[outputs]] or [[inputs]]")
+    return sent, received
+
+
+def _message_specs(spec: MappingFile, names: tuple[str, ...], messages: dict, dbc_file: Path
+                   ) -> tuple[dict, dict]:
+    """Each mapped message's protection (checked against its layout) and cycle time in s."""
+    specs, cycle_s = {}, {}
+    for name in names:
+        ms = spec.messages.get(name, MessageSpec())
+        _check_protection(messages[name], ms, spec, dbc_file)
+        cycle = ms.cycle_ms if ms.cycle_ms is not None else messages[name].cycle_time
+        require(cycle is not None and cycle > 0, f"messages.{name}.cycle_ms", cycle,
+                f"{name} has no GenMsgCycleTime in {dbc_file.name}: give cycle_ms")
+        specs[name], cycle_s[name] = ms, cycle / 1000.0
+    return specs, cycle_s
 
 
 def _check_side(entries, side, messages, variables, dbc_file, who, causalities) -> None:

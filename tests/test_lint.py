@@ -21,3 +21,21 @@ def test_mypy_strict_finds_nothing_in_the_typed_modules():
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "Success: no issues found in 53 source files" in r.stdout, r.stdout
+
+
+# A function worse than radon's C is one a newcomer cannot hold in mind. The compiled kernel
+# is the one left: the plant's and the controller's arithmetic in one loop for numba, written
+# out in the scalar code's order of operations so that it equals the objects bit for bit; it
+# is to become the one implementation the nodes call (issue 25), and is split then.
+COMPLEX_BY_DESIGN = {("suspension_hil/sim/batch.py", "_kernel")}
+
+
+def test_no_function_of_the_packages_is_worse_than_radon_c():
+    import json
+    r = subprocess.run([sys.executable, "-m", "radon", "cc", "-j", "-n", "D", "suspension_hil",
+                        "controller_rt", "plant_rt", "tools"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    found = {(path, block["name"]) for path, blocks in json.loads(r.stdout).items()
+             for block in blocks}
+    assert found == COMPLEX_BY_DESIGN, sorted(found - COMPLEX_BY_DESIGN)

@@ -256,13 +256,16 @@ def _check_folder(out, m):
 
 def test_twenty_signals_at_random_moments_leave_complete_folders(tmp_path):
     """SIGINT or SIGTERM at a seeded random moment from the launcher's start to past its
-    run's end: during start-up, the run, the stop and the writing of the folder."""
+    run's end: during start-up, the run, the stop and the writing of the folder. 4-s runs and
+    moments up to 8 s: a launcher lives about 6.5 s here (start-up, the run, the folder), so
+    about four in five signals land while it runs (with 2-s runs and moments up to 7 s, once
+    the start-up got faster, only 9 of 20 did in one CI run)."""
     rnd = random.Random(17)
     endings = []
     for i in range(20):
         sig = (signal.SIGINT, signal.SIGTERM)[i % 2]
-        proc, out = start_rig(tmp_path, 2, port=PORT + 30 + i, name=f"run{i}", wait=False)
-        time.sleep(rnd.uniform(0.3, 7.0))
+        proc, out = start_rig(tmp_path, 4, port=PORT + 30 + i, name=f"run{i}", wait=False)
+        time.sleep(rnd.uniform(0.3, 8.0))
         ended_first = proc.poll() is not None
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)

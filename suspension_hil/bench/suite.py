@@ -226,6 +226,14 @@ def report(r: dict) -> str:
     if "startup" in r:
         from suspension_hil.bench.startup import report as startup_report
         L += startup_report(r["startup"])
+    for section in (_simulation_md, _controller_step_md, _codec_md, _transport_md, _lateness_md, _campaigns_md, _plant_cycle_md, _rig_md):
+        L += section(r)
+    return "\n".join(L) + "\n"
+
+
+def _simulation_md(r: dict) -> list[str]:
+    """The offline simulation against python-control and scipy."""
+    L: list[str] = []
     s = r["simulation"]
     L += ["## Offline simulation, 1 kHz, ISO 8608 C", "",
           "| closed loop | hil sim ×RT | the objects ×RT | python-control ×RT | scipy dlsim ×RT "
@@ -251,9 +259,21 @@ def report(r: dict) -> str:
           f"{lq['hil_sim'] / lq['python_control']:.1f}× python-control's closed loop, "
           f"**{'ahead' if lq['hil_sim'] > lq['python_control'] else 'behind'}**; "
           f"the objects are {lq['hil_sim'] / lq['objects']:.0f}× slower than the kernel.", ""]
+    return L
+
+
+def _controller_step_md(r: dict) -> list[str]:
+    """The controller's step, per law."""
+    L: list[str] = []
     L += ["## Controller step (KF + law)", "", "| law | p50 µs | p99 µs | max µs |", "|---|---|---|---|"]
     for law, p in r["controller_step_us"].items():
         L.append(f"| {law} | {_f(p['p50'], '.2f')} | {_f(p['p99'], '.2f')} | {_f(p['max'])} |")
+    return L
+
+
+def _codec_md(r: dict) -> list[str]:
+    """The codec per sensor frame, and SecOC's cost."""
+    L: list[str] = []
     c = r["codec_frame_us"]
     L += ["", "## Codec, per sensor frame", "", "| path | p50 µs | p99 µs |", "|---|---|---|"]
     for k, label in (("codec", "encode + E2E + decode + check (project)"),
@@ -268,6 +288,12 @@ def report(r: dict) -> str:
         L += [f"A ForceCommand encoded and decoded: {_f(a, '.2f')} µs; with the SecOC-style MAC "
               f"(HMAC-SHA256 on both sides, `[link] secoc_key_file`) {_f(b, '.2f')} µs, "
               f"+{_f(b - a, '.2f')} µs a frame.", ""]
+    return L
+
+
+def _transport_md(r: dict) -> list[str]:
+    """Round trips per transport."""
+    L: list[str] = []
     t = r["transport_rtt_us"]
     L += ["## Round trips at 1 kHz", "", "| transport | p50 µs | p99 µs | max µs | lost |",
           "|---|---|---|---|---|"]
@@ -282,6 +308,12 @@ def report(r: dict) -> str:
               f"multicast bus {t['udp_multicast']['p50'] / t['plain_udp']['p50']:.1f}× "
               f"a plain UDP ping-pong at the median: python-can's Bus layer and message objects on "
               f"both, and for python-can's bus msgpack framing and the own-frame filter as well."]
+    return L
+
+
+def _lateness_md(r: dict) -> list[str]:
+    """Loop wake-up lateness."""
+    L: list[str] = []
     lt = r["loop_lateness_us"]
     L += ["", "## Loop wake-up lateness at 1 kHz", "", "| loop | p50 µs | p99 µs | max µs |",
           "|---|---|---|---|"]
@@ -294,6 +326,12 @@ def report(r: dict) -> str:
           f"closer to its deadline at the median than the plain sleep loop (the kernel's timer "
           f"slack is spent spinning); the tail (p99, max) is the machine's scheduling, which "
           f"neither loop controls.", ""]
+    return L
+
+
+def _campaigns_md(r: dict) -> list[str]:
+    """The batched kernel and a campaign."""
+    L: list[str] = []
     k, c = r["campaigns"]["kernel"], r["campaigns"]["campaign"]
     mem = c["peak_rss_mib"]
     L += ["## Campaigns", "",
@@ -314,6 +352,12 @@ def report(r: dict) -> str:
           "everything `hil campaign` does (resolving 4 controllers × Monte Carlo draws × 10 seeds, "
           "road synthesis, the runs, the table, summary and plots). The launcher's peak is the "
           "whole bench process's so far.", ""]
+    return L
+
+
+def _plant_cycle_md(r: dict) -> list[str]:
+    """A plant cycle, native and as an FMU."""
+    L: list[str] = []
     pc = r.get("plant_cycle_us")
     if pc:
         L += ["## A plant cycle, native and as an FMU", "",
@@ -332,6 +376,12 @@ def report(r: dict) -> str:
         L += ["", f"Thread CPU per cycle (actuator, vehicle, sensors) after a 1 ms sleep, "
               f"interleaved blocks. Target: an FMU adds at most 30 µs per cycle: "
               f"+{_f(worst, '.1f')} µs, **{'met' if worst <= 30 else 'missed'}**.", ""]
+    return L
+
+
+def _rig_md(r: dict) -> list[str]:
+    """The rig's quick figures and the contract's bus load."""
+    L: list[str] = []
     L += ["## The rig", "", "| rate | deadline misses | sensor→command p50 / p99 µs | plant lateness p99 µs |",
           "|---|---|---|---|"]
     for rate, g in r["rig"].items():
@@ -344,4 +394,4 @@ def report(r: dict) -> str:
           "| bitrate | load |", "|---|---|"]
     for b, v in r["bus_load"].items():
         L.append(f"| {int(b) // 1000} kbit/s | {100 * v['load']:.1f} %{' (overloaded)' if v['load'] > 1 else ''} |")
-    return "\n".join(L) + "\n"
+    return L

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from suspension_hil.config import ConfigError, load_toml, require
+from suspension_hil.config import ConfigError, build, load_toml, require
 from suspension_hil.runtime.record import dumps_json
 from suspension_hil.scenario import Scenario, _merge, resolve
 from suspension_hil.vehicle.model import QuarterCarParams
@@ -115,48 +115,94 @@ def _axis_check(name: str, where: str) -> None:
     require(name in AXES, where, name, f"unknown axis (known: {', '.join(AXES)})")
 
 
-def load(path: Path) -> Campaign:
-    path = Path(path)
-    spec = load_toml(path, "campaign")
-    for section in spec:
-        require(section in ("campaign", "grid", "monte_carlo"), section, spec[section],
-                "unknown section (known: campaign, grid, monte_carlo)")
-    head = dict(spec.get("campaign") or {})
-    for key in head:
-        require(key in ("base", "duration_s", "seeds", "name", "nominal"), f"campaign.{key}",
-                head[key], "unknown key (known: base, duration_s, seeds, name, nominal)")
-    base = {}
-    if "base" in head:
-        base = load_toml((path.parent / head["base"]).resolve())
-    if "duration_s" in head:
-        base = _merge(base, {"run": {"duration_s": head["duration_s"]}})
-    seeds = head.get("seeds", 1)
-    if isinstance(seeds, int) and not isinstance(seeds, bool):
-        require(seeds >= 1, "campaign.seeds", seeds, "must be at least 1")
-        seeds = list(range(1, seeds + 1))
-    require(isinstance(seeds, list) and seeds and all(isinstance(s, int) and s >= 0
-                                                     for s in seeds),
-            "campaign.seeds", seeds, "must be a count or a list of non-negative integers")
-    grid, combos = _grids(spec.get("grid") or {})
-    mc = dict(spec.get("monte_carlo") or {})
-    mc_axes: tuple[str, ...] = ()
-    if mc:
-        ranges = dict(mc.get("ranges") or {})
-        require(isinstance(mc.get("samples"), int) and mc["samples"] >= 1,
-                "monte_carlo.samples", mc.get("samples"), "must be a positive integer")
-        for name, span in ranges.items():
-            _axis_check(name, f"monte_carlo.ranges.{name}")
-            require(name in NUMERIC, f"monte_carlo.ranges.{name}", span,
+@dataclass(frozen=True)
+class CampaignHead:
+    """[campaign]: the base scenario (relative to the spec), the runs' length, the seeds (a
+    count from 1, or a list), the name, and the axis values the others vary around."""
+
+    base: str | None = None
+    duration_s: float | None = None
+    seeds: Any = 1
+    name: str | None = None
+    nominal: dict | None = None
+
+    def __post_init__(self) -> None:
+        seeds = self.seeds
+        if isinstance(seeds, int) and not isinstance(seeds, bool):
+            require(seeds >= 1, "seeds", seeds, "must be at least 1")
+            seeds = list(range(1, seeds + 1))
+        require(isinstance(seeds, list) and bool(seeds)
+                and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
+                        for s in seeds),
+                "seeds", seeds, "must be a count or a list of non-negative integers")
+        object.__setattr__(self, "seeds", seeds)
+
+
+@dataclass(frozen=True)
+class MonteCarlo:
+    """[monte_carlo]: `samples` seeded draws, uniform in each of `ranges` (numeric axes)."""
+
+    samples: int
+    seed: int = 0
+    ranges: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        require(self.samples >= 1, "samples", self.samples, "must be a positive integer")
+        require(isinstance(self.ranges, dict), "ranges", self.ranges,
+                "must be a table of axis = [low, high]")
+        for name, span in self.ranges.items():
+            _axis_check(name, f"ranges.{name}")
+            require(name in NUMERIC, f"ranges.{name}", span,
                     f"only numeric axes are drawn ({', '.join(NUMERIC)})")
             require(isinstance(span, list) and len(span) == 2 and span[0] <= span[1],
-                    f"monte_carlo.ranges.{name}", span, "must be [low, high]")
-            require(name not in grid, f"monte_carlo.ranges.{name}", span,
-                    "is also a grid axis")
-        rng = np.random.default_rng(int(mc.get("seed", 0)))
-        draws = [tuple((name, round(float(rng.uniform(*ranges[name])), 6)) for name in ranges)
-                 for _ in range(mc["samples"])]
-        combos = [c + d for c in combos for d in draws]
-        mc_axes = tuple(ranges)
+                    f"ranges.{name}", span, "must be [low, high]")
+
+    def draws(self) -> list[tuple]:
+        rng = np.random.default_rng(self.seed)
+        return [tuple((name, round(float(rng.uniform(*self.ranges[name])), 6))
+                      for name in self.ranges) for _ in range(self.samples)]
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """A spec file's sections, checked as a scenario's are (config.build)."""
+
+    campaign: CampaignHead = field(default_factory=CampaignHead)
+    grid: Any = None
+    monte_carlo: MonteCarlo | None = None
+
+
+def load(path: Path) -> Campaign:
+    path = Path(path)
+    raw = load_toml(path, "campaign")
+    spec = build(CampaignSpec, raw)
+    head = spec.campaign
+    base = {}
+    if head.base is not None:
+        base = load_toml((path.parent / head.base).resolve())
+    if head.duration_s is not None:
+        base = _merge(base, {"run": {"duration_s": head.duration_s}})
+    grid, combos = _grids(spec.grid or {})
+    mc_axes: tuple[str, ...] = ()
+    if spec.monte_carlo is not None:
+        for name, span in spec.monte_carlo.ranges.items():
+            require(name not in grid, f"monte_carlo.ranges.{name}", span, "is also a grid axis")
+        combos = [c + d for c in combos for d in spec.monte_carlo.draws()]
+        mc_axes = tuple(spec.monte_carlo.ranges)
+    points = _points(base, combos, head.seeds)
+    axes = tuple(grid) + mc_axes
+    nominal = _nominal(head.nominal, axes, combos)
+    name = head.name or path.stem
+    resolved = {"campaign": {"name": name, "seeds": head.seeds, "base": head.base,
+                             "duration_s": head.duration_s, "nominal": nominal},
+                "grid": raw.get("grid") or {}, "monte_carlo": raw.get("monte_carlo") or {},
+                "points": len(points)}
+    return Campaign(name, axes, tuple(points), resolved, nominal)
+
+
+def _points(base: dict, combos: list, seeds: list[int]) -> list[Point]:
+    """Each combination of axis values at each seed, resolved as a scenario; a bad value is
+    named with the point it came in."""
     points = []
     rate = float((base.get("plant") or {}).get("rate_hz", 1000.0))
     for combo in combos:
@@ -166,21 +212,15 @@ def load(path: Path) -> Campaign:
             setting = AXES[name](value, rate)
             faults += setting.pop("faults", [])
             overrides = _merge(overrides, setting)
+        where = ", ".join(f"{n} = {v!r}" for n, v in combo) or "the base"
         for seed in seeds:
-            where = ", ".join(f"{n} = {v!r}" for n, v in combo) or "the base"
             try:
                 scenario = resolve({**base, "faults": faults},
                                    _merge(overrides, {"run": {"seed": seed}}))
             except ConfigError as err:
                 raise ConfigError(err.field, err.value, f"{err.why} (point: {where})") from None
             points.append(Point(combo, seed, scenario))
-    axes = tuple(grid) + mc_axes
-    nominal = _nominal(head.get("nominal"), axes, combos)
-    resolved = {"campaign": {"name": head.get("name", path.stem), "seeds": seeds,
-                             "base": head.get("base"), "duration_s": head.get("duration_s"),
-                             "nominal": nominal},
-                "grid": spec.get("grid") or {}, "monte_carlo": mc, "points": len(points)}
-    return Campaign(head.get("name", path.stem), axes, tuple(points), resolved, nominal)
+    return points
 
 
 def _grids(spec) -> tuple[dict, list]:

@@ -94,18 +94,23 @@ def _table(rows: list[dict], axes: tuple[str, ...], has_controller: bool) -> lis
              "|---|" + "---|" * len(axes) + "---|" * len(SUMMARISED) + "---|" * 5]
     for (ctrl, value), rs in sorted(groups.items(), key=lambda kv: (
             str(kv[0][0]), tuple(_sortable(v) for v in kv[0][1]))):
-        stats = {m: mean_ci(r.get(m) for r in rs) for m in SUMMARISED}
-        cells = [f"{mean:.4g}" + (f" ± {half:.2g}" if math.isfinite(half) else "")
-                 for mean, half in stats.values()]
         ref = passive.get(value) if ctrl != "passive" else None
-        wk, load = stats["body_acc_wk_rms"][0], stats["tyre_load_ratio_rms"][0]
-        cells.append(f"{100 * (wk / ref['body_acc_wk_rms'] - 1):+.1f} %" if ref else "")
-        cells.append(f"×{load / ref['tyre_load_ratio_rms']:.3f}" if ref else "")
-        unloading = [r["tyre_unloading_max"] for r in rs]
-        lines.append(f"| {ctrl} | " + "".join(f"{v} | " for v in value) + " | ".join(cells)
-                     + f" | {max(unloading):.3g} | {sum(u >= 1.0 for u in unloading)} "
-                     f"| {len(rs)} |")
+        lines.append(f"| {ctrl} | " + "".join(f"{v} | " for v in value)
+                     + " | ".join(_row_cells(rs, ref)) + " |")
     return lines
+
+
+def _row_cells(rs: list[dict], ref: dict | None) -> list[str]:
+    """A condition's cells: each summarised metric's mean ± its 95 % half-width, Wk and tyre
+    load against passive's (`ref`), the worst unloading, the runs lifting and the runs."""
+    stats = {m: mean_ci(r.get(m) for r in rs) for m in SUMMARISED}
+    cells = [f"{mean:.4g}" + (f" ± {half:.2g}" if math.isfinite(half) else "")
+             for mean, half in stats.values()]
+    wk, load = stats["body_acc_wk_rms"][0], stats["tyre_load_ratio_rms"][0]
+    cells.append(f"{100 * (wk / ref['body_acc_wk_rms'] - 1):+.1f} %" if ref else "")
+    cells.append(f"×{load / ref['tyre_load_ratio_rms']:.3f}" if ref else "")
+    unloading = [r["tyre_unloading_max"] for r in rs]
+    return cells + [f"{max(unloading):.3g}", f"{sum(u >= 1.0 for u in unloading)}", f"{len(rs)}"]
 
 
 def _sortable(v):

@@ -32,13 +32,16 @@ import itertools
 import random
 import time
 from collections import defaultdict, deque
-from typing import Callable, Iterable
+from typing import Any, Callable, Iterable
 
 import can
 
 from suspension_hil.can import e2e
 from suspension_hil.can.settings import EVENT_KINDS, KINDS, FaultRule
 from suspension_hil.config import require
+
+_HELD = object()                        # a reorder holds the frame back until the next one
+
 
 def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Message:
     return can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
@@ -167,6 +170,7 @@ class FaultBus(can.BusABC):
         return by_id.get(frame_id, 0) if frame_id is not None else sum(by_id.values())
 
     def _inject(self, msg: can.Message, now: float, direction: str) -> list[can.Message]:
+        """The frames that go out for `msg`: the first rule that fires on it decides."""
         if not self._started:
             return [msg]
         t = now - self._t0
@@ -176,43 +180,62 @@ class FaultBus(can.BusABC):
         for state in self._events:
             rule = state.rule
             if not rule.touches(fid, direction, t):
-                if rule.kind == "freeze_counter" and fid in state.frozen:
-                    # a freeze over 15k frames leaves the true counter at the frozen value: the
-                    # first frame after it looks frozen too, and that is the freeze's doing
-                    if e2e.counter_of(msg.data) == state.frozen.pop(fid):
-                        self.counts["freeze_counter"][fid] += 1
+                self._thaw(state, fid, msg)
                 continue
-            if rule.kind == "freeze_counter":
-                if fid not in state.frozen:
-                    state.frozen[fid] = e2e.counter_of(msg.data)
-                    continue                   # the first frame sets the value it freezes at
-                if not state.fires(fid):
-                    continue
-                data = e2e.protect(bytearray(msg.data), fid, state.frozen[fid])
-                out = [_copy(msg, data)]
-            elif not state.fires(fid):
+            fired = self._fire(state, msg, key)
+            if fired is None:
                 continue
-            elif rule.kind in ("drop", "burst"):
-                out = []
-            elif rule.kind == "duplicate":
-                out = [msg, _copy(msg)]
-            elif rule.kind == "corrupt":
-                out = [_copy(msg, self._flip(msg.data, rule.bits, state.rng))]
-            elif rule.kind == "stale":
-                history = self._history[key]
-                if len(history) < rule.age_frames:
-                    continue
-                out = [msg, _copy(history[-rule.age_frames])]
-            elif rule.kind == "reorder":
-                if key in self._held:
-                    continue                   # already holding one: let this one swap with it
-                self._held[key] = msg
-                self._history[key].append(msg)
-                state.fired[fid] += 1
+            if fired is _HELD:
                 return []                      # counted when it goes out after the next one
+            out = fired
             self.counts[rule.kind][fid] += 1
             state.fired[fid] += 1
             break
+        return self._held_and_history(key, out, fid, msg)
+
+    def _thaw(self, state: Any, fid: int, msg: can.Message) -> None:
+        """A freeze over 15k frames leaves the true counter at the frozen value: the first frame
+        after it looks frozen too, and that is the freeze's doing."""
+        if state.rule.kind == "freeze_counter" and fid in state.frozen:
+            if e2e.counter_of(msg.data) == state.frozen.pop(fid):
+                self.counts["freeze_counter"][fid] += 1
+
+    def _fire(self, state: Any, msg: can.Message, key: tuple[str, int]) -> Any:
+        """What the rule does to `msg` if it fires: the frames instead of it, _HELD (a reorder
+        holding it back), or None (it does not fire on this one)."""
+        rule, fid = state.rule, msg.arbitration_id
+        if rule.kind == "freeze_counter":
+            if fid not in state.frozen:
+                state.frozen[fid] = e2e.counter_of(msg.data)
+                return None                    # the first frame sets the value it freezes at
+            if not state.fires(fid):
+                return None
+            return [_copy(msg, e2e.protect(bytearray(msg.data), fid, state.frozen[fid]))]
+        if not state.fires(fid):
+            return None
+        if rule.kind in ("drop", "burst"):
+            return []
+        if rule.kind == "duplicate":
+            return [msg, _copy(msg)]
+        if rule.kind == "corrupt":
+            return [_copy(msg, self._flip(msg.data, rule.bits, state.rng))]
+        if rule.kind == "stale":
+            history = self._history[key]
+            if len(history) < rule.age_frames:
+                return None
+            return [msg, _copy(history[-rule.age_frames])]
+        if rule.kind == "reorder":
+            if key in self._held:
+                return None                    # already holding one: let this one swap with it
+            self._held[key] = msg
+            self._history[key].append(msg)
+            state.fired[fid] += 1
+            return _HELD
+        return [msg]
+
+    def _held_and_history(self, key: tuple[str, int], out: list[can.Message], fid: int,
+                          msg: can.Message) -> list[can.Message]:
+        """The history a stale replay draws on, and a held (reordered) frame after this one."""
         if out:
             self._history[key].append(msg)     # a stale replay repeats only what went out
         held = self._held.pop(key, None)

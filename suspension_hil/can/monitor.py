@@ -143,46 +143,70 @@ class MessageMonitor:
         """Judge one received frame of this message; True if it carries new, intact data.
 
         `now` is the node's clock (freshness); `arrival` the frame's own timestamp, which
-        tells the spacing of frames even when the node handles a backlog late."""
+        tells the spacing of frames even when the node handles a backlog late. What the frame
+        is (`_classify`) is decided apart from what that does to the ledger (`_book_fault`,
+        `_book_new`)."""
         arrival = now if arrival is None else arrival
         self.counts["frames"] += 1
         self.poll(now)
-        if frame.status is not DecodeStatus.OK:
-            self._fault(frame.status.value)    # bad_crc, bad_length, undecodable or bad_mac
-            self._stand_ins += 1
+        kind, gap, ahead = self._classify(frame, data, arrival)
+        if kind != "new":
+            self._book_fault(kind, self._index + (ahead or 0), data)
             return False
-        if not self.protected or self._last_counter is None:
+        if ahead is None:                       # unprotected, or the first frame: no history
             self._accept(frame.counter, data, now, arrival, lost=0)
-            return True
+        else:
+            self._book_new(frame.counter, data, now, arrival, gap, ahead)
+        return True
+
+    def _classify(self, frame: Decoded, data: bytes, arrival: float
+                  ) -> tuple[str, int, int | None]:
+        """(kind, counter gap, frames ahead of the last accepted one) for a frame; kind is
+        "new" or the fault it is counted as. Reads the monitor's state, changes nothing."""
+        if frame.status is not DecodeStatus.OK:
+            return frame.status.value, 0, 0    # bad_crc, bad_length, undecodable or bad_mac
+        if not self.protected or self._last_counter is None:
+            return "new", 0, None
         gap = e2e.counter_gap(self._last_counter, frame.counter or 0)   # protected: set
+        kind, ahead = self._in_sequence(gap, data, arrival)
+        return kind, gap, ahead
+
+    def _in_sequence(self, gap: int, data: bytes, arrival: float) -> tuple[str, int]:
+        """(kind, frames ahead) of an intact protected frame, from its counter gap, its
+        payload and its arrival against the last accepted frame's."""
         repeat = data == self._last_data
         if gap == 0 and not repeat and arrival - self._last_arrival < 0.5 * self.cycle_s:
             # two payloads with one counter within half a cycle: no single sender does that
-            self._fault("second_sender")
-            return False
+            return "second_sender", 0
         # the same counter is a repeat, unless nothing came for about 15k cycles (a long loss)
         ahead = 0 if gap == 0 and (repeat or self._stand_ins) else self._frames_ahead(gap, arrival)
         if ahead < 0 and not self._seen_before(self._index + ahead, data):
             ahead = self._frames_forward(gap, arrival)   # nothing of the past it could be
         if ahead == 0:
-            self._fault("duplicated" if repeat else "frozen")
-            self._stand_ins += not repeat
-            return False
+            return ("duplicated" if repeat else "frozen"), 0
         if ahead < 0:
-            index = self._index + ahead
-            if index in self._missing:
-                self._missing.discard(index)
-                self._recent.append((index, data))     # it came: a replay of it is stale
-                self.counts["lost"] = max(self.counts["lost"] - 1, 0)
-                self._fault("out_of_order")
-            else:
-                self._fault("stale")
-            return False
+            return ("out_of_order" if self._index + ahead in self._missing else "stale"), ahead
         if gap != 1 and self.payload_varies and self._replayed(data) \
                 and not self._in_turn(gap, arrival):
             # a payload accepted lately, back out of turn: a replay, which one sender never sends
-            self._fault("second_sender")
-            return False
+            return "second_sender", ahead
+        return "new", ahead
+
+    def _book_fault(self, kind: str, index: int, data: bytes) -> None:
+        """Count a frame that carries nothing new. A failed or frozen frame stands in for one
+        the sender sent (not lost too); a late one fills the place counted lost."""
+        if kind in ("frozen", "bad_crc", "bad_length", "undecodable", "bad_mac"):
+            self._stand_ins += 1
+        elif kind == "out_of_order":
+            self._missing.discard(index)
+            self._recent.append((index, data))     # it came: a replay of it is stale
+            self.counts["lost"] = max(self.counts["lost"] - 1, 0)
+        self._fault(kind)
+
+    def _book_new(self, counter: int | None, data: bytes, now: float, arrival: float,
+                  gap: int, ahead: int) -> None:
+        """Accept a frame `ahead` frames on: the losses it proves (or only the clock
+        suggests), the places they leave open for late frames, its sequence number."""
         self._revert_if_caught_up(gap, arrival)
         lost = max(ahead - 1 - self._stand_ins, 0)
         self._by_time = ahead - (gap or e2e.COUNTER_MODULO)   # the part only time suggested
@@ -194,8 +218,7 @@ class MessageMonitor:
         self._index += ahead
         if self._missing:
             self._missing = {i for i in self._missing if i > self._index - _REMEMBERED}
-        self._accept(frame.counter, data, now, arrival, lost)
-        return True
+        self._accept(counter, data, now, arrival, lost)
 
     def _revert_if_caught_up(self, gap: int, arrival: float) -> None:
         """The previous frame was taken as 15k frames ahead because it came late. If this one

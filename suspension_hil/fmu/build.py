@@ -19,6 +19,7 @@ import uuid
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 from xml.sax.saxutils import quoteattr
 
 CSRC = Path(__file__).parent / "csrc"
@@ -172,15 +173,38 @@ def _variability(v: Variable) -> str:
     return "continuous" if v.type == "Real" else "discrete"
 
 
+@dataclass(frozen=True)
+class _Structure:
+    """Which variables are outputs, derivatives and states, and what FMI says of each."""
+
+    outputs: list[int]
+    ders: list[int]
+    states: set[int]
+
+    @classmethod
+    def of(cls, spec: ModelSpec) -> "_Structure":
+        return cls([i for i, v in enumerate(spec.variables) if v.causality == "output"],
+                   [i for i, v in enumerate(spec.variables) if v.derivative is not None],
+                   {v.derivative for v in spec.variables if v.derivative is not None})
+
+    @property
+    def initial_unknowns(self) -> list[int]:
+        """A state starts at its start value (exact); the other outputs and derivatives are
+        calculated."""
+        return sorted([i for i in self.outputs if i not in self.states] + self.ders)
+
+    def initial(self, i: int, v: Variable) -> str | None:
+        if v.causality == "parameter" or i in self.states:
+            return "exact"
+        return "calculated" if v.causality in ("output", "local") else None
+
+    def start(self, i: int, v: Variable) -> Any:
+        return 0.0 if i in self.states and v.start is None else _start_text(v)
+
+
 def model_description(spec: ModelSpec, fmi_version: str) -> str:
     """modelDescription.xml for FMI 2.0 or 3.0, co-simulation or (spec.kind "me") model
     exchange."""
-    me = spec.kind == "me"
-    outputs = [i for i, v in enumerate(spec.variables) if v.causality == "output"]
-    ders = [i for i, v in enumerate(spec.variables) if v.derivative is not None]
-    states = {v.derivative for v in spec.variables if v.derivative is not None}
-    # a state starts at its start value (exact); the other outputs and derivatives are calculated
-    initial_unknowns = [i for i in outputs if i not in states] + ders
     head = _attrs(modelName=spec.identifier, description=spec.description,
                   generationTool="suspension-hil", variableNamingConvention="flat")
     units = sorted({v.unit for v in spec.variables if v.unit})
@@ -188,45 +212,44 @@ def model_description(spec: ModelSpec, fmi_version: str) -> str:
                     "  </UnitDefinitions>"] if units else [])
                   + [f'  <DefaultExperiment startTime="0" stopTime="{spec.stop_time:g}" '
                      f'stepSize="{spec.step_size:g}"/>'])
+    write = _fmi2_description if fmi_version == "2.0" else _fmi3_description
+    return write(spec, _Structure.of(spec), head, experiment)
 
-    def initial(i: int, v: Variable):
-        if v.causality == "parameter" or i in states:
-            return "exact"
-        return "calculated" if v.causality in ("output", "local") else None
 
-    def start(i: int, v: Variable):
-        return 0.0 if i in states and v.start is None else _start_text(v)
-
-    if fmi_version == "2.0":
-        kind = (f'  <ModelExchange modelIdentifier="{spec.identifier}" '
-                f'completedIntegratorStepNotNeeded="true" '
-                f'canNotUseMemoryManagementFunctions="true">' if me else
-                f'  <CoSimulation modelIdentifier="{spec.identifier}" '
-                f'canHandleVariableCommunicationStepSize="true" '
-                f'canNotUseMemoryManagementFunctions="true">')
-        lines = ['<?xml version="1.0" encoding="UTF-8"?>',
-                 f'<fmiModelDescription fmiVersion="2.0" {head} guid="{spec.token()}" '
-                 f'numberOfEventIndicators="0">', kind,
-                 "    <SourceFiles>", *[f'      <File name="{s}"/>' for s in _sources(spec, "2")],
-                 "    </SourceFiles>", "  </ModelExchange>" if me else "  </CoSimulation>",
-                 *experiment, "  <ModelVariables>"]
-        for i, v in enumerate(spec.variables):
-            element = f"<{v.type} " + _attrs(
-                start=start(i, v), unit=v.unit if v.type == "Real" else None,
-                min=v.min, max=v.max,
-                derivative=v.derivative + 1 if v.derivative is not None else None) + "/>"
-            element = element.replace(" />", "/>")
-            lines.append(f"    <ScalarVariable {_attrs(name=v.name, valueReference=i, description=v.description, causality=v.causality, variability=_variability(v), initial=initial(i, v))}>{element}</ScalarVariable>")  # noqa: E501
-        lines += ["  </ModelVariables>", "  <ModelStructure>", "    <Outputs>",
-                  *[f'      <Unknown index="{i + 1}"/>' for i in outputs], "    </Outputs>",
-                  *(["    <Derivatives>", *[f'      <Unknown index="{i + 1}"/>' for i in ders],
-                     "    </Derivatives>"] if ders else []),
-                  "    <InitialUnknowns>",
-                  *[f'      <Unknown index="{i + 1}"/>' for i in sorted(initial_unknowns)],
-                  "    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>", ""]
-        return "\n".join(lines)
+def _fmi2_description(spec: ModelSpec, st: _Structure, head: str, experiment: list[str]) -> str:
+    me = spec.kind == "me"
     kind = (f'  <ModelExchange modelIdentifier="{spec.identifier}" '
-            f'needsCompletedIntegratorStep="false"/>' if me else
+            f'completedIntegratorStepNotNeeded="true" '
+            f'canNotUseMemoryManagementFunctions="true">' if me else
+            f'  <CoSimulation modelIdentifier="{spec.identifier}" '
+            f'canHandleVariableCommunicationStepSize="true" '
+            f'canNotUseMemoryManagementFunctions="true">')
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+             f'<fmiModelDescription fmiVersion="2.0" {head} guid="{spec.token()}" '
+             f'numberOfEventIndicators="0">', kind,
+             "    <SourceFiles>", *[f'      <File name="{s}"/>' for s in _sources(spec, "2")],
+             "    </SourceFiles>", "  </ModelExchange>" if me else "  </CoSimulation>",
+             *experiment, "  <ModelVariables>"]
+    for i, v in enumerate(spec.variables):
+        element = f"<{v.type} " + _attrs(
+            start=st.start(i, v), unit=v.unit if v.type == "Real" else None,
+            min=v.min, max=v.max,
+            derivative=v.derivative + 1 if v.derivative is not None else None) + "/>"
+        element = element.replace(" />", "/>")
+        lines.append(f"    <ScalarVariable {_attrs(name=v.name, valueReference=i, description=v.description, causality=v.causality, variability=_variability(v), initial=st.initial(i, v))}>{element}</ScalarVariable>")  # noqa: E501
+    lines += ["  </ModelVariables>", "  <ModelStructure>", "    <Outputs>",
+              *[f'      <Unknown index="{i + 1}"/>' for i in st.outputs], "    </Outputs>",
+              *(["    <Derivatives>", *[f'      <Unknown index="{i + 1}"/>' for i in st.ders],
+                 "    </Derivatives>"] if st.ders else []),
+              "    <InitialUnknowns>",
+              *[f'      <Unknown index="{i + 1}"/>' for i in st.initial_unknowns],
+              "    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>", ""]
+    return "\n".join(lines)
+
+
+def _fmi3_description(spec: ModelSpec, st: _Structure, head: str, experiment: list[str]) -> str:
+    kind = (f'  <ModelExchange modelIdentifier="{spec.identifier}" '
+            f'needsCompletedIntegratorStep="false"/>' if spec.kind == "me" else
             f'  <CoSimulation modelIdentifier="{spec.identifier}" '
             f'canHandleVariableCommunicationStepSize="true" providesIntermediateUpdate="false"'
             f' canReturnEarlyAfterIntermediateUpdate="false" hasEventMode="false"/>')
@@ -234,11 +257,11 @@ def model_description(spec: ModelSpec, fmi_version: str) -> str:
              f'<fmiModelDescription fmiVersion="3.0" {head} '
              f'instantiationToken="{spec.token()}">', kind, *experiment, "  <ModelVariables>"]
     for i, v in enumerate(spec.variables):
-        lines.append(f"    <{FMI3_TYPE[v.type]} {_attrs(name=v.name, valueReference=i, description=v.description, causality=v.causality, variability=_variability(v), initial=initial(i, v), start=start(i, v), min=v.min, max=v.max, unit=v.unit if v.type == 'Real' else None, derivative=v.derivative)}/>")  # noqa: E501
+        lines.append(f"    <{FMI3_TYPE[v.type]} {_attrs(name=v.name, valueReference=i, description=v.description, causality=v.causality, variability=_variability(v), initial=st.initial(i, v), start=st.start(i, v), min=v.min, max=v.max, unit=v.unit if v.type == 'Real' else None, derivative=v.derivative)}/>")  # noqa: E501
     lines += ["  </ModelVariables>", "  <ModelStructure>",
-              *[f'    <Output valueReference="{i}"/>' for i in outputs],
-              *[f'    <ContinuousStateDerivative valueReference="{i}"/>' for i in ders],
-              *[f'    <InitialUnknown valueReference="{i}"/>' for i in sorted(initial_unknowns)],
+              *[f'    <Output valueReference="{i}"/>' for i in st.outputs],
+              *[f'    <ContinuousStateDerivative valueReference="{i}"/>' for i in st.ders],
+              *[f'    <InitialUnknown valueReference="{i}"/>' for i in st.initial_unknowns],
               "  </ModelStructure>", "</fmiModelDescription>", ""]
     return "\n".join(lines)
 

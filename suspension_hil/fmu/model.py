@@ -169,6 +169,37 @@ class _Typed:
             values[i] = float(buf[j])
 
 
+def _check_roles(md, by_name: dict, types: dict, inputs, outputs, start: dict, field: str,
+                 path) -> None:
+    """Every variable named exists with a supported type and the role it is given (input,
+    output, a start value a parameter or input takes), and every FMU input is driven; else a
+    ConfigError naming the FMU, the variable and what it is."""
+    for name in (*inputs, *outputs, *start):
+        if name not in by_name:
+            raise _fail(field, path, f"has no variable {name!r} (it has: "
+                                     f"{', '.join(sorted(by_name)[:30])})")
+        if by_name[name].type not in types:
+            raise _fail(field, path, f"{name!r} is a {by_name[name].type} variable; "
+                                     f"supported: {', '.join(types)}")
+    for name in inputs:
+        if by_name[name].causality != "input":
+            raise _fail(field, path, f"{name!r} is a {by_name[name].causality}, not an input")
+    for name in outputs:
+        if by_name[name].causality not in ("output", "local"):
+            raise _fail(field, path, f"{name!r} is a {by_name[name].causality}, "
+                                     f"not an output")
+    for name in start:
+        if by_name[name].causality not in ("parameter", "input") \
+                or by_name[name].variability in ("constant",):
+            raise _fail(field, path, f"{name!r} ({by_name[name].causality}, "
+                                     f"{by_name[name].variability}) takes no start value")
+    undriven = [v.name for v in md.modelVariables if v.causality == "input"
+                and v.name not in inputs]
+    if undriven:
+        raise _fail(field, path, f"FMU inputs nobody drives: {', '.join(undriven)} "
+                                 f"(the plant drives {', '.join(inputs) or 'none'})")
+
+
 class FmuModel:
     """One instance of an FMU: `inputs` set each cycle, `outputs` read each cycle (their
     names), `start` start values by name, set in initialisation mode. A model-exchange FMU is
@@ -188,30 +219,7 @@ class FmuModel:
         by_name = {v.name: v for v in md.modelVariables}
         types = FMI2_TYPES if md.fmiVersion == "2.0" else FMI3_TYPES
         start = dict(start or {})
-        for name in (*inputs, *outputs, *start):
-            if name not in by_name:
-                raise _fail(field, path, f"has no variable {name!r} (it has: "
-                                         f"{', '.join(sorted(by_name)[:30])})")
-            if by_name[name].type not in types:
-                raise _fail(field, path, f"{name!r} is a {by_name[name].type} variable; "
-                                         f"supported: {', '.join(types)}")
-        for name in inputs:
-            if by_name[name].causality != "input":
-                raise _fail(field, path, f"{name!r} is a {by_name[name].causality}, not an input")
-        for name in outputs:
-            if by_name[name].causality not in ("output", "local"):
-                raise _fail(field, path, f"{name!r} is a {by_name[name].causality}, "
-                                         f"not an output")
-        for name in start:
-            if by_name[name].causality not in ("parameter", "input") \
-                    or by_name[name].variability in ("constant",):
-                raise _fail(field, path, f"{name!r} ({by_name[name].causality}, "
-                                         f"{by_name[name].variability}) takes no start value")
-        undriven = [v.name for v in md.modelVariables if v.causality == "input"
-                    and v.name not in inputs]
-        if undriven:
-            raise _fail(field, path, f"FMU inputs nobody drives: {', '.join(undriven)} "
-                                     f"(the plant drives {', '.join(inputs) or 'none'})")
+        _check_roles(md, by_name, types, inputs, outputs, start, field, path)
         self.version = md.fmiVersion
         self.step_size = step_size
         self._by_name, self._types = by_name, types

@@ -164,9 +164,11 @@ def _after_run(scenario, out, nodes, codes, failure, bus_kwargs, logger, memory,
         metrics = write_mapped_folder(out, scenario, codes, failure, bus_kwargs, logger, trace,
                                       mem, desk_logs, interrupted)
     else:
+        external = "controller" not in nodes
         metrics = write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger,
                                    traced=trace, memory=mem, extra_files=desk_logs,
-                                   external="controller" not in nodes, stops=interrupted)
+                                   external=external, stops=interrupted,
+                                   reference=None if external else lambda: _reference(scenario))
     if junit is not None:
         from suspension_hil.checks import write_junit
         write_junit(junit, f"hil rig {out.name}", metrics["checks"])
@@ -174,6 +176,14 @@ def _after_run(scenario, out, nodes, codes, failure, bus_kwargs, logger, memory,
     if metrics["interrupted"]:
         return EXIT_INTERRUPTED
     return EXIT_NODE_FAILED if metrics["failure"] else EXIT_OK
+
+
+def _reference(scenario) -> dict:
+    """The run's reference: `hil sim` of the same scenario, which the rig is compared with
+    (the scenario's own law; an external ECU's is not known, so it has none)."""
+    from suspension_hil.sim.lockstep import simulate
+    from suspension_hil.sim.metrics import scenario_metrics
+    return scenario_metrics(simulate(scenario), scenario)
 
 
 def _said(out: Path, node: str, wait_s: float = 2.0) -> str:

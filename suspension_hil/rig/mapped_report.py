@@ -12,24 +12,45 @@ from pathlib import Path
 
 from suspension_hil.checks import evaluate, failed, signal_statistics, table_md
 from suspension_hil.rig.lives import early_stop, lives
-from suspension_hil.rig.report import RunFolderError, file_states, log_counts, _load
+from suspension_hil.rig.report import file_states, finish_folder, log_counts, _load
 from suspension_hil.rig.verdict import link_verdict
-from suspension_hil.runtime.record import save_npz, write_json, write_text
+from suspension_hil.runtime.record import save_npz
 
 
 def write_mapped_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs: dict,
                         logger: dict | None, traced: bool, memory: dict | None,
                         extra_files: tuple[Path, ...] = (), stops: list | None = None) -> dict:
     from suspension_hil.sim.linked import load_mapping
-    from suspension_hil.can.codec import Codec
     mapping = load_mapping(scenario)
-    codec = Codec.from_file(mapping.dbc, protected=mapping.protected())
     plant = _load(out / "plant.json")
     trace = _load(out / "plant_trace.npz")
     m: dict = {"exit_codes": codes, "failure": failure or None, "complete": False,
                "controller": "external ECU", "contract": {"dbc": mapping.dbc,
                                                           "map": mapping.map_file},
                "transport": {k: str(v) for k, v in bus_kwargs.items()}}
+    m["bus"] = _bus(out, mapping, plant, logger)
+    if plant:
+        m.update(_plant_sections(plant))
+        m["failure"] = m["failure"] or early_stop(plant, None, scenario.plant.rate_hz)
+        m["complete"] = plant.get("cycles") == scenario.steps
+    if trace is not None:
+        m["signals"] = signal_statistics({c: trace[c] for c in mapping.columns() if c in trace})
+        try:
+            save_npz(out / "traces.npz", trace)
+        except OSError:
+            pass
+    _judge(m, scenario, plant)
+    m["memory"] = memory
+    files = file_states(out, traced, extra_files, external=True)
+    m["files"] = {k: v for k, v in files.items() if k not in ("plots/signals.png",
+                                                              "plots/kf_estimate.png")}
+    return finish_folder(out, m, stops, lambda metrics: report_md(scenario, metrics))
+
+
+def _bus(out: Path, mapping, plant: dict | None, logger: dict | None) -> dict:
+    """The CAN log against what the plant sent, per mapped message."""
+    from suspension_hil.can.codec import Codec
+    codec = Codec.from_file(mapping.dbc, protected=mapping.protected())
     observed = log_counts(out / "can.log")
     per = {}
     for name, n in ((plant or {}).get("link") or {}).get("sent", {}).items():
@@ -38,28 +59,23 @@ def write_mapped_folder(out: Path, scenario, codes: dict, failure: str, bus_kwar
         per[name] = {"sent": n, "logged": observed.get(fid, 0),
                      "missing": max(n - observed.get(fid, 0), 0)}
     missing = sum(p["missing"] for p in per.values())
-    m["bus"] = {"observed_frames": observed, "logger": logger,
-                "log": {"messages": per, "missing": missing,
-                        "verdict": "complete" if not missing else
-                        f"incomplete: {missing} of the {sum(p['sent'] for p in per.values())} "
-                        f"frames the plant sent are not in can.log"}}
-    if plant:
-        m["timing"] = {"plant_loop": plant["loop"], "plant_realtime": plant["realtime"]}
-        m["link"] = {"plant": plant["link"]}
-        m["faults"] = plant["faults"]
-        m["fmu"] = plant.get("fmu")
-        m["lives"] = lives(plant, None)
-        m["lifecycle"] = {"plant": {k: plant.get(k) for k in (
-            "stopped_by", "fail_safe_engaged", "fail_safe_released", "events", "cycles")}}
-        stopped = early_stop(plant, None, scenario.plant.rate_hz)
-        m["failure"] = m["failure"] or stopped
-        m["complete"] = plant.get("cycles") == scenario.steps
-    if trace is not None:
-        m["signals"] = signal_statistics({c: trace[c] for c in mapping.columns() if c in trace})
-        try:
-            save_npz(out / "traces.npz", trace)
-        except OSError:
-            pass
+    return {"observed_frames": observed, "logger": logger,
+            "log": {"messages": per, "missing": missing,
+                    "verdict": "complete" if not missing else
+                    f"incomplete: {missing} of the {sum(p['sent'] for p in per.values())} "
+                    f"frames the plant sent are not in can.log"}}
+
+
+def _plant_sections(plant: dict) -> dict:
+    return {"timing": {"plant_loop": plant["loop"], "plant_realtime": plant["realtime"]},
+            "link": {"plant": plant["link"]}, "faults": plant["faults"],
+            "fmu": plant.get("fmu"), "lives": lives(plant, None),
+            "lifecycle": {"plant": {k: plant.get(k) for k in (
+                "stopped_by", "fail_safe_engaged", "fail_safe_released", "events", "cycles")}}}
+
+
+def _judge(m: dict, scenario, plant: dict | None) -> None:
+    """The link verdict and the [[checks]] (on mapped signals and rig quantities)."""
     verdict = link_verdict(m.get("link") or {}, m.get("faults") or {}, m.get("lifecycle"),
                            m["complete"], scenario.link.monitor.max_errors)
     verdict["log"] = m["bus"]["log"]["verdict"]
@@ -70,21 +86,6 @@ def write_mapped_folder(out: Path, scenario, codes: dict, failure: str, bus_kwar
     bad = failed(m["checks"])
     if bad and not m["failure"]:
         m["failure"] = f"checks failed: {', '.join(bad)}"
-    m["memory"] = memory
-    files = file_states(out, traced, extra_files, external=True)
-    m["files"] = {k: v for k, v in files.items() if k not in ("plots/signals.png",
-                                                              "plots/kf_estimate.png")}
-    m["interrupted"] = (stops or [None])[0]
-    if m["interrupted"] and "interrupted" not in (m["failure"] or ""):
-        m["failure"] = (f"interrupted by {m['interrupted']} while the run folder was written"
-                        + (f"; {m['failure']}" if m["failure"] else ""))
-    try:
-        write_json(out / "metrics.json", m)
-        write_text(out / "report.md", report_md(scenario, m))
-    except OSError as err:
-        raise RunFolderError(f"writing the run folder {out} failed: {err.strerror or err}; the "
-                             f"run: {m['failure'] or 'no failure'}; exit codes {codes}") from err
-    return m
 
 
 def _rig_quantities(m: dict, plant: dict | None) -> dict:

@@ -52,21 +52,10 @@ def replay_plant(frames: list[can.Message], scenario, cycles: int,
     feed = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     node_bus = can.Bus(interface="virtual", channel=channel)
     listen = can.Bus(interface="virtual", channel=channel)
-    replayed: list[can.Message] = []
     try:
         node = build_mapped_plant(scenario, node_bus, clock, frame_timestamps=False)
         pattern = run_pattern(mapping, node._every, cycles)
-        if len(plant_at) < len(pattern):
-            raise ConfigError("log", "", f"holds {len(plant_at)} frames the plant sends "
-                                         f"({', '.join(mapping.sent)}); a run of {cycles} cycles "
-                                         f"sends {len(pattern)}: the log is not complete")
-        run_at = plant_at[len(plant_at) - len(pattern):]
-        names = [sent_ids[_key(frames[i])] for i in run_at]
-        if names != [n for _, n in pattern]:
-            first = next(j for j, (a, (_, b)) in enumerate(zip(names, pattern)) if a != b)
-            raise ConfigError("log", "", f"its last {len(pattern)} plant frames are not a run of "
-                                         f"{cycles} cycles: frame {first} of the run is "
-                                         f"{names[first]}, the run sends {pattern[first][1]}")
+        run_at = _run_frames(frames, plant_at, pattern, sent_ids, mapping, cycles)
         # the plant's cycle k began at its due time, start + k * period (an absolute grid; its
         # frames are stamped later by its lateness and its work before sending): the lower
         # envelope of the run frames' stamps. An ECU frame stamped before cycle k's due time
@@ -81,26 +70,8 @@ def replay_plant(frames: list[can.Message], scenario, cycles: int,
             node.recorded_valid = taken["valid"]
         else:
             starts = _cycle_starts(frames, run_at, pattern, due, received_ids)
-        node.mode = Mode.WAIT
-        node.model.read()
-        for i, msg in enumerate([*frames, None]):
-            for k in starts.get(i, ()):
-                clock.t = due[k]
-                node.mode = Mode.DEGRADED if node.fail_safe else Mode.ACTIVE
-                node.cycle(k)
-            if node.stopped_by is not None or msg is None:
-                break
-            if i in wait_frames:
-                clock.t = msg.timestamp
-                node._send(sent_ids[_key(msg)], node.model.values_out)
-            elif _key(msg) in received_ids:
-                clock.t = msg.timestamp
-                feed.send(msg)
-                while node.handle(0):
-                    pass
-            replayed += _drain(listen)
-        replayed += _drain(listen)
-        node.model.close()
+        replayed = _drive(node, frames, starts, due, wait_frames, sent_ids, received_ids,
+                          clock, feed, listen)
     finally:
         for bus in (feed, node_bus, listen):
             bus.shutdown()
@@ -110,6 +81,51 @@ def replay_plant(frames: list[can.Message], scenario, cycles: int,
         "cycles": cycles, "wait_frames": len(wait_frames),
         "placed_by": "the plant trace's taken frames" if taken else "the log's timestamps",
         "plant": mapping.fmu or "the native quarter car"}
+
+
+def _run_frames(frames, plant_at, pattern, sent_ids, mapping, cycles) -> list[int]:
+    """Where in the log the run's plant frames are: the last ones, which must follow the
+    pattern a run of `cycles` cycles sends; else the log is not that run (ConfigError)."""
+    if len(plant_at) < len(pattern):
+        raise ConfigError("log", "", f"holds {len(plant_at)} frames the plant sends "
+                                     f"({', '.join(mapping.sent)}); a run of {cycles} cycles "
+                                     f"sends {len(pattern)}: the log is not complete")
+    run_at = plant_at[len(plant_at) - len(pattern):]
+    names = [sent_ids[_key(frames[i])] for i in run_at]
+    if names != [n for _, n in pattern]:
+        first = next(j for j, (a, (_, b)) in enumerate(zip(names, pattern)) if a != b)
+        raise ConfigError("log", "", f"its last {len(pattern)} plant frames are not a run of "
+                                     f"{cycles} cycles: frame {first} of the run is "
+                                     f"{names[first]}, the run sends {pattern[first][1]}")
+    return run_at
+
+
+def _drive(node, frames, starts, due, wait_frames, sent_ids, received_ids, clock, feed,
+           listen) -> list[can.Message]:
+    """Run the replayed plant through the log: its cycles where they began, its wait frames
+    where the recorded ones were sent, the ECU's frames fed in; returns what it sent."""
+    replayed: list[can.Message] = []
+    node.mode = Mode.WAIT
+    node.model.read()
+    for i, msg in enumerate([*frames, None]):
+        for k in starts.get(i, ()):
+            clock.t = due[k]
+            node.mode = Mode.DEGRADED if node.fail_safe else Mode.ACTIVE
+            node.cycle(k)
+        if node.stopped_by is not None or msg is None:
+            break
+        if i in wait_frames:
+            clock.t = msg.timestamp
+            node._send(sent_ids[_key(msg)], node.model.values_out)
+        elif _key(msg) in received_ids:
+            clock.t = msg.timestamp
+            feed.send(msg)
+            while node.handle(0):
+                pass
+        replayed += _drain(listen)
+    replayed += _drain(listen)
+    node.model.close()
+    return replayed
 
 
 def _cycle_starts(frames, run_at, pattern, due, received_ids) -> dict[int, list[int]]:
@@ -165,18 +181,7 @@ def compare(recorded, replayed, codec: Codec, sent_ids: dict) -> dict:
         rep = [m for m in replayed if sent_ids[_key(m)] == name]
         n = min(len(rec), len(rep))
         same = [bytes(rec[j].data) == bytes(rep[j].data) for j in range(n)]
-        diffs: dict = {}
-        for j in range(n):
-            if same[j]:
-                continue
-            a = codec.decode(rec[j].arbitration_id, bytes(rec[j].data), rec[j].is_extended_id)
-            b = codec.decode(rep[j].arbitration_id, bytes(rep[j].data), rep[j].is_extended_id)
-            if a.status is not DecodeStatus.OK or b.status is not DecodeStatus.OK:
-                diffs.setdefault("(frame)", float("inf"))
-                continue
-            for sig, va in a.values.items():
-                d = abs(float(va) - float(b.values[sig]))
-                diffs[sig] = max(diffs.get(sig, 0.0), d)
+        diffs = _signal_diffs(rec, rep, same, codec)
         per[name] = {"recorded": len(rec), "replayed": len(rep), "identical": int(sum(same)),
                      "first_difference": same.index(False) if False in same else None,
                      "max_abs_diff": {k: v for k, v in diffs.items() if v > 0}}
@@ -187,6 +192,23 @@ def compare(recorded, replayed, codec: Codec, sent_ids: dict) -> dict:
             "identical": identical, "max_abs_diff": float(worst), "messages": per,
             "same": identical == recorded_n and all(p["recorded"] == p["replayed"]
                                                     for p in per.values())}
+
+
+def _signal_diffs(rec, rep, same, codec: Codec) -> dict:
+    """Per signal, the largest difference of the decoded values where payloads differ;
+    "(frame)" where either side does not decode."""
+    diffs: dict = {}
+    for j, equal in enumerate(same):
+        if equal:
+            continue
+        a = codec.decode(rec[j].arbitration_id, bytes(rec[j].data), rec[j].is_extended_id)
+        b = codec.decode(rep[j].arbitration_id, bytes(rep[j].data), rep[j].is_extended_id)
+        if a.status is not DecodeStatus.OK or b.status is not DecodeStatus.OK:
+            diffs.setdefault("(frame)", float("inf"))
+            continue
+        for sig, va in a.values.items():
+            diffs[sig] = max(diffs.get(sig, 0.0), abs(float(va) - float(b.values[sig])))
+    return diffs
 
 
 def recorded_taken(log_dir, mapping) -> dict | None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -18,13 +19,13 @@ from suspension_hil.can.busload import bus_load, contract_frames
 from suspension_hil.can.preview import SAMPLES as PREVIEW_SAMPLES
 from suspension_hil.can.codec import Codec
 from suspension_hil.runtime.record import save_npz
-from suspension_hil.checks import evaluate, failed, table_md
+from suspension_hil.checks import evaluate, failed
 from suspension_hil.rig.lives import early_stop, lives
+from suspension_hil.rig.report_md import report_md
 from suspension_hil.rig.verdict import INTEGRITY, link_verdict
 from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.sim.metrics import scenario_metrics
 from suspension_hil.sim.linked import merged_trace
-from suspension_hil.sim.lockstep import simulate
 
 log = logging.getLogger(__name__)
 
@@ -87,20 +88,64 @@ def log_counts(path: Path) -> dict[str, int]:
 def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs: dict,
                      logger: dict | None = None, traced: bool = True,
                      memory: dict | None = None, extra_files: tuple[Path, ...] = (),
-                     external: bool = False, stops: list[str] | None = None) -> dict:
+                     external: bool = False, stops: list[str] | None = None,
+                     reference: Callable[[], dict] | None = None) -> dict:
     """The run folder's metrics.json and report.md from what the nodes wrote. `external`: the
-    controller was an ECU of its own, so there is no controller report, and no `hil sim`
-    reference (the scenario's law is not what ran). `stops`: the stop signals the launcher has
-    noted, read just before metrics.json is written (a signal while the folder is written is
-    an interruption of the run, said there)."""
-    from suspension_hil.reports.plots import run_plots
+    controller was an ECU of its own, so there is no controller report. `reference`: the
+    launcher's `hil sim` of the scenario, called once the run is complete (None: no
+    comparison, as with an external ECU, whose law is not the scenario's). `stops`: the stop
+    signals the launcher has noted, read just before metrics.json is written (a signal while
+    the folder is written is an interruption of the run, said there)."""
     plant_report, ctrl_report = _load(out / "plant.json"), _load(out / "controller.json")
     plant_trace, ctrl_trace = _load(out / "plant_trace.npz"), _load(out / "controller_trace.npz")
-    rate = scenario.plant.rate_hz
-    unwritten = ""                  # the first file that could not be written, and why
     metrics: dict = {"exit_codes": codes, "failure": failure or None, "complete": False,
                      "controller": "external ECU" if external else scenario.controller.law,
                      "transport": {k: str(v) for k, v in bus_kwargs.items()}}
+    metrics["bus"] = _bus(out, scenario, logger, plant_report, ctrl_report)
+    if plant_report:
+        metrics.update(_node_sections(plant_report, ctrl_report))
+        _fail(metrics, early_stop(plant_report, ctrl_report, scenario.plant.rate_hz))
+    unwritten = _physics(out, scenario, metrics, plant_trace, ctrl_trace, reference)
+    metrics["memory"] = memory
+    if plant_report:
+        metrics["timing"]["plant_windows"] = windows(plant_trace, plant_report["loop"])
+    _judge(metrics, scenario, plant_trace)
+    if unwritten:
+        _fail(metrics, f"writing the run folder {out} failed: {unwritten}")
+    metrics["files"] = file_states(out, traced, extra_files, external)
+    return finish_folder(out, metrics, stops, lambda m: report_md(scenario, m))
+
+
+def finish_folder(out: Path, metrics: dict, stops: list | None,
+                  render: Callable[[dict], str]) -> dict:
+    """The last step of a run folder: a stop signal noted while it was written makes the run
+    interrupted, then metrics.json and report.md; a folder that cannot be written is a
+    RunFolderError that says what the run was."""
+    metrics["interrupted"] = (stops or [None])[0]
+    if metrics["interrupted"] and "interrupted" not in (metrics["failure"] or ""):
+        metrics["failure"] = (f"interrupted by {metrics['interrupted']} while the run folder was "
+                              f"written" + (f"; {metrics['failure']}" if metrics["failure"] else ""))
+    try:
+        write_json(out / "metrics.json", metrics)
+        write_text(out / "report.md", render(metrics))
+    except OSError as err:
+        raise RunFolderError(f"writing the run folder {out} failed: {err.strerror or err} "
+                             f"(metrics.json, report.md); the run: "
+                             f"{metrics['failure'] or 'no failure'}; exit codes "
+                             f"{metrics['exit_codes']}") from err
+    return metrics
+
+
+def _fail(metrics: dict, why: str | None) -> None:
+    """The run's failure is the first one found."""
+    if why and not metrics["failure"]:
+        metrics["failure"] = why
+
+
+def _bus(out: Path, scenario, logger, plant_report, ctrl_report) -> dict:
+    """The contract's nominal bus load, the frames the CAN log holds, and whether the log is
+    complete against what the nodes sent."""
+    rate = scenario.plant.rate_hz
     frames = contract_frames(Codec.from_file(SUSPENSION_DBC),
                              {"SensorFrame": rate, "ForceCommand": rate,
                               "PreviewFrame": rate / PREVIEW_SAMPLES
@@ -108,79 +153,73 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
                               "VehicleSpeed": 1.0 / scenario.plant.speed_sensor.period_s
                               if scenario.plant.sends_speed else 0.0})
     observed = log_counts(out / "can.log")
-    metrics["bus"] = {**bus_load(frames, scenario.link.nominal_bitrate),
-                      "observed_frames": observed, "logger": logger,
-                      "log": log_completeness(observed, logger, plant_report, ctrl_report)}
-    if plant_report:
-        metrics["timing"] = {
+    return {**bus_load(frames, scenario.link.nominal_bitrate), "observed_frames": observed,
+            "logger": logger, "log": log_completeness(observed, logger, plant_report, ctrl_report)}
+
+
+def _node_sections(plant_report: dict, ctrl_report: dict | None) -> dict:
+    """timing, link, faults, lifecycle and lives, from the nodes' reports."""
+    ctrl = ctrl_report or {}
+    return {
+        "timing": {
             "plant_loop": plant_report["loop"], "sensor_to_command_us": plant_report["latency_us"],
             "plant_deadline_misses": plant_report["deadline_misses"],
             "plant_realtime": plant_report["realtime"],
-            "controller_compute_us": (ctrl_report or {}).get("compute_us"),
+            "controller_compute_us": ctrl.get("compute_us"),
             # thread CPU time per cycle: the plant's work from wake-up to its frame sent (and
             # its wait and spin), the controller's from a frame's receive to its command sent
             "cpu_us": {"plant": plant_report["loop"].get("cpu_us"),
-                       "controller": (ctrl_report or {}).get("cpu_us")},
-            "controller_deadline_misses": (ctrl_report or {}).get("deadline_misses"),
-            "controller_realtime": (ctrl_report or {}).get("realtime")}
-        metrics["link"] = {"plant": plant_report["link"],
-                           "controller": (ctrl_report or {}).get("link")}
-        metrics["faults"] = plant_report["faults"]
-        metrics["lifecycle"] = {
+                       "controller": ctrl.get("cpu_us")},
+            "controller_deadline_misses": ctrl.get("deadline_misses"),
+            "controller_realtime": ctrl.get("realtime")},
+        "link": {"plant": plant_report["link"], "controller": ctrl.get("link")},
+        "faults": plant_report["faults"],
+        "lifecycle": {
             "plant": {k: plant_report[k] for k in ("stopped_by", "fail_safe_engaged",
                                                    "fail_safe_released", "events", "cycles")},
-            "controller": {k: (ctrl_report or {}).get(k) for k in (
+            "controller": {k: ctrl.get(k) for k in (
                 "stopped_by", "degraded_entered", "recovered", "events", "frames_answered",
-                "predictions_only", "preview", "speed")}}
-        metrics["lives"] = lives(plant_report, ctrl_report)
-        stopped_early = early_stop(plant_report, ctrl_report, rate)
-        if stopped_early and not metrics["failure"]:
-            metrics["failure"] = stopped_early
-    if plant_trace is not None:            # however short the run was (no cycle: no rows)
-        trace = merged_trace(plant_trace, ctrl_trace)
-        unwritten = _attempt(unwritten, "traces.npz",
-                             lambda: save_npz(out / "traces.npz", trace.columns()))
-    if plant_trace is not None and len(plant_trace["t"]) >= 1:
-        metrics["metrics"] = scenario_metrics(trace, scenario)
-        complete = len(trace.t) == scenario.steps
-        metrics["complete"] = complete
-        if complete and not external:
-            ref = scenario_metrics(simulate(scenario), scenario)
-            metrics["sim_reference"] = ref
-            metrics["rig_vs_sim"] = {k: metrics["metrics"][k] / ref[k] - 1 for k in COMPARED
-                                     if ref[k]}
-        unwritten = _attempt(unwritten, "plots", lambda: run_plots(trace, out / "plots"))
-    metrics["memory"] = memory
-    if plant_report:
-        metrics["timing"]["plant_windows"] = windows(plant_trace, plant_report["loop"])
+                "predictions_only", "preview", "speed")}},
+        "lives": lives(plant_report, ctrl_report)}
+
+
+def _physics(out: Path, scenario, metrics: dict, plant_trace, ctrl_trace,
+             reference: Callable[[], dict] | None) -> str:
+    """traces.npz, the physical metrics, the comparison with `hil sim` on a complete run, and
+    the plots; returns the first file that could not be written, and why ("" if none)."""
+    from suspension_hil.reports.plots import run_plots
+    unwritten = ""
+    if plant_trace is None:
+        return unwritten
+    trace = merged_trace(plant_trace, ctrl_trace)   # however short the run (no cycle: no rows)
+    unwritten = _attempt(unwritten, "traces.npz",
+                         lambda: save_npz(out / "traces.npz", trace.columns()))
+    if len(plant_trace["t"]) < 1:
+        return unwritten
+    metrics["metrics"] = scenario_metrics(trace, scenario)
+    metrics["complete"] = len(trace.t) == scenario.steps
+    if metrics["complete"] and reference is not None:
+        ref = metrics["sim_reference"] = reference()
+        metrics["rig_vs_sim"] = {k: metrics["metrics"][k] / ref[k] - 1 for k in COMPARED
+                                 if ref[k]}
+    return _attempt(unwritten, "plots", lambda: run_plots(trace, out / "plots"))
+
+
+def _judge(metrics: dict, scenario, plant_trace) -> None:
+    """The link verdict, the quantities [[checks]] can name, and the checks; each may fail the
+    run."""
     verdict = link_verdict(metrics.get("link") or {}, metrics.get("faults") or {},
                            metrics.get("lifecycle"), metrics["complete"],
                            scenario.link.monitor.max_errors)
     verdict["log"] = metrics["bus"]["log"]["verdict"]
     metrics["link_verdict"] = verdict
-    if verdict["failure"] and not metrics["failure"]:
-        metrics["failure"] = verdict["failure"]
+    _fail(metrics, verdict["failure"])
     metrics["rig_quantities"] = rig_quantities(metrics, plant_trace)
     metrics["checks"] = evaluate(scenario.checks, metrics.get("metrics") or {},
                                  metrics["rig_quantities"])
     bad_checks = failed(metrics["checks"])
-    if bad_checks and not metrics["failure"]:
-        metrics["failure"] = f"checks failed: {', '.join(bad_checks)}"
-    if unwritten and not metrics["failure"]:
-        metrics["failure"] = f"writing the run folder {out} failed: {unwritten}"
-    metrics["files"] = file_states(out, traced, extra_files, external)
-    metrics["interrupted"] = (stops or [None])[0]
-    if metrics["interrupted"] and "interrupted" not in (metrics["failure"] or ""):
-        metrics["failure"] = (f"interrupted by {metrics['interrupted']} while the run folder was "
-                              f"written" + (f"; {metrics['failure']}" if metrics["failure"] else ""))
-    try:
-        write_json(out / "metrics.json", metrics)
-        write_text(out / "report.md", report_md(scenario, metrics))
-    except OSError as err:
-        raise RunFolderError(f"writing the run folder {out} failed: {err.strerror or err} "
-                             f"(metrics.json, report.md); the run: "
-                             f"{metrics['failure'] or 'no failure'}; exit codes {codes}") from err
-    return metrics
+    if bad_checks:
+        _fail(metrics, f"checks failed: {', '.join(bad_checks)}")
 
 
 # who receives each frame of the contract: its corruptions are that node's to catch
@@ -289,107 +328,3 @@ def file_states(out: Path, traced: bool, extra: tuple[Path, ...] = (),
             size = path.stat().st_size
             states[name] = f"present ({size} bytes)" if size else "empty"
     return states
-
-
-def _fmt(v, spec=".4g"):
-    return "—" if v is None else format(v, spec)
-
-
-def report_md(scenario, m: dict) -> str:
-    lines = [f"# Rig run: {m.get('controller', scenario.controller.law)} on {scenario.plant.road}, "
-             f"{scenario.plant.rate_hz:g} Hz, {scenario.run.duration_s:g} s",
-             "", f"Transport: {m['transport'].get('interface')} {m['transport'].get('channel', '')}."
-             f" Exit codes: {m['exit_codes']}." + (f" **Failure: {m['failure']}.**"
-                                                  if m.get("failure") else ""), ""]
-    if "metrics" in m:
-        lines += ["| metric | rig | hil sim | rig / sim − 1 |", "|---|---|---|---|"]
-        ref, diff = m.get("sim_reference", {}), m.get("rig_vs_sim", {})
-        for k, v in m["metrics"].items():
-            lines.append(f"| {k} | {_fmt(v)} | {_fmt(ref.get(k))} | "
-                         f"{_fmt(diff.get(k), '+.2%') if k in diff else ''} |")
-        lines.append("")
-    t = m.get("timing")
-    if t:
-        lat, loop = t["sensor_to_command_us"], t["plant_loop"] or {}
-        lines += ["| timing | p50 | p99 | p99.9 | max |", "|---|---|---|---|---|"]
-        for label, d in (("sensor → command latency, µs", lat),
-                         ("plant wake-up lateness, µs", loop.get("lateness_us")),
-                         ("plant compute, µs", loop.get("compute_us")),
-                         ("controller compute, µs", t["controller_compute_us"])):
-            if d:
-                lines.append(f"| {label} | {_fmt(d['p50'], '.0f')} | {_fmt(d['p99'], '.0f')} | "
-                             f"{_fmt(d['p99.9'], '.0f')} | {_fmt(d['max'], '.0f')} |")
-        cycles = max(loop.get("cycles", 0), 1)
-        lines += ["", f"Plant deadline misses: {t['plant_deadline_misses']} of {cycles} cycles "
-                  f"({100 * t['plant_deadline_misses'] / cycles:.3f} %); overruns "
-                  f"{loop.get('overruns', 0)}; controller deadline misses "
-                  f"{t['controller_deadline_misses']}.", ""]
-        cpu = t.get("cpu_us") or {}
-        rows = [(f"{node} {part}", d) for node in ("plant", "controller")
-                for part, d in (cpu.get(node) or {}).items() if isinstance(d, dict)]
-        if rows:
-            lines += ["| thread CPU time per cycle, µs | mean | p50 | p99 | max |",
-                      "|---|---|---|---|---|"]
-            lines += [f"| {label} | {_fmt(d['mean'], '.1f')} | {_fmt(d['p50'], '.1f')} | "
-                      f"{_fmt(d['p99'], '.1f')} | {_fmt(d['max'], '.0f')} |" for label, d in rows]
-            lines.append("")
-    link = m.get("link") or {}
-    cycles = [(node, name, c["cycle"]) for node in ("plant", "controller")
-              for name, c in ((link.get(node) or {}).get("received") or {}).items()
-              if isinstance(c, dict) and "cycle" in c]
-    if cycles:
-        lines += ["| receiver | message | cycle ms | intervals | mean ms | std ms | max ms | "
-                  "> 1.5 cycles |", "|---|---|---|---|---|---|---|---|"]
-        lines += [f"| {node} | {name} | {c['cycle_ms']:g} | {c['intervals']} | "
-                  f"{_fmt(c['mean_ms'], '.4f')} | {_fmt(c['std_ms'], '.4f')} | "
-                  f"{_fmt(c['max_ms'], '.3f')} | {c['over_1_5_cycles']} |"
-                  for node, name, c in cycles]
-        lines.append("")
-    lc = m.get("lifecycle")
-    if lc:
-        lines += [f"Plant: {lc['plant']['stopped_by']}; fail-safe engaged "
-                  f"{lc['plant']['fail_safe_engaged']}×, released "
-                  f"{lc['plant']['fail_safe_released']}×. Controller: "
-                  f"{lc['controller']['stopped_by']}; degraded {lc['controller']['degraded_entered']}×,"
-                  f" recovered {lc['controller']['recovered']}×.", ""]
-        preview = lc["controller"].get("preview")
-        if preview:
-            lines += [f"Preview: {preview['frames']} frames taken, {preview['readings_missing']} "
-                      f"cycles without a reading, fell back to feedback {preview['lost']}×.", ""]
-        speed = lc["controller"].get("speed")
-        if speed:
-            lines += [f"Vehicle speed: {speed['frames']} frames taken, {speed['invalid']} marked "
-                      f"invalid, the preview's speed lost {speed['losses']}×.", ""]
-    if m.get("faults"):
-        injected = {k: sum(v.values()) for k, v in m["faults"].items() if v}
-        lines += [f"Faults injected: {injected or 'none'}.", ""]
-    v = m.get("link_verdict")
-    if v:
-        lines += [f"**Link: {v['verdict']}.** Seen: {v['seen']}; not explained by the injected "
-                  f"faults: {v['unexplained']}"
-                  + (f"; control touched: {', '.join(v['control_touched'])}"
-                     if v["control_touched"] else "") + ".", ""]
-    lines += table_md(m.get("checks") or [])
-    mem = m.get("memory") or {}
-    if any(mem.values()):
-        lines += ["| node memory (RSS) | after start-up MiB | at the loop's end MiB | "
-                  "growth MiB/h | fitted slope MiB/h |", "|---|---|---|---|---|"]
-        lines += [f"| {node} | {d['first_mib']:.1f} | {d['last_mib']:.1f} | "
-                  f"{_fmt(d['growth_mib_per_h'], '.1f')} | {_fmt(d.get('slope_mib_per_h'), '.1f')} |"
-                  for node, d in mem.items() if d]
-        lines.append("")
-    missing = [name for name, state in (m.get("files") or {}).items() if state != "written"
-               and not state.startswith("present")]
-    if missing:
-        lines += [f"Files missing or empty: {', '.join(missing)} (see the nodes' stderr files).",
-                  ""]
-    lines += [f"Bus load at {m['bus']['bitrate'] / 1000:g} kbit/s (worst-case stuffing): "
-              f"{100 * m['bus']['load']:.1f} %.", ""]
-    logger = m["bus"].get("logger") or {}
-    if logger.get("cpu_us_per_frame"):
-        lines += [f"CAN log: {logger['frames']} frames received, {logger.get('written')} "
-                  f"written, {logger['cpu_us_per_frame']:.1f} µs of the logger's CPU per frame; "
-                  f"against what the nodes sent: **{m['bus']['log']['verdict']}**"
-                  + "".join(f"; {name}: {n} frames" for name, n in
-                            (logger.get("desk_written") or {}).items()) + ".", ""]
-    return "\n".join(lines)

@@ -37,8 +37,9 @@ def _injected(faults: dict, kinds) -> int:
     return sum(sum((faults.get(k) or {}).values()) for k in kinds)
 
 
-def link_verdict(link: dict, faults: dict, lifecycle: dict | None, complete: bool,
-                 error_budget: int = 5) -> dict:
+def _seen(link: dict) -> tuple[dict, dict]:
+    """What both nodes' receivers counted, by kind of anomaly, and per node the validity the
+    error budget (not a timeout) took away."""
     seen = {"integrity": 0, "sequence": 0, "loss": 0, "foreign": 0, "lost_by_time": 0,
             "invalid_by_time": 0}
     by_errors = {"plant": 0, "controller": 0}
@@ -56,18 +57,23 @@ def link_verdict(link: dict, faults: dict, lifecycle: dict | None, complete: boo
             seen["lost_by_time"] += counts.get("lost_by_time", 0)
             seen["invalid_by_time"] += counts.get("invalid_by_time", 0)
             by_errors[node] += counts.get("invalid_by_errors", 0)
-    unexplained = {kind: max(seen[kind] - _injected(faults, EXPLAINS[kind]), 0)
-                   for kind in EXPLAINS}
-    unexplained["foreign"] = seen["foreign"]
+    return seen, by_errors
+
+
+def _word(unexplained: dict, faults: dict) -> str:
     if unexplained["sequence"]:
-        verdict = COMPROMISED
-    elif unexplained["integrity"] or unexplained["loss"] or unexplained["foreign"]:
-        verdict = DISTURBED
-    elif _injected(faults, ("drop", "burst", "duplicate", "reorder", "corrupt", "freeze_counter",
-                            "stale", "delay")):
-        verdict = INJECTED
-    else:
-        verdict = CLEAN
+        return COMPROMISED
+    if unexplained["integrity"] or unexplained["loss"] or unexplained["foreign"]:
+        return DISTURBED
+    if _injected(faults, ("drop", "burst", "duplicate", "reorder", "corrupt", "freeze_counter",
+                          "stale", "delay")):
+        return INJECTED
+    return CLEAN
+
+
+def _touched(lifecycle: dict | None, by_errors: dict, complete: bool) -> list[str]:
+    """What the link's errors could have done to control: a fail-safe or a degradation the
+    error budget caused, or a run cut short."""
     lc = lifecycle or {}
     touched = []
     if (lc.get("plant") or {}).get("fail_safe_engaged") and by_errors["plant"]:
@@ -76,6 +82,17 @@ def link_verdict(link: dict, faults: dict, lifecycle: dict | None, complete: boo
         touched.append("the controller degraded")
     if not complete:
         touched.append("the run did not complete")
+    return touched
+
+
+def link_verdict(link: dict, faults: dict, lifecycle: dict | None, complete: bool,
+                 error_budget: int = 5) -> dict:
+    seen, by_errors = _seen(link)
+    unexplained = {kind: max(seen[kind] - _injected(faults, EXPLAINS[kind]), 0)
+                   for kind in EXPLAINS}
+    unexplained["foreign"] = seen["foreign"]
+    verdict = _word(unexplained, faults)
+    touched = _touched(lifecycle, by_errors, complete)
     bad = sum(unexplained.values())
     fails = verdict == COMPROMISED or (verdict == DISTURBED and bad >= error_budget and bool(touched))
     return {"verdict": verdict, "seen": seen, "unexplained": unexplained,

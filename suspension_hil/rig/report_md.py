@@ -1,0 +1,153 @@
+"""report.md of a `hil rig` run folder: the outcome in metrics.json, as a reader takes it in,
+one section per part of it (the physics against `hil sim`, timing, the receive cycles, the
+nodes' lives, the faults and the link's verdict, the checks, memory, files, the bus)."""
+from __future__ import annotations
+
+from suspension_hil.checks import table_md
+
+
+def _fmt(v, spec=".4g"):
+    return "—" if v is None else format(v, spec)
+
+
+def report_md(scenario, m: dict) -> str:
+    """report.md of a run folder from its metrics.json content: one section per part of the
+    outcome, each left out when the run has none of it."""
+    lines = [f"# Rig run: {m.get('controller', scenario.controller.law)} on {scenario.plant.road}, "
+             f"{scenario.plant.rate_hz:g} Hz, {scenario.run.duration_s:g} s",
+             "", f"Transport: {m['transport'].get('interface')} {m['transport'].get('channel', '')}."
+             f" Exit codes: {m['exit_codes']}." + (f" **Failure: {m['failure']}.**"
+                                                  if m.get("failure") else ""), ""]
+    for section in (_metrics_md, _timing_md, _cycles_md, _lifecycle_md, _verdict_md):
+        lines += section(m)
+    lines += table_md(m.get("checks") or [])
+    for section in (_memory_md, _files_md, _bus_md):
+        lines += section(m)
+    return "\n".join(lines)
+
+
+def _metrics_md(m: dict) -> list[str]:
+    if "metrics" not in m:
+        return []
+    lines = ["| metric | rig | hil sim | rig / sim − 1 |", "|---|---|---|---|"]
+    ref, diff = m.get("sim_reference", {}), m.get("rig_vs_sim", {})
+    for k, v in m["metrics"].items():
+        lines.append(f"| {k} | {_fmt(v)} | {_fmt(ref.get(k))} | "
+                     f"{_fmt(diff.get(k), '+.2%') if k in diff else ''} |")
+    return lines + [""]
+
+
+def _timing_md(m: dict) -> list[str]:
+    t = m.get("timing")
+    if not t:
+        return []
+    lat, loop = t["sensor_to_command_us"], t["plant_loop"] or {}
+    lines = ["| timing | p50 | p99 | p99.9 | max |", "|---|---|---|---|---|"]
+    for label, d in (("sensor → command latency, µs", lat),
+                     ("plant wake-up lateness, µs", loop.get("lateness_us")),
+                     ("plant compute, µs", loop.get("compute_us")),
+                     ("controller compute, µs", t["controller_compute_us"])):
+        if d:
+            lines.append(f"| {label} | {_fmt(d['p50'], '.0f')} | {_fmt(d['p99'], '.0f')} | "
+                         f"{_fmt(d['p99.9'], '.0f')} | {_fmt(d['max'], '.0f')} |")
+    cycles = max(loop.get("cycles", 0), 1)
+    lines += ["", f"Plant deadline misses: {t['plant_deadline_misses']} of {cycles} cycles "
+              f"({100 * t['plant_deadline_misses'] / cycles:.3f} %); overruns "
+              f"{loop.get('overruns', 0)}; controller deadline misses "
+              f"{t['controller_deadline_misses']}.", ""]
+    cpu = t.get("cpu_us") or {}
+    rows = [(f"{node} {part}", d) for node in ("plant", "controller")
+            for part, d in (cpu.get(node) or {}).items() if isinstance(d, dict)]
+    if rows:
+        lines += ["| thread CPU time per cycle, µs | mean | p50 | p99 | max |",
+                  "|---|---|---|---|---|"]
+        lines += [f"| {label} | {_fmt(d['mean'], '.1f')} | {_fmt(d['p50'], '.1f')} | "
+                  f"{_fmt(d['p99'], '.1f')} | {_fmt(d['max'], '.0f')} |" for label, d in rows]
+        lines.append("")
+    return lines
+
+
+def _cycles_md(m: dict) -> list[str]:
+    link = m.get("link") or {}
+    cycles = [(node, name, c["cycle"]) for node in ("plant", "controller")
+              for name, c in ((link.get(node) or {}).get("received") or {}).items()
+              if isinstance(c, dict) and "cycle" in c]
+    if not cycles:
+        return []
+    lines = ["| receiver | message | cycle ms | intervals | mean ms | std ms | max ms | "
+             "> 1.5 cycles |", "|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {node} | {name} | {c['cycle_ms']:g} | {c['intervals']} | "
+              f"{_fmt(c['mean_ms'], '.4f')} | {_fmt(c['std_ms'], '.4f')} | "
+              f"{_fmt(c['max_ms'], '.3f')} | {c['over_1_5_cycles']} |"
+              for node, name, c in cycles]
+    return lines + [""]
+
+
+def _lifecycle_md(m: dict) -> list[str]:
+    lc = m.get("lifecycle")
+    if not lc:
+        return []
+    lines = [f"Plant: {lc['plant']['stopped_by']}; fail-safe engaged "
+             f"{lc['plant']['fail_safe_engaged']}×, released "
+             f"{lc['plant']['fail_safe_released']}×. Controller: "
+             f"{lc['controller']['stopped_by']}; degraded {lc['controller']['degraded_entered']}×,"
+             f" recovered {lc['controller']['recovered']}×.", ""]
+    preview = lc["controller"].get("preview")
+    if preview:
+        guard = preview.get("tyre_guard_cycles")
+        lines += [f"Preview: {preview['frames']} frames taken, {preview['readings_missing']} "
+                  f"cycles without a reading, fell back to feedback {preview['lost']}×"
+                  + (f", the tyre guard acting on {guard} cycles" if guard is not None else "")
+                  + ".", ""]
+    speed = lc["controller"].get("speed")
+    if speed:
+        lines += [f"Vehicle speed: {speed['frames']} frames taken, {speed['invalid']} marked "
+                  f"invalid, the preview's speed lost {speed['losses']}×.", ""]
+    return lines
+
+
+def _verdict_md(m: dict) -> list[str]:
+    lines = []
+    if m.get("faults"):
+        injected = {k: sum(v.values()) for k, v in m["faults"].items() if v}
+        lines += [f"Faults injected: {injected or 'none'}.", ""]
+    v = m.get("link_verdict")
+    if v:
+        lines += [f"**Link: {v['verdict']}.** Seen: {v['seen']}; not explained by the injected "
+                  f"faults: {v['unexplained']}"
+                  + (f"; control touched: {', '.join(v['control_touched'])}"
+                     if v["control_touched"] else "") + ".", ""]
+    return lines
+
+
+def _memory_md(m: dict) -> list[str]:
+    mem = m.get("memory") or {}
+    if not any(mem.values()):
+        return []
+    lines = ["| node memory (RSS) | after start-up MiB | at the loop's end MiB | "
+             "growth MiB/h | fitted slope MiB/h |", "|---|---|---|---|---|"]
+    lines += [f"| {node} | {d['first_mib']:.1f} | {d['last_mib']:.1f} | "
+              f"{_fmt(d['growth_mib_per_h'], '.1f')} | {_fmt(d.get('slope_mib_per_h'), '.1f')} |"
+              for node, d in mem.items() if d]
+    return lines + [""]
+
+
+def _files_md(m: dict) -> list[str]:
+    missing = [name for name, state in (m.get("files") or {}).items() if state != "written"
+               and not state.startswith("present")]
+    if not missing:
+        return []
+    return [f"Files missing or empty: {', '.join(missing)} (see the nodes' stderr files).", ""]
+
+
+def _bus_md(m: dict) -> list[str]:
+    lines = [f"Bus load at {m['bus']['bitrate'] / 1000:g} kbit/s (worst-case stuffing): "
+             f"{100 * m['bus']['load']:.1f} %.", ""]
+    logger = m["bus"].get("logger") or {}
+    if logger.get("cpu_us_per_frame"):
+        lines += [f"CAN log: {logger['frames']} frames received, {logger.get('written')} "
+                  f"written, {logger['cpu_us_per_frame']:.1f} µs of the logger's CPU per frame; "
+                  f"against what the nodes sent: **{m['bus']['log']['verdict']}**"
+                  + "".join(f"; {name}: {n} frames" for name, n in
+                            (logger.get("desk_written") or {}).items()) + ".", ""]
+    return lines
