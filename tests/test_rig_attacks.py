@@ -64,26 +64,34 @@ def test_a_forged_controller_status_in_the_wait_phase_starts_nothing(tmp_path):
     """A ControllerStatus saying active, CRC right, sent while the plant waits and before the
     controller is up: the plant's run starts only on a command answering its wait frames, so
     the controller answers (nearly) every cycle of the run and the plant's start signal is
-    that command. The forged frame is in the plant's receive counts."""
-    port = PORT + 61
-    seen = {"controller": False}
+    that command. The forged frame is in the plant's receive counts.
 
-    def answer(msg):
-        if msg.arbitration_id in (0x101, 0x201):
-            seen["controller"] = True
-        if seen["controller"] or _mode(msg, "PlantStatus", "PlantMode") != Mode.WAIT:
-            return None
-        # counter 14, the one before the controller's first (0): the forgery is judged only
-        # as the frame it is. With the controller's own first counter it is a second sender
-        # when the controller comes up within half a status cycle of it (it now starts that
-        # fast, its designs cached), and the plant then rightly holds its fail-safe all run
-        return frame("ControllerStatus", {"CtrlMode": int(Mode.ACTIVE), "CtrlEstimatorValid": 1},
-                     counter=14)
-    out = tmp_path / "run"
-    with Follower(port, out, answer, 1, early=True) as forger:
-        r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=port)),
-                     "--no-trace")
-    assert forger.sent == 1
+    Its moment is a race the test does not control: the plant's first wait status before any
+    frame of the controller. With its designs cached the controller can come up first (seen
+    in CI: no forgery sent), so up to three rigs are run until one gives the forger its
+    moment, and the test says so if none did."""
+    for port in (PORT + 61, PORT + 66, PORT + 67):
+        seen = {"controller": False}
+
+        def answer(msg):
+            if msg.arbitration_id in (0x101, 0x201):
+                seen["controller"] = True
+            if seen["controller"] or _mode(msg, "PlantStatus", "PlantMode") != Mode.WAIT:
+                return None
+            # counter 14, the one before the controller's first (0): the forgery is judged
+            # only as the frame it is. With the controller's own first counter it is a second
+            # sender when the controller comes up within half a status cycle of it, and the
+            # plant then rightly holds its fail-safe all run
+            return frame("ControllerStatus", {"CtrlMode": int(Mode.ACTIVE),
+                                              "CtrlEstimatorValid": 1}, counter=14)
+        out = tmp_path / f"run{port}"
+        with Follower(port, out, answer, 1, early=True) as forger:
+            r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=port)),
+                         "--no-trace", name=f"run{port}")
+        if forger.sent:
+            break
+    assert forger.sent == 1, "in three rigs the controller was up before the plant's first " \
+                             "wait status: the forgery never had its moment"
     m = metrics(out)
     plant = json.loads((out / "plant.json").read_text())
     answered = m["lifecycle"]["controller"]["frames_answered"]
