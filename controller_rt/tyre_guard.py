@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from suspension_hil.config import finite, within
-from suspension_hil.vehicle.model import DiscreteModel, QuarterCarParams, static_tyre_load
+from suspension_hil.vehicle.model import DiscreteModel, QuarterCarParams, tyre_load_ratio
 
 
 @dataclass(frozen=True)
@@ -62,8 +62,9 @@ class TyreGuard:
         dt = model.dt
         self.steps = m = max(1, round(cfg.lead_s / dt))
         first = min(m, max(1, round(cfg.from_s / dt)))
-        fs = static_tyre_load(params)
-        row = -np.array([0.0, 0.0, params.kt_n_per_m, params.ct_n_s_per_m]) / fs
+        # r's coefficients on the state and on the road velocity, from its one definition
+        row = tyre_load_ratio(params, np.eye(len(model.Bd)), 0.0)
+        on_road = float(tyre_load_ratio(params, np.zeros(len(model.Bd)), 1.0))
         powers = [np.eye(len(model.Bd))]
         for _ in range(m):
             powers.append(model.Ad @ powers[-1])
@@ -74,15 +75,12 @@ class TyreGuard:
         self.e = np.zeros((len(self.b), m))
         for n, j in enumerate(js):
             self.e[n, :j] = [row @ powers[j - 1 - i] @ model.Ed for i in range(j)]
-            self.e[n, j - 1] += params.ct_n_s_per_m / fs   # the tyre's damper sees w itself
+            self.e[n, j - 1] += on_road          # the tyre's damper sees w itself
         if not (self.b > 0).all():
             raise ValueError("tyre guard: the actuator must load the tyre (b > 0)")
         self.limit = -cfg.unloading
         self.max_step = cfg.rate_n_per_s * dt
         self.active = 0                    # cycles it has asked for force, for the report
-        self.reset()
-
-    def reset(self) -> None:
         self.force = 0.0                   # the correction it gave last cycle, N
 
     def correction(self, x: tuple[float, ...] | np.ndarray, u: float, w: np.ndarray) -> float:

@@ -130,12 +130,16 @@ class CampaignHead:
         seeds = self.seeds
         if isinstance(seeds, int) and not isinstance(seeds, bool):
             require(seeds >= 1, "seeds", seeds, "must be at least 1")
-            seeds = list(range(1, seeds + 1))
-        require(isinstance(seeds, list) and bool(seeds)
-                and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
-                        for s in seeds),
-                "seeds", seeds, "must be a count or a list of non-negative integers")
-        object.__setattr__(self, "seeds", seeds)
+        else:
+            require(isinstance(seeds, list) and bool(seeds)
+                    and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
+                            for s in seeds),
+                    "seeds", seeds, "must be a count or a list of non-negative integers")
+
+    @property
+    def seed_list(self) -> list[int]:
+        """The seeds: 1..N for a count N, else the list."""
+        return list(range(1, self.seeds + 1)) if isinstance(self.seeds, int) else self.seeds
 
 
 @dataclass(frozen=True)
@@ -189,11 +193,11 @@ def load(path: Path) -> Campaign:
             require(name not in grid, f"monte_carlo.ranges.{name}", span, "is also a grid axis")
         combos = [c + d for c in combos for d in spec.monte_carlo.draws()]
         mc_axes = tuple(spec.monte_carlo.ranges)
-    points = _points(base, combos, head.seeds)
+    points = _points(base, combos, head.seed_list)
     axes = tuple(grid) + mc_axes
     nominal = _nominal(head.nominal, axes, combos)
     name = head.name or path.stem
-    resolved = {"campaign": {"name": name, "seeds": head.seeds, "base": head.base,
+    resolved = {"campaign": {"name": name, "seeds": head.seed_list, "base": head.base,
                              "duration_s": head.duration_s, "nominal": nominal},
                 "grid": raw.get("grid") or {}, "monte_carlo": raw.get("monte_carlo") or {},
                 "points": len(points)}
