@@ -132,10 +132,11 @@ class ControllerNode:
         if self.compromised:
             return
         for name, monitor in self.link.receiver.monitors.items():
-            if monitor.counts["second_sender"]:
+            if monitor.foreign:
                 self.compromised = True
-                self._enter_degraded(now, f"second sender of {name}")
-                log.warning("controller: a second sender of %s; degraded for the rest", name)
+                self._enter_degraded(now, f"{monitor.foreign_word} of {name}")
+                log.warning("controller: %s of %s; degraded for the rest", monitor.foreign_word,
+                            name)
                 return
 
     def _on_plant_status(self, frame: Decoded) -> None:

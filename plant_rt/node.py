@@ -176,10 +176,10 @@ class PlantNode(PlantRun):
         """A second sender on any message the plant receives holds the fail-safe for the rest
         of the run."""
         for name, m in self._monitors:
-            if m.counts["second_sender"]:
+            if m.foreign:
                 self.compromised = True
-                self.events.log.append((k, f"second sender of {name}: fail-safe held"))
-                log.warning("plant: a second sender of %s; fail-safe for the rest", name)
+                self.events.log.append((k, f"{m.foreign_word} of {name}: fail-safe held"))
+                log.warning("plant: %s of %s; fail-safe for the rest", m.foreign_word, name)
 
     def _judge_command(self, k: int, now: float) -> tuple[bool, bool]:
         """(the command is valid and applied, this cycle missed its deadline); engages or

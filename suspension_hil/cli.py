@@ -289,6 +289,24 @@ def _check_rig_outputs(out: Path, junit: Path | None, desk_logs) -> None:
             output_folder(path.parent, "--log")
 
 
+def cmd_secoc_init(a: argparse.Namespace) -> int:
+    """A new key file (where none is) and the freshness stores of both nodes for it."""
+    from suspension_hil.can.secoc import (default_store_dir, init_stores, load_keys,
+                                          make_key_file)
+    made = not a.key.exists()
+    if made:
+        output_file(a.key, "key")
+        make_key_file(a.key)
+    ring = load_keys(str(a.key))
+    assert ring is not None
+    from suspension_hil.dbc import contract_senders
+    ring.check_contract(contract_senders())
+    stores = init_stores(ring, a.store_dir or default_store_dir())
+    print(f"hil secoc init: {'made the key file ' if made else 'key file '}{a.key} "
+          f"(key id {ring.key_id}); freshness stores: {', '.join(map(str, stores))}")
+    return 0
+
+
 def cmd_export_fmu(a: argparse.Namespace) -> int:
     from fmpy.validation import validate_fmu
     from suspension_hil.fmu.build import FmuBuildError, build_fmu, quarter_car_spec
@@ -331,8 +349,14 @@ def cmd_replay(a: argparse.Namespace) -> int:
         raise ConfigError("--scenario", str(scenario_path),
                           "no scenario beside the log: name the run's scenario.toml")
     overrides = {"controller": {"law": a.controller}} if a.controller else {}
-    s = resolve(load_toml(scenario_path), overrides)
+    data = load_toml(scenario_path)
+    # a secured run's frames are spent by design: the replay takes their authentic PDUs, keyless
+    secured = (data.get("link") or {}).pop("secoc_key_file", None) is not None
+    s = resolve(data, overrides)
     contents = read_log(a.log)
+    if secured:
+        print("hil replay: a SecOC run: its frames are replayed as their authentic PDUs, "
+              "unverified", file=sys.stderr)
     if s.link.map:
         return _replay_plant(a, s, contents)
     from controller_rt.controller import build_controller
@@ -544,6 +568,15 @@ def _main(argv: list[str] | None) -> int:
     p.add_argument("out", type=path_arg, help="the .fmu file to write")
     p.add_argument("--fmi-version", choices=("2.0", "3.0"), default="2.0")
     p.set_defaults(func=cmd_export_fmu)
+    p = sub.add_parser("secoc", help="SecOC keys and freshness stores: hil secoc init KEY")
+    secoc = p.add_subparsers(dest="secoc_command", required=True)
+    p = secoc.add_parser("init", help="a new key file (where none is) and both nodes' "
+                                      "freshness stores for it (never over existing ones)")
+    p.add_argument("key", type=path_arg, help="the key file ([link] secoc_key_file)")
+    p.add_argument("--store-dir", type=path_arg,
+                   help="where the stores go ([link] secoc_store_dir; default "
+                        "$XDG_STATE_HOME/suspension-hil/secoc)")
+    p.set_defaults(func=cmd_secoc_init)
     p = sub.add_parser("view", help="serve a run's recording.rrd in Rerun's web viewer")
     p.add_argument("run", type=path_arg, help="run folder (or an .rrd file)")
     p.add_argument("--port", type=int, default=9876, help="gRPC port")

@@ -1,7 +1,8 @@
 import pytest
 
 from suspension_hil.dbc import SUSPENSION_DBC
-from suspension_hil.can.busload import CyclicFrame, bus_load, contract_frames, frame_bits
+from suspension_hil.can.busload import (CyclicFrame, bus_load, contract_frames, fd_frame_bits,
+                                         frame_bits)
 from suspension_hil.can.codec import Codec
 
 pytestmark = pytest.mark.unit
@@ -37,3 +38,29 @@ def test_rates_follow_the_control_rate_when_given():
                               "VehicleSpeed": 0})
     assert bus_load(frames, 250_000)["load"] == pytest.approx(135 * 1020 / 250_000)
     assert bus_load([CyclicFrame("x", 8, 4000.0)], 500_000)["load"] > 1   # overloaded
+
+
+@pytest.mark.parametrize("length, extended, phases", [
+    # nominal: 17 arbitration bits (SOF, ID, RRS, IDE, FDF, res, BRS) + 4 stuff + 13 tail;
+    # data: ESI + DLC + 8n, the dynamic stuff bits past arbitration, stuff count 4, CRC and
+    # its fixed stuff bits (CRC17: 6; CRC21: 7)
+    (16, False, (34, 5 + 128 + (149 // 4 - 4) + 4 + 17 + 6)),
+    (64, False, (34, 5 + 512 + (533 // 4 - 4) + 4 + 21 + 7)),
+    (8, True, (36 + 8 + 13, 5 + 64 + (104 // 4 - 8) + 4 + 17 + 6)),
+])
+def test_can_fd_frames_count_both_phases_with_worst_case_stuffing(length, extended, phases):
+    assert fd_frame_bits(length, extended) == phases
+    with pytest.raises(ValueError, match="length = 13"):
+        fd_frame_bits(13)
+
+
+def test_the_secured_contract_fits_500k_with_a_2m_data_phase_and_not_without():
+    """SecOC's 16-byte CAN FD frames: 39 % of a 500 kbit/s bus with the data phase at 2 Mbit/s
+    (the target is 70 %); without the bit-rate switch the same frames would overload it."""
+    frames = contract_frames(Codec.from_file(SUSPENSION_DBC), secured=True)
+    assert {f.dlc for f in frames} == {16} and all(f.fd for f in frames)
+    load = bus_load(frames, 500_000, 2_000_000)
+    per_frame_s = 34 / 500_000 + 193 / 2_000_000
+    assert load["load"] == pytest.approx(per_frame_s * (2 * 1000 + 250 + 100 + 2 * 10))
+    assert load["load"] <= 0.70 and load["frames"]["SensorFrame"]["us"] == pytest.approx(164.5)
+    assert bus_load(frames, 500_000, None)["load"] > 1

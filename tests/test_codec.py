@@ -239,7 +239,7 @@ def test_value_tables_name_the_modes_laws_and_flags_and_match_the_code():
     assert all(codec._by_name[m.name].layout is not None for m in db.messages)
     enc = codec.encode("ForceCommand", {"CmdEchoCounter": 3, "Force": 12.4,
                                         "CmdMode": int(Mode.DEGRADED), "CmdFlags": 0,
-                                        "CmdLaw": LAWS.index("skyhook"), "CmdMAC": 0})
+                                        "CmdLaw": LAWS.index("skyhook")})
     named = db.decode_message(enc.frame_id, enc.data)
     assert (str(named["CmdMode"]), str(named["CmdLaw"])) == ("degraded", "skyhook")
     d = codec.decode(enc.frame_id, enc.data)           # the codec: numbers, as before

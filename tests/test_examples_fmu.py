@@ -7,17 +7,22 @@ import os
 import subprocess
 import sys
 
+import can
 import pytest
+from asammdf import MDF
 
-from tests.helpers.rig import PORT, ROOT
+from tests.helpers.rig import PORT, ROOT, parse_log
 
 pytestmark = pytest.mark.rig
 EXAMPLE = ROOT / "examples" / "fmu-plant"
 
 
 def test_the_fmu_plant_example_runs_in_one_command(tmp_path):
+    """With desk logs asked for: on the user's contract they hold every frame of can.log, and
+    the MF4 decodes with the example's own DBC."""
     out = tmp_path / "run"
-    r = subprocess.run(["bash", str(EXAMPLE / "run.sh"), str(out)], cwd=ROOT, capture_output=True,
+    r = subprocess.run(["bash", str(EXAMPLE / "run.sh"), str(out), "--log", "bus.blf",
+                        "--log", "bus.mf4"], cwd=ROOT, capture_output=True,
                        text=True, timeout=300, env={**os.environ, "PORT": str(PORT + 90),
                                                     "PYTHON": sys.executable})
     assert r.returncode == 0, r.stderr
@@ -26,6 +31,15 @@ def test_the_fmu_plant_example_runs_in_one_command(tmp_path):
     assert [c["state"] for c in m["checks"]] == ["pass", "pass"]
     assert m["fmu"]["fmi_version"] == "2.0" and m["fmu"]["cycles"] == 10000
     assert "sensor frames answered" in r.stderr
+    reference = parse_log(out / "can.log")
+    assert len(reference) >= 20000
+    for name in ("bus.blf", "bus.mf4"):
+        frames = [(msg.arbitration_id, bytes(msg.data)) for msg in can.LogReader(str(out / name))]
+        assert frames == reference, name
+    decoded = MDF(str(out / "bus.mf4")).extract_bus_logging(
+        {"CAN": [(str(EXAMPLE / "chassis.dbc"), 0)]})
+    names = {ch.name for group in decoded.groups for ch in group.channels}
+    assert {"BodyAccel", "ForceDemand"} <= names, sorted(names)[:20]
 
 
 def test_an_ecu_teams_test_runs_through_the_pytest_plugin(tmp_path):

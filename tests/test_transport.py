@@ -267,8 +267,10 @@ def test_hil_udp_refuses_bad_options_with_python_cans_typed_error(kwargs, words)
     (can.Message(arbitration_id=0x12345, is_extended_id=False, data=b""), "beyond a 11-bit"),
     (can.Message(arbitration_id=0x100, is_extended_id=False, dlc=8, data=b"\x01\x02"),
      "DLC 8 but 2 data bytes"),
-    (can.Message(arbitration_id=0x100, is_extended_id=False, is_fd=True, data=bytes(12)),
-     "classic CAN"),
+    (can.Message(arbitration_id=0x100, is_extended_id=False, is_fd=True, data=bytes(13)),
+     "CAN FD frame carries 0-8, 12, 16"),
+    (can.Message(arbitration_id=0x100, is_extended_id=False, data=bytes(12)),
+     "classic CAN frame carries at most 8"),
 ])
 def test_hil_udp_refuses_at_send_what_it_cannot_carry(msg, words):
     bus = _lean("tool", port=41700 + os.getpid() % 10000)
@@ -277,6 +279,26 @@ def test_hil_udp_refuses_at_send_what_it_cannot_carry(msg, words):
             bus.send(msg)
     finally:
         bus.shutdown()
+
+
+@pytest.mark.rig
+def test_hil_udp_carries_can_fd_frames_with_their_flags():
+    """SecOC's secured PDUs are 16-byte CAN FD frames with the data phase switched."""
+    port = 41950 + os.getpid() % 10000
+    listener, tool = _lean(port=port), _lean("tool", port=port)
+    try:
+        data = bytes(range(16))
+        tool.send(can.Message(arbitration_id=0x101, is_extended_id=False, is_fd=True,
+                              bitrate_switch=True, data=data))
+        tool.send(can.Message(arbitration_id=0x1ABCDE, is_fd=True, error_state_indicator=True,
+                              data=bytes(64)))
+        got = [listener.recv(1.0), listener.recv(1.0)]
+        assert [(m.arbitration_id, bytes(m.data), m.is_fd, m.bitrate_switch,
+                 m.error_state_indicator, m.dlc) for m in got] == [
+            (0x101, data, True, True, False, 16), (0x1ABCDE, bytes(64), True, False, True, 64)]
+    finally:
+        listener.shutdown()
+        tool.shutdown()
 
 
 @pytest.mark.rig
@@ -292,13 +314,15 @@ def test_hil_udp_takes_unknown_flag_bits_and_ids_beyond_their_format_for_garbage
             s.setsockopt(so.IPPROTO_IPV6, so.IPV6_MULTICAST_IF, index)
             to = (group_of(LOOPBACK_GROUP, "tool"), port, 0, index)
             for junk in (HEADER.pack(MAGIC, 0x80, 1, 0x100) + b"\x01",     # unknown flag bit
+                         HEADER.pack(MAGIC, 8, 13, 0x100) + bytes(13),     # FD of 13 bytes
+                         HEADER.pack(MAGIC, 16, 1, 0x100) + b"\x01",      # BRS, not FD
                          HEADER.pack(MAGIC, 0, 1, 0x800) + b"\x01",        # standard ID > 0x7FF
                          HEADER.pack(MAGIC, 1, 1, 0x20000000) + b"\x01"):  # extended > 29 bits
                 s.sendto(junk, to)
             s.sendto(HEADER.pack(MAGIC, 0, 1, 0x7FF) + b"\x01", to)
         msg = listener.recv(1.0)
         assert msg is not None and msg.arbitration_id == 0x7FF
-        assert listener.garbage == 3 and listener.kernel_drops == 0
+        assert listener.garbage == 5 and listener.kernel_drops == 0
     finally:
         listener.shutdown()
 

@@ -2,7 +2,7 @@
 # The example in one command: the quarter car exported as an FMU, a damper ECU (the skyhook
 # example, told this DBC's names) on the bus, and the rig running the FMU plant on chassis.dbc
 # against it. The run folder goes to ${1:-runs/fmu-plant}.
-#   bash examples/fmu-plant/run.sh [OUT] [--port N]
+#   PORT=N bash examples/fmu-plant/run.sh [OUT] [hil rig options, e.g. --log bus.blf]
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 root=$(cd "$here/../.." && pwd)
@@ -17,5 +17,5 @@ py=${PYTHON:-$root/.venv/bin/python}
 ecu=$!
 trap 'kill $ecu 2>/dev/null || true' EXIT
 "$py" -m suspension_hil.cli rig --quiet --scenario "$here/scenario.toml" --dbc "$here/chassis.dbc" \
-  --map "$here/map.toml" --controller external --port "$port" --no-trace --out "$out"
+  --map "$here/map.toml" --controller external --port "$port" --no-trace --out "$out" "${@:2}"
 wait $ecu

@@ -58,7 +58,7 @@ def controller_step_us(law: str, steps: int) -> dict[str, float]:
 def codec_frame_us(frames: int) -> dict[str, dict[str, float]]:
     """µs per sensor frame: encode + E2E + decode + CRC/counter check, the same plus the
     receive monitor, and raw cantools encode(strict=False) + decode alone; and per
-    ForceCommand, with and without the SecOC-style MAC (can.secoc)."""
+    ForceCommand, plain and as SecOC's secured PDU (AES-128-CMAC both ways, can.secoc)."""
     from suspension_hil.dbc import SUSPENSION_DBC
     from suspension_hil.can.codec import Codec
     from suspension_hil.can.monitor import Receiver
@@ -81,25 +81,35 @@ def codec_frame_us(frames: int) -> dict[str, dict[str, float]]:
 
     command = {"Force": 100.0, "CmdMode": 2, "CmdEchoCounter": 3}
 
-    def command_path(key):
-        sender, receiver = Codec.from_file(SUSPENSION_DBC, key), Codec.from_file(SUSPENSION_DBC, key)
+    def command_path(secured: bool, store: str):
+        sender, receiver = Codec.from_file(SUSPENSION_DBC), Codec.from_file(SUSPENSION_DBC)
+        if secured:                  # a throwaway key and stores: what the nodes do per frame
+            from suspension_hil.can.secoc import KeyRing, SecOC, init_stores
+            ring = KeyRing("bench", {"default": bytes(range(16))})
+            init_stores(ring, store)
+            sender.secure(SecOC.open(ring, store, "CONTROLLER", sender.db))
+            receiver.secure(SecOC.open(ring, store, "PLANT", receiver.db))
 
         def once(_):
             enc = sender.encode("ForceCommand", command)
             receiver.decode(enc.frame_id, enc.data)
         return once
 
-    return {label: time_calls_us(fn, range(frames))
-            for label, fn in (("codec", ours), ("codec_and_monitor", monitored),
-                              ("raw_cantools", raw), ("command", command_path(None)),
-                              ("command_authenticated", command_path(bytes(range(16)))))}
+    import tempfile
+    with tempfile.TemporaryDirectory() as store:
+        return {label: time_calls_us(fn, range(frames))
+                for label, fn in (("codec", ours), ("codec_and_monitor", monitored),
+                                  ("raw_cantools", raw), ("command", command_path(False, store)),
+                                  ("command_authenticated", command_path(True, store)))}
 
 
-def contract_bus_load(bitrates=(500_000,)) -> dict[int, dict]:
+def contract_bus_load(bitrates=(500_000,), secured: bool = False) -> dict[int, dict]:
+    """The contract's load per nominal bitrate; `secured`: as SecOC's CAN FD frames, their
+    data phase at 2 Mbit/s."""
     from suspension_hil.dbc import SUSPENSION_DBC
     from suspension_hil.can.busload import bus_load, contract_frames
     from suspension_hil.can.codec import Codec
-    frames = contract_frames(Codec.from_file(SUSPENSION_DBC))
+    frames = contract_frames(Codec.from_file(SUSPENSION_DBC), secured=secured)
     return {b: bus_load(frames, b) for b in bitrates}
 
 

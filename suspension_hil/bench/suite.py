@@ -180,8 +180,11 @@ def rig_rates(duration_s: float) -> dict:
 
 def bus_loads() -> dict:
     from suspension_hil.bench.measures import contract_bus_load
-    return {str(b): {"load": v["load"], "bit_s": v["bit_s"]}
-            for b, v in contract_bus_load((125_000, 250_000, 500_000, 1_000_000)).items()}
+    rates = (125_000, 250_000, 500_000, 1_000_000)
+    return {**{str(b): {"load": v["load"], "bit_s": v["bit_s"]}
+               for b, v in contract_bus_load(rates).items()},
+            "secured": {str(b): {"load": v["load"], "data_bitrate": v["data_bitrate"]}
+                        for b, v in contract_bus_load(rates, secured=True).items()}}
 
 
 # -- the run and its report ------------------------------------------------------------------
@@ -285,9 +288,9 @@ def _codec_md(r: dict) -> list[str]:
           f"tuples; raw cantools checks nothing.", ""]
     if "command_authenticated" in c:
         a, b = c["command"]["p50"], c["command_authenticated"]["p50"]
-        L += [f"A ForceCommand encoded and decoded: {_f(a, '.2f')} µs; with the SecOC-style MAC "
-              f"(HMAC-SHA256 on both sides, `[link] secoc_key_file`) {_f(b, '.2f')} µs, "
-              f"+{_f(b - a, '.2f')} µs a frame.", ""]
+        L += [f"A ForceCommand encoded and decoded: {_f(a, '.2f')} µs; as SecOC's secured PDU "
+              f"(AES-128-CMAC secured and verified, `[link] secoc_key_file`) {_f(b, '.2f')} µs, "
+              f"+{_f(b - a, '.2f')} µs a frame (target: SecOC's part ≤ 10 µs).", ""]
     return L
 
 
@@ -391,7 +394,17 @@ def _rig_md(r: dict) -> list[str]:
     L += ["", "One run each on the default transport, with the default real-time settings; "
           "`hil bench --rig` sets the rig beside the machine's own floor, interleaved, and "
           "judges the targets there.", "", "## Bus load of the contract (worst-case stuffing)", "",
-          "| bitrate | load |", "|---|---|"]
+          "| nominal bitrate | load, classic frames | load, SecOC (CAN FD, data phase 2 Mbit/s) |",
+          "|---|---|---|"]
+    secured = r["bus_load"].get("secured", {})
     for b, v in r["bus_load"].items():
-        L.append(f"| {int(b) // 1000} kbit/s | {100 * v['load']:.1f} %{' (overloaded)' if v['load'] > 1 else ''} |")
+        if b == "secured":
+            continue
+        sec = secured.get(b)
+        L.append(f"| {int(b) // 1000} kbit/s | {_load(v['load'])} | "
+                 f"{_load(sec['load']) if sec else '—'} |")
     return L
+
+
+def _load(share: float) -> str:
+    return f"{100 * share:.1f} %{' (overloaded)' if share > 1 else ''}"

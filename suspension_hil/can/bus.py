@@ -67,6 +67,8 @@ def resolve(config: BusConfig = BusConfig()) -> dict[str, Any]:
             f"unknown; use auto or one of {sorted(can.VALID_INTERFACES)}")
     kwargs = {"interface": interface, **{k: v for k, v in settings.items() if k != "interface"}}
     if interface == "socketcan":
+        if config.fd:                          # the socket takes and gives CAN FD frames
+            kwargs["fd"] = True
         channel = kwargs.setdefault("channel", VCAN)
         require(kernel_has_can(), "link.bus.interface", interface,
                 "this kernel has no SocketCAN (AF_CAN); use auto or udp_multicast")
@@ -85,7 +87,7 @@ def resolve(config: BusConfig = BusConfig()) -> dict[str, Any]:
                 kwargs["sender"] = config.sender
         else:
             kwargs.setdefault("hop_limit", 0)
-            kwargs.setdefault("fd", False)
+            kwargs.setdefault("fd", config.fd)
     elif interface == "virtual":
         kwargs.setdefault("channel", "suspension-hil")
         kwargs.pop("bitrate", None)

@@ -18,7 +18,7 @@ from cantools.database import DecodeError
 
 from suspension_hil.can import e2e
 from suspension_hil.can.layout import Layout
-from suspension_hil.can.secoc import AUTHENTICATED, Authenticator
+from suspension_hil.can.secoc import AUTHENTIC_BYTES, SECURED_BYTES, SecOC
 
 
 class DecodeStatus(StrEnum):
@@ -28,6 +28,8 @@ class DecodeStatus(StrEnum):
     BAD_LENGTH = "bad_length"
     BAD_CRC = "bad_crc"
     BAD_MAC = "bad_mac"            # the CRC checks, the authentication does not (can.secoc)
+    NOT_FRESH = "not_fresh"        # authentic, but its freshness is spent (a replay)
+    OTHER_RIG = "other_rig"        # authentic, of a later trip than this run's (another rig)
     UNDECODABLE = "undecodable"
 
 
@@ -45,7 +47,7 @@ class Decoded(NamedTuple):
     name: str = ""
     values: dict[str, Any] | None = None
     counter: int | None = None
-    data: bytes = b""               # the payload, on a frame that decoded
+    data: bytes = b""               # the payload (the authentic PDU), on a frame that decoded
 
 
 def field_range(sig: Any) -> tuple[float, float]:
@@ -82,30 +84,39 @@ class _Message:
         self.template = {s.name: 0 for s in msg.signals}
         self.layout = Layout.of(msg)        # None: cantools packs this one
         self.counter = 0
-        self.mac_at: tuple[int, int] | None = None   # where its MAC goes, when authenticated
 
 
 class Codec:
-    def __init__(self, db: Any, key: bytes | None = None,
-                 protected: set[str] | None = None) -> None:
+    def __init__(self, db: Any, protected: set[str] | None = None,
+                 observer: bool = False) -> None:
         """`protected`: the messages with E2E profile 1 (a mapping's); None: by the names of
-        their CRC and counter signals, as in the project's contract."""
+        their CRC and counter signals, as in the project's contract. `observer`: a tool that
+        reads a secured rig's frames without the key (the launcher, reports, replay) decodes
+        their authentic part unverified; a node never does."""
         self.db = db
+        self.observer = observer
         self._by_name = {m.name: _Message(m, None if protected is None else m.name in protected)
                          for m in db.messages}
         # keyed by (ID, extended): a standard and an extended ID of one number are two IDs
         self._by_id = {(m.msg.frame_id, m.msg.is_extended_frame): m
                        for m in self._by_name.values()}
-        # with a key, the frames that have room carry a MAC (suspension_hil.can.secoc)
-        self.auth = Authenticator(key) if key else None
-        for name, m in self._by_name.items():
-            m.mac_at = AUTHENTICATED.get(name) if self.auth and m.protected else None
+        self.secoc: SecOC | None = None          # with a key: every frame secured (can.secoc)
 
     @classmethod
-    def from_file(cls, path: str | Path, key: bytes | None = None,
-                  protected: set[str] | None = None) -> "Codec":
+    def from_file(cls, path: str | Path, protected: set[str] | None = None,
+                  observer: bool = False) -> "Codec":
         """Load a DBC with cantools' strict checks (overlapping signals, ranges)."""
-        return cls(cantools.database.load_file(str(path), strict=True), key, protected)
+        return cls(cantools.database.load_file(str(path), strict=True), protected, observer)
+
+    def secure(self, secoc: SecOC) -> "Codec":
+        """From now on every frame is sent and received as a secured PDU (can.secoc); the
+        contract's frames are 8 bytes, so each fits SecOC's 16."""
+        for m in self._by_name.values():
+            if m.msg.length != AUTHENTIC_BYTES:
+                raise ValueError(f"{m.msg.name}: {m.msg.length} bytes; SecOC here secures "
+                                 f"{AUTHENTIC_BYTES}-byte frames")
+        self.secoc = secoc
+        return self
 
     def extended(self, name: str) -> bool:
         return bool(self._by_name[name].msg.is_extended_frame)
@@ -137,19 +148,37 @@ class Codec:
         counter = None
         if m.protected:
             counter = m.counter
-            if m.mac_at and self.auth is not None:             # mac_at: there is a key
-                data[1] = (data[1] & 0xF0) | counter        # the MAC covers the counter
-                self.auth.sign(m.msg.frame_id, data, m.mac_at)
             e2e.protect(data, m.msg.frame_id, counter)
             m.counter = (counter + 1) % e2e.COUNTER_MODULO
+        if self.secoc is not None:
+            return Encoded(m.msg.frame_id, self.secoc.secure(m.msg.frame_id, data), clamped,
+                           counter)
         return Encoded(m.msg.frame_id, bytes(data), clamped, counter)
+
+    def _authentic(self, m: _Message, data: bytes) -> tuple[bytes, DecodeStatus | None]:
+        """The contract's frame inside what came, and what is wrong with it, if anything: a
+        secured PDU's MAC and freshness (a node with a key), or its length."""
+        if self.secoc is not None:
+            if len(data) != SECURED_BYTES:
+                return data, (DecodeStatus.BAD_MAC if len(data) == m.msg.length
+                              else DecodeStatus.BAD_LENGTH)     # an unsecured frame: no MAC
+            if not m.protected or e2e.check(data[:AUTHENTIC_BYTES], m.msg.frame_id):
+                status = self.secoc.verify(m.msg.frame_id, data)
+                if status != "ok":
+                    return data[:AUTHENTIC_BYTES], DecodeStatus(status)
+            return data[:AUTHENTIC_BYTES], None
+        if self.observer and len(data) == SECURED_BYTES and m.msg.length == AUTHENTIC_BYTES:
+            return data[:AUTHENTIC_BYTES], None
+        return data, None if len(data) == m.msg.length else DecodeStatus.BAD_LENGTH
 
     def checked_counter(self, frame_id: int, data: bytes, extended: bool = False) -> int | None:
         """The E2E counter of a protected frame whose length and CRC are right, else None (a
         cheap look for whoever needs only the sequence, not the values)."""
         m = self._by_id.get((frame_id, extended))
-        if m is None or not m.protected or len(data) != m.msg.length \
-                or not e2e.check(data, frame_id):
+        if m is None or not m.protected:
+            return None
+        data, wrong = self._authentic(m, data) if self.secoc is None else (data, None)
+        if wrong is not None or len(data) != m.msg.length or not e2e.check(data, frame_id):
             return None
         return e2e.counter_of(data)
 
@@ -159,16 +188,16 @@ class Codec:
         m = self._by_id.get((frame_id, extended))
         if m is None:
             return Decoded(DecodeStatus.UNKNOWN_ID, frame_id)
-        if len(data) != m.msg.length:
-            return Decoded(DecodeStatus.BAD_LENGTH, frame_id, m.msg.name)
+        data, wrong = self._authentic(m, data)
+        if wrong is DecodeStatus.BAD_LENGTH:
+            return Decoded(wrong, frame_id, m.msg.name)
         counter = None
         if m.protected:
             counter = e2e.counter_of(data)
             if not e2e.check(data, frame_id):
                 return Decoded(DecodeStatus.BAD_CRC, frame_id, m.msg.name, counter=counter)
-            if m.mac_at and self.auth is not None \
-                    and not self.auth.verify(frame_id, data, counter, m.mac_at):
-                return Decoded(DecodeStatus.BAD_MAC, frame_id, m.msg.name, counter=counter)
+        if wrong is not None:
+            return Decoded(wrong, frame_id, m.msg.name, counter=counter)
         if m.layout is not None:
             return Decoded(DecodeStatus.OK, frame_id, m.msg.name, m.layout.decode(data), counter,
                            data)

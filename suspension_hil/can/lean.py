@@ -11,7 +11,9 @@ Registered through python-can's plugin entry point (`can.interface`), so `python
   joins all and hears everyone. Each group has its own socket bound to that group, never to the
   wildcard, so a unicast datagram to the port reaches nobody.
 - **A fixed binary frame**, no msgpack: magic 0xC4, flags (bit 0 extended ID, bit 1 remote,
-  bit 2 error frame), DLC, 32-bit ID, then the data bytes. Anything else that arrives (unknown
+  bit 2 error frame, bit 3 CAN FD, bit 4 bit-rate switch, bit 5 error state indicator), the
+  data length in bytes (a classic frame's DLC; a CAN FD frame's 0-8, 12, 16, 20, 24, 32, 48 or
+  64), 32-bit ID, then the data bytes. Anything else that arrives (unknown
   flag bits, an ID beyond its format, a length that is not the DLC's) is counted in `garbage`
   and dropped, never raised; so is a datagram from an address that is not this host's own
   (`foreign`), which hop limit 0 should make impossible anyway. `send` refuses, with python-can's
@@ -39,14 +41,15 @@ INTERFACE = "hil_udp"
 SENDERS = {"plant": 1, "controller": 2, "tool": 3}     # slot added to the base group
 HEADER = struct.Struct("<BBBI")                          # magic, flags, dlc, arbitration id
 MAGIC = 0xC4
-EXTENDED, REMOTE, ERROR = 1, 2, 4
+EXTENDED, REMOTE, ERROR, FD, BRS, ESI = 1, 2, 4, 8, 16, 32
+FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 _TIMESPEC = struct.Struct("@qq")
 _DROPS = struct.Struct("@I")
 _ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(_DROPS.size)
-KNOWN_FLAGS = EXTENDED | REMOTE | ERROR
+KNOWN_FLAGS = EXTENDED | REMOTE | ERROR | FD | BRS | ESI
 MAX_ID = {False: 0x7FF, True: 0x1FFFFFFF}
 _IFF_UP, _IFF_MULTICAST = 0x1, 0x1000
 
@@ -185,8 +188,13 @@ class LeanUdpBus(can.BusABC):
         return sum(self._dropped)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if msg.is_fd or msg.dlc > 8:
-            raise can.CanOperationError("hil_udp carries classic CAN frames (at most 8 bytes)")
+        if msg.is_fd and (msg.is_remote_frame or len(msg.data) not in FD_LENGTHS):
+            raise can.CanOperationError(f"hil_udp: a CAN FD frame carries 0-8, 12, 16, 20, 24, "
+                                        f"32, 48 or 64 data bytes and no remote request, not "
+                                        f"{len(msg.data)}")
+        if not msg.is_fd and msg.dlc > 8:
+            raise can.CanOperationError("hil_udp: a classic CAN frame carries at most 8 bytes "
+                                        "(send more as CAN FD)")
         if not 0 <= msg.arbitration_id <= MAX_ID[bool(msg.is_extended_id)]:
             raise can.CanOperationError(
                 f"hil_udp: ID 0x{msg.arbitration_id:X} is beyond a "
@@ -196,7 +204,8 @@ class LeanUdpBus(can.BusABC):
             raise can.CanOperationError(
                 f"hil_udp: DLC {msg.dlc} but {len(msg.data)} data bytes")
         flags = ((EXTENDED if msg.is_extended_id else 0) | (REMOTE if msg.is_remote_frame else 0)
-                 | (ERROR if msg.is_error_frame else 0))
+                 | (ERROR if msg.is_error_frame else 0) | (FD if msg.is_fd else 0)
+                 | (BRS if msg.bitrate_switch else 0) | (ESI if msg.error_state_indicator else 0))
         data = b"" if msg.is_remote_frame else bytes(msg.data)
         try:
             self._tx.sendto(HEADER.pack(MAGIC, flags, msg.dlc, msg.arbitration_id) + data,
@@ -278,15 +287,18 @@ class LeanUdpBus(can.BusABC):
         if len(datagram) < HEADER.size:
             return None
         magic, flags, dlc, arbitration_id = HEADER.unpack_from(datagram)
-        remote = bool(flags & REMOTE)
-        if magic != MAGIC or dlc > 8 or flags & ~KNOWN_FLAGS \
+        remote, fd = bool(flags & REMOTE), bool(flags & FD)
+        if magic != MAGIC or flags & ~KNOWN_FLAGS \
+                or (dlc not in FD_LENGTHS or remote if fd else dlc > 8 or flags & (BRS | ESI)) \
                 or len(datagram) != HEADER.size + (0 if remote else dlc) \
                 or arbitration_id > MAX_ID[bool(flags & EXTENDED)]:
             return None
         return can.Message(timestamp=time.time() if stamp is None else stamp,
                            arbitration_id=arbitration_id, is_extended_id=bool(flags & EXTENDED),
                            is_remote_frame=remote, is_error_frame=bool(flags & ERROR), dlc=dlc,
-                           data=datagram[HEADER.size:], channel=self.channel)
+                           data=datagram[HEADER.size:], channel=self.channel, is_fd=fd,
+                           bitrate_switch=bool(flags & BRS),
+                           error_state_indicator=bool(flags & ESI))
 
     def fileno(self) -> int:
         if len(self._rx) != 1:

@@ -38,9 +38,11 @@ class Link:
         """Encode and send; returns the frame sent (ID, payload, clamped signals, E2E counter),
         None if the bus refused it (the counter moved on all the same, as a lost frame's)."""
         enc = self.codec.encode(name, values)
+        fd = len(enc.data) > 8                 # a secured PDU: CAN FD, data phase switched
         try:
             self.bus.send(can.Message(arbitration_id=enc.frame_id, data=enc.data,
-                                      is_extended_id=self._extended.get(name, False)))
+                                      is_extended_id=self._extended.get(name, False),
+                                      is_fd=fd, bitrate_switch=fd))
         except can.CanError as err:
             self.send_errors += 1              # a full queue or a gone bus degrades, never kills
             if self.send_errors == 1:
@@ -100,4 +102,5 @@ class Link:
         return {"sent": dict(self.sent), "send_errors": self.send_errors,
                 "received": self.receiver.report(),
                 "transport": {"garbage": getattr(bus, "garbage", 0),
-                              "foreign": getattr(bus, "foreign", 0)}}
+                              "foreign": getattr(bus, "foreign", 0)},
+                **({"secoc": self.codec.secoc.report()} if self.codec.secoc else {})}

@@ -12,7 +12,11 @@ frame from the past), so that with a regular sender every fault lands in its own
 - out_of_order: a frame older than the last accepted one that had been counted lost
 - stale:        a frame older than the last accepted one that had arrived before (a replay)
 - bad_crc, bad_length, undecodable: failed the codec's checks
-- bad_mac:      the CRC checks, the SecOC-style MAC does not (forged or replayed; can.secoc)
+- bad_mac:      the CRC checks, the SecOC MAC does not (forged, or a frame without a MAC)
+- not_fresh:    the MAC checks under a spent freshness value (a replay, of this run or an
+                earlier one; can.secoc)
+- other_rig:    the MAC checks under a later trip than the sender's this run: another rig with
+                the same key on this bus (a second sender, for the nodes)
 - timeouts:     no accepted frame for `timeout_cycles` cycles
 
 - second_sender:  what one sender cannot produce: two payloads with one counter within half a
@@ -53,7 +57,11 @@ from suspension_hil.can.settings import MonitorConfig
 from suspension_hil.config import require
 
 FAULT_COUNTS = ("lost", "duplicated", "frozen", "out_of_order", "stale", "bad_crc",
-                "bad_length", "undecodable", "bad_mac", "timeouts", "second_sender")
+                "bad_length", "undecodable", "bad_mac", "not_fresh", "other_rig", "timeouts",
+                "second_sender")
+REFUSED = ("bad_crc", "bad_length", "undecodable", "bad_mac", "not_fresh", "other_rig")
+# a broken frame stands in for the one the sender sent; a replayed or another rig's comes on top
+STAND_INS = ("frozen", "bad_crc", "bad_length", "undecodable", "bad_mac")
 _EARLY = 2.0                          # cycles a frame may come before its slot (jitter)
 _REMEMBERED = e2e.COUNTER_MODULO - 1   # how far back a late frame can be told from a replay
 E2E_BYTES = 2                          # CRC, then the counter (and an echo or flags) in byte 1
@@ -121,8 +129,17 @@ class MessageMonitor:
     @property
     def invalid_frames(self) -> int:
         """Frames that failed the codec's checks (what a status frame reports)."""
-        c = self.counts
-        return c["bad_crc"] + c["bad_length"] + c["undecodable"] + c["bad_mac"]
+        return sum(self.counts[k] for k in REFUSED)
+
+    @property
+    def foreign(self) -> int:
+        """Frames of a sender that is not this run's: a second sender, or another rig's."""
+        return self.counts["second_sender"] + self.counts["other_rig"]
+
+    @property
+    def foreign_word(self) -> str:
+        """What a node's event calls it."""
+        return "another rig's frames" if self.counts["other_rig"] else "a second sender"
 
     @property
     def index(self) -> int:
@@ -164,7 +181,7 @@ class MessageMonitor:
         """(kind, counter gap, frames ahead of the last accepted one) for a frame; kind is
         "new" or the fault it is counted as. Reads the monitor's state, changes nothing."""
         if frame.status is not DecodeStatus.OK:
-            return frame.status.value, 0, 0    # bad_crc, bad_length, undecodable or bad_mac
+            return frame.status.value, 0, 0    # one of REFUSED
         if not self.protected or self._last_counter is None:
             return "new", 0, None
         gap = e2e.counter_gap(self._last_counter, frame.counter or 0)   # protected: set
@@ -195,7 +212,7 @@ class MessageMonitor:
     def _book_fault(self, kind: str, index: int, data: bytes) -> None:
         """Count a frame that carries nothing new. A failed or frozen frame stands in for one
         the sender sent (not lost too); a late one fills the place counted lost."""
-        if kind in ("frozen", "bad_crc", "bad_length", "undecodable", "bad_mac"):
+        if kind in STAND_INS:
             self._stand_ins += 1
         elif kind == "out_of_order":
             self._missing.discard(index)
@@ -362,7 +379,8 @@ class Receiver:
             self.counts["unmonitored"] += 1
             return None
         arrival = msg.timestamp if self.frame_timestamps and msg.timestamp else None
-        return frame if monitor.on_frame(frame, data, now, arrival) else None
+        # a secured PDU is judged by its authentic part: the trailer changes every frame
+        return frame if monitor.on_frame(frame, frame.data or data, now, arrival) else None
 
     def poll(self, now: float) -> dict[str, bool]:
         return {name: m.poll(now) for name, m in self.monitors.items()}

@@ -6,13 +6,17 @@ support installed)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import ipaddress
 import math
 from dataclasses import dataclass, field
 from typing import Any, Iterable
 
+from pathlib import Path
+
 from suspension_hil.can.busload import DEFAULT_BITRATE
-from suspension_hil.can.secoc import load_key
+from suspension_hil.can.secoc import (NODES, FreshnessStore, KeyRing, default_store_dir,
+                                      load_keys)
 from suspension_hil.config import build, finite, require, within
 
 AUTO = "auto"
@@ -40,6 +44,7 @@ class BusConfig:
     bitrate: int | None = None     # for real adapters; vcan and multicast have none
     port: int = LOOPBACK_PORT      # udp_multicast and hil_udp only
     sender: str | None = None      # hil_udp: which node sends (plant, controller; else a tool)
+    fd: bool = False               # CAN FD frames (SecOC's secured PDUs are 16 bytes)
 
     def __post_init__(self) -> None:
         if self.interface not in (None, AUTO, LEAN):
@@ -96,7 +101,8 @@ class LinkConfig:
     peer_timeout_s: float = 15.0             # waiting for the other node to appear
     lost_peer_s: float = 2.0                 # silence after which a node ends its run
     startup_timeout_s: float = 60.0          # launch to a node's first frame (imports, design)
-    secoc_key_file: str | None = None        # a shared key: ForceCommand authenticated (secoc)
+    secoc_key_file: str | None = None        # keys: every frame a secured PDU (can.secoc)
+    secoc_store_dir: str | None = None       # the nodes' freshness stores (default: state dir)
     dbc: str | None = None                   # a user's contract, with `map`: the mapped plant
     map: str | None = None                   # the FMU-to-DBC mapping (suspension_hil.mapping)
 
@@ -105,13 +111,33 @@ class LinkConfig:
         within("status_period_s", self.status_period_s, 0.0, 10.0, "s", open_low=True)
         for name in ("peer_timeout_s", "lost_peer_s", "startup_timeout_s"):
             within(name, getattr(self, name), 0.0, 3600.0, "s", open_low=True)
-        load_key(self.secoc_key_file)        # a bad key file is named before any run
+        ring = load_keys(self.secoc_key_file)     # a bad key file is named before any run
         require((self.dbc is None) == (self.map is None), "map", self.map,
                 "a user's contract needs both link.dbc and link.map (--dbc and --map)")
+        if ring is not None:
+            from suspension_hil.dbc import contract_senders
+            require(self.dbc is None, "secoc_key_file", self.secoc_key_file,
+                    "SecOC secures the project's contract; a user's DBC (link.dbc) brings its "
+                    "own")
+            ring.check_contract(contract_senders())
+            if not self.bus.fd:          # secured PDUs are FD frames on every bus of the link
+                object.__setattr__(self, "bus", dataclasses.replace(self.bus, fd=True))
 
     @property
-    def key(self) -> bytes | None:
-        return load_key(self.secoc_key_file)
+    def keys(self) -> KeyRing | None:
+        return load_keys(self.secoc_key_file)
+
+    @property
+    def store_dir(self) -> Path:
+        return Path(self.secoc_store_dir) if self.secoc_store_dir else default_store_dir()
+
+    def check_stores(self, nodes: Iterable[str] = NODES) -> None:
+        """Each node's freshness store is there and intact (ConfigError if not), before any
+        node starts: a lost store must never quietly become trip 0."""
+        ring = self.keys
+        if ring is not None:
+            for node in nodes:
+                FreshnessStore(ring, self.store_dir, node).read()
 
 
 EVENT_KINDS = ("drop", "burst", "duplicate", "reorder", "corrupt", "freeze_counter", "stale")

@@ -44,6 +44,9 @@ def candump_line(msg: can.Message, channel: str) -> str:
     else:
         fid = f"{msg.arbitration_id:03X}"
     data = "R" if msg.is_remote_frame else msg.data.hex().upper()
+    if msg.is_fd:                      # candump's CAN FD form: ID##<flags: 1 BRS, 2 ESI><data>
+        flags = (1 if msg.bitrate_switch else 0) | (2 if msg.error_state_indicator else 0)
+        return f"({msg.timestamp or time.time():.6f}) {channel} {fid}##{flags:X}{data}\n"
     return f"({msg.timestamp or time.time():.6f}) {channel} {fid}#{data}\n"
 
 

@@ -73,7 +73,12 @@ def node_main(which: str, argv: list[str] | None = None) -> int:
     except (ConfigError, OSError) as err:
         print(f"{which}-rt: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    node = (build_plant if which == "plant" else build_controller_node)(scenario, bus)
+    try:               # a lost or corrupt freshness store (SecOC) is named before any frame
+        node = (build_plant if which == "plant" else build_controller_node)(scenario, bus)
+    except ConfigError as err:
+        bus.shutdown()
+        print(f"{which}-rt: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     on_stop_signals(node.stop)
     if STOPS:                    # it came while the node was being built: it ends the run
         node.stop()

@@ -26,6 +26,7 @@ import numpy as np
 from suspension_hil.can.codec import Codec, DecodeStatus
 
 from suspension_hil.config import ConfigError
+from suspension_hil.can.secoc import AUTHENTIC_BYTES, SECURED_BYTES
 from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.runtime.lifecycle import Mode
 
@@ -73,10 +74,15 @@ def _read_candump(path: Path) -> LogContents:
             continue
         try:
             stamp, _channel, frame = line.split()[:3]
-            fid, data = frame.split("#")
+            fid, data = frame.split("#", 1)
+            fd = data.startswith("#")             # ID##<flags><data>: a CAN FD frame
+            flags = int(data[1], 16) if fd else 0
+            data = data[2:] if fd else data
             msg = can.Message(timestamp=float(stamp.strip("()")), arbitration_id=int(fid, 16),
                               is_extended_id=len(fid) > 3, is_remote_frame=data == "R",
-                              data=b"" if data == "R" else bytes.fromhex(data))
+                              data=b"" if data == "R" else bytes.fromhex(data), is_fd=fd,
+                              bitrate_switch=bool(flags & 1),
+                              error_state_indicator=bool(flags & 2))
         except ValueError as err:
             raise ConfigError("log", f"{path}:{number}", f"not a candump -l line "
                               f"'(seconds) CHANNEL ID#DATA': {line[:80]!r} ({err})") from None
@@ -116,9 +122,10 @@ class _Clock:
 def replay(frames: list[can.Message], scenario, pace: str = "fast") -> dict:
     """Feed the plant's frames to a controller node of `scenario`; compare its commands."""
     from suspension_hil.sim.linked import build_controller_node
-    codec = Codec.from_file(SUSPENSION_DBC)
+    codec = Codec.from_file(SUSPENSION_DBC, observer=True)
     recorded = Commands.of(frames, codec)
-    plant_frames = [m for m in frames if m.arbitration_id in PLANT_IDS and not m.is_extended_id]
+    plant_frames = [_authentic(m) for m in frames
+                    if m.arbitration_id in PLANT_IDS and not m.is_extended_id]
     if not plant_frames:
         raise ConfigError("log", "", "holds no frame the plant sends (0x100, 0x200)")
     channel, clock = uuid.uuid4().hex, _Clock()
@@ -159,6 +166,14 @@ def replay(frames: list[can.Message], scenario, pace: str = "fast") -> dict:
                                           "plant_frames": len(plant_frames),
                                           "recorded_force": recorded.force,
                                           "replayed_force": replayed.force}
+
+
+def _authentic(msg: can.Message) -> can.Message:
+    """A secured PDU's contract frame (its first 8 bytes, classic CAN); others as they are."""
+    if len(msg.data) != SECURED_BYTES:
+        return msg
+    return can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
+                       is_extended_id=msg.is_extended_id, data=bytes(msg.data[:AUTHENTIC_BYTES]))
 
 
 def _drain(bus) -> list[can.Message]:

@@ -46,7 +46,7 @@ def log_completeness(observed: dict[str, int], logger: dict | None, plant: dict 
     frames received but not written). Frames the plant's fault bus dropped on sending never
     reached the bus, so they are allowed for; frames it added (duplicates, stale repeats) are
     not needed to explain a shortfall."""
-    codec = Codec.from_file(SUSPENSION_DBC)
+    codec = Codec.from_file(SUSPENSION_DBC, observer=True)
     faults = (plant or {}).get("faults") or {}
     per: dict[str, dict] = {}
     for node in (plant, controller):
@@ -234,7 +234,7 @@ def rig_quantities(m: dict, plant_trace: dict | None) -> dict:
     if loop.get("cycles"):
         out["miss_rate"] = m["timing"]["plant_deadline_misses"] / loop["cycles"]
     if m.get("link") and m.get("link_verdict"):
-        codec = Codec.from_file(SUSPENSION_DBC)
+        codec = Codec.from_file(SUSPENSION_DBC, observer=True)
         accepted = 0
         for fid, n in ((m.get("faults") or {}).get("corrupt") or {}).items():
             name = codec.decode(int(fid, 16), b"").name

@@ -25,7 +25,9 @@ CLEAN, INJECTED, DISTURBED, COMPROMISED = (
     "compromised: second sender")
 
 INTEGRITY = ("bad_crc", "bad_length", "undecodable", "bad_mac")
-SEQUENCE = ("duplicated", "frozen", "out_of_order", "stale", "second_sender")
+# with SecOC a duplicated, reordered or stale frame is `not_fresh`; another rig's is always foreign
+SEQUENCE = ("duplicated", "frozen", "out_of_order", "stale", "second_sender", "not_fresh",
+            "other_rig")
 FOREIGN = ("unknown_id", "malformed", "error_frames", "remote_frames")
 # injected kinds that explain each kind of anomaly
 EXPLAINS = {"integrity": ("corrupt",), "sequence": ("duplicate", "reorder", "freeze_counter",
@@ -41,7 +43,7 @@ def _seen(link: dict) -> tuple[dict, dict]:
     """What both nodes' receivers counted, by kind of anomaly, and per node the validity the
     error budget (not a timeout) took away."""
     seen = {"integrity": 0, "sequence": 0, "loss": 0, "foreign": 0, "lost_by_time": 0,
-            "invalid_by_time": 0}
+            "invalid_by_time": 0, "other_rig": 0}
     by_errors = {"plant": 0, "controller": 0}
     for node in ("plant", "controller"):
         report = link.get(node) or {}
@@ -53,6 +55,7 @@ def _seen(link: dict) -> tuple[dict, dict]:
                 continue
             seen["integrity"] += sum(counts.get(k, 0) for k in INTEGRITY)
             seen["sequence"] += sum(counts.get(k, 0) for k in SEQUENCE)
+            seen["other_rig"] += counts.get("other_rig", 0)
             seen["loss"] += counts.get("lost", 0) - counts.get("lost_by_time", 0)
             seen["lost_by_time"] += counts.get("lost_by_time", 0)
             seen["invalid_by_time"] += counts.get("invalid_by_time", 0)
@@ -91,6 +94,7 @@ def link_verdict(link: dict, faults: dict, lifecycle: dict | None, complete: boo
     unexplained = {kind: max(seen[kind] - _injected(faults, EXPLAINS[kind]), 0)
                    for kind in EXPLAINS}
     unexplained["foreign"] = seen["foreign"]
+    unexplained["sequence"] = max(unexplained["sequence"], seen["other_rig"])
     verdict = _word(unexplained, faults)
     touched = _touched(lifecycle, by_errors, complete)
     bad = sum(unexplained.values())

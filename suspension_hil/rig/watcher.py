@@ -35,7 +35,7 @@ class BusWatcher(can.Listener):
         self.last_frame = time.monotonic()
         self.first_frame: float | None = None       # when the first node was heard
         self.status: dict[str, dict] = {}
-        self.codec = Codec.from_file(SUSPENSION_DBC)
+        self.codec = Codec.from_file(SUSPENSION_DBC, observer=True)
         self._sensor_id = self.codec.message("SensorFrame").frame_id
         self._command_id = self.codec.message("ForceCommand").frame_id
         self._commands = 0

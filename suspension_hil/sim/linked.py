@@ -34,6 +34,17 @@ from suspension_hil.sim.trace import Trace
 FAULT_SEED_OFFSET = 0xFA17        # the fault bus's seed is the run seed plus this
 
 
+def node_codec(scenario, node: str) -> Codec:
+    """Our contract's codec for `node` (PLANT or CONTROLLER); with a key file, every frame a
+    secured PDU, the node's trip started in its freshness store before any frame (can.secoc)."""
+    codec = Codec.from_file(SUSPENSION_DBC)
+    ring = scenario.link.keys
+    if ring is not None:
+        from suspension_hil.can.secoc import SecOC
+        codec.secure(SecOC.open(ring, scenario.link.store_dir, node, codec.db))
+    return codec
+
+
 def status_cycle_s(codec: Codec, name: str) -> float:
     return codec.message(name).cycle_time / 1000.0
 
@@ -45,7 +56,7 @@ def build_plant(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
     if scenario.link.map:
         return build_mapped_plant(scenario, bus, clock, frame_timestamps)
     from plant_rt.node import PlantNode
-    codec = Codec.from_file(SUSPENSION_DBC, scenario.link.key)
+    codec = node_codec(scenario, "PLANT")
     faults = None
     if scenario.faults:
         protected = [m.frame_id for m in codec.db.messages if codec.protected(m.name)]
@@ -85,7 +96,7 @@ def build_mapped_plant(scenario, bus, clock=time.perf_counter, frame_timestamps=
 
 def build_controller_node(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
     from controller_rt.node import ControllerNode
-    codec = Codec.from_file(SUSPENSION_DBC, scenario.link.key)
+    codec = node_codec(scenario, "CONTROLLER")
     period = 1.0 / scenario.controller.rate_hz
     listens = {"SensorFrame": period, "PlantStatus": status_cycle_s(codec, "PlantStatus")}
     if scenario.plant.preview.enabled:            # the plant sends a PreviewFrame every 4th cycle

@@ -83,7 +83,8 @@ def parse_log(path):
     frames = []
     for line in path.read_text().splitlines():
         _, _, frame = line.split()[:3]
-        fid, data = frame.split("#")
+        fid, data = frame.split("#", 1)
+        data = data[2:] if data.startswith("#") else data       # ID##<flags><data>: CAN FD
         frames.append((int(fid, 16), bytes.fromhex(data) if data != "R" else b""))
     return frames
 
