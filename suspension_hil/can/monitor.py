@@ -12,7 +12,9 @@ frame from the past), so that with a regular sender every fault lands in its own
 - out_of_order: a frame older than the last accepted one that had been counted lost
 - stale:        a frame older than the last accepted one that had arrived before (a replay)
 - bad_crc, bad_length, undecodable: failed the codec's checks
-- bad_mac:      the CRC checks, the SecOC MAC does not (forged, or a frame without a MAC)
+- bad_mac:      the CRC checks, the SecOC MAC does not (forged, or a frame without a MAC);
+                this and the next two are counted but spend no error budget: they are no
+                frame of the sender's
 - not_fresh:    the MAC checks under a spent freshness value (a replay, of this run or an
                 earlier one; can.secoc)
 - other_rig:    the MAC checks under a later trip than the sender's this run: another rig with
@@ -62,6 +64,9 @@ FAULT_COUNTS = ("lost", "duplicated", "frozen", "out_of_order", "stale", "bad_cr
 REFUSED = ("bad_crc", "bad_length", "undecodable", "bad_mac", "not_fresh", "other_rig")
 # a broken frame stands in for the one the sender sent; a replayed or another rig's comes on top
 STAND_INS = ("frozen", "bad_crc", "bad_length", "undecodable", "bad_mac")
+# what SecOC refuses is nobody's frame of this run: counted, never held against the sender's
+# stream (else anyone could take a message's validity away by sending it frames)
+UNAUTHENTIC = ("bad_mac", "not_fresh", "other_rig")
 _EARLY = 2.0                          # cycles a frame may come before its slot (jitter)
 _REMEMBERED = e2e.COUNTER_MODULO - 1   # how far back a late frame can be told from a replay
 E2E_BYTES = 2                          # CRC, then the counter (and an echo or flags) in byte 1
@@ -218,6 +223,9 @@ class MessageMonitor:
             self._missing.discard(index)
             self._recent.append((index, data))     # it came: a replay of it is stale
             self.counts["lost"] = max(self.counts["lost"] - 1, 0)
+        if kind in UNAUTHENTIC:
+            self.counts[kind] += 1
+            return
         self._fault(kind)
 
     def _book_new(self, counter: int | None, data: bytes, now: float, arrival: float,

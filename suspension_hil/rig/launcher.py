@@ -42,10 +42,12 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
     as JUnit XML there; `desk_logs`: the bus also in these files (canlog.DESK_FORMATS),
     relative ones inside the run folder; `external`: no controller node is started, the
     plant waits (`link.peer_timeout_s`) for any ECU that speaks the DBC on the bus."""
+    nodes = ("plant",) if external else NODES
+    scenario.link.check_stores(n.upper() for n in nodes)   # SecOC: no node starts on a lost one
     old = note_stop_signals()             # from here to the folder written: noted, not raised
     try:
         return _run(scenario, out, live, trace, viewer_url, log_level, STOPS, junit,
-                    tuple(out / p for p in desk_logs), ("plant",) if external else NODES)
+                    tuple(out / p for p in desk_logs), nodes)
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)

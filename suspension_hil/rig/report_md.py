@@ -117,7 +117,31 @@ def _verdict_md(m: dict) -> list[str]:
                   f"faults: {v['unexplained']}"
                   + (f"; control touched: {', '.join(v['control_touched'])}"
                      if v["control_touched"] else "") + ".", ""]
-    return lines
+    return lines + _secoc_md(m)
+
+
+def _secoc_md(m: dict) -> list[str]:
+    """What SecOC did: each node's trip, the trip it locked its peer on, what it refused."""
+    link = m.get("link") or {}
+    nodes = {n: (link.get(n) or {}) for n in ("plant", "controller")}
+    if not any(r.get("secoc") for r in nodes.values()):
+        return []
+    parts = []
+    for name, r in nodes.items():
+        sec = r.get("secoc")
+        if not sec:
+            continue
+        refused: dict[str, int] = {}
+        for msg, counts in (r.get("received") or {}).items():
+            for kind in ("bad_mac", "not_fresh", "other_rig"):
+                if isinstance(counts, dict) and counts.get(kind):
+                    refused[f"{msg} {kind}"] = counts[kind]
+        parts.append(f"{name} trip {sec['trip']}, peer locked on {sec['peer_trips'] or 'none'}, "
+                     f"refused {refused or 'none'}")
+    sec = next(r["secoc"] for r in nodes.values() if r.get("secoc"))
+    return [f"**SecOC:** every frame a {sec['frame_bytes']}-byte CAN FD secured PDU "
+            f"(AES-128-CMAC, {sec['mac_bits']}-bit MAC, key id {sec['key_id']}); "
+            + "; ".join(parts) + ".", ""]
 
 
 def _memory_md(m: dict) -> list[str]:

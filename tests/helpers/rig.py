@@ -64,8 +64,14 @@ def rig_running(out):
             tail = f.read().decode(errors="replace")
     except OSError:
         return False
-    return any(line.split()[2][:4] == "101#" and line.split()[2][13:14] == "2"
-               for line in tail.splitlines()[1:-1] if len(line.split()) >= 3)
+    return any(_payload(line.split()[2]).startswith("101#") and _payload(line.split()[2])[13:14]
+               == "2" for line in tail.splitlines()[1:-1] if len(line.split()) >= 3)
+
+
+def _payload(frame):
+    """ID#DATA of a candump frame, a CAN FD one's (ID##<flags>DATA) included."""
+    fid, _, data = frame.partition("#")
+    return f"{fid}#{data[2:] if data.startswith('#') else data}"
 
 
 def start_rig(tmp_path, duration, port=PORT, name="run", wait=True, extra=""):
