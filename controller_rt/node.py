@@ -75,6 +75,7 @@ class ControllerNode:
         self._last_echo = 0
         self._estimator_ready = False
         self.compromised = False                 # a second sender of a frame it receives seen
+        self._run_id = link_config.run_id         # this run's identity, in every command
         self._poll_s = timing.poll_us * 1e-6
         self._stop_requests: list[dict[str, Any]] = []   # the PlantStatus frames saying stopped, in a row
         self.stop_request: list[dict[str, Any]] | None = None   # those it stopped on
@@ -142,7 +143,13 @@ class ControllerNode:
     def _on_plant_status(self, frame: Decoded) -> None:
         """The contract's stop request: PlantMode = stopped in two accepted PlantStatus frames in
         a row (the plant sends three) while that message's monitor is valid; a single frame,
-        spoofed or not, stops nothing. The frames it stops on are kept in the report."""
+        spoofed or not, stops nothing. The frames it stops on are kept in the report. A plant
+        that found the link compromised (a second sender, another rig) says so; the controller
+        then holds its degraded state as well, as if it had found it itself."""
+        if frame.values["PlantLinkCompromised"] and not self.compromised:  # type: ignore[index]
+            self.compromised = True
+            self._enter_degraded(self.clock(), "the plant found the link compromised")
+            log.warning("controller: the plant found the link compromised; degraded for the rest")
         if frame.values["PlantMode"] != Mode.STOPPED:  # type: ignore[index]
             self._stop_requests.clear()
             return
@@ -266,7 +273,7 @@ class ControllerNode:
         self.clamped += clamped
         self.link.send("ForceCommand", {"Force": force, "CmdEchoCounter": self._last_echo,
                                         "CmdMode": int(self.mode), "CmdFlags": flags,
-                                        "CmdLaw": self.law_index})
+                                        "CmdLaw": self.law_index, "CmdRunId": self._run_id})
         return flags
 
     def _record(self, index: int, now: float, y: Any, step: ControlStep, flags: int,

@@ -79,6 +79,7 @@ class PlantNode(PlantRun):
         self._run_answered = False                 # a command came in the run (not the wait)
         self.fail_safe = False
         self.compromised = False                   # a second sender of a frame it receives
+        self._peer_compromised = False             # the controller said it found one
         self.saturated = False                     # the last applied force at the limit
         self.peer_seen = False                     # a ControllerStatus heard (informative)
         self.peer_answered = False                 # a command answered the latest wait frame
@@ -124,6 +125,7 @@ class PlantNode(PlantRun):
                 self._latencies += 1
         elif frame.name == "ControllerStatus":
             self.peer_seen = True
+            self._peer_compromised |= bool(frame.values["CtrlLinkCompromised"])  # type: ignore[index]
         return True
 
     def _on_wait_answer(self, frame: Decoded) -> None:
@@ -180,6 +182,13 @@ class PlantNode(PlantRun):
                 self.compromised = True
                 self.events.log.append((k, f"{m.foreign_word} of {name}: fail-safe held"))
                 log.warning("plant: %s of %s; fail-safe for the rest", m.foreign_word, name)
+                return
+        if self._peer_compromised:           # the controller found it: the same safe state
+            self.compromised = True
+            self.events.log.append((k, "the controller found the link compromised: fail-safe "
+                                       "held"))
+            log.warning("plant: the controller found the link compromised; fail-safe for the "
+                        "rest")
 
     def _judge_command(self, k: int, now: float) -> tuple[bool, bool]:
         """(the command is valid and applied, this cycle missed its deadline); engages or
@@ -196,8 +205,8 @@ class PlantNode(PlantRun):
                 self.events.log.append((k, "fail-safe released"))
             if k > 0 and self._command_echo != self._last_sensor_counter:
                 miss = True
-        elif self._ever_valid and not self.fail_safe:
-            self.fail_safe = True
+        elif (self._ever_valid or self.compromised) and not self.fail_safe:
+            self.fail_safe = True                  # compromised: safe even before a command
             self.events.fail_safe_engaged += 1
             self.events.log.append((k, "fail-safe engaged"))
         if self._ever_valid and not valid:

@@ -485,3 +485,45 @@ def test_an_unarmed_fault_bus_injects_nothing_until_its_run_starts():
     finally:
         tx.shutdown()
         rx.shutdown()
+
+
+@pytest.mark.parametrize("lag", [0.05, 0.3, 0.45, 0.55, 0.7, 0.95])
+def test_a_spoofer_trailing_the_genuine_frames_is_a_second_sender_by_its_second_frame(lag):
+    """A spoofer that sends the next counter `lag` cycles after each genuine frame (rather
+    than racing it): each genuine frame then repeats the counter the spoofer took, a new
+    payload a cycle after the spoofer's. Before, the monitor took that for a stuck counter
+    (`frozen`) for ever; the frame rate, twice one sender's, names the second sender."""
+    codec, spoofer = Codec.from_file(SUSPENSION_DBC), Codec.from_file(SUSPENSION_DBC)
+    rx_codec = Codec.from_file(SUSPENSION_DBC)
+    monitor = Receiver(rx_codec, {"ForceCommand": CYCLE}).monitors["ForceCommand"]
+    accepted_spoofs = 0
+    for k in range(40):
+        enc = codec.encode("ForceCommand", {"Force": 10.0 * k})
+        monitor.on_frame(rx_codec.decode(enc.frame_id, enc.data), enc.data, k * CYCLE)
+        if k >= 20 and not monitor.counts["second_sender"]:
+            spoofer._by_name["ForceCommand"].counter = codec._by_name["ForceCommand"].counter
+            fake = spoofer.encode("ForceCommand", {"Force": 3000.0})
+            t = (k + lag) * CYCLE
+            accepted_spoofs += monitor.on_frame(rx_codec.decode(fake.frame_id, fake.data),
+                                                fake.data, t)
+    assert monitor.counts["second_sender"] == 1, monitor.counts
+    assert accepted_spoofs <= 2, accepted_spoofs
+
+
+def test_a_stuck_counter_with_a_jittery_sender_is_frozen_never_a_second_sender():
+    """One sender whose counter sticks for 20 frames, its frames up to 0.45 cycle early or
+    late: one frame a cycle, so frozen frames, never a second sender (the fault campaign's
+    freeze_counter); 200 seeded episodes."""
+    rng = np.random.default_rng(11)
+    codec, rx_codec = Codec.from_file(SUSPENSION_DBC), Codec.from_file(SUSPENSION_DBC)
+    for episode in range(200):
+        monitor = Receiver(rx_codec, {"ForceCommand": CYCLE}).monitors["ForceCommand"]
+        for k in range(60):
+            stuck = 20 <= k < 40
+            if stuck:
+                codec._by_name["ForceCommand"].counter = 19 % 15      # stays at frame 19's
+            enc = codec.encode("ForceCommand", {"Force": 10.0 * k})
+            t = (k + rng.uniform(-0.45, 0.45) * (rng.random() < 0.05)) * CYCLE
+            monitor.on_frame(rx_codec.decode(enc.frame_id, enc.data), enc.data, t)
+        assert monitor.counts["second_sender"] == 0, (episode, monitor.counts)
+        assert monitor.counts["frozen"] >= 19

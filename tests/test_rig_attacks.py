@@ -13,11 +13,12 @@ import sys
 import time
 
 import can
+import numpy as np
 import pytest
 
 from suspension_hil.runtime.lifecycle import Mode
 from tests.helpers.rig import (PORT, Follower, codec, frame, metrics, node_pid,
-                               parse_log, rig, scenario_file, start_rig, wait_for)
+                               parse_log, rig, rig_running, scenario_file, start_rig, wait_for)
 
 pytestmark = pytest.mark.rig
 
@@ -117,8 +118,12 @@ def test_a_node_stopped_from_outside_fails_the_run_with_its_cycle(tmp_path):
 
 
 def test_a_second_rig_on_the_same_port_fails_both_runs_as_compromised(tmp_path):
-    """Two rigs started on one port: each node hears the other rig's frames of its messages,
-    sequences one sender cannot make, and both runs fail as compromised, exit 1."""
+    """Two rigs started on one port: each node hears the other rig's frames of its messages.
+    Each rig's commands carry its run identity (CmdRunId, from its launcher), so a plant takes
+    the other rig's commands for another rig's from the first one (or its controller finds a
+    second sender first and says so) and holds its fail-safe; its controller, told so in
+    PlantStatus, holds its degraded state; both runs fail as compromised, exit 1. (Before, the first rig's plant took 919 of the other
+    rig's commands with no safe state.)"""
     port = PORT + 63
     first, out1 = start_rig(tmp_path, 6, port=port, name="first", wait=False)
     second, out2 = start_rig(tmp_path, 6, port=port, name="second", wait=False)
@@ -127,6 +132,91 @@ def test_a_second_rig_on_the_same_port_fails_both_runs_as_compromised(tmp_path):
         m = metrics(out)
         assert m["link_verdict"]["verdict"] == "compromised: second sender", m["link_verdict"]
         assert proc.returncode == 1 and "Traceback" not in err
+        assert m["link"]["plant"]["received"]["ForceCommand"]["other_rig"] > 0
+        plant = json.loads((out / "plant.json").read_text())
+        caught = next(i for i, what in plant["events"] if what.endswith("fail-safe held"))
+        trace = np.load(out / "plant_trace.npz")
+        assert np.all(trace["fail_safe"][caught:] == 1) and np.all(trace["force_used"][caught:] == 0)
+        ctrl = json.loads((out / "controller.json").read_text())
+        assert any("compromised" in what or "another rig" in what or "second sender" in what
+                   for _, what in ctrl["events"]), ctrl["events"][-5:]
+
+
+def _counter(msg) -> int:
+    return msg.data[1] & 0x0F
+
+
+def _iso_c(tmp_path, port):
+    """4 s of ISO C with lqr-comfort: forces of a few hundred newtons, far from any limit."""
+    return scenario_file(tmp_path, port=port).write_text(f"""
+[run]
+duration_s = 4.0
+[plant]
+road = "iso8608:C"
+[controller]
+law = "lqr-comfort"
+[link.bus]
+port = {port}
+""") and tmp_path / "scenario.toml"
+
+
+def test_a_command_spoofer_trailing_the_controller_is_caught_by_its_second_frame(tmp_path):
+    """Right after each real command it hears, the spoofer sends a 3000 N command with the
+    next counter, its CRC right: the real command then repeats the spoofer's counter. Before,
+    the monitor took that for a stuck counter and all 200 spoofs acted; now the frame rate,
+    twice one sender's, names a second sender by the spoofer's second frame, and the plant
+    holds its fail-safe; at most two cycles took a spoofed force."""
+    port = PORT + 124
+
+    def answer(msg):
+        if msg.arbitration_id != 0x101 or msg.data[4] & 0x0F != int(Mode.ACTIVE):
+            return None
+        return frame("ForceCommand", {"Force": 3000.0, "CmdMode": int(Mode.ACTIVE),
+                                      "CmdEchoCounter": msg.data[1] >> 4},
+                     counter=(_counter(msg) + 1) % 15)
+    out = tmp_path / "run"
+    with Follower(port, out, answer, 200) as spoofer:
+        r, out = rig(tmp_path, "--scenario", str(_iso_c(tmp_path, port)), "--no-trace")
+    m = metrics(out)
+    counts = m["link"]["plant"]["received"]["ForceCommand"]
+    assert counts["second_sender"] >= 1 and spoofer.sent >= 2, (counts, spoofer.sent)
+    assert m["link_verdict"]["verdict"] == "compromised: second sender"
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    trace = np.load(out / "plant_trace.npz")
+    events = json.loads((out / "plant.json").read_text())["events"]
+    caught = next(i for i, what in events if what.startswith("second sender of ForceCommand"))
+    assert np.all(trace["fail_safe"][caught:] == 1) and np.all(trace["force_used"][caught:] == 0)
+    assert np.sum(np.abs(trace["force_used"]) > 2000.0) <= 2
+
+
+def test_a_sensor_spoofer_trailing_the_plant_is_caught_by_its_second_frame(tmp_path):
+    """The same trick on SensorFrame, impersonating the plant: 60 m/s² and 0.3 m travel right
+    after each real frame, with its next counter. Before, 200 fakes were taken and the wheel
+    saw 318 cycles at the force limit; now the controller names a second sender by the
+    spoofer's second frame and holds its degraded state, the plant (told in ControllerStatus)
+    its fail-safe, and at most two commands came from spoofed values."""
+    port = PORT + 125
+
+    def answer(msg):
+        if msg.arbitration_id != 0x100 or not rig_running(out):
+            return None
+        return frame("SensorFrame", {"BodyAcc": 60.0, "SuspTravel": 0.3, "TyreDefl": 0.0},
+                     counter=(_counter(msg) + 1) % 15)
+    out = tmp_path / "run"
+    with Follower(port, out, answer, 200) as spoofer:
+        r, out = rig(tmp_path, "--scenario", str(_iso_c(tmp_path, port)), "--no-trace")
+    m = metrics(out)
+    counts = m["link"]["controller"]["received"]["SensorFrame"]
+    assert counts["second_sender"] >= 1 and spoofer.sent >= 2, (counts, spoofer.sent)
+    assert r.returncode == 1 and m["link_verdict"]["verdict"] == "compromised: second sender"
+    ctrl = json.loads((out / "controller.json").read_text())
+    assert any(what.startswith("degraded: second sender of SensorFrame")
+               for _, what in ctrl["events"]), ctrl["events"][-5:]
+    plant = json.loads((out / "plant.json").read_text())
+    assert any("the controller found the link compromised" in what
+               for _, what in plant["events"]), plant["events"][-5:]
+    trace = np.load(out / "plant_trace.npz")
+    assert np.sum(np.abs(trace["force_used"]) > 2000.0) <= 2
 
 
 def _nodes_running(out) -> bool:

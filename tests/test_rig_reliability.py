@@ -197,7 +197,8 @@ def test_a_spoofed_stop_request_neither_stops_the_controller_nor_passes_unseen(t
 def test_a_replayed_log_of_an_earlier_run_is_caught_as_a_second_sender(tmp_path):
     """Every frame of a recorded run, CRCs and counters right, played into a new run at
     2000/s: payloads the monitors have never seen (older than their memory), yet sequences one
-    sender cannot produce."""
+    sender cannot produce; and the recorded commands carry the earlier run's identity
+    (CmdRunId), so the plant takes them for another rig's."""
     port = PORT + 25
     r, first = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=port)),
                    "--no-trace", name="recorded")
@@ -209,7 +210,7 @@ def test_a_replayed_log_of_an_earlier_run_is_caught_as_a_second_sender(tmp_path)
         r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=port)),
                      "--no-trace", "--duration", "8")
     m = metrics(out)
-    seen = {node: sum(c.get("second_sender", 0) for name, c in
+    seen = {node: sum(c.get("second_sender", 0) + c.get("other_rig", 0) for name, c in
                       m["link"][node]["received"].items() if name != "receiver")
             for node in ("plant", "controller")}
     assert seen["plant"] >= 1 and seen["controller"] >= 1, seen

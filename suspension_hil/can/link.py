@@ -25,10 +25,12 @@ RECEIVE_ERRORS = (can.CanError, ValueError, TypeError, KeyError)
 class Link:
     def __init__(self, bus: can.BusABC, codec: Codec, listens: dict[str, float],
                  monitor: MonitorConfig, frame_timestamps: bool = True,
-                 static_payload: tuple[str, ...] = ()):
+                 static_payload: tuple[str, ...] = (),
+                 identity: dict[str, tuple[str, int]] | None = None):
         self.bus = bus
         self.codec = codec
-        self.receiver = Receiver(self.codec, listens, monitor, frame_timestamps, static_payload)
+        self.receiver = Receiver(self.codec, listens, monitor, frame_timestamps, static_payload,
+                                 identity)
         self.sent: dict[str, int] = {}
         self._extended = {m.name: True for m in codec.db.messages if m.is_extended_frame}
         self.send_errors = 0

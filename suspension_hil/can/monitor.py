@@ -22,8 +22,11 @@ frame from the past), so that with a regular sender every fault lands in its own
 - timeouts:     no accepted frame for `timeout_cycles` cycles
 
 - second_sender:  what one sender cannot produce: two payloads with one counter within half a
-                cycle (someone sending with the sender's counter), or a payload accepted lately
-                coming back out of turn where it would pass as new (a replay)
+                cycle (someone sending with the sender's counter), twice within a counter
+                cycle a new payload with the last accepted counter while intact frames come
+                at twice the rate (a spoofer trailing the genuine frames: each genuine frame
+                then repeats the spoofer's counter), or a payload accepted lately coming back
+                out of turn where it would pass as new (a replay)
 
 A frozen or failed frame stands in for one the sender sent, so it is not counted as lost too.
 
@@ -125,6 +128,9 @@ class MessageMonitor:
         self._recent: deque[tuple[int, bytes]] = deque(maxlen=2 * _REMEMBERED)   # (index, payload) that came lately
         self._stand_ins = 0
         self._by_time = 0                        # lost frames the last accept added on time alone
+        self._seen_at = -float("inf")           # arrival of the last intact frame, of any kind
+        self._seen_gap = float("inf")           # ... and its spacing from the one before
+        self._suspect_at: int | None = None      # index where a repeat came at twice the rate
         self.losses: list[tuple[int, int, int, float]] = []            # first 64: (index, counter gap, lost, elapsed)
         self.interval = CycleStats(cycle_s)      # arrival intervals of accepted frames
         self._errors = 0
@@ -144,7 +150,7 @@ class MessageMonitor:
     @property
     def foreign_word(self) -> str:
         """What a node's event calls it."""
-        return "another rig's frames" if self.counts["other_rig"] else "a second sender"
+        return "another rig's frames" if self.counts["other_rig"] else "second sender"
 
     @property
     def index(self) -> int:
@@ -172,6 +178,9 @@ class MessageMonitor:
         self.counts["frames"] += 1
         self.poll(now)
         kind, gap, ahead = self._classify(frame, data, arrival)
+        if frame.status is DecodeStatus.OK:      # the spacing of intact frames, of any kind
+            self._seen_gap = arrival - self._seen_at
+            self._seen_at = arrival
         if kind != "new":
             self._book_fault(kind, self._index + (ahead or 0), data)
             return False
@@ -197,9 +206,10 @@ class MessageMonitor:
         """(kind, frames ahead) of an intact protected frame, from its counter gap, its
         payload and its arrival against the last accepted frame's."""
         repeat = data == self._last_data
-        if gap == 0 and not repeat and arrival - self._last_arrival < 0.5 * self.cycle_s:
-            # two payloads with one counter within half a cycle: no single sender does that
-            return "second_sender", 0
+        if gap == 0 and not repeat:
+            kind = self._two_senders(arrival)
+            if kind is not None:
+                return kind, 0
         # the same counter is a repeat, unless nothing came for about 15k cycles (a long loss)
         ahead = 0 if gap == 0 and (repeat or self._stand_ins) else self._frames_ahead(gap, arrival)
         if ahead < 0 and not self._seen_before(self._index + ahead, data):
@@ -214,9 +224,28 @@ class MessageMonitor:
             return "second_sender", ahead
         return "new", ahead
 
+    def _two_senders(self, arrival: float) -> str | None:
+        """What a new payload with the last accepted counter says of its senders:
+        "second_sender", "suspect" (once), or None (a stuck counter, one frame a cycle)."""
+        half = 0.5 * self.cycle_s
+        if arrival - self._last_arrival < half:
+            # two payloads with one counter within half a cycle: no single sender does that
+            return "second_sender"
+        if arrival - self._seen_at < half or self._seen_gap < half:
+            # two intact frames within half a cycle just before or here: a frame rate one
+            # sender does not reach (a spoofer trailing the genuine frames, or leading them by
+            # more than half a cycle); a stuck counter comes once a cycle. The second such
+            # repeat within a counter cycle names a second sender.
+            recent = self._suspect_at is not None \
+                and self._index - self._suspect_at <= e2e.COUNTER_MODULO
+            return "second_sender" if recent else "suspect"
+        return None
+
     def _book_fault(self, kind: str, index: int, data: bytes) -> None:
         """Count a frame that carries nothing new. A failed or frozen frame stands in for one
         the sender sent (not lost too); a late one fills the place counted lost."""
+        if kind == "suspect":                  # counted frozen until a second one comes
+            self._suspect_at, kind = index, "frozen"
         if kind in STAND_INS:
             self._stand_ins += 1
         elif kind == "out_of_order":
@@ -357,8 +386,12 @@ class Receiver:
 
     def __init__(self, codec: Codec, cycles_s: dict[str, float],
                  config: MonitorConfig = MonitorConfig(), frame_timestamps: bool = False,
-                 static_payload: tuple[str, ...] = ()):
+                 static_payload: tuple[str, ...] = (),
+                 identity: dict[str, tuple[str, int]] | None = None):
+        """`identity`: per message, the signal that carries the run's identity and its value;
+        a frame carrying another (not 0: no identity) is another rig's (`other_rig`)."""
         self.codec = codec
+        self.identity = {k: v for k, v in (identity or {}).items() if v[1]}
         self.frame_timestamps = frame_timestamps   # judge spacing by msg.timestamp
         self.monitors = {name: MessageMonitor(name, cycle, codec.protected(name), config,
                                               payload_varies=name not in static_payload)
@@ -386,6 +419,10 @@ class Receiver:
         if monitor is None:
             self.counts["unmonitored"] += 1
             return None
+        if frame.values is not None and frame.name in self.identity:
+            signal, run_id = self.identity[frame.name]
+            if int(frame.values.get(signal, 0)) not in (0, run_id):
+                frame = frame._replace(status=DecodeStatus.OTHER_RIG)
         arrival = msg.timestamp if self.frame_timestamps and msg.timestamp else None
         # a secured PDU is judged by its authentic part: the trailer changes every frame
         return frame if monitor.on_frame(frame, frame.data or data, now, arrival) else None

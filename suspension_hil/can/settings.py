@@ -105,6 +105,8 @@ class LinkConfig:
     secoc_store_dir: str | None = None       # the nodes' freshness stores (default: state dir)
     dbc: str | None = None                   # a user's contract, with `map`: the mapped plant
     map: str | None = None                   # the FMU-to-DBC mapping (suspension_hil.mapping)
+    run_id: int = 0                          # both nodes' run identity (CmdRunId); 0: none
+
 
     def __post_init__(self) -> None:
         require(self.nominal_bitrate > 0, "nominal_bitrate", self.nominal_bitrate, "must be > 0")
@@ -112,6 +114,8 @@ class LinkConfig:
         for name in ("peer_timeout_s", "lost_peer_s", "startup_timeout_s"):
             within(name, getattr(self, name), 0.0, 3600.0, "s", open_low=True)
         ring = load_keys(self.secoc_key_file)     # a bad key file is named before any run
+        require(isinstance(self.run_id, int) and 0 <= self.run_id <= 0xFFFF, "run_id",
+                self.run_id, "must be a whole number 0..65535 (0: no run identity)")
         require((self.dbc is None) == (self.map is None), "map", self.map,
                 "a user's contract needs both link.dbc and link.map (--dbc and --map)")
         if ring is not None:

@@ -10,7 +10,9 @@ recorded there as the interruption it is (exit 130); one after it changes nothin
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
+import secrets
 import signal
 import subprocess
 import sys
@@ -44,6 +46,9 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
     plant waits (`link.peer_timeout_s`) for any ECU that speaks the DBC on the bus."""
     nodes = ("plant",) if external else NODES
     scenario.link.check_stores(n.upper() for n in nodes)   # SecOC: no node starts on a lost one
+    if not scenario.link.run_id:          # both nodes' identity on the bus: another rig's differs
+        scenario = dataclasses.replace(scenario, link=dataclasses.replace(
+            scenario.link, run_id=1 + secrets.randbelow(0xFFFF)))
     old = note_stop_signals()             # from here to the folder written: noted, not raised
     try:
         return _run(scenario, out, live, trace, viewer_url, log_level, STOPS, junit,

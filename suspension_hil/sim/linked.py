@@ -65,7 +65,8 @@ def build_plant(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
     period = 1.0 / scenario.plant.rate_hz
     link = Link(bus, codec, {"ForceCommand": period,
                              "ControllerStatus": status_cycle_s(codec, "ControllerStatus")},
-                scenario.link.monitor, frame_timestamps, static_payload=("ControllerStatus",))
+                scenario.link.monitor, frame_timestamps, static_payload=("ControllerStatus",),
+                identity={"ForceCommand": ("CmdRunId", scenario.link.run_id)})
     node = PlantNode(scenario.plant, scenario.link, scenario.timing, link, scenario.run.seed,
                      scenario.steps, clock=clock, faults=faults)
     return node
