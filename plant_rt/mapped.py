@@ -28,7 +28,7 @@ from plant_rt.run import PlantRun
 from suspension_hil.can.faults import FaultBus
 from suspension_hil.can.link import Link
 from suspension_hil.fmu.model import FmuModel, FmuStepError
-from suspension_hil.fmu.native import NativeModel
+from plant_rt.native import NativeModel
 from suspension_hil.mapping import Mapping, convert
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig
 from suspension_hil.runtime.lifecycle import Mode, StopReason

@@ -431,10 +431,15 @@ def test_rig_benchmark_runs_the_floor_and_both_transports_interleaved(tmp_path):
     assert m["timing"]["plant_realtime"]["idle"]["mode"] == "poll"
     fmu = json.loads((Path(b["rig"]["hil_udp, FMU plant"][0]["folder"]) / "fmu.json").read_text())
     assert fmu["fmi_version"] == "2.0" and fmu["cycles"] == 2000
+    (run,) = b["rig"]["hil_udp, SecOC"]
+    m = json.loads((Path(run["folder"]) / "metrics.json").read_text())
+    assert m["link"]["plant"]["secoc"]["peer_trips"] and m["link_verdict"]["verdict"] != \
+        "compromised: second sender" and m["timing"]["plant_loop"]["cycles"] == 2000
     md = (tmp_path / "bench/rig_bench.md").read_text()
     for needle in ("ping-pong", "hil_udp", "udp_multicast", "controller CPU work p50 <= 80 us",
                    'idle = "shallow"', "CPUs halt when idle",
-                   "FMU plant: miss rate <= 2x the floor pair's"):
+                   "FMU plant: miss rate <= 2x the floor pair's",
+                   "SecOC: miss rate <= 2x the floor pair's"):
         assert needle in md, needle
 
 

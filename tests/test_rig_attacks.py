@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from suspension_hil.runtime.lifecycle import Mode
-from tests.helpers.rig import (PORT, Follower, codec, frame, metrics, node_pid,
-                               parse_log, rig, rig_running, scenario_file, start_rig, wait_for)
+from tests.helpers.rig import (PORT, Follower, codec, frame, iso_c_scenario, metrics, node_pid,
+                               parse_log, rig, scenario_file, start_rig, wait_for)
 
 pytestmark = pytest.mark.rig
 
@@ -146,18 +146,20 @@ def _counter(msg) -> int:
     return msg.data[1] & 0x0F
 
 
-def _iso_c(tmp_path, port):
-    """4 s of ISO C with lqr-comfort: forces of a few hundred newtons, far from any limit."""
-    return scenario_file(tmp_path, port=port).write_text(f"""
-[run]
-duration_s = 4.0
-[plant]
-road = "iso8608:C"
-[controller]
-law = "lqr-comfort"
-[link.bus]
-port = {port}
-""") and tmp_path / "scenario.toml"
+def _trailed(tmp_path, port, answer, node, message):
+    """4 s of ISO C with lqr-comfort (forces of a few hundred newtons, far from any limit)
+    with a spoofer answering what it hears; the run folder, after the spoofer's first two
+    frames were sent, its receiver's second sender counted and the run failed compromised."""
+    path = iso_c_scenario(tmp_path, port)
+    out = tmp_path / "run"
+    with Follower(port, out, answer, 200) as spoofer:
+        r, out = rig(tmp_path, "--scenario", str(path), "--no-trace")
+    m = metrics(out)
+    counts = m["link"][node]["received"][message]
+    assert counts["second_sender"] >= 1 and spoofer.sent >= 2, (counts, spoofer.sent)
+    assert m["link_verdict"]["verdict"] == "compromised: second sender"
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    return out
 
 
 def test_a_command_spoofer_trailing_the_controller_is_caught_by_its_second_frame(tmp_path):
@@ -174,14 +176,7 @@ def test_a_command_spoofer_trailing_the_controller_is_caught_by_its_second_frame
         return frame("ForceCommand", {"Force": 3000.0, "CmdMode": int(Mode.ACTIVE),
                                       "CmdEchoCounter": msg.data[1] >> 4},
                      counter=(_counter(msg) + 1) % 15)
-    out = tmp_path / "run"
-    with Follower(port, out, answer, 200) as spoofer:
-        r, out = rig(tmp_path, "--scenario", str(_iso_c(tmp_path, port)), "--no-trace")
-    m = metrics(out)
-    counts = m["link"]["plant"]["received"]["ForceCommand"]
-    assert counts["second_sender"] >= 1 and spoofer.sent >= 2, (counts, spoofer.sent)
-    assert m["link_verdict"]["verdict"] == "compromised: second sender"
-    assert r.returncode == 1 and "Traceback" not in r.stderr
+    out = _trailed(tmp_path, port, answer, "plant", "ForceCommand")
     trace = np.load(out / "plant_trace.npz")
     events = json.loads((out / "plant.json").read_text())["events"]
     caught = next(i for i, what in events if what.startswith("second sender of ForceCommand"))
@@ -198,17 +193,11 @@ def test_a_sensor_spoofer_trailing_the_plant_is_caught_by_its_second_frame(tmp_p
     port = PORT + 125
 
     def answer(msg):
-        if msg.arbitration_id != 0x100 or not rig_running(out):
+        if msg.arbitration_id != 0x100:
             return None
         return frame("SensorFrame", {"BodyAcc": 60.0, "SuspTravel": 0.3, "TyreDefl": 0.0},
                      counter=(_counter(msg) + 1) % 15)
-    out = tmp_path / "run"
-    with Follower(port, out, answer, 200) as spoofer:
-        r, out = rig(tmp_path, "--scenario", str(_iso_c(tmp_path, port)), "--no-trace")
-    m = metrics(out)
-    counts = m["link"]["controller"]["received"]["SensorFrame"]
-    assert counts["second_sender"] >= 1 and spoofer.sent >= 2, (counts, spoofer.sent)
-    assert r.returncode == 1 and m["link_verdict"]["verdict"] == "compromised: second sender"
+    out = _trailed(tmp_path, port, answer, "controller", "SensorFrame")
     ctrl = json.loads((out / "controller.json").read_text())
     assert any(what.startswith("degraded: second sender of SensorFrame")
                for _, what in ctrl["events"]), ctrl["events"][-5:]

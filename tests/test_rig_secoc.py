@@ -9,8 +9,8 @@ import subprocess
 import pytest
 
 from suspension_hil.can.secoc import init_stores, load_keys
-from tests.helpers.rig import (HIL, PORT, ROOT, Follower, metrics, parse_log, rig, scenario_file,
-                               start_rig)
+from tests.helpers.rig import (HIL, PORT, ROOT, Follower, iso_c_scenario, metrics, parse_log,
+                               rig, scenario_file, start_rig)
 
 pytestmark = pytest.mark.rig
 KEY = bytes(range(16))
@@ -139,3 +139,48 @@ def test_a_lost_freshness_store_stops_hil_rig_before_anything_starts(tmp_path, k
     assert r.returncode == 2 and "no freshness store for PLANT" in r.stderr, r.stderr
     assert "make a new key" in r.stderr and not out.exists()
     assert KEY.hex() not in r.stderr
+
+
+def test_forged_frames_on_every_message_never_act_and_spend_no_error_budget(tmp_path, keyed):
+    """A forger without the key answers every frame it hears with one of the same message:
+    the next counter, the CRC right, as a secured PDU with a made-up MAC, and as a plain
+    8-byte frame. Every one that reaches a node is `bad_mac`, on every message either node
+    receives; none acts, no monitor loses its validity, the run equals its `hil sim`, and the
+    verdict says the bus was disturbed."""
+    import can
+
+    from suspension_hil.can.codec import Codec
+    from suspension_hil.dbc import SUSPENSION_DBC
+    port = PORT + 126
+    forger = Codec.from_file(SUSPENSION_DBC, observer=True)
+    names = {m.frame_id: m.name for m in forger.db.messages}
+    sent = {}
+
+    def forge(msg):
+        name = names.get(msg.arbitration_id)
+        if name is None or len(msg.data) != 16:
+            return None
+        forger._by_name[name].counter = ((msg.data[1] & 0x0F) + 1) % 15
+        enc = forger.encode(name, {})
+        sent[name] = sent.get(name, 0) + 1
+        secured = bytes(enc.data) + msg.data[8:12] + bytes(4)   # its freshness, no MAC
+        return [can.Message(arbitration_id=enc.frame_id, data=secured, is_extended_id=False,
+                            is_fd=True, bitrate_switch=True),
+                can.Message(arbitration_id=enc.frame_id, data=enc.data, is_extended_id=False)]
+    path = iso_c_scenario(tmp_path, port, "lqr-preview", 3.0,
+                          keyed + "[plant.preview]\nenabled = true\n")
+    out = tmp_path / "run"
+    with Follower(port, out, forge, 3000):
+        r, out = rig(tmp_path, "--scenario", str(path), "--no-trace")
+    m = metrics(out)
+    assert r.returncode == 0, (m["failure"], r.stderr[-1500:])
+    received = {"plant": ("ForceCommand", "ControllerStatus"),
+                "controller": ("SensorFrame", "PreviewFrame", "VehicleSpeed", "PlantStatus")}
+    for node, messages in received.items():
+        peer = m["link"]["controller" if node == "plant" else "plant"]["sent"]
+        for message in messages:
+            c = _counts(m, node, message)
+            assert sent.get(message) and c["bad_mac"] > 0, (node, message, c, sent)
+            assert c["accepted"] <= peer[message] and not c["invalid_by_errors"], (message, c)
+    assert m["link_verdict"]["verdict"] == "disturbed by frames nobody injected"
+    assert max(abs(v) for v in m["rig_vs_sim"].values()) < 0.05, m["rig_vs_sim"]

@@ -298,3 +298,18 @@ def test_hil_secoc_init_makes_a_key_only_its_owner_reads_and_both_stores(tmp_pat
     assert key.read_text().strip() not in capsys.readouterr().out
     assert main(["secoc", "init", str(key), "--store-dir", str(tmp_path / "st")]) == 2
     assert "a freshness store exists" in capsys.readouterr().err
+
+
+def test_a_store_that_cannot_keep_a_lock_refuses_the_frame_and_says_why(keyed, monkeypatch):
+    """Inside the loop a store write that fails (a full disk, a lock the file system refuses)
+    must not kill the node: the frame that would lock the trip is refused and the report says
+    why; the next frame tries again."""
+    sender, receiver = codec_of(*keyed, "CONTROLLER"), codec_of(*keyed, "PLANT")
+
+    def broken(peer, trip):
+        raise ConfigError("link.secoc_store_dir", "x", "the freshness store cannot be updated")
+    monkeypatch.setattr(receiver.secoc.store, "lock_peer", broken)
+    assert receiver.decode(0x101, command(sender)).status is DecodeStatus.BAD_MAC
+    assert "cannot be updated" in receiver.secoc.report()["store_error"]
+    monkeypatch.undo()
+    assert receiver.decode(0x101, command(sender)).status is DecodeStatus.OK

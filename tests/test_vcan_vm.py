@@ -1,7 +1,8 @@
 """The real SocketCAN path, in the VM that tools/vcan-vm boots (this machine's kernel has no
 CAN): `hil rig` on socketcan/vcan0 with `candump -l vcan0` beside it; the FMU plant on a user's
 DBC (examples/fmu-plant) against the skyhook ECU on vcan0, its candump log decoded with that
-DBC and replayed into the plant on the host; and the transport contract suite on socketcan. The emulated machine is ~13x slower, so the rig runs at 50 Hz there; its
+DBC and replayed into the plant on the host; a SecOC rig on CAN FD secured PDUs; and the
+transport contract suite on socketcan. The emulated machine is ~13x slower, so the rig runs at 50 Hz there; its
 physics are still checked against `hil sim` at the same rate. Never skipped: when the VM cannot
 be set up, these tests fail with the tool's message."""
 import json
@@ -32,8 +33,11 @@ def vm(tmp_path_factory):
     # the emulated machine starts Python ~13x slower (more when the host is loaded): the nodes
     # get minutes to come up and meet, then run in real time; their emulated CPUs halt when
     # idle (an idle poller in the guest would keep a host core busy emulating it for nothing)
-    (share / "slow_start.toml").write_text("[link]\nstartup_timeout_s = 900\npeer_timeout_s = 300\n"
-                                           "[timing]\nidle = \"os\"\n")
+    slow = "startup_timeout_s = 900\npeer_timeout_s = 300\n"
+    (share / "slow_start.toml").write_text(f"[link]\n{slow}[timing]\nidle = \"os\"\n")
+    (share / "secoc.toml").write_text(f"[link]\n{slow}secoc_key_file = \"{share}/key.hex\"\n"
+                                      f"secoc_store_dir = \"{share}/stores\"\n"
+                                      "[timing]\nidle = \"os\"\n")
     # the example's FMU plant on chassis.dbc; its messages at the VM's 50 Hz, not the DBC's 1 ms
     fmu = build_fmu(quarter_car_spec(), share / "quarter_car.fmu", "2.0")
     (share / "map.toml").write_text(
@@ -65,6 +69,16 @@ candump -l vcan0 & CD=$!
     --controller external --no-trace --quiet --out rig > rig.out 2>&1
 echo $? > rig.status
 wait $ECU
+sleep 0.5; kill -INT $CD; wait $CD
+cd {share}
+phase secoc
+{hil} secoc init {share}/key.hex --store-dir {share}/stores > secoc.out 2>&1
+mkdir -p secoc; cd secoc
+candump -l vcan0 & CD=$!
+{hil} rig --scenario {share}/secoc.toml -i socketcan -c vcan0 --rate {RATE_HZ} \
+    --duration {DURATION_S} --controller lqr-comfort --road bump --no-trace --quiet \
+    --out rig > rig.out 2>&1
+echo $? > rig.status
 sleep 0.5; kill -INT $CD; wait $CD
 cd {ROOT}
 phase transport
@@ -120,6 +134,23 @@ def test_the_fmu_plant_on_a_users_dbc_runs_on_vcan0_against_an_ecu(vm):
                         str(rig / "rig/can.log"), "--tolerance", "0"], cwd=ROOT,
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_a_secoc_rig_runs_on_can_fd_secured_pdus_on_vcan0(vm):
+    """With a key the rig's frames are 16-byte CAN FD secured PDUs; vcan0 (MTU 72) carries them:
+    the run is clean, each node locked on the other's trip, candump logs only FD frames."""
+    folder = vm / "secoc"
+    assert (folder / "rig.status").read_text().strip() == "0", (folder / "rig.out").read_text()
+    m = json.loads((folder / "rig/metrics.json").read_text())
+    assert m["transport"] == {"interface": "socketcan", "channel": "vcan0", "fd": "True"}
+    assert m["link_verdict"]["verdict"] == "clean", m["link_verdict"]
+    plant, ctrl = m["link"]["plant"]["secoc"], m["link"]["controller"]["secoc"]
+    assert plant["peer_trips"] == {"CONTROLLER": ctrl["trip"]}
+    assert ctrl["peer_trips"] == {"PLANT": plant["trip"]}
+    (dump,) = folder.glob("candump-*.log")
+    frames = [line.split()[2] for line in dump.read_text().splitlines() if line.strip()]
+    assert len(frames) >= 2 * RATE_HZ * DURATION_S
+    assert all("##" in f and len(f.split("##")[1]) == 1 + 32 for f in frames), frames[:3]
 
 
 def test_the_vms_working_files_stay_out_of_git(vm):

@@ -3,8 +3,9 @@
 Each round runs, one after the other and with the rig's real-time settings: the cyclictest-like
 loop and the plain-UDP ping-pong pair (suspension_hil.bench.floor), then the rig on the lean
 `hil_udp` transport, on python-can's `udp_multicast`, and on `hil_udp` with the plant's quarter
-car as an FMU (its own export, FMI 2.0 co-simulation, built for the bench), and on `hil_udp` with
-the nodes' CPUs left to halt when idle (`timing.idle = "os"`, beside the default "poll"); the
+car as an FMU (its own export, FMI 2.0 co-simulation, built for the bench), on `hil_udp` with
+every frame a SecOC secured PDU (a key and freshness stores made for the bench), and on
+`hil_udp` with the nodes' CPUs left to halt when idle (`timing.idle = "os"`, beside the default "poll"); the
 cyclictest-like loop runs under each idle mode too. Rounds repeat (three by default), so
 a noisy minute of the machine hits every subject alike; the report gives the medians over the
 rounds and judges the targets against the floor measured in the same run.
@@ -24,6 +25,7 @@ from suspension_hil.runtime.record import write_json, write_text
 
 TRANSPORTS = ("hil_udp", "udp_multicast")
 FMU_SUBJECT = "hil_udp, FMU plant"
+SECOC_SUBJECT = "hil_udp, SecOC"
 IDLE_OS_SUBJECT = "hil_udp, CPUs halt when idle"
 TARGETS = {"miss_vs_floor": 2.0, "p99_vs_floor": 2.0, "p99_us": 500.0,
            "plant_cpu_work_us": 120.0, "controller_cpu_work_us": 80.0, "fmu_extra_cpu_us": 30.0}
@@ -56,13 +58,13 @@ def _floor(what: str, rate_hz: float, duration_s: float, port: int,
 
 
 def _rig(transport: str, rate_hz: float, duration_s: float, folder: Path, port: int,
-         fmu: Path | None = None, timing: dict | None = None) -> dict:
+         fmu: Path | None = None, timing: dict | None = None, link: dict | None = None) -> dict:
     from suspension_hil.rig.launcher import run_rig
     from suspension_hil.scenario import resolve
     plant = {"road": "iso8608:C", "rate_hz": rate_hz, **({"fmu": str(fmu)} if fmu else {})}
     scenario = resolve({"run": {"duration_s": duration_s}, "plant": plant,
                         "controller": {"law": "fapismc-designed", "rate_hz": rate_hz},
-                        "link": {"bus": {"interface": transport, "port": port}},
+                        "link": {"bus": {"interface": transport, "port": port}, **(link or {})},
                         **({"timing": timing} if timing else {})})
     code = run_rig(scenario, folder, live=False)
     m = json.loads((folder / "metrics.json").read_text())
@@ -80,6 +82,20 @@ def _rig(transport: str, rate_hz: float, duration_s: float, folder: Path, port: 
             "logger_cpu_us_per_frame": m["bus"]["logger"]["cpu_us_per_frame"],
             "rig_vs_sim_max": max((abs(v) for v in m.get("rig_vs_sim", {}).values()),
                                   default=None)}
+
+
+def _secoc_link(folder: Path) -> dict:
+    """A fresh key and both nodes' stores for the bench's SecOC rigs: their [link] lines."""
+    import shutil
+
+    from suspension_hil.can.secoc import init_stores, load_keys, make_key_file
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(parents=True)
+    make_key_file(folder / "key.hex")
+    ring = load_keys(str(folder / "key.hex"))
+    assert ring is not None
+    init_stores(ring, folder / "stores")
+    return {"secoc_key_file": str(folder / "key.hex"), "secoc_store_dir": str(folder / "stores")}
 
 
 def _median(runs: list[dict], *path: str):
@@ -103,9 +119,11 @@ def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, rounds: int = 3
                     "load_average_start": _load(),
                     "floor": {"cyclic": [], "pingpong": [],
                               "cyclic_by_idle": {m: [] for m in IDLE_MODES}},
-                    "rig": {t: [] for t in (*TRANSPORTS, FMU_SUBJECT, IDLE_OS_SUBJECT)}}
+                    "rig": {t: [] for t in (*TRANSPORTS, FMU_SUBJECT, SECOC_SUBJECT,
+                                            IDLE_OS_SUBJECT)}}
     from suspension_hil.fmu.build import build_fmu, quarter_car_spec
     fmu = build_fmu(quarter_car_spec(), out / "quarter_car.fmu", "2.0")
+    secoc = _secoc_link(out / "secoc")
     for i in range(rounds):
         print(f"bench --rig: round {i + 1}/{rounds} (load average {_load()})", flush=True)
         result["floor"]["cyclic"].append(_floor("cyclic", rate_hz, duration_s, port))
@@ -117,6 +135,8 @@ def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, rounds: int = 3
             result["rig"][t].append(_rig(t, rate_hz, duration_s, out / f"{t}-{i + 1}", port + 2))
         result["rig"][FMU_SUBJECT].append(_rig("hil_udp", rate_hz, duration_s,
                                                out / f"fmu-{i + 1}", port + 2, fmu))
+        result["rig"][SECOC_SUBJECT].append(_rig("hil_udp", rate_hz, duration_s,
+                                                 out / f"secoc-{i + 1}", port + 2, link=secoc))
         result["rig"][IDLE_OS_SUBJECT].append(_rig("hil_udp", rate_hz, duration_s,
                                                    out / f"idle-os-{i + 1}", port + 2,
                                                    timing={"idle": "os"}))
@@ -148,7 +168,7 @@ def summarise(r: dict) -> dict:
         rigs[t]["latency_p99_us"] = _median(runs, "latency_us", "p99")
         rigs[t]["rig_vs_sim_max"] = _median([x for x in runs if x["rig_vs_sim_max"] is not None],
                                             "rig_vs_sim_max")
-    lean, fmu = rigs["hil_udp"], rigs.get(FMU_SUBJECT)
+    lean, fmu, secoc = rigs["hil_udp"], rigs.get(FMU_SUBJECT), rigs.get(SECOC_SUBJECT)
     miss_floor = max(floor["pingpong_miss_rate"], 1.0 / (r["rate_hz"] * r["duration_s"]))
     targets = {
         "miss rate <= 2x the floor pair's": (lean["miss_rate"] <= TARGETS["miss_vs_floor"] * miss_floor),
@@ -163,6 +183,9 @@ def summarise(r: dict) -> dict:
             fmu["miss_rate"] <= TARGETS["miss_vs_floor"] * miss_floor)
         targets["FMU plant: CPU work p50 <= the native plant's + 30 us"] = (
             fmu["plant_cpu_work_us"] <= lean["plant_cpu_work_us"] + TARGETS["fmu_extra_cpu_us"])
+    if secoc:
+        targets["SecOC: miss rate <= 2x the floor pair's"] = (
+            secoc["miss_rate"] <= TARGETS["miss_vs_floor"] * miss_floor)
     return {"floor": floor, "rig": rigs, "targets": targets}
 
 
@@ -198,7 +221,7 @@ def report(r: dict) -> str:
                      f"{_f(g['plant_cpu_wait_us'])} | {_f(g['controller_cpu_work_us'])} / "
                      f"{_f(g['controller_cpu_per_frame_us'])} | {_f(g['logger_cpu_us_per_frame'])} | "
                      f"{_f(100 * g['rig_vs_sim_max'] if g['rig_vs_sim_max'] == g['rig_vs_sim_max'] else None)} % |")
-    lines += ["", "| target (hil_udp; the FMU plant's beside the native one) | reached |",
+    lines += ["", "| target (hil_udp; the FMU plant's and SecOC's beside the plain rig's) | reached |",
               "|---|---|"]
     lines += [f"| {name} | {'yes' if ok else '**no**'} |" for name, ok in s["targets"].items()]
     return "\n".join(lines) + "\n"

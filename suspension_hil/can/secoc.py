@@ -203,12 +203,16 @@ class FreshnessStore:
 
     def _update(self, change: Any) -> dict[str, Any]:
         """Read, change and write back under an exclusive lock (two rigs may share a store)."""
-        with open(self.path.with_suffix(".lock"), "a") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            body = self.read()
-            change(body)
-            self._write(body)
-            return body
+        try:
+            with open(self.path.with_suffix(".lock"), "a") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX)
+                body = self.read()
+                change(body)
+                self._write(body)
+                return body
+        except OSError as err:
+            raise ConfigError("link.secoc_store_dir", str(self.path),
+                              f"the freshness store cannot be updated ({err})") from None
 
     def create(self) -> None:
         if self.path.exists():
@@ -281,6 +285,7 @@ class SecOC:
         self._sent: dict[int, int] = {}           # frame ID -> count of the next frame
         self._accepted: dict[int, int] = {}       # frame ID -> count last accepted
         self.locked: dict[str, int] = {}          # peer -> trip locked this run (for reports)
+        self.store_error: str | None = None       # a lock the store could not keep
 
     @classmethod
     def open(cls, ring: KeyRing, store_dir: str | Path, node: str, codec_db: Any) -> "SecOC":
@@ -336,7 +341,11 @@ class SecOC:
         for count in self._counts(frame_id, count_low):
             if self._fits(frame_id, authentic, trip, count, mac):
                 name = self._frames[frame_id][2]
-                self.store.lock_peer(name, trip)        # on disk before the frame is taken
+                try:
+                    self.store.lock_peer(name, trip)    # on disk before the frame is taken
+                except ConfigError as err:              # in the loop: refused, and said
+                    self.store_error = str(err)
+                    return "bad_mac"
                 peer.trip, self.locked[name] = trip, trip
                 self._accepted[frame_id] = count
                 return "ok"
@@ -364,4 +373,4 @@ class SecOC:
         """What a run folder says of SecOC: the store, this node's trip, the peers' locked."""
         return {"store": str(self.store.path), "key_id": self.ring.key_id, "trip": self.trip,
                 "peer_trips": dict(self.locked), "mac_bits": 8 * MAC_BYTES,
-                "frame_bytes": SECURED_BYTES}
+                "frame_bytes": SECURED_BYTES, "store_error": self.store_error}

@@ -34,6 +34,22 @@ port = {port}
     return path
 
 
+def iso_c_scenario(tmp_path, port, law="lqr-comfort", duration=4.0, extra=""):
+    """ISO C with a law whose forces stay far from any limit (a spoofed force stands out)."""
+    path = tmp_path / "scenario.toml"
+    path.write_text(f"""
+[run]
+duration_s = {duration}
+[plant]
+road = "iso8608:C"
+[controller]
+law = "{law}"
+[link.bus]
+port = {port}
+{extra}""")
+    return path
+
+
 def rig(tmp_path, *args, name="run", timeout=180, **popen):
     out = tmp_path / name
     r = subprocess.run(HIL + ["rig", "--quiet", "--out", str(out), *args], cwd=ROOT,
