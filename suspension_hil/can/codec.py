@@ -175,10 +175,10 @@ class Codec:
         """The E2E counter of a protected frame whose length and CRC are right, else None (a
         cheap look for whoever needs only the sequence, not the values)."""
         m = self._by_id.get((frame_id, extended))
-        if m is None or not m.protected:
-            return None
-        data, wrong = self._authentic(m, data) if self.secoc is None else (data, None)
-        if wrong is not None or len(data) != m.msg.length or not e2e.check(data, frame_id):
+        if m is None or not m.protected or self.secoc is not None:
+            return None                  # a node's codec judges its frames whole, in decode
+        data, wrong = self._authentic(m, data)
+        if wrong is not None or not e2e.check(data, frame_id):
             return None
         return e2e.counter_of(data)
 
