@@ -135,6 +135,7 @@ class _ThirdParty:
         self.bus = open_bus(BusConfig("hil_udp", port=port, sender="tool"))
         self.port, self.out = port, out
         self.sent = 0
+        self.done = threading.Event()            # the rig has ended: stop, whatever is left
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self):
@@ -145,6 +146,7 @@ class _ThirdParty:
         return self
 
     def __exit__(self, *exc):
+        self.done.set()
         self.thread.join(120)
         self.bus.shutdown()
 
@@ -187,7 +189,7 @@ class Follower(_ThirdParty):
         while self.bus.recv(0) is not None:        # what came before: it follows from now on
             pass
         end = time.monotonic() + 30
-        while self.sent < self.count and time.monotonic() < end:
+        while self.sent < self.count and time.monotonic() < end and not self.done.is_set():
             msg = self.bus.recv(0.1)
             spoof = self.answer(msg) if msg is not None else None
             if spoof is not None:
