@@ -132,6 +132,8 @@ class _ThirdParty:
 
     def __init__(self, port, out):
         from suspension_hil.can.bus import BusConfig, open_bus
+        codec()         # loaded now (0.6 s here): a first answer that waited on it came late,
+        #                 and the backlog went out as a burst no attacker means to send
         self.bus = open_bus(BusConfig("hil_udp", port=port, sender="tool"))
         self.port, self.out = port, out
         self.sent = 0
