@@ -75,6 +75,7 @@ class ControllerNode:
         self._last_echo = 0
         self._estimator_ready = False
         self.compromised = False                 # a second sender of a frame it receives seen
+        self._saw_foreign = False                # ... by its own monitors (not the plant's word)
         self._run_id = link_config.run_id         # this run's identity, in every command
         self._poll_s = timing.poll_us * 1e-6
         self._stop_requests: list[dict[str, Any]] = []   # the PlantStatus frames saying stopped, in a row
@@ -129,13 +130,18 @@ class ControllerNode:
 
     def _check_second_sender(self, now: float) -> None:
         """A second sender of anything the controller receives: degraded for the rest of the run
-        (zero force), and CtrlLinkCompromised says so on the bus."""
-        if self.compromised:
+        (zero force), and CtrlLinkCompromised says so on the bus. What it saw itself is said
+        even when the plant said it first."""
+        if self._saw_foreign:
             return
         for name, monitor in self.link.receiver.monitors.items():
             if monitor.foreign:
-                self.compromised = True
-                self._enter_degraded(now, f"{monitor.foreign_word} of {name}")
+                self._saw_foreign = True
+                if self.compromised:          # degraded already, on the plant's word
+                    self.events.append((self._last_index, f"{monitor.foreign_word} of {name}"))
+                else:
+                    self.compromised = True
+                    self._enter_degraded(now, f"{monitor.foreign_word} of {name}")
                 log.warning("controller: %s of %s; degraded for the rest", monitor.foreign_word,
                             name)
                 return

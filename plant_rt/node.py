@@ -80,6 +80,7 @@ class PlantNode(PlantRun):
         self.fail_safe = False
         self.compromised = False                   # a second sender of a frame it receives
         self._peer_compromised = False             # the controller said it found one
+        self._saw_foreign = False                  # ... and the plant's own monitors did
         self.saturated = False                     # the last applied force at the limit
         self.peer_seen = False                     # a ControllerStatus heard (informative)
         self.peer_answered = False                 # a command answered the latest wait frame
@@ -156,7 +157,7 @@ class PlantNode(PlantRun):
     # one cycle -------------------------------------------------------------------------
     def cycle(self, k: int, _due: float = 0.0) -> None:
         now = self.clock()
-        if not self.compromised:
+        if not self._saw_foreign:
             self._check_senders(k)
         valid, miss = self._judge_command(k, now)
         self.events.deadline_misses += miss
@@ -176,14 +177,14 @@ class PlantNode(PlantRun):
 
     def _check_senders(self, k: int) -> None:
         """A second sender on any message the plant receives holds the fail-safe for the rest
-        of the run."""
+        of the run. What the plant saw itself is said even when the controller said it first."""
         for name, m in self._monitors:
             if m.foreign:
-                self.compromised = True
+                self.compromised = self._saw_foreign = True
                 self.events.log.append((k, f"{m.foreign_word} of {name}: fail-safe held"))
                 log.warning("plant: %s of %s; fail-safe for the rest", m.foreign_word, name)
                 return
-        if self._peer_compromised:           # the controller found it: the same safe state
+        if self._peer_compromised and not self.compromised:   # the controller found it first
             self.compromised = True
             self.events.log.append((k, "the controller found the link compromised: fail-safe "
                                        "held"))

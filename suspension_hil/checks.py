@@ -88,8 +88,28 @@ def parse_checks(entries: Iterable[Mapping[str, Any]], where: str = "checks") ->
     return checks
 
 
+@dataclass(frozen=True)
+class CheckResult:
+    """One check's result: the value measured (None: not measured) and its state (PASS, FAIL,
+    NOT_MEASURED, OFFLINE)."""
+    name: str
+    quantity: str
+    op: str
+    threshold: float
+    measured: Any
+    state: str
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> CheckResult:
+        return cls(d["name"], d["quantity"], d["op"], d["threshold"], d["measured"], d["state"])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "quantity": self.quantity, "op": self.op,
+                "threshold": self.threshold, "measured": self.measured, "state": self.state}
+
+
 def evaluate(checks: Iterable[Check], metrics: Mapping[str, float],
-             rig: Mapping[str, float] | None = None) -> list[dict[str, Any]]:
+             rig: Mapping[str, float] | None = None) -> list[CheckResult]:
     """One result per check: its measured value (None: not measured) and its state. `rig`
     None: an offline run, where the rig's quantities do not exist."""
     results = []
@@ -104,41 +124,40 @@ def evaluate(checks: Iterable[Check], metrics: Mapping[str, float],
             state = NOT_MEASURED
         else:
             state = PASS if OPS[c.op](measured, c.value) else FAIL
-        results.append({"name": c.label, "quantity": c.quantity, "op": c.op,
-                        "threshold": c.value, "measured": measured, "state": state})
+        results.append(CheckResult(c.label, c.quantity, c.op, c.value, measured, state))
     return results
 
 
-def failed(results: Iterable[dict[str, Any]]) -> list[str]:
-    return [r["name"] for r in results if r["state"] in (FAIL, NOT_MEASURED)]
+def failed(results: Iterable[CheckResult]) -> list[str]:
+    return [r.name for r in results if r.state in (FAIL, NOT_MEASURED)]
 
 
-def table_md(results: list[dict[str, Any]]) -> list[str]:
+def table_md(results: list[CheckResult]) -> list[str]:
     if not results:
         return []
     lines = ["| check | measured | verdict |", "|---|---|---|"]
     for r in results:
-        m = r["measured"]
+        m = r.measured
         shown = "—" if m is None else (f"{m:.4g}" if isinstance(m, float) else str(m))
-        lines.append(f"| {r['name']} | {shown} | {r['state']} |")
+        lines.append(f"| {r.name} | {shown} | {r.state} |")
     return lines + [""]
 
 
-def write_junit(path: Path, suite: str, results: list[dict[str, Any]]) -> Path:
+def write_junit(path: Path, suite: str, results: list[CheckResult]) -> Path:
     """JUnit XML, one test case per check, as CI systems read it."""
     from suspension_hil.runtime.record import write_text
     bad = failed(results)
-    skipped = sum(r["state"] == OFFLINE for r in results)
+    skipped = sum(r.state == OFFLINE for r in results)
     root = ET.Element("testsuite", name=suite, tests=str(len(results)), failures=str(len(bad)),
                       errors="0", skipped=str(skipped))
     for r in results:
-        case = ET.SubElement(root, "testcase", classname=suite, name=r["name"])
-        if r["state"] == OFFLINE:
-            ET.SubElement(case, "skipped", message=r["state"])
-        elif r["state"] != PASS:
-            ET.SubElement(case, "failure", type=r["state"].replace(" ", "_"),
-                          message=f"{r['quantity']} = {r['measured']} (needs {r['op']} "
-                                  f"{r['threshold']:g})")
+        case = ET.SubElement(root, "testcase", classname=suite, name=r.name)
+        if r.state == OFFLINE:
+            ET.SubElement(case, "skipped", message=r.state)
+        elif r.state != PASS:
+            ET.SubElement(case, "failure", type=r.state.replace(" ", "_"),
+                          message=f"{r.quantity} = {r.measured} (needs {r.op} "
+                                  f"{r.threshold:g})")
     ET.indent(root)
     return write_text(Path(path), ET.tostring(root, encoding="unicode", xml_declaration=True)
                       + "\n")

@@ -13,7 +13,8 @@ entry point, so installing suspension-hil is all it takes):
 
 `hil_sim(scenario, *options)` runs `hil sim` offline (the lockstep simulation) and `hil_rig(scenario,
 *options)` runs `hil rig` in real time, each as the command line does, in a run folder under
-the test's tmp_path; both return a `HilRun`: the exit code, metrics.json, the folder, stderr.
+the test's tmp_path; both return a `HilRun`: the exit code, metrics.json, the folder, stderr,
+and for a rig run `run.outcome`, metrics.json as the typed outcome the launcher built.
 A rig gets a bus port of its own (`--hil-port`, default from the pytest process id), so
 parallel test runs never share a bus; `--hil-timeout` bounds each run's wall time.
 """
@@ -49,6 +50,13 @@ class HilRun:
     @property
     def checks(self) -> list:
         return self.metrics.get("checks") or []
+
+    @property
+    def outcome(self):
+        """A rig run's metrics.json typed (suspension_hil.rig.outcome.RigOutcome: `.timing`,
+        `.link_verdict.verdict`, `.checks[0].state`, ...); None for `hil sim`."""
+        from suspension_hil.rig.outcome import RigOutcome
+        return RigOutcome.from_dict(self.metrics) if "exit_codes" in self.metrics else None
 
 
 def pytest_addoption(parser):

@@ -48,10 +48,10 @@ def test_evaluate_passes_fails_and_says_what_it_could_not_measure():
                 {"quantity": "recovery_cycles", "op": "<=", "value": 3})
     metrics = {"body_acc_wk_rms": 0.5, "force_peak": 300.0}
     rig = evaluate(cs, metrics, {"miss_rate": 0.01})
-    assert [r["state"] for r in rig] == ["pass", "fail", "pass", "not measured"]
+    assert [r.state for r in rig] == ["pass", "fail", "pass", "not measured"]
     assert failed(rig) == ["metrics.force_peak < 100", "recovery_cycles <= 3"]
     offline = evaluate(cs, metrics)
-    assert [r["state"] for r in offline] == ["pass", "fail", "not applicable offline",
+    assert [r.state for r in offline] == ["pass", "fail", "not applicable offline",
                                             "not applicable offline"]
     assert failed(offline) == ["metrics.force_peak < 100"]
 

@@ -296,6 +296,7 @@ def test_validity_taken_by_losses_only_the_clock_suggests_is_the_machines_not_th
     frames and the validity they take away are counted by time, and the verdict does not hold
     them against the link. Six lost frames the counter proves (a timeout long enough not to
     fire first) spend the budget by errors."""
+    from suspension_hil.rig.outcome import ControllerLife, Lifecycle, Link, PlantLife
     from suspension_hil.rig.verdict import link_verdict
     codec = Codec.from_file(SUSPENSION_DBC)
     frames = [codec.encode("SensorFrame", {"SuspTravel": 1e-5 * k}).data for k in range(40)]
@@ -312,15 +313,15 @@ def test_validity_taken_by_losses_only_the_clock_suggests_is_the_machines_not_th
     jumped = run({k: (k + 16 * (k >= 20)) * CYCLE for k in range(40)})
     assert jumped["lost"] == jumped["lost_by_time"] == 15 and jumped["stalls_reverted"] == 0
     assert jumped["invalid_by_time"] == 1 and jumped["invalid_by_errors"] == 0
-    lifecycle = {"controller": {"degraded_entered": 1}}
+    lifecycle = Lifecycle(PlantLife(), ControllerLife(degraded_entered=1))
     link = {"controller": {"received": {"SensorFrame": jumped, "receiver": {"unknown_id": 9}}}}
-    v = link_verdict(link, {}, lifecycle, complete=True)
-    assert v["seen"]["invalid_by_time"] == 1 and v["control_touched"] == [] and not v["failure"]
+    v = link_verdict(Link.from_dict(link), {}, lifecycle, complete=True)
+    assert v.seen["invalid_by_time"] == 1 and v.control_touched == [] and not v.failure
     burst = run({k: k * CYCLE for k in range(40) if not 20 <= k < 26})
     assert burst["lost"] == 6 and burst["lost_by_time"] == 0
     assert burst["invalid_by_errors"] == 1 and burst["invalid_by_time"] == 0
     link["controller"]["received"]["SensorFrame"] = burst
-    assert link_verdict(link, {}, lifecycle, complete=True)["control_touched"]
+    assert link_verdict(Link.from_dict(link), {}, lifecycle, complete=True).control_touched
 
 
 def test_a_sender_catching_up_after_a_stall_takes_the_loss_back():
@@ -452,6 +453,7 @@ def test_the_bus_watcher_knows_when_the_plant_has_stopped():
 def test_the_verdict_holds_against_the_link_only_what_its_frames_did():
     """Stray frames beside a degradation that a timeout caused (a stalled machine) are a
     disturbance that did not touch control; the same with the error budget tripped fail."""
+    from suspension_hil.rig.outcome import ControllerLife, Lifecycle, Link, PlantLife
     from suspension_hil.rig.verdict import link_verdict
 
     def link(by_errors):
@@ -459,13 +461,13 @@ def test_the_verdict_holds_against_the_link_only_what_its_frames_did():
                   "invalid_by_errors": by_errors}
         return {"plant": {"received": {"receiver": {"unknown_id": 6}}},
                 "controller": {"received": {"SensorFrame": sensor}}}
-    lifecycle = {"plant": {"fail_safe_engaged": 1}, "controller": {"degraded_entered": 1}}
-    stalled = link_verdict(link(0), {}, lifecycle, complete=True)
-    assert stalled["verdict"] == "disturbed by frames nobody injected"
-    assert stalled["control_touched"] == [] and stalled["failure"] is None
-    tripped = link_verdict(link(1), {}, lifecycle, complete=True)
-    assert tripped["control_touched"] == ["the controller degraded"]
-    assert tripped["failure"] == "link disturbed by frames nobody injected and the controller degraded"
+    lifecycle = Lifecycle(PlantLife(fail_safe_engaged=1), ControllerLife(degraded_entered=1))
+    stalled = link_verdict(Link.from_dict(link(0)), {}, lifecycle, complete=True)
+    assert stalled.verdict == "disturbed by frames nobody injected"
+    assert stalled.control_touched == [] and stalled.failure is None
+    tripped = link_verdict(Link.from_dict(link(1)), {}, lifecycle, complete=True)
+    assert tripped.control_touched == ["the controller degraded"]
+    assert tripped.failure == "link disturbed by frames nobody injected and the controller degraded"
 
 
 def test_an_unarmed_fault_bus_injects_nothing_until_its_run_starts():

@@ -47,7 +47,7 @@ def test_a_keyed_rig_runs_clean_on_secured_pdus_and_replays_exactly(tmp_path, ke
     assert "**SecOC:** every frame a 16-byte CAN FD secured PDU" in (out / "report.md").read_text()
     replay = subprocess.run(HIL + ["replay", str(out / "can.log"), "--tolerance", "0"],
                             cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert replay.returncode == 0, replay.stderr[-2000:]
+    assert replay.returncode == 0, (replay.stdout[-2000:], replay.stderr[-2000:])
     assert "recorded commands identical" in replay.stdout and "SecOC run" in replay.stderr
 
 

@@ -21,7 +21,8 @@ import time
 from pathlib import Path
 
 from suspension_hil.runtime.realtime import IDLE_MODES
-from suspension_hil.runtime.record import write_json, write_text
+from suspension_hil.rig.outcome import RigOutcome
+from suspension_hil.runtime.record import plain, write_json, write_text
 
 TRANSPORTS = ("hil_udp", "udp_multicast")
 FMU_SUBJECT = "hil_udp, FMU plant"
@@ -67,20 +68,20 @@ def _rig(transport: str, rate_hz: float, duration_s: float, folder: Path, port: 
                         "link": {"bus": {"interface": transport, "port": port}, **(link or {})},
                         **({"timing": timing} if timing else {})})
     code = run_rig(scenario, folder, live=False)
-    m = json.loads((folder / "metrics.json").read_text())
-    t = m["timing"]
-    cycles = max(t["plant_loop"]["cycles"], 1)
-    cpu = t["cpu_us"]
-    return {"exit_code": code, "folder": str(folder), "cycles": cycles,
-            "miss_rate": t["plant_deadline_misses"] / cycles,
-            "latency_us": t["sensor_to_command_us"],
-            "plant_lateness_us": t["plant_loop"]["lateness_us"],
+    o = RigOutcome.from_dict(json.loads((folder / "metrics.json").read_text()))
+    t = o.timing
+    assert t is not None, f"the rig in {folder} left no timing: {o.failure}"
+    cpu = t.cpu_us or {}
+    return {"exit_code": code, "folder": str(folder), "cycles": max(t.cycles, 1),
+            "miss_rate": t.miss_rate or 0.0,
+            "latency_us": plain(t.sensor_to_command_us),
+            "plant_lateness_us": t.plant_loop["lateness_us"],
             "plant_cpu_work_us": cpu["plant"]["work"]["p50"],
             "plant_cpu_wait_us": cpu["plant"]["wait"]["p50"],
             "controller_cpu_work_us": cpu["controller"]["work"]["p50"],
             "controller_cpu_per_frame_us": cpu["controller"]["total_per_frame_mean"],
-            "logger_cpu_us_per_frame": m["bus"]["logger"]["cpu_us_per_frame"],
-            "rig_vs_sim_max": max((abs(v) for v in m.get("rig_vs_sim", {}).values()),
+            "logger_cpu_us_per_frame": o.bus["logger"]["cpu_us_per_frame"],
+            "rig_vs_sim_max": max((abs(v) for v in (o.rig_vs_sim or {}).values()),
                                   default=None)}
 
 

@@ -17,7 +17,9 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import IO, Any
 
 from suspension_hil.can.bus import LEAN, open_bus, resolve as resolve_bus
 from suspension_hil.rig.canlog import CanLog
@@ -25,6 +27,7 @@ from suspension_hil.rig.memory import MemorySampler
 from suspension_hil.rig.runfolder import write_scenario
 from suspension_hil.rig.watcher import BusWatcher
 from suspension_hil.runtime.lifecycle import EXIT_INTERRUPTED, STOPS, note_stop_signals
+from suspension_hil.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +37,22 @@ HANG_S = 5.0                        # no frame on the bus this long while runnin
 LOG_BUFFER_BYTES = 8 << 20          # the CAN log's receive buffer per socket
 
 
-def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
+@dataclass(frozen=True)
+class RigRun:
+    """One `hil rig` run as asked for: the scenario, the folder and the launcher's options."""
+    scenario: Scenario
+    out: Path
+    nodes: tuple[str, ...]
+    live: bool = True
+    trace: bool = True
+    viewer_url: str | None = None
+    log_level: str = "WARNING"
+    junit: Path | None = None
+    desk_logs: tuple[Path, ...] = ()
+    stops: list[str] = dataclasses.field(default_factory=list)   # signals noted, not raised
+
+
+def run_rig(scenario: Scenario, out: Path, live: bool = True, trace: bool = True,
             viewer_url: str | None = None, log_level: str = "WARNING",
             junit: Path | None = None, desk_logs: tuple[Path, ...] = (),
             external: bool = False) -> int:
@@ -51,16 +69,16 @@ def run_rig(scenario, out: Path, live: bool = True, trace: bool = True,
             scenario.link, run_id=1 + secrets.randbelow(0xFFFF)))
     old = note_stop_signals()             # from here to the folder written: noted, not raised
     try:
-        return _run(scenario, out, live, trace, viewer_url, log_level, STOPS, junit,
-                    tuple(out / p for p in desk_logs), nodes)
+        return _run(RigRun(scenario, out, nodes, live, trace, viewer_url, log_level, junit,
+                           tuple(out / p for p in desk_logs), STOPS))
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
 
 
-def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
-         desk_logs, nodes) -> int:
+def _run(run: RigRun) -> int:
     """Start, supervise, stop, then the post-run steps: the folder whatever ended the run."""
+    scenario, out = run.scenario, run.out
     out.mkdir(parents=True, exist_ok=True)
     bus_kwargs = resolve_bus(scenario.link.bus)        # a bad transport fails before any start
     scenario_file = write_scenario(out, scenario.to_dict())
@@ -70,54 +88,53 @@ def _run(scenario, out, live, trace, viewer_url, log_level, interrupted, junit,
     # the log's channel is the logger's own: the SocketCAN device, else can0 for canplayer
     channel = bus_kwargs["channel"] if bus_kwargs["interface"] == "socketcan" else "can0"
     watcher = BusWatcher(scenario.plant.rate_hz)
-    can_log = CanLog(log_bus, out / "can.log", channel, watcher, desk=desk_logs).start()
-    procs: dict[str, subprocess.Popen] = {}
-    stderr: dict = {}
+    can_log = CanLog(log_bus, out / "can.log", channel, watcher, desk=run.desk_logs).start()
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    stderr: dict[str, IO[str]] = {}
     memory = None
     failure = ""
     try:
         start = time.monotonic()
-        for name in nodes:
+        for name in run.nodes:
             stderr[name] = open(out / f"{name}.stderr.txt", "w")
-            procs[name] = _start_node(name, scenario_file, out, trace, viewer_url, log_level,
-                                      stderr[name])
+            procs[name] = _start_node(run, name, scenario_file, stderr[name])
         memory = MemorySampler({n: p.pid for n, p in procs.items()})
-        failure = _supervise(scenario, procs, watcher, can_log, memory, live, interrupted,
-                             out, start)
+        failure = _supervise(run, procs, watcher, can_log, memory, start)
     finally:
         codes = _stop(procs)
         for f in stderr.values():
             f.close()
-        if live:
+        if run.live:
             sys.stderr.write("\n")
         logger = can_log.stop()
         log_bus.shutdown()
-    return _after_run(scenario, out, nodes, codes, failure, bus_kwargs, logger, memory, watcher,
-                      trace, desk_logs, interrupted, junit)
+    return _after_run(run, codes, failure, bus_kwargs, logger, memory, watcher)
 
 
-def _start_node(name, scenario_file, out, trace, viewer_url, log_level, stderr):
+def _start_node(run: RigRun, name: str, scenario_file: Path,
+                stderr: IO[str]) -> subprocess.Popen[bytes]:
     return subprocess.Popen(
         [sys.executable, "-m", "suspension_hil.rig.nodes", name, "--scenario",
-         str(scenario_file), "--out", str(out), "--recording-id", recording_id(out),
-         "--log-level", log_level]
-        + ([] if trace else ["--no-trace"])
-        + (["--viewer-url", viewer_url] if viewer_url else []),
+         str(scenario_file), "--out", str(run.out), "--recording-id", recording_id(run.out),
+         "--log-level", run.log_level]
+        + ([] if run.trace else ["--no-trace"])
+        + (["--viewer-url", run.viewer_url] if run.viewer_url else []),
         stdout=subprocess.DEVNULL, stderr=stderr)
 
 
-def _supervise(scenario, procs, watcher, can_log, memory, live, interrupted, out,
-               start) -> str:
+def _supervise(run: RigRun, procs: dict[str, subprocess.Popen[bytes]], watcher: BusWatcher,
+               can_log: CanLog, memory: MemorySampler, start: float) -> str:
     """Watch the nodes until the run ends; returns why it failed ('' if it ended well).
     Starting (imports, design) is timed apart from the run: a slow machine may take long to
     start and still run in real time once it has."""
+    scenario, interrupted = run.scenario, run.stops
     startup_limit = scenario.link.startup_timeout_s
     run_limit = scenario.run.duration_s + 2 * scenario.link.peer_timeout_s + 30
     while True:
         time.sleep(0.2)
         if not watcher.plant_stopped:
             memory.poll()
-        if live:
+        if run.live:
             sys.stderr.write("\r" + watcher.line(scenario.run.duration_s))
             sys.stderr.flush()
         codes = {n: p.poll() for n, p in procs.items()}
@@ -127,7 +144,7 @@ def _supervise(scenario, procs, watcher, can_log, memory, live, interrupted, out
             return f"CAN log: {can_log.failure}"
         bad = [n for n, c in codes.items() if c not in (None, 0)]
         if bad:
-            return f"{bad[0]} node exited with code {codes[bad[0]]}" + _said(out, bad[0])
+            return f"{bad[0]} node exited with code {codes[bad[0]]}" + _said(run.out, bad[0])
         if all(c == 0 for c in codes.values()):
             return ""
         late = _overdue(watcher, codes, start, startup_limit, run_limit)
@@ -135,7 +152,8 @@ def _supervise(scenario, procs, watcher, can_log, memory, live, interrupted, out
             return late
 
 
-def _overdue(watcher, codes, start, startup_limit, run_limit) -> str:
+def _overdue(watcher: BusWatcher, codes: dict[str, int | None], start: float,
+             startup_limit: float, run_limit: float) -> str:
     """A bus gone silent under a running node, no node after the start-up limit, or a run
     past its limit; '' while none of these."""
     now = time.monotonic()
@@ -150,10 +168,12 @@ def _overdue(watcher, codes, start, startup_limit, run_limit) -> str:
     return ""
 
 
-def _after_run(scenario, out, nodes, codes, failure, bus_kwargs, logger, memory, watcher,
-               trace, desk_logs, interrupted, junit) -> int:
+def _after_run(run: RigRun, codes: dict[str, int | None], failure: str,
+               bus_kwargs: dict[str, Any], logger: dict[str, Any],
+               memory: MemorySampler | None, watcher: BusWatcher) -> int:
     """The post-run steps: memory, traces merged, the folder, JUnit; returns the exit code."""
     from suspension_hil.rig.report import write_rig_folder
+    scenario, out, trace = run.scenario, run.out, run.trace
     if memory is not None:
         try:
             memory.write_csv(out / "memory.csv")
@@ -168,24 +188,24 @@ def _after_run(scenario, out, nodes, codes, failure, bus_kwargs, logger, memory,
     mem = memory.summary(running_since=watcher.first_frame) if memory else None
     if scenario.link.map:                 # a user's contract: its own folder of figures
         from suspension_hil.rig.mapped_report import write_mapped_folder
-        metrics = write_mapped_folder(out, scenario, codes, failure, bus_kwargs, logger, trace,
-                                      mem, desk_logs, interrupted)
+        outcome = write_mapped_folder(out, scenario, codes, failure, bus_kwargs, logger, trace,
+                                      mem, run.desk_logs, run.stops)
     else:
-        external = "controller" not in nodes
-        metrics = write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger,
-                                   traced=trace, memory=mem, extra_files=desk_logs,
-                                   external=external, stops=interrupted,
+        external = "controller" not in run.nodes
+        outcome = write_rig_folder(out, scenario, codes, failure, bus_kwargs, logger,
+                                   traced=trace, memory=mem, extra_files=run.desk_logs,
+                                   external=external, stops=run.stops,
                                    reference=None if external else lambda: _reference(scenario))
-    if junit is not None:
+    if run.junit is not None:
         from suspension_hil.checks import write_junit
-        write_junit(junit, f"hil rig {out.name}", metrics["checks"])
+        write_junit(run.junit, f"hil rig {out.name}", outcome.checks)
     # the exit code says what metrics.json says: a signal after it was written changes neither
-    if metrics["interrupted"]:
+    if outcome.interrupted:
         return EXIT_INTERRUPTED
-    return EXIT_NODE_FAILED if metrics["failure"] else EXIT_OK
+    return EXIT_NODE_FAILED if outcome.failure else EXIT_OK
 
 
-def _reference(scenario) -> dict:
+def _reference(scenario: Scenario) -> dict[str, float]:
     """The run's reference: `hil sim` of the same scenario, which the rig is compared with
     (the scenario's own law; an external ECU's is not known, so it has none)."""
     from suspension_hil.sim.lockstep import simulate
@@ -236,7 +256,7 @@ def merge_traces(out: Path) -> str:
     return f"{', '.join(bad)} did not verify and were not merged" if bad else ""
 
 
-def _stop(procs: dict[str, subprocess.Popen], grace_s: float = 10.0) -> dict[str, int | None]:
+def _stop(procs: dict[str, subprocess.Popen[bytes]], grace_s: float = 10.0) -> dict[str, int | None]:
     """SIGTERM to every node still running, then SIGKILL after `grace_s`."""
     for p in procs.values():
         if p.poll() is None:

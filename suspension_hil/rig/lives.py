@@ -11,16 +11,20 @@ their own and come first.
 """
 from __future__ import annotations
 
+from typing import Any
 
-def lives(plant: dict | None, controller: dict | None) -> dict:
+Report = dict[str, Any]
+
+
+def lives(plant: Report | None, controller: Report | None) -> Report:
     """What metrics.json says of each node's life: why it stopped, and when in seconds from the
     plant's first cycle (None where a node did not say), with the frames a start or a stop
     was acted on."""
     start = (plant or {}).get("run_started_at")
 
-    def since_start(t):
+    def since_start(t: float | None) -> float | None:
         return None if t is None or start is None else t - start
-    out = {}
+    out: Report = {}
     if plant is not None:
         out["plant"] = {"stopped_by": plant.get("stopped_by"),
                         "stop_detail": plant.get("stop_detail"),
@@ -35,7 +39,7 @@ def lives(plant: dict | None, controller: dict | None) -> dict:
     return out
 
 
-def early_stop(plant: dict | None, controller: dict | None, rate_hz: float) -> str | None:
+def early_stop(plant: Report | None, controller: Report | None, rate_hz: float) -> str | None:
     """The failure of a node that stopped before the plant's scheduled end, or None."""
     if plant is None:
         return None                        # no report: the node's exit code says why
@@ -45,7 +49,8 @@ def early_stop(plant: dict | None, controller: dict | None, rate_hz: float) -> s
                 f"({plant.get('stop_detail') or plant.get('stopped_by')})")
     ended, started = plant.get("run_ended_at"), plant.get("run_started_at")
     stopped = (controller or {}).get("stopped_at")
-    if controller is None or None in (ended, started, stopped) or stopped >= ended:
+    if controller is None or ended is None or started is None or stopped is None \
+            or stopped >= ended:
         return None
     at = max(int((stopped - started) * rate_hz), 0)
     frames = controller.get("stop_request") or []

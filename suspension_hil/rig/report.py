@@ -7,10 +7,11 @@ controller's estimate aligned to the plant cycle it answered; NaN where it answe
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -19,11 +20,13 @@ from suspension_hil.can.busload import bus_load, contract_frames
 from suspension_hil.can.preview import SAMPLES as PREVIEW_SAMPLES
 from suspension_hil.can.codec import Codec
 from suspension_hil.runtime.record import save_npz
-from suspension_hil.checks import evaluate, failed
+from suspension_hil.checks import evaluate
 from suspension_hil.rig.lives import early_stop, lives
+from suspension_hil.rig.outcome import Json, Lifecycle, Link, NodeLink, RigOutcome, Timing
 from suspension_hil.rig.report_md import report_md
 from suspension_hil.rig.verdict import INTEGRITY, link_verdict
 from suspension_hil.runtime.record import write_json, write_text
+from suspension_hil.scenario import Scenario
 from suspension_hil.sim.metrics import scenario_metrics
 from suspension_hil.sim.linked import merged_trace
 
@@ -33,14 +36,14 @@ COMPARED = ("body_acc_rms", "body_acc_wk_rms", "susp_travel_max", "tyre_load_rat
             "force_rms")
 
 
-def _load(path: Path):
+def _load(path: Path) -> Any:
     if path.suffix == ".json":
         return json.loads(path.read_text()) if path.is_file() else None
     return dict(np.load(path)) if path.is_file() else None
 
 
-def log_completeness(observed: dict[str, int], logger: dict | None, plant: dict | None,
-                     controller: dict | None) -> dict:
+def log_completeness(observed: dict[str, int], logger: Json | None, plant: Json | None,
+                     controller: Json | None) -> Json:
     """can.log against what the nodes sent, per message: the frames of the nodes that are not
     in the log (`missing`), with what the logger says of its own losses (the kernel's drops,
     frames received but not written). Frames the plant's fault bus dropped on sending never
@@ -48,7 +51,7 @@ def log_completeness(observed: dict[str, int], logger: dict | None, plant: dict 
     not needed to explain a shortfall."""
     codec = Codec.from_file(SUSPENSION_DBC, observer=True)
     faults = (plant or {}).get("faults") or {}
-    per: dict[str, dict] = {}
+    per: dict[str, Json] = {}
     for node in (plant, controller):
         for name, n in ((node or {}).get("link") or {}).get("sent", {}).items():
             fid = f"{codec.message(name).frame_id:03X}"
@@ -85,11 +88,11 @@ def log_counts(path: Path) -> dict[str, int]:
     return counts
 
 
-def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs: dict,
-                     logger: dict | None = None, traced: bool = True,
-                     memory: dict | None = None, extra_files: tuple[Path, ...] = (),
+def write_rig_folder(out: Path, scenario: Scenario, codes: Json, failure: str, bus_kwargs: Json,
+                     logger: Json | None = None, traced: bool = True,
+                     memory: Json | None = None, extra_files: tuple[Path, ...] = (),
                      external: bool = False, stops: list[str] | None = None,
-                     reference: Callable[[], dict] | None = None) -> dict:
+                     reference: Callable[[], Json] | None = None) -> RigOutcome:
     """The run folder's metrics.json and report.md from what the nodes wrote. `external`: the
     controller was an ECU of its own, so there is no controller report. `reference`: the
     launcher's `hil sim` of the scenario, called once the run is complete (None: no
@@ -98,51 +101,42 @@ def write_rig_folder(out: Path, scenario, codes: dict, failure: str, bus_kwargs:
     the folder is written is an interruption of the run, said there)."""
     plant_report, ctrl_report = _load(out / "plant.json"), _load(out / "controller.json")
     plant_trace, ctrl_trace = _load(out / "plant_trace.npz"), _load(out / "controller_trace.npz")
-    metrics: dict = {"exit_codes": codes, "failure": failure or None, "complete": False,
-                     "controller": "external ECU" if external else scenario.controller.law,
-                     "transport": {k: str(v) for k, v in bus_kwargs.items()}}
-    metrics["bus"] = _bus(out, scenario, logger, plant_report, ctrl_report)
+    o = RigOutcome(codes, failure or None, "external ECU" if external else scenario.controller.law,
+                   {k: str(v) for k, v in bus_kwargs.items()})
+    o.bus = _bus(out, scenario, logger, plant_report, ctrl_report)
     if plant_report:
-        metrics.update(_node_sections(plant_report, ctrl_report))
-        _fail(metrics, early_stop(plant_report, ctrl_report, scenario.plant.rate_hz))
-    unwritten = _physics(out, scenario, metrics, plant_trace, ctrl_trace, reference)
-    metrics["memory"] = memory
-    if plant_report:
-        metrics["timing"]["plant_windows"] = windows(plant_trace, plant_report["loop"])
-    _judge(metrics, scenario, plant_trace)
+        _node_sections(o, plant_report, ctrl_report, plant_trace)
+        o.fail(early_stop(plant_report, ctrl_report, scenario.plant.rate_hz))
+    unwritten = _physics(out, scenario, o, plant_trace, ctrl_trace, reference)
+    o.memory = memory
+    _judge(o, scenario, plant_trace)
     if unwritten:
-        _fail(metrics, f"writing the run folder {out} failed: {unwritten}")
-    metrics["files"] = file_states(out, traced, extra_files, external)
-    return finish_folder(out, metrics, stops, lambda m: report_md(scenario, m))
+        o.fail(f"writing the run folder {out} failed: {unwritten}")
+    o.files = file_states(out, traced, extra_files, external)
+    return finish_folder(out, o, stops, lambda m: report_md(scenario, m))
 
 
-def finish_folder(out: Path, metrics: dict, stops: list | None,
-                  render: Callable[[dict], str]) -> dict:
+def finish_folder(out: Path, o: RigOutcome, stops: list[str] | None,
+                  render: Callable[[RigOutcome], str]) -> RigOutcome:
     """The last step of a run folder: a stop signal noted while it was written makes the run
     interrupted, then metrics.json and report.md; a folder that cannot be written is a
     RunFolderError that says what the run was."""
-    metrics["interrupted"] = (stops or [None])[0]
-    if metrics["interrupted"] and "interrupted" not in (metrics["failure"] or ""):
-        metrics["failure"] = (f"interrupted by {metrics['interrupted']} while the run folder was "
-                              f"written" + (f"; {metrics['failure']}" if metrics["failure"] else ""))
+    o.interrupted = stops[0] if stops else None
+    if o.interrupted and "interrupted" not in (o.failure or ""):
+        o.failure = (f"interrupted by {o.interrupted} while the run folder was written"
+                     + (f"; {o.failure}" if o.failure else ""))
     try:
-        write_json(out / "metrics.json", metrics)
-        write_text(out / "report.md", render(metrics))
+        write_json(out / "metrics.json", o)
+        write_text(out / "report.md", render(o))
     except OSError as err:
         raise RunFolderError(f"writing the run folder {out} failed: {err.strerror or err} "
                              f"(metrics.json, report.md); the run: "
-                             f"{metrics['failure'] or 'no failure'}; exit codes "
-                             f"{metrics['exit_codes']}") from err
-    return metrics
+                             f"{o.failure or 'no failure'}; exit codes {o.exit_codes}") from err
+    return o
 
 
-def _fail(metrics: dict, why: str | None) -> None:
-    """The run's failure is the first one found."""
-    if why and not metrics["failure"]:
-        metrics["failure"] = why
-
-
-def _bus(out: Path, scenario, logger, plant_report, ctrl_report) -> dict:
+def _bus(out: Path, scenario: Scenario, logger: Json | None, plant_report: Json | None,
+         ctrl_report: Json | None) -> Json:
     """The contract's nominal bus load, the frames the CAN log holds, and whether the log is
     complete against what the nodes sent."""
     rate = scenario.plant.rate_hz
@@ -157,34 +151,20 @@ def _bus(out: Path, scenario, logger, plant_report, ctrl_report) -> dict:
             "logger": logger, "log": log_completeness(observed, logger, plant_report, ctrl_report)}
 
 
-def _node_sections(plant_report: dict, ctrl_report: dict | None) -> dict:
+def _node_sections(o: RigOutcome, plant_report: Json, ctrl_report: Json | None,
+                   plant_trace: Json | None) -> None:
     """timing, link, faults, lifecycle and lives, from the nodes' reports."""
-    ctrl = ctrl_report or {}
-    return {
-        "timing": {
-            "plant_loop": plant_report["loop"], "sensor_to_command_us": plant_report["latency_us"],
-            "plant_deadline_misses": plant_report["deadline_misses"],
-            "plant_realtime": plant_report["realtime"],
-            "controller_compute_us": ctrl.get("compute_us"),
-            # thread CPU time per cycle: the plant's work from wake-up to its frame sent (and
-            # its wait and spin), the controller's from a frame's receive to its command sent
-            "cpu_us": {"plant": plant_report["loop"].get("cpu_us"),
-                       "controller": ctrl.get("cpu_us")},
-            "controller_deadline_misses": ctrl.get("deadline_misses"),
-            "controller_realtime": ctrl.get("realtime")},
-        "link": {"plant": plant_report["link"], "controller": ctrl.get("link")},
-        "faults": plant_report["faults"],
-        "lifecycle": {
-            "plant": {k: plant_report[k] for k in ("stopped_by", "fail_safe_engaged",
-                                                   "fail_safe_released", "events", "cycles")},
-            "controller": {k: ctrl.get(k) for k in (
-                "stopped_by", "degraded_entered", "recovered", "events", "frames_answered",
-                "predictions_only", "preview", "speed")}},
-        "lives": lives(plant_report, ctrl_report)}
+    o.timing = dataclasses.replace(Timing.from_nodes(plant_report, ctrl_report),
+                                   plant_windows=windows(plant_trace, plant_report["loop"]))
+    o.link = Link(NodeLink.from_dict(plant_report["link"]),
+                  NodeLink.from_dict((ctrl_report or {}).get("link")))
+    o.faults = plant_report["faults"]
+    o.lifecycle = Lifecycle.from_nodes(plant_report, ctrl_report)
+    o.lives = lives(plant_report, ctrl_report)
 
 
-def _physics(out: Path, scenario, metrics: dict, plant_trace, ctrl_trace,
-             reference: Callable[[], dict] | None) -> str:
+def _physics(out: Path, scenario: Scenario, o: RigOutcome, plant_trace: Json | None,
+             ctrl_trace: Json | None, reference: Callable[[], Json] | None) -> str:
     """traces.npz, the physical metrics, the comparison with `hil sim` on a complete run, and
     the plots; returns the first file that could not be written, and why ("" if none)."""
     from suspension_hil.reports.plots import run_plots
@@ -196,30 +176,24 @@ def _physics(out: Path, scenario, metrics: dict, plant_trace, ctrl_trace,
                          lambda: save_npz(out / "traces.npz", trace.columns()))
     if len(plant_trace["t"]) < 1:
         return unwritten
-    metrics["metrics"] = scenario_metrics(trace, scenario)
-    metrics["complete"] = len(trace.t) == scenario.steps
-    if metrics["complete"] and reference is not None:
-        ref = metrics["sim_reference"] = reference()
-        metrics["rig_vs_sim"] = {k: metrics["metrics"][k] / ref[k] - 1 for k in COMPARED
-                                 if ref[k]}
+    o.metrics = scenario_metrics(trace, scenario)
+    o.complete = len(trace.t) == scenario.steps
+    if o.complete and reference is not None:
+        ref = o.sim_reference = reference()
+        o.rig_vs_sim = {k: o.metrics[k] / ref[k] - 1 for k in COMPARED if ref[k]}
     return _attempt(unwritten, "plots", lambda: run_plots(trace, out / "plots"))
 
 
-def _judge(metrics: dict, scenario, plant_trace) -> None:
+def _judge(o: RigOutcome, scenario: Scenario, plant_trace: Json | None) -> None:
     """The link verdict, the quantities [[checks]] can name, and the checks; each may fail the
     run."""
-    verdict = link_verdict(metrics.get("link") or {}, metrics.get("faults") or {},
-                           metrics.get("lifecycle"), metrics["complete"],
-                           scenario.link.monitor.max_errors)
-    verdict["log"] = metrics["bus"]["log"]["verdict"]
-    metrics["link_verdict"] = verdict
-    _fail(metrics, verdict["failure"])
-    metrics["rig_quantities"] = rig_quantities(metrics, plant_trace)
-    metrics["checks"] = evaluate(scenario.checks, metrics.get("metrics") or {},
-                                 metrics["rig_quantities"])
-    bad_checks = failed(metrics["checks"])
-    if bad_checks:
-        _fail(metrics, f"checks failed: {', '.join(bad_checks)}")
+    o.link_verdict = link_verdict(o.link, o.faults, o.lifecycle, o.complete,
+                                  scenario.link.monitor.max_errors, o.bus["log"]["verdict"])
+    o.fail(o.link_verdict.failure)
+    o.rig_quantities = rig_quantities(o, plant_trace)
+    o.checks = evaluate(scenario.checks, o.metrics or {}, o.rig_quantities)
+    if o.failed_checks:
+        o.fail(f"checks failed: {', '.join(o.failed_checks)}")
 
 
 # who receives each frame of the contract: its corruptions are that node's to catch
@@ -227,29 +201,29 @@ RECEIVER = {"SensorFrame": "controller", "PlantStatus": "controller", "ForceComm
             "ControllerStatus": "plant"}
 
 
-def rig_quantities(m: dict, plant_trace: dict | None) -> dict:
+def rig_quantities(o: RigOutcome, plant_trace: Json | None) -> Json:
     """The link and timing quantities [[checks]] can name (suspension_hil.checks)."""
-    out: dict = {}
-    loop = (m.get("timing") or {}).get("plant_loop") or {}
-    if loop.get("cycles"):
-        out["miss_rate"] = m["timing"]["plant_deadline_misses"] / loop["cycles"]
-    if m.get("link") and m.get("link_verdict"):
+    out: Json = {}
+    if o.timing is not None and o.timing.miss_rate is not None:
+        out["miss_rate"] = o.timing.miss_rate
+    if o.link is not None and o.link_verdict is not None:
         codec = Codec.from_file(SUSPENSION_DBC, observer=True)
+        sides = o.link.nodes()
         accepted = 0
-        for fid, n in ((m.get("faults") or {}).get("corrupt") or {}).items():
+        for fid, n in ((o.faults or {}).get("corrupt") or {}).items():
             name = codec.decode(int(fid, 16), b"").name
-            counts = ((m["link"].get(RECEIVER.get(name, "")) or {}).get("received") or {}).get(
-                name, {})
-            caught = sum(counts.get(k, 0) for k in INTEGRITY)
+            side = sides.get(RECEIVER.get(name, ""))
+            receipt = side.received.get(name) if side else None
+            caught = receipt.total(INTEGRITY) if receipt else 0
             accepted += max(n - caught, 0)
         out["corrupt_accepted"] = accepted
-        out["frames_nobody_injected"] = sum(m["link_verdict"]["unexplained"].values())
+        out["frames_nobody_injected"] = o.link_verdict.nobody_injected
     if plant_trace is not None and len(plant_trace["t"]):
         out.update(fail_safe_episodes(plant_trace["deadline_miss"], plant_trace["fail_safe"]))
     return out
 
 
-def fail_safe_episodes(miss: np.ndarray, fail_safe: np.ndarray) -> dict:
+def fail_safe_episodes(miss: np.ndarray, fail_safe: np.ndarray) -> Json:
     """The longest run of missed commands up to each fail-safe engagement, and the most cycles
     with commands back before each release (0 when it never engaged)."""
     miss, on = np.asarray(miss) > 0, np.asarray(fail_safe) > 0
@@ -272,7 +246,7 @@ class RunFolderError(OSError):
     run was, since metrics.json cannot."""
 
 
-def _attempt(unwritten: str, name: str, write) -> str:
+def _attempt(unwritten: str, name: str, write: Callable[[], object]) -> str:
     """Run one write of the folder; a full or unwritable disk is noted, not raised, so that
     what can still be written is."""
     try:
@@ -283,7 +257,7 @@ def _attempt(unwritten: str, name: str, write) -> str:
     return unwritten
 
 
-def windows(plant_trace: dict | None, loop: dict, count: int = 10) -> list[dict] | None:
+def windows(plant_trace: Json | None, loop: Json, count: int = 10) -> list[Json] | None:
     """The plant's timing in `count` equal windows of the run (does anything grow over it?):
     misses, latency p99, wake-up lateness p99 and the loop's CPU work p50 per window."""
     if plant_trace is None or len(plant_trace["t"]) < count:

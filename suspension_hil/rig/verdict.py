@@ -35,35 +35,38 @@ EXPLAINS = {"integrity": ("corrupt",), "sequence": ("duplicate", "reorder", "fre
             "loss": ("drop", "burst")}
 
 
-def _injected(faults: dict, kinds) -> int:
+from typing import Any, Iterable
+
+from suspension_hil.rig.outcome import Lifecycle, Link, LinkVerdict
+
+Counts = dict[str, int]
+
+
+def _injected(faults: dict[str, Any], kinds: Iterable[str]) -> int:
     return sum(sum((faults.get(k) or {}).values()) for k in kinds)
 
 
-def _seen(link: dict) -> tuple[dict, dict]:
+def _seen(link: Link) -> tuple[Counts, Counts]:
     """What both nodes' receivers counted, by kind of anomaly, and per node the validity the
     error budget (not a timeout) took away."""
     seen = {"integrity": 0, "sequence": 0, "loss": 0, "foreign": 0, "lost_by_time": 0,
             "invalid_by_time": 0, "other_rig": 0}
     by_errors = {"plant": 0, "controller": 0}
-    for node in ("plant", "controller"):
-        report = link.get(node) or {}
-        received = report.get("received") or {}
-        seen["foreign"] += sum((received.get("receiver") or {}).get(k, 0) for k in FOREIGN)
-        seen["foreign"] += sum((report.get("transport") or {}).values())
-        for name, counts in received.items():
-            if name == "receiver" or not isinstance(counts, dict):
-                continue
-            seen["integrity"] += sum(counts.get(k, 0) for k in INTEGRITY)
-            seen["sequence"] += sum(counts.get(k, 0) for k in SEQUENCE)
-            seen["other_rig"] += counts.get("other_rig", 0)
-            seen["loss"] += counts.get("lost", 0) - counts.get("lost_by_time", 0)
-            seen["lost_by_time"] += counts.get("lost_by_time", 0)
-            seen["invalid_by_time"] += counts.get("invalid_by_time", 0)
-            by_errors[node] += counts.get("invalid_by_errors", 0)
+    for node, side in link.nodes().items():
+        seen["foreign"] += sum(side.receiver.get(k, 0) for k in FOREIGN)
+        seen["foreign"] += sum(side.transport.values())
+        for counts in side.received.values():
+            seen["integrity"] += counts.total(INTEGRITY)
+            seen["sequence"] += counts.total(SEQUENCE)
+            seen["other_rig"] += counts["other_rig"]
+            seen["loss"] += counts["lost"] - counts["lost_by_time"]
+            seen["lost_by_time"] += counts["lost_by_time"]
+            seen["invalid_by_time"] += counts["invalid_by_time"]
+            by_errors[node] += counts["invalid_by_errors"]
     return seen, by_errors
 
 
-def _word(unexplained: dict, faults: dict) -> str:
+def _word(unexplained: Counts, faults: dict[str, Any]) -> str:
     if unexplained["sequence"]:
         return COMPROMISED
     if unexplained["integrity"] or unexplained["loss"] or unexplained["foreign"]:
@@ -74,23 +77,26 @@ def _word(unexplained: dict, faults: dict) -> str:
     return CLEAN
 
 
-def _touched(lifecycle: dict | None, by_errors: dict, complete: bool) -> list[str]:
+def _touched(lifecycle: Lifecycle | None, by_errors: Counts, complete: bool) -> list[str]:
     """What the link's errors could have done to control: a fail-safe or a degradation the
     error budget caused, or a run cut short."""
-    lc = lifecycle or {}
     touched = []
-    if (lc.get("plant") or {}).get("fail_safe_engaged") and by_errors["plant"]:
+    if lifecycle is not None and lifecycle.plant.fail_safe_engaged and by_errors["plant"]:
         touched.append("the plant's fail-safe engaged")
-    if (lc.get("controller") or {}).get("degraded_entered") and by_errors["controller"]:
+    if lifecycle is not None and lifecycle.controller is not None \
+            and lifecycle.controller.degraded_entered and by_errors["controller"]:
         touched.append("the controller degraded")
     if not complete:
         touched.append("the run did not complete")
     return touched
 
 
-def link_verdict(link: dict, faults: dict, lifecycle: dict | None, complete: bool,
-                 error_budget: int = 5) -> dict:
-    seen, by_errors = _seen(link)
+def link_verdict(link: Link | None, faults: dict[str, Any] | None, lifecycle: Lifecycle | None,
+                 complete: bool, error_budget: int = 5, log: str | None = None) -> LinkVerdict:
+    """The verdict of a run's link (None: no node reported); `log`: the CAN log's completeness,
+    said beside it."""
+    faults = faults or {}
+    seen, by_errors = _seen(link or Link())
     unexplained = {kind: max(seen[kind] - _injected(faults, EXPLAINS[kind]), 0)
                    for kind in EXPLAINS}
     unexplained["foreign"] = seen["foreign"]
@@ -99,7 +105,6 @@ def link_verdict(link: dict, faults: dict, lifecycle: dict | None, complete: boo
     touched = _touched(lifecycle, by_errors, complete)
     bad = sum(unexplained.values())
     fails = verdict == COMPROMISED or (verdict == DISTURBED and bad >= error_budget and bool(touched))
-    return {"verdict": verdict, "seen": seen, "unexplained": unexplained,
-            "control_touched": touched,
-            "failure": (f"link {verdict}" + (f" and {', '.join(touched)}" if touched else ""))
-            if fails else None}
+    return LinkVerdict(verdict, seen, unexplained, touched,
+                       (f"link {verdict}" + (f" and {', '.join(touched)}" if touched else ""))
+                       if fails else None, log)

@@ -47,7 +47,10 @@ def save_npz(path: Path, columns: Mapping[str, Any]) -> Path:
 
 
 def plain(obj: Any) -> Any:
-    """Plain JSON data: NumPy scalars unwrapped, NaN and inf as None."""
+    """Plain JSON data: NumPy scalars unwrapped, NaN and inf as None, an object that has a
+    `to_dict` (a run's typed outcome, rig.outcome) as that."""
+    if hasattr(obj, "to_dict") and not isinstance(obj, type):
+        return plain(obj.to_dict())
     if isinstance(obj, dict):
         return {str(k): plain(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 import uuid
+from typing import TYPE_CHECKING
 
 import can
 import numpy as np
@@ -29,6 +30,10 @@ from suspension_hil.runtime.lifecycle import Mode
 from suspension_hil.signals import (ESTIMATE_COLUMNS, LAW_PREFIX, MEASURED_COLUMNS,
                                     STATE_COLUMNS, TRUE_OUTPUT_COLUMNS)
 from suspension_hil.sim.trace import Trace
+
+if TYPE_CHECKING:
+    from suspension_hil.mapping import Mapping
+    from suspension_hil.scenario import Scenario
 
 
 FAULT_SEED_OFFSET = 0xFA17        # the fault bus's seed is the run seed plus this
@@ -72,9 +77,10 @@ def build_plant(scenario, bus, clock=time.perf_counter, frame_timestamps=True):
     return node
 
 
-def load_mapping(scenario):
+def load_mapping(scenario: Scenario) -> Mapping:
     """The scenario's mapping checked against its DBC and FMU (ConfigError if not)."""
     from suspension_hil.mapping import load
+    assert scenario.link.map and scenario.link.dbc, "a scenario without a mapping"
     return load(scenario.link.map, scenario.link.dbc, scenario.plant.fmu,
                 scenario.plant.fmu_start)
 
