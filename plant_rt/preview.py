@@ -2,7 +2,7 @@
 
 Production active suspensions see the road ahead (a camera or lidar); the paper's plant has no
 such sensor, and without one no feedback law can buy comfort without paying in road holding
-(README "Road preview"). The sensor reads the profile at `look_ahead_m` ahead of the tyre
+(docs/preview.md). The sensor reads the profile at `look_ahead_m` ahead of the tyre
 contact point at each plant cycle: that is the height the wheel meets look_ahead_m / speed
 seconds later. It adds white noise and a bias, rounds to `lsb_m` (the resolution a bus frame
 would carry) and loses whole frames of readings (`suspension_hil.can.preview.SAMPLES`, aligned

@@ -71,7 +71,7 @@ AXES = {
     "sprung_mass_scale": lambda v, _: {"plant": {"sprung_mass_scale": float(v)}},
     "tyre_stiffness_scale": lambda v, _: {"plant": {"params": {
         "kt_n_per_m": QuarterCarParams().kt_n_per_m * float(v)}}},
-    # the preview sensor's conditions (README "Road preview")
+    # the preview sensor's conditions (docs/preview.md)
     "preview_noise_m": lambda v, _: {"plant": {"preview": {"noise_std_m": float(v)}}},
     "preview_dropout_rate": lambda v, _: {"plant": {"preview": {"dropout_rate": float(v)}}},
     # the link axes: the offline run goes through the rig's link (and its quantization)

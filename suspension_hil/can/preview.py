@@ -4,7 +4,7 @@ VehicleSpeed, the speed they are placed on the road by.
 The sensor reads once per plant cycle; a frame per reading would add a third 1-kHz frame and
 take the contract to 81 % of 500 kbit/s. Four 12-bit heights (0.1 mm, +-0.2 m: ISO 8608 B-D
 and the paper's bump) with a valid bit each fill the 6 bytes past the E2E header, so the frame
-goes every fourth cycle and adds 6.75 % (README "Road preview"). The plant sends it just before
+goes every fourth cycle and adds 6.75 % (docs/preview.md). The plant sends it just before
 SensorFrame k, k a multiple of four, with the readings of cycles k..k+3; the controller takes
 one reading per sensor frame from the last accepted preview frame (`PreviewQueue`).
 """
