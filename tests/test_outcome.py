@@ -100,3 +100,15 @@ def test_the_verdict_reads_the_typed_link_and_fails_a_second_sender():
     v = link_verdict(link, {}, Lifecycle(PlantLife(), ControllerLife()), complete=True)
     assert v.verdict == COMPROMISED and v.failure == f"link {COMPROMISED}"
     assert v.nobody_injected == 1 and v.seen["sequence"] == 1
+
+
+@pytest.mark.unit
+def test_the_exit_code_is_what_the_outcome_says():
+    from suspension_hil.runtime.lifecycle import EXIT_INTERRUPTED
+    outcome = RigOutcome.from_dict(json.loads((RUN / "metrics.before.json").read_text()))
+    assert outcome.exit_code == 0
+    outcome.fail("the plant stopped at cycle 3 of 200")
+    outcome.fail("a later failure")                       # the first one found is the run's
+    assert outcome.exit_code == 1 and outcome.failure == "the plant stopped at cycle 3 of 200"
+    outcome.interrupted = "SIGTERM"
+    assert outcome.exit_code == EXIT_INTERRUPTED != 1

@@ -21,7 +21,6 @@ import time
 from pathlib import Path
 
 from suspension_hil.runtime.realtime import IDLE_MODES
-from suspension_hil.rig.outcome import RigOutcome
 from suspension_hil.runtime.record import plain, write_json, write_text
 
 TRANSPORTS = ("hil_udp", "udp_multicast")
@@ -60,19 +59,18 @@ def _floor(what: str, rate_hz: float, duration_s: float, port: int,
 
 def _rig(transport: str, rate_hz: float, duration_s: float, folder: Path, port: int,
          fmu: Path | None = None, timing: dict | None = None, link: dict | None = None) -> dict:
-    from suspension_hil.rig.launcher import run_rig
+    from suspension_hil.rig.launcher import launch
     from suspension_hil.scenario import resolve
     plant = {"road": "iso8608:C", "rate_hz": rate_hz, **({"fmu": str(fmu)} if fmu else {})}
     scenario = resolve({"run": {"duration_s": duration_s}, "plant": plant,
                         "controller": {"law": "fapismc-designed", "rate_hz": rate_hz},
                         "link": {"bus": {"interface": transport, "port": port}, **(link or {})},
                         **({"timing": timing} if timing else {})})
-    code = run_rig(scenario, folder, live=False)
-    o = RigOutcome.from_dict(json.loads((folder / "metrics.json").read_text()))
+    o = launch(scenario, folder, live=False)
     t = o.timing
     assert t is not None, f"the rig in {folder} left no timing: {o.failure}"
     cpu = t.cpu_us or {}
-    return {"exit_code": code, "folder": str(folder), "cycles": max(t.cycles, 1),
+    return {"exit_code": o.exit_code, "folder": str(folder), "cycles": max(t.cycles, 1),
             "miss_rate": t.miss_rate or 0.0,
             "latency_us": plain(t.sensor_to_command_us),
             "plant_lateness_us": t.plant_loop["lateness_us"],

@@ -24,14 +24,14 @@ from typing import IO, Any
 from suspension_hil.can.bus import LEAN, open_bus, resolve as resolve_bus
 from suspension_hil.rig.canlog import CanLog
 from suspension_hil.rig.memory import MemorySampler
+from suspension_hil.rig.outcome import RigOutcome
 from suspension_hil.rig.runfolder import write_scenario
 from suspension_hil.rig.watcher import BusWatcher
-from suspension_hil.runtime.lifecycle import EXIT_INTERRUPTED, STOPS, note_stop_signals
+from suspension_hil.runtime.lifecycle import STOPS, note_stop_signals
 from suspension_hil.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
-EXIT_OK, EXIT_NODE_FAILED = 0, 1
 NODES = ("controller", "plant")      # the controller first: the plant waits for it
 HANG_S = 5.0                        # no frame on the bus this long while running: hung
 LOG_BUFFER_BYTES = 8 << 20          # the CAN log's receive buffer per socket
@@ -56,7 +56,17 @@ def run_rig(scenario: Scenario, out: Path, live: bool = True, trace: bool = True
             viewer_url: str | None = None, log_level: str = "WARNING",
             junit: Path | None = None, desk_logs: tuple[Path, ...] = (),
             external: bool = False) -> int:
-    """Run both nodes; returns the exit code. `scenario` is already resolved and valid.
+    """`launch`, and the exit code its outcome gives (what `hil rig` exits with)."""
+    return launch(scenario, out, live, trace, viewer_url, log_level, junit, desk_logs,
+                  external).exit_code
+
+
+def launch(scenario: Scenario, out: Path, live: bool = True, trace: bool = True,
+           viewer_url: str | None = None, log_level: str = "WARNING",
+           junit: Path | None = None, desk_logs: tuple[Path, ...] = (),
+           external: bool = False) -> RigOutcome:
+    """Run both nodes; returns the run's outcome, as metrics.json has it. `scenario` is already
+    resolved and valid.
     `trace`: each node records Rerun traces, merged into `recording.rrd` at the end;
     `viewer_url`: the nodes also stream to that live viewer; `junit`: the checks' verdicts
     as JUnit XML there; `desk_logs`: the bus also in these files (canlog.DESK_FORMATS),
@@ -76,7 +86,7 @@ def run_rig(scenario: Scenario, out: Path, live: bool = True, trace: bool = True
             signal.signal(s, handler)
 
 
-def _run(run: RigRun) -> int:
+def _run(run: RigRun) -> RigOutcome:
     """Start, supervise, stop, then the post-run steps: the folder whatever ended the run."""
     scenario, out = run.scenario, run.out
     out.mkdir(parents=True, exist_ok=True)
@@ -170,8 +180,8 @@ def _overdue(watcher: BusWatcher, codes: dict[str, int | None], start: float,
 
 def _after_run(run: RigRun, codes: dict[str, int | None], failure: str,
                bus_kwargs: dict[str, Any], logger: dict[str, Any],
-               memory: MemorySampler | None, watcher: BusWatcher) -> int:
-    """The post-run steps: memory, traces merged, the folder, JUnit; returns the exit code."""
+               memory: MemorySampler | None, watcher: BusWatcher) -> RigOutcome:
+    """The post-run steps: memory, traces merged, the folder, JUnit."""
     from suspension_hil.rig.report import write_rig_folder
     scenario, out, trace = run.scenario, run.out, run.trace
     if memory is not None:
@@ -199,10 +209,7 @@ def _after_run(run: RigRun, codes: dict[str, int | None], failure: str,
     if run.junit is not None:
         from suspension_hil.checks import write_junit
         write_junit(run.junit, f"hil rig {out.name}", outcome.checks)
-    # the exit code says what metrics.json says: a signal after it was written changes neither
-    if outcome.interrupted:
-        return EXIT_INTERRUPTED
-    return EXIT_NODE_FAILED if outcome.failure else EXIT_OK
+    return outcome
 
 
 def _reference(scenario: Scenario) -> dict[str, float]:

@@ -15,6 +15,9 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from suspension_hil.checks import CheckResult, failed
+from suspension_hil.runtime.lifecycle import EXIT_INTERRUPTED, EXIT_OK
+
+EXIT_FAILED = 1                     # a node failed, the link or a check failed the run
 
 Json = dict[str, Any]
 
@@ -289,6 +292,14 @@ class RigOutcome:
         """The run's failure is the first one found."""
         if why and not self.failure:
             self.failure = why
+
+    @property
+    def exit_code(self) -> int:
+        """What `hil rig` exits with: what metrics.json says (a signal after it was written
+        changes neither)."""
+        if self.interrupted:
+            return EXIT_INTERRUPTED
+        return EXIT_FAILED if self.failure else EXIT_OK
 
     @property
     def failed_checks(self) -> list[str]:
