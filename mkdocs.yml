@@ -55,6 +55,8 @@ nav:
       - Rig beside the floor: bench/rig/rig_bench.md
       - Rig, idle modes: bench/rig_idle/rig_bench.md
       - Rig with SecOC: bench/rig_secoc/rig_bench.md
+      - FMU calls keeping the GIL: bench/rig_gil/rig_bench.md
+      - FMU calls keeping the GIL, before: bench/rig_gil/before/rig_bench.md
       - Robustness campaign: robustness/summary.md
       - Preview, held-out seeds: preview_heldout/summary.md
       - Preview robustness: preview_robustness/summary.md

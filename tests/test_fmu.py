@@ -14,7 +14,7 @@ from suspension_hil.config import ConfigError
 from suspension_hil.fmu.build import build_fmu, passthrough_spec, quarter_car_spec
 from suspension_hil.scenario import resolve
 from suspension_hil.sim.lockstep import simulate, simulate_objects
-from tests.helpers.rig import HIL, PORT, ROOT, metrics, rig, scenario_file
+from tests.helpers.rig import HIL, PORT, ROOT, metrics, quiet_run, rig, scenario_file
 
 
 
@@ -157,13 +157,18 @@ def test_hil_export_fmu_writes_the_quarter_car_that_fmpy_accepts(tmp_path, capsy
 
 @pytest.mark.rig
 def test_the_fmu_plant_on_the_rig_is_within_the_rig_vs_sim_bounds(fmus, tmp_path):
-    r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=PORT + 70)),
-                 "--plant-fmu", str(fmus["qc3"]), "--no-trace")
-    m = metrics(out)
-    assert r.returncode == 0, (r.stderr, m["failure"])
+    """On a quiet run (tests/helpers/rig.quiet_run: a host stall of several ms during the bump,
+    seen in CI, puts the plant in fail-safe for 10 cycles and moves the force RMS by 18 %)."""
+    def run_once(k):
+        r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=PORT + 70)),
+                     "--plant-fmu", str(fmus["qc3"]), "--no-trace", name=f"try{k}")
+        assert r.returncode == 0, (r.stderr, metrics(out)["failure"])
+        return metrics(out), out
+    m, out, calm, tries = quiet_run(run_once)
     plant = json.loads((out / "plant.json").read_text())
     assert plant["fmu"]["fmi_version"] == "3.0" and plant["fmu"]["cycles"] == 3000
     assert plant["fmu"]["cost_us"]["p50"] > 0
+    assert calm, (tries, "this machine is too loaded to compare the rig with hil sim")
     for key in ("body_acc_wk_rms", "force_rms"):
         assert abs(m["rig_vs_sim"][key]) < 0.05, m["rig_vs_sim"]
 

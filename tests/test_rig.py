@@ -18,14 +18,12 @@ from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.runtime.lifecycle import SENSOR_WAIT, Mode
 from suspension_hil.signals import MEASURED_COLUMNS, STATE_COLUMNS
 
-from tests.helpers.rig import HIL, PORT, ROOT, parse_log, rig, scenario_file
+from tests.helpers.rig import (HIL, PORT, QUIET_TRIES, ROOT, longest_miss_streak, miss_rate,
+                               parse_log, quiet, rig, scenario_file)
 
 pytestmark = pytest.mark.rig
 
-MISS_BOUND = 0.02         # rig vs hil sim is compared only on a run with fewer misses than this
-MISS_STREAK = 5           # and none longer in a row than the monitor's 5-cycle timeout
-QUIET_TRIES = 5           # runs tried for a quiet one: this host stalls for seconds at times
-TOLERANCE = 0.10          # and then agrees within this (relative), whatever the machine
+TOLERANCE = 0.10          # a quiet run agrees within this (relative), whatever the machine
 EARLY = 2                 # cycles a frame may come early (suspension_hil.can.monitor._EARLY)
 
 
@@ -101,15 +99,15 @@ def test_rig_physics_match_hil_sim_on_a_run_with_few_misses(clean_run, tmp_path)
     minutes: the clean run, then up to QUIET_TRIES - 1 more, until one is quiet; the test says
     if none was."""
     out, m = clean_run
-    tries = [(m, _longest_miss_streak(out))]
-    while not _quiet(*tries[-1]) and len(tries) < QUIET_TRIES:
+    tries = [(m, longest_miss_streak(out))]
+    while not quiet(*tries[-1]) and len(tries) < QUIET_TRIES:
         r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path)), "--no-trace",
                      name=f"try{len(tries)}")
         assert r.returncode == 0, r.stderr
-        tries.append((json.loads((out / "metrics.json").read_text()), _longest_miss_streak(out)))
+        tries.append((json.loads((out / "metrics.json").read_text()), longest_miss_streak(out)))
     m, streak = tries[-1]
-    assert _quiet(m, streak), (
-        "; ".join(f"{100 * _miss_rate(x):.2f} % missed, {k} in a row" for x, k in tries)
+    assert quiet(m, streak), (
+        "; ".join(f"{100 * miss_rate(x):.2f} % missed, {k} in a row" for x, k in tries)
         + f" in {len(tries)} runs: this machine is too loaded to compare the rig with hil sim "
         f"(the replay tests above hold whatever the load)", m["timing"])
     for key, diff in m["rig_vs_sim"].items():
@@ -126,14 +124,14 @@ def test_the_preview_law_over_the_bus_is_within_5_percent_of_its_lockstep_result
     path.write_text((ROOT / "scenarios" / "preview_iso_c.toml").read_text()
                     + f"\n[link.bus]\nport = {PORT + 5}\n")
     tries = []
-    while not tries or (not _quiet(*tries[-1][:2]) and len(tries) < QUIET_TRIES):
+    while not tries or (not quiet(*tries[-1][:2]) and len(tries) < QUIET_TRIES):
         r, out = rig(tmp_path, "--scenario", str(path), "--no-trace", "--duration", "4",
                      name=f"try{len(tries)}")
         assert r.returncode == 0, r.stderr
-        tries.append((json.loads((out / "metrics.json").read_text()), _longest_miss_streak(out),
+        tries.append((json.loads((out / "metrics.json").read_text()), longest_miss_streak(out),
                       out))
     m, streak, out = tries[-1]
-    assert _quiet(m, streak), [f"{100 * _miss_rate(x):.2f} % missed, {k} in a row"
+    assert quiet(m, streak), [f"{100 * miss_rate(x):.2f} % missed, {k} in a row"
                                for x, k, _ in tries]
     assert m["controller"] == "fapismc-preview" and m["link_verdict"]["verdict"] == "clean"
     for key in ("body_acc_wk_rms", "force_rms"):
@@ -151,21 +149,6 @@ def test_the_preview_law_over_the_bus_is_within_5_percent_of_its_lockstep_result
     assert m["lifecycle"]["controller"]["speed"] == ctrl["speed"]
     report = (out / "report.md").read_text()
     assert "Preview: " in report and "Vehicle speed: " in report
-
-
-def _quiet(m, streak) -> bool:
-    return _miss_rate(m) < MISS_BOUND and streak <= MISS_STREAK
-
-
-def _longest_miss_streak(out) -> int:
-    miss = np.load(out / "plant_trace.npz")["deadline_miss"] > 0
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], miss.astype(int), [0]])))
-    return int((edges[1::2] - edges[::2]).max()) if edges.size else 0
-
-
-def _miss_rate(m) -> float:
-    t = m["timing"]
-    return t["plant_deadline_misses"] / t["plant_loop"]["cycles"]
 
 
 def check_time_only_losses(counts):

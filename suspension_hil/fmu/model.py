@@ -282,6 +282,7 @@ class FmuModel:
             fmu.instantiate()
             fmu.enterInitializationMode(startTime=0.0)
         self.fmu, self._component = fmu, fmu.component
+        _keep_the_gil(fmu)
         self._set_start(fmu)
         fmu.exitInitializationMode()
         self._in = self._groups(fmu, self.inputs, "Set")
@@ -419,6 +420,25 @@ class FmuModel:
             fmu.freeInstance()
         except Exception:
             pass
+
+
+def _keep_the_gil(fmu) -> None:
+    """Call the FMU's functions without giving up the GIL. FMPy binds them through
+    `ctypes.CDLL`, which releases the GIL on every call and takes it back after: three or more
+    times a cycle, each a moment for another thread of the node (the Rerun worker) to take the
+    GIL, and for the loop to wait for it, up to Python's switch interval (5 ms), while its CPU
+    clock stands still. The same symbols through `ctypes.PyDLL` keep it; an FMU's step is a
+    few µs of C, which no other thread of the node needs to run beside."""
+    functions = getattr(fmu, "_functions", None)
+    dll = getattr(fmu, "dll", None)
+    if not functions or dll is None:          # another FMPy: leave its bindings as they are
+        return
+    held = ctypes.PyDLL(dll._name, handle=dll._handle)
+    for name, c_fun in functions.items():
+        py_fun = getattr(held, c_fun.__name__)
+        py_fun.argtypes, py_fun.restype = c_fun.argtypes, c_fun.restype
+        py_fun.argnames = getattr(c_fun, "argnames", None)
+        functions[name] = py_fun
 
 
 def _number(value) -> float | None:

@@ -238,3 +238,39 @@ def frame(name, values, counter=None, corrupt=False):
     if corrupt:
         data[0] ^= 0x5A
     return can.Message(arbitration_id=enc.frame_id, data=bytes(data), is_extended_id=False)
+
+
+# rig vs hil sim is compared only on a quiet run: a stall of a few tens of ms while the bump
+# passes changes the force's RMS by tens of per cent (seen in CI at 0.2 % misses)
+MISS_BOUND = 0.02         # fewer misses than this
+MISS_STREAK = 5           # and none longer in a row than the monitor's 5-cycle timeout
+QUIET_TRIES = 5           # runs tried for a quiet one: this host stalls for seconds at times
+
+
+def miss_rate(m) -> float:
+    t = m["timing"]
+    return t["plant_deadline_misses"] / t["plant_loop"]["cycles"]
+
+
+def longest_miss_streak(out) -> int:
+    import numpy as np
+    miss = np.load(out / "plant_trace.npz")["deadline_miss"] > 0
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], miss.astype(int), [0]])))
+    return int((edges[1::2] - edges[::2]).max()) if edges.size else 0
+
+
+def quiet(m, streak) -> bool:
+    return miss_rate(m) < MISS_BOUND and streak <= MISS_STREAK
+
+
+def quiet_run(run_once):
+    """`run_once(k)` -> (metrics, run folder), tried until a run is quiet (QUIET_TRIES at most);
+    the last run's metrics and folder, and what each try missed (for the assertion's message)."""
+    tries = []
+    while not tries or (not quiet(*tries[-1][1:]) and len(tries) < QUIET_TRIES):
+        m, out = run_once(len(tries))
+        tries.append((out, m, longest_miss_streak(out)))
+    out, m, streak = tries[-1]
+    said = [f"{100 * miss_rate(x):.2f} % missed, {k} in a row" for _, x, k in tries]
+    return m, out, quiet(m, streak), said
+
