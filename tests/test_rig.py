@@ -18,8 +18,7 @@ from suspension_hil.dbc import SUSPENSION_DBC
 from suspension_hil.runtime.lifecycle import SENSOR_WAIT, Mode
 from suspension_hil.signals import MEASURED_COLUMNS, STATE_COLUMNS
 
-from tests.helpers.rig import (HIL, PORT, QUIET_TRIES, ROOT, longest_miss_streak, miss_rate,
-                               parse_log, quiet, rig, scenario_file)
+from tests.helpers.rig import HIL, PORT, ROOT, parse_log, quiet_run, rig, scenario_file
 
 pytestmark = pytest.mark.rig
 
@@ -98,18 +97,18 @@ def test_rig_physics_match_hil_sim_on_a_run_with_few_misses(clean_run, tmp_path)
     RMS by tens of per cent; seen once in CI at 0.2 % misses). A shared machine has loaded
     minutes: the clean run, then up to QUIET_TRIES - 1 more, until one is quiet; the test says
     if none was."""
-    out, m = clean_run
-    tries = [(m, longest_miss_streak(out))]
-    while not quiet(*tries[-1]) and len(tries) < QUIET_TRIES:
+    def run_once(k):
+        if k == 0:
+            out, m = clean_run
+            return m, out
         r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path)), "--no-trace",
-                     name=f"try{len(tries)}")
+                     name=f"try{k}")
         assert r.returncode == 0, r.stderr
-        tries.append((json.loads((out / "metrics.json").read_text()), longest_miss_streak(out)))
-    m, streak = tries[-1]
-    assert quiet(m, streak), (
-        "; ".join(f"{100 * miss_rate(x):.2f} % missed, {k} in a row" for x, k in tries)
-        + f" in {len(tries)} runs: this machine is too loaded to compare the rig with hil sim "
-        f"(the replay tests above hold whatever the load)", m["timing"])
+        return json.loads((out / "metrics.json").read_text()), out
+    m, _, calm, tries = quiet_run(run_once)
+    assert calm, ("; ".join(tries) + f" in {len(tries)} runs: this machine is too loaded to "
+                  f"compare the rig with hil sim (the replay tests above hold whatever the load)",
+                  m["timing"])
     for key, diff in m["rig_vs_sim"].items():
         assert abs(diff) <= TOLERANCE, (key, diff, m["timing"])
 
@@ -123,16 +122,13 @@ def test_the_preview_law_over_the_bus_is_within_5_percent_of_its_lockstep_result
     path = tmp_path / "preview.toml"
     path.write_text((ROOT / "scenarios" / "preview_iso_c.toml").read_text()
                     + f"\n[link.bus]\nport = {PORT + 5}\n")
-    tries = []
-    while not tries or (not quiet(*tries[-1][:2]) and len(tries) < QUIET_TRIES):
+    def run_once(k):
         r, out = rig(tmp_path, "--scenario", str(path), "--no-trace", "--duration", "4",
-                     name=f"try{len(tries)}")
+                     name=f"try{k}")
         assert r.returncode == 0, r.stderr
-        tries.append((json.loads((out / "metrics.json").read_text()), longest_miss_streak(out),
-                      out))
-    m, streak, out = tries[-1]
-    assert quiet(m, streak), [f"{100 * miss_rate(x):.2f} % missed, {k} in a row"
-                               for x, k, _ in tries]
+        return json.loads((out / "metrics.json").read_text()), out
+    m, out, calm, tries = quiet_run(run_once)
+    assert calm, tries
     assert m["controller"] == "fapismc-preview" and m["link_verdict"]["verdict"] == "clean"
     for key in ("body_acc_wk_rms", "force_rms"):
         assert abs(m["rig_vs_sim"][key]) <= 0.05, (key, m["rig_vs_sim"], m["timing"])

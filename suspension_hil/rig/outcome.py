@@ -16,24 +16,11 @@ from typing import Any, Mapping
 
 from suspension_hil.checks import CheckResult, failed
 from suspension_hil.runtime.lifecycle import EXIT_INTERRUPTED, EXIT_OK
+from suspension_hil.runtime.record import plain
 
 EXIT_FAILED = 1                     # a node failed, the link or a check failed the run
 
 Json = dict[str, Any]
-
-
-def plain(value: Any) -> Any:
-    """A dataclass of this module (and what it holds) as metrics.json writes it."""
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        to_dict = getattr(value, "to_dict", None)
-        if to_dict is not None:
-            return to_dict()
-        return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, dict):
-        return {k: plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [plain(v) for v in value]
-    return value
 
 
 @dataclass(frozen=True)
@@ -214,7 +201,7 @@ class Timing:
 
     @classmethod
     def from_nodes(cls, plant: Mapping[str, Any], controller: Mapping[str, Any] | None,
-                   ) -> Timing:
+                   plant_windows: list[dict[str, Any]] | None = None) -> Timing:
         c = controller or {}
         return cls(plant["loop"], plant["realtime"], Spread.from_dict(plant.get("latency_us")),
                    plant.get("deadline_misses"), Spread.from_dict(c.get("compute_us")),
@@ -222,7 +209,7 @@ class Timing:
                    # (and its wait and spin), the controller's from a frame's receive to its
                    # command sent
                    {"plant": plant["loop"].get("cpu_us"), "controller": c.get("cpu_us")},
-                   c.get("deadline_misses"), c.get("realtime"))
+                   c.get("deadline_misses"), c.get("realtime"), plant_windows)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> Timing | None:

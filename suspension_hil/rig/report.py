@@ -7,7 +7,6 @@ controller's estimate aligned to the plant cycle it answered; NaN where it answe
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 from pathlib import Path
@@ -154,8 +153,8 @@ def _bus(out: Path, scenario: Scenario, logger: Json | None, plant_report: Json 
 def _node_sections(o: RigOutcome, plant_report: Json, ctrl_report: Json | None,
                    plant_trace: Json | None) -> None:
     """timing, link, faults, lifecycle and lives, from the nodes' reports."""
-    o.timing = dataclasses.replace(Timing.from_nodes(plant_report, ctrl_report),
-                                   plant_windows=windows(plant_trace, plant_report["loop"]))
+    o.timing = Timing.from_nodes(plant_report, ctrl_report,
+                                 windows(plant_trace, plant_report["loop"]))
     o.link = Link(NodeLink.from_dict(plant_report["link"]),
                   NodeLink.from_dict((ctrl_report or {}).get("link")))
     o.faults = plant_report["faults"]

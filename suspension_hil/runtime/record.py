@@ -5,6 +5,7 @@ the rows filled so far, through a temporary file and a rename, so a reader never
 file, whether the run ended normally or by a signal."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -48,9 +49,11 @@ def save_npz(path: Path, columns: Mapping[str, Any]) -> Path:
 
 def plain(obj: Any) -> Any:
     """Plain JSON data: NumPy scalars unwrapped, NaN and inf as None, an object that has a
-    `to_dict` (a run's typed outcome, rig.outcome) as that."""
+    `to_dict` (a run's typed outcome, rig.outcome) as that, another dataclass field by field."""
     if hasattr(obj, "to_dict") and not isinstance(obj, type):
         return plain(obj.to_dict())
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
     if isinstance(obj, dict):
         return {str(k): plain(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
