@@ -19,8 +19,9 @@ import numpy as np
 from controller_rt import design, registry
 from controller_rt.builtin_laws import PAPER_PHI, PAPER_W
 from controller_rt.kalman import KalmanFilter, process_noise
-from controller_rt.laws import AdaptationConfig, PreviewLaw
+from controller_rt.laws import AdaptationConfig, BuiltinLaw, PreviewLaw
 from controller_rt.preview import PreviewLawConfig
+from suspension_hil import kernel
 from suspension_hil.config import ConfigError, finite, loop_rate, require, within
 from suspension_hil.vehicle.iso8608 import road_velocity_intensity
 from suspension_hil.vehicle.model import (TYRE_CONTACTS, QuarterCarParams, continuous_model,
@@ -130,18 +131,34 @@ class ControlStep(NamedTuple):
 
 
 class Controller:
-    """One cycle: filter update with y (None if missing), one-step prediction, law, limit."""
+    """One cycle: filter update with y (None if missing), one-step prediction, law, limit.
+
+    The filter and a built-in law share one pair of rows (suspension_hil.kernel): a feedback
+    law's whole cycle is one compiled call (kernel.controller_cycle). A preview law or a
+    plugin's steps in Python between the compiled filter's steps."""
 
     def __init__(self, kf: KalmanFilter, law: Any, force_limit_n: float) -> None:
         self.kf, self.law, self.limit = kf, law, force_limit_n
-        self.force = 0.0   # the command now acting on the plant
+        self.param_row, self.state_row = kernel.controller_rows()
+        kf.share(self.param_row, self.state_row)
+        if isinstance(law, BuiltinLaw):
+            law.share(self.param_row, self.state_row)
+        else:
+            self.param_row[kernel.C_LAW] = kernel.PYTHON_LAW
+        self.param_row[kernel.C_LIMIT] = force_limit_n
         self.previews = isinstance(law, PreviewLaw)
+        self.compiled = isinstance(law, BuiltinLaw) and not self.previews
         self.told_airborne = hasattr(law, "airborne")    # a law that holds still in flight
+
+    @property
+    def force(self) -> float:
+        """The command now acting on the plant."""
+        return float(self.state_row[kernel.COMMAND])
 
     def reset(self) -> None:
         self.kf.reset()
         self.law.reset()
-        self.force = 0.0
+        self.state_row[kernel.COMMAND] = 0.0
 
     def pass_preview(self, preview: float, speed: float = math.nan) -> None:
         """A cycle not stepped (its frame lost, the estimator restarting): its preview reading
@@ -152,20 +169,24 @@ class Controller:
     def step(self, y: Any, preview: float = math.nan, speed: float = math.nan) -> ControlStep:
         """`preview`: the preview sensor's newest height (NaN: none), `speed`: a VehicleSpeed
         reading in km/h (NaN: none this cycle), for the preview laws."""
+        if self.compiled:
+            if y is None:
+                return ControlStep._make(kernel.controller_cycle(
+                    self.param_row, self.state_row, 0.0, 0.0, 0.0, False))
+            return ControlStep._make(kernel.controller_cycle(
+                self.param_row, self.state_row, float(y[0]), float(y[1]), float(y[2]), True))
         kf, law = self.kf, self.law
-        x_post = kf.update(y, self.force)   # predict() makes a new array
+        force = self.force
+        x_post = kf.update(y, force)
         road = None
         if self.previews:
             law.push_preview(preview, speed)
             road = law.road_velocity_now()
-        x_next = kf.predict(self.force, road)
+        x_next = kf.predict(force, road)
         if self.told_airborne:
             law.airborne = kf.airborne
-        u = law.step(x_next, kf.innovation)
-        clamped = not -self.limit <= u <= self.limit      # NaN and inf included
-        if clamped:
-            u = min(max(u, -self.limit), self.limit) if math.isfinite(u) else 0.0
-        self.force = u
+        u, clamped = kernel.command_limit(self.param_row, float(law.step(x_next, kf.innovation)))
+        self.state_row[kernel.COMMAND] = u
         return ControlStep(u, clamped, x_post, law.sigma, law.k_hat)
 
 

@@ -7,20 +7,19 @@ which a test checks; the inference is still done as written so other sets can be
 """
 from __future__ import annotations
 
+from suspension_hil import kernel
+
 
 class FuzzySwitching:
+    """The sets and singletons of one law; the inference is the compiled
+    kernel.fuzzy_switching that the law's step calls."""
+
     def __init__(self, phi: float, w: float):
         self.phi, self.w = phi, w
 
     def memberships(self, sigma: float) -> tuple[float, float, float]:
         """Degrees of N, ZE, P for `sigma`."""
-        s = sigma / self.phi
-        neg = min(1.0, max(0.0, -s))
-        pos = min(1.0, max(0.0, s))
-        zero = max(0.0, 1.0 - abs(s))
-        return neg, zero, pos
+        return kernel.fuzzy_memberships(sigma, self.phi)
 
     def __call__(self, sigma: float) -> float:
-        neg, zero, pos = self.memberships(sigma)
-        # Table 1: N -> P (+W), ZE -> ZE (0), P -> N (-W); eq 28 centroid of singletons.
-        return (self.w * neg + 0.0 * zero - self.w * pos) / (neg + zero + pos)
+        return float(kernel.fuzzy_switching(sigma, self.phi, self.w))

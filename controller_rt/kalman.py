@@ -18,8 +18,10 @@ from typing import Any
 import numpy as np
 
 from suspension_hil.designs import expm, solve_discrete_are
+from suspension_hil import kernel
+from suspension_hil.kernel import Rows
 from suspension_hil.vehicle.model import (DiscreteModel, QuarterCarParams, StateSpace,
-                                          contact_correction, static_tyre_load)
+                                          static_tyre_load)
 
 
 def process_noise(ss: StateSpace, dt: float, road_intensity: float, force_std_n: float,
@@ -38,16 +40,19 @@ def process_noise(ss: StateSpace, dt: float, road_intensity: float, force_std_n:
     return np.asarray(Qd + np.outer(Bd, Bd) * force_std_n ** 2)
 
 
-class KalmanFilter:
+class KalmanFilter(Rows):
     """x[k|k] from y[k]; the force applied during the step is known to the filter.
 
-    Designed with numpy and scipy once; stepped in plain floats (the estimate and the innovation
-    are tuples), since after a 1 ms sleep a numpy call costs far more than its arithmetic."""
+    Designed with numpy and scipy once; stepped by the compiled suspension_hil.kernel on its
+    fields of the controller's rows (the estimate and the innovation read back as tuples)."""
+
+    PARAM_FIELDS = (slice(kernel.C_OUT, kernel.C_LIMIT),)
+    STATE_FIELDS = (slice(kernel.X_HAT, kernel.AIRBORNE + 1),)
 
     def __init__(self, model: DiscreteModel, Qd: np.ndarray, R: np.ndarray,
                  contact: QuarterCarParams | None = None):
         """`contact`: the nominal car whose tyre cannot pull; its prediction then lets the
-        wheel leave the road as the plant's does (vehicle.model.contact_correction). A linear
+        wheel leave the road as the plant's does (kernel.contact_correction). A linear
         tyre there would read a wheel in flight as a body and a wheel moving together, a
         velocity the measurements hardly show, and every law would act on it for seconds."""
         self.model = model
@@ -56,47 +61,55 @@ class KalmanFilter:
         S = C @ self.P_prior @ C.T + R
         self.K = self.P_prior @ C.T @ np.linalg.inv(S)
         self.P_post = (np.eye(A.shape[0]) - self.K @ C) @ self.P_prior
-        self._out = tuple((*c, d) for c, d in zip(C.tolist(), model.D.tolist()))
-        self._gain = tuple(tuple(row) for row in self.K.tolist())
-        self._step = tuple((*a, b) for a, b in zip(A.tolist(), model.Bd.tolist()))
-        self._road = tuple(model.Ed.tolist())
-        self._contact = None
+        self.param_row, self.state_row = kernel.controller_rows()
+        p = self.param_row
+        for r in range(3):
+            p[kernel.C_OUT + 5 * r:kernel.C_OUT + 5 * r + 4] = C[r]
+            p[kernel.C_OUT + 5 * r + 4] = model.D[r]
+        p[kernel.C_GAIN:kernel.C_GAIN + 12] = self.K.ravel()
+        for r in range(4):
+            p[kernel.C_STEP + 5 * r:kernel.C_STEP + 5 * r + 4] = A[r]
+            p[kernel.C_STEP + 5 * r + 4] = model.Bd[r]
+        p[kernel.C_ROAD:kernel.C_ROAD + 4] = model.Ed
+        self.lifts = contact is not None
         if contact is not None:
             fs = static_tyre_load(contact)
-            self._contact = ((contact.kt_n_per_m / fs, contact.ct_n_s_per_m / fs, fs, True),
-                             tuple(model.Gd.tolist()))  # type: ignore[union-attr]
+            p[kernel.C_CONTACT:kernel.C_CONTACT + 4] = (contact.kt_n_per_m / fs,
+                                                        contact.ct_n_s_per_m / fs, fs, 1.0)
+            p[kernel.C_GD:kernel.C_GD + 4] = model.Gd
         self.reset()
 
+    @property
+    def x(self) -> tuple[float, ...]:
+        return tuple(self.state_row[kernel.X_HAT:kernel.X_HAT + 4].tolist())
+
+    @property
+    def innovation(self) -> tuple[float, ...]:
+        return tuple(self.state_row[kernel.INNOVATION:kernel.INNOVATION + 3].tolist())
+
+    @property
+    def airborne(self) -> bool:
+        """The last prediction had the wheel off the road."""
+        return bool(self.state_row[kernel.AIRBORNE])
+
     def reset(self, x0: Any = None) -> None:
-        self.x = (0.0, 0.0, 0.0, 0.0) if x0 is None else tuple(float(v) for v in x0)
-        self.innovation = (0.0, 0.0, 0.0)
-        self.airborne = False        # the last prediction had the wheel off the road
+        s = self.state_row
+        s[kernel.X_HAT:kernel.X_HAT + 4] = 0.0 if x0 is None else [float(v) for v in x0]
+        s[kernel.INNOVATION:kernel.AIRBORNE + 1] = 0.0
 
     def predict(self, force: float, road_velocity: float | None = None) -> tuple[float, ...]:
         """x[k+1|k] for `force` held over the step; the road's velocity over it is zero mean,
         or `road_velocity` where a preview knows it."""
-        x0, x1, x2, x3 = self.x
-        self.x = tuple(a0 * x0 + a1 * x1 + a2 * x2 + a3 * x3 + b * force
-                       for a0, a1, a2, a3, b in self._step)
-        if road_velocity is not None:
-            self.x = tuple(xi + e * road_velocity for xi, e in zip(self.x, self._road))
-        if self._contact is not None:
-            ratio, gd = self._contact
-            g = contact_correction(x2, x3, road_velocity or 0.0, *ratio)
-            self.airborne = g != 0.0
-            if g:
-                self.x = tuple(xi + gi * g for xi, gi in zip(self.x, gd))
+        known = road_velocity is not None
+        kernel.kf_predict(self.param_row, self.state_row, force,
+                          road_velocity if road_velocity is not None else 0.0, known)
         return self.x
 
     def update(self, y: Any, force: float) -> tuple[float, ...]:
         """Correct with y[k] measured while `force` acted; None keeps the prediction."""
         if y is None:
-            self.innovation = (0.0, 0.0, 0.0)
-            return self.x
-        x0, x1, x2, x3 = self.x
-        e0, e1, e2 = self.innovation = tuple(
-            yi - (c0 * x0 + c1 * x1 + c2 * x2 + c3 * x3 + d * force)
-            for yi, (c0, c1, c2, c3, d) in zip(y, self._out))
-        self.x = tuple(xi + k0 * e0 + k1 * e1 + k2 * e2
-                       for xi, (k0, k1, k2) in zip(self.x, self._gain))
+            self.state_row[kernel.INNOVATION:kernel.INNOVATION + 3] = 0.0
+        else:
+            kernel.kf_update(self.param_row, self.state_row, float(y[0]), float(y[1]),
+                             float(y[2]), force)
         return self.x

@@ -14,6 +14,8 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from controller_rt.fuzzy import FuzzySwitching
+from suspension_hil import kernel
+from suspension_hil.kernel import Rows
 from suspension_hil.config import finite, require
 
 
@@ -43,51 +45,61 @@ class PreviewLaw(Law, Protocol):
     def road_velocity_now(self) -> float | None: ...
 
 
-class Passive:
+class BuiltinLaw(Rows):
+    """A built-in law: its numbers are fields of the controller's rows and its step is the
+    compiled suspension_hil.kernel.law_step, the one the controller's cycle inlines."""
+
+    PARAM_FIELDS = (slice(kernel.C_LAW, kernel.CONTROLLER_PARAMS),)
+    STATE_FIELDS = (slice(kernel.INTEGRAL, kernel.CONTROLLER_STATE),)
+    KIND = kernel.PASSIVE
+    airborne = False        # the filter's wheel is off the road (set by the controller)
+
+    def __init__(self) -> None:
+        self.param_row, self.state_row = kernel.controller_rows()
+        self.param_row[kernel.C_LAW] = self.KIND
+
+    @property
+    def sigma(self) -> float:
+        return float(self.state_row[kernel.SIGMA])
+
+    @property
+    def k_hat(self) -> float:
+        return float(self.state_row[kernel.K_HAT])
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, x: Any, innovation: Any) -> float:
+        return float(kernel.law_step(self.param_row, self.state_row, float(x[0]), float(x[1]),
+                                     float(x[2]), float(x[3]), float(innovation[0]),
+                                     float(innovation[1]), float(innovation[2]),
+                                     self.airborne))
+
+
+class Passive(BuiltinLaw):
     """No actuator force: the passive spring and damper alone."""
 
-    sigma = math.nan
-    k_hat = math.nan
 
-    def reset(self) -> None:
-        pass
-
-    def step(self, x: Any, innovation: Any) -> float:
-        return 0.0
-
-
-class StateFeedback:
+class StateFeedback(BuiltinLaw):
     """u = -K x (LQR and its comfort-weighted variant)."""
 
-    sigma = math.nan
-    k_hat = math.nan
+    KIND = kernel.FEEDBACK
 
     def __init__(self, K: np.ndarray):
+        super().__init__()
         self.K = np.asarray(K, float).ravel()
-        self._k = tuple(self.K.tolist())
-
-    def reset(self) -> None:
-        pass
-
-    def step(self, x: Any, innovation: Any) -> float:
-        k0, k1, k2, k3 = self._k
-        return -(k0 * x[0] + k1 * x[1] + k2 * x[2] + k3 * x[3])  # type: ignore[no-any-return]
+        self.param_row[kernel.C_FEEDBACK:kernel.C_FEEDBACK + 4] = self.K
 
 
-class Skyhook:
+class Skyhook(BuiltinLaw):
     """u = -c_sky * body velocity: a damper to an inertial reference."""
 
-    sigma = math.nan
-    k_hat = math.nan
+    KIND = kernel.SKYHOOK
 
     def __init__(self, c_sky_n_s_per_m: float):
+        super().__init__()
         self.c_sky = c_sky_n_s_per_m
-
-    def reset(self) -> None:
-        pass
-
-    def step(self, x: Any, innovation: Any) -> float:
-        return -self.c_sky * x[1]  # type: ignore[no-any-return]
+        self.param_row[kernel.C_FEEDBACK + 1] = c_sky_n_s_per_m
 
 
 @dataclass(frozen=True)
@@ -114,7 +126,7 @@ class AdaptationConfig:
         require(self.k_max >= self.k0, "k_max", self.k_max, f"must be >= k0 ({self.k0})")
 
 
-class Fapismc:
+class Fapismc(BuiltinLaw):
     """Fuzzy adaptive PI sliding-mode control, eqs 13, 19, 24, 25-28, in discrete time.
 
     sigma = alpha1 x + alpha2 I, with I += dt x (eq 13). The equivalent control makes the
@@ -132,13 +144,15 @@ class Fapismc:
     gone (seen: +3000 N for seconds after one bump).
     """
 
+    KIND = kernel.FAPISMC
+
     def __init__(self, alpha1: Any, alpha2: Any, Ad: np.ndarray, Bd: np.ndarray, dt: float,
                  phi: float, w: float, adaptation: AdaptationConfig,
                  innovation_gain: np.ndarray | None = None,
                  force_limit: float | None = None) -> None:
+        super().__init__()
         self.alpha1 = np.asarray(alpha1, float)
         self.force_limit = force_limit
-        self.airborne = False
         self.alpha2 = np.asarray(alpha2, float)
         self.dt = dt
         self.phi = phi
@@ -151,48 +165,49 @@ class Fapismc:
         # integral's increment, kept only as its projection alpha2 I) and the row of the
         # equivalent control alpha1 (Ad - I) x + dt alpha2 x.
         eq_row = self.alpha1 @ (Ad - np.eye(len(Bd))) + dt * self.alpha2
-        self._rows = tuple(tuple(r) for r in np.vstack([self.alpha1, dt * self.alpha2,
-                                                        eq_row]).tolist())
-        self._innov_row = None if innovation_gain is None else tuple(
-            (dt * (self.alpha1 @ innovation_gain)).tolist())
+        p = self.param_row
+        p[kernel.C_SURFACE:kernel.C_SURFACE + 12] = np.concatenate(
+            [self.alpha1, dt * self.alpha2, eq_row])
+        if innovation_gain is not None:
+            p[kernel.C_INNOVATION:kernel.C_INNOVATION + 3] = dt * (self.alpha1 @ innovation_gain)
+        a = adaptation
+        fields = dict(inv_a1b=self._inv_a1b, dt=dt, phi=phi, w=w, gamma=a.gamma, k0=a.k0,
+                      dead_zone=a.dead_zone, leakage_per_s=a.leakage_per_s, k_max=a.k_max,
+                      bounded=float(a.bounded), innovation_term=float(innovation_gain is not None),
+                      anti_windup=float(force_limit is not None),
+                      anti_windup_limit=force_limit if force_limit is not None else math.inf)
+        p[kernel.C_SMC:kernel.CONTROLLER_PARAMS] = [fields[n] for n in kernel.SMC_FIELDS]
         self.reset()
 
-    def reset(self) -> None:
-        self.integral_term = 0.0   # alpha2 * integral of x
-        self.k_hat = self.adapt.k0
-        self.sigma = self._a1x = 0.0
+    @property
+    def k_hat(self) -> float:
+        return float(self.state_row[kernel.K_HAT])
 
-    def step(self, x: Any, innovation: Any) -> float:
-        u, d_integral = self._command(x, innovation)
-        self._advance(u, d_integral)
-        return u
+    @k_hat.setter
+    def k_hat(self, value: float) -> None:
+        self.state_row[kernel.K_HAT] = value
+
+    @property
+    def integral_term(self) -> float:
+        """alpha2 times the integral of x."""
+        return float(self.state_row[kernel.INTEGRAL])
+
+    @integral_term.setter
+    def integral_term(self, value: float) -> None:
+        self.state_row[kernel.INTEGRAL] = value
+
+    def reset(self) -> None:
+        s = self.state_row
+        s[kernel.INTEGRAL] = s[kernel.SIGMA] = s[kernel.A1X] = 0.0
+        s[kernel.K_HAT] = self.adapt.k0
 
     def _command(self, x: Any, innovation: Any) -> tuple[float, float]:
         """The command and the integral's increment; sigma is kept for the trace."""
-        x0, x1, x2, x3 = x
-        a1x, d_integral, c = (r0 * x0 + r1 * x1 + r2 * x2 + r3 * x3
-                              for r0, r1, r2, r3 in self._rows)
-        sigma = a1x + self.integral_term
-        self.sigma, self._a1x = sigma, a1x
-        if self._innov_row is not None:
-            l0, l1, l2 = self._innov_row
-            c += l0 * innovation[0] + l1 * innovation[1] + l2 * innovation[2]
-        return self._inv_a1b * (-c + self.dt * self.k_hat * self.fuzzy(sigma)), d_integral
+        return kernel.smc_command(self.param_row, self.state_row,
+                                  float(x[0]), float(x[1]), float(x[2]), float(x[3]),
+                                  float(innovation[0]), float(innovation[1]),
+                                  float(innovation[2]))
 
     def _advance(self, u: float, d_integral: float) -> None:
         """Adapt and integrate, unless `u` is beyond the limit (anti-windup: anchor anew)."""
-        limit = self.force_limit
-        if limit is not None and (self.airborne or not -limit <= u <= limit):
-            self.integral_term = -self._a1x
-            return
-        self._adapt(self.sigma)
-        self.integral_term += d_integral
-
-    def _adapt(self, sigma: float) -> None:
-        a = self.adapt
-        if not a.bounded:
-            self.k_hat += self.dt * abs(sigma) / a.gamma
-            return
-        grow = abs(sigma) / a.gamma if abs(sigma) > a.dead_zone * self.phi else 0.0
-        self.k_hat += self.dt * (grow - a.leakage_per_s * (self.k_hat - a.k0))
-        self.k_hat = min(max(self.k_hat, 0.0), a.k_max)
+        kernel.smc_advance(self.param_row, self.state_row, u, d_integral, self.airborne)

@@ -8,7 +8,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from suspension_hil import kernel
 from suspension_hil.config import within
+from suspension_hil.kernel import Rows
 
 
 @dataclass(frozen=True)
@@ -23,26 +25,31 @@ class ActuatorConfig:
         within("lag_s", self.lag_s, 0.0, 10.0, "s")
 
 
-class Actuator:
+class Actuator(Rows):
+    """The actuator's fields of the plant's rows, stepped by suspension_hil.kernel."""
+
+    PARAM_FIELDS = (slice(kernel.P_ACT, kernel.P_ACT + 3),)
+    STATE_FIELDS = (slice(kernel.S_FORCE, kernel.S_SATURATED + 1),)
+
     def __init__(self, config: ActuatorConfig, dt: float):
         self.config = config
-        self._alpha = 1.0 if config.lag_s == 0 else 1.0 - math.exp(-dt / config.lag_s)
-        self._max_step = config.rate_limit_n_per_s * dt
-        self.force = 0.0
-        self.saturated = 0  # steps spent at the force limit
+        self.param_row, self.state_row = kernel.plant_rows()
+        alpha = 1.0 if config.lag_s == 0 else 1.0 - math.exp(-dt / config.lag_s)
+        self.param_row[kernel.P_ACT:kernel.P_ACT + 3] = (alpha, config.rate_limit_n_per_s * dt,
+                                                      config.force_limit_n)
+
+    @property
+    def force(self) -> float:
+        return float(self.state_row[kernel.S_FORCE])
+
+    @property
+    def saturated(self) -> int:
+        """Steps spent at the force limit."""
+        return int(self.state_row[kernel.S_SATURATED])
 
     def reset(self) -> None:
-        self.force = 0.0
-        self.saturated = 0
+        self.state_row[kernel.S_FORCE] = self.state_row[kernel.S_SATURATED] = 0.0
 
     def step(self, command: float) -> float:
         """Apply `command` (N) for one step; returns the force actually delivered."""
-        c = self.config
-        target = self.force + self._alpha * (command - self.force)
-        delta = min(max(target - self.force, -self._max_step), self._max_step)
-        f = self.force + delta
-        if abs(f) >= c.force_limit_n:
-            f = math.copysign(c.force_limit_n, f)
-            self.saturated += 1
-        self.force = f
-        return f
+        return float(kernel.actuator_step(self.param_row, self.state_row, command))

@@ -12,6 +12,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from suspension_hil import kernel
 from suspension_hil.config import loop_rate, require, within
 from suspension_hil.fmu.vehicle import FmuVariables, check_start
 from plant_rt.actuator import Actuator, ActuatorConfig
@@ -193,32 +194,46 @@ class Plant:
             self.speed_period = cfg.speed_sensor.period_cycles(cfg.rate_hz)
             self.speed_readings = speed_readings(cfg.speed_sensor, self.speed_kmh, cfg.rate_hz,
                                                  steps, speed_seed(seed)).tolist()
+        # One pair of rows that the actuator, the car and the sensors step together
+        # (suspension_hil.kernel): a native car's whole cycle is one compiled call.
+        self.param_row, self.state_row = kernel.plant_rows()
+        parts = (self.actuator, self.sensors) if self._fmu else (self.actuator, self.car,
+                                                                 self.sensors)
+        for part in parts:
+            part.share(self.param_row, self.state_row)
         p = cfg.actual_params()          # the tyre's load from the scenario's car
-        self._kt_ct = (p.kt_n_per_m / static_tyre_load(p), p.ct_n_s_per_m / static_tyre_load(p))
-        self._unilateral = cfg.tyre_contact == "unilateral"   # its load is never below 0
+        fs = static_tyre_load(p)
+        self.param_row[kernel.P_CONTACT:kernel.P_CONTACT + 4] = (
+            p.kt_n_per_m / fs, p.ct_n_s_per_m / fs, fs, cfg.tyre_contact == "unilateral")
         self.k = 0
 
     def cycle(self, command: float) -> PlantSample:
         """Apply `command` (N), sample the sensors, advance one step."""
-        w = self._w[min(self.k, len(self._w) - 1)]
+        k = self.k
+        w = self._w[min(k, len(self._w) - 1)]
+        if self._fmu:
+            sample = self._fmu_cycle(command, w)
+        else:
+            noise, j = self.sensors.next_noise()
+            sample = kernel.plant_cycle(self.param_row, self.state_row, command, w, noise, j)
+        self.k = k + 1
+        if self.preview is None and self.speed_readings is None:
+            return PlantSample(*sample)
+        ahead = speed = float("nan")
+        if self.preview is not None:
+            ahead = self.preview[min(k, len(self.preview) - 1)]
+        if self.speed_readings is not None and k < len(self.speed_readings):
+            speed = self.speed_readings[k]
+        return PlantSample._make((*sample, ahead, speed))
+
+    def _fmu_cycle(self, command: float, w: float) -> tuple[Any, ...]:
+        """plant_cycle with the FMU in the quarter car's place."""
         force = self.actuator.step(command)
         car = self.car
         x = car.x
-        if self._fmu:
-            car.height = self.road[min(self.k, len(self.road) - 1)]
+        car.height = self.road[min(self.k, len(self.road) - 1)]
         y_true = car.sample(force, w)
         measured, flags = self.sensors.measure(y_true)
         car.step(force, w)
-        self.k += 1
-        kt, ct = self._kt_ct
-        ratio = -(kt * x[2] + ct * (x[3] - w))
-        if self._unilateral and ratio < -1.0:
-            ratio = -1.0                 # off the road: no load, not a negative one
-        if self.preview is None and self.speed_readings is None:
-            return PlantSample(measured, y_true, x, force, flags, ratio)
-        ahead = speed = float("nan")
-        if self.preview is not None:
-            ahead = self.preview[min(self.k - 1, len(self.preview) - 1)]
-        if self.speed_readings is not None and self.k - 1 < len(self.speed_readings):
-            speed = self.speed_readings[self.k - 1]
-        return PlantSample(measured, y_true, x, force, flags, ratio, ahead, speed)
+        ratio = kernel.load_ratio(self.param_row, x[2], x[3], w)
+        return measured, y_true, x, force, flags, ratio

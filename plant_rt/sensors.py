@@ -12,7 +12,9 @@ from typing import Any
 
 import numpy as np
 
+from suspension_hil import kernel
 from suspension_hil.config import finite, require
+from suspension_hil.kernel import Rows
 
 CHANNELS = ("body_acc", "susp_travel", "tyre_defl")
 UNITS = ("m/s^2", "m", "m")
@@ -86,44 +88,46 @@ class SensorConfig:
         return np.array([c.variance for c in self.channels()])
 
 
-class Sensors:
+class Sensors(Rows):
     """Turns the true outputs into what the ADCs read; counts clipped samples per channel.
 
     Noise is drawn in blocks (the same sequence as one draw per sample) so the per-sample
-    work is a few float operations.
+    work is a few float operations (suspension_hil.kernel.sensors_measure).
     """
 
     BLOCK = 4096
+    PARAM_FIELDS = (slice(kernel.P_BIAS, kernel.P_LSB + 3),)
+    STATE_FIELDS = (slice(kernel.S_CLIPPED, kernel.S_CLIPPED + 3),)
 
     def __init__(self, config: SensorConfig, seed: int):
         self.config = config
         ch = config.channels()
         self._std = np.array([c.noise_std for c in ch])
-        self._bias = [c.bias for c in ch]
-        self._fs = [c.full_scale for c in ch]
-        self._lsb = [c.lsb for c in ch]
+        self.param_row, self.state_row = kernel.plant_rows()
+        self.param_row[kernel.P_BIAS:kernel.P_LSB + 3] = (*(c.bias for c in ch),
+                                                         *(c.full_scale for c in ch),
+                                                         *(c.lsb for c in ch))
         self._rng = np.random.default_rng(seed)
-        self._noise: list[list[float]] = []
+        self._noise = np.zeros((0, 3))
         self._next = 0
-        self.clipped = np.zeros(3, dtype=np.int64)
+
+    @property
+    def clipped(self) -> np.ndarray:
+        """Samples clipped so far, per channel."""
+        return self.state_row[kernel.S_CLIPPED:kernel.S_CLIPPED + 3].astype(np.int64)
+
+    def next_noise(self) -> tuple[np.ndarray, int]:
+        """This sample's noise: a block and its row (a new block drawn when one runs out)."""
+        if self._next == len(self._noise):
+            self._noise = self._rng.standard_normal((self.BLOCK, 3)) * self._std
+            self._next = 0
+        self._next += 1
+        return self._noise, self._next - 1
 
     def measure(self, y_true: Any) -> tuple[tuple[float, float, float], int]:
         """What the ADCs read of `y_true`, and the clip flags of this sample (bit i: channel i
         clipped)."""
-        if self._next == len(self._noise):
-            self._noise = (self._rng.standard_normal((self.BLOCK, 3)) * self._std).tolist()
-            self._next = 0
-        noise = self._noise[self._next]
-        self._next += 1
-        y_true = y_true.tolist() if isinstance(y_true, np.ndarray) else y_true
-        out = [0.0, 0.0, 0.0]
-        flags = 0
-        for i in range(3):
-            y = y_true[i] + self._bias[i] + noise[i]
-            fs = self._fs[i]
-            if y > fs or y < -fs:
-                self.clipped[i] += 1
-                flags |= 1 << i
-                y = fs if y > 0 else -fs
-            out[i] = round(y / self._lsb[i]) * self._lsb[i]
-        return (out[0], out[1], out[2]), flags
+        noise, j = self.next_noise()
+        y0, y1, y2 = (float(v) for v in y_true)
+        return kernel.sensors_measure(self.param_row, self.state_row, y0, y1, y2,
+                                      noise, j)

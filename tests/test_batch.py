@@ -1,7 +1,10 @@
-"""The batched engine (sim.batch) against `hil sim`: every run of a batch, the nonlinear laws
-with their adaptation, the actuator's lag, rate and force limits, sensor clipping and the
-controller's force limit included: bit for bit its own lockstep run on the objects (the
-recorded quantities of a batch within 1e-9)."""
+"""The batched engine (sim.batch): how it lays many points out as rows of one compiled loop.
+The arithmetic is the objects' own (suspension_hil.kernel, tests/test_kernel.py); what is
+checked here is the batching: each point's rows, its noise drawn in the plant's blocks from its
+own generator, the state carried across blocks and the records, against the point run alone
+through the objects, bit for bit. The points are harsh, so that each feature the rows carry
+(lag, rate and force limits, clipping, both tyres, the filter's flights, bump stops, the
+adaptation and the anti-windup) acts."""
 import numpy as np
 import pytest
 
@@ -16,9 +19,9 @@ HARSH = {"actuator": {"lag_s": 0.002, "rate_limit_n_per_s": 40000.0},
          "sensors": {"body_acc": {"full_scale": 4.0}}}    # clips on ISO D at 70 km/h
 
 
-def point(law, seed, **plant):
+def point(law, seed, duration=1.5, **plant):
     plant.setdefault("tyre_contact", "linear")       # the paper's; two points below fly
-    return resolve({"run": {"duration_s": 1.5, "seed": seed},
+    return resolve({"run": {"duration_s": duration, "seed": seed},
                     "plant": {"road": "iso8608:D", "speed_kmh": 70.0, **plant},
                     "controller": {"law": law, "force_limit_n": 1200.0}})
 
@@ -38,19 +41,13 @@ POINTS.append(point("fapismc-designed", 6, tyre_contact="unilateral", **HARSH))
 POINTS.append(point("skyhook", 7, bump_stop={"enabled": True, "clearance_m": 0.03}, **HARSH))
 
 
-def test_each_run_of_a_batch_is_its_objects_run_column_by_column():
+def test_each_run_of_a_batch_is_that_point_run_alone_on_the_objects():
     rec = batch.simulate_batch(POINTS, keep=batch.QUANTITIES)
     for i, s in enumerate(POINTS):
         ref = simulate_objects(s)
-        got = batch.simulate_one(s)         # hil sim's kernel, a batch of one
-        for name, a in ref.columns().items():
-            # bit for bit: hil sim runs either (sim.metrics.compiled_pays) and must not
-            # give another result for it
-            np.testing.assert_array_equal(got.columns()[name], a,
-                                          err_msg=f"{s.controller.law}: {name}")
         for j, name in enumerate(batch.QUANTITIES):
-            np.testing.assert_allclose(rec[j, i], _column(ref, name), rtol=1e-9, atol=1e-12,
-                                       err_msg=f"{s.controller.law}: {name}")
+            np.testing.assert_array_equal(rec[j, i], _column(ref, name),
+                                          err_msg=f"{s.controller.law}: {name}")
     # the harsh settings did bite: clipping, both force limits, the adaptation moved
     force = rec[batch.QUANTITIES.index("force")]
     assert np.abs(force).max() == pytest.approx(1200.0)
@@ -64,6 +61,16 @@ def test_each_run_of_a_batch_is_its_objects_run_column_by_column():
     assert np.abs(travel[-1]).max() > 0.035               # well into the stops
     flights = _flights_and_limits(POINTS[-2])
     assert flights["airborne"] > 10 and flights["at_limit"] > 10, flights
+
+
+def test_state_carries_across_noise_blocks_and_a_trace_is_the_objects_trace():
+    """5 s: two noise blocks of Sensors.BLOCK and a part, the state carried from one call of
+    the kernel to the next; `hil sim`'s trace of one point column by column."""
+    s = point("fapismc-designed", 9, duration=5.0, tyre_contact="unilateral", **HARSH)
+    got, ref = batch.simulate_one(s).columns(), simulate_objects(s).columns()
+    assert got.keys() == ref.keys()
+    for name, a in ref.items():
+        np.testing.assert_array_equal(got[name], a, err_msg=name)
 
 
 def _flights_and_limits(s):
@@ -85,18 +92,20 @@ def _column(trace, name):
     return getattr(trace, name)
 
 
-def test_batch_metrics_are_hil_sims_and_the_kernel_is_the_python_it_compiles():
-    got = batch.batch_metrics(POINTS)
-    plain = batch.batch_metrics(POINTS[4:6], compiled=False)
-    for s, m in zip(POINTS, got):
-        assert m == pytest.approx(scenario_metrics(simulate_objects(s), s),
-                                  rel=1e-9)
-    assert plain == got[4:6]
+def test_batch_metrics_are_hil_sims():
+    got = batch.batch_metrics(POINTS[3:6])
+    for s, m in zip(POINTS[3:6], got):
+        assert m == scenario_metrics(simulate_objects(s), s)
 
 
 def test_what_the_kernel_cannot_run_is_not_batchable():
     linked = resolve({"run": {"duration_s": 1.0, "offline_link": True}})
+    preview = resolve({"plant": {"preview": {"enabled": True}},
+                       "controller": {"law": "lqr-preview"}})
     assert batch.batchable(POINTS[0]) and not batch.batchable(linked)
+    assert not batch.batchable(preview)
     with pytest.raises(ValueError, match="share their length"):
         batch.simulate_batch([POINTS[0], resolve({"run": {"duration_s": 2.0}})])
+    with pytest.raises(ValueError, match="not batchable"):
+        batch.simulate_batch([preview])
     assert batch.batch_size(10_000) == 250 and batch.batch_size(600_000) < 10

@@ -85,17 +85,14 @@ def test_off_unwritable_and_corrupt_caches_still_design(cache, tmp_path, monkeyp
 
 
 @pytest.mark.unit
-def test_the_wk_filter_equals_scipys_sosfilt_bit_for_bit_on_floats_and_compiled():
-    from numba import njit
+def test_the_wk_filter_equals_scipys_sosfilt_bit_for_bit():
     from scipy import signal
     from suspension_hil.sim import metrics
     x = np.random.default_rng(5).normal(size=20000)
-    compiled = njit(metrics._sosfilt_loop)
     for fs in (1000.0, 500.0, 200.0):
         sos = metrics.wk_sos(fs)
         ref = signal.sosfilt(sos, x)
-        assert np.array_equal(metrics._sosfilt_floats(sos, x), ref), fs
-        assert np.array_equal(compiled(sos, x), ref), fs
+        assert np.array_equal(metrics.sosfilt(sos, x), ref), fs
         assert np.array_equal(metrics.wk_filter(x, fs), ref), fs
 
 
@@ -121,19 +118,14 @@ def _imports(args, env):
 
 @pytest.mark.unit
 def test_a_run_with_its_designs_cached_imports_neither_control_scipy_signal_nor_python_can(tmp_path):
-    """...and a short one not numba either: the objects give the kernel's bits
-    (sim.metrics.compiled_pays, tests/test_batch.py)."""
+    """Every run steps the compiled kernel (suspension_hil.kernel), so numba is loaded, and
+    nothing else heavy."""
     env = {"SUSPENSION_HIL_CACHE": str(tmp_path)}
     args = ["sim", "--duration", "1", "--controller", "fapismc-designed"]
     first, imported = _imports(args, env)
     assert "control" in imported                     # a new design: python-control designs it
     again, imported = _imports(args, env)
     assert again == first                            # the cached design is the design
-    # a short run steps the objects: not even numba (and the scipy.linalg its BLAS brings)
-    assert imported == [], imported
-    long_run = ["sim", "--duration", "31", "--controller", "fapismc-designed"]
-    _imports(long_run, env)
-    _, imported = _imports(long_run, env)           # the kernel: numba, never scipy.signal
     assert "numba" in imported and not {"control", "scipy.signal", "can", "cantools",
                                         "matplotlib"} & set(imported), imported
     for law in ("lqr", "lqr-preview"):

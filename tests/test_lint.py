@@ -20,14 +20,11 @@ def test_mypy_strict_finds_nothing_in_the_typed_modules():
     r = subprocess.run([sys.executable, "-m", "mypy", "--no-incremental"], cwd=ROOT,
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "Success: no issues found in 61 source files" in r.stdout, r.stdout
+    assert "Success: no issues found in 62 source files" in r.stdout, r.stdout
 
 
-# A function worse than radon's C is one a newcomer cannot hold in mind. The compiled kernel
-# is the one left: the plant's and the controller's arithmetic in one loop for numba, written
-# out in the scalar code's order of operations so that it equals the objects bit for bit; it
-# is to become the one implementation the nodes call (issue 25), and is split then.
-COMPLEX_BY_DESIGN = {("suspension_hil/sim/batch.py", "_kernel")}
+# A function worse than radon's C is one a newcomer cannot hold in mind: none is left (the
+# batched kernel's one loop became suspension_hil.kernel's functions, issue 25).
 
 
 def test_no_function_of_the_packages_is_worse_than_radon_c():
@@ -38,4 +35,4 @@ def test_no_function_of_the_packages_is_worse_than_radon_c():
     assert r.returncode == 0, r.stderr
     found = {(path, block["name"]) for path, blocks in json.loads(r.stdout).items()
              for block in blocks}
-    assert found == COMPLEX_BY_DESIGN, sorted(found - COMPLEX_BY_DESIGN)
+    assert found == set(), sorted(found)

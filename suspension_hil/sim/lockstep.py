@@ -5,11 +5,9 @@ command computed from y[k] acts from cycle k+1, as it will over the bus. `simula
 steps the very objects the real-time nodes run; `simulate` runs the same arithmetic compiled
 (sim.batch, a batch of one) wherever it can, and the objects elsewhere (plugin laws).
 
-Which of the two runs a run changes no bit of its result (tests/test_batch.py holds them equal
-column by column). Loading numba and its cached kernel costs a new process about 0.4 s here,
-while the objects step 10 s of the slowest law in about 0.2 s: so a short run in a process that
-has not loaded numba yet (a `hil sim` of less than metrics.COMPILED_FROM cycles) runs the
-objects (metrics.compiled_pays).
+Both step the same compiled functions (suspension_hil.kernel): `simulate_objects` one call
+per node and cycle from Python, as the real-time nodes do; the batch of one, the whole run in
+one compiled loop. Either gives the same bits.
 """
 from __future__ import annotations
 
@@ -21,7 +19,6 @@ from controller_rt.controller import build_controller
 from plant_rt.plant import Plant
 from suspension_hil.scenario import Scenario
 from suspension_hil.signals import SIM_SOURCES, law_columns, rerun_signals
-from suspension_hil.sim.metrics import compiled_pays
 from suspension_hil.sim.trace import Trace
 
 
@@ -30,10 +27,9 @@ def simulate(s: Scenario) -> Trace:
     if s.run.offline_link:
         from suspension_hil.sim.linked import simulate_linked
         return simulate_linked(s)
-    if compiled_pays(s.steps):
-        from suspension_hil.sim import batch
-        if batch.batchable(s):
-            return batch.simulate_one(s)
+    from suspension_hil.sim import batch
+    if batch.batchable(s):
+        return batch.simulate_one(s)
     return simulate_objects(s)
 
 

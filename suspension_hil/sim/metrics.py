@@ -21,12 +21,12 @@ scenario's speed (a 20 s and a 60 s run of one road then give comparable figures
 """
 from __future__ import annotations
 
-import sys
 from functools import lru_cache
 
 import numpy as np
 
 from suspension_hil.designs import cached
+from suspension_hil.kernel import compiled
 
 WK = dict(f1=0.4, f2=100.0, f3=12.5, f4=12.5, q4=0.63, f5=2.37, q5=0.91, f6=3.35, q6=0.91)
 
@@ -78,7 +78,8 @@ def wk_gain(f_hz: np.ndarray) -> np.ndarray:
     return np.abs(h)
 
 
-def _sosfilt_loop(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+@compiled
+def sosfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
     """scipy.signal.sosfilt's direct form II transposed, operation for operation (so equal to
     it bit for bit), from rest: without importing scipy.signal (0.5 s of a short `hil sim`)."""
     y = np.empty_like(x)
@@ -94,49 +95,9 @@ def _sosfilt_loop(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
     return y
 
 
-def _sosfilt_floats(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """The same operations on Python floats (IEEE doubles, so the same bits): for a short
-    signal in a process without numba, where compiling or loading the loop costs more."""
-    rows = [tuple(map(float, r)) for r in sos]
-    z = [[0.0, 0.0] for _ in rows]
-    out = []
-    for x_n in x.tolist():
-        for (b0, b1, b2, _a0, a1, a2), zs in zip(rows, z):
-            x_cur = b0 * x_n + zs[0]
-            zs[0] = b1 * x_n - a1 * x_cur + zs[1]
-            zs[1] = b2 * x_n - a2 * x_cur
-            x_n = x_cur
-        out.append(x_n)
-    return np.array(out, dtype=float)
-
-
-_compiled_sosfilt = None
-COMPILED_FROM = 30_000       # steps (30 s at 1 kHz) from which numba pays for loading itself
-
-
-def compiled_pays(steps: int) -> bool:
-    """Whether compiled code is worth it for `steps` steps: loading numba and a cached kernel
-    costs a new process about 0.4 s here, so from COMPILED_FROM steps, or at once where numba
-    is loaded already. The kernel (sim.lockstep) and the Wk filter here both ask this."""
-    return steps >= COMPILED_FROM or "numba" in sys.modules
-
-
-def _sosfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
-    global _compiled_sosfilt
-    if not compiled_pays(x.shape[0]):
-        return _sosfilt_floats(sos, x)
-    if _compiled_sosfilt is None:
-        try:
-            from numba import njit
-            _compiled_sosfilt = njit(cache=True, nogil=True)(_sosfilt_loop)
-        except ImportError:                   # numba is a dependency; plain Python is slow
-            _compiled_sosfilt = _sosfilt_floats
-    return _compiled_sosfilt(sos, x)
-
-
 def wk_filter(acc: np.ndarray, fs: float) -> np.ndarray:
     """Wk-weighted acceleration, digital filter at sample rate fs."""
-    return _sosfilt(_wk_sos_cached(fs), np.ascontiguousarray(acc, dtype=float))
+    return sosfilt(_wk_sos_cached(fs), np.ascontiguousarray(acc, dtype=float))  # type: ignore[no-any-return]
 
 
 def rms(a: np.ndarray) -> float:

@@ -1,0 +1,422 @@
+"""The per-cycle arithmetic of the plant and the controller, written once and compiled (numba).
+
+Why one module: the real-time nodes (through plant_rt.plant.Plant and
+controller_rt.controller.Controller), the lockstep of `hil sim` and the batched campaigns
+(sim.batch, `run_batch` below) all step these functions, so no second copy exists to be kept
+equal to them (tests/test_kernel.py fails if one appears). Numba's on-disk cache checks only
+the file a compiled function lives in, so functions that call one another live together here:
+an edit anywhere in the file recompiles all of them, never a stale one.
+
+Layout: a plant and a controller are each two float64 rows, the parameters (written once, by
+the objects that design them) and the state (carried from cycle to cycle); the offsets below
+name their fields. A batch stacks the same rows, one per vehicle. Each function does its
+operations in the order the objects' former Python did, so results are those bits.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any, Callable, TypeVar, cast
+
+import numpy as np
+
+F = TypeVar("F", bound=Callable[..., Any])
+_PENDING: list[Callable[..., Any]] = []
+
+
+def compiled(fn: F) -> F:
+    """Compiled by numba, cached on disk (no run after the first compiles), releasing the GIL,
+    with numpy's float semantics (a division by zero is inf, not an exception).
+
+    Lazily: numba (0.4 s to import) loads at the first call of any such function, which then
+    replaces every one of them in its module by its compiled form, so that `hil --help` or
+    reading a scenario never pays for it and compiled callers find compiled callees."""
+    _PENDING.append(fn)
+
+    @functools.wraps(fn)
+    def first_call(*args: Any) -> Any:
+        compile_all()
+        return fn.__globals__[fn.__name__](*args)
+    return cast(F, first_call)
+
+
+def compile_all() -> None:
+    """Put every `compiled` function's numba form in its module's place."""
+    if not _PENDING:
+        return
+    from numba import njit
+    while _PENDING:
+        fn = _PENDING.pop()
+        fn.__globals__[fn.__name__] = njit(cache=True, nogil=True, error_model="numpy")(fn)
+
+
+# --- the plant's parameter row -------------------------------------------------------------
+P_STEP = 0          # 4 rows of Ad (4) | Bd | Ed | Gd: x+ = Ad x + Bd F + Ed w + Gd g
+P_OUT = 28          # 3 rows of C (4) | D: y = C x + D F
+P_ACT = 43          # the actuator's lag factor, largest change per cycle, force limit
+P_BIAS = 46         # the sensors' bias, full scale and ADC step, three channels each
+P_FULL_SCALE = 49
+P_LSB = 52
+P_CONTACT = 55      # kt / F_static, ct / F_static, F_static, unilateral tyre (1.0) or linear
+P_BUMP = 59         # bump stops on (1.0) or off, clearance m, stiffness N/m^2
+PLANT_PARAMS = 62
+# --- the plant's state row ------------------------------------------------------------------
+S_X = 0             # x (4): travel, body velocity, tyre deflection, wheel velocity
+S_FORCE = 4         # the actuator's force now
+S_SATURATED = 5     # cycles the actuator spent at its force limit
+S_CLIPPED = 6       # samples each sensor channel clipped (3)
+PLANT_STATE = 9
+
+# --- the controller's parameter row ---------------------------------------------------------
+C_OUT = 0           # the filter's 3 rows of C (4) | D
+C_GAIN = 15         # its 4 rows of the Kalman gain (3)
+C_STEP = 27         # its 4 rows of Ad (4) | Bd
+C_ROAD = 47         # Ed (4): the road velocity's way in, where a preview knows it
+C_CONTACT = 51      # its tyre: kt / F_static, ct / F_static, F_static, unilateral
+C_GD = 55           # Gd (4): the lifted wheel's correction
+C_LIMIT = 59        # the command's limit, N
+C_LAW = 60          # which law (LAW_KINDS), or PYTHON_LAW for one stepped in Python
+C_FEEDBACK = 61     # K (4) of u = -K x; c_sky at [1]
+C_SURFACE = 65      # 3 rows (4): alpha1 | dt alpha2 | alpha1 (Ad - I) + dt alpha2
+C_INNOVATION = 77   # dt alpha1 L (3): eq 19's measured term
+C_SMC = 80          # the sliding law's numbers, SMC_FIELDS in order
+SMC_FIELDS = ("inv_a1b", "dt", "phi", "w", "gamma", "k0", "dead_zone", "leakage_per_s",
+              "k_max", "bounded", "innovation_term", "anti_windup", "anti_windup_limit")
+CONTROLLER_PARAMS = C_SMC + len(SMC_FIELDS)
+# --- the controller's state row -------------------------------------------------------------
+X_HAT = 0           # the filter's estimate (4)
+INNOVATION = 4      # its innovation (3)
+AIRBORNE = 7        # its last prediction had the wheel off the road (1.0)
+COMMAND = 8         # the command now acting on the plant, N
+INTEGRAL = 9        # the sliding law's alpha2 times the integral of x
+K_HAT = 10          # its adaptive gain (NaN for laws without)
+SIGMA = 11          # its sliding variable (NaN for laws without)
+A1X = 12            # alpha1 x of its last step
+CONTROLLER_STATE = 13
+
+PYTHON_LAW, PASSIVE, FEEDBACK, SKYHOOK, FAPISMC = -1, 0, 1, 2, 3
+LAW_KINDS = {"passive": PASSIVE, "feedback": FEEDBACK, "skyhook": SKYHOOK, "fapismc": FAPISMC}
+
+# What run_batch can record per step, in this order (sim.trace.Trace needs them all)
+QUANTITIES = ("y_true0", "y_true1", "y_true2", "x0", "x1", "x2", "x3", "y_meas0", "y_meas1",
+              "y_meas2", "x_hat0", "x_hat1", "x_hat2", "x_hat3", "force_cmd", "force", "sigma",
+              "k_hat", "tyre_load_ratio")
+
+
+def plant_rows() -> tuple[np.ndarray, np.ndarray]:
+    return np.zeros(PLANT_PARAMS), np.zeros(PLANT_STATE)
+
+
+def controller_rows() -> tuple[np.ndarray, np.ndarray]:
+    state = np.zeros(CONTROLLER_STATE)
+    state[K_HAT] = state[SIGMA] = math.nan
+    return np.zeros(CONTROLLER_PARAMS), state
+
+
+class Rows:
+    """An object whose numbers are fields of a plant's or a controller's rows. It starts with
+    rows of its own; `share` moves its fields into rows it then steps together with other
+    objects' (the plant's actuator, car and sensors; the controller's filter and law)."""
+
+    param_row: np.ndarray
+    state_row: np.ndarray
+    PARAM_FIELDS: tuple[slice, ...] = ()
+    STATE_FIELDS: tuple[slice, ...] = ()
+
+    def share(self, params: np.ndarray, state: np.ndarray) -> None:
+        for f in self.PARAM_FIELDS:
+            params[f] = self.param_row[f]
+        for f in self.STATE_FIELDS:
+            state[f] = self.state_row[f]
+        self.param_row, self.state_row = params, state
+
+
+# --- the plant ------------------------------------------------------------------------------
+@compiled
+def actuator_step(p: np.ndarray, s: np.ndarray, command: float) -> float:
+    """The force the actuator delivers for `command` over one cycle: lag, rate, then force
+    limit."""
+    f = s[S_FORCE]
+    target = f + p[P_ACT] * (command - f)
+    max_step = p[P_ACT + 1]
+    f = f + min(max(target - f, -max_step), max_step)
+    limit = p[P_ACT + 2]
+    if abs(f) >= limit:
+        f = math.copysign(limit, f)
+        s[S_SATURATED] += 1.0
+    s[S_FORCE] = f
+    return float(f)
+
+
+@compiled
+def bump_stop_force(x0: float, clearance_m: float, stiffness_n_per_m2: float) -> float:
+    """The bump stops' force on the body (minus it on the wheel, as the actuator's): none
+    within `clearance_m` of travel, then a progressive spring k d^2 against the travel beyond
+    it (d = |x0| - clearance), so travel past the limit costs force instead of being only a
+    number. It enters the step like the actuator's force, held over the step."""
+    d = abs(x0) - clearance_m
+    if d <= 0.0:
+        return 0.0
+    return -stiffness_n_per_m2 * d * d if x0 > 0.0 else stiffness_n_per_m2 * d * d
+
+
+@compiled
+def contact_correction(x2: float, x3: float, w: float, kt_fs: float, ct_fs: float, fs: float,
+                       unilateral: bool) -> float:
+    """The upward force on the wheel that cancels the linear tyre's pull once its load is gone.
+
+    The linear tyre pushes with F_static + dF, dF = -(kt x3 + ct (x4 - w)); a real one pushes
+    with max(0, F_static + dF): when F_static + dF < 0 the wheel is off the road and the model
+    adds -(F_static + dF) on the wheel (held over the step, like every input). `kt_fs`, `ct_fs`
+    are kt / F_static and ct / F_static; x2, x3 the states x3 and x4 (0-based)."""
+    r = -(kt_fs * x2 + ct_fs * (x3 - w))
+    return fs * (-1.0 - r) if unilateral and r < -1.0 else 0.0
+
+
+@compiled
+def _applied(p: np.ndarray, x0: float, force: float) -> float:
+    """The actuator's force with the bump stops', where the car has them."""
+    if p[P_BUMP] > 0.0:
+        return force + bump_stop_force(x0, p[P_BUMP + 1], p[P_BUMP + 2])
+    return force
+
+
+@compiled
+def car_outputs(p: np.ndarray, s: np.ndarray, force: float) -> tuple[float, float, float]:
+    """True (body acceleration, suspension deflection, tyre deflection) with `force` applied."""
+    x0, x1, x2, x3 = s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3]
+    fa = _applied(p, x0, force)
+    o = P_OUT
+    return (p[o] * x0 + p[o + 1] * x1 + p[o + 2] * x2 + p[o + 3] * x3 + p[o + 4] * fa,
+            p[o + 5] * x0 + p[o + 6] * x1 + p[o + 7] * x2 + p[o + 8] * x3 + p[o + 9] * fa,
+            p[o + 10] * x0 + p[o + 11] * x1 + p[o + 12] * x2 + p[o + 13] * x3 + p[o + 14] * fa)
+
+
+@compiled
+def car_step(p: np.ndarray, s: np.ndarray, force: float, w: float) -> None:
+    """The exact zero-order hold of one step with `force` and the road's mean velocity `w`,
+    the lifted wheel's correction and the bump stops' force held over it."""
+    x0, x1, x2, x3 = s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3]
+    fa = _applied(p, x0, force)
+    c = P_CONTACT
+    g = contact_correction(x2, x3, w, p[c], p[c + 1], p[c + 2], p[c + 3] > 0.0)
+    new = np.empty(4)
+    for r in range(4):
+        a = P_STEP + 7 * r
+        new[r] = (p[a] * x0 + p[a + 1] * x1 + p[a + 2] * x2 + p[a + 3] * x3 + p[a + 4] * fa
+                  + p[a + 5] * w + p[a + 6] * g)
+    s[S_X:S_X + 4] = new
+
+
+@compiled
+def load_ratio(p: np.ndarray, x2: float, x3: float, w: float) -> float:
+    """The tyre's signed dF / F_static; -1 (no load) for a unilateral tyre off the road."""
+    c = P_CONTACT
+    r = -(p[c] * x2 + p[c + 1] * (x3 - w))
+    if p[c + 3] > 0.0 and r < -1.0:
+        r = -1.0
+    return float(r)
+
+
+@compiled
+def sensors_measure(p: np.ndarray, s: np.ndarray, y0: float, y1: float, y2: float,
+                    noise: np.ndarray, j: int) -> tuple[tuple[float, float, float], int]:
+    """What the ADCs read of the true outputs with noise row `j` of the block `noise`: bias,
+    clipping to full scale (flag bit i: channel i clipped, counted) and rounding to the step."""
+    out = np.empty(3)
+    flags = 0
+    for i, y_true in enumerate((y0, y1, y2)):
+        y = y_true + p[P_BIAS + i] + noise[j, i]
+        fs = p[P_FULL_SCALE + i]
+        if y > fs or y < -fs:
+            s[S_CLIPPED + i] += 1.0
+            flags |= 1 << i
+            y = fs if y > 0 else -fs
+        lsb = p[P_LSB + i]
+        out[i] = np.rint(y / lsb) * lsb
+    return (out[0], out[1], out[2]), flags
+
+
+@compiled
+def plant_cycle(p: np.ndarray, s: np.ndarray, command: float, w: float, noise: np.ndarray,
+                j: int) -> tuple[tuple[float, float, float], tuple[float, float, float],
+                                 tuple[float, float, float, float], float, int, float]:
+    """One plant cycle: the newest command through the actuator, the sensors sampled with that
+    force acting, the step to the next sample. Gives (measured, y_true, x before the step,
+    force, clip flags, tyre load ratio): plant_rt.plant.PlantSample's first fields."""
+    f = actuator_step(p, s, command)
+    x = (s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3])
+    y_true = car_outputs(p, s, f)
+    measured, flags = sensors_measure(p, s, y_true[0], y_true[1], y_true[2], noise, j)
+    car_step(p, s, f, w)
+    return measured, y_true, x, f, flags, load_ratio(p, x[2], x[3], w)
+
+
+# --- the controller -------------------------------------------------------------------------
+@compiled
+def kf_update(p: np.ndarray, s: np.ndarray, y0: float, y1: float, y2: float,
+              force: float) -> None:
+    """The filter's correction with y[k], measured while `force` acted."""
+    x0, x1, x2, x3 = s[X_HAT], s[X_HAT + 1], s[X_HAT + 2], s[X_HAT + 3]
+    e = np.empty(3)
+    for i, y in enumerate((y0, y1, y2)):
+        o = C_OUT + 5 * i
+        e[i] = y - (p[o] * x0 + p[o + 1] * x1 + p[o + 2] * x2 + p[o + 3] * x3 + p[o + 4] * force)
+    s[INNOVATION:INNOVATION + 3] = e
+    for r in range(4):
+        k = C_GAIN + 3 * r
+        s[X_HAT + r] = s[X_HAT + r] + p[k] * e[0] + p[k + 1] * e[1] + p[k + 2] * e[2]
+
+
+@compiled
+def kf_predict(p: np.ndarray, s: np.ndarray, force: float, road_velocity: float,
+               road_known: bool) -> None:
+    """x[k+1|k] for `force` held over the step; the road's velocity is zero mean, or
+    `road_velocity` where `road_known` (a preview); a tyre that cannot pull lifts the wheel."""
+    x0, x1, x2, x3 = s[X_HAT], s[X_HAT + 1], s[X_HAT + 2], s[X_HAT + 3]
+    new = np.empty(4)
+    for r in range(4):
+        a = C_STEP + 5 * r
+        new[r] = p[a] * x0 + p[a + 1] * x1 + p[a + 2] * x2 + p[a + 3] * x3 + p[a + 4] * force
+    if road_known:
+        for r in range(4):
+            new[r] = new[r] + p[C_ROAD + r] * road_velocity
+    s[AIRBORNE] = 0.0
+    c = C_CONTACT
+    if p[c + 3] > 0.0:
+        g = contact_correction(x2, x3, road_velocity if road_known else 0.0, p[c], p[c + 1],
+                               p[c + 2], True)
+        if g != 0.0:
+            s[AIRBORNE] = 1.0
+            for r in range(4):
+                new[r] = new[r] + p[C_GD + r] * g
+    s[X_HAT:X_HAT + 4] = new
+
+
+@compiled
+def fuzzy_memberships(sigma: float, phi: float) -> tuple[float, float, float]:
+    """Degrees of N, ZE, P for `sigma` (controller_rt.fuzzy)."""
+    v = sigma / phi
+    return min(1.0, max(0.0, -v)), max(0.0, 1.0 - abs(v)), min(1.0, max(0.0, v))
+
+
+@compiled
+def fuzzy_switching(sigma: float, phi: float, w: float) -> float:
+    """Table 1 (N -> +W, ZE -> 0, P -> -W) and eq 28's centroid of the singletons."""
+    neg, zero, pos = fuzzy_memberships(sigma, phi)
+    return (w * neg + 0.0 * zero - w * pos) / (neg + zero + pos)
+
+
+@compiled
+def smc_command(p: np.ndarray, s: np.ndarray, x0: float, x1: float, x2: float, x3: float,
+                e0: float, e1: float, e2: float) -> tuple[float, float]:
+    """The sliding law's command for the estimate x and the filter's innovation e, and its
+    integral's increment (controller_rt.laws.Fapismc); keeps sigma and alpha1 x."""
+    r = C_SURFACE
+    a1x = p[r] * x0 + p[r + 1] * x1 + p[r + 2] * x2 + p[r + 3] * x3
+    d_integral = p[r + 4] * x0 + p[r + 5] * x1 + p[r + 6] * x2 + p[r + 7] * x3
+    c = p[r + 8] * x0 + p[r + 9] * x1 + p[r + 10] * x2 + p[r + 11] * x3
+    sigma = a1x + s[INTEGRAL]
+    s[SIGMA], s[A1X] = sigma, a1x
+    if p[C_SMC + 10] > 0.0:
+        li = C_INNOVATION
+        c += p[li] * e0 + p[li + 1] * e1 + p[li + 2] * e2
+    m = C_SMC
+    u = p[m] * (-c + p[m + 1] * s[K_HAT] * fuzzy_switching(sigma, p[m + 2], p[m + 3]))
+    return u, d_integral
+
+
+@compiled
+def smc_advance(p: np.ndarray, s: np.ndarray, u: float, d_integral: float,
+                airborne: bool) -> None:
+    """Adapt k_hat and integrate, unless (anti-windup) `u` is beyond the limit or the wheel is
+    in flight: then the surface is anchored anew at the state."""
+    m = C_SMC
+    limit = p[m + 12]
+    if p[m + 11] > 0.0 and (airborne or not -limit <= u <= limit):
+        s[INTEGRAL] = -s[A1X]
+        return
+    sigma, dt, gamma = s[SIGMA], p[m + 1], p[m + 4]
+    k_hat = s[K_HAT]
+    if p[m + 9] == 0.0:                       # literal eq 24: it only grows
+        k_hat += dt * abs(sigma) / gamma
+    else:                                     # dead zone, leakage to k0, cap
+        grow = abs(sigma) / gamma if abs(sigma) > p[m + 6] * p[m + 2] else 0.0
+        k_hat += dt * (grow - p[m + 7] * (k_hat - p[m + 5]))
+        k_hat = min(max(k_hat, 0.0), p[m + 8])
+    s[K_HAT] = k_hat
+    s[INTEGRAL] = s[INTEGRAL] + d_integral
+
+
+@compiled
+def law_step(p: np.ndarray, s: np.ndarray, x0: float, x1: float, x2: float, x3: float,
+             e0: float, e1: float, e2: float, airborne: bool) -> float:
+    """The built-in law's force for the estimate x at the instant it acts."""
+    kind = p[C_LAW]
+    if kind == PASSIVE:
+        return 0.0
+    k = C_FEEDBACK
+    if kind == FEEDBACK:
+        return float(-(p[k] * x0 + p[k + 1] * x1 + p[k + 2] * x2 + p[k + 3] * x3))
+    if kind == SKYHOOK:
+        return float(-p[k + 1] * x1)
+    u, d_integral = smc_command(p, s, x0, x1, x2, x3, e0, e1, e2)
+    smc_advance(p, s, u, d_integral, airborne)
+    return u
+
+
+@compiled
+def command_limit(p: np.ndarray, u: float) -> tuple[float, bool]:
+    """The command within the limit, and whether the law asked for more (NaN: 0 N)."""
+    lim = p[C_LIMIT]
+    clamped = not -lim <= u <= lim
+    if clamped:
+        u = min(max(u, -lim), lim) if math.isfinite(u) else 0.0
+    return u, clamped
+
+
+@compiled
+def controller_cycle(p: np.ndarray, s: np.ndarray, y0: float, y1: float, y2: float,
+                     measured: bool) -> tuple[float, bool, tuple[float, float, float, float],
+                                              float, float]:
+    """One control cycle of a built-in feedback law: the filter's update with y (none if not
+    `measured`), its one-step prediction, the law on it, the limit. Gives (command, clamped,
+    x[k|k], sigma, k_hat): controller_rt.controller.ControlStep."""
+    force = s[COMMAND]
+    if measured:
+        kf_update(p, s, y0, y1, y2, force)
+    else:
+        s[INNOVATION:INNOVATION + 3] = 0.0
+    x_post = (s[X_HAT], s[X_HAT + 1], s[X_HAT + 2], s[X_HAT + 3])
+    kf_predict(p, s, force, 0.0, False)
+    u = law_step(p, s, s[X_HAT], s[X_HAT + 1], s[X_HAT + 2], s[X_HAT + 3], s[INNOVATION],
+                 s[INNOVATION + 1], s[INNOVATION + 2], s[AIRBORNE] > 0.0)
+    u, clamped = command_limit(p, u)
+    s[COMMAND] = u
+    return u, clamped, x_post, s[SIGMA], s[K_HAT]
+
+
+# --- many vehicles --------------------------------------------------------------------------
+@compiled
+def run_batch(k0: int, k1: int, noise: np.ndarray, road_velocity: np.ndarray,
+              plant_p: np.ndarray, plant_s: np.ndarray, ctrl_p: np.ndarray, ctrl_s: np.ndarray,
+              kept: np.ndarray, rec: np.ndarray) -> None:
+    """Steps k0..k1 of every vehicle (row i of each array), the lockstep of sim.lockstep: the
+    plant's cycle, then the controller's on what it measured. The state rows carry over to the
+    next call; QUANTITIES[kept[j]] of each step goes to rec[j]."""
+    q = np.empty(len(QUANTITIES))
+    for i in range(plant_p.shape[0]):
+        pp, ps, cp, cs = plant_p[i], plant_s[i], ctrl_p[i], ctrl_s[i]
+        for k in range(k0, k1):
+            w = road_velocity[i, k]
+            measured, y_true, x, f, _flags, ratio = plant_cycle(pp, ps, cs[COMMAND], w, noise[i],
+                                                                k - k0)
+            u, _clamped, x_post, sigma, k_hat = controller_cycle(cp, cs, measured[0], measured[1],
+                                                                 measured[2], True)
+            q[0], q[1], q[2] = y_true
+            q[3], q[4], q[5], q[6] = x
+            q[7], q[8], q[9] = measured
+            q[10], q[11], q[12], q[13] = x_post
+            q[14], q[15], q[16], q[17], q[18] = u, f, sigma, k_hat, ratio
+            for j in range(len(kept)):
+                rec[j, i, k] = q[kept[j]]

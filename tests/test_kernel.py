@@ -1,0 +1,108 @@
+"""One arithmetic (issue 25): the plant's and the controller's per-cycle computation exists
+once, in suspension_hil.kernel, and every path steps it: the real-time nodes' objects, the
+lockstep of `hil sim` and the batched campaigns."""
+import ast
+import inspect
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller_rt import controller, kalman, laws
+from plant_rt import actuator, plant, quarter_car, sensors
+from suspension_hil import kernel
+from suspension_hil.scenario import resolve
+from suspension_hil.sim import batch
+
+pytestmark = pytest.mark.unit
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("suspension_hil", "plant_rt", "controller_rt")
+
+
+def _terms(node: ast.expr) -> list[ast.expr]:
+    """The summands of a chain of + and -."""
+    if isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Add, ast.Sub)):
+        return _terms(node.left) + _terms(node.right)
+    return [node]
+
+
+def _variable(node: ast.expr) -> bool:
+    return not isinstance(node, ast.Constant)
+
+
+def written_out_products(source: str) -> list[int]:
+    """Lines with a dot product written out by hand: a sum of four or more products of two
+    variables (a row of a state-space step, a filter's gain, a law's surface). Design code
+    says the same with numpy's @ once; the per-cycle arithmetic says it in the kernel."""
+    lines = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Add, ast.Sub)):
+            products = [t for t in _terms(node) if isinstance(t, ast.BinOp)
+                        and isinstance(t.op, ast.Mult) and _variable(t.left)
+                        and _variable(t.right)]
+            if len(products) >= 4:
+                lines.append(node.lineno)
+    return sorted(set(lines))
+
+
+def test_the_detector_finds_a_copy_of_the_step():
+    """So that the test below can fail: the filter's update as the objects once wrote it."""
+    old = ("e0, e1, e2 = tuple(yi - (c0 * x0 + c1 * x1 + c2 * x2 + c3 * x3 + d * force)\n"
+           "                   for yi, (c0, c1, c2, c3, d) in zip(y, rows))\n")
+    assert written_out_products(old) == [1]
+    assert written_out_products("y = A @ x + B * u\nz = a * b + c * d\n") == []
+
+
+def test_no_module_but_the_kernel_writes_the_per_cycle_arithmetic_out():
+    found = {}
+    for package in PACKAGES:
+        for path in sorted((ROOT / package).rglob("*.py")):
+            rel = str(path.relative_to(ROOT))
+            lines = written_out_products(path.read_text())
+            if lines:
+                found[rel] = lines
+    kernel_file = found.pop("suspension_hil/kernel.py", [])
+    assert len(kernel_file) >= 8            # the car, the filter, the laws: all there
+    assert found == {}, f"a second copy of the step arithmetic: {found}"
+
+
+def test_every_path_steps_the_kernels_functions():
+    """The objects' steps, the lockstep's batch of one and the batched campaigns all call the
+    kernel (by name: a module with its own arithmetic fails the test above)."""
+    calls = {actuator.Actuator.step: "actuator_step", quarter_car.QuarterCar.step: "car_step",
+             quarter_car.QuarterCar.outputs: "car_outputs", sensors.Sensors.measure:
+             "sensors_measure", plant.Plant.cycle: "plant_cycle", kalman.KalmanFilter.update:
+             "kf_update", kalman.KalmanFilter.predict: "kf_predict", laws.BuiltinLaw.step:
+             "law_step", laws.Fapismc._command: "smc_command", laws.Fapismc._advance:
+             "smc_advance", controller.Controller.step: "controller_cycle",
+             batch.simulate_batch: "run_batch"}
+    for fn, name in calls.items():
+        assert f"kernel.{name}(" in inspect.getsource(fn), (fn.__qualname__, name)
+    src = inspect.getsource(kernel.run_batch)
+    assert "plant_cycle(" in src and "controller_cycle(" in src
+
+
+def test_objects_share_the_rows_they_step_together():
+    """The plant's actuator, car and sensors write one pair of rows, the controller's filter
+    and law another: a command through the object moves the row the batch would carry."""
+    s = resolve({"run": {"duration_s": 0.1}, "controller": {"law": "fapismc-designed"}})
+    p = plant.Plant(s.plant, 1, s.steps)
+    assert p.actuator.state_row is p.car.state_row is p.sensors.state_row is p.state_row
+    p.cycle(500.0)
+    assert p.state_row[kernel.S_FORCE] == p.actuator.force > 0.0
+    c = controller.build_controller(s.controller)
+    assert c.kf.state_row is c.law.state_row is c.state_row and c.compiled
+    step = c.step((0.5, 0.001, 0.0))
+    assert c.state_row[kernel.COMMAND] == step.force == c.force
+    assert c.law.k_hat == c.state_row[kernel.K_HAT]
+    assert np.array_equal(c.kf.x, c.state_row[kernel.X_HAT:kernel.X_HAT + 4])
+
+
+def test_numba_loads_at_the_first_step_not_at_import():
+    import subprocess
+    import sys
+    probe = ("import sys; import controller_rt.controller, plant_rt.plant;"
+             "print('numba' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                       timeout=120, cwd=ROOT)
+    assert r.stdout.strip() == "False", r.stderr
