@@ -27,6 +27,7 @@ from typing import Any, Callable
 import numpy as np
 
 from controller_rt.controller import LAWS, ControllerConfig, ControlStep, build_controller
+from suspension_hil import kernel
 from suspension_hil.can import e2e
 from suspension_hil.can.codec import Decoded
 from suspension_hil.can.link import Link
@@ -56,6 +57,7 @@ class ControllerNode:
         self.period = 1.0 / config.rate_hz
         self.deadline_s = timing.deadline_fraction * self.period
         self.controller = build_controller(config)
+        kernel.warm_controller()                   # compiled code loaded now, not in the loop
         # a built-in law's index on the bus; 255 for a plugin law (its name is in the report)
         self.law_index = list(LAWS).index(config.law) if config.law in LAWS else PLUGIN_LAW_INDEX
         self.mode = Mode.CONFIGURE

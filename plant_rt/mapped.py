@@ -25,6 +25,7 @@ import zlib
 import numpy as np
 
 from plant_rt.run import PlantRun
+from suspension_hil import kernel
 from suspension_hil.can.faults import FaultBus
 from suspension_hil.can.link import Link
 from suspension_hil.fmu.model import FmuModel, FmuStepError
@@ -60,6 +61,7 @@ class MappedPlantNode(PlantRun):
         self.period = 1.0 / self.rate_hz
         self.steps = scenario.steps
         self.model = build_model(mapping, scenario, self.steps)
+        kernel.warm_plant()                        # compiled code loaded now, not in the loop
         road = scenario.plant.road_spec(scenario.run.seed)
         self.road = road.heights(np.arange(self.steps + 1) * self.period)
         self.road_velocity = np.diff(self.road) / self.period

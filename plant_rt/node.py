@@ -27,6 +27,7 @@ import numpy as np
 
 from plant_rt.plant import Plant, PlantConfig, PlantSample
 from plant_rt.run import PlantRun
+from suspension_hil import kernel
 from suspension_hil.can.codec import Decoded
 from suspension_hil.can.faults import FaultBus
 from suspension_hil.fmu.model import FmuStepError
@@ -66,6 +67,7 @@ class PlantNode(PlantRun):
         self.faults = faults                       # the FaultBus under `link`, if any
         self.period = 1.0 / config.rate_hz
         self.plant = Plant(config, seed, steps)
+        kernel.warm_plant()                        # compiled code loaded now, not in the loop
         self.mode = Mode.CONFIGURE
         self.events = PlantEvents()
         self.trace = Columns(steps, TRACE_COLUMNS)

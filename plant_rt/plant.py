@@ -215,7 +215,8 @@ class Plant:
             sample = self._fmu_cycle(command, w)
         else:
             noise, j = self.sensors.next_noise()
-            sample = kernel.plant_cycle(self.param_row, self.state_row, command, w, noise, j)
+            sample = kernel.plant_cycle(self.param_row, self.state_row, float(command), w,
+                                        noise, j)
         self.k = k + 1
         if self.preview is None and self.speed_readings is None:
             return PlantSample(*sample)

@@ -113,6 +113,32 @@ def controller_rows() -> tuple[np.ndarray, np.ndarray]:
     return np.zeros(CONTROLLER_PARAMS), state
 
 
+def warm_plant() -> None:
+    """Call every function a plant calls once, with the argument types it calls them with, on
+    scratch rows: numba loads each from its cache (or, the first time on a machine, compiles
+    it) now, while a node gets ready, never inside its real-time loop."""
+    compile_all()
+    p, s, noise = np.ones(PLANT_PARAMS), np.zeros(PLANT_STATE), np.zeros((1, 3))
+    plant_cycle(p, s, 0.0, 0.0, noise, 0)
+    actuator_step(p, s, 0.0)                 # an FMU plant's and the native model's
+    sensors_measure(p, s, 0.0, 0.0, 0.0, noise, 0)
+    load_ratio(p, 0.0, 0.0, 0.0)
+    car_outputs(p, s, 0.0)
+    car_step(p, s, 0.0, 0.0)
+
+
+def warm_controller() -> None:
+    """warm_plant's counterpart for a controller (a built-in law's cycle and a Python law's)."""
+    compile_all()
+    p, s = np.ones(CONTROLLER_PARAMS), np.zeros(CONTROLLER_STATE)
+    controller_cycle(p, s, 0.0, 0.0, 0.0, True)
+    kf_update(p, s, 0.0, 0.0, 0.0, 0.0)
+    kf_predict(p, s, 0.0, 0.0, False)
+    law_step(p, s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
+    smc_advance(p, s, *smc_command(p, s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), False)
+    command_limit(p, 0.0)
+
+
 class Rows:
     """An object whose numbers are fields of a plant's or a controller's rows. It starts with
     rows of its own; `share` moves its fields into rows it then steps together with other
