@@ -29,6 +29,10 @@ RUN case "$PACKAGE_SOURCE" in \
       *) echo "build argument PACKAGE_SOURCE=$PACKAGE_SOURCE: expected index or wheelhouse" >&2; \
          exit 2 ;; \
     esac
+# numba's cache of the compiled step (suspension_hil.kernel) in the image, so that no node
+# compiles when it starts (it recompiles only on a CPU whose features differ)
+RUN python -c "from suspension_hil import kernel; kernel.warm_plant(); kernel.warm_controller()" && \
+    python -c "from suspension_hil.sim import batch; batch.warm()"
 
 # The image itself: the base and the venv, without the wheelhouse or the build's sources.
 FROM ${BASE_IMAGE}

@@ -457,6 +457,15 @@ def cmd_bench(a: argparse.Namespace) -> int:
         from suspension_hil.bench.measures import trace_bench
         trace_bench(2000 if a.quick else 5000, 3.0 if a.quick else 20.0)
         return 0
+    if a.steps_against is not None and not Path(a.steps_against, "plant_rt").is_dir():
+        raise ConfigError("--steps-against", a.steps_against, "is no checkout of this project "
+                          "(no plant_rt folder in it)")
+    if a.steps:
+        from suspension_hil.bench.steps import run
+        out = a.out or Path("runs/bench-steps")
+        run(out, a.quick, a.steps_against)
+        print(f"bench: {out / 'steps.md'} and steps.json")
+        return 0
     if a.rig:
         from suspension_hil.bench.rigbench import rig_bench
         r = rig_bench(a.rig_duration, a.rate or 1000.0, a.rounds, a.out)
@@ -588,6 +597,10 @@ def _main(argv: list[str] | None) -> int:
                    help="instead: what the Rerun recorder adds to the loop and to the rig")
     p.add_argument("--rig", action="store_true",
                    help="instead: hil rig in real time, deadline misses and latency")
+    p.add_argument("--steps", action="store_true",
+                   help="instead: the plant's and the controller's step per law (steps.md)")
+    p.add_argument("--steps-against", metavar="DIR",
+                   help="with --steps: also time them in this checkout (an earlier revision)")
     p.add_argument("--rig-duration", type=float, default=30.0, help="seconds (with --rig)")
     p.add_argument("--rate", type=float, help="control rate, Hz (with --rig; default 1000)")
     p.add_argument("--out", type=path_arg,

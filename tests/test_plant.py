@@ -196,7 +196,7 @@ def test_liftoff_counts_each_flight_and_its_length():
 
 
 def test_bump_stops_push_back_only_beyond_their_clearance_and_progressively():
-    from suspension_hil.vehicle.model import bump_stop_force
+    from suspension_hil.kernel import bump_stop_force
     k = 1.25e7
     assert bump_stop_force(0.079, 0.08, k) == 0.0 and bump_stop_force(-0.08, 0.08, k) == 0.0
     assert bump_stop_force(0.10, 0.08, k) == pytest.approx(-5000.0)     # against the travel

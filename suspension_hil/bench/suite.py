@@ -31,10 +31,22 @@ def machine() -> dict:
             versions[lib] = metadata.version(lib)
         except metadata.PackageNotFoundError:
             versions[lib] = None
-    return {"machine": platform.machine(), "cores": os.cpu_count(),
+    return {"machine": platform.machine(), "cpu": _cpu_model(), "cores": os.cpu_count(),
             "kernel": platform.release(), "python": platform.python_version(),
             "load_average": list(os.getloadavg()), "libraries": versions,
             "started": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
+
+
+def _cpu_model() -> str:
+    """The CPU's model name (hosts differ 3-4x per operation: the report says which ran)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 # -- sections ---------------------------------------------------------------------------------

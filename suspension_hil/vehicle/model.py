@@ -98,29 +98,6 @@ def tyre_load_ratio(p: QuarterCarParams, x: np.ndarray, road_velocity: "float | 
 TYRE_CONTACTS = ("unilateral", "linear")
 
 
-def contact_correction(x2: float, x3: float, w: float, kt_fs: float, ct_fs: float, fs: float,
-                       unilateral: bool) -> float:
-    """The upward force on the wheel that cancels the linear tyre's pull once its load is gone.
-
-    The linear tyre pushes with F_static + dF, dF = -(kt x3 + ct (x4 - w)); a real one pushes
-    with max(0, F_static + dF): when F_static + dF < 0 the wheel is off the road and the model
-    adds -(F_static + dF) on the wheel (held over the step, like every input). `kt_fs`, `ct_fs`
-    are kt / F_static and ct / F_static; x2, x3 the states x3 and x4 (0-based)."""
-    r = -(kt_fs * x2 + ct_fs * (x3 - w))
-    return fs * (-1.0 - r) if unilateral and r < -1.0 else 0.0
-
-
-def bump_stop_force(x0: float, clearance_m: float, stiffness_n_per_m2: float) -> float:
-    """The bump stops' force on the body (minus it on the wheel, as the actuator's): none
-    within `clearance_m` of travel, then a progressive spring k d^2 against the travel beyond
-    it (d = |x0| - clearance), so travel past the limit costs force instead of being only a
-    number. It enters the step like the actuator's force, held over the step."""
-    d = abs(x0) - clearance_m
-    if d <= 0.0:
-        return 0.0
-    return -stiffness_n_per_m2 * d * d if x0 > 0.0 else stiffness_n_per_m2 * d * d
-
-
 @dataclass(frozen=True)
 class DiscreteModel:
     """Zero-order-hold discretisation at period dt: x[k+1] = Ad x + Bd u + Ed w + Gd g."""
