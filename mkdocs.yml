@@ -52,6 +52,7 @@ nav:
   - Generated reports:
       - Reproduction report: reproduction/report.md
       - Benchmark suite: bench/bench.md
+      - A node's step, compiled against the objects: bench/steps/steps.md
       - Rig beside the floor: bench/rig/rig_bench.md
       - Rig, idle modes: bench/rig_idle/rig_bench.md
       - Rig with SecOC: bench/rig_secoc/rig_bench.md

@@ -130,6 +130,9 @@ class ControlStep(NamedTuple):
     k_hat: float              # its adaptive gain (NaN for laws without)
 
 
+_new_tuple = tuple.__new__
+
+
 class Controller:
     """One cycle: filter update with y (None if missing), one-step prediction, law, limit.
 
@@ -171,10 +174,11 @@ class Controller:
         reading in km/h (NaN: none this cycle), for the preview laws."""
         if self.compiled:
             if y is None:
-                return ControlStep._make(kernel.controller_cycle(
+                return _new_tuple(ControlStep, kernel.controller_cycle(
                     self.param_row, self.state_row, 0.0, 0.0, 0.0, False))
-            return ControlStep._make(kernel.controller_cycle(
-                self.param_row, self.state_row, float(y[0]), float(y[1]), float(y[2]), True))
+            y0, y1, y2 = y
+            return _new_tuple(ControlStep, kernel.controller_cycle(     # a NamedTuple, C speed
+                self.param_row, self.state_row, float(y0), float(y1), float(y2), True))
         kf, law = self.kf, self.law
         force = self.force
         x_post = kf.update(y, force)

@@ -152,6 +152,10 @@ class PlantSample(NamedTuple):
     speed: float = float("nan")             # VehicleSpeed's reading, km/h (NaN: no valid frame)
 
 
+_NO_PREVIEW = (float("nan"), float("nan"))
+_new_tuple = tuple.__new__
+
+
 class Plant:
     """Everything the plant node steps, with the road pre-sampled for `steps` cycles."""
 
@@ -183,6 +187,7 @@ class Plant:
             self.road = road.heights(t)
         self.road_velocity = np.diff(self.road) / self.dt   # mean over each step (integrated)
         self._w = self.road_velocity.tolist()
+        self._last = len(self._w) - 1           # the last step's road is held beyond the run
         self.preview = None
         if cfg.preview.enabled:
             self.preview = preview_heights(cfg.preview, road, road.speed_mps, self.dt, steps,
@@ -210,16 +215,16 @@ class Plant:
     def cycle(self, command: float) -> PlantSample:
         """Apply `command` (N), sample the sensors, advance one step."""
         k = self.k
-        w = self._w[min(k, len(self._w) - 1)]
+        self.k = k + 1
+        w = self._w[k if k < self._last else self._last]
         if self._fmu:
-            sample = self._fmu_cycle(command, w)
+            sample = self._fmu_cycle(command, w, k)
         else:
             noise, j = self.sensors.next_noise()
             sample = kernel.plant_cycle(self.param_row, self.state_row, float(command), w,
                                         noise, j)
-        self.k = k + 1
         if self.preview is None and self.speed_readings is None:
-            return PlantSample(*sample)
+            return _new_tuple(PlantSample, sample + _NO_PREVIEW)    # a NamedTuple, C speed
         ahead = speed = float("nan")
         if self.preview is not None:
             ahead = self.preview[min(k, len(self.preview) - 1)]
@@ -227,12 +232,12 @@ class Plant:
             speed = self.speed_readings[k]
         return PlantSample._make((*sample, ahead, speed))
 
-    def _fmu_cycle(self, command: float, w: float) -> tuple[Any, ...]:
+    def _fmu_cycle(self, command: float, w: float, k: int) -> tuple[Any, ...]:
         """plant_cycle with the FMU in the quarter car's place."""
         force = self.actuator.step(command)
         car = self.car
         x = car.x
-        car.height = self.road[min(self.k, len(self.road) - 1)]
+        car.height = self.road[min(k, len(self.road) - 1)]
         y_true = car.sample(force, w)
         measured, flags = self.sensors.measure(y_true)
         car.step(force, w)

@@ -47,7 +47,7 @@ def compile_all() -> None:
     from numba import njit
     while _PENDING:
         fn = _PENDING.pop()
-        fn.__globals__[fn.__name__] = njit(cache=True, nogil=True, error_model="numpy")(fn)
+        fn.__globals__[fn.__name__] = njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
 
 
 # --- the plant's parameter row -------------------------------------------------------------
@@ -158,20 +158,19 @@ class Rows:
 
 
 # --- the plant ------------------------------------------------------------------------------
+# The cores take and give the state as numbers (so that run_batch keeps it in registers); the
+# row functions below them load it from a state row, call the core and store it back.
 @compiled
-def actuator_step(p: np.ndarray, s: np.ndarray, command: float) -> float:
-    """The force the actuator delivers for `command` over one cycle: lag, rate, then force
-    limit."""
-    f = s[S_FORCE]
+def actuator(p: np.ndarray, f: float, command: float) -> tuple[float, bool]:
+    """The force the actuator delivers for `command` over one cycle from force `f`: lag,
+    rate, then force limit; and whether it is at the limit."""
     target = f + p[P_ACT] * (command - f)
     max_step = p[P_ACT + 1]
     f = f + min(max(target - f, -max_step), max_step)
     limit = p[P_ACT + 2]
     if abs(f) >= limit:
-        f = math.copysign(limit, f)
-        s[S_SATURATED] += 1.0
-    s[S_FORCE] = f
-    return float(f)
+        return math.copysign(limit, f), True
+    return float(f), False
 
 
 @compiled
@@ -208,9 +207,9 @@ def _applied(p: np.ndarray, x0: float, force: float) -> float:
 
 
 @compiled
-def car_outputs(p: np.ndarray, s: np.ndarray, force: float) -> tuple[float, float, float]:
+def outputs(p: np.ndarray, x0: float, x1: float, x2: float, x3: float,
+            force: float) -> tuple[float, float, float]:
     """True (body acceleration, suspension deflection, tyre deflection) with `force` applied."""
-    x0, x1, x2, x3 = s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3]
     fa = _applied(p, x0, force)
     o = P_OUT
     return (p[o] * x0 + p[o + 1] * x1 + p[o + 2] * x2 + p[o + 3] * x3 + p[o + 4] * fa,
@@ -219,19 +218,25 @@ def car_outputs(p: np.ndarray, s: np.ndarray, force: float) -> tuple[float, floa
 
 
 @compiled
-def car_step(p: np.ndarray, s: np.ndarray, force: float, w: float) -> None:
+def _step_row(p: np.ndarray, a: int, x0: float, x1: float, x2: float, x3: float, f: float,
+              w: float, g: float) -> float:
+    """Row a of x+ = Ad x + Bd f + Ed w + Gd g."""
+    return float(p[a] * x0 + p[a + 1] * x1 + p[a + 2] * x2 + p[a + 3] * x3 + p[a + 4] * f
+                 + p[a + 5] * w + p[a + 6] * g)
+
+
+@compiled
+def next_state(p: np.ndarray, x0: float, x1: float, x2: float, x3: float, force: float,
+               w: float) -> tuple[float, float, float, float]:
     """The exact zero-order hold of one step with `force` and the road's mean velocity `w`,
     the lifted wheel's correction and the bump stops' force held over it."""
-    x0, x1, x2, x3 = s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3]
     fa = _applied(p, x0, force)
     c = P_CONTACT
     g = contact_correction(x2, x3, w, p[c], p[c + 1], p[c + 2], p[c + 3] > 0.0)
-    new = np.empty(4)
-    for r in range(4):
-        a = P_STEP + 7 * r
-        new[r] = (p[a] * x0 + p[a + 1] * x1 + p[a + 2] * x2 + p[a + 3] * x3 + p[a + 4] * fa
-                  + p[a + 5] * w + p[a + 6] * g)
-    s[S_X:S_X + 4] = new
+    return (_step_row(p, P_STEP, x0, x1, x2, x3, fa, w, g),
+            _step_row(p, P_STEP + 7, x0, x1, x2, x3, fa, w, g),
+            _step_row(p, P_STEP + 14, x0, x1, x2, x3, fa, w, g),
+            _step_row(p, P_STEP + 21, x0, x1, x2, x3, fa, w, g))
 
 
 @compiled
@@ -245,78 +250,141 @@ def load_ratio(p: np.ndarray, x2: float, x3: float, w: float) -> float:
 
 
 @compiled
+def adc(p: np.ndarray, i: int, y_true: float, noise: float) -> tuple[float, int]:
+    """Channel i's reading of `y_true` with its noise: bias, clipping to full scale (flag bit
+    i) and rounding to the ADC's step."""
+    y = y_true + p[P_BIAS + i] + noise
+    fs = p[P_FULL_SCALE + i]
+    flag = 0
+    if y > fs or y < -fs:
+        flag = 1 << i
+        y = fs if y > 0 else -fs
+    lsb = p[P_LSB + i]
+    return float(np.rint(y / lsb) * lsb), flag
+
+
+@compiled
+def plant_core(p: np.ndarray, x0: float, x1: float, x2: float, x3: float, f: float,
+               command: float, w: float, n0: float, n1: float, n2: float) -> tuple[
+                   tuple[float, float, float], tuple[float, float, float], float, int, float,
+                   bool, tuple[float, float, float, float]]:
+    """One plant cycle from state x and force f: the newest command through the actuator, the
+    sensors (noise n) sampled with that force acting, the step to the next sample. Gives
+    (measured, y_true, force, clip flags, tyre load ratio, at the force limit, next x)."""
+    f, saturated = actuator(p, f, command)
+    y_true = outputs(p, x0, x1, x2, x3, f)
+    m0, f0 = adc(p, 0, y_true[0], n0)
+    m1, f1 = adc(p, 1, y_true[1], n1)
+    m2, f2 = adc(p, 2, y_true[2], n2)
+    return ((m0, m1, m2), y_true, f, f0 | f1 | f2, load_ratio(p, x2, x3, w), saturated,
+            next_state(p, x0, x1, x2, x3, f, w))
+
+
+@compiled
+def _count_clips(s: np.ndarray, flags: int) -> None:
+    for i in range(3):
+        if flags & (1 << i):
+            s[S_CLIPPED + i] += 1.0
+
+
+@compiled
+def actuator_step(p: np.ndarray, s: np.ndarray, command: float) -> float:
+    """`actuator` on a plant's rows (its force and its count of cycles at the limit)."""
+    f, saturated = actuator(p, s[S_FORCE], command)
+    s[S_FORCE] = f
+    if saturated:
+        s[S_SATURATED] += 1.0
+    return f
+
+
+@compiled
+def car_outputs(p: np.ndarray, s: np.ndarray, force: float) -> tuple[float, float, float]:
+    return outputs(p, s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3], force)
+
+
+@compiled
+def car_step(p: np.ndarray, s: np.ndarray, force: float, w: float) -> None:
+    s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3] = next_state(p, s[S_X], s[S_X + 1], s[S_X + 2],
+                                                            s[S_X + 3], force, w)
+
+
+@compiled
 def sensors_measure(p: np.ndarray, s: np.ndarray, y0: float, y1: float, y2: float,
                     noise: np.ndarray, j: int) -> tuple[tuple[float, float, float], int]:
-    """What the ADCs read of the true outputs with noise row `j` of the block `noise`: bias,
-    clipping to full scale (flag bit i: channel i clipped, counted) and rounding to the step."""
-    out = np.empty(3)
-    flags = 0
-    for i, y_true in enumerate((y0, y1, y2)):
-        y = y_true + p[P_BIAS + i] + noise[j, i]
-        fs = p[P_FULL_SCALE + i]
-        if y > fs or y < -fs:
-            s[S_CLIPPED + i] += 1.0
-            flags |= 1 << i
-            y = fs if y > 0 else -fs
-        lsb = p[P_LSB + i]
-        out[i] = np.rint(y / lsb) * lsb
-    return (out[0], out[1], out[2]), flags
+    """What the ADCs read of the true outputs with noise row `j` of the block `noise`, and
+    the clip flags (bit i: channel i clipped, counted in the rows)."""
+    m0, f0 = adc(p, 0, y0, noise[j, 0])
+    m1, f1 = adc(p, 1, y1, noise[j, 1])
+    m2, f2 = adc(p, 2, y2, noise[j, 2])
+    _count_clips(s, f0 | f1 | f2)
+    return (m0, m1, m2), f0 | f1 | f2
 
 
 @compiled
 def plant_cycle(p: np.ndarray, s: np.ndarray, command: float, w: float, noise: np.ndarray,
                 j: int) -> tuple[tuple[float, float, float], tuple[float, float, float],
                                  tuple[float, float, float, float], float, int, float]:
-    """One plant cycle: the newest command through the actuator, the sensors sampled with that
-    force acting, the step to the next sample. Gives (measured, y_true, x before the step,
-    force, clip flags, tyre load ratio): plant_rt.plant.PlantSample's first fields."""
-    f = actuator_step(p, s, command)
+    """plant_core on a plant's rows with noise row `j` of the block `noise`. Gives (measured,
+    y_true, x before the step, force, clip flags, tyre load ratio): plant_rt.plant.PlantSample's
+    first fields."""
     x = (s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3])
-    y_true = car_outputs(p, s, f)
-    measured, flags = sensors_measure(p, s, y_true[0], y_true[1], y_true[2], noise, j)
-    car_step(p, s, f, w)
-    return measured, y_true, x, f, flags, load_ratio(p, x[2], x[3], w)
+    measured, y_true, f, flags, ratio, saturated, nxt = plant_core(
+        p, x[0], x[1], x[2], x[3], s[S_FORCE], command, w, noise[j, 0], noise[j, 1],
+        noise[j, 2])
+    s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3] = nxt
+    s[S_FORCE] = f
+    if saturated:
+        s[S_SATURATED] += 1.0
+    _count_clips(s, flags)
+    return measured, y_true, x, f, flags, ratio
 
 
 # --- the controller -------------------------------------------------------------------------
 @compiled
-def kf_update(p: np.ndarray, s: np.ndarray, y0: float, y1: float, y2: float,
-              force: float) -> None:
-    """The filter's correction with y[k], measured while `force` acted."""
-    x0, x1, x2, x3 = s[X_HAT], s[X_HAT + 1], s[X_HAT + 2], s[X_HAT + 3]
-    e = np.empty(3)
-    for i, y in enumerate((y0, y1, y2)):
-        o = C_OUT + 5 * i
-        e[i] = y - (p[o] * x0 + p[o + 1] * x1 + p[o + 2] * x2 + p[o + 3] * x3 + p[o + 4] * force)
-    s[INNOVATION:INNOVATION + 3] = e
-    for r in range(4):
-        k = C_GAIN + 3 * r
-        s[X_HAT + r] = s[X_HAT + r] + p[k] * e[0] + p[k + 1] * e[1] + p[k + 2] * e[2]
+def _dot4(p: np.ndarray, a: int, x0: float, x1: float, x2: float, x3: float) -> float:
+    return float(p[a] * x0 + p[a + 1] * x1 + p[a + 2] * x2 + p[a + 3] * x3)
 
 
 @compiled
-def kf_predict(p: np.ndarray, s: np.ndarray, force: float, road_velocity: float,
-               road_known: bool) -> None:
+def kf_correct(p: np.ndarray, x0: float, x1: float, x2: float, x3: float, y0: float, y1: float,
+               y2: float, force: float) -> tuple[tuple[float, float, float, float],
+                                                 tuple[float, float, float]]:
+    """The filter's correction of x[k|k-1] with y[k], measured while `force` acted: x[k|k]
+    and the innovation."""
+    o, k = C_OUT, C_GAIN
+    e0 = y0 - (_dot4(p, o, x0, x1, x2, x3) + p[o + 4] * force)
+    e1 = y1 - (_dot4(p, o + 5, x0, x1, x2, x3) + p[o + 9] * force)
+    e2 = y2 - (_dot4(p, o + 10, x0, x1, x2, x3) + p[o + 14] * force)
+    return ((x0 + p[k] * e0 + p[k + 1] * e1 + p[k + 2] * e2,
+             x1 + p[k + 3] * e0 + p[k + 4] * e1 + p[k + 5] * e2,
+             x2 + p[k + 6] * e0 + p[k + 7] * e1 + p[k + 8] * e2,
+             x3 + p[k + 9] * e0 + p[k + 10] * e1 + p[k + 11] * e2), (e0, e1, e2))
+
+
+@compiled
+def kf_next(p: np.ndarray, x0: float, x1: float, x2: float, x3: float, force: float,
+            road_velocity: float, road_known: bool) -> tuple[tuple[float, float, float, float],
+                                                             bool]:
     """x[k+1|k] for `force` held over the step; the road's velocity is zero mean, or
-    `road_velocity` where `road_known` (a preview); a tyre that cannot pull lifts the wheel."""
-    x0, x1, x2, x3 = s[X_HAT], s[X_HAT + 1], s[X_HAT + 2], s[X_HAT + 3]
-    new = np.empty(4)
-    for r in range(4):
-        a = C_STEP + 5 * r
-        new[r] = p[a] * x0 + p[a + 1] * x1 + p[a + 2] * x2 + p[a + 3] * x3 + p[a + 4] * force
+    `road_velocity` where `road_known` (a preview); a tyre that cannot pull lifts the wheel.
+    Gives it and whether the wheel is off the road."""
+    a = C_STEP
+    n0 = _dot4(p, a, x0, x1, x2, x3) + p[a + 4] * force
+    n1 = _dot4(p, a + 5, x0, x1, x2, x3) + p[a + 9] * force
+    n2 = _dot4(p, a + 10, x0, x1, x2, x3) + p[a + 14] * force
+    n3 = _dot4(p, a + 15, x0, x1, x2, x3) + p[a + 19] * force
     if road_known:
-        for r in range(4):
-            new[r] = new[r] + p[C_ROAD + r] * road_velocity
-    s[AIRBORNE] = 0.0
+        r = C_ROAD
+        n0, n1 = n0 + p[r] * road_velocity, n1 + p[r + 1] * road_velocity
+        n2, n3 = n2 + p[r + 2] * road_velocity, n3 + p[r + 3] * road_velocity
     c = C_CONTACT
     if p[c + 3] > 0.0:
         g = contact_correction(x2, x3, road_velocity if road_known else 0.0, p[c], p[c + 1],
                                p[c + 2], True)
         if g != 0.0:
-            s[AIRBORNE] = 1.0
-            for r in range(4):
-                new[r] = new[r] + p[C_GD + r] * g
-    s[X_HAT:X_HAT + 4] = new
+            d = C_GD
+            return (n0 + p[d] * g, n1 + p[d + 1] * g, n2 + p[d + 2] * g, n3 + p[d + 3] * g), True
+    return (n0, n1, n2, n3), False
 
 
 @compiled
@@ -334,61 +402,60 @@ def fuzzy_switching(sigma: float, phi: float, w: float) -> float:
 
 
 @compiled
-def smc_command(p: np.ndarray, s: np.ndarray, x0: float, x1: float, x2: float, x3: float,
-                e0: float, e1: float, e2: float) -> tuple[float, float]:
-    """The sliding law's command for the estimate x and the filter's innovation e, and its
-    integral's increment (controller_rt.laws.Fapismc); keeps sigma and alpha1 x."""
+def smc_core(p: np.ndarray, integral: float, k_hat: float, x0: float, x1: float, x2: float,
+             x3: float, e0: float, e1: float, e2: float) -> tuple[float, float, float, float]:
+    """The sliding law's command for the estimate x and the filter's innovation e
+    (controller_rt.laws.Fapismc): (u, the integral's increment, sigma, alpha1 x)."""
     r = C_SURFACE
-    a1x = p[r] * x0 + p[r + 1] * x1 + p[r + 2] * x2 + p[r + 3] * x3
-    d_integral = p[r + 4] * x0 + p[r + 5] * x1 + p[r + 6] * x2 + p[r + 7] * x3
-    c = p[r + 8] * x0 + p[r + 9] * x1 + p[r + 10] * x2 + p[r + 11] * x3
-    sigma = a1x + s[INTEGRAL]
-    s[SIGMA], s[A1X] = sigma, a1x
+    a1x = _dot4(p, r, x0, x1, x2, x3)
+    d_integral = _dot4(p, r + 4, x0, x1, x2, x3)
+    c = _dot4(p, r + 8, x0, x1, x2, x3)
+    sigma = a1x + integral
     if p[C_SMC + 10] > 0.0:
         li = C_INNOVATION
         c += p[li] * e0 + p[li + 1] * e1 + p[li + 2] * e2
     m = C_SMC
-    u = p[m] * (-c + p[m + 1] * s[K_HAT] * fuzzy_switching(sigma, p[m + 2], p[m + 3]))
-    return u, d_integral
+    u = p[m] * (-c + p[m + 1] * k_hat * fuzzy_switching(sigma, p[m + 2], p[m + 3]))
+    return u, d_integral, sigma, a1x
 
 
 @compiled
-def smc_advance(p: np.ndarray, s: np.ndarray, u: float, d_integral: float,
-                airborne: bool) -> None:
-    """Adapt k_hat and integrate, unless (anti-windup) `u` is beyond the limit or the wheel is
-    in flight: then the surface is anchored anew at the state."""
+def smc_next(p: np.ndarray, integral: float, k_hat: float, sigma: float, a1x: float, u: float,
+             d_integral: float, airborne: bool) -> tuple[float, float]:
+    """The integral and k_hat after the command `u`: adapted and integrated, unless
+    (anti-windup) `u` is beyond the limit or the wheel is in flight: then the surface is
+    anchored anew at the state."""
     m = C_SMC
     limit = p[m + 12]
     if p[m + 11] > 0.0 and (airborne or not -limit <= u <= limit):
-        s[INTEGRAL] = -s[A1X]
-        return
-    sigma, dt, gamma = s[SIGMA], p[m + 1], p[m + 4]
-    k_hat = s[K_HAT]
+        return -a1x, k_hat
+    dt, gamma = p[m + 1], p[m + 4]
     if p[m + 9] == 0.0:                       # literal eq 24: it only grows
         k_hat += dt * abs(sigma) / gamma
     else:                                     # dead zone, leakage to k0, cap
         grow = abs(sigma) / gamma if abs(sigma) > p[m + 6] * p[m + 2] else 0.0
         k_hat += dt * (grow - p[m + 7] * (k_hat - p[m + 5]))
         k_hat = min(max(k_hat, 0.0), p[m + 8])
-    s[K_HAT] = k_hat
-    s[INTEGRAL] = s[INTEGRAL] + d_integral
+    return integral + d_integral, k_hat
 
 
 @compiled
-def law_step(p: np.ndarray, s: np.ndarray, x0: float, x1: float, x2: float, x3: float,
-             e0: float, e1: float, e2: float, airborne: bool) -> float:
-    """The built-in law's force for the estimate x at the instant it acts."""
+def law_core(p: np.ndarray, integral: float, k_hat: float, sigma: float, a1x: float,
+             x0: float, x1: float, x2: float, x3: float, e0: float, e1: float, e2: float,
+             airborne: bool) -> tuple[float, float, float, float, float]:
+    """The built-in law's force for the estimate x at the instant it acts, and the law's
+    state after it: (u, integral, k_hat, sigma, alpha1 x)."""
     kind = p[C_LAW]
-    if kind == PASSIVE:
-        return 0.0
     k = C_FEEDBACK
+    if kind == PASSIVE:
+        return 0.0, integral, k_hat, sigma, a1x
     if kind == FEEDBACK:
-        return float(-(p[k] * x0 + p[k + 1] * x1 + p[k + 2] * x2 + p[k + 3] * x3))
+        return -_dot4(p, k, x0, x1, x2, x3), integral, k_hat, sigma, a1x
     if kind == SKYHOOK:
-        return float(-p[k + 1] * x1)
-    u, d_integral = smc_command(p, s, x0, x1, x2, x3, e0, e1, e2)
-    smc_advance(p, s, u, d_integral, airborne)
-    return u
+        return -p[k + 1] * x1, integral, k_hat, sigma, a1x
+    u, d_integral, sigma, a1x = smc_core(p, integral, k_hat, x0, x1, x2, x3, e0, e1, e2)
+    integral, k_hat = smc_next(p, integral, k_hat, sigma, a1x, u, d_integral, airborne)
+    return u, integral, k_hat, sigma, a1x
 
 
 @compiled
@@ -402,24 +469,88 @@ def command_limit(p: np.ndarray, u: float) -> tuple[float, bool]:
 
 
 @compiled
+def controller_core(p: np.ndarray, st: tuple[float, ...], y0: float, y1: float, y2: float,
+                    measured: bool) -> tuple[float, bool, tuple[float, float, float, float],
+                                             tuple[float, ...]]:
+    """One control cycle of a built-in law from the state `st` (the state row's fields as
+    numbers): the filter's update with y (none if not `measured`), its one-step prediction,
+    the law on it, the limit. Gives (command, clamped, x[k|k], the next state)."""
+    force = st[COMMAND]
+    if measured:
+        x, e = kf_correct(p, st[0], st[1], st[2], st[3], y0, y1, y2, force)
+    else:
+        x, e = (st[0], st[1], st[2], st[3]), (0.0, 0.0, 0.0)
+    h, airborne = kf_next(p, x[0], x[1], x[2], x[3], force, 0.0, False)
+    u, integral, k_hat, sigma, a1x = law_core(p, st[INTEGRAL], st[K_HAT], st[SIGMA], st[A1X],
+                                              h[0], h[1], h[2], h[3], e[0], e[1], e[2],
+                                              airborne)
+    u, clamped = command_limit(p, u)
+    return u, clamped, x, (h[0], h[1], h[2], h[3], e[0], e[1], e[2], 1.0 if airborne else 0.0,
+                           u, integral, k_hat, sigma, a1x)
+
+
+# The same on a controller's rows, for the objects
+@compiled
+def kf_update(p: np.ndarray, s: np.ndarray, y0: float, y1: float, y2: float,
+              force: float) -> None:
+    x, e = kf_correct(p, s[X_HAT], s[X_HAT + 1], s[X_HAT + 2], s[X_HAT + 3], y0, y1, y2, force)
+    s[X_HAT], s[X_HAT + 1], s[X_HAT + 2], s[X_HAT + 3] = x
+    s[INNOVATION], s[INNOVATION + 1], s[INNOVATION + 2] = e
+
+
+@compiled
+def kf_predict(p: np.ndarray, s: np.ndarray, force: float, road_velocity: float,
+               road_known: bool) -> None:
+    x, airborne = kf_next(p, s[X_HAT], s[X_HAT + 1], s[X_HAT + 2], s[X_HAT + 3], force,
+                          road_velocity, road_known)
+    s[X_HAT], s[X_HAT + 1], s[X_HAT + 2], s[X_HAT + 3] = x
+    s[AIRBORNE] = 1.0 if airborne else 0.0
+
+
+@compiled
+def smc_command(p: np.ndarray, s: np.ndarray, x0: float, x1: float, x2: float, x3: float,
+                e0: float, e1: float, e2: float) -> tuple[float, float]:
+    """smc_core on a controller's rows (keeps sigma and alpha1 x): (u, d_integral)."""
+    u, d_integral, s[SIGMA], s[A1X] = smc_core(p, s[INTEGRAL], s[K_HAT], x0, x1, x2, x3,
+                                               e0, e1, e2)
+    return u, d_integral
+
+
+@compiled
+def smc_advance(p: np.ndarray, s: np.ndarray, u: float, d_integral: float,
+                airborne: bool) -> None:
+    s[INTEGRAL], s[K_HAT] = smc_next(p, s[INTEGRAL], s[K_HAT], s[SIGMA], s[A1X], u,
+                                     d_integral, airborne)
+
+
+@compiled
+def law_step(p: np.ndarray, s: np.ndarray, x0: float, x1: float, x2: float, x3: float,
+             e0: float, e1: float, e2: float, airborne: bool) -> float:
+    u, s[INTEGRAL], s[K_HAT], s[SIGMA], s[A1X] = law_core(
+        p, s[INTEGRAL], s[K_HAT], s[SIGMA], s[A1X], x0, x1, x2, x3, e0, e1, e2, airborne)
+    return float(u)
+
+
+@compiled
+def _state(s: np.ndarray) -> tuple[float, ...]:
+    return (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12])
+
+
+@compiled
+def _store(s: np.ndarray, st: tuple[float, ...]) -> None:
+    for i in range(CONTROLLER_STATE):
+        s[i] = st[i]
+
+
+@compiled
 def controller_cycle(p: np.ndarray, s: np.ndarray, y0: float, y1: float, y2: float,
                      measured: bool) -> tuple[float, bool, tuple[float, float, float, float],
                                               float, float]:
-    """One control cycle of a built-in feedback law: the filter's update with y (none if not
-    `measured`), its one-step prediction, the law on it, the limit. Gives (command, clamped,
-    x[k|k], sigma, k_hat): controller_rt.controller.ControlStep."""
-    force = s[COMMAND]
-    if measured:
-        kf_update(p, s, y0, y1, y2, force)
-    else:
-        s[INNOVATION:INNOVATION + 3] = 0.0
-    x_post = (s[X_HAT], s[X_HAT + 1], s[X_HAT + 2], s[X_HAT + 3])
-    kf_predict(p, s, force, 0.0, False)
-    u = law_step(p, s, s[X_HAT], s[X_HAT + 1], s[X_HAT + 2], s[X_HAT + 3], s[INNOVATION],
-                 s[INNOVATION + 1], s[INNOVATION + 2], s[AIRBORNE] > 0.0)
-    u, clamped = command_limit(p, u)
-    s[COMMAND] = u
-    return u, clamped, x_post, s[SIGMA], s[K_HAT]
+    """controller_core on a controller's rows. Gives (command, clamped, x[k|k], sigma,
+    k_hat): controller_rt.controller.ControlStep."""
+    u, clamped, x_post, st = controller_core(p, _state(s), y0, y1, y2, measured)
+    _store(s, st)
+    return u, clamped, x_post, st[SIGMA], st[K_HAT]
 
 
 # --- many vehicles --------------------------------------------------------------------------
@@ -428,21 +559,29 @@ def run_batch(k0: int, k1: int, noise: np.ndarray, road_velocity: np.ndarray,
               plant_p: np.ndarray, plant_s: np.ndarray, ctrl_p: np.ndarray, ctrl_s: np.ndarray,
               kept: np.ndarray, rec: np.ndarray) -> None:
     """Steps k0..k1 of every vehicle (row i of each array), the lockstep of sim.lockstep: the
-    plant's cycle, then the controller's on what it measured. The state rows carry over to the
-    next call; QUANTITIES[kept[j]] of each step goes to rec[j]."""
+    plant's cycle, then the controller's on what it measured, their states carried as numbers
+    and stored back in the rows for the next call; QUANTITIES[kept[j]] of each step goes to
+    rec[j] (the plant's counters of clipped samples and cycles at the limit are not kept)."""
     q = np.empty(len(QUANTITIES))
     for i in range(plant_p.shape[0]):
-        pp, ps, cp, cs = plant_p[i], plant_s[i], ctrl_p[i], ctrl_s[i]
+        pp, ps, cp = plant_p[i], plant_s[i], ctrl_p[i]
+        x0, x1, x2, x3, f = ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3], ps[S_FORCE]
+        st = _state(ctrl_s[i])
         for k in range(k0, k1):
             w = road_velocity[i, k]
-            measured, y_true, x, f, _flags, ratio = plant_cycle(pp, ps, cs[COMMAND], w, noise[i],
-                                                                k - k0)
-            u, _clamped, x_post, sigma, k_hat = controller_cycle(cp, cs, measured[0], measured[1],
-                                                                 measured[2], True)
+            n = k - k0
+            measured, y_true, f, _flags, ratio, _sat, nxt = plant_core(
+                pp, x0, x1, x2, x3, f, st[COMMAND], w, noise[i, n, 0], noise[i, n, 1],
+                noise[i, n, 2])
+            u, _clamped, x_post, st = controller_core(cp, st, measured[0], measured[1],
+                                                      measured[2], True)
             q[0], q[1], q[2] = y_true
-            q[3], q[4], q[5], q[6] = x
+            q[3], q[4], q[5], q[6] = x0, x1, x2, x3
             q[7], q[8], q[9] = measured
             q[10], q[11], q[12], q[13] = x_post
-            q[14], q[15], q[16], q[17], q[18] = u, f, sigma, k_hat, ratio
+            q[14], q[15], q[16], q[17], q[18] = u, f, st[SIGMA], st[K_HAT], ratio
             for j in range(len(kept)):
                 rec[j, i, k] = q[kept[j]]
+            x0, x1, x2, x3 = nxt
+        ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3], ps[S_FORCE] = x0, x1, x2, x3, f
+        _store(ctrl_s[i], st)

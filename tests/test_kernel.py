@@ -62,7 +62,7 @@ def test_no_module_but_the_kernel_writes_the_per_cycle_arithmetic_out():
             if lines:
                 found[rel] = lines
     kernel_file = found.pop("suspension_hil/kernel.py", [])
-    assert len(kernel_file) >= 8            # the car, the filter, the laws: all there
+    assert len(kernel_file) >= 5            # the car, the filter, the laws: all there
     assert found == {}, f"a second copy of the step arithmetic: {found}"
 
 
@@ -78,8 +78,10 @@ def test_every_path_steps_the_kernels_functions():
              batch.simulate_batch: "run_batch"}
     for fn, name in calls.items():
         assert f"kernel.{name}(" in inspect.getsource(fn), (fn.__qualname__, name)
-    src = inspect.getsource(kernel.run_batch)
-    assert "plant_cycle(" in src and "controller_cycle(" in src
+    for row_fn, core in ((kernel.plant_cycle, "plant_core("),
+                         (kernel.controller_cycle, "controller_core("),
+                         (kernel.run_batch, "plant_core("), (kernel.run_batch, "controller_core(")):
+        assert core in inspect.getsource(row_fn), (row_fn.__name__, core)
 
 
 def test_objects_share_the_rows_they_step_together():

@@ -35,12 +35,14 @@ except (ImportError, AttributeError):
     pass                                   # a revision without the kernel
 cpu = time.thread_time_ns
 out = {}
+def nothing(x):
+    return x
 for law in laws:
     s = resolve({"run": {"duration_s": (cycles + 200) / 1000.0, "seed": 1},
                  "plant": {"road": "iso8608:C", "preview": {"enabled": law.endswith("preview")}},
                  "controller": {"law": law}})
     plant, ctrl = Plant(s.plant, s.run.seed, s.steps), build_controller(s.controller)
-    times = np.empty((2, cycles))
+    times = np.empty((3, cycles))
     command = 0.0
     for k in range(-200, cycles):          # 200 cycles untimed: the preview buffer filled
         time.sleep(0.001)
@@ -49,12 +51,16 @@ for law in laws:
         t1 = cpu()
         command = ctrl.step(sample.measured, sample.preview, sample.speed).force
         t2 = cpu()
+        time.sleep(0.001)
+        t3 = cpu()
+        nothing(command)                   # the clock's and a call's own cost, as cold
+        t4 = cpu()
         if k >= 0:
-            times[:, k] = t1 - t0, t2 - t1
-    out[law] = {"plant_us": float(np.median(times[0])) / 1e3,
-                "controller_us": float(np.median(times[1])) / 1e3,
-                "plant_p99_us": float(np.percentile(times[0], 99)) / 1e3,
-                "controller_p99_us": float(np.percentile(times[1], 99)) / 1e3}
+            times[:, k] = t1 - t0, t2 - t1, t4 - t3
+    floor = float(np.median(times[2])) / 1e3
+    out[law] = {"plant_us": float(np.median(times[0])) / 1e3 - floor,
+                "controller_us": float(np.median(times[1])) / 1e3 - floor,
+                "floor_us": floor}
 print(json.dumps(out))
 """
 
@@ -89,6 +95,11 @@ def node_steps(cycles: int = 2000, rounds: int = 2, against: str | None = None) 
     return res
 
 
+def _floor(s: dict) -> str:
+    floors = [v["floor_us"] for runs in ("compiled", "objects") for v in s.get(runs, {}).values()]
+    return f"{min(floors):.1f}–{max(floors):.1f}"
+
+
 def run(out: Path, quick: bool = False, against: str | None = None) -> dict:
     """node_steps with the host and its load, written as steps.json and steps.md in `out`."""
     from suspension_hil.bench.suite import machine
@@ -113,7 +124,8 @@ def report(s: dict) -> list[str]:
          f"Thread CPU µs per call, medians of {s['rounds']} rounds of {s['cycles']} calls, each "
          "after a 1 ms sleep as in the real-time loop (the plant: actuator, car, sensors; the "
          "controller: Kalman filter, law, limit; ISO C, 50 km/h, the preview sensor on for the "
-         "preview laws)."]
+         "preview laws), less the floor: an empty call timed the same way after its own sleep "
+         f"({_floor(s)} µs here, the clock's cost after a sleep)."]
     if not s.get("against"):
         L += ["", "| law | plant µs | controller µs |", "|---|---|---|"]
         for law, v in s["compiled"].items():
