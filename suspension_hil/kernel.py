@@ -16,22 +16,25 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 from typing import Any, Callable, TypeVar, cast
 
 import numpy as np
 
 F = TypeVar("F", bound=Callable[..., Any])
-_PENDING: list[Callable[..., Any]] = []
+_FUNCTIONS: list[Callable[..., Any]] = []
+_mode = "lazy"          # the first call compiles; or "compiled", or "interpreted"
 
 
 def compiled(fn: F) -> F:
     """Compiled by numba, cached on disk (no run after the first compiles), releasing the GIL,
     with numpy's float semantics (a division by zero is inf, not an exception).
 
-    Lazily: numba (0.4 s to import) loads at the first call of any such function, which then
-    replaces every one of them in its module by its compiled form, so that `hil --help` or
-    reading a scenario never pays for it and compiled callers find compiled callees."""
-    _PENDING.append(fn)
+    Lazily: numba (0.4 s to import, as much again to ready its compiler) loads at the first
+    call of any such function, which then replaces every one of them in its module by its
+    compiled form, so that `hil --help` or reading a scenario never pays for it and compiled
+    callers find compiled callees. `interpret()` runs the same source as Python instead."""
+    _FUNCTIONS.append(fn)
 
     @functools.wraps(fn)
     def first_call(*args: Any) -> Any:
@@ -42,12 +45,37 @@ def compiled(fn: F) -> F:
 
 def compile_all() -> None:
     """Put every `compiled` function's numba form in its module's place."""
-    if not _PENDING:
+    global _mode
+    if _mode == "compiled":
         return
     from numba import njit
-    while _PENDING:
-        fn = _PENDING.pop()
-        fn.__globals__[fn.__name__] = njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
+    for fn in _FUNCTIONS:
+        fn.__globals__[fn.__name__] = njit(cache=True, nogil=True, error_model="numpy",
+                                           inline="always")(fn)
+    _mode = "compiled"
+
+
+COMPILED_FROM = 20_000       # steps from which loading numba pays (20 s at 1 kHz)
+
+
+def for_run(steps: int) -> None:
+    """Interpreted for a run shorter than COMPILED_FROM steps in a process that has not
+    loaded numba; compiled otherwise (sim.lockstep asks)."""
+    if steps < COMPILED_FROM and "numba" not in sys.modules:
+        interpret()
+
+
+def interpret() -> bool:
+    """Run these very functions as Python where numba is not loaded yet: for a short run,
+    loading numba costs more than the run (`hil sim --duration 10`: some 0.8 s against 0.2 s
+    here). The same source, the same operations in the same order on IEEE doubles, so the same
+    bits (tests/test_kernel.py). Returns whether it is interpreted now."""
+    global _mode
+    if _mode == "lazy":
+        for fn in _FUNCTIONS:
+            fn.__globals__[fn.__name__] = fn
+        _mode = "interpreted"
+    return _mode == "interpreted"
 
 
 # --- the plant's parameter row -------------------------------------------------------------

@@ -118,14 +118,18 @@ def _imports(args, env):
 
 @pytest.mark.unit
 def test_a_run_with_its_designs_cached_imports_neither_control_scipy_signal_nor_python_can(tmp_path):
-    """Every run steps the compiled kernel (suspension_hil.kernel), so numba is loaded, and
-    nothing else heavy."""
+    """...and a short one not numba either: it runs the kernel's source as Python
+    (suspension_hil.kernel.for_run; the same bits, tests/test_kernel.py)."""
     env = {"SUSPENSION_HIL_CACHE": str(tmp_path)}
     args = ["sim", "--duration", "1", "--controller", "fapismc-designed"]
     first, imported = _imports(args, env)
     assert "control" in imported                     # a new design: python-control designs it
     again, imported = _imports(args, env)
     assert again == first                            # the cached design is the design
+    assert imported == [], imported
+    long_run = ["sim", "--duration", "21", "--controller", "fapismc-designed"]
+    _imports(long_run, env)
+    _, imported = _imports(long_run, env)           # the compiled kernel: numba, no scipy.signal
     assert "numba" in imported and not {"control", "scipy.signal", "can", "cantools",
                                         "matplotlib"} & set(imported), imported
     for law in ("lqr", "lqr-preview"):

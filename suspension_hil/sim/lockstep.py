@@ -5,9 +5,11 @@ command computed from y[k] acts from cycle k+1, as it will over the bus. `simula
 steps the very objects the real-time nodes run; `simulate` runs the same arithmetic compiled
 (sim.batch, a batch of one) wherever it can, and the objects elsewhere (plugin laws).
 
-Both step the same compiled functions (suspension_hil.kernel): `simulate_objects` one call
-per node and cycle from Python, as the real-time nodes do; the batch of one, the whole run in
-one compiled loop. Either gives the same bits.
+Both step the same functions (suspension_hil.kernel): `simulate_objects` one call per node
+and cycle from Python, as the real-time nodes do; the batch of one, the whole run in one
+compiled loop. Either gives the same bits. A short run in a process without numba runs the
+kernel's source as Python (kernel.for_run: loading numba would cost more than the run), and
+that too gives the same bits.
 """
 from __future__ import annotations
 
@@ -27,7 +29,9 @@ def simulate(s: Scenario) -> Trace:
     if s.run.offline_link:
         from suspension_hil.sim.linked import simulate_linked
         return simulate_linked(s)
+    from suspension_hil import kernel
     from suspension_hil.sim import batch
+    kernel.for_run(s.steps)
     if batch.batchable(s):
         return batch.simulate_one(s)
     return simulate_objects(s)
