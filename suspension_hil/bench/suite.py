@@ -19,6 +19,7 @@ import numpy as np
 from controller_rt.controller import FEEDBACK_LAWS as LAWS
 from suspension_hil.runtime.cycle import percentiles_us
 from suspension_hil.bench import baselines as B
+from suspension_hil.bench.rigbench import cpu_model
 from suspension_hil.bench.measures import codec_frame_us, controller_step_us, rig_run, sim_speed
 
 LIBRARIES = ("numpy", "scipy", "control", "python-can", "cantools", "autosar-e2e", "rerun-sdk")
@@ -31,22 +32,10 @@ def machine() -> dict:
             versions[lib] = metadata.version(lib)
         except metadata.PackageNotFoundError:
             versions[lib] = None
-    return {"machine": platform.machine(), "cpu": _cpu_model(), "cores": os.cpu_count(),
+    return {"machine": platform.machine(), "cpu": cpu_model(), "cores": os.cpu_count(),
             "kernel": platform.release(), "python": platform.python_version(),
             "load_average": list(os.getloadavg()), "libraries": versions,
             "started": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
-
-
-def _cpu_model() -> str:
-    """The CPU's model name (hosts differ 3-4x per operation: the report says which ran)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 # -- sections ---------------------------------------------------------------------------------
