@@ -136,9 +136,10 @@ _new_tuple = tuple.__new__
 class Controller:
     """One cycle: filter update with y (None if missing), one-step prediction, law, limit.
 
-    The filter and a built-in law share one pair of rows (suspension_hil.kernel): a feedback
-    law's whole cycle is one compiled call (kernel.controller_cycle). A preview law or a
-    plugin's steps in Python between the compiled filter's steps."""
+    The filter and a built-in law share one pair of rows (suspension_hil.kernel): a built-in
+    law's whole cycle is one compiled call (kernel.controller_cycle; a preview law's,
+    kernel.preview_controller_cycle, with its preview row). A plugin's law steps in Python
+    between the compiled filter's steps."""
 
     def __init__(self, kf: KalmanFilter, law: Any, force_limit_n: float) -> None:
         self.kf, self.law, self.limit = kf, law, force_limit_n
@@ -150,6 +151,9 @@ class Controller:
             self.param_row[kernel.C_LAW] = kernel.PYTHON_LAW
         self.param_row[kernel.C_LIMIT] = force_limit_n
         self.previews = isinstance(law, PreviewLaw)
+        # a built-in preview law's buffer, gains and guard: a preview row of its own
+        self.preview_row = getattr(law, "preview_row", None) if isinstance(law, BuiltinLaw) \
+            else None
         self.compiled = isinstance(law, BuiltinLaw) and not self.previews
         self.told_airborne = hasattr(law, "airborne")    # a law that holds still in flight
 
@@ -179,6 +183,12 @@ class Controller:
             y0, y1, y2 = y
             return _new_tuple(ControlStep, kernel.controller_cycle(     # a NamedTuple, C speed
                 self.param_row, self.state_row, float(y0), float(y1), float(y2), True))
+        if self.preview_row is not None:
+            measured = y is not None
+            y0, y1, y2 = y if measured else (0.0, 0.0, 0.0)
+            return _new_tuple(ControlStep, kernel.preview_controller_cycle(
+                self.param_row, self.state_row, self.preview_row, float(y0), float(y1),
+                float(y2), measured, float(preview), float(speed)))
         kf, law = self.kf, self.law
         force = self.force
         x_post = kf.update(y, force)

@@ -35,6 +35,7 @@ import numpy as np
 from controller_rt import design
 from controller_rt.laws import Fapismc, StateFeedback
 from controller_rt.tyre_guard import TyreGuard, TyreGuardConfig
+from suspension_hil import kernel
 from suspension_hil.designs import solve_discrete_are
 from suspension_hil.config import finite, require
 from suspension_hil.vehicle.model import DiscreteModel, QuarterCarParams
@@ -157,118 +158,84 @@ class PreviewBuffer:
     from the stored ones, so a change of speed moves the road under the wheel where it is, not
     where a fixed time would put it. The horizon is M(v) (`PreviewLawConfig.horizon_at`), at
     most the design's M. Two rings of twice the size (each sample written twice) keep the
-    stored samples one contiguous, oldest-first slice for the interpolation."""
+    stored samples one contiguous, oldest-first slice for the interpolation. Its numbers are a
+    preview row of suspension_hil.kernel, stepped by the compiled kernel.preview_push."""
 
-    def __init__(self, cfg: PreviewLawConfig, dt: float, fixed_speed_kmh: float | None = None):
+    def __init__(self, cfg: PreviewLawConfig, dt: float, fixed_speed_kmh: float | None = None,
+                 guard_rows: int = 0, guard_steps: int = 0):
         self.cfg, self.dt, self.s = cfg, dt, cfg.smoothing_samples
         self.M = cfg.horizon(dt)                    # the longest horizon (at the lowest speed)
         self.look_ahead = cfg.look_ahead_m
         # from s steps behind the wheel to the look-ahead, at the lowest speed
         self.size = math.ceil(cfg.look_ahead_m / (cfg.min_speed_kmh / 3.6) / dt) + self.s + 2
-        self._span = (2 * self.s + 1) * dt          # the centred differences' time base
-        self._h = np.zeros(2 * self.size)
-        self._p = np.zeros(2 * self.size)
-        self._m = np.arange(-self.s, self.M + 2 + self.s, dtype=float)
         self.fixed_speed = None if fixed_speed_kmh is None else fixed_speed_kmh / 3.6
-        self._timeout = max(1, round(cfg.speed_timeout_s / dt))
-        self.x = 0.0                   # the distance driven, as the speed tells it, m
-        self.speed = self.fixed_speed or 0.0      # m/s
-        self._speed_age = 0 if self.fixed_speed else math.inf
-        self.speed_losses = 0          # times the speed went invalid with samples held
+        self.row = q = kernel.preview_row(self.size, self.M, guard_rows, guard_steps)
+        q[kernel.Q_DT], q[kernel.Q_S], q[kernel.Q_LOOK] = dt, self.s, cfg.look_ahead_m
+        q[kernel.Q_SPAN] = (2 * self.s + 1) * dt    # the centred differences' time base
+        q[kernel.Q_FIXED] = math.nan if self.fixed_speed is None else self.fixed_speed
+        q[kernel.Q_TIMEOUT] = max(1, round(cfg.speed_timeout_s / dt))
+        q[kernel.Q_SPEED] = self.fixed_speed or 0.0              # m/s
+        q[kernel.Q_SPEED_AGE] = 0.0 if self.fixed_speed else math.inf
         self.reset()
 
+    def _field(self, i: int) -> float:
+        return float(self.row[i])
+
+    x = property(lambda self: self._field(kernel.Q_X), doc="the distance driven, m")
+    speed = property(lambda self: self._field(kernel.Q_SPEED), doc="m/s")
+    age = property(lambda self: self._field(kernel.Q_AGE), doc="steps since a real sample")
+    started = property(lambda self: self.row[kernel.Q_STARTED] > 0.0)
+    speed_losses = property(lambda self: int(self.row[kernel.Q_LOSSES]),
+                            doc="times the speed went invalid with samples held")
+
     def reset(self) -> None:
-        self.started = False           # no sample yet (or the speed was lost): no preview
-        self.age = math.inf            # steps since the last real sample
-        self._pos = 0                  # where the next sample goes (and at +size)
-        self._last = 0.0
-        self._last_real_at = -math.inf  # where on the road the last real sample is
-        self._w: np.ndarray | None = None   # w[k..k+M] for this step, computed on demand
+        """No sample yet (or the speed was lost): no preview."""
+        kernel.preview_reset(self.row)
 
     @property
     def speed_valid(self) -> bool:
-        return self._speed_age <= self._timeout and self.speed > 0.0
+        return bool(kernel.speed_valid(self.row))
 
     def push(self, height: float, speed_kmh: float = math.nan) -> None:
         """One cycle: the newest speed reading (NaN: none this cycle) and preview height (NaN:
         none; the last one is held)."""
-        if self.fixed_speed is None:
-            if speed_kmh == speed_kmh:
-                self.speed, self._speed_age = speed_kmh / 3.6, 0
-            else:
-                self._speed_age += 1
-        self._w = None
-        if not self.speed_valid:
-            if self.started:
-                self.speed_losses += 1
-                self.reset()
-            return
-        if math.isnan(height):
-            if not self.started:
-                self.age += 1
-                return
-            height = self._last        # the last one held
-            self.age += 1
-        else:
-            self._last, self.age = float(height), 0
-        v_dt = self.speed * self.dt
-        if not self.started:           # the road so far: flat at the first height
-            self.started = True
-            back = np.arange(self.size - 1, -1, -1) * v_dt
-            self._p[:self.size] = self._p[self.size:] = self.x + self.look_ahead - back
-            self._h[:] = height
-            self._pos = 0
-        else:
-            self.x += v_dt
-            p, at = self._pos, self.x + self.look_ahead
-            self._h[p] = self._h[p + self.size] = height
-            self._p[p] = self._p[p + self.size] = at
-            self._pos = p + 1 if p + 1 < self.size else 0
-        if self.age == 0:
-            self._last_real_at = self.x + self.look_ahead
+        kernel.preview_push(self.row, float(height), float(speed_kmh))
 
     @property
     def horizon_now(self) -> int:
         """M(v) at the speed the buffer has, at most the design's M."""
-        return min(self.M, self.cfg.horizon_at(self.speed * 3.6, self.dt))
+        return int(kernel.preview_horizon(self.row))
 
     @property
     def valid(self) -> bool:
         """Real samples still ahead of the wheel, a valid speed, and the road under the wheel
         still in the buffer (at least `min_speed_kmh`)."""
-        return self.started and self._last_real_at > self.x and self.horizon_now >= 1 \
-            and self._p[self._pos] <= self.x - self.s * self.speed * self.dt
+        return bool(kernel.preview_valid(self.row))
 
     def why_not(self) -> str:
         """Why the preview is not valid now, for the node's events."""
         if not self.speed_valid:
             return "no valid vehicle speed"
-        if not self.started or self._last_real_at <= self.x:
+        if not self.started or self.row[kernel.Q_LAST_REAL_AT] <= self.x:
             return "no preview reading ahead of the wheel"
         return f"speed {self.speed * 3.6:.1f} km/h outside the preview's range"
 
     def _velocities_all(self) -> np.ndarray:
-        """w[k..k+M(v)]: centred differences over 2s + 1 steps of the heights the wheel meets
-        at its coming steps (0 outside the buffer's validity)."""
-        if self._w is None:
-            M = self.horizon_now
-            if not self.started or M < 1:
-                self._w = np.zeros(1)
-                return self._w
-            lo, n = self._pos, self.size
-            q = self.x + self.speed * self.dt * self._m[:M + 2 + 2 * self.s]
-            h = np.interp(q, self._p[lo:lo + n], self._h[lo:lo + n])
-            self._w = (h[2 * self.s + 1:] - h[:-(2 * self.s + 1)]) / self._span
-        return self._w
+        """w[k..k+M(v)] (a single 0 without a horizon)."""
+        n = kernel.preview_velocities(self.row)
+        w = int(self.row[kernel.Q_W])
+        return self.row[w:w + n].copy()
 
     def velocities(self) -> np.ndarray:
         """w[k+1..k+M(v)], the previewed road velocities the law plans with."""
         return self._velocities_all()[1:]
 
     def weighted_velocity(self, weights: np.ndarray) -> float:
-        """weights . w[k+1..k+M(v)], the first M(v) weights."""
-        w = self.velocities()
-        return float(weights[:len(w)] @ w)
+        """weights . w[k+1..k+M(v)], the first M(v) weights (in order, as the kernel sums)."""
+        total = 0.0
+        for k, v in zip(weights, self.velocities()):
+            total += float(k) * float(v)
+        return total
 
     def velocity_now(self) -> float:
         """w[k], the road velocity under the wheel over the step being predicted."""
@@ -276,18 +243,25 @@ class PreviewBuffer:
 
 
 class _Preview:
-    """What both preview laws share: the buffer and the feed-forward Kw . w. A law's reset
-    (the node restarting its estimator after lost frames) keeps the buffer: the readings of
-    the road ahead keep coming, one per cycle, whatever the estimator does."""
+    """What both preview laws share: the buffer, the feed-forward Kw . w and the guard, all in
+    one preview row (suspension_hil.kernel), which the controller's compiled cycle steps
+    (kernel.preview_controller_cycle) with the law's own numbers in the controller's rows. A
+    law's reset (the node restarting its estimator after lost frames) keeps the buffer: the
+    readings of the road ahead keep coming, one per cycle, whatever the estimator does."""
 
     def _init_preview(self, cfg: PreviewLawConfig, dt: float, Kw: np.ndarray,
                       guard: TyreGuard | None) -> None:
         fixed = cfg.speed_kmh if cfg.speed_source == "scenario" else None
-        self.buffer = PreviewBuffer(cfg, dt, fixed)
+        rows, steps = (0, 0) if guard is None else guard.e.shape
+        self.buffer = PreviewBuffer(cfg, dt, fixed, rows, steps)
         self.Kw = np.asarray(Kw, float)
         require(len(self.Kw) == self.buffer.M, "preview gains", len(self.Kw),
                 f"must be {self.buffer.M} long")
+        q = self.preview_row = self.buffer.row
+        q[int(q[kernel.Q_KW]):int(q[kernel.Q_KW]) + len(self.Kw)] = self.Kw
         self.guard = guard
+        if guard is not None:
+            guard.share(q)
 
     def push_preview(self, height: float, speed_kmh: float = math.nan) -> None:
         self.buffer.push(height, speed_kmh)
@@ -308,14 +282,10 @@ class _Preview:
         command u + that for the state x; None (feedback only) while the preview is not valid
         (no reading ahead, no valid speed, a speed beyond the range) and the guard's last
         correction has ramped out."""
-        if not self.buffer.valid:
-            if self.guard is None or self.guard.force == 0.0:
-                return None
-            return self.guard.release()
-        ff = -self.buffer.weighted_velocity(self.Kw)
-        if self.guard is not None:
-            ff += self.guard.correction(x, u + ff, self.buffer.velocities())
-        return ff
+        n = kernel.preview_velocities(self.preview_row)
+        has, ff = kernel.feed_forward(self.preview_row, n, float(x[0]), float(x[1]),
+                                      float(x[2]), float(x[3]), float(u))
+        return float(ff) if has else None
 
 
 class LqrPreview(_Preview, StateFeedback):

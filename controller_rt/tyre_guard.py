@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from suspension_hil import kernel
 from suspension_hil.config import finite, within
 from suspension_hil.vehicle.model import DiscreteModel, QuarterCarParams, tyre_load_ratio
 
@@ -80,27 +81,42 @@ class TyreGuard:
             raise ValueError("tyre guard: the actuator must load the tyre (b > 0)")
         self.limit = -cfg.unloading
         self.max_step = cfg.rate_n_per_s * dt
-        self.active = 0                    # cycles it has asked for force, for the report
-        self.force = 0.0                   # the correction it gave last cycle, N
+        self.row = kernel.preview_row(0, 0, *self.e.shape)
+        self._write(self.row)
+
+    def _write(self, q: np.ndarray) -> None:
+        """Its fields of a preview row (suspension_hil.kernel), the law's or its own."""
+        q[kernel.Q_GUARD], q[kernel.Q_G_LIMIT] = 1.0, self.limit
+        q[kernel.Q_G_GAIN], q[kernel.Q_G_MAX_STEP] = self.cfg.gain, self.max_step
+        for at, a in ((kernel.Q_GC, self.c), (kernel.Q_GB, self.b), (kernel.Q_GE, self.e)):
+            start = int(q[at])
+            q[start:start + a.size] = a.ravel()
+
+    def share(self, q: np.ndarray) -> None:
+        """Move into the preview law's row (its counters with it)."""
+        self._write(q)
+        q[kernel.Q_G_FORCE], q[kernel.Q_G_ACTIVE] = self.force, self.active
+        self.row = q
+
+    @property
+    def active(self) -> int:
+        """Cycles it has asked for force, for the report."""
+        return int(self.row[kernel.Q_G_ACTIVE])
+
+    @property
+    def force(self) -> float:
+        """The correction it gave last cycle, N."""
+        return float(self.row[kernel.Q_G_FORCE])
 
     def correction(self, x: tuple[float, ...] | np.ndarray, u: float, w: np.ndarray) -> float:
         """The force to add to `u` (>= 0) for estimate `x` and previewed velocities `w`
         (w[k+1 ..], as many as the horizon holds; the road beyond it counts as still): the
         share `gain` of what brings the worst predicted unloading back to the limit, reached
-        at no more than `rate_n_per_s` from the last cycle's."""
-        n = min(len(w), self.steps)
-        r = self.c @ np.asarray(x, float) + self.b * u + self.e[:, :n] @ w[:n]
-        need = float(np.max((self.limit - r) / self.b))
-        if need > 0.0:
-            self.active += 1
-        target = self.cfg.gain * need if need > 0.0 else 0.0
-        return self._ramp(target)
+        at no more than `rate_n_per_s` from the last cycle's (kernel.guard_correction)."""
+        w = np.ascontiguousarray(w, dtype=float)
+        return float(kernel.guard_correction(self.row, float(x[0]), float(x[1]), float(x[2]),
+                                             float(x[3]), float(u), w, len(w)))
 
     def release(self) -> float:
         """The correction ramping out, for a cycle without a preview to predict with."""
-        return self._ramp(0.0)
-
-    def _ramp(self, target: float) -> float:
-        last = self.force
-        self.force = min(max(target, last - self.max_step), last + self.max_step)
-        return self.force
+        return float(kernel.guard_ramp(self.row, 0.0))

@@ -154,6 +154,8 @@ def cmd_sim(a: argparse.Namespace) -> int:
     if a.junit:
         output_file(a.junit, "junit")
     from suspension_hil.fmu.model import FmuStepError
+    from suspension_hil import kernel
+    kernel.for_run(s.steps)          # one short run: its source as Python beats loading numba
     try:
         trace = simulate(s)
     except FmuStepError as err:

@@ -59,17 +59,21 @@ COMPILED_FROM = 20_000       # steps from which loading numba pays (20 s at 1 kH
 
 
 def for_run(steps: int) -> None:
-    """Interpreted for a run shorter than COMPILED_FROM steps in a process that has not
-    loaded numba; compiled otherwise (sim.lockstep asks)."""
+    """For a process that makes one run of `steps` steps (`hil sim`): interpreted if it is
+    shorter than COMPILED_FROM and numba is not loaded yet, else compiled. Everything else
+    (the nodes, campaigns, benchmarks, reports) runs compiled from its first call."""
     if steps < COMPILED_FROM and "numba" not in sys.modules:
         interpret()
+    else:
+        compile_all()
 
 
 def interpret() -> bool:
-    """Run these very functions as Python where numba is not loaded yet: for a short run,
-    loading numba costs more than the run (`hil sim --duration 10`: some 0.8 s against 0.2 s
+    """Run these very functions as Python where they have not been compiled: for one short run,
+    loading numba costs more than the run (`hil sim --duration 10`: some 0.8 s against 0.35 s
     here). The same source, the same operations in the same order on IEEE doubles, so the same
-    bits (tests/test_kernel.py). Returns whether it is interpreted now."""
+    bits (tests/test_kernel.py); compile_all() later compiles them still. Returns whether they
+    are interpreted now."""
     global _mode
     if _mode == "lazy":
         for fn in _FUNCTIONS:
@@ -165,6 +169,13 @@ def warm_controller() -> None:
     law_step(p, s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
     smc_advance(p, s, *smc_command(p, s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), False)
     command_limit(p, 0.0)
+    q = preview_row(4, 1, 1, 1)
+    q[Q_DT] = q[Q_LOOK] = q[Q_SPAN] = q[Q_TIMEOUT] = 1.0
+    q[Q_FIXED] = math.nan
+    preview_controller_cycle(p, s, q, 0.0, 0.0, 0.0, True, 0.0, 1.0)
+    preview_push(q, 0.0, 1.0)
+    preview_valid(q)
+    speed_valid(q)
 
 
 class Rows:
@@ -581,16 +592,236 @@ def controller_cycle(p: np.ndarray, s: np.ndarray, y0: float, y1: float, y2: flo
     return u, clamped, x_post, st[SIGMA], st[K_HAT]
 
 
+# --- the road preview (controller_rt.preview, controller_rt.tyre_guard) ----------------------
+# A preview law's numbers are one float64 row of their own, its length set by the buffer and
+# the guard: the header below, then the buffer's two rings (heights, and where on the road
+# each is), the preview gains Kw, a scratch row for the velocities, and the guard's rows.
+Q_DT, Q_S, Q_M, Q_LOOK, Q_SIZE, Q_SPAN, Q_FIXED, Q_TIMEOUT = 0, 1, 2, 3, 4, 5, 6, 7
+Q_X, Q_SPEED, Q_SPEED_AGE, Q_STARTED, Q_AGE, Q_POS, Q_LAST, Q_LAST_REAL_AT, Q_LOSSES = range(8, 17)
+Q_GUARD, Q_G_LIMIT, Q_G_GAIN, Q_G_MAX_STEP, Q_G_STEPS, Q_G_ROWS, Q_G_FORCE, Q_G_ACTIVE = \
+    range(17, 25)
+Q_H, Q_P, Q_KW, Q_W, Q_GC, Q_GB, Q_GE = range(25, 32)          # where each array starts
+PREVIEW_HEADER = 32
+
+
+def preview_row(size: int, M: int, rows: int, steps: int) -> np.ndarray:
+    """A zero preview row for rings of `size`, `M` gains and a guard of `rows` x `steps`."""
+    offsets = np.cumsum([PREVIEW_HEADER, 2 * size, 2 * size, M, M + 1, 4 * rows, rows])
+    q = np.zeros(int(offsets[-1]) + rows * steps)
+    q[Q_H:Q_GE + 1] = offsets
+    q[Q_SIZE], q[Q_M], q[Q_G_ROWS], q[Q_G_STEPS] = size, M, rows, steps
+    return q
+
+
+@compiled
+def speed_valid(q: np.ndarray) -> bool:
+    return bool(q[Q_SPEED_AGE] <= q[Q_TIMEOUT] and q[Q_SPEED] > 0.0)
+
+
+@compiled
+def preview_reset(q: np.ndarray) -> None:
+    q[Q_STARTED], q[Q_AGE], q[Q_POS], q[Q_LAST], q[Q_LAST_REAL_AT] = 0.0, math.inf, 0.0, 0.0, \
+        -math.inf
+
+
+@compiled
+def preview_push(q: np.ndarray, height: float, speed_kmh: float) -> None:
+    """One cycle of the buffer (controller_rt.preview.PreviewBuffer.push): the newest speed
+    reading (NaN: none this cycle) and preview height (NaN: none; the last one is held),
+    placed on the road by the distance driven."""
+    if math.isnan(q[Q_FIXED]):
+        if speed_kmh == speed_kmh:
+            q[Q_SPEED], q[Q_SPEED_AGE] = speed_kmh / 3.6, 0.0
+        else:
+            q[Q_SPEED_AGE] += 1.0
+    if not speed_valid(q):
+        if q[Q_STARTED] > 0.0:
+            q[Q_LOSSES] += 1.0
+            preview_reset(q)
+        return
+    if math.isnan(height):
+        if q[Q_STARTED] == 0.0:
+            q[Q_AGE] += 1.0
+            return
+        height = q[Q_LAST]
+        q[Q_AGE] += 1.0
+    else:
+        q[Q_LAST], q[Q_AGE] = height, 0.0
+    v_dt = q[Q_SPEED] * q[Q_DT]
+    size = int(q[Q_SIZE])
+    h, at = int(q[Q_H]), int(q[Q_P])
+    if q[Q_STARTED] == 0.0:                    # the road so far: flat at the first height
+        q[Q_STARTED] = 1.0
+        for i in range(size):
+            where = q[Q_X] + q[Q_LOOK] - (size - 1 - i) * v_dt
+            q[at + i] = q[at + size + i] = where
+        q[h:h + 2 * size] = height
+        q[Q_POS] = 0.0
+    else:
+        q[Q_X] = q[Q_X] + v_dt
+        pos = int(q[Q_POS])
+        q[h + pos] = q[h + pos + size] = height
+        q[at + pos] = q[at + pos + size] = q[Q_X] + q[Q_LOOK]
+        q[Q_POS] = pos + 1 if pos + 1 < size else 0
+    if q[Q_AGE] == 0.0:
+        q[Q_LAST_REAL_AT] = q[Q_X] + q[Q_LOOK]
+
+
+@compiled
+def preview_horizon(q: np.ndarray) -> int:
+    """M(v) at the buffer's speed, at most the design's M (PreviewLawConfig.horizon_at)."""
+    speed = q[Q_SPEED]
+    if speed <= 0.0:
+        return 0
+    ahead = math.floor(q[Q_LOOK] / (speed * 3.6 / 3.6) / q[Q_DT] + 1e-9)
+    return min(int(q[Q_M]), int(ahead) - 1 - int(q[Q_S]))
+
+
+@compiled
+def preview_valid(q: np.ndarray) -> bool:
+    """Real samples still ahead of the wheel, a valid speed, and the road under the wheel
+    still in the buffer."""
+    if q[Q_STARTED] == 0.0 or not q[Q_LAST_REAL_AT] > q[Q_X] or preview_horizon(q) < 1:
+        return False
+    return bool(q[int(q[Q_P]) + int(q[Q_POS])] <= q[Q_X] - q[Q_S] * q[Q_SPEED] * q[Q_DT])
+
+
+@compiled
+def preview_velocities(q: np.ndarray) -> int:
+    """w[k..k+M(v)] into the row's scratch (centred differences over 2s + 1 steps of the
+    heights the wheel meets at its coming steps); gives how many (1, a zero, without them)."""
+    M, w = preview_horizon(q), int(q[Q_W])
+    if q[Q_STARTED] == 0.0 or M < 1:
+        q[w] = 0.0
+        return 1
+    s, size, pos = int(q[Q_S]), int(q[Q_SIZE]), int(q[Q_POS])
+    h, at = int(q[Q_H]) + pos, int(q[Q_P]) + pos
+    n = M + 2 + 2 * s
+    step = q[Q_SPEED] * q[Q_DT]
+    where = np.empty(n)
+    for i in range(n):
+        where[i] = q[Q_X] + step * (i - s)
+    heights = np.interp(where, q[at:at + size], q[h:h + size])
+    span = q[Q_SPAN]
+    for i in range(M + 1):
+        q[w + i] = (heights[i + 2 * s + 1] - heights[i]) / span
+    return M + 1
+
+
+@compiled
+def guard_correction(q: np.ndarray, x0: float, x1: float, x2: float, x3: float, u: float,
+                     w: np.ndarray, n_w: int) -> float:
+    """The tyre guard's force to add to `u` for the estimate x and the previewed velocities
+    w[:n_w] (controller_rt.tyre_guard.TyreGuard.correction), ramped from its last one."""
+    rows, steps = int(q[Q_G_ROWS]), int(q[Q_G_STEPS])
+    gc, gb, ge = int(q[Q_GC]), int(q[Q_GB]), int(q[Q_GE])
+    n = min(n_w, steps)
+    need = -math.inf
+    for j in range(rows):
+        ew = 0.0
+        for i in range(n):
+            ew += q[ge + steps * j + i] * w[i]
+        r = _dot4(q, gc + 4 * j, x0, x1, x2, x3) + q[gb + j] * u + ew
+        need = max(need, (q[Q_G_LIMIT] - r) / q[gb + j])
+    if need > 0.0:
+        q[Q_G_ACTIVE] += 1.0
+    return guard_ramp(q, q[Q_G_GAIN] * need if need > 0.0 else 0.0)
+
+
+@compiled
+def guard_ramp(q: np.ndarray, target: float) -> float:
+    """The guard's correction moved toward `target` at no more than its rate."""
+    last, step = q[Q_G_FORCE], q[Q_G_MAX_STEP]
+    q[Q_G_FORCE] = min(max(target, last - step), last + step)
+    return float(q[Q_G_FORCE])
+
+
+@compiled
+def feed_forward(q: np.ndarray, n_w: int, x0: float, x1: float, x2: float, x3: float,
+                 u: float) -> tuple[bool, float]:
+    """-Kw . w over the horizon at this speed plus the guard's correction of u + that, given
+    the velocities w[k..] (n_w of them, in the scratch row); (False, 0) while the preview is
+    not valid and the guard's last correction has ramped out (controller_rt.preview)."""
+    guarded = q[Q_GUARD] > 0.0
+    if not preview_valid(q):
+        if not guarded or q[Q_G_FORCE] == 0.0:
+            return False, 0.0
+        return True, guard_ramp(q, 0.0)
+    kw, w = int(q[Q_KW]), int(q[Q_W])
+    weighted = 0.0
+    for j in range(min(n_w - 1, int(q[Q_M]))):
+        weighted += q[kw + j] * q[w + 1 + j]
+    ff = -weighted
+    if guarded:
+        ff += guard_correction(q, x0, x1, x2, x3, u + ff, q[w + 1:w + n_w], n_w - 1)
+    return True, ff
+
+
+@compiled
+def preview_controller_core(p: np.ndarray, st: tuple[float, ...], q: np.ndarray, y0: float,
+                            y1: float, y2: float, measured: bool, height: float,
+                            speed_kmh: float) -> tuple[float, bool,
+                                                       tuple[float, float, float, float],
+                                                       tuple[float, ...]]:
+    """controller_core for a preview law (lqr-preview: the feedback law; fapismc-preview: the
+    sliding law) with the road ahead: the buffer pushed, the filter predicting with the
+    previewed road where valid, the law plus its feed-forward."""
+    force = st[COMMAND]
+    if measured:
+        x, e = kf_correct(p, st[0], st[1], st[2], st[3], y0, y1, y2, force)
+    else:
+        x, e = (st[0], st[1], st[2], st[3]), (0.0, 0.0, 0.0)
+    preview_push(q, height, speed_kmh)
+    n_w = preview_velocities(q)
+    valid = preview_valid(q)
+    h, airborne = kf_next(p, x[0], x[1], x[2], x[3], force, q[int(q[Q_W])] if valid else 0.0,
+                          valid)
+    integral, k_hat, sigma, a1x = st[INTEGRAL], st[K_HAT], st[SIGMA], st[A1X]
+    if p[C_LAW] == FAPISMC:
+        u, d_integral, sigma, a1x = smc_core(p, integral, k_hat, h[0], h[1], h[2], h[3],
+                                             e[0], e[1], e[2])
+        has_ff, ff = feed_forward(q, n_w, h[0], h[1], h[2], h[3], u)
+        integral, k_hat = smc_next(p, integral, k_hat, sigma, a1x, u + ff if has_ff else u,
+                                   d_integral, airborne)
+        if has_ff:
+            integral -= 1.0 / p[C_SMC] * ff
+    else:
+        u = -_dot4(p, C_FEEDBACK, h[0], h[1], h[2], h[3])
+        has_ff, ff = feed_forward(q, n_w, h[0], h[1], h[2], h[3], u)
+    if has_ff:
+        u = u + ff
+    u, clamped = command_limit(p, u)
+    return u, clamped, x, (h[0], h[1], h[2], h[3], e[0], e[1], e[2], 1.0 if airborne else 0.0,
+                           u, integral, k_hat, sigma, a1x)
+
+
+@compiled
+def preview_controller_cycle(p: np.ndarray, s: np.ndarray, q: np.ndarray, y0: float,
+                             y1: float, y2: float, measured: bool, height: float,
+                             speed_kmh: float) -> tuple[float, bool,
+                                                        tuple[float, float, float, float],
+                                                        float, float]:
+    """preview_controller_core on a controller's rows and its preview row."""
+    u, clamped, x_post, st = preview_controller_core(p, _state(s), q, y0, y1, y2, measured,
+                                                     height, speed_kmh)
+    _store(s, st)
+    return u, clamped, x_post, st[SIGMA], st[K_HAT]
+
+
 # --- many vehicles --------------------------------------------------------------------------
 @compiled
 def run_batch(k0: int, k1: int, noise: np.ndarray, road_velocity: np.ndarray,
               plant_p: np.ndarray, plant_s: np.ndarray, ctrl_p: np.ndarray, ctrl_s: np.ndarray,
+              preview_q: np.ndarray, ahead: np.ndarray, speeds: np.ndarray,
               kept: np.ndarray, rec: np.ndarray) -> None:
     """Steps k0..k1 of every vehicle (row i of each array), the lockstep of sim.lockstep: the
     plant's cycle, then the controller's on what it measured, their states carried as numbers
     and stored back in the rows for the next call; QUANTITIES[kept[j]] of each step goes to
-    rec[j] (the plant's counters of clipped samples and cycles at the limit are not kept)."""
+    rec[j] (the plant's counters of clipped samples and cycles at the limit are not kept).
+    With preview rows (preview_q of a non-zero width) the laws are preview laws, fed the
+    preview sensor's `ahead` heights and the `speeds` readings (NaN: none) of each step."""
     q = np.empty(len(QUANTITIES))
+    previews = preview_q.shape[1] > 0
     for i in range(plant_p.shape[0]):
         pp, ps, cp = plant_p[i], plant_s[i], ctrl_p[i]
         x0, x1, x2, x3, f = ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3], ps[S_FORCE]
@@ -601,8 +832,13 @@ def run_batch(k0: int, k1: int, noise: np.ndarray, road_velocity: np.ndarray,
             measured, y_true, f, _flags, ratio, _sat, nxt = plant_core(
                 pp, x0, x1, x2, x3, f, st[COMMAND], w, noise[i, n, 0], noise[i, n, 1],
                 noise[i, n, 2])
-            u, _clamped, x_post, st = controller_core(cp, st, measured[0], measured[1],
-                                                      measured[2], True)
+            if previews:
+                u, _clamped, x_post, st = preview_controller_core(
+                    cp, st, preview_q[i], measured[0], measured[1], measured[2], True,
+                    ahead[i, k], speeds[i, k])
+            else:
+                u, _clamped, x_post, st = controller_core(cp, st, measured[0], measured[1],
+                                                          measured[2], True)
             q[0], q[1], q[2] = y_true
             q[3], q[4], q[5], q[6] = x0, x1, x2, x3
             q[7], q[8], q[9] = measured

@@ -98,14 +98,38 @@ def test_batch_metrics_are_hil_sims():
         assert m == scenario_metrics(simulate_objects(s), s)
 
 
+def test_preview_laws_batch_with_their_rows_and_readings():
+    """Preview laws (their buffer, gains and guard in a preview row per vehicle, the plant's
+    preview heights and speed readings per step): each run of the batch is its point run
+    alone on the objects, bit for bit; the preview did act."""
+    pts = [resolve({"run": {"duration_s": 3.0, "seed": seed},
+                    "plant": {"road": "iso8608:D", "speed_kmh": speed,
+                              "preview": {"enabled": True}},
+                    "controller": {"law": law}})
+           for law, seed, speed in [("lqr-preview", 1, 50.0), ("fapismc-preview", 2, 70.0),
+                                    ("fapismc-preview", 3, 35.0)]]
+    rec = batch.simulate_batch(pts, keep=batch.QUANTITIES)
+    for i, s in enumerate(pts):
+        ref = simulate_objects(s)
+        for j, name in enumerate(batch.QUANTITIES):
+            np.testing.assert_array_equal(rec[j, i], _column(ref, name),
+                                          err_msg=f"{s.controller.law}: {name}")
+    feedback = batch.simulate_batch([resolve({**pts[0].to_dict(), "controller": {
+        "law": "lqr-comfort", "preview": pts[0].to_dict()["controller"]["preview"]}})],
+        keep=batch.QUANTITIES)
+    force = batch.QUANTITIES.index("force_cmd")
+    assert np.abs(feedback[force, 0] - rec[force, 0]).max() > 100.0   # the preview acted
+
+
 def test_what_the_kernel_cannot_run_is_not_batchable():
     linked = resolve({"run": {"duration_s": 1.0, "offline_link": True}})
-    preview = resolve({"plant": {"preview": {"enabled": True}},
-                       "controller": {"law": "lqr-preview"}})
+    plugin_free = resolve({"plant": {"preview": {"enabled": True}},
+                           "controller": {"law": "lqr-preview"}})
     assert batch.batchable(POINTS[0]) and not batch.batchable(linked)
-    assert not batch.batchable(preview)
+    assert batch.batchable(plugin_free)
     with pytest.raises(ValueError, match="share their length"):
         batch.simulate_batch([POINTS[0], resolve({"run": {"duration_s": 2.0}})])
-    with pytest.raises(ValueError, match="not batchable"):
-        batch.simulate_batch([preview])
+    mixed = resolve({"run": {"duration_s": 1.5}, "controller": {"law": "lqr-preview"}})
+    with pytest.raises(ValueError, match="preview laws or none"):
+        batch.simulate_batch([POINTS[0], mixed])
     assert batch.batch_size(10_000) == 250 and batch.batch_size(600_000) < 10

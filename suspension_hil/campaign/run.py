@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+from controller_rt.controller import PREVIEW_LAWS
 from suspension_hil.campaign.spec import Campaign, Point
 from suspension_hil.runtime.record import plain
 from suspension_hil.sim import batch as batched
@@ -39,16 +40,18 @@ def run_task(points: list[Point], use_batch: bool) -> list[dict]:
 
 
 def tasks(points: list[Point], workers: int, batch: int | None = 250) -> list[tuple[list, bool]]:
-    """The points as (points, batched) tasks: batches of one length, roads kept together, at
-    least a task per worker where there are enough points; `batch=None` runs all one by one."""
+    """The points as (points, batched) tasks: batches of one length and of preview laws or
+    none, roads kept together, at least a task per worker where there are enough points;
+    `batch=None` runs all one by one."""
     fast = [p for p in points if batch and batched.batchable(p.scenario)]
     fast_keys = {p.key for p in fast}
     slow = [p for p in points if p.key not in fast_keys]
     out = []
-    by_length: dict[int, list[Point]] = {}
+    by_length: dict[tuple[int, bool], list[Point]] = {}
     for p in fast:
-        by_length.setdefault(p.scenario.steps, []).append(p)
-    for steps, group in sorted(by_length.items()):
+        previews = p.scenario.controller.law in PREVIEW_LAWS
+        by_length.setdefault((p.scenario.steps, previews), []).append(p)
+    for (steps, _), group in sorted(by_length.items()):
         # a seed's road is one synthesis (plant_rt.roads caches a few): keep its points together
         group.sort(key=lambda p: (p.scenario.plant.road, p.scenario.run.seed))
         size = min(batched.batch_size(steps, batch), max(1, math.ceil(len(group) / workers)))

@@ -7,9 +7,9 @@ run of a batch is `hil sim` of its point by construction; this module lays the v
 (the rows of each point's Plant and Controller), draws their sensor noise in Sensors' blocks
 from the same seeded generators, and keeps the records a trace or the metrics need.
 
-What it does not do: plugin laws, the preview laws, a vehicle FMU and runs through the rig's
-link (`run.offline_link`); those are not `batchable` and a campaign runs them one by one with
-`simulate`.
+What it does not do: plugin laws, a vehicle FMU and runs through the rig's link
+(`run.offline_link`); those are not `batchable` and a campaign runs them one by one with
+`simulate`. A batch's laws are all preview laws or none (campaign.run groups them so).
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from controller_rt.controller import FEEDBACK_LAWS, build_controller
+from controller_rt.controller import LAWS, build_controller
 from plant_rt.plant import Plant
 from plant_rt.sensors import Sensors
 from suspension_hil import kernel
@@ -34,7 +34,7 @@ RECORD_BYTES = 200 * 2 ** 20         # a batch's records stay below this (vehicl
 def batchable(scenario) -> bool:
     """Whether the kernel can run this point (built-in law, no link between the nodes)."""
     return (not scenario.run.offline_link and not scenario.plant.fmu
-            and scenario.controller.law in FEEDBACK_LAWS)
+            and scenario.controller.law in LAWS)
 
 
 def batch_size(steps: int, limit: int = 250) -> int:
@@ -44,21 +44,23 @@ def batch_size(steps: int, limit: int = 250) -> int:
 
 class _Vehicles:
     """Every vehicle's rows (suspension_hil.kernel), taken from the very objects `simulate`
-    steps: their parameter rows and their fresh state rows, one row per vehicle."""
+    steps: their parameter rows and their fresh state rows, one row per vehicle; for preview
+    laws also their preview rows and the plant's preview heights and speed readings."""
 
     def __init__(self, scenarios, keep_roads: bool = False):
         n = len(scenarios)
         self.roads = []                            # the road heights, where a trace needs them
-        self.steps = scenarios[0].steps
+        self.steps = steps = scenarios[0].steps
         self.plant_params = np.zeros((n, kernel.PLANT_PARAMS))
         self.plant_state = np.zeros((n, kernel.PLANT_STATE))
         self.ctrl_params = np.zeros((n, kernel.CONTROLLER_PARAMS))
         self.ctrl_state = np.zeros((n, kernel.CONTROLLER_STATE))
-        self.road_velocity = np.zeros((n, self.steps))
+        self.road_velocity = np.zeros((n, steps))
         self.noise_rngs, self.noise_std = [], np.zeros((n, 3))
-        designs = {}
+        previews, designs = [], {}
+        self.ahead = self.speeds = np.zeros((n, 0))
         for i, s in enumerate(scenarios):
-            if s.steps != self.steps:
+            if s.steps != steps:
                 raise ValueError("a batch's runs share their length")
             plant = Plant(s.plant, s.run.seed, s.steps)
             self.plant_params[i], self.plant_state[i] = plant.param_row, plant.state_row
@@ -71,9 +73,23 @@ class _Vehicles:
             if key not in designs:                 # the design depends on the controller only
                 designs[key] = build_controller(s.controller)
             ctrl = designs[key]
-            if not ctrl.compiled:
+            if not (ctrl.compiled or ctrl.preview_row is not None):
                 raise ValueError(f"law {s.controller.law} is not batchable")
             self.ctrl_params[i], self.ctrl_state[i] = ctrl.param_row, ctrl.state_row
+            if ctrl.preview_row is not None:
+                if not previews:
+                    self.ahead, self.speeds = np.full((n, steps), np.nan), np.full((n, steps),
+                                                                                  np.nan)
+                previews.append(ctrl.preview_row)
+                for row, readings in ((self.ahead[i], plant.preview),
+                                      (self.speeds[i], plant.speed_readings)):
+                    if readings is not None:
+                        row[:] = readings[:steps]
+        if previews and len(previews) != n:
+            raise ValueError("a batch's laws are all preview laws or none")
+        self.preview = np.zeros((n, max((len(r) for r in previews), default=0)))
+        for i, row in enumerate(previews):     # each row's header says where its parts are
+            self.preview[i, :len(row)] = row
 
     def noise(self, k0: int, k1: int) -> np.ndarray:
         """Sensor noise of steps k0..k1 (a block of Sensors.BLOCK), as Sensors draws it."""
@@ -86,11 +102,11 @@ class _Vehicles:
 def warm() -> None:
     """Load the compiled kernel and the design's libraries (python-control imports matplotlib,
     some 0.7 s) once, so that workers forked after it start with both."""
-    s = kernel.plant_rows()[1]
-    kernel.run_batch(0, 0, np.zeros((0, 1, 3)), np.zeros((0, 1)), np.zeros((0, kernel.PLANT_PARAMS)),
-                     np.zeros((0, s.size)), np.zeros((0, kernel.CONTROLLER_PARAMS)),
-                     np.zeros((0, kernel.CONTROLLER_STATE)), np.zeros(0, np.int64),
-                     np.zeros((0, 0, 0)))
+    none = np.zeros((0, 0))
+    kernel.run_batch(0, 0, np.zeros((0, 1, 3)), none, np.zeros((0, kernel.PLANT_PARAMS)),
+                     np.zeros((0, kernel.PLANT_STATE)), np.zeros((0, kernel.CONTROLLER_PARAMS)),
+                     np.zeros((0, kernel.CONTROLLER_STATE)), none, none, none,
+                     np.zeros(0, np.int64), np.zeros((0, 0, 0)))
     import control  # noqa: F401
 
 
@@ -122,7 +138,7 @@ def simulate_batch(scenarios, keep=METRIC_RECORDS, timings: dict | None = None,
         noise = v.noise(k0, k1)
         t1 = clock()
         kernel.run_batch(k0, k1, noise, v.road_velocity, v.plant_params, v.plant_state,
-                         v.ctrl_params, v.ctrl_state, kept, rec)
+                         v.ctrl_params, v.ctrl_state, v.preview, v.ahead, v.speeds, kept, rec)
         spent["noise"] += t1 - t0
         spent["kernel"] += clock() - t1
     if timings is not None:

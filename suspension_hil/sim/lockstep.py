@@ -7,9 +7,9 @@ steps the very objects the real-time nodes run; `simulate` runs the same arithme
 
 Both step the same functions (suspension_hil.kernel): `simulate_objects` one call per node
 and cycle from Python, as the real-time nodes do; the batch of one, the whole run in one
-compiled loop. Either gives the same bits. A short run in a process without numba runs the
-kernel's source as Python (kernel.for_run: loading numba would cost more than the run), and
-that too gives the same bits.
+compiled loop. Either gives the same bits. `hil sim` of one short run runs the kernel's source
+as Python instead (kernel.for_run: loading numba would cost more than the run), and that too
+gives the same bits.
 """
 from __future__ import annotations
 
@@ -29,9 +29,7 @@ def simulate(s: Scenario) -> Trace:
     if s.run.offline_link:
         from suspension_hil.sim.linked import simulate_linked
         return simulate_linked(s)
-    from suspension_hil import kernel
     from suspension_hil.sim import batch
-    kernel.for_run(s.steps)
     if batch.batchable(s):
         return batch.simulate_one(s)
     return simulate_objects(s)
