@@ -42,12 +42,7 @@ POINTS.append(point("skyhook", 7, bump_stop={"enabled": True, "clearance_m": 0.0
 
 
 def test_each_run_of_a_batch_is_that_point_run_alone_on_the_objects():
-    rec = batch.simulate_batch(POINTS, keep=batch.QUANTITIES)
-    for i, s in enumerate(POINTS):
-        ref = simulate_objects(s)
-        for j, name in enumerate(batch.QUANTITIES):
-            np.testing.assert_array_equal(rec[j, i], _column(ref, name),
-                                          err_msg=f"{s.controller.law}: {name}")
+    rec = _batch_is_each_point_alone(POINTS)
     # the harsh settings did bite: clipping, both force limits, the adaptation moved
     force = rec[batch.QUANTITIES.index("force")]
     assert np.abs(force).max() == pytest.approx(1200.0)
@@ -71,6 +66,17 @@ def test_state_carries_across_noise_blocks_and_a_trace_is_the_objects_trace():
     assert got.keys() == ref.keys()
     for name, a in ref.items():
         np.testing.assert_array_equal(got[name], a, err_msg=name)
+
+
+def _batch_is_each_point_alone(points):
+    """The batch's records of every quantity, each run's bit for bit its objects' run."""
+    rec = batch.simulate_batch(points, keep=batch.QUANTITIES)
+    for i, s in enumerate(points):
+        ref = simulate_objects(s)
+        for j, name in enumerate(batch.QUANTITIES):
+            np.testing.assert_array_equal(rec[j, i], _column(ref, name),
+                                          err_msg=f"{s.controller.law}: {name}")
+    return rec
 
 
 def _flights_and_limits(s):
@@ -108,12 +114,7 @@ def test_preview_laws_batch_with_their_rows_and_readings():
                     "controller": {"law": law}})
            for law, seed, speed in [("lqr-preview", 1, 50.0), ("fapismc-preview", 2, 70.0),
                                     ("fapismc-preview", 3, 35.0)]]
-    rec = batch.simulate_batch(pts, keep=batch.QUANTITIES)
-    for i, s in enumerate(pts):
-        ref = simulate_objects(s)
-        for j, name in enumerate(batch.QUANTITIES):
-            np.testing.assert_array_equal(rec[j, i], _column(ref, name),
-                                          err_msg=f"{s.controller.law}: {name}")
+    rec = _batch_is_each_point_alone(pts)
     feedback = batch.simulate_batch([resolve({**pts[0].to_dict(), "controller": {
         "law": "lqr-comfort", "preview": pts[0].to_dict()["controller"]["preview"]}})],
         keep=batch.QUANTITIES)
