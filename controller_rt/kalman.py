@@ -71,7 +71,6 @@ class KalmanFilter(Rows):
             p[kernel.C_STEP + 5 * r:kernel.C_STEP + 5 * r + 4] = A[r]
             p[kernel.C_STEP + 5 * r + 4] = model.Bd[r]
         p[kernel.C_ROAD:kernel.C_ROAD + 4] = model.Ed
-        self.lifts = contact is not None
         if contact is not None:
             fs = static_tyre_load(contact)
             p[kernel.C_CONTACT:kernel.C_CONTACT + 4] = (contact.kt_n_per_m / fs,

@@ -231,11 +231,10 @@ class PreviewBuffer:
         return self._velocities_all()[1:]
 
     def weighted_velocity(self, weights: np.ndarray) -> float:
-        """weights . w[k+1..k+M(v)], the first M(v) weights (in order, as the kernel sums)."""
-        total = 0.0
-        for k, v in zip(weights, self.velocities()):
-            total += float(k) * float(v)
-        return total
+        """weights . w[k+1..k+M(v)], the first M(v) weights (kernel.weighted_velocity, the
+        feed-forward's own sum)."""
+        n = kernel.preview_velocities(self.row)
+        return float(kernel.weighted_velocity(self.row, np.ascontiguousarray(weights, float), n))
 
     def velocity_now(self) -> float:
         """w[k], the road velocity under the wheel over the step being predicted."""

@@ -737,6 +737,16 @@ def guard_ramp(q: np.ndarray, target: float) -> float:
 
 
 @compiled
+def weighted_velocity(q: np.ndarray, weights: np.ndarray, n_w: int) -> float:
+    """weights . w[k+1..k+M(v)] of the n_w velocities in the scratch row, summed in order."""
+    w = int(q[Q_W])
+    total = 0.0
+    for j in range(min(n_w - 1, len(weights))):
+        total += weights[j] * q[w + 1 + j]
+    return total
+
+
+@compiled
 def feed_forward(q: np.ndarray, n_w: int, x0: float, x1: float, x2: float, x3: float,
                  u: float) -> tuple[bool, float]:
     """-Kw . w over the horizon at this speed plus the guard's correction of u + that, given
@@ -748,10 +758,7 @@ def feed_forward(q: np.ndarray, n_w: int, x0: float, x1: float, x2: float, x3: f
             return False, 0.0
         return True, guard_ramp(q, 0.0)
     kw, w = int(q[Q_KW]), int(q[Q_W])
-    weighted = 0.0
-    for j in range(min(n_w - 1, int(q[Q_M]))):
-        weighted += q[kw + j] * q[w + 1 + j]
-    ff = -weighted
+    ff = -weighted_velocity(q, q[kw:kw + int(q[Q_M])], n_w)
     if guarded:
         ff += guard_correction(q, x0, x1, x2, x3, u + ff, q[w + 1:w + n_w], n_w - 1)
     return True, ff
