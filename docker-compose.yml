@@ -11,7 +11,7 @@
 #   HIL_SCENARIO        the scenario both nodes run, a path inside /work (default below)
 #   HIL_RUNS            the host folder mounted at /work/runs (default ./runs)
 #   HIL_CAMPAIGN        the campaign spec of the dask profile (default campaigns/smoke.toml)
-#   HIL_CPU_RT_RUNTIME  each node's SCHED_FIFO time per second (e.g. 400ms) where cgroups ration it (cgroup
+#   HIL_CPU_RT_RUNTIME  each node's SCHED_FIFO time per second (e.g. 450ms) where cgroups ration it (cgroup
 #                       v1 with real-time group scheduling; 0ms, the default, asks for none)
 x-node: &node
   build:

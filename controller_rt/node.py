@@ -34,7 +34,7 @@ from suspension_hil.can.link import Link
 from suspension_hil.can.settings import LinkConfig
 from suspension_hil.can.preview import PreviewQueue, SpeedReading, preview_readings
 from suspension_hil.runtime.cycle import TimingConfig, percentiles_us
-from suspension_hil.runtime.realtime import realtime_setup
+from suspension_hil.runtime.realtime import poll_within_share, realtime_setup
 from suspension_hil.runtime.lifecycle import SENSOR_WAIT, Mode, StopReason
 from suspension_hil.runtime.record import Columns, write_json
 from suspension_hil.signals import ESTIMATE_COLUMNS, MEASURED_COLUMNS, law_columns, rerun_signals
@@ -337,6 +337,7 @@ class ControllerNode:
         self.rt_report = realtime_setup("controller", t.controller, mlockall=t.mlockall,
                                         timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze,
                                         idle=t.idle)
+        self._poll_s = poll_within_share(self._poll_s, self.period, self.rt_report)
         self.mode = Mode.WAIT
         self._running = self.stopped_by is None      # a stop before the run is kept
         self.discarded_before_ready = self.link.discard_waiting()

@@ -12,7 +12,7 @@ from suspension_hil.can.link import Link
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig
 from suspension_hil.runtime.lifecycle import StopReason
 from suspension_hil.runtime.record import Columns
-from suspension_hil.runtime.realtime import realtime_setup
+from suspension_hil.runtime.realtime import poll_within_share, realtime_setup
 from suspension_hil.runtime.record import write_json
 
 log = logging.getLogger(__name__)
@@ -33,6 +33,8 @@ class PlantRun:
     cycle: Callable[[int, float], None]
     finish: Callable[[], dict[str, Any]]
     report: Callable[[], dict[str, Any]]
+    period: float
+    _poll_s = 0.0                            # how long to busy-poll for an answer (the native node)
 
     stopped_by: StopReason | None = None
     stop_detail = ""
@@ -47,6 +49,7 @@ class PlantRun:
         self.rt_report = realtime_setup("plant", t.plant, mlockall=t.mlockall,
                                         timer_slack_ns=t.timer_slack_ns, gc_freeze=t.gc_freeze,
                                         idle=t.idle)
+        self._poll_s = poll_within_share(self._poll_s, self.period, self.rt_report)
         self.discarded_before_ready = self.link.discard_waiting()
 
     def timed_run(self) -> dict[str, Any]:

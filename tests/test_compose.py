@@ -126,6 +126,16 @@ def image():
     return env
 
 
+def _link_summary(reports):
+    """What each node said of its run and link, for a failure's message."""
+    return {n: {"stopped": r.get("stop_detail"), "realtime": r.get("realtime"),
+                "discarded_before_ready": r.get("discarded_before_ready"),
+                "sent": r["link"].get("sent"), "transport": r["link"].get("transport"),
+                "received": {m: v.get("frames") for m, v in r["link"]["received"].items()
+                             if "frames" in v}}
+            for n, r in reports.items()}
+
+
 def test_compose_up_runs_both_nodes_in_containers_over_the_hosts_bus(image, tmp_path):
     project = f"hiltest{os.getpid()}"
     runs = tmp_path / "runs"
@@ -162,18 +172,23 @@ def test_compose_up_runs_both_nodes_in_containers_over_the_hosts_bus(image, tmp_
     assert {(a, p) for a, p in opened if a not in LOOPBACK} == set(), opened
     assert set(containers) == {"rerun", "plant", "controller"}
     assert len({c["Id"] for c in containers.values()}) == 3
+    out = runs / "compose"
+    reports = {n: json.loads(p.read_text()) for n in ("plant", "controller")
+               if (p := out / f"{n}.json").is_file()}
     for name in ("plant", "controller"):
         c = containers[name]
-        assert c["State"]["ExitCode"] == 0, (name, logs[name][-2000:])
+        assert c["State"]["ExitCode"] == 0, (name, logs[name][-2000:], _link_summary(reports))
         assert c["Config"]["Cmd"][3] == name and c["HostConfig"]["NetworkMode"] == "host"
-    out = runs / "compose"
-    plant = json.loads((out / "plant.json").read_text())
-    ctrl = json.loads((out / "controller.json").read_text())
+    plant, ctrl = reports["plant"], reports["controller"]
     assert plant["cycles"] == 3000 and plant["stopped_by"] == "end of run"
-    assert ctrl["frames_answered"] >= 2990 and ctrl["stopped_by"] == "peer stopped"
+    assert ctrl["frames_answered"] >= 2990 and ctrl["stopped_by"] == "peer stopped", \
+        _link_summary(reports)
     if Path("/sys/fs/cgroup/cpu/cpu.rt_runtime_us").exists() and os.geteuid() == 0:
         # tools/compose-podman gave the containers a real-time budget: the loops got SCHED_FIFO
         assert plant["realtime"]["sched_fifo"] and ctrl["realtime"]["sched_fifo"]
+        # each knows its share, and the controller's poll keeps to half of it
+        assert plant["realtime"]["rt_share"] == ctrl["realtime"]["rt_share"] == 0.45
+        assert "poll_us 300 capped to 225" in " ".join(ctrl["realtime"]["notes"])
     for name in ("plant", "controller"):
         assert (out / f"{name}.rrd").stat().st_size > 10_000
         assert (out / f"{name}_trace.npz").is_file()

@@ -196,3 +196,61 @@ def test_the_other_idle_modes_start_no_poller_and_say_what_they_got(mode, expect
         node.wait(30)
     refused = any("cpu_dma_latency refused" in n for n in report["notes"])
     assert report["idle"] == (expected if not refused else {"mode": "os"}), report
+
+
+@pytest.mark.rig
+def test_the_setup_is_done_before_the_node_turns_sched_fifo():
+    """A full collection (~0.1 s) and the poller's fork at SCHED_FIFO were paid from the node's
+    real-time share: in a container given 0.4 s per s, that and its polling ran it out."""
+    code = ("import gc, json, os; from suspension_hil.runtime.realtime import NodeRealtime, "
+            "realtime_setup; seen = []; collect = gc.collect; "
+            "gc.collect = lambda *a: seen.append(os.sched_getscheduler(0)) or collect(); "
+            "r = realtime_setup('plant', NodeRealtime(50, ()), mlockall=False, idle='os'); "
+            "print(json.dumps([r, seen, os.sched_getscheduler(0) == os.SCHED_FIFO]))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    report, seen, fifo = json.loads(r.stdout)
+    assert seen == [os.SCHED_OTHER]
+    assert fifo == report["sched_fifo"]
+    assert 0 < report["rt_share"] <= 1
+
+
+def _cgroup_tree(tmp_path, own_us, inside_container):
+    """A cgroup v1 cpu hierarchy as the host sees it, or as a container does (its own cgroup at
+    the mount's root)."""
+    tmp_path.mkdir(exist_ok=True)
+    kernel = tmp_path / "sched_rt_runtime_us"
+    kernel.write_text("950000\n")
+    (tmp_path / "sched_rt_period_us").write_text("1000000\n")
+    path = "/libpod_parent/libpod-abc"
+    own = tmp_path / "cg" / "cpu" / ("" if inside_container else path.lstrip("/"))
+    own.mkdir(parents=True)
+    (own / "cpu.rt_runtime_us").write_text(f"{own_us}\n")
+    (own / "cpu.rt_period_us").write_text("1000000\n")
+    proc = tmp_path / "cgroup"
+    proc.write_text(f"3:cpuset:{path}\n1:cpu:{path}\n0::/\n")
+    return dict(proc_cgroup=proc, cgroup_root=tmp_path / "cg", kernel=kernel)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("inside_container", [False, True])
+def test_the_real_time_share_is_the_least_of_the_kernels_and_the_cgroups(tmp_path,
+                                                                        inside_container):
+    from suspension_hil.runtime.realtime import rt_share
+    assert rt_share(**_cgroup_tree(tmp_path, 400000, inside_container)) == pytest.approx(0.4)
+    assert rt_share(**_cgroup_tree(tmp_path / "b", -1, inside_container)) == pytest.approx(0.95)
+    nothing = tmp_path / "none"
+    assert rt_share(nothing / "cgroup", nothing, nothing / "runtime") == 1.0
+
+
+@pytest.mark.unit
+def test_a_busy_poll_keeps_to_half_the_real_time_share_and_says_so():
+    from suspension_hil.runtime.realtime import poll_within_share
+    report = {"sched_fifo": True, "rt_share": 0.4, "notes": []}
+    assert poll_within_share(300e-6, 1e-3, report) == pytest.approx(200e-6)
+    assert report["notes"] == ["poll_us 300 capped to 200: half the real-time share "
+                               "(40% of each CPU)"]
+    wide = {"sched_fifo": True, "rt_share": 0.95, "notes": []}
+    assert poll_within_share(300e-6, 1e-3, wide) == 300e-6 and wide["notes"] == []
+    normal = {"sched_fifo": False, "rt_share": 0.4, "notes": []}   # no share to run out of
+    assert poll_within_share(300e-6, 1e-3, normal) == 300e-6

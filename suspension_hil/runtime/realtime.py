@@ -25,6 +25,7 @@ import struct
 import subprocess
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from suspension_hil.config import require
@@ -129,12 +130,6 @@ def realtime_setup(node: str, rt: NodeRealtime, *, mlockall: bool = True,
         sys.setswitchinterval(gil_switch_s)
         report["gil_switch_interval_s"] = sys.getswitchinterval()
     libc = _libc()
-    if rt.rt_priority:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt.rt_priority))
-            report.update(sched_fifo=True, priority=rt.rt_priority)
-        except (OSError, AttributeError) as err:
-            report["notes"].append(f"SCHED_FIFO {rt.rt_priority} refused: {err}")
     cpus = node_cpus(node, rt)
     if cpus:
         try:
@@ -164,4 +159,64 @@ def realtime_setup(node: str, rt: NodeRealtime, *, mlockall: bool = True,
         gc.freeze()
         gc.disable()
         report["gc_frozen"] = True
+    # SCHED_FIFO last: the setup above (a fork, a full collection: ~0.1 s here) is not paid
+    # from the node's real-time share
+    if rt.rt_priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt.rt_priority))
+            report.update(sched_fifo=True, priority=rt.rt_priority)
+        except (OSError, AttributeError) as err:
+            report["notes"].append(f"SCHED_FIFO {rt.rt_priority} refused: {err}")
+    report["rt_share"] = rt_share()
     return report
+
+
+def _share(runtime_file: Path) -> float | None:
+    """runtime / period of a `*rt_runtime_us` file and its `*rt_period_us` sibling; 1.0 for
+    -1 (no limit); None where unreadable."""
+    try:
+        runtime = int(runtime_file.read_text())
+        period = int(runtime_file.with_name(
+            runtime_file.name.replace("runtime", "period")).read_text())
+    except (OSError, ValueError):
+        return None
+    return 1.0 if runtime < 0 else runtime / max(period, 1)
+
+
+def rt_share(proc_cgroup: Path = Path("/proc/self/cgroup"),
+             cgroup_root: Path = Path("/sys/fs/cgroup"),
+             kernel: Path = Path("/proc/sys/kernel/sched_rt_runtime_us")) -> float:
+    """The share of a CPU's time this process's SCHED_FIFO threads may take before the kernel
+    stops them until the period ends: the kernel's limit (95 % by default) and, on cgroup v1
+    with real-time group scheduling, the process's cgroup's (a container's `cpu_rt_runtime`).
+    Inside a container its own cgroup is the mount's root."""
+    shares = [s for s in (_share(kernel),) if s is not None]
+    try:
+        lines = proc_cgroup.read_text().splitlines()
+    except OSError:
+        lines = []
+    for line in lines:
+        _, controllers, path = line.split(":", 2)
+        if "cpu" not in controllers.split(","):
+            continue
+        for mount in (cgroup_root / "cpu", cgroup_root / controllers):
+            own = mount / path.lstrip("/") / "cpu.rt_runtime_us"
+            found = _share(own if own.is_file() else mount / "cpu.rt_runtime_us")
+            if found is not None:
+                shares.append(found)
+                break
+    return min(shares, default=1.0)
+
+
+def poll_within_share(poll_s: float, period_s: float, report: dict[str, Any]) -> float:
+    """A busy poll at SCHED_FIFO spends the node's real-time share; it keeps to half of it,
+    so the work and a late frame's longer poll stay within. (A container given 0.4 s per s
+    whose controller polled 0.3 ms of each 1 ms cycle ran out of it and stopped for 0.3 s.)"""
+    if not report.get("sched_fifo") or poll_s <= 0:
+        return poll_s
+    cap = 0.5 * float(report.get("rt_share", 1.0)) * period_s
+    if poll_s <= cap:
+        return poll_s
+    report["notes"].append(f"poll_us {poll_s * 1e6:.0f} capped to {cap * 1e6:.0f}: half the "
+                           f"real-time share ({report['rt_share']:.0%} of each CPU)")
+    return cap
