@@ -88,7 +88,8 @@ class TyreGuard:
         """Its fields of a preview row (suspension_hil.kernel), the law's or its own."""
         q[kernel.Q_GUARD], q[kernel.Q_G_LIMIT] = 1.0, self.limit
         q[kernel.Q_G_GAIN], q[kernel.Q_G_MAX_STEP] = self.cfg.gain, self.max_step
-        for at, a in ((kernel.Q_GC, self.c), (kernel.Q_GB, self.b), (kernel.Q_GE, self.e)):
+        # e step-major: the kernel sums every row at once, one step after the other
+        for at, a in ((kernel.Q_GC, self.c), (kernel.Q_GB, self.b), (kernel.Q_GE, self.e.T)):
             start = int(q[at])
             q[start:start + a.size] = a.ravel()
 

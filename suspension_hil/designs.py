@@ -11,7 +11,8 @@ The folder is `$SUSPENSION_HIL_CACHE` (`off`: no cache), else `$XDG_CACHE_HOME/s
 designs`, else `~/.cache/suspension-hil/designs`. An entry is written whole (a temporary file
 linked into place) and the first writer wins, so campaign workers may fill it at once and all
 use one design; an unreadable entry is designed anew, an unwritable folder means designing
-every time, never an error.
+every time, never an error. A process keeps what it has read (the last MEMO_ENTRIES designs)
+and reads no file twice: a short `hil sim` spent 4 of its 6 ms reading its seven designs.
 """
 from __future__ import annotations
 
@@ -33,10 +34,15 @@ _SOURCES: dict[str, bytes] = {}
 
 def cache_folder() -> Path | None:
     """Where designs are kept, or None when caching is off."""
-    env = os.environ.get("SUSPENSION_HIL_CACHE")
-    if env:
-        return None if env.lower() == "off" else Path(env) / "designs"
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    env = os.environ
+    return _folder(env.get("SUSPENSION_HIL_CACHE"), env.get("XDG_CACHE_HOME"), env.get("HOME"))
+
+
+@functools.lru_cache(maxsize=8)
+def _folder(cache: str | None, xdg: str | None, home: str | None) -> Path | None:
+    if cache:
+        return None if cache.lower() == "off" else Path(cache) / "designs"
+    base = xdg or Path.home() / ".cache"
     return Path(base) / "suspension-hil" / "designs"
 
 
@@ -169,23 +175,51 @@ def cached(fn: F) -> F:
         if folder is None:
             return _decode(_encode(fn(*args, **kwargs)))
         path = folder / f"{fn.__name__}-{key(fn, args, kwargs)[:40]}.npz"
-        unreadable = False
-        try:
-            return _decode(path.read_bytes())
-        except FileNotFoundError:
-            pass                                  # not there yet: design it
-        except (OSError, ValueError, KeyError, EOFError):
-            unreadable = True                     # a broken entry: design it, replace it
-        data = _encode(fn(*args, **kwargs))
-        try:
-            if unreadable:
-                path.unlink(missing_ok=True)
-            data = _store(path, data)
-        except OSError:
-            pass                                  # a read-only home: design every time
-        return _decode(data)
+        kept = _MEMO.get(path)
+        if kept is None:
+            kept = _MEMO[path] = _read_or_design(path, fn, args, kwargs)
+            while len(_MEMO) > MEMO_ENTRIES:
+                del _MEMO[next(iter(_MEMO))]
+        return _copy(kept)
 
     return wrapper  # type: ignore[return-value]
+
+
+MEMO_ENTRIES = 512      # designs a process keeps read (a few KiB each): a sweep's points
+_MEMO: dict[Path, Design] = {}
+
+
+def forget() -> None:
+    """Drop the designs this process has read (it then reads the folder again, as a new
+    process would)."""
+    _MEMO.clear()
+
+
+def _copy(design: Design) -> Design:
+    """A caller's own copy (a design is small; the memo's stays as stored)."""
+    if isinstance(design, np.ndarray):
+        return design.copy(order="K")             # the layout too (see `cached`)
+    return tuple(a.copy(order="K") for a in design)
+
+
+def _read_or_design(path: Path, fn: Callable[..., Any], args: tuple[Any, ...],
+                    kwargs: dict[str, Any]) -> Design:
+    """The stored design at `path`, designed and stored first where there is none."""
+    unreadable = False
+    try:
+        return _decode(path.read_bytes())
+    except FileNotFoundError:
+        pass                                  # not there yet: design it
+    except (OSError, ValueError, KeyError, EOFError):
+        unreadable = True                     # a broken entry: design it, replace it
+    data = _encode(fn(*args, **kwargs))
+    try:
+        if unreadable:
+            path.unlink(missing_ok=True)
+        data = _store(path, data)
+    except OSError:
+        pass                                  # a read-only home: design every time
+    return _decode(data)
 
 
 @cached

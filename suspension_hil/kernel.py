@@ -600,15 +600,18 @@ Q_DT, Q_S, Q_M, Q_LOOK, Q_SIZE, Q_SPAN, Q_FIXED, Q_TIMEOUT = 0, 1, 2, 3, 4, 5, 6
 Q_X, Q_SPEED, Q_SPEED_AGE, Q_STARTED, Q_AGE, Q_POS, Q_LAST, Q_LAST_REAL_AT, Q_LOSSES = range(8, 17)
 Q_GUARD, Q_G_LIMIT, Q_G_GAIN, Q_G_MAX_STEP, Q_G_STEPS, Q_G_ROWS, Q_G_FORCE, Q_G_ACTIVE = \
     range(17, 25)
-Q_H, Q_P, Q_KW, Q_W, Q_GC, Q_GB, Q_GE = range(25, 32)          # where each array starts
-PREVIEW_HEADER = 32
+Q_H, Q_P, Q_KW, Q_W, Q_GC, Q_GB, Q_GE, Q_SL = range(25, 33)    # where each array starts
+PREVIEW_HEADER = 33
 
 
 def preview_row(size: int, M: int, rows: int, steps: int) -> np.ndarray:
-    """A zero preview row for rings of `size`, `M` gains and a guard of `rows` x `steps`."""
-    offsets = np.cumsum([PREVIEW_HEADER, 2 * size, 2 * size, M, M + 1, 4 * rows, rows])
-    q = np.zeros(int(offsets[-1]) + rows * steps)
-    q[Q_H:Q_GE + 1] = offsets
+    """A zero preview row for rings of `size`, `M` gains and a guard of `rows` x `steps`. The
+    third ring, each segment's slope, is written as the samples come, so the interpolation
+    divides nothing."""
+    starts = np.cumsum([PREVIEW_HEADER, 2 * size, 2 * size, M, M + 1, 4 * rows, rows,
+                        rows * steps])
+    q = np.zeros(int(starts[-1]) + 2 * size)
+    q[Q_H:Q_SL + 1] = starts
     q[Q_SIZE], q[Q_M], q[Q_G_ROWS], q[Q_G_STEPS] = size, M, rows, steps
     return q
 
@@ -649,19 +652,23 @@ def preview_push(q: np.ndarray, height: float, speed_kmh: float) -> None:
         q[Q_LAST], q[Q_AGE] = height, 0.0
     v_dt = q[Q_SPEED] * q[Q_DT]
     size = int(q[Q_SIZE])
-    h, at = int(q[Q_H]), int(q[Q_P])
+    h, at, sl = int(q[Q_H]), int(q[Q_P]), int(q[Q_SL])
     if q[Q_STARTED] == 0.0:                    # the road so far: flat at the first height
         q[Q_STARTED] = 1.0
         for i in range(size):
             where = q[Q_X] + q[Q_LOOK] - (size - 1 - i) * v_dt
             q[at + i] = q[at + size + i] = where
         q[h:h + 2 * size] = height
+        q[sl:sl + 2 * size] = 0.0
         q[Q_POS] = 0.0
     else:
         q[Q_X] = q[Q_X] + v_dt
         pos = int(q[Q_POS])
         q[h + pos] = q[h + pos + size] = height
         q[at + pos] = q[at + pos + size] = q[Q_X] + q[Q_LOOK]
+        before = pos - 1 if pos > 0 else size - 1  # the segment that ends at the new sample
+        q[sl + before] = q[sl + before + size] = \
+            (height - q[h + before]) / (q[at + pos] - q[at + before])
         q[Q_POS] = pos + 1 if pos + 1 < size else 0
     if q[Q_AGE] == 0.0:
         q[Q_LAST_REAL_AT] = q[Q_X] + q[Q_LOOK]
@@ -695,17 +702,51 @@ def preview_velocities(q: np.ndarray) -> int:
         q[w] = 0.0
         return 1
     s, size, pos = int(q[Q_S]), int(q[Q_SIZE]), int(q[Q_POS])
-    h, at = int(q[Q_H]) + pos, int(q[Q_P]) + pos
+    h, at, sl = int(q[Q_H]) + pos, int(q[Q_P]) + pos, int(q[Q_SL]) + pos
+    step, x, span = q[Q_SPEED] * q[Q_DT], q[Q_X], q[Q_SPAN]
+    positions, heights, slopes = q[at:at + size], q[h:h + size], q[sl:sl + size]
+    first, last = positions[0], positions[size - 1]
     n = M + 2 + 2 * s
-    step = q[Q_SPEED] * q[Q_DT]
-    where = np.empty(n)
-    for i in range(n):
-        where[i] = q[Q_X] + step * (i - s)
-    heights = np.interp(where, q[at:at + size], q[h:h + size])
-    span = q[Q_SPAN]
-    for i in range(M + 1):
-        q[w + i] = (heights[i + 2 * s + 1] - heights[i]) / span
+    met = np.empty(n)               # the heights the wheel meets (apart from q: no aliasing)
+    j = _segment(positions, x - step * s)
+    for m in range(n):
+        where = x + step * (m - s)
+        if not where > first:
+            met[m] = heights[0]
+        elif not where < last:
+            met[m] = heights[size - 1]
+        else:
+            while positions[j + 1] <= where:
+                j += 1
+            met[m] = slopes[j] * (where - positions[j]) + heights[j]
+            if met[m] != met[m]:
+                met[m] = _from_the_right(positions, heights, slopes, j, where)
+    for i in range(M + 1):                     # their centred differences
+        q[w + i] = (met[i + 2 * s + 1] - met[i]) / span
     return M + 1
+
+
+@compiled
+def _segment(positions: np.ndarray, where: float) -> int:
+    """The last j with positions[j] <= where (0 before the first), by bisection."""
+    lo, hi = 0, len(positions) - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if positions[mid] <= where:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@compiled
+def _from_the_right(positions: np.ndarray, heights: np.ndarray, slopes: np.ndarray, j: int,
+                    where: float) -> float:
+    """np.interp's value where the slope is not finite: from the segment's right end."""
+    value = slopes[j] * (where - positions[j + 1]) + heights[j + 1]
+    if value != value and heights[j] == heights[j + 1]:
+        value = heights[j]
+    return float(value)
 
 
 @compiled
@@ -716,12 +757,14 @@ def guard_correction(q: np.ndarray, x0: float, x1: float, x2: float, x3: float, 
     rows, steps = int(q[Q_G_ROWS]), int(q[Q_G_STEPS])
     gc, gb, ge = int(q[Q_GC]), int(q[Q_GB]), int(q[Q_GE])
     n = min(n_w, steps)
+    ew = np.zeros(rows)             # each row's sum in order, the rows side by side
+    for i in range(n):              # (e is stored step-major: one step's rows contiguous)
+        wi, e = w[i], q[ge + rows * i:ge + rows * (i + 1)]
+        for j in range(rows):
+            ew[j] += e[j] * wi
     need = -math.inf
     for j in range(rows):
-        ew = 0.0
-        for i in range(n):
-            ew += q[ge + steps * j + i] * w[i]
-        r = _dot4(q, gc + 4 * j, x0, x1, x2, x3) + q[gb + j] * u + ew
+        r = _dot4(q, gc + 4 * j, x0, x1, x2, x3) + q[gb + j] * u + ew[j]
         need = max(need, (q[Q_G_LIMIT] - r) / q[gb + j])
     if need > 0.0:
         q[Q_G_ACTIVE] += 1.0
@@ -738,12 +781,19 @@ def guard_ramp(q: np.ndarray, target: float) -> float:
 
 @compiled
 def weighted_velocity(q: np.ndarray, weights: np.ndarray, n_w: int) -> float:
-    """weights . w[k+1..k+M(v)] of the n_w velocities in the scratch row, summed in order."""
-    w = int(q[Q_W])
-    total = 0.0
-    for j in range(min(n_w - 1, len(weights))):
-        total += weights[j] * q[w + 1 + j]
-    return total
+    """weights . w[k+1..k+M(v)] of the n_w velocities in the scratch row, in four interleaved
+    partial sums (one running sum waits on each addition: four times slower)."""
+    w, n = int(q[Q_W]) + 1, min(n_w - 1, len(weights))
+    s0 = s1 = s2 = s3 = 0.0
+    quads = n - n % 4
+    for j in range(0, quads, 4):
+        s0 += weights[j] * q[w + j]
+        s1 += weights[j + 1] * q[w + j + 1]
+        s2 += weights[j + 2] * q[w + j + 2]
+        s3 += weights[j + 3] * q[w + j + 3]
+    for j in range(quads, n):
+        s0 += weights[j] * q[w + j]
+    return (s0 + s1) + (s2 + s3)
 
 
 @compiled

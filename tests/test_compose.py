@@ -126,9 +126,23 @@ def image():
     return env
 
 
-def _link_summary(reports):
-    """What each node said of its run and link, for a failure's message."""
-    return {n: {"stopped": r.get("stop_detail"), "realtime": r.get("realtime"),
+def _udp6():
+    """The host's IPv6 UDP counters (/proc/net/snmp6): how many datagrams the kernel took
+    in, and dropped for want of buffer or memory."""
+    try:
+        rows = Path("/proc/net/snmp6").read_text().split("\n")
+    except OSError:
+        return {}
+    return {k: int(v) for k, v in (r.split() for r in rows if r.startswith("Udp6"))}
+
+
+def _link_summary(reports, udp_before=None):
+    """What each node said of its run and link, and the host's UDP drops meanwhile, for a
+    failure's message."""
+    after = _udp6()
+    udp = {k: v - (udp_before or {}).get(k, 0) for k, v in after.items()
+           if k in ("Udp6InDatagrams", "Udp6InErrors", "Udp6RcvbufErrors", "Udp6MemErrors")}
+    return {"udp6 during the run": udp} | {n: {"stopped": r.get("stop_detail"), "realtime": r.get("realtime"),
                 "discarded_before_ready": r.get("discarded_before_ready"),
                 "sent": r["link"].get("sent"), "transport": r["link"].get("transport"),
                 "received": {m: v.get("frames") for m, v in r["link"]["received"].items()
@@ -147,6 +161,7 @@ def test_compose_up_runs_both_nodes_in_containers_over_the_hosts_bus(image, tmp_
     compose = ["bash", "tools/compose-podman", "-p", project]
     took = {}
     before = _listeners()
+    udp_before = _udp6()
     listener = Listener(PORT)
     t = time.monotonic()
     try:
@@ -177,12 +192,13 @@ def test_compose_up_runs_both_nodes_in_containers_over_the_hosts_bus(image, tmp_
                if (p := out / f"{n}.json").is_file()}
     for name in ("plant", "controller"):
         c = containers[name]
-        assert c["State"]["ExitCode"] == 0, (name, logs[name][-2000:], _link_summary(reports))
+        assert c["State"]["ExitCode"] == 0, (name, logs[name][-2000:],
+                                             _link_summary(reports, udp_before))
         assert c["Config"]["Cmd"][3] == name and c["HostConfig"]["NetworkMode"] == "host"
     plant, ctrl = reports["plant"], reports["controller"]
     assert plant["cycles"] == 3000 and plant["stopped_by"] == "end of run"
     assert ctrl["frames_answered"] >= 2990 and ctrl["stopped_by"] == "peer stopped", \
-        _link_summary(reports)
+        _link_summary(reports, udp_before)
     if Path("/sys/fs/cgroup/cpu/cpu.rt_runtime_us").exists() and os.geteuid() == 0:
         # tools/compose-podman gave the containers a real-time budget: the loops got SCHED_FIFO
         assert plant["realtime"]["sched_fifo"] and ctrl["realtime"]["sched_fifo"]

@@ -31,6 +31,7 @@ def _pair(m):
 def cache(tmp_path, monkeypatch):
     monkeypatch.setenv("SUSPENSION_HIL_CACHE", str(tmp_path))
     calls.clear()
+    designs.forget()
     return tmp_path / "designs"
 
 
@@ -46,6 +47,23 @@ def test_a_cached_design_is_computed_once_and_read_back_bit_for_bit(cache):
     assert len(calls) == 2 and np.array_equal(a, a2) and np.array_equal(b, b2)
     again[0, 0] = 99.0                       # a caller's copy: the next read is unchanged
     assert _square(m)[0, 0] == first[0, 0]
+
+
+@pytest.mark.unit
+def test_a_process_reads_each_design_once_and_keeps_a_bounded_number(cache, monkeypatch):
+    m = np.asfortranarray(np.arange(4.0).reshape(2, 2))
+    first = _square(m)
+    (entry,) = cache.glob("_square-*.npz")
+    entry.unlink()                             # not read again: no file, no new design
+    kept = _square(m)
+    assert len(calls) == 1 and np.array_equal(kept, first) and not list(cache.glob("*.npz"))
+    assert kept.flags.f_contiguous == first.flags.f_contiguous   # the stored layout
+    monkeypatch.setattr(designs, "MEMO_ENTRIES", 2)
+    for scale in (2.0, 3.0, 4.0):
+        _square(m, scale=scale)
+    assert len(designs._MEMO) == 2 and len(calls) == 4
+    _square(m)                                 # the oldest went: read from the folder again
+    assert len(calls) == 5
 
 
 @pytest.mark.unit
@@ -72,6 +90,8 @@ def test_off_unwritable_and_corrupt_caches_still_design(cache, tmp_path, monkeyp
     _square(m)
     (entry,) = cache.glob("_square-*.npz")
     entry.write_bytes(b"not a zip file")       # unreadable: designed anew and rewritten
+    assert np.array_equal(_square(m), m @ m) and len(calls) == 1   # this process has it
+    designs.forget()                            # as a new process
     assert np.array_equal(_square(m), m @ m) and len(calls) == 2
     assert np.array_equal(_square(m), m @ m) and len(calls) == 2
     monkeypatch.setenv("SUSPENSION_HIL_CACHE", "off")

@@ -115,6 +115,32 @@ def test_a_dropout_fades_the_feed_forward_and_the_filter_keeps_the_last_samples(
     assert buf.why_not() == "no preview reading ahead of the wheel"
 
 
+def test_the_velocities_are_np_interp_of_the_buffers_samples_bit_for_bit():
+    """The kernel walks the ring once with the slopes kept as the samples came; that is
+    np.interp over the stored samples at the wheel's coming steps, to the bit, at a noisy,
+    drifting speed (samples unevenly apart) and across the ring's wrap."""
+    from suspension_hil import kernel
+    cfg, dt = PreviewLawConfig(), 1e-3
+    buf = PreviewBuffer(cfg, dt)
+    rng = np.random.default_rng(11)
+    road = parse_road("iso8608:C", 50.0, 5)
+    h = road.heights(np.arange(4000) * dt)
+    q, s = buf.row, cfg.smoothing_samples
+    for k in range(4000):
+        buf.push(h[k], 45.0 + 10.0 * k / 4000 + rng.normal(0, 0.5))
+        if k % 97 or not buf.valid:
+            continue
+        size, pos = buf.size, int(q[kernel.Q_POS])
+        positions = q[int(q[kernel.Q_P]) + pos:][:size]
+        heights = q[int(q[kernel.Q_H]) + pos:][:size]
+        M, step = buf.horizon_now, buf.speed * dt
+        where = buf.x + step * (np.arange(M + 2 + 2 * s) - s)
+        met = np.interp(where, positions, heights)
+        expected = (met[2 * s + 1:2 * s + 2 + M] - met[:M + 1]) / ((2 * s + 1) * dt)
+        assert np.array_equal(buf.velocities(), expected[1:]), k
+        assert buf.velocity_now() == expected[0]
+
+
 def test_the_road_ahead_is_placed_by_the_distance_the_measured_speed_tells():
     """On a ramp 30 -> 100 km/h in 12 s (1.6 m/s^2) the feed-forward the buffer gives is the
     one of the velocities the wheel meets where it will be, to a few per cent (4.2 %: what is

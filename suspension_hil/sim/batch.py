@@ -13,7 +13,6 @@ What it does not do: plugin laws, a vehicle FMU and runs through the rig's link
 """
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
@@ -69,7 +68,7 @@ class _Vehicles:
                 self.roads.append(plant.road[:s.steps])
             self.noise_rngs.append(plant.sensors._rng)
             self.noise_std[i] = plant.sensors._std
-            key = json.dumps(s.to_dict()["controller"], sort_keys=True, default=str)
+            key = repr(s.controller)               # a dataclass: every field, floats exact
             if key not in designs:                 # the design depends on the controller only
                 designs[key] = build_controller(s.controller)
             ctrl = designs[key]
