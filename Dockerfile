@@ -30,8 +30,9 @@ RUN case "$PACKAGE_SOURCE" in \
          exit 2 ;; \
     esac
 # numba's cache of the compiled step (suspension_hil.kernel) in the image, so that no node
-# compiles when it starts (it recompiles only on a CPU whose features differ)
-RUN python -c "from suspension_hil import kernel; kernel.warm_plant(); kernel.warm_controller()" && \
+# compiles when it starts (it recompiles only on a CPU whose features differ). From / : in
+# /work, `import suspension_hil` is the source tree, whose cache the image does not keep.
+RUN cd / && python -c "from suspension_hil import kernel; kernel.warm_plant(); kernel.warm_controller()" && \
     python -c "from suspension_hil.sim import batch; batch.warm()"
 
 # The image itself: the base and the venv, without the wheelhouse or the build's sources.

@@ -57,7 +57,7 @@ class ControllerNode:
         self.period = 1.0 / config.rate_hz
         self.deadline_s = timing.deadline_fraction * self.period
         self.controller = build_controller(config)
-        kernel.warm_controller()                   # compiled code loaded now, not in the loop
+        self.compiled_code = kernel.warm_controller()   # loaded now, not in the loop
         # a built-in law's index on the bus; 255 for a plugin law (its name is in the report)
         self.law_index = list(LAWS).index(config.law) if config.law in LAWS else PLUGIN_LAW_INDEX
         self.mode = Mode.CONFIGURE
@@ -365,7 +365,7 @@ class ControllerNode:
         n = self.trace.rows
         return {"node": "controller", "law": self.config.law, "frames_answered": n,
                 "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,
-                "stop_detail": self.stop_detail, "stopped_at": self.stopped_at,
+                "stop_detail": self.stop_detail, "compiled_code": self.compiled_code, "stopped_at": self.stopped_at,
                 "stop_request": self.stop_request, "last_sensor_index": self._last_index,
                 "wait_frames_answered": self.wait_frames,
                 "discarded_before_ready": self.discarded_before_ready, "realtime": self.rt_report,

@@ -61,7 +61,7 @@ class MappedPlantNode(PlantRun):
         self.period = 1.0 / self.rate_hz
         self.steps = scenario.steps
         self.model = build_model(mapping, scenario, self.steps)
-        kernel.warm_plant()                        # compiled code loaded now, not in the loop
+        self.compiled_code = kernel.warm_plant()   # loaded now, not in the loop
         road = scenario.plant.road_spec(scenario.run.seed)
         self.road = road.heights(np.arange(self.steps + 1) * self.period)
         self.road_velocity = np.diff(self.road) / self.period
@@ -232,7 +232,7 @@ class MappedPlantNode(PlantRun):
 
     def report(self) -> dict[str, Any]:
         return {"node": "plant", "mapped": True, "cycles": self.trace.rows,
-                "steps_planned": self.steps,
+                "steps_planned": self.steps, "compiled_code": self.compiled_code,
                 "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,
                 "stop_detail": self.stop_detail, "stopped_at": self.stopped_at,
                 "run_started_at": self.run_started_at, "run_ended_at": self.run_ended_at,

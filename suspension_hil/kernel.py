@@ -145,10 +145,23 @@ def controller_rows() -> tuple[np.ndarray, np.ndarray]:
     return np.zeros(CONTROLLER_PARAMS), state
 
 
-def warm_plant() -> None:
+def cache_report() -> dict[str, int]:
+    """How many of this process's compiled functions numba loaded from its cache and how many
+    it compiled (a node that compiles takes seconds more to get ready: its image or folder
+    carries no cache for this CPU)."""
+    loaded = compiled_now = 0
+    for fn in _FUNCTIONS:
+        stats = getattr(fn.__globals__[fn.__name__], "stats", None)
+        if stats is not None:
+            loaded += sum(stats.cache_hits.values())
+            compiled_now += sum(stats.cache_misses.values())
+    return {"loaded": loaded, "compiled": compiled_now}
+
+
+def warm_plant() -> dict[str, int]:
     """Call every function a plant calls once, with the argument types it calls them with, on
     scratch rows: numba loads each from its cache (or, the first time on a machine, compiles
-    it) now, while a node gets ready, never inside its real-time loop."""
+    it) now, while a node gets ready, never inside its real-time loop. Gives cache_report()."""
     compile_all()
     p, s, noise = np.ones(PLANT_PARAMS), np.zeros(PLANT_STATE), np.zeros((1, 3))
     plant_cycle(p, s, 0.0, 0.0, noise, 0)
@@ -157,9 +170,10 @@ def warm_plant() -> None:
     load_ratio(p, 0.0, 0.0, 0.0)
     car_outputs(p, s, 0.0)
     car_step(p, s, 0.0, 0.0)
+    return cache_report()
 
 
-def warm_controller() -> None:
+def warm_controller() -> dict[str, int]:
     """warm_plant's counterpart for a controller (a built-in law's cycle and a Python law's)."""
     compile_all()
     p, s = np.ones(CONTROLLER_PARAMS), np.zeros(CONTROLLER_STATE)
@@ -176,6 +190,7 @@ def warm_controller() -> None:
     preview_push(q, 0.0, 1.0)
     preview_valid(q)
     speed_valid(q)
+    return cache_report()
 
 
 class Rows:

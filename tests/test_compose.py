@@ -196,6 +196,10 @@ def test_compose_up_runs_both_nodes_in_containers_over_the_hosts_bus(image, tmp_
                                              _link_summary(reports, udp_before))
         assert c["Config"]["Cmd"][3] == name and c["HostConfig"]["NetworkMode"] == "host"
     plant, ctrl = reports["plant"], reports["controller"]
+    # the image carries numba's cache: neither node compiled (20 s here, each) as it started
+    assert plant["compiled_code"]["compiled"] == ctrl["compiled_code"]["compiled"] == 0, \
+        (plant["compiled_code"], ctrl["compiled_code"])
+    assert plant["compiled_code"]["loaded"] > 0 and ctrl["compiled_code"]["loaded"] > 0
     assert plant["cycles"] == 3000 and plant["stopped_by"] == "end of run"
     assert ctrl["frames_answered"] >= 2990 and ctrl["stopped_by"] == "peer stopped", \
         _link_summary(reports, udp_before)

@@ -147,3 +147,20 @@ def test_the_kernel_interpreted_gives_the_compiled_bits(tmp_path):
             np.testing.assert_array_equal(got[f"objects{i}.{name}"], a, err_msg=name)
         for name, a in batch.simulate_one(POINTS[i]).columns().items():
             np.testing.assert_array_equal(got[f"batch{i}.{name}"], a, err_msg=name)
+
+
+def test_a_node_says_whether_it_loaded_or_compiled_its_code(tmp_path):
+    """warm_plant's report: compiled into an empty cache, then loaded from it by the next
+    process (what the nodes put in their JSON as `compiled_code`; the compose test holds the
+    image to loading only)."""
+    import os
+    import subprocess
+    import sys
+    probe = "from suspension_hil import kernel; print(kernel.warm_plant())"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    runs = [subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                           timeout=600, cwd=tmp_path, env=env) for _ in range(2)]
+    assert all(r.returncode == 0 for r in runs), [r.stderr for r in runs]
+    first, second = (eval(r.stdout) for r in runs)
+    assert first["compiled"] > 0 and first["loaded"] == 0, first
+    assert second == {"loaded": first["compiled"], "compiled": 0}, second

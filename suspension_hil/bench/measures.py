@@ -20,8 +20,11 @@ SIM_LAWS = ("passive", "lqr", "fapismc-paper", "fapismc-designed")
 
 
 def _scenario(law: str, duration: float):
+    """ISO C at 1 kHz; a preview law with its sensor, at 50 km/h."""
+    preview = {"speed_kmh": 50.0, "preview": {"enabled": True}} if law.endswith("-preview") \
+        else {}
     return resolve({"run": {"duration_s": duration, "seed": 1},
-                    "plant": {"road": "iso8608:C", "rate_hz": 1000.0},
+                    "plant": {"road": "iso8608:C", "rate_hz": 1000.0, **preview},
                     "controller": {"law": law}})
 
 

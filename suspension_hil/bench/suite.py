@@ -55,9 +55,13 @@ def simulation(duration_s: float, repeats: int) -> dict:
         scale = float(np.max(np.abs(ref)))
         out["agreement"][law] = {name: float(np.max(np.abs(x - ref)) / scale)
                                  for name, (x, _) in runs.items() if name != "hil_sim"}
-        out["x_realtime"][law] = {name: duration_s / float(np.median(w)) for name, w in walls.items()}
-    for law in ("fapismc-paper", "fapismc-designed"):
-        out["x_realtime"][law] = {"hil_sim": sim_speed(law, duration_s, repeats)}
+        out["x_realtime"][law] = {name: duration_s / float(np.median(w)) for name, w in walls.items()
+                                  if name != "hil_sim"}
+    # hil sim's own speed, every law alike: runs back to back (a 3 ms run between
+    # python-control's 65 ms ones starts with cold caches, and measured the passive law slowest)
+    for law in ("passive", "lqr", "fapismc-paper", "fapismc-designed", "lqr-preview",
+                "fapismc-preview"):
+        out["x_realtime"].setdefault(law, {})["hil_sim"] = sim_speed(law, duration_s, repeats)
     from suspension_hil.sim.lockstep import simulate_objects
     for law in out["x_realtime"]:               # the objects the nodes run, stepped in Python
         out["x_realtime"][law]["objects"] = sim_speed(law, duration_s, repeats, simulate_objects)
@@ -195,7 +199,7 @@ def run_suite(quick: bool, out: Path) -> dict:
     res = {"quick": quick, "machine": machine()}
     from suspension_hil.bench.startup import startup
     steps = [("startup", lambda: startup(2 if quick else 5)),
-             ("simulation", lambda: simulation(2.0 if quick else 10.0, 1 if quick else 3)),
+             ("simulation", lambda: simulation(2.0 if quick else 10.0, 1 if quick else 7)),
              ("controller_step_us", lambda: controller_steps(2000 if quick else 10000)),
              ("codec_frame_us", lambda: codec_frame_us(2000 if quick else 10000)),
              ("transport_rtt_us", lambda: transports(n)),
@@ -250,7 +254,9 @@ def _simulation_md(r: dict) -> list[str]:
                  f"{_f(x.get('python_control'))} | {_f(x.get('scipy_dlsim'))} | "
                  f"{_f(x.get('scipy_lsim'))} | {dev} |")
     lq = s["x_realtime"]["lqr"]
-    worst = min(x["hil_sim"] for x in s["x_realtime"].values())
+    worst = min(x["hil_sim"] for law, x in s["x_realtime"].items()
+                if not law.endswith("-preview"))
+    worst_all = min(x["hil_sim"] for x in s["x_realtime"].values())
     L += ["", f"Agreement: passive and LQR (plant + KF + gain + one-step delay written as one LTI "
           f"system) with ideal sensors and actuator; scipy `lsim` (continuous plant, road velocity "
           f"held over each step) for the passive plant only; tolerance stated: 1e-6 relative. "
@@ -258,8 +264,11 @@ def _simulation_md(r: dict) -> list[str]:
           f"and trace included); *the objects* are the plant's and controller's objects the "
           f"real-time nodes run, stepped one cycle at a time from Python (`simulate_objects`), "
           f"calling the same compiled functions (`suspension_hil.kernel`), to the same bits "
-          f"(tests/test_batch.py). Target ≥ 300× and ahead of python-control: slowest law "
-          f"{_f(worst, '.0f')}×, **{'met' if worst >= 300 else 'missed'}**; on LQR "
+          f"(tests/test_batch.py); the preview laws with their sensor at 50 km/h. Target "
+          f"≥ 3000× on the slowest built-in law: of the feedback laws {_f(worst, '.0f')}×, "
+          f"**{'met' if worst >= 3000 else 'missed'}**; preview laws included "
+          f"{_f(worst_all, '.0f')}×, **{'met' if worst_all >= 3000 else 'missed'}**; ahead of "
+          f"python-control: on LQR "
           f"{lq['hil_sim'] / lq['python_control']:.1f}× python-control's closed loop, "
           f"**{'ahead' if lq['hil_sim'] > lq['python_control'] else 'behind'}**; "
           f"the objects are {lq['hil_sim'] / lq['objects']:.0f}× slower than the kernel.", ""]
