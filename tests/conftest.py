@@ -3,8 +3,14 @@ import signal
 import time
 
 import pytest
+from hypothesis import settings
 
 from suspension_hil.scenario import resolve
+
+# No test asserts a time: hypothesis's 200 ms deadline failed a property test whose first
+# example loaded the compiled kernel (0.4 s here, more on a cold cache)
+settings.register_profile("no-deadline", deadline=None)
+settings.load_profile("no-deadline")
 
 TIERS = ("unit", "rig", "vm", "browser", "container")
 TRANSPORTS = ("virtual", "udp_multicast", "hil_udp", "socketcan")
