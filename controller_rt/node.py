@@ -365,7 +365,8 @@ class ControllerNode:
         n = self.trace.rows
         return {"node": "controller", "law": self.config.law, "frames_answered": n,
                 "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,
-                "stop_detail": self.stop_detail, "compiled_code": self.compiled_code, "stopped_at": self.stopped_at,
+                "stop_detail": self.stop_detail, "stopped_at": self.stopped_at,
+                "compiled_code": self.compiled_code,
                 "stop_request": self.stop_request, "last_sensor_index": self._last_index,
                 "wait_frames_answered": self.wait_frames,
                 "discarded_before_ready": self.discarded_before_ready, "realtime": self.rt_report,

@@ -169,7 +169,8 @@ class PreviewBuffer:
         # from s steps behind the wheel to the look-ahead, at the lowest speed
         self.size = math.ceil(cfg.look_ahead_m / (cfg.min_speed_kmh / 3.6) / dt) + self.s + 2
         self.fixed_speed = None if fixed_speed_kmh is None else fixed_speed_kmh / 3.6
-        self.row = q = kernel.preview_row(self.size, self.M, guard_rows, guard_steps)
+        self.row = q = kernel.preview_row(self.size, self.M, guard_rows, guard_steps,
+                                          self.s)
         q[kernel.Q_DT], q[kernel.Q_S], q[kernel.Q_LOOK] = dt, self.s, cfg.look_ahead_m
         q[kernel.Q_SPAN] = (2 * self.s + 1) * dt    # the centred differences' time base
         q[kernel.Q_FIXED] = math.nan if self.fixed_speed is None else self.fixed_speed

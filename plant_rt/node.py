@@ -355,7 +355,8 @@ class PlantNode(PlantRun):
         loop = self.loop.stats.summary()
         return {"node": "plant", "cycles": self.trace.rows, "steps_planned": self.steps,
                 "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,
-                "stop_detail": self.stop_detail, "compiled_code": self.compiled_code, "realtime": self.rt_report,
+                "stop_detail": self.stop_detail, "realtime": self.rt_report,
+                "compiled_code": self.compiled_code,
                 "start_signal": self.start_signal, "run_started_at": self.run_started_at,
                 "discarded_before_ready": self.discarded_before_ready,
                 "wait_frames_sent": self.wait_frames_sent, "wait_answers": self.wait_answers,

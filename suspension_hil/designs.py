@@ -11,8 +11,9 @@ The folder is `$SUSPENSION_HIL_CACHE` (`off`: no cache), else `$XDG_CACHE_HOME/s
 designs`, else `~/.cache/suspension-hil/designs`. An entry is written whole (a temporary file
 linked into place) and the first writer wins, so campaign workers may fill it at once and all
 use one design; an unreadable entry is designed anew, an unwritable folder means designing
-every time, never an error. A process keeps what it has read (the last MEMO_ENTRIES designs)
-and reads no file twice: a short `hil sim` spent 4 of its 6 ms reading its seven designs.
+in every process, never an error. A process keeps what it has read or designed (the last
+MEMO_ENTRIES designs) and reads no file twice: a short `hil sim` spent 4 of its 6 ms reading
+its seven designs.
 """
 from __future__ import annotations
 
@@ -42,7 +43,7 @@ def cache_folder() -> Path | None:
 def _folder(cache: str | None, xdg: str | None, home: str | None) -> Path | None:
     if cache:
         return None if cache.lower() == "off" else Path(cache) / "designs"
-    base = xdg or Path.home() / ".cache"
+    base = xdg or (Path(home) if home else Path.home()) / ".cache"
     return Path(base) / "suspension-hil" / "designs"
 
 
@@ -218,7 +219,7 @@ def _read_or_design(path: Path, fn: Callable[..., Any], args: tuple[Any, ...],
             path.unlink(missing_ok=True)
         data = _store(path, data)
     except OSError:
-        pass                                  # a read-only home: design every time
+        pass                                  # a read-only home: design in every process
     return _decode(data)
 
 

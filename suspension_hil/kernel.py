@@ -615,18 +615,20 @@ Q_DT, Q_S, Q_M, Q_LOOK, Q_SIZE, Q_SPAN, Q_FIXED, Q_TIMEOUT = 0, 1, 2, 3, 4, 5, 6
 Q_X, Q_SPEED, Q_SPEED_AGE, Q_STARTED, Q_AGE, Q_POS, Q_LAST, Q_LAST_REAL_AT, Q_LOSSES = range(8, 17)
 Q_GUARD, Q_G_LIMIT, Q_G_GAIN, Q_G_MAX_STEP, Q_G_STEPS, Q_G_ROWS, Q_G_FORCE, Q_G_ACTIVE = \
     range(17, 25)
-Q_H, Q_P, Q_KW, Q_W, Q_GC, Q_GB, Q_GE, Q_SL = range(25, 33)    # where each array starts
-PREVIEW_HEADER = 33
+Q_H, Q_P, Q_KW, Q_W, Q_GC, Q_GB, Q_GE, Q_SL, Q_MET, Q_GS = range(25, 35)  # array starts
+PREVIEW_HEADER = 35
 
 
-def preview_row(size: int, M: int, rows: int, steps: int) -> np.ndarray:
-    """A zero preview row for rings of `size`, `M` gains and a guard of `rows` x `steps`. The
-    third ring, each segment's slope, is written as the samples come, so the interpolation
-    divides nothing."""
+def preview_row(size: int, M: int, rows: int, steps: int, s: int = 0) -> np.ndarray:
+    """A zero preview row for rings of `size`, `M` gains, centred differences over 2s + 1
+    steps and a guard of `rows` x `steps`. The third ring, each segment's slope, is written as
+    the samples come, so the interpolation divides nothing; the scratch for the M + 2 + 2s
+    heights the wheel meets and the guard's row sums is the row's, so a cycle allocates
+    nothing."""
     starts = np.cumsum([PREVIEW_HEADER, 2 * size, 2 * size, M, M + 1, 4 * rows, rows,
-                        rows * steps])
-    q = np.zeros(int(starts[-1]) + 2 * size)
-    q[Q_H:Q_SL + 1] = starts
+                        rows * steps, 2 * size, M + 2 + 2 * s])
+    q = np.zeros(int(starts[-1]) + rows)
+    q[Q_H:Q_GS + 1] = starts
     q[Q_SIZE], q[Q_M], q[Q_G_ROWS], q[Q_G_STEPS] = size, M, rows, steps
     return q
 
@@ -722,7 +724,7 @@ def preview_velocities(q: np.ndarray) -> int:
     positions, heights, slopes = q[at:at + size], q[h:h + size], q[sl:sl + size]
     first, last = positions[0], positions[size - 1]
     n = M + 2 + 2 * s
-    met = np.empty(n)               # the heights the wheel meets (apart from q: no aliasing)
+    met = q[int(q[Q_MET]):int(q[Q_MET]) + n]       # the heights the wheel meets
     j = _segment(positions, x - step * s)
     for m in range(n):
         where = x + step * (m - s)
@@ -772,7 +774,8 @@ def guard_correction(q: np.ndarray, x0: float, x1: float, x2: float, x3: float, 
     rows, steps = int(q[Q_G_ROWS]), int(q[Q_G_STEPS])
     gc, gb, ge = int(q[Q_GC]), int(q[Q_GB]), int(q[Q_GE])
     n = min(n_w, steps)
-    ew = np.zeros(rows)             # each row's sum in order, the rows side by side
+    ew = q[int(q[Q_GS]):int(q[Q_GS]) + rows]    # each row's sum in order, side by side
+    ew[:] = 0.0
     for i in range(n):              # (e is stored step-major: one step's rows contiguous)
         wi, e = w[i], q[ge + rows * i:ge + rows * (i + 1)]
         for j in range(rows):
