@@ -137,7 +137,7 @@ class MappedPlantNode(PlantRun):
             for name, every in self._every.items():
                 if k % every == 0:
                     self._send(name, out)
-            self.model.step()               # to t[k+1]
+            self.model.advance()            # to t[k+1], on the inputs read() set
         except FmuStepError as err:
             self._model_failed(k, str(err))
             return

@@ -18,7 +18,8 @@ from suspension_hil.vehicle.model import QuarterCarParams
 
 class NativeModel:
     """One native quarter car stepped like an FMU: `values_in` set by the caller, `step` to
-    t + step_size (the exact zero-order hold of plant_rt.quarter_car), `values_out` after it."""
+    t + step_size (the exact zero-order hold of plant_rt.quarter_car), `values_out` after it;
+    or `read` (the outputs with the inputs set) then `advance`, as the mapped plant does."""
 
     OUTPUTS = ("body_acc", "susp_travel", "tyre_defl", "x1", "x2", "x3", "x4")
 
@@ -68,12 +69,18 @@ class NativeModel:
             out[i] = all_out[role]
 
     def step(self) -> None:
-        cpu = time.thread_time()
+        """To t + step_size, and the outputs there."""
+        self.advance()
+        self.read()
+
+    def advance(self) -> None:
+        """To t + step_size on the inputs set; `values_out` stay those `read` gave (as
+        FmuModel.advance; the cost, wall µs, is the step's)."""
+        began = time.perf_counter()
         force, w = self._uw()
         self.car.step(force, w)
-        self.read()
         if self.cycles < self.cost_us.size:
-            self.cost_us[self.cycles] = (time.thread_time() - cpu) * 1e6
+            self.cost_us[self.cycles] = (time.perf_counter() - began) * 1e6
         self.cycles += 1
 
     def report(self) -> dict[str, Any]:

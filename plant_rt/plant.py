@@ -236,10 +236,11 @@ class Plant:
         """plant_cycle with the FMU in the quarter car's place."""
         force = self.actuator.step(command)
         car = self.car
-        x = car.x
         car.height = self.road[min(k, len(self.road) - 1)]
-        y_true = car.sample(force, w)
-        measured, flags = self.sensors.measure(y_true)
+        y_true = y0, y1, y2 = car.sample(force, w)
+        x = car.x                            # this cycle's state, read with the outputs
+        noise, j = self.sensors.next_noise()
+        measured, flags, ratio = kernel.fmu_sensors(self.param_row, self.state_row, y0, y1, y2,
+                                                    x[2], x[3], w, noise, j)
         car.step(force, w)
-        ratio = kernel.load_ratio(self.param_row, x[2], x[3], w)
         return measured, y_true, x, force, flags, ratio

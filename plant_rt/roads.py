@@ -60,11 +60,11 @@ class RoadSpec:
             x = (self.speed_mps * t) / ISO_DX
             i = np.floor(x).astype(np.int64)
             frac = x - i
-            return z[i % ISO_POINTS] * (1 - frac) + z[(i + 1) % ISO_POINTS] * frac
+            return np.asarray(z[i % ISO_POINTS] * (1 - frac) + z[(i + 1) % ISO_POINTS] * frac)
         if self.kind == "step":
             return np.where(t >= self.start_s, self.height_m, 0.0)
         if self.kind == "sine":
-            return self.height_m * np.sin(2 * np.pi * self.frequency_hz * t)
+            return np.asarray(self.height_m * np.sin(2 * np.pi * self.frequency_hz * t))
         raise ConfigError("road", self.kind, "unknown road kind")
 
     def heights_at(self, x: np.ndarray) -> np.ndarray:
@@ -83,7 +83,7 @@ class RoadSpec:
             g = x / ISO_DX
             i = np.floor(g).astype(np.int64)
             frac = g - i
-            return z[i % ISO_POINTS] * (1 - frac) + z[(i + 1) % ISO_POINTS] * frac
+            return np.asarray(z[i % ISO_POINTS] * (1 - frac) + z[(i + 1) % ISO_POINTS] * frac)
         if self.kind == "step":
             return np.where(x >= start, self.height_m, 0.0)
         raise ConfigError("road", self.kind, "is defined in time (a frequency in Hz), so a "

@@ -83,7 +83,7 @@ def speeds_kmh(spec: str, speed_kmh: float, t: np.ndarray, duration_s: float) ->
                 raise ConfigError("speed_profile", spec, f"{parts[2]!r} is not a number") from None
             require(np.isfinite(span) and span > 0, "speed_profile", spec,
                     "the ramp's seconds must be positive")
-        return v0 + (v1 - v0) * np.clip(t / span, 0.0, 1.0)
+        return np.asarray(v0 + (v1 - v0) * np.clip(t / span, 0.0, 1.0))
     if kind == "csv":
         require(rest != "", "speed_profile", spec, "csv: needs a file, csv:PATH")
         times, speeds = _read_csv(Path(rest), spec)

@@ -15,8 +15,13 @@ operations in the order the objects' former Python did, so results are those bit
 from __future__ import annotations
 
 import functools
+import json
 import math
+import os
+import platform
 import sys
+from importlib.metadata import version
+from pathlib import Path
 from typing import Any, Callable, TypeVar, cast
 
 import numpy as np
@@ -33,8 +38,11 @@ def compiled(fn: F) -> F:
     Lazily: numba (0.4 s to import, as much again to ready its compiler) loads at the first
     call of any such function, which then replaces every one of them in its module by its
     compiled form, so that `hil --help` or reading a scenario never pays for it and compiled
-    callers find compiled callees. `interpret()` runs the same source as Python instead."""
+    callers find compiled callees. `interpret()` runs the same source as Python instead.
+    A function defined after that choice (a module imported later) follows it at once."""
     _FUNCTIONS.append(fn)
+    if _mode != "lazy":
+        return fn if _mode == "interpreted" else cast(F, _njit(fn))
 
     @functools.wraps(fn)
     def first_call(*args: Any) -> Any:
@@ -48,11 +56,14 @@ def compile_all() -> None:
     global _mode
     if _mode == "compiled":
         return
-    from numba import njit
     for fn in _FUNCTIONS:
-        fn.__globals__[fn.__name__] = njit(cache=True, nogil=True, error_model="numpy",
-                                           inline="always")(fn)
+        fn.__globals__[fn.__name__] = _njit(fn)
     _mode = "compiled"
+
+
+def _njit(fn: Callable[..., Any]) -> Any:
+    from numba import njit
+    return njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
 
 
 COMPILED_FROM = 20_000       # steps from which loading numba pays (20 s at 1 kHz)
@@ -168,6 +179,7 @@ def warm_plant() -> dict[str, int]:
     actuator_step(p, s, 0.0)                 # an FMU plant's and the native model's
     sensors_measure(p, s, 0.0, 0.0, 0.0, noise, 0)
     load_ratio(p, 0.0, 0.0, 0.0)
+    fmu_sensors(p, s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, noise, 0)
     car_outputs(p, s, 0.0)
     car_step(p, s, 0.0, 0.0)
     return cache_report()
@@ -191,6 +203,52 @@ def warm_controller() -> dict[str, int]:
     preview_valid(q)
     speed_valid(q)
     return cache_report()
+
+
+def ensure_cached() -> dict[str, int] | None:
+    """Have numba's cache hold the kernel for this machine before a rig's nodes start; returns
+    cache_report() if it had to load or compile, None if a stamp says it was done already.
+
+    Why: a node compiles its kernel while it gets ready (some 18 s for a controller, 4 s for a
+    plant on a 2-core host), so with no cache the plant is ready long before its controller
+    and stops waiting (link.peer_timeout_s): a first run after setup, or after an edit of this
+    file, failed with "the controller never appeared". Loading costs ~0.8 s, so a stamp next to
+    numba's cache (written after the load) names what that cache was built for: the source
+    files' size and mtime as numba itself checks them, numba's and Python's versions, the CPU."""
+    stamp = _cache_stamp()
+    path = _stamp_path()
+    try:
+        if path.read_text() == stamp:
+            return None
+    except OSError:
+        pass
+    warm_plant()
+    report = warm_controller()          # the counts cover every function, the plant's too
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(stamp)
+    except OSError:          # an unwritable cache: numba's falls back, this loads every time
+        pass
+    return report
+
+
+def _stamp_path() -> Path:
+    folder = os.environ.get("NUMBA_CACHE_DIR")
+    return (Path(folder) if folder else Path(__file__).parent / "__pycache__") / "kernel.stamp"
+
+
+def _cache_stamp() -> str:
+    files = sorted({fn.__code__.co_filename for fn in _FUNCTIONS})
+    cpu = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f
+                        if line.startswith("model name")), "")
+    except OSError:
+        pass
+    return json.dumps({"files": [(f, os.stat(f).st_size, os.stat(f).st_mtime) for f in files],
+                       "numba": version("numba"), "python": sys.version,
+                       "machine": platform.machine(), "cpu": cpu})
 
 
 class Rows:
@@ -372,6 +430,16 @@ def sensors_measure(p: np.ndarray, s: np.ndarray, y0: float, y1: float, y2: floa
     m2, f2 = adc(p, 2, y2, noise[j, 2])
     _count_clips(s, f0 | f1 | f2)
     return (m0, m1, m2), f0 | f1 | f2
+
+
+@compiled
+def fmu_sensors(p: np.ndarray, s: np.ndarray, y0: float, y1: float, y2: float, x2: float,
+                x3: float, w: float, noise: np.ndarray, j: int
+                ) -> tuple[tuple[float, float, float], int, float]:
+    """A vehicle FMU's cycle once its outputs are read: the sensors' reading of them, their
+    clip flags, and the tyre's load ratio (sensors_measure and load_ratio in one call)."""
+    measured, flags = sensors_measure(p, s, y0, y1, y2, noise, j)
+    return measured, flags, load_ratio(p, x2, x3, w)
 
 
 @compiled

@@ -44,6 +44,27 @@ class FmuStepError(RuntimeError):
     """The FMU's step (or a get/set around it) failed mid-run; the message says when and why."""
 
 
+STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")   # fmi2Status, fmi3Status
+
+
+def _raw(fmu, name: str):
+    """The FMI function `name` as its bare ctypes binding, which raises RuntimeError naming
+    it and its status when that is worse than Warning (as FMPy's own wrapper does, without
+    its two Python frames and its logging check on each of the 3 calls a cycle makes)."""
+    functions = getattr(fmu, "_functions", None)
+    fn = functions.get(name) if functions else None
+    if fn is None:                      # another FMPy: its method, which checks the status
+        return getattr(fmu, name)
+
+    def call(*args):
+        status = fn(*args)
+        if status > 1:
+            raise RuntimeError(f"{name} returned {STATUS[status] if status < 6 else status}")
+        return status
+    call.bare, call.name = fn, name     # for the per-cycle calls, which check inline
+    return call
+
+
 @dataclass(frozen=True)
 class FmuInfo:
     """What the run folder records of an FMU, so that a run repeats."""
@@ -147,9 +168,27 @@ class _Typed:
             signed = ctype(-1).value < 0
             self.lo, self.hi = ((-(2 ** (bits - 1)), 2 ** (bits - 1) - 1) if signed
                                 else (0, 2 ** bits - 1))
-        n = self.n
-        self.call = ((lambda c: fmu_fn(c, self.vr, n, self.buf)) if version == "2.0"
-                     else (lambda c: fmu_fn(c, self.vr, n, self.buf, n)))
+        self._fn, self._v2 = fmu_fn, version == "2.0"
+        self.bind()
+
+    def bind(self) -> None:
+        """The call of this group's FMI function on its buffer (again after `buf` changes)."""
+        fn, vr, n, buf = getattr(self._fn, "bare", None), self.vr, self.n, self.buf
+        if fn is None:
+            fmu_fn = self._fn
+            self.call = ((lambda c: fmu_fn(c, vr, n, buf)) if self._v2
+                         else (lambda c: fmu_fn(c, vr, n, buf, n)))
+            return
+        name = self._fn.name
+
+        def call2(c):
+            if fn(c, vr, n, buf) > 1:
+                raise RuntimeError(f"{name} failed")
+
+        def call3(c):
+            if fn(c, vr, n, buf, n) > 1:
+                raise RuntimeError(f"{name} failed")
+        self.call = call2 if self._v2 else call3
 
     def load(self, values) -> None:
         """From the node's floats into the buffer, in the variables' type."""
@@ -230,7 +269,8 @@ class FmuModel:
         self.values_in = (C.c_double * max(len(inputs), 1))()
         self.values_out = (C.c_double * max(len(outputs), 1))()
         self.inputs, self.outputs = tuple(inputs), tuple(outputs)
-        self.cost_us = np.zeros(max(steps, 1))        # thread CPU per cycle: set, step, get
+        self.cost_us = np.zeros(max(steps, 1))        # µs per cycle: set, step, get
+        self._read_s = 0.0                            # read's part of the cycle's cost
         self.cycles = 0
         self.t = 0.0
         self.events = 0                               # model exchange: event iterations
@@ -257,7 +297,7 @@ class FmuModel:
         out = []
         for vtype, positions in by_type.items():
             ctype, fn = self._types[vtype]
-            function = getattr(fmu, f"fmi{self.version[0]}{prefix}{fn}")
+            function = _raw(fmu, f"fmi{self.version[0]}{prefix}{fn}")
             out.append(_Typed(function, self.version, positions,
                               [self._by_name[names[i]].valueReference for i in positions], ctype,
                               vtype == "Boolean"))
@@ -288,20 +328,22 @@ class FmuModel:
         self._in = self._groups(fmu, self.inputs, "Set")
         self._out = self._groups(fmu, self.outputs, "Get")
         # the common case, every input and output a Float64: straight from/into the node's arrays
-        if len(self._in) == 1 and self._in[0].is_float and self._in[0].buf._type_ is C.c_double:
-            self._in[0].buf = self.values_in
-        if len(self._out) == 1 and self._out[0].is_float \
-                and self._out[0].buf._type_ is C.c_double:
-            self._out[0].buf = self.values_out
-        self._in_direct = [g.buf is self.values_in for g in self._in]
-        self._out_direct = [g.buf is self.values_out for g in self._out]
+        for groups, values in ((self._in, self.values_in), (self._out, self.values_out)):
+            if len(groups) == 1 and groups[0].is_float and groups[0].buf._type_ is C.c_double:
+                groups[0].buf = values
+                groups[0].bind()
+        # per cycle: the calls, and the type conversions of the groups not on the arrays
+        self._in_calls = tuple(g.call for g in self._in)
+        self._out_calls = tuple(g.call for g in self._out)
+        self._in_loads = tuple(g.load for g in self._in if g.buf is not self.values_in)
+        self._out_stores = tuple(g.store for g in self._out if g.buf is not self.values_out)
         if me:
             self._open_me(fmu)
         elif v2:
-            step, c = fmu.fmi2DoStep, self._component
+            step, c = _raw(fmu, "fmi2DoStep"), self._component
             self._do_step = lambda t, h: step(c, t, h, 1)
         else:
-            step3, c = fmu.fmi3DoStep, self._component
+            step3, c = _raw(fmu, "fmi3DoStep"), self._component
             flags = [C.c_bool() for _ in range(3)]
             last = C.c_double()
             refs = [C.byref(f) for f in flags] + [C.byref(last)]
@@ -362,21 +404,21 @@ class FmuModel:
 
     # each cycle ------------------------------------------------------------------------
     def _set_inputs(self, c) -> None:
-        for g, direct in zip(self._in, self._in_direct):
-            if not direct:
-                g.load(self.values_in)
-            g.call(c)
+        for load in self._in_loads:
+            load(self.values_in)
+        for call in self._in_calls:
+            call(c)
 
     def _get_outputs(self, c) -> None:
-        for g, direct in zip(self._out, self._out_direct):
-            g.call(c)
-            if not direct:
-                g.store(self.values_out)
+        for call in self._out_calls:
+            call(c)
+        for store in self._out_stores:
+            store(self.values_out)
 
     def step(self) -> None:
         """Inputs (`values_in`, set by the caller) in, one step of `step_size`, outputs
-        (`values_out`) read; the thread CPU time of the three goes into `cost_us`."""
-        cpu = time.thread_time()
+        (`values_out`) read; the time of the three goes into `cost_us`."""
+        began = time.perf_counter()
         c = self._component
         try:
             self._set_inputs(c)
@@ -384,13 +426,12 @@ class FmuModel:
             self._get_outputs(c)
         except Exception as err:            # FMPy raises FMICallException on an error status
             raise FmuStepError(f"the FMU's step at t = {self.t:.6g} s failed: {err}") from None
-        self.t = (self.cycles + 1) * self.step_size
-        if self.cycles < self.cost_us.size:
-            self.cost_us[self.cycles] = (time.thread_time() - cpu) * 1e6
-        self.cycles += 1
+        self._stepped(time.perf_counter() - began)
 
     def read(self) -> None:
-        """The outputs now (with the inputs set): for direct feedthrough before a step."""
+        """The outputs now (with the inputs set): for direct feedthrough before a step. Its
+        time counts in the next step's `cost_us`."""
+        began = time.perf_counter()
         c = self._component
         try:
             self._set_inputs(c)
@@ -398,6 +439,27 @@ class FmuModel:
         except Exception as err:
             raise FmuStepError(f"reading the FMU's outputs at t = {self.t:.6g} s failed: "
                                f"{err}") from None
+        self._read_s += time.perf_counter() - began
+
+    def advance(self) -> None:
+        """One step of `step_size` on the inputs `read` set, the outputs left as `read` got
+        them (a cycle that reads before it steps makes 3 FMI calls, not 5)."""
+        began = time.perf_counter()
+        try:
+            self._do_step(self.t, self.step_size)
+        except Exception as err:
+            raise FmuStepError(f"the FMU's step at t = {self.t:.6g} s failed: {err}") from None
+        self._stepped(time.perf_counter() - began)
+
+    def _stepped(self, seconds: float) -> None:
+        """Time on: the cycle's cost is its calls' wall time, read's included (a clock read
+        costs 0.06 µs here against thread_time's 1 µs, and the calls are too short to be
+        preempted in between but rarely: the median is what the reports use)."""
+        self.t = (self.cycles + 1) * self.step_size
+        if self.cycles < self.cost_us.size:
+            self.cost_us[self.cycles] = (seconds + self._read_s) * 1e6
+        self._read_s = 0.0
+        self.cycles += 1
 
     def report(self) -> dict:
         from suspension_hil.runtime.cycle import percentiles_us

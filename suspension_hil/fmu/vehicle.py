@@ -101,11 +101,10 @@ class FmuVehicle:
         self.x = self._states()
         return v[0], v[1], v[2]
 
-    def step(self, force: float, road_velocity: float) -> tuple:
-        self._inputs(force, road_velocity)
-        self.model.step()
-        self.x = self._states()
-        return self.x
+    def step(self, force: float, road_velocity: float) -> None:
+        """One step on what `sample` set (the same force and road input): `x` is the state
+        `sample` read, at the step's start, as the native car's `x` is when it samples."""
+        self.model.advance()
 
     def close(self) -> None:
         self.model.close()

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from suspension_hil import kernel
 from suspension_hil.can.bus import LEAN, open_bus, resolve as resolve_bus
 from suspension_hil.rig.canlog import CanLog
 from suspension_hil.rig.memory import MemorySampler
@@ -92,6 +93,7 @@ def _run(run: RigRun) -> RigOutcome:
     out.mkdir(parents=True, exist_ok=True)
     bus_kwargs = resolve_bus(scenario.link.bus)        # a bad transport fails before any start
     scenario_file = write_scenario(out, scenario.to_dict())
+    _cache_kernel()             # nodes that compile get ready too far apart to meet
     # the logger's sockets hold seconds of frames, so a busy moment of its threads loses none
     log_bus = open_bus(scenario.link.bus, **({"receive_buffer_bytes": LOG_BUFFER_BYTES}
                                              if bus_kwargs["interface"] == LEAN else {}))
@@ -119,6 +121,16 @@ def _run(run: RigRun) -> RigOutcome:
         logger = can_log.stop()
         log_bus.shutdown()
     return _after_run(run, codes, failure, bus_kwargs, logger, memory, watcher)
+
+
+def _cache_kernel() -> None:
+    """Load (the first time on a machine, compile) the nodes' kernel here, before they start,
+    so that each of them loads it in a second instead of compiling it for up to 20 s."""
+    began = time.monotonic()
+    report = kernel.ensure_cached()
+    if report and report["compiled"]:
+        print(f"hil rig: compiled the kernel for this machine ({report['compiled']} functions, "
+              f"{time.monotonic() - began:.0f} s); later runs load it", file=sys.stderr)
 
 
 def _start_node(run: RigRun, name: str, scenario_file: Path,

@@ -106,7 +106,7 @@ def report_md(scenario: Scenario, m: RigOutcome) -> str:
                 f"{', ' + fmu['solver'] if fmu.get('solver') else ''})" if fmu.get("path")
                 else "The native quarter car")
         lines += [f"{what}: {fmu['cycles']} steps, set + step + get {cost.get('p50', float('nan')):.1f} µs p50, "
-                  f"{cost.get('p99', float('nan')):.1f} µs p99 of thread CPU.", ""]
+                  f"{cost.get('p99', float('nan')):.1f} µs p99 (wall time of the calls).", ""]
     v = m.link_verdict
     if v:
         lines += [f"**Link: {v.verdict}.** CAN log: {v.log}.", ""]

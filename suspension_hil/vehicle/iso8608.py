@@ -20,7 +20,7 @@ def iso_gd_n0(road_class: str) -> float:
 
 def iso_psd(n: np.ndarray, road_class: str, waviness: float = 2.0) -> np.ndarray:
     """One-sided displacement PSD Gd(n) = Gd(n0) (n/n0)^-w, m^3."""
-    return iso_gd_n0(road_class) * (np.asarray(n) / ISO_N0) ** (-waviness)
+    return np.asarray(iso_gd_n0(road_class) * (np.asarray(n) / ISO_N0) ** (-waviness))
 
 
 def road_velocity_intensity(road_class: str, speed_mps: float) -> float:
