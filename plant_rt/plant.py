@@ -233,14 +233,14 @@ class Plant:
         return PlantSample._make((*sample, ahead, speed))
 
     def _fmu_cycle(self, command: float, w: float, k: int) -> tuple[Any, ...]:
-        """plant_cycle with the FMU in the quarter car's place."""
-        force = self.actuator.step(command)
-        car = self.car
-        car.height = self.road[min(k, len(self.road) - 1)]
-        y_true = y0, y1, y2 = car.sample(force, w)
-        x = car.x                            # this cycle's state, read with the outputs
+        """plant_cycle with the FMU in the quarter car's place: two compiled calls around
+        the FMU's three (set the inputs and get the outputs at this cycle, then step)."""
+        car, p, s = self.car, self.param_row, self.state_row
+        force = kernel.fmu_inputs(p, s, command, w, self.road[min(k, len(self.road) - 1)],
+                                  car.vin, car.at_w, car.at_h)
+        car.read()
         noise, j = self.sensors.next_noise()
-        measured, flags, ratio = kernel.fmu_sensors(self.param_row, self.state_row, y0, y1, y2,
-                                                    x[2], x[3], w, noise, j)
-        car.step(force, w)
+        measured, y_true, x, flags, ratio = kernel.fmu_sensors(p, s, car.vout, car.states, w,
+                                                               noise, j)
+        car.advance()
         return measured, y_true, x, force, flags, ratio

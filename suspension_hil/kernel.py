@@ -179,7 +179,9 @@ def warm_plant() -> dict[str, int]:
     actuator_step(p, s, 0.0)                 # an FMU plant's and the native model's
     sensors_measure(p, s, 0.0, 0.0, 0.0, noise, 0)
     load_ratio(p, 0.0, 0.0, 0.0)
-    fmu_sensors(p, s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, noise, 0)
+    out = np.zeros(7)
+    fmu_inputs(p, s, 0.0, 0.0, 0.0, out, 1, -1)
+    fmu_sensors(p, s, out, True, 0.0, noise, 0)
     car_outputs(p, s, 0.0)
     car_step(p, s, 0.0, 0.0)
     return cache_report()
@@ -433,13 +435,33 @@ def sensors_measure(p: np.ndarray, s: np.ndarray, y0: float, y1: float, y2: floa
 
 
 @compiled
-def fmu_sensors(p: np.ndarray, s: np.ndarray, y0: float, y1: float, y2: float, x2: float,
-                x3: float, w: float, noise: np.ndarray, j: int
-                ) -> tuple[tuple[float, float, float], int, float]:
-    """A vehicle FMU's cycle once its outputs are read: the sensors' reading of them, their
-    clip flags, and the tyre's load ratio (sensors_measure and load_ratio in one call)."""
+def fmu_inputs(p: np.ndarray, s: np.ndarray, command: float, w: float, height: float,
+               vin: np.ndarray, at_w: int, at_h: int) -> float:
+    """A vehicle FMU's cycle before its FMI calls: the actuator's force (actuator_step),
+    written with the road's input into the FMU's input buffer `vin` (the force first, the
+    road velocity at `at_w`, its height at `at_h`; -1 where the FMU takes none)."""
+    force = actuator_step(p, s, command)
+    vin[0] = force
+    if at_w >= 0:
+        vin[at_w] = w
+    if at_h >= 0:
+        vin[at_h] = height
+    return force
+
+
+@compiled
+def fmu_sensors(p: np.ndarray, s: np.ndarray, vout: np.ndarray, states: bool, w: float,
+                noise: np.ndarray, j: int
+                ) -> tuple[tuple[float, float, float], tuple[float, float, float],
+                           tuple[float, float, float, float], int, float]:
+    """A vehicle FMU's cycle once its outputs are in `vout` (body acceleration, travel, tyre
+    deflection, then the four states if `states`): the sensors' reading of them, the outputs,
+    the state (NaN without states), the clip flags and the tyre's load ratio."""
+    y0, y1, y2 = vout[0], vout[1], vout[2]
+    x = (vout[3], vout[4], vout[5], vout[6]) if states else (math.nan, math.nan, math.nan,
+                                                            math.nan)
     measured, flags = sensors_measure(p, s, y0, y1, y2, noise, j)
-    return measured, flags, load_ratio(p, x2, x3, w)
+    return measured, (y0, y1, y2), x, flags, load_ratio(p, x[2], x[3], w)
 
 
 @compiled

@@ -48,9 +48,11 @@ STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")   # fmi2Statu
 
 
 def _raw(fmu, name: str):
-    """The FMI function `name` as its bare ctypes binding, which raises RuntimeError naming
-    it and its status when that is worse than Warning (as FMPy's own wrapper does, without
-    its two Python frames and its logging check on each of the 3 calls a cycle makes)."""
+    """The FMI function `name` through its ctypes binding, raising RuntimeError naming it and
+    its status when that is worse than Warning (as FMPy's own method does, without its two
+    Python frames and its logging check). Its `bare` form, for the calls of every cycle, has
+    no argtypes: it takes ctypes objects made once (`constant`), with no conversion per call
+    (0.37 µs a call here against 0.86 µs)."""
     functions = getattr(fmu, "_functions", None)
     fn = functions.get(name) if functions else None
     if fn is None:                      # another FMPy: its method, which checks the status
@@ -59,10 +61,23 @@ def _raw(fmu, name: str):
     def call(*args):
         status = fn(*args)
         if status > 1:
-            raise RuntimeError(f"{name} returned {STATUS[status] if status < 6 else status}")
+            raise failed(name, status)
         return status
-    call.bare, call.name = fn, name     # for the per-cycle calls, which check inline
+    dll = getattr(fmu, "dll", None)
+    if dll is not None:
+        bare = ctypes.PyDLL(dll._name, handle=dll._handle)[name]   # the GIL kept, as below
+        bare.restype = fn.restype
+        call.bare, call.name, call.argtypes = bare, name, fn.argtypes
     return call
+
+
+def failed(name: str, status: int) -> RuntimeError:
+    return RuntimeError(f"{name} returned {STATUS[status] if status < len(STATUS) else status}")
+
+
+def constant(fn, position: int, value):
+    """`value` as the ctypes object `fn` (a `_raw` call) takes at `position`: made once."""
+    return fn.argtypes[position](value)
 
 
 @dataclass(frozen=True)
@@ -156,7 +171,7 @@ class _Typed:
     """The variables of one type among the inputs or outputs: their positions in the node's
     float arrays, their value references, a buffer of their C type and its FMI function."""
 
-    def __init__(self, fmu_fn, version: str, positions, vrs, ctype, is_bool: bool):
+    def __init__(self, fmu_fn, component, version: str, positions, vrs, ctype, is_bool: bool):
         self.positions = tuple(positions)
         self.n = len(self.positions)
         self.vr = (C.c_uint32 * self.n)(*vrs)
@@ -168,26 +183,30 @@ class _Typed:
             signed = ctype(-1).value < 0
             self.lo, self.hi = ((-(2 ** (bits - 1)), 2 ** (bits - 1) - 1) if signed
                                 else (0, 2 ** bits - 1))
-        self._fn, self._v2 = fmu_fn, version == "2.0"
+        self._fn, self._component, self._v2 = fmu_fn, component, version == "2.0"
         self.bind()
 
     def bind(self) -> None:
-        """The call of this group's FMI function on its buffer (again after `buf` changes)."""
-        fn, vr, n, buf = getattr(self._fn, "bare", None), self.vr, self.n, self.buf
-        if fn is None:
-            fmu_fn = self._fn
-            self.call = ((lambda c: fmu_fn(c, vr, n, buf)) if self._v2
-                         else (lambda c: fmu_fn(c, vr, n, buf, n)))
+        """`call`: this group's FMI function on its buffer (bound again when `buf` changes)."""
+        fmu_fn, vr, n, buf = self._fn, self.vr, self.n, self.buf
+        bare = getattr(fmu_fn, "bare", None)
+        if bare is None:
+            c = self._component
+            self.call = ((lambda: fmu_fn(c, vr, n, buf)) if self._v2
+                         else (lambda: fmu_fn(c, vr, n, buf, n)))
             return
-        name = self._fn.name
+        name = fmu_fn.name
+        c, nc = constant(fmu_fn, 0, self._component), constant(fmu_fn, 2, n)
 
-        def call2(c):
-            if fn(c, vr, n, buf) > 1:
-                raise RuntimeError(f"{name} failed")
+        def call2():
+            status = bare(c, vr, nc, buf)
+            if status > 1:
+                raise failed(name, status)
 
-        def call3(c):
-            if fn(c, vr, n, buf, n) > 1:
-                raise RuntimeError(f"{name} failed")
+        def call3():
+            status = bare(c, vr, nc, buf, nc)
+            if status > 1:
+                raise failed(name, status)
         self.call = call2 if self._v2 else call3
 
     def load(self, values) -> None:
@@ -298,7 +317,7 @@ class FmuModel:
         for vtype, positions in by_type.items():
             ctype, fn = self._types[vtype]
             function = _raw(fmu, f"fmi{self.version[0]}{prefix}{fn}")
-            out.append(_Typed(function, self.version, positions,
+            out.append(_Typed(function, self._component, self.version, positions,
                               [self._by_name[names[i]].valueReference for i in positions], ctype,
                               vtype == "Boolean"))
         return out
@@ -339,15 +358,33 @@ class FmuModel:
         self._out_stores = tuple(g.store for g in self._out if g.buf is not self.values_out)
         if me:
             self._open_me(fmu)
-        elif v2:
-            step, c = _raw(fmu, "fmi2DoStep"), self._component
-            self._do_step = lambda t, h: step(c, t, h, 1)
         else:
-            step3, c = _raw(fmu, "fmi3DoStep"), self._component
-            flags = [C.c_bool() for _ in range(3)]
-            last = C.c_double()
+            self._do_step = self._co_simulation_step(fmu, v2)
+
+    def _co_simulation_step(self, fmu, v2: bool):
+        """doStep(t, h) on ctypes objects made once (`constant`); only t changes a cycle."""
+        name = "fmi2DoStep" if v2 else "fmi3DoStep"
+        step = _raw(fmu, name)
+        bare = getattr(step, "bare", None)
+        if bare is None:                 # another FMPy: its method, converting each call
+            c = self._component
+            if v2:
+                return lambda t, h: step(c, t, h, 1)
+            flags, last = [C.c_bool() for _ in range(3)], C.c_double()
             refs = [C.byref(f) for f in flags] + [C.byref(last)]
-            self._do_step = lambda t, h: step3(c, t, h, True, *refs)
+            return lambda t, h: step(c, t, h, True, *refs)
+        c, t_now, h_now = (constant(step, 0, self._component), constant(step, 1, 0.0),
+                           constant(step, 2, self.step_size))
+        tail = ((constant(step, 3, 1),) if v2 else   # no FMU state set before (FMI 3: and
+                (constant(step, 3, True), *(C.byref(C.c_bool()) for _ in range(3)),
+                 C.byref(C.c_double())))             # the event, terminate, early flags)
+
+        def do_step(t: float, h: float) -> None:
+            t_now.value, h_now.value = t, h
+            status = bare(c, t_now, h_now, *tail)
+            if status > 1:
+                raise failed(name, status)
+        return do_step
 
     def _open_me(self, fmu) -> None:
         from fmpy.simulation import ForwardEuler
@@ -400,18 +437,18 @@ class FmuModel:
         names = list(self.start)
         for g in self._groups(fmu, names, "Set"):
             g.load([self.start[n] for n in names])
-            g.call(self._component)
+            g.call()
 
     # each cycle ------------------------------------------------------------------------
-    def _set_inputs(self, c) -> None:
+    def _set_inputs(self) -> None:
         for load in self._in_loads:
             load(self.values_in)
         for call in self._in_calls:
-            call(c)
+            call()
 
-    def _get_outputs(self, c) -> None:
+    def _get_outputs(self) -> None:
         for call in self._out_calls:
-            call(c)
+            call()
         for store in self._out_stores:
             store(self.values_out)
 
@@ -419,11 +456,10 @@ class FmuModel:
         """Inputs (`values_in`, set by the caller) in, one step of `step_size`, outputs
         (`values_out`) read; the time of the three goes into `cost_us`."""
         began = time.perf_counter()
-        c = self._component
         try:
-            self._set_inputs(c)
+            self._set_inputs()
             self._do_step(self.t, self.step_size)
-            self._get_outputs(c)
+            self._get_outputs()
         except Exception as err:            # FMPy raises FMICallException on an error status
             raise FmuStepError(f"the FMU's step at t = {self.t:.6g} s failed: {err}") from None
         self._stepped(time.perf_counter() - began)
@@ -432,10 +468,9 @@ class FmuModel:
         """The outputs now (with the inputs set): for direct feedthrough before a step. Its
         time counts in the next step's `cost_us`."""
         began = time.perf_counter()
-        c = self._component
         try:
-            self._set_inputs(c)
-            self._get_outputs(c)
+            self._set_inputs()
+            self._get_outputs()
         except Exception as err:
             raise FmuStepError(f"reading the FMU's outputs at t = {self.t:.6g} s failed: "
                                f"{err}") from None

@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from suspension_hil.config import require
 
 OUTPUT_ROLES = ("body_acc", "susp_travel", "tyre_defl")
@@ -65,7 +67,10 @@ def start_values(cfg, names) -> dict:
 
 
 class FmuVehicle:
-    """The native QuarterCar's interface (`x`, `sample`, `step`) over an FMU."""
+    """A vehicle FMU as the plant steps it (plant_rt.plant): `vin` and `vout`, numpy views of
+    the FMU's input and output buffers that the plant's compiled calls write and read
+    (kernel.fmu_inputs, kernel.fmu_sensors), then `read` (the outputs at the cycle with its
+    inputs: the FMU's direct feedthrough) and `advance` (one step on those inputs)."""
 
     def __init__(self, cfg, dt: float, steps: int):
         from suspension_hil.fmu.model import FmuModel, describe
@@ -75,36 +80,13 @@ class FmuVehicle:
         self.model = FmuModel(cfg.fmu, names.inputs, names.outputs,
                               start_values(cfg, variables), dt, steps,
                               interface=cfg.fmu_interface, substeps=cfg.fmu_substeps)
-        self._has_w, self._has_h = bool(names.road_velocity), bool(names.road_height)
-        self._n_states = len(names.states)
-        self.x = self._states()
-        self.height = 0.0                     # the road's height this cycle (plant sets it)
-
-    def _states(self) -> tuple:
-        v = self.model.values_out
-        return tuple(v[3:7]) if self._n_states else (math.nan,) * 4
-
-    def _inputs(self, force: float, w: float) -> None:
-        vi, i = self.model.values_in, 1
-        vi[0] = force
-        if self._has_w:
-            vi[i] = w
-            i += 1
-        if self._has_h:
-            vi[i] = self.height
-
-    def sample(self, force: float, w: float) -> tuple[float, float, float]:
-        """The true outputs at this cycle with `force` applied (the FMU's direct feedthrough)."""
-        self._inputs(force, w)
-        self.model.read()
-        v = self.model.values_out
-        self.x = self._states()
-        return v[0], v[1], v[2]
-
-    def step(self, force: float, road_velocity: float) -> None:
-        """One step on what `sample` set (the same force and road input): `x` is the state
-        `sample` read, at the step's start, as the native car's `x` is when it samples."""
-        self.model.advance()
+        inputs = names.inputs
+        self.at_w = inputs.index(names.road_velocity) if names.road_velocity else -1
+        self.at_h = inputs.index(names.road_height) if names.road_height else -1
+        self.states = bool(names.states)
+        self.vin = np.frombuffer(self.model.values_in, dtype=np.float64)
+        self.vout = np.frombuffer(self.model.values_out, dtype=np.float64)
+        self.read, self.advance = self.model.read, self.model.advance
 
     def close(self) -> None:
         self.model.close()
