@@ -290,19 +290,11 @@ class ControllerNode:
         r = tr.rows
         if r >= tr.capacity:
             return
-        tr["index"][r], tr["t_recv"][r] = index, now
-        tr["t"][r], tr["wall_time"][r] = index * self.period, time.time()
-        for i, name in enumerate(MEASURED_COLUMNS):
-            tr[name][r] = y[i]
-        for i, name in enumerate(ESTIMATE_COLUMNS):
-            tr[name][r] = step.estimate[i]
-        tr["sigma"][r], tr["k_hat"][r] = step.sigma, step.k_hat
-        tr["force_cmd"][r] = step.force if self.mode == Mode.ACTIVE else 0.0
-        tr["cmd_flags"][r], tr["mode"][r] = flags, int(self.mode)
-        tr["compute_us"][r] = compute * 1e6
-        tr["cpu_work_us"][r] = cpu * 1e6
-        tr["sensor_interval_us"][r] = self.link.monitor("SensorFrame").interval.last * 1e6
-        tr["preview"][r], tr["preview_valid"][r] = reading, self._preview_valid
+        tr.put(r, (index, index * self.period, time.time(), now, y[0], y[1], y[2],
+                   *step.estimate, step.sigma, step.k_hat,
+                   step.force if self.mode == Mode.ACTIVE else 0.0, flags, int(self.mode),
+                   compute * 1e6, self.link.monitor("SensorFrame").interval.last * 1e6,
+                   cpu * 1e6, reading, self._preview_valid))       # TRACE_COLUMNS' order
         if self._law_columns:
             for column, value in zip(self._law_columns, self.controller.law.signal_values()):
                 tr[column][r] = value

@@ -260,23 +260,10 @@ class PlantNode(PlantRun):
     def _record(self, k: int, force_used: float, s: PlantSample, flags: int,
                 miss: bool) -> None:
         tr = self.trace
-        tr["t"][k] = k * self.period
-        tr["road"][k] = self.plant.road[k]
-        for i, name in enumerate(STATE_COLUMNS):
-            tr[name][k] = s.state[i]
-        for i, (true, measured) in enumerate(zip(TRUE_OUTPUT_COLUMNS, MEASURED_COLUMNS)):
-            tr[true][k] = s.y_true[i]
-            tr[measured][k] = s.measured[i]
-        tr["force_used"][k] = force_used
-        tr["force"][k] = s.force
-        tr["fail_safe"][k] = self.fail_safe
-        tr["deadline_miss"][k] = miss
-        tr["latency_us"][k] = self._last_latency_us
-        tr["command_interval_us"][k] = self._command_intervals.last * 1e6
-        tr["tyre_load_ratio"][k] = s.tyre_load_ratio
-        tr["sensor_flags"][k] = flags
-        tr["mode"][k] = int(self.mode)
-        tr["wall_time"][k] = time.time()
+        tr.put(k, (k * self.period, self.plant.road[k], *s.state, *s.y_true, *s.measured,
+                   force_used, s.force, self.fail_safe, miss, self._last_latency_us,
+                   self._command_intervals.last * 1e6, s.tyre_load_ratio, flags,
+                   int(self.mode), time.time()))               # TRACE_COLUMNS' order
         tr.rows = k + 1
 
     def trace_rows(self) -> int:

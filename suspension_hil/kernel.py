@@ -209,26 +209,39 @@ def warm_controller() -> dict[str, int]:
 
 def ensure_cached() -> dict[str, int] | None:
     """Have numba's cache hold the kernel for this machine before a rig's nodes start; returns
-    cache_report() if it had to load or compile, None if a stamp says it was done already.
+    the cache_report() of a new process that loaded (the first time: compiled) it, or None if
+    a stamp says that was done for this very source.
 
     Why: a node compiles its kernel while it gets ready (some 18 s for a controller, 4 s for a
     plant on a 2-core host), so with no cache the plant is ready long before its controller
     and stops waiting (link.peer_timeout_s): a first run after setup, or after an edit of this
-    file, failed with "the controller never appeared". Loading costs ~0.8 s, so a stamp next to
-    numba's cache (written after the load) names what that cache was built for: the source
-    files' size and mtime as numba itself checks them, numba's and Python's versions, the CPU."""
-    stamp = _cache_stamp()
-    path = _stamp_path()
+    file, failed with "the controller never appeared". A new process, because one that has
+    compiled these functions already would neither load nor write the cache. The stamp, next
+    to numba's cache, names what the cache was built for: this file's size and mtime as numba
+    itself checks them, numba's and Python's versions, the CPU."""
+    import subprocess
     try:
-        if path.read_text() == stamp:
+        if _stamp_path().read_text() == _cache_stamp():
             return None
     except OSError:
         pass
+    r = subprocess.run([sys.executable, "-c", "from suspension_hil import kernel; "
+                        "print(kernel.json.dumps(kernel._cache_and_stamp()))"],
+                       capture_output=True, text=True, timeout=900)
+    if r.returncode != 0:
+        raise RuntimeError(f"loading or compiling the kernel failed: {r.stderr.strip()[-2000:]}")
+    report: dict[str, int] = json.loads(r.stdout.strip().splitlines()[-1])
+    return report
+
+
+def _cache_and_stamp() -> dict[str, int]:
+    """ensure_cached's new process: every node function loaded or compiled, then the stamp."""
     warm_plant()
     report = warm_controller()          # the counts cover every function, the plant's too
     try:
+        path = _stamp_path()
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(stamp)
+        path.write_text(_cache_stamp())
     except OSError:          # an unwritable cache: numba's falls back, this loads every time
         pass
     return report
@@ -240,7 +253,7 @@ def _stamp_path() -> Path:
 
 
 def _cache_stamp() -> str:
-    files = sorted({fn.__code__.co_filename for fn in _FUNCTIONS})
+    files = [__file__]                   # the nodes' functions, all of them here
     cpu = ""
     try:
         with open("/proc/cpuinfo") as f:

@@ -37,6 +37,35 @@ def test_nodes_on_the_virtual_bus_match_hil_sim(law, road):
     assert ctrl.mode == Mode.ACTIVE and plant.mode == Mode.ACTIVE
 
 
+def test_each_trace_column_holds_its_own_quantity():
+    """The nodes write a cycle's row in one call (runtime.record.Columns.put), in their
+    TRACE_COLUMNS' order: each column is checked against what it must equal, so that a value
+    in another's place fails (the travel and tyre deflection outputs are states x1 and x3;
+    the controller reads what the plant measured, to the link's resolution)."""
+    s = resolve({"run": {"duration_s": 0.5}, "plant": {"road": "iso8608:C"},
+                 "controller": {"law": "lqr-comfort"}})
+    plant, ctrl = lockstep(s)
+    p, c = rows(plant), rows(ctrl)
+    n, dt = len(p["t"]), 1.0 / s.plant.rate_hz
+    np.testing.assert_allclose(p["t"], np.arange(n) * dt)
+    np.testing.assert_array_equal(p["road"], plant.plant.road[:n])
+    np.testing.assert_allclose(p["y_susp_travel"], p["x_susp_travel"], atol=1e-15)
+    np.testing.assert_allclose(p["y_tyre_defl"], p["x_tyre_defl"], atol=1e-15)
+    assert np.all(p["mode"] == int(Mode.ACTIVE)) and not p["fail_safe"].any()
+    assert not p["deadline_miss"].any() and np.all(p["sensor_flags"] == 0)
+    assert np.all(np.abs(p["force_used"]) <= s.plant.actuator.force_limit_n)
+    assert np.all(np.diff(p["wall_time"]) >= 0) and np.all(np.isfinite(p["tyre_load_ratio"]))
+    idx = c["index"].astype(int)
+    np.testing.assert_allclose(c["t"], idx * dt)
+    for name, lsb in (("meas_body_acc", 0.002), ("meas_susp_travel", 1e-5),
+                      ("meas_tyre_defl", 5e-6)):
+        assert np.max(np.abs(c[name] - p[name][idx])) <= lsb, name
+    assert np.all(c["mode"] == int(Mode.ACTIVE)) and np.all(c["compute_us"] >= 0)
+    np.testing.assert_allclose(c["sensor_interval_us"][1:], 1e6 * dt)     # the fake clock's
+    assert np.all(c["cpu_work_us"] >= 0) and np.all(np.isnan(c["preview"]))
+    np.testing.assert_allclose(c["force_cmd"][:-1], p["force_used"][idx[:-1] + 1], atol=0.5)
+
+
 def test_the_wait_phase_makes_both_monitors_valid_with_zero_force_before_the_run():
     """The plant's wait frames are answered with zero force until its command monitor is
     valid; then the run's first frame is answered at once, and its answer is the first force."""

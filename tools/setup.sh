@@ -29,7 +29,8 @@ fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$root[$extras]"
 # numba compiles the nodes' kernel for this CPU once (~20 s), here rather than in a first run
-"$venv/bin/python" -c "from suspension_hil import kernel; kernel.ensure_cached()"
+"$venv/bin/python" -c "from suspension_hil import kernel; r = kernel.ensure_cached()
+if r and r['compiled']: print(f'compiled the kernel for this CPU: {r[\"compiled\"]} functions')"
 if [ "$extras" = dev ]; then
   bash "$root/tools/setup-browser.sh"
   bash "$root/tools/setup-containers.sh"

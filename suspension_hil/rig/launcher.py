@@ -127,7 +127,11 @@ def _cache_kernel() -> None:
     """Load (the first time on a machine, compile) the nodes' kernel here, before they start,
     so that each of them loads it in a second instead of compiling it for up to 20 s."""
     began = time.monotonic()
-    report = kernel.ensure_cached()
+    try:
+        report = kernel.ensure_cached()
+    except (RuntimeError, OSError, subprocess.TimeoutExpired) as err:   # the nodes will say more
+        print(f"hil rig: warning: {err}", file=sys.stderr)
+        return
     if report and report["compiled"]:
         print(f"hil rig: compiled the kernel for this machine ({report['compiled']} functions, "
               f"{time.monotonic() - began:.0f} s); later runs load it", file=sys.stderr)
