@@ -60,6 +60,7 @@ nav:
       - FMU calls keeping the GIL, before: bench/rig_gil/before/rig_bench.md
       - Rig with the compiled step: bench/rig_kernel/rig_bench.md
       - Rig with the compiled step, before: bench/rig_kernel/before/rig_bench.md
+      - Rig with the FMU plant's three calls: bench/rig_fmu/rig_bench.md
       - Robustness campaign: robustness/summary.md
       - Preview, held-out seeds: preview_heldout/summary.md
       - Preview robustness: preview_robustness/summary.md
