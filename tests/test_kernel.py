@@ -166,33 +166,6 @@ def test_a_node_says_whether_it_loaded_or_compiled_its_code(tmp_path):
     assert second == {"loaded": first["compiled"], "compiled": 0}, second
 
 
-def test_a_rig_readies_the_cache_once_and_then_only_reads_a_stamp(tmp_path):
-    """kernel.ensure_cached, which the launcher calls before it starts the nodes: into an
-    empty cache it compiles every node function and leaves a stamp; the next process finds
-    the stamp and loads nothing; an edit of a source file (its stamp, as numba's) means
-    loading again. Before, each node compiled its own (a controller ~18 s, a plant ~4 s) and
-    the plant stopped waiting before its controller was ready."""
-    import os
-    import subprocess
-    import sys
-    probe = ("from suspension_hil import kernel; r = kernel.ensure_cached(); "
-             "print(r, kernel._mode)")
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
-
-    def run() -> list[str]:
-        r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
-                           timeout=600, cwd=tmp_path, env=env)
-        assert r.returncode == 0, r.stderr
-        return r.stdout.split(" ", 1) if r.stdout.startswith("None") else [r.stdout]
-    first = run()[0]
-    assert "'compiled': 0" not in first and "'loaded': 0" in first, first
-    assert run() == ["None", "lazy\n"]          # the stamp held: numba not even loaded
-    stamp = tmp_path / "kernel.stamp"
-    stamp.write_text(stamp.read_text().replace('"numba"', '"numba-was"'))
-    again = run()[0]
-    assert "'compiled': 0" in again and "'loaded': 0" not in again, again
-
-
 def test_a_compiled_function_defined_after_the_kernel_was_compiled_is_compiled_too(tmp_path):
     """metrics.sosfilt is `compiled` in a module a rig launcher imports after it readied the
     kernel: it used to stay the lazy wrapper with the mode already "compiled", and its first

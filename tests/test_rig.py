@@ -428,3 +428,34 @@ def test_nodes_that_never_come_up_fail_the_start_and_name_the_setting(tmp_path):
     assert r.returncode == 1, r.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert "link.startup_timeout_s" in m["failure"] and m["complete"] is False
+
+
+def test_a_first_rig_on_an_empty_numba_cache_readies_it_before_the_nodes_start(tmp_path):
+    """The first `hil rig` after setup, or after an edit of the kernel, used to fail: each node
+    compiled its kernel while it got ready (the controller ~18 s, the plant ~4 s), and the
+    plant stopped waiting (link.peer_timeout_s) before its controller was on the bus. Now the
+    launcher has a new process fill the cache first (kernel.ensure_cached): the run passes, it
+    says it compiled, and both nodes only loaded. A second run reads only the stamp; a stamp
+    that names something else (here another numba) has the cache loaded again, not compiled."""
+    import os
+    cache = tmp_path / "numba-cache"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+    r, out = rig(tmp_path, "--scenario", str(scenario_file(tmp_path, port=PORT + 127)),
+                 "--no-trace", "--duration", "1", env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "hil rig: compiled the kernel for this machine" in r.stderr, r.stderr[-3000:]
+    for node in ("plant", "controller"):
+        code = json.loads((out / f"{node}.json").read_text())["compiled_code"]
+        assert code["compiled"] == 0 and code["loaded"] > 0, (node, code)
+    probe = ("from suspension_hil import kernel; print(kernel.ensure_cached())")
+
+    def ensure():
+        p = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                           timeout=600, cwd=ROOT, env=env)
+        assert p.returncode == 0, p.stderr
+        return p.stdout.strip()
+    assert ensure() == "None"                     # the stamp holds: nothing loaded
+    stamp = cache / "kernel.stamp"
+    stamp.write_text(stamp.read_text().replace('"numba"', '"numba-was"'))
+    again = ensure()
+    assert "'compiled': 0" in again and "'loaded': 0" not in again, again
