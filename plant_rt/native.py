@@ -17,9 +17,9 @@ from suspension_hil.vehicle.model import QuarterCarParams
 
 
 class NativeModel:
-    """One native quarter car stepped like an FMU: `values_in` set by the caller, `step` to
-    t + step_size (the exact zero-order hold of plant_rt.quarter_car), `values_out` after it;
-    or `read` (the outputs with the inputs set) then `advance`, as the mapped plant does."""
+    """One native quarter car stepped like an FMU (FmuModel's read and advance): `values_in`
+    set by the caller, `read` the outputs with them into `values_out`, `advance` to
+    t + step_size (the exact zero-order hold of plant_rt.quarter_car)."""
 
     OUTPUTS = ("body_acc", "susp_travel", "tyre_defl", "x1", "x2", "x3", "x4")
 
@@ -67,11 +67,6 @@ class NativeModel:
         out = self.values_out
         for i, role in enumerate(self._out):
             out[i] = all_out[role]
-
-    def step(self) -> None:
-        """To t + step_size, and the outputs there."""
-        self.advance()
-        self.read()
 
     def advance(self) -> None:
         """To t + step_size on the inputs set; `values_out` stay those `read` gave (as

@@ -253,7 +253,6 @@ def _stamp_path() -> Path:
 
 
 def _cache_stamp() -> str:
-    files = [__file__]                   # the nodes' functions, all of them here
     cpu = ""
     try:
         with open("/proc/cpuinfo") as f:
@@ -261,7 +260,8 @@ def _cache_stamp() -> str:
                         if line.startswith("model name")), "")
     except OSError:
         pass
-    return json.dumps({"files": [(f, os.stat(f).st_size, os.stat(f).st_mtime) for f in files],
+    source = os.stat(__file__)           # the nodes' functions, all of them in this file
+    return json.dumps({"source": [__file__, source.st_size, source.st_mtime],
                        "numba": version("numba"), "python": sys.version,
                        "machine": platform.machine(), "cpu": cpu})
 

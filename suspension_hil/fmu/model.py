@@ -21,6 +21,7 @@ import time
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -47,37 +48,38 @@ class FmuStepError(RuntimeError):
 STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")   # fmi2Status, fmi3Status
 
 
-def _raw(fmu, name: str):
-    """The FMI function `name` through its ctypes binding, raising RuntimeError naming it and
-    its status when that is worse than Warning (as FMPy's own method does, without its two
-    Python frames and its logging check). Its `bare` form, for the calls of every cycle, has
-    no argtypes: it takes ctypes objects made once (`constant`), with no conversion per call
-    (0.37 µs a call here against 0.86 µs)."""
-    functions = getattr(fmu, "_functions", None)
-    fn = functions.get(name) if functions else None
-    if fn is None:                      # another FMPy: its method, which checks the status
-        return getattr(fmu, name)
+class _Bare(NamedTuple):
+    """An FMI function for the calls of every cycle: its PyDLL binding (the GIL kept, as
+    `_keep_the_gil` says) with no argtypes, so that it converts nothing per call (0.37 µs a
+    call here against 0.86 µs, and FMPy's own two Python frames gone), and FMPy's argtypes to
+    make its arguments with, once (`arg`). The caller checks the status it returns."""
+    fn: Any
+    name: str
+    argtypes: Any
 
-    def call(*args):
-        status = fn(*args)
-        if status > 1:
-            raise failed(name, status)
-        return status
-    dll = getattr(fmu, "dll", None)
-    if dll is not None:
-        bare = ctypes.PyDLL(dll._name, handle=dll._handle)[name]   # the GIL kept, as below
-        bare.restype = fn.restype
-        call.bare, call.name, call.argtypes = bare, name, fn.argtypes
-    return call
+    def arg(self, position: int, value: Any) -> Any:
+        return self.argtypes[position](value)
+
+
+def _bare(fmu, name: str) -> _Bare | None:
+    """FMI function `name` bare; None with an FMPy that keeps no `_functions` (its methods,
+    which check the status themselves, are called then)."""
+    functions, dll = getattr(fmu, "_functions", None), getattr(fmu, "dll", None)
+    typed = functions.get(name) if functions else None
+    if typed is None or dll is None:
+        return None
+    fn = _held(dll)[name]
+    fn.restype = typed.restype
+    return _Bare(fn, name, typed.argtypes)
+
+
+def _held(dll) -> ctypes.PyDLL:
+    """The FMU's shared library again, through ctypes.PyDLL (calls keep the GIL)."""
+    return ctypes.PyDLL(dll._name, handle=dll._handle)
 
 
 def failed(name: str, status: int) -> RuntimeError:
     return RuntimeError(f"{name} returned {STATUS[status] if status < len(STATUS) else status}")
-
-
-def constant(fn, position: int, value):
-    """`value` as the ctypes object `fn` (a `_raw` call) takes at `position`: made once."""
-    return fn.argtypes[position](value)
 
 
 @dataclass(frozen=True)
@@ -171,11 +173,12 @@ class _Typed:
     """The variables of one type among the inputs or outputs: their positions in the node's
     float arrays, their value references, a buffer of their C type and its FMI function."""
 
-    def __init__(self, fmu_fn, component, version: str, positions, vrs, ctype, is_bool: bool):
+    def __init__(self, fmu, name: str, version: str, positions, vrs, ctype, is_bool: bool,
+                 buf=None):
         self.positions = tuple(positions)
         self.n = len(self.positions)
         self.vr = (C.c_uint32 * self.n)(*vrs)
-        self.buf = (ctype * self.n)()
+        self.buf = (ctype * self.n)() if buf is None else buf   # `buf`: the node's own array
         self.is_float = ctype in (C.c_double, C.c_float)
         self.is_bool = is_bool
         if not self.is_float and not is_bool:
@@ -183,31 +186,27 @@ class _Typed:
             signed = ctype(-1).value < 0
             self.lo, self.hi = ((-(2 ** (bits - 1)), 2 ** (bits - 1) - 1) if signed
                                 else (0, 2 ** bits - 1))
-        self._fn, self._component, self._v2 = fmu_fn, component, version == "2.0"
-        self.bind()
+        self.call = self._call(fmu, name, version == "2.0")
 
-    def bind(self) -> None:
-        """`call`: this group's FMI function on its buffer (bound again when `buf` changes)."""
-        fmu_fn, vr, n, buf = self._fn, self.vr, self.n, self.buf
-        bare = getattr(fmu_fn, "bare", None)
+    def _call(self, fmu, name: str, v2: bool):
+        """This group's FMI function on its buffer, no argument made per call."""
+        c, vr, n, buf = fmu.component, self.vr, self.n, self.buf
+        bare = _bare(fmu, name)
         if bare is None:
-            c = self._component
-            self.call = ((lambda: fmu_fn(c, vr, n, buf)) if self._v2
-                         else (lambda: fmu_fn(c, vr, n, buf, n)))
-            return
-        name = fmu_fn.name
-        c, nc = constant(fmu_fn, 0, self._component), constant(fmu_fn, 2, n)
+            method = getattr(fmu, name)
+            return (lambda: method(c, vr, n, buf)) if v2 else (lambda: method(c, vr, n, buf, n))
+        fn, c, nc = bare.fn, bare.arg(0, c), bare.arg(2, n)
 
         def call2():
-            status = bare(c, vr, nc, buf)
+            status = fn(c, vr, nc, buf)
             if status > 1:
                 raise failed(name, status)
 
         def call3():
-            status = bare(c, vr, nc, buf, nc)
+            status = fn(c, vr, nc, buf, nc)
             if status > 1:
                 raise failed(name, status)
-        self.call = call2 if self._v2 else call3
+        return call2 if v2 else call3
 
     def load(self, values) -> None:
         """From the node's floats into the buffer, in the variables' type."""
@@ -309,17 +308,19 @@ class FmuModel:
             raise _fail(field, path, f"failed to instantiate or initialise: {err}") from None
 
     # opening ---------------------------------------------------------------------------
-    def _groups(self, fmu, names, prefix: str) -> list[_Typed]:
+    def _groups(self, fmu, names, prefix: str, values=None) -> list[_Typed]:
+        """One group per variable type. With `values` (the node's double array) and every
+        variable a Float64, the one group works on that array itself: nothing converted."""
         by_type: dict = {}
         for i, name in enumerate(names):
             by_type.setdefault(self._by_name[name].type, []).append(i)
         out = []
         for vtype, positions in by_type.items():
             ctype, fn = self._types[vtype]
-            function = _raw(fmu, f"fmi{self.version[0]}{prefix}{fn}")
-            out.append(_Typed(function, self._component, self.version, positions,
+            direct = values is not None and len(by_type) == 1 and ctype is C.c_double
+            out.append(_Typed(fmu, f"fmi{self.version[0]}{prefix}{fn}", self.version, positions,
                               [self._by_name[names[i]].valueReference for i in positions], ctype,
-                              vtype == "Boolean"))
+                              vtype == "Boolean", values if direct else None))
         return out
 
     def _open(self, instance: str) -> None:
@@ -344,13 +345,8 @@ class FmuModel:
         _keep_the_gil(fmu)
         self._set_start(fmu)
         fmu.exitInitializationMode()
-        self._in = self._groups(fmu, self.inputs, "Set")
-        self._out = self._groups(fmu, self.outputs, "Get")
-        # the common case, every input and output a Float64: straight from/into the node's arrays
-        for groups, values in ((self._in, self.values_in), (self._out, self.values_out)):
-            if len(groups) == 1 and groups[0].is_float and groups[0].buf._type_ is C.c_double:
-                groups[0].buf = values
-                groups[0].bind()
+        self._in = self._groups(fmu, self.inputs, "Set", self.values_in)
+        self._out = self._groups(fmu, self.outputs, "Get", self.values_out)
         # per cycle: the calls, and the type conversions of the groups not on the arrays
         self._in_calls = tuple(g.call for g in self._in)
         self._out_calls = tuple(g.call for g in self._out)
@@ -362,26 +358,21 @@ class FmuModel:
             self._do_step = self._co_simulation_step(fmu, v2)
 
     def _co_simulation_step(self, fmu, v2: bool):
-        """doStep(t, h) on ctypes objects made once (`constant`); only t changes a cycle."""
-        name = "fmi2DoStep" if v2 else "fmi3DoStep"
-        step = _raw(fmu, name)
-        bare = getattr(step, "bare", None)
+        """doStep(t, h) on arguments made once; only t (and h) change a cycle."""
+        name, c = ("fmi2DoStep" if v2 else "fmi3DoStep"), self._component
+        flags = [C.byref(C.c_bool()) for _ in range(3)] + [C.byref(C.c_double())]
+        bare = _bare(fmu, name)
         if bare is None:                 # another FMPy: its method, converting each call
-            c = self._component
-            if v2:
-                return lambda t, h: step(c, t, h, 1)
-            flags, last = [C.c_bool() for _ in range(3)], C.c_double()
-            refs = [C.byref(f) for f in flags] + [C.byref(last)]
-            return lambda t, h: step(c, t, h, True, *refs)
-        c, t_now, h_now = (constant(step, 0, self._component), constant(step, 1, 0.0),
-                           constant(step, 2, self.step_size))
-        tail = ((constant(step, 3, 1),) if v2 else   # no FMU state set before (FMI 3: and
-                (constant(step, 3, True), *(C.byref(C.c_bool()) for _ in range(3)),
-                 C.byref(C.c_double())))             # the event, terminate, early flags)
+            method = getattr(fmu, name)
+            return ((lambda t, h: method(c, t, h, 1)) if v2
+                    else (lambda t, h: method(c, t, h, True, *flags)))
+        fn, c, t_now, h_now = bare.fn, bare.arg(0, c), bare.arg(1, 0.0), bare.arg(2, 0.0)
+        # no FMU state set before this point; FMI 3 also: the event, terminate, early flags
+        tail = (bare.arg(3, 1),) if v2 else (bare.arg(3, True), *flags)
 
         def do_step(t: float, h: float) -> None:
             t_now.value, h_now.value = t, h
-            status = bare(c, t_now, h_now, *tail)
+            status = fn(c, t_now, h_now, *tail)
             if status > 1:
                 raise failed(name, status)
         return do_step
@@ -530,7 +521,7 @@ def _keep_the_gil(fmu) -> None:
     dll = getattr(fmu, "dll", None)
     if not functions or dll is None:          # another FMPy: leave its bindings as they are
         return
-    held = ctypes.PyDLL(dll._name, handle=dll._handle)
+    held = _held(dll)
     for name, c_fun in functions.items():
         py_fun = getattr(held, c_fun.__name__)
         py_fun.argtypes, py_fun.restype = c_fun.argtypes, c_fun.restype
