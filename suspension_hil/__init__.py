@@ -15,3 +15,6 @@ everything around them is here, one subpackage per concept, lower layers first:
 - `bench`: the benchmark suite and its baselines
 - `cli`: `hil` and its subcommands
 """
+from suspension_hil import mf4 as _mf4
+
+_mf4.install()          # python-can loads without asammdf (pandas) until an MF4 file is asked for

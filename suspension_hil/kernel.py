@@ -218,8 +218,11 @@ def ensure_cached() -> dict[str, int] | None:
     file, failed with "the controller never appeared". A new process, because one that has
     compiled these functions already would neither load nor write the cache. The stamp, next
     to numba's cache, names what the cache was built for: this file's size and mtime as numba
-    itself checks them, numba's and Python's versions, the CPU."""
+    itself checks them, numba's and Python's versions, the CPU. With numba's JIT disabled
+    (NUMBA_DISABLE_JIT) the nodes compile nothing, so there is nothing to ready."""
     import subprocess
+    if os.environ.get("NUMBA_DISABLE_JIT", "0").strip() not in ("", "0"):
+        return None
     try:
         if _stamp_path().read_text() == _cache_stamp():
             return None

@@ -181,3 +181,18 @@ def test_a_compiled_function_defined_after_the_kernel_was_compiled_is_compiled_t
                        timeout=600, cwd=tmp_path, env=dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path)))
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.split() == ["CPUDispatcher", "[1.0,", "1.0,", "1.0]"], r.stdout
+
+
+def test_with_numbas_jit_disabled_a_rig_has_no_kernel_to_ready(tmp_path, monkeypatch):
+    """NUMBA_DISABLE_JIT: the nodes compile nothing, so the launcher starts no process to fill a
+    cache (in the vcan VM, whose CPU never matches the stamp, it cost every rig a start of
+    Python there); with the JIT on, a stale stamp still has one started."""
+    started = []
+    monkeypatch.setattr("subprocess.run", lambda *a, **k: started.append(a) or 1 / 0)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))      # no stamp there
+    monkeypatch.setenv("NUMBA_DISABLE_JIT", "1")
+    assert kernel.ensure_cached() is None and not started
+    monkeypatch.setenv("NUMBA_DISABLE_JIT", "0")
+    with pytest.raises(ZeroDivisionError):
+        kernel.ensure_cached()
+    assert len(started) == 1

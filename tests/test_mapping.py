@@ -181,6 +181,23 @@ def test_an_ecu_that_falls_silent_engages_the_mapped_plants_fail_safe(fmus, tmp_
 
 
 @pytest.mark.rig
+def test_an_ecu_that_never_comes_leaves_a_complete_folder_that_says_so(fmus, tmp_path):
+    """No ECU on the bus: the FMU plant gives up after link.peer_timeout_s having stepped
+    nothing; the run fails with a folder whose report says no step was made (it raised on the
+    FMU's empty step timing), never a traceback."""
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(f'[run]\nduration_s = 2.0\n[link]\npeer_timeout_s = 2.0\n'
+                        f'[link.bus]\nport = {PORT + 128}\n')
+    r, out = rig(tmp_path, "--scenario", str(scenario), "--dbc", str(DBC), "--map", str(MAP),
+                 "--plant-fmu", str(fmus["2"]), "--controller", "external", "--no-trace")
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert json.loads((out / "fmu.json").read_text())["cycles"] == 0
+    report = (out / "report.md").read_text()
+    assert "no step was made" in report and "**Failure:" in report, report
+    assert metrics(out)["complete"] is False
+
+
+@pytest.mark.rig
 def test_the_native_plant_on_a_users_dbc_with_desk_logs_and_a_replay_of_its_log(tmp_path):
     """No FMU: the native quarter car, mapped by its exported FMU's variable names, against the
     ECU on the user's DBC; a BLF desk log beside can.log holds every frame; `hil replay` of

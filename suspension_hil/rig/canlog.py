@@ -30,6 +30,7 @@ from pathlib import Path
 
 import can
 
+from suspension_hil import mf4
 from suspension_hil.can.link import RECEIVE_ERRORS
 
 log = logging.getLogger(__name__)
@@ -62,7 +63,7 @@ def check_desk_log(path: Path) -> Path:
                           f"{', '.join(DESK_FORMATS)} (can.log is always written)")
     if path.suffix.lower() == ".mf4":
         try:
-            import asammdf  # noqa: F401
+            mf4.require()
         except ImportError:
             raise ConfigError("--log", str(path), "MF4 needs asammdf: pip install "
                               "'suspension-hil[logs]' (python-can[mf4])") from None
@@ -77,7 +78,7 @@ class CanLog:
                  desk: tuple[Path, ...] = ()):
         self.bus, self.path, self.channel, self.watcher = bus, Path(path), channel, watcher
         self.desk_paths = tuple(Path(p) for p in desk)
-        self.desk = [can.Logger(str(p)) for p in desk]
+        self.desk = [can.Logger(str(check_desk_log(p))) for p in desk]
         self.desk_written = [0] * len(self.desk)
         self.batch_s = batch_s
         self.frames = 0               # received

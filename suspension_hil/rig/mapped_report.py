@@ -105,8 +105,11 @@ def report_md(scenario: Scenario, m: RigOutcome) -> str:
         what = (f"FMU {Path(fmu['path']).name} (FMI {fmu['fmi_version']} {fmu['interface']}"
                 f"{', ' + fmu['solver'] if fmu.get('solver') else ''})" if fmu.get("path")
                 else "The native quarter car")
-        lines += [f"{what}: {fmu['cycles']} steps, set + step + get {cost.get('p50', float('nan')):.1f} µs p50, "
-                  f"{cost.get('p99', float('nan')):.1f} µs p99 (wall time of the calls).", ""]
+        if fmu.get("cycles"):
+            lines += [f"{what}: {fmu['cycles']} steps, set + step + get {cost['p50']:.1f} µs "
+                      f"p50, {cost['p99']:.1f} µs p99 (wall time of the calls).", ""]
+        else:                                  # no ECU came: nothing was stepped to time
+            lines += [f"{what}: no step was made.", ""]
     v = m.link_verdict
     if v:
         lines += [f"**Link: {v.verdict}.** CAN log: {v.log}.", ""]
