@@ -23,7 +23,7 @@ class _HideAsammdf(importlib.abc.Loader):
     """python-can's MF4 module's own loader, run with asammdf looking absent (an ImportError at
     its `import asammdf`, which python-can takes as "MF4 not installed")."""
 
-    def __init__(self, loader: Any):
+    def __init__(self, loader: importlib.abc.Loader):
         self.loader = loader
 
     def create_module(self, spec: importlib.machinery.ModuleSpec) -> ModuleType | None:

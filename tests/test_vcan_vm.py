@@ -45,10 +45,23 @@ def vm(tmp_path_factory):
         .replace('counter = "SensCnt"', 'counter = "SensCnt"\ncycle_ms = 20.0')
         .replace('counter = "DemCnt"', 'counter = "DemCnt"\ncycle_ms = 20.0'))
     ecu = ROOT / "examples" / "external-ecu" / "skyhook_ecu.py"
+    # what a machine that has run the rig before holds, filled here on the host (the VM's HOME
+    # is new at each boot, and designing or building a font cache there takes minutes): the
+    # designs of the VM's runs, matplotlib's font cache, the project's bytecode
+    cache, mpl = share / "designs", share / "mpl"
+    env = {**os.environ, "SUSPENSION_HIL_CACHE": str(cache), "MPLCONFIGDIR": str(mpl)}
+    subprocess.run([str(hil), "sim", "--scenario", str(share / "slow_start.toml"), "--rate",
+                    str(RATE_HZ), "--duration", str(DURATION_S), "--controller", "lqr-comfort",
+                    "--road", "bump"], env=env, check=True, capture_output=True, timeout=600)
+    subprocess.run([sys.executable, "-c", "import matplotlib.pyplot"], env=env, check=True,
+                   timeout=600)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", "suspension_hil", "plant_rt",
+                    "controller_rt", "tests"], cwd=ROOT, check=True, capture_output=True,
+                   timeout=600)
     # no numba compilation in the emulated machine (minutes there, and nothing to cache it in):
     # the rig's hil sim reference of 200 cycles runs its kernel as plain Python
     (share / "vm.sh").write_text(f"""
-export NUMBA_DISABLE_JIT=1
+export NUMBA_DISABLE_JIT=1 SUSPENSION_HIL_CACHE={cache} MPLCONFIGDIR={mpl}
 cd {share}
 phase() {{ echo "$1 $(cat /proc/uptime | cut -d' ' -f1)" >> {share}/phases; }}
 phase rig
@@ -82,8 +95,8 @@ echo $? > rig.status
 sleep 0.5; kill -INT $CD; wait $CD
 cd {ROOT}
 phase transport
-{sys.executable} -m pytest -v -p no:cacheprovider tests/test_transport.py --transports socketcan \\
-    -m vm > {share}/transport.out 2>&1
+{sys.executable} -m pytest -v -p no:cacheprovider -p no:hypothesispytest --assert=plain \\
+    tests/test_transport.py --transports socketcan -m vm > {share}/transport.out 2>&1
 echo $? > {share}/transport.status
 phase end
 """)

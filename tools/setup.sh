@@ -28,6 +28,9 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$root[$extras]"
+# the project's bytecode, once: where PYTHONDONTWRITEBYTECODE is set (as on the machines this
+# was made on) every process would otherwise compile the sources again (~0.2 s each)
+"$venv/bin/python" -m compileall -q "$root/suspension_hil" "$root/plant_rt" "$root/controller_rt" >/dev/null
 # numba compiles the nodes' kernel for this CPU once (~20 s), here rather than in a first run
 "$venv/bin/python" -c "from suspension_hil import kernel; r = kernel.ensure_cached()
 if r and r['compiled']: print(f'compiled the kernel for this CPU: {r[\"compiled\"]} functions')"
