@@ -200,6 +200,9 @@ def _after_run(run: RigRun, codes: dict[str, int | None], failure: str,
     """The post-run steps: memory, traces merged, the folder, JUnit."""
     from suspension_hil.rig.report import write_rig_folder
     scenario, out, trace = run.scenario, run.out, run.trace
+    # the reference run and the metrics' filter: for a short run, the kernel's source as Python
+    # (the same bits) beats loading numba and its cache here (1.2 s of a 1 s rig's 6 s)
+    kernel.for_run(scenario.steps)
     if memory is not None:
         try:
             memory.write_csv(out / "memory.csv")
