@@ -4,8 +4,10 @@ Where asammdf is installed (the `logs` extra), python-can imports it, and with i
 `import can`: about 0.5 s and 40 MB in every process (each node, the launcher, the echo peer),
 and some 7 s per process in the 13x slower vcan VM, for a format only `--log FILE.mf4` and
 `hil replay FILE.mf4` use. `install()` (run by the package's `__init__`) hides asammdf while
-python-can's MF4 module loads; `require()` loads the MF4 support for real when such a file is
-asked for. Nothing else changes: `import asammdf` elsewhere finds it as usual.
+python-can's MF4 module loads, and has its reader and writer load it for real when one is made
+(`require()`), so an MF4 file works as before, in our code and in a user's (the pytest plugin
+puts this package in their test processes): only its first use pays for the import. `import
+asammdf` elsewhere finds it as usual.
 """
 from __future__ import annotations
 
@@ -38,6 +40,23 @@ class _HideAsammdf(importlib.abc.Loader):
         finally:
             if hidden and sys.modules.get("asammdf", False) is None:
                 del sys.modules["asammdf"]
+        if hidden:
+            for name in ("MF4Reader", "MF4Writer"):
+                cls = getattr(module, name, None)
+                if isinstance(cls, type):
+                    cls.__init__ = _loading_asammdf_first(cls.__init__)  # type: ignore[misc]
+
+
+def _loading_asammdf_first(init: Any) -> Any:
+    """A reader's or writer's __init__ that loads the MF4 support first (where asammdf is not
+    installed at all, python-can's own error follows, as without this module)."""
+    def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
+        try:
+            require()
+        except ImportError:
+            pass
+        init(self, *args, **kwargs)
+    return __init__
 
 
 class _Finder(importlib.abc.MetaPathFinder):
