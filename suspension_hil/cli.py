@@ -378,7 +378,11 @@ def cmd_replay(a: argparse.Namespace) -> int:
     else:
         print(f"{s.controller.law}: {summary['identical']} of {summary['recorded']} recorded "
               f"commands identical ({summary['replayed']} replayed); max |dF| "
-              f"{summary['max_abs_diff_n']:.6g} N, rms {summary['rms_diff_n']:.6g} N")
+              f"{summary['max_abs_diff_n']:.6g} N, rms {summary['rms_diff_n']:.6g} N"
+              + (f"; offset by {abs(summary['shifted'])}: the replay "
+                 f"{'missed' if summary['shifted'] > 0 else 'added'} the first "
+                 f"{abs(summary['shifted'])}, the rest identical" if summary.get("shifted")
+                 else ""))
     if a.tolerance is not None:
         off = summary["recorded"] != summary["replayed"] or summary["max_abs_diff_n"] > a.tolerance
         return 1 if off else 0

@@ -198,3 +198,19 @@ def _lockstep_log(entries):
             log.append(msg)
     lockstep(s, inject=listen)
     return s, log
+
+
+@pytest.mark.unit
+def test_a_replay_offset_by_its_first_command_is_said_to_be_offset():
+    """Commands the same but one missing at the start (or one more) is a difference of where
+    the run's commands begin: compare says by how much and which way; anything else is 0."""
+    from suspension_hil.rig.replay import Commands, compare
+    rec = Commands([float(k) for k in range(20)], [k % 15 for k in range(20)], [2] * 20)
+    def cut(c, k):
+        return Commands(c.force[k:], c.echo[k:], c.mode[k:])
+    assert compare(rec, rec)["shifted"] == 0 and compare(rec, rec)["same"]
+    assert compare(rec, cut(rec, 1))["shifted"] == 1
+    assert compare(cut(rec, 1), rec)["shifted"] == -1
+    assert compare(rec, cut(rec, 2))["shifted"] == 2
+    other = Commands(rec.force[1:5] + [99.0] + rec.force[6:], rec.echo[1:], rec.mode[1:])
+    assert compare(rec, other)["shifted"] == 0 and not compare(rec, other)["same"]

@@ -193,7 +193,23 @@ def compare(recorded: Commands, replayed: Commands) -> dict:
         & (np.array(recorded.mode[:n]) == np.array(replayed.mode[:n]))
     first = int(np.argmin(same)) if n and not same.all() else None
     return {"recorded": len(recorded.force), "replayed": len(replayed.force), "compared": n,
+            "shifted": _shift(recorded, replayed) if first is not None else 0,
             "identical": int(same.sum()), "max_abs_diff_n": float(diff.max()) if n else None,
             "rms_diff_n": float(np.sqrt(np.mean(diff ** 2))) if n else None,
             "first_difference": first,
             "same": bool(n and same.all() and len(recorded.force) == len(replayed.force))}
+
+
+def _shift(recorded: Commands, replayed: Commands) -> int:
+    """k where the replayed commands are the recorded ones from the (k+1)-th on (the replay
+    missed the first k), -k where it made k more first; 0 if neither (k = 1 or 2): a
+    difference of where the run's commands begin, not of what they are."""
+    def rows(c: Commands, skip: int) -> list[tuple[float, int, int]]:
+        return list(zip(c.force, c.echo, c.mode))[skip:]
+    for k in (1, 2):
+        for sign, (a, b) in ((k, (rows(recorded, k), rows(replayed, 0))),
+                             (-k, (rows(recorded, 0), rows(replayed, k)))):
+            n = min(len(a), len(b))
+            if n > 2 * k and a[:n] == b[:n]:
+                return sign
+    return 0
