@@ -78,7 +78,7 @@ class CanLog:
                  desk: tuple[Path, ...] = ()):
         self.bus, self.path, self.channel, self.watcher = bus, Path(path), channel, watcher
         self.desk_paths = tuple(Path(p) for p in desk)
-        self.desk = [can.Logger(str(check_desk_log(p))) for p in desk]
+        self.desk = [can.Logger(str(p)) for p in desk]
         self.desk_written = [0] * len(self.desk)
         self.batch_s = batch_s
         self.frames = 0               # received

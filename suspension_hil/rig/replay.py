@@ -23,7 +23,6 @@ from typing import NamedTuple
 import can
 import numpy as np
 
-from suspension_hil import mf4
 from suspension_hil.can.codec import Codec, DecodeStatus
 from suspension_hil.config import ConfigError
 from suspension_hil.can.secoc import AUTHENTIC_BYTES, SECURED_BYTES
@@ -55,8 +54,6 @@ def read_log(path: Path) -> LogContents:
     if path.suffix.lower() == ".log":
         return _read_candump(path)
     try:
-        if path.suffix.lower() == ".mf4":
-            mf4.require()
         return LogContents(list(can.LogReader(str(path))))
     except (ValueError, OSError, ImportError) as err:
         raise ConfigError("log", str(path), f"python-can cannot read it: {err}") from None
