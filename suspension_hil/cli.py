@@ -341,7 +341,7 @@ def cmd_campaign(a: argparse.Namespace) -> int:
 
 def cmd_replay(a: argparse.Namespace) -> int:
     import numpy as np
-    from suspension_hil.rig.replay import read_log, replay
+    from suspension_hil.rig.replay import read_log, replay, replay_line
     from suspension_hil.runtime.record import dumps_json, save_npz, write_json
     from suspension_hil.scenario import resolve
     from suspension_hil.config import regular_file
@@ -376,15 +376,10 @@ def cmd_replay(a: argparse.Namespace) -> int:
     if a.json:
         print(dumps_json(summary))
     else:
-        print(f"{s.controller.law}: {summary['identical']} of {summary['recorded']} recorded "
-              f"commands identical ({summary['replayed']} replayed); max |dF| "
-              f"{summary['max_abs_diff_n']:.6g} N, rms {summary['rms_diff_n']:.6g} N"
-              + (f"; offset by {abs(summary['shifted'])}: the replay "
-                 f"{'missed' if summary['shifted'] > 0 else 'added'} the first "
-                 f"{abs(summary['shifted'])}, the rest identical" if summary.get("shifted")
-                 else ""))
+        print(replay_line(s.controller.law, summary))
     if a.tolerance is not None:
-        off = summary["recorded"] != summary["replayed"] or summary["max_abs_diff_n"] > a.tolerance
+        off = summary["only_recorded"] or summary["only_replayed"] \
+            or not summary["compared"] or summary["max_abs_diff_n"] > a.tolerance
         return 1 if off else 0
     return 0
 

@@ -51,23 +51,15 @@ def _replay(*args):
 
 @pytest.mark.rig
 def test_replaying_a_rig_run_gives_its_commands_back_exactly(recorded):
-    """Exactly, wherever the recorded controller was not stalled: a stall that let its sensor
-    frames go stale on its own clock (a timeout, then degraded) is not in the log, so the
-    replay can only agree up to there."""
-    report = json.loads((recorded / "controller.json").read_text())
-    stalled = report["link"]["received"]["SensorFrame"]["timeouts"]
+    """Exactly, a stall of the recorded controller included: the log's answer stamps tell when
+    it handled each frame, and the replay handles them then."""
     r, result = _replay(str(recorded / "can.log"), "--out", str(recorded / "replay"))
     assert r.returncode == 0, r.stderr
     assert result["law"] == "fapismc-designed" and result["recorded"] >= 2990
-    if not stalled:
-        assert result["same"], result
-        assert result["identical"] == result["recorded"] == result["replayed"]
-        strict, _ = _replay(str(recorded / "can.log"), "--tolerance", "0")
-        assert strict.returncode == 0
-    else:
-        first_event = next(i for i, what in report["events"] if what.startswith("degraded"))
-        first = result["first_difference"]
-        assert first is None or first >= first_event - 5, (result, report["events"])
+    assert result["same"], result
+    assert result["identical"] == result["recorded"] == result["replayed"]
+    strict, _ = _replay(str(recorded / "can.log"), "--tolerance", "0")
+    assert strict.returncode == 0
     assert (recorded / "replay" / "replay.json").is_file()
 
 
@@ -201,16 +193,63 @@ def _lockstep_log(entries):
 
 
 @pytest.mark.unit
-def test_a_replay_offset_by_its_first_command_is_said_to_be_offset():
-    """Commands the same but one missing at the start (or one more) is a difference of where
-    the run's commands begin: compare says by how much and which way; anything else is 0."""
+def test_answers_are_compared_frame_by_frame_so_one_missing_is_one_difference():
+    """A replay that did not answer one frame (or answered one more) differs there and only
+    there: the rest pair up by the frame they answer, not by their place in the list."""
     from suspension_hil.rig.replay import Commands, compare
-    rec = Commands([float(k) for k in range(20)], [k % 15 for k in range(20)], [2] * 20)
-    def cut(c, k):
-        return Commands(c.force[k:], c.echo[k:], c.mode[k:])
-    assert compare(rec, rec)["shifted"] == 0 and compare(rec, rec)["same"]
-    assert compare(rec, cut(rec, 1))["shifted"] == 1
-    assert compare(cut(rec, 1), rec)["shifted"] == -1
-    assert compare(rec, cut(rec, 2))["shifted"] == 2
-    other = Commands(rec.force[1:5] + [99.0] + rec.force[6:], rec.echo[1:], rec.mode[1:])
-    assert compare(rec, other)["shifted"] == 0 and not compare(rec, other)["same"]
+    rec = Commands({2 * k: (float(k), k % 15, 2) for k in range(20)})
+    assert compare(rec, rec)["same"] and compare(rec, rec)["identical"] == 20
+    missed = Commands({p: a for p, a in rec.answers.items() if p != 0})
+    r = compare(rec, missed)
+    assert (r["identical"], r["only_recorded"], r["only_replayed"], r["first_difference"],
+            r["same"]) == (19, 1, 0, 0, False)
+    more = Commands({**rec.answers, 1: (5.0, 1, 2)})
+    r = compare(rec, more)
+    assert (r["identical"], r["only_replayed"], r["same"]) == (20, 1, False)
+    other = Commands({**rec.answers, 10: (99.0, 5, 2)})
+    r = compare(rec, other)
+    assert (r["identical"], r["first_difference"], r["max_abs_diff_n"]) == (19, 5, 94.0)
+
+
+@pytest.mark.unit
+def test_a_controller_that_fell_behind_is_replayed_exactly_degraded_episode_included():
+    """The recorded controller handled ten sensor frames late, in one burst: its frames went
+    stale on its own clock, it went degraded (zero force, its timer sending) and recovered
+    (its estimator reset). The log shows when it handled each frame (its answer's stamp), and
+    the replay handles them then: the same answers, the episode included (a replay on the
+    frames' own stamps never went degraded and differed from the recovery on)."""
+    import can
+
+    from suspension_hil.rig.replay import replay
+    from suspension_hil.runtime.lifecycle import Mode
+    from suspension_hil.scenario import resolve
+    from suspension_hil.sim.linked import FakeClock, build_controller_node, build_plant
+    s = resolve({"run": {"duration_s": 0.6, "seed": 3}, "plant": {"road": "iso8608:C"},
+                 "controller": {"law": "fapismc-designed"}})
+    channel, clock, log = "stall-replay", FakeClock(), []
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+    plant = build_plant(s, buses[0], clock, frame_timestamps=False)
+    ctrl = build_controller_node(s, buses[1], clock, frame_timestamps=False)
+    ctrl.mode = Mode.WAIT
+
+    def record():
+        while (msg := buses[2].recv(0)) is not None:
+            msg.timestamp = 100.0 + clock.t
+            log.append(msg)
+    dt = 1 / s.plant.rate_hz
+    for k in range(-8, s.steps):           # the wait phase, then the run
+        clock.t = k * dt
+        plant.drain()
+        plant.wait_step() if k < 0 and not plant.peer_answered else plant.cycle(max(k, 0))
+        record()
+        if not 300 <= k < 310:             # the controller stalls for ten cycles
+            clock.t = (k + 0.5) * dt
+            while ctrl.service(0):
+                pass
+            record()
+    for bus in buses:
+        bus.shutdown()
+    assert ctrl.recovered == 1 and ctrl.estimator_resets == 0, ctrl.events
+    result = replay(log, s)
+    assert result["same"] and result["identical"] == result["recorded"] >= 550, \
+        {k: v for k, v in result.items() if not k.endswith("force")}

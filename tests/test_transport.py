@@ -216,6 +216,28 @@ def test_hil_udp_listener_hears_every_sender_and_no_node_hears_itself():
 
 
 @pytest.mark.rig
+def test_hil_udp_drains_a_loggers_batch_in_the_order_the_frames_came():
+    """A listener joins one socket per sender; its batch is merged by the kernel's stamps, so
+    can.log is in time order as candump's is (it once came socket by socket, and a command
+    stood in the log before the sensor frame it answered)."""
+    import time
+    plant, ctrl, listener = _lean("plant"), _lean("controller"), _lean()
+    try:
+        for k in range(6):
+            bus, fid = (plant, 0x100) if k % 2 == 0 else (ctrl, 0x101)
+            bus.send(can.Message(arbitration_id=fid, data=bytes([k]), is_extended_id=False))
+            time.sleep(0.002)
+        time.sleep(0.05)
+        batch = listener.drain()
+        assert [m.data[0] for m in batch] == list(range(6)), [(m.arbitration_id, m.data[0])
+                                                            for m in batch]
+        assert all(a.timestamp <= b.timestamp for a, b in zip(batch, batch[1:]))
+    finally:
+        for bus in (plant, ctrl, listener):
+            bus.shutdown()
+
+
+@pytest.mark.rig
 def test_hil_udp_takes_no_unicast_and_counts_datagrams_that_are_not_frames():
     import socket as so
     from suspension_hil.can.lean import HEADER, MAGIC, group_of, multicast_interface

@@ -32,6 +32,7 @@ import socket
 import struct
 import time
 from collections import deque
+from operator import attrgetter
 from pathlib import Path
 from typing import Any
 
@@ -116,6 +117,8 @@ def _scope_interface(channel: str, interface_name: str | None) -> str | None:
             f"{interface_name!r}: give one")
     return scope
 
+
+_stamp = attrgetter("timestamp")
 
 class LeanUdpBus(can.BusABC):
     """python-can bus over interface-local IPv6 multicast, one group per sender."""
@@ -256,6 +259,8 @@ class LeanUdpBus(can.BusABC):
                     append(msg)
         out = list(self._ready)
         self._ready.clear()
+        if len(self._rx) > 1:       # socket by socket above: merged in time, as candump logs are
+            out.sort(key=_stamp)
         return out if self._filters is None else [m for m in out if self._matches_filters(m)]
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:

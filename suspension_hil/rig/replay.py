@@ -2,11 +2,13 @@
 
 The plant's frames of a recorded run (SensorFrame, PreviewFrame, VehicleSpeed, PlantStatus:
 what the controller received) go, with their recorded timestamps, into the controller node
-itself (`controller_rt.node`, on python-can's virtual bus, its clock set to each frame's time,
-its timers ticked every period between frames), as fast as possible or at the recorded pace. The commands it sends are
-compared one by one with the ForceCommands of the log: the same controller gives the recorded
-commands back exactly; a changed one shows where and by how much it differs. A controller
-change can so be checked against a recorded drive without a plant.
+itself (`controller_rt.node`, on python-can's virtual bus), as fast as possible or at the
+recorded pace. The node's clock is set to when the recorded controller handled each frame (its
+answer's stamp: a controller that fell behind, went degraded and recovered does so again in the
+replay), and its timers tick every period between frames. Its answers are compared with the
+recorded ForceCommands frame by frame: the same controller gives the recorded commands back
+exactly; a changed one shows where and by how much it differs. A controller change can so be
+checked against a recorded drive without a plant.
 
 LOG is a candump `-l` file (`can.log` of a run folder) or any file python-can reads (BLF, ASC,
 TRC, MF4). A malformed line is a `ConfigError` naming the file and the line, except a last line
@@ -14,6 +16,7 @@ with no end (a log cut by a full disk or a kill): it is left out and said (`LogC
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import time
 import uuid
@@ -23,6 +26,7 @@ from typing import NamedTuple
 import can
 import numpy as np
 
+from suspension_hil.can import e2e
 from suspension_hil.can.codec import Codec, DecodeStatus
 from suspension_hil.config import ConfigError
 from suspension_hil.can.secoc import AUTHENTIC_BYTES, SECURED_BYTES
@@ -31,6 +35,7 @@ from suspension_hil.runtime.lifecycle import Mode
 
 # SensorFrame, PreviewFrame, VehicleSpeed, PlantStatus: what the plant sends
 PLANT_IDS = (0x100, 0x102, 0x103, 0x200)
+SENSOR_ID = 0x100
 COMMAND_ID = 0x101
 
 
@@ -91,24 +96,78 @@ def _read_candump(path: Path) -> LogContents:
 
 @dataclasses.dataclass
 class Commands:
-    force: list
-    echo: list
-    mode: list
+    """A controller's run commands (CmdMode not WAIT): its answers, by the plant frame each
+    answers (its place among the plant's frames of the log), as (force, echo, mode); and how
+    many it sent on its own timer (zero force while degraded, no frame to answer)."""
+    answers: dict[int, tuple[float, int, int]]
+    timer_sends: int = 0
 
-    @classmethod
-    def of(cls, frames, codec: Codec) -> "Commands":
-        out = cls([], [], [])
-        for msg in frames:
-            if msg.arbitration_id != COMMAND_ID or msg.is_extended_id:
-                continue
-            d = codec.decode(msg.arbitration_id, bytes(msg.data))
-            # the answers to the plant's wait frames are not the run's (and the recorded
-            # controller may have come up after the first of them)
-            if d.status is DecodeStatus.OK and int(d.values["CmdMode"]) != Mode.WAIT:
-                out.force.append(d.values["Force"])
-                out.echo.append(int(d.values["CmdEchoCounter"]))
-                out.mode.append(int(d.values["CmdMode"]))
-        return out
+    @property
+    def force(self) -> list[float]:
+        return [a[0] for _, a in sorted(self.answers.items())]
+
+
+class _Timeline(NamedTuple):
+    plant: list[can.Message]       # the plant's frames, in the order they came
+    handled_at: list[float]        # when the recorded controller handled each
+    counters: list[int | None]     # each intact SensorFrame's E2E counter (None: other frames)
+    recorded: Commands
+
+
+def _run_command(msg: can.Message, codec: Codec) -> tuple[float, int, int] | None:
+    """(force, echo, mode) of an intact ForceCommand, else None."""
+    if msg.arbitration_id != COMMAND_ID or msg.is_extended_id:
+        return None
+    d = codec.decode(msg.arbitration_id, bytes(msg.data))
+    if d.status is not DecodeStatus.OK:
+        return None
+    return d.values["Force"], int(d.values["CmdEchoCounter"]), int(d.values["CmdMode"])
+
+
+def timeline(frames: list[can.Message], codec: Codec) -> _Timeline:
+    """The log in the order of its stamps (a logger on several sockets writes each sender's
+    frames as it takes them), and each plant frame's handling by the recorded controller: a
+    SensorFrame's answer is the first command after it that echoes its counter; the frame was
+    handled when that answer came (a controller that fell behind handled its frames late, and
+    its timers ran meanwhile: the replay does the same then). A frame without an answer, and
+    every other plant frame, was handled when it came. A command that answers no waiting frame
+    came from the controller's timer. The answers to the plant's wait frames are not the run's
+    (and the recorded controller may have come up after the first of them)."""
+    ordered = sorted((_authentic(m) for m in frames), key=lambda m: m.timestamp)
+    # the last 15 frames: their counters are distinct, so an echo names one of them
+    plant, handled_at, counters = [], [], []
+    waiting: collections.deque = collections.deque(maxlen=e2e.COUNTER_MODULO)
+    recorded = Commands({})
+    for msg in ordered:
+        if msg.arbitration_id in PLANT_IDS and not msg.is_extended_id:
+            counters.append(_sensor_counter(msg, codec))
+            if counters[-1] is not None:
+                waiting.append((len(plant), counters[-1]))
+            plant.append(msg)
+            handled_at.append(msg.timestamp)
+            continue
+        command = _run_command(msg, codec)
+        if command is None:
+            continue
+        force, echo, mode = command
+        answered = next((i for i, (_, counter) in enumerate(waiting) if counter == echo), None)
+        if answered is None:
+            recorded.timer_sends += mode != Mode.WAIT
+            continue
+        for _ in range(answered):
+            waiting.popleft()
+        place, _ = waiting.popleft()
+        handled_at[place] = msg.timestamp
+        if mode != Mode.WAIT:
+            recorded.answers[place] = command
+    return _Timeline(plant, handled_at, counters, recorded)
+
+
+def _sensor_counter(msg: can.Message, codec: Codec) -> int | None:
+    if msg.arbitration_id != SENSOR_ID:
+        return None
+    d = codec.decode(msg.arbitration_id, bytes(msg.data))
+    return d.counter if d.status is DecodeStatus.OK else None
 
 
 class _Clock:
@@ -119,13 +178,12 @@ class _Clock:
 
 
 def replay(frames: list[can.Message], scenario, pace: str = "fast") -> dict:
-    """Feed the plant's frames to a controller node of `scenario`; compare its commands."""
+    """Feed the plant's frames to a controller node of `scenario`, each when the recorded
+    controller handled it; compare its answers with the recorded ones, frame by frame."""
     from suspension_hil.sim.linked import build_controller_node
     codec = Codec.from_file(SUSPENSION_DBC, observer=True)
-    recorded = Commands.of(frames, codec)
-    plant_frames = [_authentic(m) for m in frames
-                    if m.arbitration_id in PLANT_IDS and not m.is_extended_id]
-    if not plant_frames:
+    line = timeline(frames, codec)
+    if not line.plant:
         raise ConfigError("log", "", "holds no frame the plant sends (0x100, 0x200)")
     channel, clock = uuid.uuid4().hex, _Clock()
     # the frames keep their recorded stamps (the virtual bus stamps anew with the wall clock
@@ -134,37 +192,48 @@ def replay(frames: list[can.Message], scenario, pace: str = "fast") -> dict:
                    preserve_timestamps=True)
     node_bus = can.Bus(interface="virtual", channel=channel)
     listen = can.Bus(interface="virtual", channel=channel)
-    sent = []
+    replayed = Commands({})
     try:
         node = build_controller_node(scenario, node_bus, clock, frame_timestamps=True)
         node.mode = Mode.WAIT
         period = node.period
-        start_wall, start_t = time.perf_counter(), plant_frames[0].timestamp
+        start_wall, start_t = time.perf_counter(), line.handled_at[0]
         clock.t = start_t
-        for msg in plant_frames:
-            while clock.t + period < msg.timestamp:     # the node's own timers between frames
+        for place, (msg, at) in enumerate(zip(line.plant, line.handled_at)):
+            while clock.t + period < at:        # the node's own timers between frames
                 clock.t += period
                 node.service(0)
-            clock.t = msg.timestamp
+            replayed.timer_sends += _count_run(_drain(listen), codec)
+            clock.t = max(clock.t, at)
             if pace == "recorded":
-                ahead = (msg.timestamp - start_t) - (time.perf_counter() - start_wall)
+                ahead = (clock.t - start_t) - (time.perf_counter() - start_wall)
                 if ahead > 0:
                     time.sleep(ahead)
             feed.send(msg)
             while node.service(0):
                 pass
-            sent += _drain(listen)
+            for sent in _drain(listen):       # its answer echoes it; anything else: a timer
+                command = _run_command(sent, codec)
+                if command is None or command[2] == Mode.WAIT:
+                    continue
+                if command[1] == line.counters[place] and place not in replayed.answers:
+                    replayed.answers[place] = command
+                else:
+                    replayed.timer_sends += 1
             if node.stopped_by is not None:
                 break
-        sent += _drain(listen)
     finally:
         for bus in (feed, node_bus, listen):
             bus.shutdown()
-    replayed = Commands.of(sent, codec)
-    return compare(recorded, replayed) | {"law": scenario.controller.law,
-                                          "plant_frames": len(plant_frames),
-                                          "recorded_force": recorded.force,
-                                          "replayed_force": replayed.force}
+    return compare(line.recorded, replayed) | {"law": scenario.controller.law,
+                                               "plant_frames": len(line.plant),
+                                               "recorded_force": line.recorded.force,
+                                               "replayed_force": replayed.force}
+
+
+def _count_run(sent: list[can.Message], codec: Codec) -> int:
+    """The run commands (not WAIT) among frames the node sent."""
+    return sum(1 for m in sent if (c := _run_command(m, codec)) is not None and c[2] != Mode.WAIT)
 
 
 def _authentic(msg: can.Message) -> can.Message:
@@ -183,30 +252,40 @@ def _drain(bus) -> list[can.Message]:
 
 
 def compare(recorded: Commands, replayed: Commands) -> dict:
-    n = min(len(recorded.force), len(replayed.force))
-    a, b = np.array(recorded.force[:n]), np.array(replayed.force[:n])
+    """The answers frame by frame: identical where force, echo and mode are; the frames that
+    only one side answered; how far the forces differ. The timer sends are counted, not
+    compared: when a degraded controller's timer fired between two frames is the machine's
+    timing, which the log tells only to within the logger's own latency."""
+    both = sorted(recorded.answers.keys() & replayed.answers.keys())
+    a = np.array([recorded.answers[p][0] for p in both])
+    b = np.array([replayed.answers[p][0] for p in both])
     diff = np.abs(a - b)
-    same = (diff == 0) & (np.array(recorded.echo[:n]) == np.array(replayed.echo[:n])) \
-        & (np.array(recorded.mode[:n]) == np.array(replayed.mode[:n]))
-    first = int(np.argmin(same)) if n and not same.all() else None
-    return {"recorded": len(recorded.force), "replayed": len(replayed.force), "compared": n,
-            "shifted": _shift(recorded, replayed) if first is not None else 0,
-            "identical": int(same.sum()), "max_abs_diff_n": float(diff.max()) if n else None,
+    same = {p for p in both if recorded.answers[p] == replayed.answers[p]}
+    order = sorted(recorded.answers)
+    first = next((i for i, p in enumerate(order) if p not in same), None)
+    only_recorded = len(recorded.answers.keys() - replayed.answers.keys())
+    only_replayed = len(replayed.answers.keys() - recorded.answers.keys())
+    n = len(both)
+    return {"recorded": len(recorded.answers), "replayed": len(replayed.answers), "compared": n,
+            "only_recorded": only_recorded, "only_replayed": only_replayed,
+            "identical": len(same), "max_abs_diff_n": float(diff.max()) if n else None,
             "rms_diff_n": float(np.sqrt(np.mean(diff ** 2))) if n else None,
-            "first_difference": first,
-            "same": bool(n and same.all() and len(recorded.force) == len(replayed.force))}
+            "first_difference": first,          # of the recorded answers, in order
+            "timer_sends": {"recorded": recorded.timer_sends, "replayed": replayed.timer_sends},
+            "same": bool(n and len(same) == n and not only_recorded and not only_replayed)}
 
 
-def _shift(recorded: Commands, replayed: Commands) -> int:
-    """k where the replayed commands are the recorded ones from the (k+1)-th on (the replay
-    missed the first k), -k where it made k more first; 0 if neither (k = 1 or 2): a
-    difference of where the run's commands begin, not of what they are."""
-    def rows(c: Commands, skip: int) -> list[tuple[float, int, int]]:
-        return list(zip(c.force, c.echo, c.mode))[skip:]
-    for k in (1, 2):
-        for sign, (a, b) in ((k, (rows(recorded, k), rows(replayed, 0))),
-                             (-k, (rows(recorded, 0), rows(replayed, k)))):
-            n = min(len(a), len(b))
-            if n > 2 * k and a[:n] == b[:n]:
-                return sign
-    return 0
+def replay_line(law: str, summary: dict) -> str:
+    """hil replay's verdict in one line."""
+    only = [f"{summary[k]} answered only {side}" for k, side in
+            (("only_recorded", "in the recording"), ("only_replayed", "in the replay"))
+            if summary[k]]
+    timers = summary["timer_sends"]
+    return (f"{law}: {summary['identical']} of {summary['recorded']} recorded commands identical "
+            f"({summary['replayed']} replayed"
+            + "".join(f"; {o}" for o in only) + ")"
+            + (f"; max |dF| {summary['max_abs_diff_n']:.6g} N, rms {summary['rms_diff_n']:.6g} N"
+               if summary["compared"] else "; no frame answered by both")
+            + (f"; timer sends while degraded, not compared: {timers['recorded']} recorded, "
+               f"{timers['replayed']} replayed" if timers["recorded"] or timers["replayed"]
+               else ""))
