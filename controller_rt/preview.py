@@ -36,7 +36,7 @@ from controller_rt import design
 from controller_rt.laws import Fapismc, StateFeedback
 from controller_rt.tyre_guard import TyreGuard, TyreGuardConfig
 from suspension_hil import kernel
-from suspension_hil.designs import solve_discrete_are
+from suspension_hil.designs import cached, solve_discrete_are
 from suspension_hil.config import finite, require
 from suspension_hil.vehicle.model import DiscreteModel, QuarterCarParams
 
@@ -128,6 +128,7 @@ def riccati_residual(d: dict[str, Any]) -> float:
     return float(np.linalg.norm(res) / np.linalg.norm(P))
 
 
+@cached
 def preview_gains(model: DiscreteModel, params: QuarterCarParams,
                   weights: design.ComfortWeights, M: int) -> np.ndarray:
     """Kw (M,) without the augmented Riccati equation: with P, Kx the comfort LQR's and

@@ -21,6 +21,7 @@ import numpy as np
 
 from suspension_hil import kernel
 from suspension_hil.config import finite, within
+from suspension_hil.designs import cached
 from suspension_hil.vehicle.model import DiscreteModel, QuarterCarParams, tyre_load_ratio
 
 
@@ -55,6 +56,31 @@ class TyreGuardConfig:
         finite("rate_n_per_s", self.rate_n_per_s, positive=True)
 
 
+@cached
+def guard_rows(model: DiscreteModel, params: QuarterCarParams, m: int,
+               first: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The prediction's rows c, b, e: r(k+1+j) = c_j . x + b_j u + e_j . w[k+1 .. k+m] for
+    j = first..m, from r's one definition (vehicle.model.tyre_load_ratio) and the nominal
+    model. r A^t (and its products with B and E) once per power t; the sums over them in the
+    order they always had, so the rows are the same to the bit."""
+    row = tyre_load_ratio(params, np.eye(len(model.Bd)), 0.0)   # r's coefficients on x
+    on_road = float(tyre_load_ratio(params, np.zeros(len(model.Bd)), 1.0))   # ... and on w
+    powers = [np.eye(len(model.Bd))]
+    for _ in range(m):
+        powers.append(model.Ad @ powers[-1])
+    r_at = [row @ p for p in powers]                 # r A^t, t = 0..m
+    r_b = [r @ model.Bd for r in r_at]
+    r_e = [r @ model.Ed for r in r_at]
+    js = range(first, m + 1)
+    c = np.array([r_at[j] for j in js])
+    b = np.array([sum(r_b[j - 1 - i] for i in range(j)) for j in js])
+    e = np.zeros((len(b), m))
+    for n, j in enumerate(js):
+        e[n, :j] = [r_e[j - 1 - i] for i in range(j)]
+        e[n, j - 1] += on_road                       # the tyre's damper sees w itself
+    return c, b, e
+
+
 class TyreGuard:
     """The guard of one law: the prediction's rows, built once from the nominal model."""
 
@@ -63,20 +89,7 @@ class TyreGuard:
         dt = model.dt
         self.steps = m = max(1, round(cfg.lead_s / dt))
         first = min(m, max(1, round(cfg.from_s / dt)))
-        # r's coefficients on the state and on the road velocity, from its one definition
-        row = tyre_load_ratio(params, np.eye(len(model.Bd)), 0.0)
-        on_road = float(tyre_load_ratio(params, np.zeros(len(model.Bd)), 1.0))
-        powers = [np.eye(len(model.Bd))]
-        for _ in range(m):
-            powers.append(model.Ad @ powers[-1])
-        # r(k+1+j) for j = first..m: c_j . x + b_j u + e_j . w[k+1 .. k+m]
-        js = range(first, m + 1)
-        self.c = np.array([row @ powers[j] for j in js])
-        self.b = np.array([sum(row @ powers[j - 1 - i] @ model.Bd for i in range(j)) for j in js])
-        self.e = np.zeros((len(self.b), m))
-        for n, j in enumerate(js):
-            self.e[n, :j] = [row @ powers[j - 1 - i] @ model.Ed for i in range(j)]
-            self.e[n, j - 1] += on_road          # the tyre's damper sees w itself
+        self.c, self.b, self.e = guard_rows(model, params, m, first)
         if not (self.b > 0).all():
             raise ValueError("tyre guard: the actuator must load the tyre (b > 0)")
         self.limit = -cfg.unloading

@@ -67,6 +67,26 @@ def test_a_process_reads_each_design_once_and_keeps_a_bounded_number(cache, monk
 
 
 @pytest.mark.unit
+@pytest.mark.parametrize("law", ["lqr-preview", "fapismc-preview"])
+def test_a_preview_law_built_again_designs_nothing_and_is_the_same(cache, monkeypatch, law):
+    """Its preview gains and its tyre guard's rows are designs too (they were 7 of a preview
+    run's 10 ms of set-up): built again in a new process, nothing is designed, every number
+    of its rows the same."""
+    from controller_rt import preview, tyre_guard
+    from controller_rt.controller import build_controller
+    from suspension_hil.scenario import resolve
+    cfg = resolve({"plant": {"speed_kmh": 50.0, "preview": {"enabled": True}},
+                   "controller": {"law": law}}).controller
+    first = build_controller(cfg)
+    designs.forget()                           # as a new process would
+    for module, name in ((preview, "solve_discrete_are"), (tyre_guard, "tyre_load_ratio")):
+        monkeypatch.setattr(module, name, lambda *a, **k: pytest.fail(f"designed {name}"))
+    again = build_controller(cfg)
+    assert np.array_equal(first.preview_row, again.preview_row, equal_nan=True)
+    assert np.array_equal(first.param_row, again.param_row)
+
+
+@pytest.mark.unit
 def test_the_key_holds_every_input_exactly(cache):
     m = np.eye(3)
     _square(m)
