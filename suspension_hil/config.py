@@ -8,6 +8,7 @@ dataclass's `__post_init__` and use `require`, so their errors look the same.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import stat
@@ -93,6 +94,14 @@ def _coerce(tp: Any, value: Any, field: str) -> Any:
     return value
 
 
+@functools.lru_cache(maxsize=None)
+def _schema(cls: type) -> tuple[dict[str, Any], dict[str, dataclasses.Field]]:
+    """A dataclass's field types and init fields, once per class: get_type_hints compiles
+    every string annotation anew on each call (1.3 of a scenario's 1.8 ms to resolve, and
+    a campaign resolves a scenario per point)."""
+    return typing.get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls) if f.init}
+
+
 def build(cls: type, mapping: Mapping[str, Any] | None, where: str = "") -> Any:
     """Make the frozen dataclass `cls` from `mapping`; unknown keys are an error."""
     mapping = {} if mapping is None else mapping
@@ -100,8 +109,7 @@ def build(cls: type, mapping: Mapping[str, Any] | None, where: str = "") -> Any:
     if dataclasses.is_dataclass(mapping):
         return mapping
     require(isinstance(mapping, Mapping), where or cls.__name__, mapping, "must be a table")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    hints, fields = _schema(cls)
     for key in mapping:
         require(key in fields, f"{prefix}{key}", mapping[key],
                 f"unknown key (known: {', '.join(sorted(fields))})")
