@@ -159,7 +159,11 @@ _new_tuple = tuple.__new__
 class Plant:
     """Everything the plant node steps, with the road pre-sampled for `steps` cycles."""
 
-    def __init__(self, cfg: PlantConfig, seed: int, steps: int):
+    def __init__(self, cfg: PlantConfig, seed: int, steps: int, stepped: bool = True):
+        """`stepped=False`: its rows go to the batched kernel (sim.batch), which never calls
+        `cycle`, so the road and the readings stay arrays; `cycle` takes them from Python
+        lists (a float from a list is cheaper than from an array, every cycle), and a batch
+        of 250 vehicles made 2.5 M floats of them for nothing."""
         self.cfg = cfg
         self.dt = 1.0 / cfg.rate_hz
         road_seed, noise_seed = seeds(seed)
@@ -186,19 +190,20 @@ class Plant:
             self.speed_kmh = np.full(steps + 1, cfg.speed_kmh)
             self.road = road.heights(t)
         self.road_velocity = np.diff(self.road) / self.dt   # mean over each step (integrated)
-        self._w = self.road_velocity.tolist()
+        listed = (lambda a: a.tolist()) if stepped else (lambda a: a)
+        self._w = listed(self.road_velocity)
         self._last = len(self._w) - 1           # the last step's road is held beyond the run
         self.preview = None
         if cfg.preview.enabled:
-            self.preview = preview_heights(cfg.preview, road, road.speed_mps, self.dt, steps,
-                                           preview_seed(seed), self.distance_m).tolist()
+            self.preview = listed(preview_heights(cfg.preview, road, road.speed_mps, self.dt,
+                                                  steps, preview_seed(seed), self.distance_m))
         self.speed_readings = None             # VehicleSpeed's, at its cycles (NaN elsewhere)
         self.speed_period = 0
         if cfg.sends_speed:
             from plant_rt.speed import speed_readings
             self.speed_period = cfg.speed_sensor.period_cycles(cfg.rate_hz)
-            self.speed_readings = speed_readings(cfg.speed_sensor, self.speed_kmh, cfg.rate_hz,
-                                                 steps, speed_seed(seed)).tolist()
+            self.speed_readings = listed(speed_readings(cfg.speed_sensor, self.speed_kmh,
+                                                        cfg.rate_hz, steps, speed_seed(seed)))
         # One pair of rows that the actuator, the car and the sensors step together
         # (suspension_hil.kernel): a native car's whole cycle is one compiled call.
         self.param_row, self.state_row = kernel.plant_rows()

@@ -6,6 +6,7 @@ the spread over the payload where the campaign varies it)."""
 from __future__ import annotations
 
 import csv
+import functools
 import math
 from collections import defaultdict
 from pathlib import Path
@@ -47,8 +48,15 @@ def mean_ci(values) -> tuple[float, float]:
         return math.nan, math.nan
     if v.size == 1:
         return float(v[0]), math.nan
-    half = stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size)
+    half = _t975(v.size - 1) * v.std(ddof=1) / math.sqrt(v.size)
     return float(v.mean()), float(half)
+
+
+@functools.lru_cache(maxsize=None)
+def _t975(dof: int) -> float:
+    """Student's t 97.5 % quantile (scipy's ppf costs 0.2 ms a call; a summary asks for a
+    few degrees of freedom thousands of times)."""
+    return float(stats.t.ppf(0.975, dof))
 
 
 def summary_md(name: str, table: list[dict], axes: tuple[str, ...], counts: dict,
