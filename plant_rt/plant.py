@@ -190,7 +190,8 @@ class Plant:
             self.speed_kmh = np.full(steps + 1, cfg.speed_kmh)
             self.road = road.heights(t)
         self.road_velocity = np.diff(self.road) / self.dt   # mean over each step (integrated)
-        listed = (lambda a: a.tolist()) if stepped else (lambda a: a)
+        def listed(a: np.ndarray) -> Any:
+            return a.tolist() if stepped else a
         self._w = listed(self.road_velocity)
         self._last = len(self._w) - 1           # the last step's road is held beyond the run
         self.preview = None

@@ -95,7 +95,7 @@ def _coerce(tp: Any, value: Any, field: str) -> Any:
 
 
 @functools.lru_cache(maxsize=None)
-def _schema(cls: type) -> tuple[dict[str, Any], dict[str, dataclasses.Field]]:
+def _schema(cls: type) -> tuple[dict[str, Any], dict[str, dataclasses.Field[Any]]]:
     """A dataclass's field types and init fields, once per class: get_type_hints compiles
     every string annotation anew on each call (1.3 of a scenario's 1.8 ms to resolve, and
     a campaign resolves a scenario per point)."""
