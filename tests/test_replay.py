@@ -149,6 +149,25 @@ def test_a_preview_law_replays_exactly_from_the_plants_frames_preview_and_speed_
 
 
 @pytest.mark.unit
+def test_repeated_sensor_frames_have_no_answer_and_the_timer_sends_between_are_not_theirs():
+    """Duplicated frames and a frozen counter: the controller takes none of the repeats (it
+    went degraded on the frozen ones, its timer sending zero force with the last counter's
+    echo) and the replay pairs no timer send with a repeat; every answer is the recorded one."""
+    from suspension_hil.rig.replay import replay
+    s, log = _lockstep_log({"run": {"duration_s": 0.6, "seed": 3},
+                            "plant": {"road": "iso8608:C"},
+                            "controller": {"law": "fapismc-designed"},
+                            "faults": [{"kind": "duplicate", "ids": [0x100], "direction": "tx",
+                                        "start_s": 0.1, "stop_s": 0.2, "probability": 0.1},
+                                       {"kind": "freeze_counter", "ids": [0x100],
+                                        "direction": "tx", "start_s": 0.3, "stop_s": 0.32}]})
+    result = replay(log, s)
+    assert result["timer_sends"]["recorded"] >= 5, result["timer_sends"]
+    assert result["same"] and result["identical"] == result["recorded"] >= 560, \
+        {k: v for k, v in result.items() if not k.endswith("force")}
+
+
+@pytest.mark.unit
 def test_a_replay_that_pauses_judges_the_frames_by_their_recorded_times(monkeypatch):
     """The node under replay sees each frame's recorded stamp: a pause of the replaying
     process (a lazy import, the collector, a loaded machine) is no stall of the plant. The

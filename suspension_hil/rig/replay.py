@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import math
 import time
 import uuid
 from pathlib import Path
@@ -101,6 +102,9 @@ class Commands:
     many it sent on its own timer (zero force while degraded, no frame to answer)."""
     answers: dict[int, tuple[float, int, int]]
     timer_sends: int = 0
+    # a recording's plant frames before its last command: one after that has its answer,
+    # if any, beyond the log's end
+    until: int | None = None
 
     @property
     def force(self) -> list[float]:
@@ -138,17 +142,25 @@ def timeline(frames: list[can.Message], codec: Codec) -> _Timeline:
     plant, handled_at, counters = [], [], []
     waiting: collections.deque = collections.deque(maxlen=e2e.COUNTER_MODULO)
     recorded = Commands({})
+    previous = None
     for msg in ordered:
         if msg.arbitration_id in PLANT_IDS and not msg.is_extended_id:
-            counters.append(_sensor_counter(msg, codec))
-            if counters[-1] is not None:
-                waiting.append((len(plant), counters[-1]))
+            counter = _sensor_counter(msg, codec)
+            if counter is not None:
+                # the previous frame's counter again: a repeat (duplicated, frozen), which a
+                # monitor never takes as new, so it has no answer (a degraded controller's
+                # timer sends echo that counter meanwhile)
+                counter, previous = (None if counter == previous else counter), counter
+            counters.append(counter)
+            if counter is not None:
+                waiting.append((len(plant), counter))
             plant.append(msg)
             handled_at.append(msg.timestamp)
             continue
         command = _run_command(msg, codec)
         if command is None:
             continue
+        recorded.until = len(plant)
         force, echo, mode = command
         answered = next((i for i, (_, counter) in enumerate(waiting) if counter == echo), None)
         if answered is None:
@@ -264,7 +276,10 @@ def compare(recorded: Commands, replayed: Commands) -> dict:
     order = sorted(recorded.answers)
     first = next((i for i, p in enumerate(order) if p not in same), None)
     only_recorded = len(recorded.answers.keys() - replayed.answers.keys())
-    only_replayed = len(replayed.answers.keys() - recorded.answers.keys())
+    extra = replayed.answers.keys() - recorded.answers.keys()
+    end = math.inf if recorded.until is None else recorded.until
+    after_log = sum(1 for p in extra if p >= end)         # answers the log ended before
+    only_replayed = len(extra) - after_log
     n = len(both)
     return {"recorded": len(recorded.answers), "replayed": len(replayed.answers), "compared": n,
             "only_recorded": only_recorded, "only_replayed": only_replayed,
@@ -272,13 +287,15 @@ def compare(recorded: Commands, replayed: Commands) -> dict:
             "rms_diff_n": float(np.sqrt(np.mean(diff ** 2))) if n else None,
             "first_difference": first,          # of the recorded answers, in order
             "timer_sends": {"recorded": recorded.timer_sends, "replayed": replayed.timer_sends},
+            "after_log_end": after_log,
             "same": bool(n and len(same) == n and not only_recorded and not only_replayed)}
 
 
 def replay_line(law: str, summary: dict) -> str:
     """hil replay's verdict in one line."""
     only = [f"{summary[k]} answered only {side}" for k, side in
-            (("only_recorded", "in the recording"), ("only_replayed", "in the replay"))
+            (("only_recorded", "in the recording"), ("only_replayed", "in the replay"),
+             ("after_log_end", "in the replay, after the log's last command (not compared)"))
             if summary[k]]
     timers = summary["timer_sends"]
     return (f"{law}: {summary['identical']} of {summary['recorded']} recorded commands identical "
