@@ -55,6 +55,11 @@ def vm(tmp_path_factory):
                     "--road", "bump"], env=env, check=True, capture_output=True, timeout=600)
     subprocess.run([sys.executable, "-c", "import matplotlib.pyplot"], env=env, check=True,
                    timeout=600)
+    # the SecOC rig's key and stores, made here too (cryptography's import alone takes the
+    # emulated machine some 30 s; the key is a file the run reads, wherever it was made)
+    subprocess.run([str(hil), "secoc", "init", str(share / "key.hex"), "--store-dir",
+                    str(share / "stores")], env=env, check=True, capture_output=True,
+                   timeout=600)
     subprocess.run([sys.executable, "-m", "compileall", "-q", "suspension_hil", "plant_rt",
                     "controller_rt", "tests"], cwd=ROOT, check=True, capture_output=True,
                    timeout=600)
@@ -85,7 +90,6 @@ wait $ECU
 sleep 0.5; kill -INT $CD; wait $CD
 cd {share}
 phase secoc
-{hil} secoc init {share}/key.hex --store-dir {share}/stores > secoc.out 2>&1
 mkdir -p secoc; cd secoc
 candump -l vcan0 & CD=$!
 {hil} rig --scenario {share}/secoc.toml -i socketcan -c vcan0 --rate {RATE_HZ} \
