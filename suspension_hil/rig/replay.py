@@ -138,8 +138,8 @@ def timeline(frames: list[can.Message], codec: Codec) -> _Timeline:
     came from the controller's timer. The answers to the plant's wait frames are not the run's
     (and the recorded controller may have come up after the first of them)."""
     ordered = sorted((_authentic(m) for m in frames), key=lambda m: m.timestamp)
-    # the last 15 frames: their counters are distinct, so an echo names one of them
     plant, handled_at, counters = [], [], []
+    # the last 15 frames not yet answered: their counters are distinct, so an echo names one
     waiting: collections.deque = collections.deque(maxlen=e2e.COUNTER_MODULO)
     recorded = Commands({})
     previous = None
