@@ -120,6 +120,7 @@ def _scope_interface(channel: str, interface_name: str | None) -> str | None:
 
 _stamp = attrgetter("timestamp")
 
+
 class LeanUdpBus(can.BusABC):
     """python-can bus over interface-local IPv6 multicast, one group per sender."""
 

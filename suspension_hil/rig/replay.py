@@ -114,7 +114,8 @@ class Commands:
 class _Timeline(NamedTuple):
     plant: list[can.Message]       # the plant's frames, in the order they came
     handled_at: list[float]        # when the recorded controller handled each
-    counters: list[int | None]     # each intact SensorFrame's E2E counter (None: other frames)
+    counters: list[int | None]     # each SensorFrame's E2E counter (None: another frame, a
+                                   # broken or repeated one: no answer is its)
     recorded: Commands
 
 
@@ -139,7 +140,8 @@ def timeline(frames: list[can.Message], codec: Codec) -> _Timeline:
     (and the recorded controller may have come up after the first of them)."""
     ordered = sorted((_authentic(m) for m in frames), key=lambda m: m.timestamp)
     plant, handled_at, counters = [], [], []
-    # the last 15 frames not yet answered: their counters are distinct, so an echo names one
+    # the last 15 sensor frames not yet answered (their places): their counters are distinct,
+    # so an echo names one
     waiting: collections.deque = collections.deque(maxlen=e2e.COUNTER_MODULO)
     recorded = Commands({})
     previous = None
@@ -151,9 +153,9 @@ def timeline(frames: list[can.Message], codec: Codec) -> _Timeline:
                 # monitor never takes as new, so it has no answer (a degraded controller's
                 # timer sends echo that counter meanwhile)
                 counter, previous = (None if counter == previous else counter), counter
-            counters.append(counter)
             if counter is not None:
-                waiting.append((len(plant), counter))
+                waiting.append(len(plant))
+            counters.append(counter)
             plant.append(msg)
             handled_at.append(msg.timestamp)
             continue
@@ -161,14 +163,14 @@ def timeline(frames: list[can.Message], codec: Codec) -> _Timeline:
         if command is None:
             continue
         recorded.until = len(plant)
-        force, echo, mode = command
-        answered = next((i for i, (_, counter) in enumerate(waiting) if counter == echo), None)
+        _, echo, mode = command
+        answered = next((i for i, p in enumerate(waiting) if counters[p] == echo), None)
         if answered is None:
             recorded.timer_sends += mode != Mode.WAIT
             continue
         for _ in range(answered):
             waiting.popleft()
-        place, _ = waiting.popleft()
+        place = waiting.popleft()
         handled_at[place] = msg.timestamp
         if mode != Mode.WAIT:
             recorded.answers[place] = command
@@ -215,7 +217,7 @@ def replay(frames: list[can.Message], scenario, pace: str = "fast") -> dict:
             while clock.t + period < at:        # the node's own timers between frames
                 clock.t += period
                 node.service(0)
-            replayed.timer_sends += _count_run(_drain(listen), codec)
+            replayed.timer_sends += len(_run_commands(_drain(listen), codec))
             clock.t = max(clock.t, at)
             if pace == "recorded":
                 ahead = (clock.t - start_t) - (time.perf_counter() - start_wall)
@@ -224,13 +226,10 @@ def replay(frames: list[can.Message], scenario, pace: str = "fast") -> dict:
             feed.send(msg)
             while node.service(0):
                 pass
-            for sent in _drain(listen):       # its answer echoes it; anything else: a timer
-                command = _run_command(sent, codec)
-                if command is None or command[2] == Mode.WAIT:
-                    continue
+            for command in _run_commands(_drain(listen), codec):   # its answer echoes it;
                 if command[1] == line.counters[place] and place not in replayed.answers:
                     replayed.answers[place] = command
-                else:
+                else:                                               # else: its timer
                     replayed.timer_sends += 1
             if node.stopped_by is not None:
                 break
@@ -243,9 +242,9 @@ def replay(frames: list[can.Message], scenario, pace: str = "fast") -> dict:
                                                "replayed_force": replayed.force}
 
 
-def _count_run(sent: list[can.Message], codec: Codec) -> int:
-    """The run commands (not WAIT) among frames the node sent."""
-    return sum(1 for m in sent if (c := _run_command(m, codec)) is not None and c[2] != Mode.WAIT)
+def _run_commands(sent: list[can.Message], codec: Codec) -> list[tuple[float, int, int]]:
+    """The run commands (not WAIT) among frames the node sent, as _run_command gives them."""
+    return [c for m in sent if (c := _run_command(m, codec)) is not None and c[2] != Mode.WAIT]
 
 
 def _authentic(msg: can.Message) -> can.Message:
