@@ -225,7 +225,7 @@ class PreviewBuffer:
     def _velocities_all(self) -> np.ndarray:
         """w[k..k+M(v)] (a single 0 without a horizon)."""
         n = kernel.preview_velocities(self.row)
-        w = int(self.row[kernel.Q_W])
+        w = int(self.row[kernel.Q_W_AT])
         return self.row[w:w + n].copy()
 
     def velocities(self) -> np.ndarray:
@@ -253,7 +253,7 @@ class _Preview:
     def _init_preview(self, cfg: PreviewLawConfig, dt: float, Kw: np.ndarray,
                       guard: TyreGuard | None) -> None:
         fixed = cfg.speed_kmh if cfg.speed_source == "scenario" else None
-        rows, steps = (0, 0) if guard is None else guard.e.shape
+        rows, steps = (0, 0) if guard is None else (len(guard.b), guard.steps)
         self.buffer = PreviewBuffer(cfg, dt, fixed, rows, steps)
         self.Kw = np.asarray(Kw, float)
         require(len(self.Kw) == self.buffer.M, "preview gains", len(self.Kw),

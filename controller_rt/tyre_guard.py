@@ -58,11 +58,12 @@ class TyreGuardConfig:
 
 @cached
 def guard_rows(model: DiscreteModel, params: QuarterCarParams, m: int,
-               first: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The prediction's rows c, b, e: r(k+1+j) = c_j . x + b_j u + e_j . w[k+1 .. k+m] for
-    j = first..m, from r's one definition (vehicle.model.tyre_load_ratio) and the nominal
-    model. r A^t (and its products with B and E) once per power t; the sums over them in the
-    order they always had, so the rows are the same to the bit."""
+               first: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The prediction r(k+1+j) = c_j . x + b_j u + sum_i e_ji w[k+1+i] for j = first..m, from
+    r's one definition (vehicle.model.tyre_load_ratio) and the nominal model: the rows c and
+    b, and e's own numbers, r_e[t] = r A^t Ed (e_ji = r_e[j-1-i] for i < j, a convolution)
+    and the tyre damper's term `on_road` on w itself (added to e_j,j-1). r A^t (and its
+    products with B and E) once per power t; b's sums in the order they always had."""
     row = tyre_load_ratio(params, np.eye(len(model.Bd)), 0.0)   # r's coefficients on x
     on_road = float(tyre_load_ratio(params, np.zeros(len(model.Bd)), 1.0))   # ... and on w
     powers = [np.eye(len(model.Bd))]
@@ -70,15 +71,11 @@ def guard_rows(model: DiscreteModel, params: QuarterCarParams, m: int,
         powers.append(model.Ad @ powers[-1])
     r_at = [row @ p for p in powers]                 # r A^t, t = 0..m
     r_b = [r @ model.Bd for r in r_at]
-    r_e = [r @ model.Ed for r in r_at]
     js = range(first, m + 1)
     c = np.array([r_at[j] for j in js])
     b = np.array([sum(r_b[j - 1 - i] for i in range(j)) for j in js])
-    e = np.zeros((len(b), m))
-    for n, j in enumerate(js):
-        e[n, :j] = [r_e[j - 1 - i] for i in range(j)]
-        e[n, j - 1] += on_road                       # the tyre's damper sees w itself
-    return c, b, e
+    r_e = np.array([r @ model.Ed for r in r_at[:m]])
+    return c, b, r_e, on_road
 
 
 class TyreGuard:
@@ -89,22 +86,42 @@ class TyreGuard:
         dt = model.dt
         self.steps = m = max(1, round(cfg.lead_s / dt))
         first = min(m, max(1, round(cfg.from_s / dt)))
-        self.c, self.b, self.e = guard_rows(model, params, m, first)
+        self.c, self.b, self.r_e, on_road = guard_rows(model, params, m, first)
+        self.on_road = float(on_road)
         if not (self.b > 0).all():
             raise ValueError("tyre guard: the actuator must load the tyre (b > 0)")
         self.limit = -cfg.unloading
         self.max_step = cfg.rate_n_per_s * dt
-        self.row = kernel.preview_row(0, 0, *self.e.shape)
+        self.row = kernel.preview_row(0, 0, len(self.b), m)
         self._write(self.row)
 
     def _write(self, q: np.ndarray) -> None:
         """Its fields of a preview row (suspension_hil.kernel), the law's or its own."""
         q[kernel.Q_GUARD], q[kernel.Q_G_LIMIT] = 1.0, self.limit
         q[kernel.Q_G_GAIN], q[kernel.Q_G_MAX_STEP] = self.cfg.gain, self.max_step
-        # e step-major: the kernel sums every row at once, one step after the other
-        for at, a in ((kernel.Q_GC, self.c), (kernel.Q_GB, self.b), (kernel.Q_GE, self.e.T)):
+        q[kernel.Q_G_ON_ROAD] = self.on_road
+        # divided by b once here: the kernel's cycle multiplies
+        # e without the damper's term, step-major: the kernel sums every row at once
+        conv = self._convolution()
+        for at, a in ((kernel.Q_GC, self.c / self.b[:, None]), (kernel.Q_GB, 1.0 / self.b),
+                      (kernel.Q_GR, self.r_e), (kernel.Q_GE, conv.T)):
             start = int(q[at])
             q[start:start + a.size] = a.ravel()
+
+    def _convolution(self) -> np.ndarray:
+        """e without the tyre damper's term: e_ji = r_e[j-1-i] for i < j (rows x steps)."""
+        first = self.steps - len(self.b) + 1
+        e = np.zeros((len(self.b), self.steps))
+        for n, j in enumerate(range(first, self.steps + 1)):
+            e[n, :j] = self.r_e[j - 1::-1]
+        return e
+
+    @property
+    def e(self) -> np.ndarray:
+        """The rows' matrix on w[k+1 .. k+steps], for reading the prediction."""
+        e, rows = self._convolution(), np.arange(len(self.b))
+        e[rows, rows + self.steps - len(self.b)] += self.on_road
+        return e
 
     def share(self, q: np.ndarray) -> None:
         """Move into the preview law's row (its counters with it)."""
@@ -129,7 +146,7 @@ class TyreGuard:
         at no more than `rate_n_per_s` from the last cycle's (kernel.guard_correction)."""
         w = np.ascontiguousarray(w, dtype=float)
         return float(kernel.guard_correction(self.row, float(x[0]), float(x[1]), float(x[2]),
-                                             float(x[3]), float(u), w, len(w)))
+                                             float(x[3]), float(u), w, len(w), False, 0.0))
 
     def release(self) -> float:
         """The correction ramping out, for a cycle without a preview to predict with."""

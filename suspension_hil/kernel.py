@@ -715,27 +715,36 @@ def controller_cycle(p: np.ndarray, s: np.ndarray, y0: float, y1: float, y2: flo
 
 # --- the road preview (controller_rt.preview, controller_rt.tyre_guard) ----------------------
 # A preview law's numbers are one float64 row of their own, its length set by the buffer and
-# the guard: the header below, then the buffer's two rings (heights, and where on the road
-# each is), the preview gains Kw, a scratch row for the velocities, and the guard's rows.
+# the guard: the header below, then the buffer's three rings (heights, where on the road each
+# is, each segment's slope), the preview gains Kw, the rings of the heights the wheel meets and
+# of their velocities, and the guard's rows. A ring of twice its length (each value written
+# twice) is read as one contiguous slice from any start.
 Q_DT, Q_S, Q_M, Q_LOOK, Q_SIZE, Q_SPAN, Q_FIXED, Q_TIMEOUT = 0, 1, 2, 3, 4, 5, 6, 7
 Q_X, Q_SPEED, Q_SPEED_AGE, Q_STARTED, Q_AGE, Q_POS, Q_LAST, Q_LAST_REAL_AT, Q_LOSSES = range(8, 17)
 Q_GUARD, Q_G_LIMIT, Q_G_GAIN, Q_G_MAX_STEP, Q_G_STEPS, Q_G_ROWS, Q_G_FORCE, Q_G_ACTIVE = \
     range(17, 25)
-Q_H, Q_P, Q_KW, Q_W, Q_GC, Q_GB, Q_GE, Q_SL, Q_MET, Q_GS = range(25, 35)  # array starts
-PREVIEW_HEADER = 35
+# the velocities' rings: whether they hold the road at Q_MET_X (at Q_MET_STEP apart, Q_MET_N
+# heights), the x before it when they were shifted there (Q_SHIFTED), their common start
+# counter, and where the current velocities begin; the x of the guard's kept sums; the speed
+# the horizon was last worked out for, and that horizon
+Q_MET_OK, Q_MET_X, Q_MET_PREV, Q_MET_STEP, Q_MET_N, Q_RING, Q_W_AT, Q_SHIFTED, Q_G_X, \
+    Q_G_ON_ROAD, Q_M_SPEED, Q_M_NOW = range(25, 37)
+Q_H, Q_P, Q_KW, Q_W, Q_GC, Q_GB, Q_GR, Q_GE, Q_SL, Q_MET, Q_GY = range(37, 48)  # array starts
+PREVIEW_HEADER = 48
 
 
 def preview_row(size: int, M: int, rows: int, steps: int, s: int = 0) -> np.ndarray:
-    """A zero preview row for rings of `size`, `M` gains, centred differences over 2s + 1
-    steps and a guard of `rows` x `steps`. The third ring, each segment's slope, is written as
-    the samples come, so the interpolation divides nothing; the scratch for the M + 2 + 2s
-    heights the wheel meets and the guard's row sums is the row's, so a cycle allocates
-    nothing."""
-    starts = np.cumsum([PREVIEW_HEADER, 2 * size, 2 * size, M, M + 1, 4 * rows, rows,
-                        rows * steps, 2 * size, M + 2 + 2 * s])
+    """A zero preview row for rings of `size` samples, `M` gains, centred differences over
+    2s + 1 steps and a guard of `rows` predictions `steps` ahead. The slopes are written as
+    the samples come, so the interpolation divides nothing; the heights the wheel meets and
+    their velocities are rings of their own, so that at a steady speed a cycle shifts them and
+    computes two of each; a cycle allocates nothing."""
+    starts = np.cumsum([PREVIEW_HEADER, 2 * size, 2 * size, M, 2 * (M + 1), 4 * rows, rows,
+                        steps, rows * steps, 2 * size, 2 * (M + 2 + 2 * s)])
     q = np.zeros(int(starts[-1]) + rows)
-    q[Q_H:Q_GS + 1] = starts
+    q[Q_H:Q_GY + 1] = starts
     q[Q_SIZE], q[Q_M], q[Q_G_ROWS], q[Q_G_STEPS] = size, M, rows, steps
+    q[Q_W_AT], q[Q_M_SPEED] = starts[Q_W - Q_H], math.nan
     return q
 
 
@@ -748,6 +757,7 @@ def speed_valid(q: np.ndarray) -> bool:
 def preview_reset(q: np.ndarray) -> None:
     q[Q_STARTED], q[Q_AGE], q[Q_POS], q[Q_LAST], q[Q_LAST_REAL_AT] = 0.0, math.inf, 0.0, 0.0, \
         -math.inf
+    q[Q_MET_OK] = 0.0
 
 
 @compiled
@@ -777,7 +787,7 @@ def preview_push(q: np.ndarray, height: float, speed_kmh: float) -> None:
     size = int(q[Q_SIZE])
     h, at, sl = int(q[Q_H]), int(q[Q_P]), int(q[Q_SL])
     if q[Q_STARTED] == 0.0:                    # the road so far: flat at the first height
-        q[Q_STARTED] = 1.0
+        q[Q_STARTED], q[Q_MET_OK] = 1.0, 0.0
         for i in range(size):
             where = q[Q_X] + q[Q_LOOK] - (size - 1 - i) * v_dt
             q[at + i] = q[at + size + i] = where
@@ -799,12 +809,16 @@ def preview_push(q: np.ndarray, height: float, speed_kmh: float) -> None:
 
 @compiled
 def preview_horizon(q: np.ndarray) -> int:
-    """M(v) at the buffer's speed, at most the design's M (PreviewLawConfig.horizon_at)."""
+    """M(v) at the buffer's speed, at most the design's M (PreviewLawConfig.horizon_at);
+    kept with the speed it is for (two divisions and a floor, asked for thrice a cycle)."""
     speed = q[Q_SPEED]
+    if speed == q[Q_M_SPEED]:
+        return int(q[Q_M_NOW])
     if speed <= 0.0:
         return 0
     ahead = math.floor(q[Q_LOOK] / (speed * 3.6 / 3.6) / q[Q_DT] + 1e-9)
-    return min(int(q[Q_M]), int(ahead) - 1 - int(q[Q_S]))
+    q[Q_M_SPEED], q[Q_M_NOW] = speed, min(int(q[Q_M]), int(ahead) - 1 - int(q[Q_S]))
+    return int(q[Q_M_NOW])
 
 
 @compiled
@@ -817,20 +831,50 @@ def preview_valid(q: np.ndarray) -> bool:
 
 
 @compiled
+def _ring_put(q: np.ndarray, base: int, length: int, start: int, i: int, value: float) -> None:
+    """Element i of a doubled ring's window that begins at `start`, in both its places."""
+    t = (start + i) % length
+    q[base + t] = q[base + t + length] = value
+
+
+@compiled
 def preview_velocities(q: np.ndarray) -> int:
-    """w[k..k+M(v)] into the row's scratch (centred differences over 2s + 1 steps of the
-    heights the wheel meets at its coming steps); gives how many (1, a zero, without them)."""
-    M, w = preview_horizon(q), int(q[Q_W])
+    """w[k..k+M(v)] from q[Q_W_AT] on (centred differences over 2s + 1 steps of the heights
+    the wheel meets at its coming steps); gives how many (1, a zero, without them).
+
+    At the speed of the last cycle, one step on, the heights the wheel meets are the last
+    cycle's moved by one (both rings shift), and only the farthest two can have changed: the
+    newest sample's segment. Otherwise (a new speed or horizon, a restart) every height is
+    interpolated again, and called twice at one x it gives what it gave."""
+    M = preview_horizon(q)
     if q[Q_STARTED] == 0.0 or M < 1:
-        q[w] = 0.0
+        q[Q_W_AT] = q[Q_W]
+        q[int(q[Q_W])], q[Q_MET_OK], q[Q_SHIFTED] = 0.0, 0.0, 0.0
         return 1
     s, size, pos = int(q[Q_S]), int(q[Q_SIZE]), int(q[Q_POS])
     h, at, sl = int(q[Q_H]) + pos, int(q[Q_P]) + pos, int(q[Q_SL]) + pos
     step, x, span = q[Q_SPEED] * q[Q_DT], q[Q_X], q[Q_SPAN]
     positions, heights, slopes = q[at:at + size], q[h:h + size], q[sl:sl + size]
-    first, last = positions[0], positions[size - 1]
     n = M + 2 + 2 * s
-    met = q[int(q[Q_MET]):int(q[Q_MET]) + n]       # the heights the wheel meets
+    m_len, w_len = int(q[Q_M]) + 2 + 2 * s, int(q[Q_M]) + 1
+    met_base, w_base = int(q[Q_MET]), int(q[Q_W])
+    if q[Q_MET_OK] > 0.0 and q[Q_MET_STEP] == step and q[Q_MET_N] == n:
+        if q[Q_MET_X] == x:
+            return M + 1
+        if q[Q_MET_X] + step == x:             # one step on: shift, and the far end anew
+            ring = int(q[Q_RING]) + 1
+            r_m, r_w = ring % m_len, ring % w_len
+            for m in range(n - 2, n):
+                _ring_put(q, met_base, m_len, r_m, m,
+                          _met_at(positions, heights, slopes, x + step * (m - s)))
+            met = q[met_base + r_m:met_base + r_m + n]
+            for i in range(M - 1, M + 1):
+                _ring_put(q, w_base, w_len, r_w, i, (met[i + 2 * s + 1] - met[i]) / span)
+            q[Q_RING], q[Q_W_AT] = ring, w_base + r_w
+            q[Q_MET_PREV], q[Q_MET_X], q[Q_SHIFTED] = q[Q_MET_X], x, 1.0
+            return M + 1
+    met = q[met_base:met_base + n]             # all anew, the rings from their start
+    first, last = positions[0], positions[size - 1]
     j = _segment(positions, x - step * s)
     for m in range(n):
         where = x + step * (m - s)
@@ -844,9 +888,36 @@ def preview_velocities(q: np.ndarray) -> int:
             met[m] = slopes[j] * (where - positions[j]) + heights[j]
             if met[m] != met[m]:
                 met[m] = _from_the_right(positions, heights, slopes, j, where)
+    q[met_base + m_len:met_base + m_len + n] = met
     for i in range(M + 1):                     # their centred differences
-        q[w + i] = (met[i + 2 * s + 1] - met[i]) / span
+        q[w_base + i] = q[w_base + w_len + i] = (met[i + 2 * s + 1] - met[i]) / span
+    q[Q_RING], q[Q_W_AT] = 0.0, w_base
+    q[Q_MET_OK], q[Q_MET_X], q[Q_MET_STEP], q[Q_MET_N], q[Q_SHIFTED] = 1.0, x, step, n, 0.0
     return M + 1
+
+
+@compiled
+def _met_at(positions: np.ndarray, heights: np.ndarray, slopes: np.ndarray,
+            where: float) -> float:
+    """np.interp(where, positions, heights) on the ring's slice."""
+    size = len(positions)
+    if not where > positions[0]:
+        return float(heights[0])
+    if not where < positions[size - 1]:
+        return float(heights[size - 1])
+    j = _segment(positions, where)
+    value = slopes[j] * (where - positions[j]) + heights[j]
+    return value if value == value else _from_the_right(positions, heights, slopes, j, where)
+
+
+@compiled
+def _from_the_right(positions: np.ndarray, heights: np.ndarray, slopes: np.ndarray, j: int,
+                    where: float) -> float:
+    """np.interp's value where the slope is not finite: from the segment's right end."""
+    value = slopes[j] * (where - positions[j + 1]) + heights[j + 1]
+    if value != value and heights[j] == heights[j + 1]:
+        value = heights[j]
+    return float(value)
 
 
 @compiled
@@ -863,33 +934,46 @@ def _segment(positions: np.ndarray, where: float) -> int:
 
 
 @compiled
-def _from_the_right(positions: np.ndarray, heights: np.ndarray, slopes: np.ndarray, j: int,
-                    where: float) -> float:
-    """np.interp's value where the slope is not finite: from the segment's right end."""
-    value = slopes[j] * (where - positions[j + 1]) + heights[j + 1]
-    if value != value and heights[j] == heights[j + 1]:
-        value = heights[j]
-    return float(value)
-
-
-@compiled
 def guard_correction(q: np.ndarray, x0: float, x1: float, x2: float, x3: float, u: float,
-                     w: np.ndarray, n_w: int) -> float:
+                     w: np.ndarray, n_w: int, shifted: bool, w_before: float) -> float:
     """The tyre guard's force to add to `u` for the estimate x and the previewed velocities
-    w[:n_w] (controller_rt.tyre_guard.TyreGuard.correction), ramped from its last one."""
+    w[:n_w] (controller_rt.tyre_guard.TyreGuard.correction), ramped from its last one.
+
+    Row j's road part is the convolution sum_i r_e[j-1-i] w[i] (plus the tyre damper's own
+    term): `shifted` (w is the last call's w moved on by one, w_before its first) gives each
+    row's from the next row's of the last call less r_e[j] w_before, and only the farthest
+    row is summed anew."""
     rows, steps = int(q[Q_G_ROWS]), int(q[Q_G_STEPS])
-    gc, gb, ge = int(q[Q_GC]), int(q[Q_GB]), int(q[Q_GE])
-    n = min(n_w, steps)
-    ew = q[int(q[Q_GS]):int(q[Q_GS]) + rows]    # each row's sum in order, side by side
-    ew[:] = 0.0
-    for i in range(n):              # (e is stored step-major: one step's rows contiguous)
-        wi, e = w[i], q[ge + rows * i:ge + rows * (i + 1)]
-        for j in range(rows):
-            ew[j] += e[j] * wi
-    need = -math.inf
-    for j in range(rows):
-        r = _dot4(q, gc + 4 * j, x0, x1, x2, x3) + q[gb + j] * u + ew[j]
-        need = max(need, (q[Q_G_LIMIT] - r) / q[gb + j])
+    gc, gb, gr, ge = int(q[Q_GC]), int(q[Q_GB]), int(q[Q_GR]), int(q[Q_GE])
+    first, n = steps - rows + 1, min(n_w, steps)
+    conv = q[int(q[Q_GY]):int(q[Q_GY]) + rows]  # each row's convolution, kept
+    if shifted and n == steps:
+        for r in range(rows - 1):
+            conv[r] = conv[r + 1] - q[gr + first + r] * w_before
+        s0 = s1 = s2 = s3 = 0.0
+        quads = steps - steps % 4
+        for i in range(0, quads, 4):
+            s0 += q[gr + steps - 1 - i] * w[i]
+            s1 += q[gr + steps - 2 - i] * w[i + 1]
+            s2 += q[gr + steps - 3 - i] * w[i + 2]
+            s3 += q[gr + steps - 4 - i] * w[i + 3]
+        for i in range(quads, steps):
+            s0 += q[gr + steps - 1 - i] * w[i]
+        conv[rows - 1] = (s0 + s1) + (s2 + s3)
+    else:
+        conv[:] = 0.0
+        for i in range(n):      # every row's sum side by side, by e stored step-major
+            wi, e = w[i], q[ge + rows * i:ge + rows * (i + 1)]
+            for r in range(rows):
+                conv[r] += e[r] * wi
+    # (limit - c.x - b u - road) / b, with c / b and 1 / b kept: no division a cycle
+    most = -math.inf
+    for r in range(rows):
+        j = first + r
+        road = conv[r] + q[Q_G_ON_ROAD] * w[j - 1] if j <= n else conv[r]
+        most = max(most, (q[Q_G_LIMIT] - road) * q[gb + r] - _dot4(q, gc + 4 * r, x0, x1, x2,
+                                                                     x3))
+    need = most - u
     if need > 0.0:
         q[Q_G_ACTIVE] += 1.0
     return guard_ramp(q, q[Q_G_GAIN] * need if need > 0.0 else 0.0)
@@ -905,9 +989,9 @@ def guard_ramp(q: np.ndarray, target: float) -> float:
 
 @compiled
 def weighted_velocity(q: np.ndarray, weights: np.ndarray, n_w: int) -> float:
-    """weights . w[k+1..k+M(v)] of the n_w velocities in the scratch row, in four interleaved
+    """weights . w[k+1..k+M(v)] of the n_w velocities from q[Q_W_AT] on, in four interleaved
     partial sums (one running sum waits on each addition: four times slower)."""
-    w, n = int(q[Q_W]) + 1, min(n_w - 1, len(weights))
+    w, n = int(q[Q_W_AT]) + 1, min(n_w - 1, len(weights))
     s0 = s1 = s2 = s3 = 0.0
     quads = n - n % 4
     for j in range(0, quads, 4):
@@ -924,17 +1008,23 @@ def weighted_velocity(q: np.ndarray, weights: np.ndarray, n_w: int) -> float:
 def feed_forward(q: np.ndarray, n_w: int, x0: float, x1: float, x2: float, x3: float,
                  u: float) -> tuple[bool, float]:
     """-Kw . w over the horizon at this speed plus the guard's correction of u + that, given
-    the velocities w[k..] (n_w of them, in the scratch row); (False, 0) while the preview is
-    not valid and the guard's last correction has ramped out (controller_rt.preview)."""
+    the velocities w[k..] (n_w of them, from q[Q_W_AT]); (False, 0) while the preview is not
+    valid and the guard's last correction has ramped out (controller_rt.preview)."""
     guarded = q[Q_GUARD] > 0.0
     if not preview_valid(q):
         if not guarded or q[Q_G_FORCE] == 0.0:
             return False, 0.0
         return True, guard_ramp(q, 0.0)
-    kw, w = int(q[Q_KW]), int(q[Q_W])
+    kw, w = int(q[Q_KW]), int(q[Q_W_AT])
     ff = -weighted_velocity(q, q[kw:kw + int(q[Q_M])], n_w)
     if guarded:
-        ff += guard_correction(q, x0, x1, x2, x3, u + ff, q[w + 1:w + n_w], n_w - 1)
+        # the guard's sums of the last cycle move on with the velocities, where they reach
+        # no further than the two the shift computed anew
+        shifted = q[Q_SHIFTED] > 0.0 and q[Q_G_X] == q[Q_MET_PREV] and \
+            n_w - 1 >= q[Q_G_STEPS] + 2
+        ff += guard_correction(q, x0, x1, x2, x3, u + ff, q[w + 1:w + n_w], n_w - 1, shifted,
+                               q[w])
+        q[Q_G_X] = q[Q_MET_X]
     return True, ff
 
 
@@ -955,7 +1045,7 @@ def preview_controller_core(p: np.ndarray, st: tuple[float, ...], q: np.ndarray,
     preview_push(q, height, speed_kmh)
     n_w = preview_velocities(q)
     valid = preview_valid(q)
-    h, airborne = kf_next(p, x[0], x[1], x[2], x[3], force, q[int(q[Q_W])] if valid else 0.0,
+    h, airborne = kf_next(p, x[0], x[1], x[2], x[3], force, q[int(q[Q_W_AT])] if valid else 0.0,
                           valid)
     integral, k_hat, sigma, a1x = st[INTEGRAL], st[K_HAT], st[SIGMA], st[A1X]
     if p[C_LAW] == FAPISMC:

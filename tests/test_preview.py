@@ -141,6 +141,45 @@ def test_the_velocities_are_np_interp_of_the_buffers_samples_bit_for_bit():
         assert buf.velocity_now() == expected[0]
 
 
+def test_at_a_steady_speed_the_velocities_shift_and_equal_np_interp_to_rounding():
+    """Between speed readings the buffer shifts the heights the wheel meets by one and
+    interpolates only the farthest two; that equals np.interp over the stored samples (and the
+    buffer computing every height anew) to rounding, through dropouts and the ring's wrap, and
+    a second call at one x gives the same velocities."""
+    from suspension_hil import kernel
+    cfg, dt = PreviewLawConfig(), 1e-3
+    buf = PreviewBuffer(cfg, dt)
+    rng = np.random.default_rng(12)
+    road = parse_road("iso8608:C", 50.0, 6)
+    h = road.heights(np.arange(6000) * dt)
+    h[rng.random(6000) < 0.1] = np.nan                      # dropouts: held samples
+    q, s = buf.row, cfg.smoothing_samples
+    shifted = checked = 0
+    for k in range(6000):
+        buf.push(h[k], 50.0 + rng.normal(0, 0.1) if k % 10 == 0 else np.nan)
+        got = buf.velocities()
+        shifted += bool(q[kernel.Q_SHIFTED])
+        if k % 7 or not buf.valid:
+            continue
+        checked += 1
+        np.testing.assert_array_equal(buf.velocities(), got)          # the same x: the same
+        size, pos = buf.size, int(q[kernel.Q_POS])
+        positions = q[int(q[kernel.Q_P]) + pos:][:size]
+        heights = q[int(q[kernel.Q_H]) + pos:][:size]
+        M, step = buf.horizon_now, buf.speed * dt
+        where = buf.x + step * (np.arange(M + 2 + 2 * s) - s)
+        met = np.interp(where, positions, heights)
+        expected = (met[2 * s + 1:2 * s + 2 + M] - met[:M + 1]) / ((2 * s + 1) * dt)
+        np.testing.assert_allclose(got, expected[1:], rtol=0, atol=1e-12 * np.abs(expected).max())
+        anew = q.copy()
+        anew[kernel.Q_MET_OK] = 0.0
+        n = kernel.preview_velocities(anew)
+        w = int(anew[kernel.Q_W_AT])
+        np.testing.assert_allclose(got, anew[w + 1:w + n], rtol=0,
+                                   atol=1e-12 * np.abs(expected).max())
+    assert shifted > 0.85 * 6000 and checked > 700        # a reading every 10 cycles
+
+
 def test_the_road_ahead_is_placed_by_the_distance_the_measured_speed_tells():
     """On a ramp 30 -> 100 km/h in 12 s (1.6 m/s^2) the feed-forward the buffer gives is the
     one of the velocities the wheel meets where it will be, to a few per cent (4.2 %: what is

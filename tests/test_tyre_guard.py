@@ -100,3 +100,33 @@ def test_where_the_law_alone_lifts_the_wheel_the_guard_keeps_it_down_at_little_c
     assert alone["tyre_liftoff_events"] >= 1 and alone["tyre_unloading_max"] == 1.0
     assert guarded["tyre_liftoff_events"] == 0 and guarded["tyre_unloading_max"] < 0.97
     assert guarded["body_acc_wk_rms"] == pytest.approx(alone["body_acc_wk_rms"], rel=0.02)
+
+
+def test_the_kept_row_sums_move_on_with_the_road_and_equal_the_sums_made_anew():
+    """Between speed readings the guard takes each row's road sum from the next row's of the
+    last cycle (kernel.guard_correction) and sums only the farthest anew: its correction equals
+    the one from every sum made anew, to rounding, cycle after cycle on a real preview."""
+    from controller_rt.controller import build_controller
+    from plant_rt.plant import Plant
+    from suspension_hil import kernel
+    s = resolve({"run": {"duration_s": 3.0, "seed": 2},
+                 "plant": {"road": "iso8608:C", "speed_kmh": 50.0, "preview": {"enabled": True}},
+                 "controller": {"law": "lqr-preview",
+                                "preview": {"guard": {"unloading": 0.1}}}})
+    plant = Plant(s.plant, s.run.seed, s.steps)
+    q = build_controller(s.controller).preview_row
+    q[kernel.Q_G_MAX_STEP] = 1e12                  # no ramp: each correction is its own
+    x, u = (0.0, 0.0, 0.004, 0.5), -300.0          # a tyre unloading: the guard acts
+    kept = acted = 0
+    for k in range(s.steps):
+        kernel.preview_push(q, plant.preview[k], plant.speed_readings[k])
+        n = kernel.preview_velocities(q)
+        anew = q.copy()
+        anew[kernel.Q_G_X] = np.nan                # no kept sums to move on
+        kept += bool(q[kernel.Q_SHIFTED] and q[kernel.Q_G_X] == q[kernel.Q_MET_PREV])
+        has, ff = kernel.feed_forward(q, n, *x, u)
+        has_anew, ff_anew = kernel.feed_forward(anew, n, *x, u)
+        assert has == has_anew
+        assert ff == pytest.approx(ff_anew, rel=1e-9, abs=1e-9), k
+        acted += bool(q[kernel.Q_G_FORCE] > 0.0)
+    assert kept > 0.8 * s.steps and acted > 0.8 * s.steps
