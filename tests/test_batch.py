@@ -40,6 +40,13 @@ POINTS.append(point("fapismc-designed", 6, tyre_contact="unilateral", **HARSH))
 # bump stops that ISO D at 70 km/h reaches (3 cm clearance)
 POINTS.append(point("skyhook", 7, bump_stop={"enabled": True, "clearance_m": 0.03}, **HARSH))
 
+# a preview law whose guard acts, at a speed the bus reads with noise (its rings shift between
+# readings and are made anew at each), for tests/test_kernel.py's interpreted run
+PREVIEW_POINT = resolve({"run": {"duration_s": 1.5, "seed": 4},
+                         "plant": {"road": "iso8608:D", "speed_kmh": 70.0,
+                                   "preview": {"enabled": True}},
+                         "controller": {"law": "fapismc-preview"}})
+
 
 def test_each_run_of_a_batch_is_that_point_run_alone_on_the_objects():
     rec = _batch_is_each_point_alone(POINTS)

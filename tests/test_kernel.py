@@ -114,14 +114,14 @@ _INTERPRETED = """
 import sys, numpy as np
 from suspension_hil import kernel
 assert kernel.interpret()
-from tests.test_batch import POINTS
+from tests.test_batch import POINTS, PREVIEW_POINT
 from suspension_hil.sim.lockstep import simulate_objects
 from suspension_hil.sim import batch
 cols = {}
-for i in (5, 9, 10):
-    for name, a in simulate_objects(POINTS[i]).columns().items():
+for i, point in enumerate([POINTS[5], POINTS[9], POINTS[10], PREVIEW_POINT]):
+    for name, a in simulate_objects(point).columns().items():
         cols[f"objects{i}.{name}"] = a
-    for name, a in batch.simulate_one(POINTS[i]).columns().items():
+    for name, a in batch.simulate_one(point).columns().items():
         cols[f"batch{i}.{name}"] = a
 np.savez(sys.argv[1], **cols)
 assert "numba" not in sys.modules
@@ -131,21 +131,22 @@ assert "numba" not in sys.modules
 def test_the_kernel_interpreted_gives_the_compiled_bits(tmp_path):
     """A short `hil sim` runs the kernel's source as Python (kernel.for_run): the same
     operations on the same doubles, so the same trace as compiled, bit for bit (a sliding law
-    with flights, bump stops; the objects' path and the batch's)."""
+    with flights, bump stops, a preview law with its guard; the objects' path and the
+    batch's)."""
     import subprocess
     import sys
     from suspension_hil.sim.lockstep import simulate_objects
-    from tests.test_batch import POINTS
+    from tests.test_batch import POINTS, PREVIEW_POINT
     out = tmp_path / "interpreted.npz"
     r = subprocess.run([sys.executable, "-c", _INTERPRETED, str(out)], capture_output=True,
                        text=True, timeout=600, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     got = np.load(out)
     kernel.compile_all()
-    for i in (5, 9, 10):
-        for name, a in simulate_objects(POINTS[i]).columns().items():
+    for i, point in enumerate([POINTS[5], POINTS[9], POINTS[10], PREVIEW_POINT]):
+        for name, a in simulate_objects(point).columns().items():
             np.testing.assert_array_equal(got[f"objects{i}.{name}"], a, err_msg=name)
-        for name, a in batch.simulate_one(POINTS[i]).columns().items():
+        for name, a in batch.simulate_one(point).columns().items():
             np.testing.assert_array_equal(got[f"batch{i}.{name}"], a, err_msg=name)
 
 
