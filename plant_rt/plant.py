@@ -236,7 +236,7 @@ class Plant:
             ahead = self.preview[min(k, len(self.preview) - 1)]
         if self.speed_readings is not None and k < len(self.speed_readings):
             speed = self.speed_readings[k]
-        return PlantSample._make((*sample, ahead, speed))
+        return _new_tuple(PlantSample, (*sample, ahead, speed))
 
     def _fmu_cycle(self, command: float, w: float, k: int) -> tuple[Any, ...]:
         """plant_cycle with the FMU in the quarter car's place: two compiled calls around
