@@ -100,8 +100,8 @@ class TyreGuard:
         q[kernel.Q_GUARD], q[kernel.Q_G_LIMIT] = 1.0, self.limit
         q[kernel.Q_G_GAIN], q[kernel.Q_G_MAX_STEP] = self.cfg.gain, self.max_step
         q[kernel.Q_G_ON_ROAD] = self.on_road
-        # divided by b once here: the kernel's cycle multiplies
-        # e without the damper's term, step-major: the kernel sums every row at once
+        # c and 1 / b divided once here, so the kernel's cycle multiplies; e without the
+        # damper's term, step-major, for the kernel's sums made anew (every row at once)
         conv = self._convolution()
         for at, a in ((kernel.Q_GC, self.c / self.b[:, None]), (kernel.Q_GB, 1.0 / self.b),
                       (kernel.Q_GR, self.r_e), (kernel.Q_GE, conv.T)):
