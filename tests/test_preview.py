@@ -115,28 +115,34 @@ def test_a_dropout_fades_the_feed_forward_and_the_filter_keeps_the_last_samples(
     assert buf.why_not() == "no preview reading ahead of the wheel"
 
 
+def interp_velocities(buf):
+    """w[k..k+M(v)] by np.interp over the buffer's stored samples, oldest first, at the
+    wheel's coming steps: the reference the kernel's walk of its rings is held to."""
+    from suspension_hil import kernel
+    q, s, dt = buf.row, buf.s, buf.dt
+    size, pos = buf.size, int(q[kernel.Q_POS])
+    positions = q[int(q[kernel.Q_P]) + pos:][:size]
+    heights = q[int(q[kernel.Q_H]) + pos:][:size]
+    M, step = buf.horizon_now, buf.speed * dt
+    where = buf.x + step * (np.arange(M + 2 + 2 * s) - s)
+    met = np.interp(where, positions, heights)
+    return (met[2 * s + 1:2 * s + 2 + M] - met[:M + 1]) / ((2 * s + 1) * dt)
+
+
 def test_the_velocities_are_np_interp_of_the_buffers_samples_bit_for_bit():
     """The kernel walks the ring once with the slopes kept as the samples came; that is
     np.interp over the stored samples at the wheel's coming steps, to the bit, at a noisy,
     drifting speed (samples unevenly apart) and across the ring's wrap."""
-    from suspension_hil import kernel
     cfg, dt = PreviewLawConfig(), 1e-3
     buf = PreviewBuffer(cfg, dt)
     rng = np.random.default_rng(11)
     road = parse_road("iso8608:C", 50.0, 5)
     h = road.heights(np.arange(4000) * dt)
-    q, s = buf.row, cfg.smoothing_samples
     for k in range(4000):
         buf.push(h[k], 45.0 + 10.0 * k / 4000 + rng.normal(0, 0.5))
         if k % 97 or not buf.valid:
             continue
-        size, pos = buf.size, int(q[kernel.Q_POS])
-        positions = q[int(q[kernel.Q_P]) + pos:][:size]
-        heights = q[int(q[kernel.Q_H]) + pos:][:size]
-        M, step = buf.horizon_now, buf.speed * dt
-        where = buf.x + step * (np.arange(M + 2 + 2 * s) - s)
-        met = np.interp(where, positions, heights)
-        expected = (met[2 * s + 1:2 * s + 2 + M] - met[:M + 1]) / ((2 * s + 1) * dt)
+        expected = interp_velocities(buf)
         assert np.array_equal(buf.velocities(), expected[1:]), k
         assert buf.velocity_now() == expected[0]
 
@@ -153,7 +159,7 @@ def test_at_a_steady_speed_the_velocities_shift_and_equal_np_interp_to_rounding(
     road = parse_road("iso8608:C", 50.0, 6)
     h = road.heights(np.arange(6000) * dt)
     h[rng.random(6000) < 0.1] = np.nan                      # dropouts: held samples
-    q, s = buf.row, cfg.smoothing_samples
+    q = buf.row
     shifted = checked = 0
     for k in range(6000):
         buf.push(h[k], 50.0 + rng.normal(0, 0.1) if k % 10 == 0 else np.nan)
@@ -163,13 +169,7 @@ def test_at_a_steady_speed_the_velocities_shift_and_equal_np_interp_to_rounding(
             continue
         checked += 1
         np.testing.assert_array_equal(buf.velocities(), got)          # the same x: the same
-        size, pos = buf.size, int(q[kernel.Q_POS])
-        positions = q[int(q[kernel.Q_P]) + pos:][:size]
-        heights = q[int(q[kernel.Q_H]) + pos:][:size]
-        M, step = buf.horizon_now, buf.speed * dt
-        where = buf.x + step * (np.arange(M + 2 + 2 * s) - s)
-        met = np.interp(where, positions, heights)
-        expected = (met[2 * s + 1:2 * s + 2 + M] - met[:M + 1]) / ((2 * s + 1) * dt)
+        expected = interp_velocities(buf)
         np.testing.assert_allclose(got, expected[1:], rtol=0, atol=1e-12 * np.abs(expected).max())
         anew = q.copy()
         anew[kernel.Q_MET_OK] = 0.0
