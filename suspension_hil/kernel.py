@@ -1088,7 +1088,8 @@ def run_batch(k0: int, k1: int, noise: np.ndarray, road_velocity: np.ndarray,
     """Steps k0..k1 of every vehicle (row i of each array), the lockstep of sim.lockstep: the
     plant's cycle, then the controller's on what it measured, their states carried as numbers
     and stored back in the rows for the next call; QUANTITIES[kept[j]] of each step goes to
-    rec[j] (the plant's counters of clipped samples and cycles at the limit are not kept).
+    rec[i, j] (vehicle-major, so that a range of vehicles is one block: sim.batch steps
+    ranges on threads, this releasing the GIL) (the plant's counters of clipped samples and cycles at the limit are not kept).
     With preview rows (preview_q of a non-zero width) the laws are preview laws, fed the
     preview sensor's `ahead` heights and the `speeds` readings (NaN: none) of each step."""
     q = np.empty(len(QUANTITIES))
@@ -1116,7 +1117,7 @@ def run_batch(k0: int, k1: int, noise: np.ndarray, road_velocity: np.ndarray,
             q[10], q[11], q[12], q[13] = x_post
             q[14], q[15], q[16], q[17], q[18] = u, f, st[SIGMA], st[K_HAT], ratio
             for j in range(len(kept)):
-                rec[j, i, k] = q[kept[j]]
+                rec[i, j, k] = q[kept[j]]
             x0, x1, x2, x3 = nxt
         ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3], ps[S_FORCE] = x0, x1, x2, x3, f
         _store(ctrl_s[i], st)

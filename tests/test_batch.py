@@ -105,6 +105,16 @@ def _column(trace, name):
     return getattr(trace, name)
 
 
+def test_ranges_on_threads_are_the_batch_on_one():
+    """A batch stepped as three ranges of vehicles on three threads, each drawing its own
+    vehicles' noise: every record the same bits as on one thread."""
+    one = batch.simulate_batch(POINTS[:5], keep=batch.QUANTITIES)
+    three = batch.simulate_batch(POINTS[:5], keep=batch.QUANTITIES, threads=3)
+    assert one.shape == three.shape == (len(batch.QUANTITIES), 5, POINTS[0].steps)
+    np.testing.assert_array_equal(three, one)
+    assert len({one[0, i].tobytes() for i in range(5)}) == 5     # five different runs
+
+
 def test_batch_metrics_are_hil_sims():
     got = batch.batch_metrics(POINTS[3:6])
     for s, m in zip(POINTS[3:6], got):

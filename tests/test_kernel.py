@@ -75,7 +75,7 @@ def test_every_path_steps_the_kernels_functions():
              "kf_update", kalman.KalmanFilter.predict: "kf_predict", laws.BuiltinLaw.step:
              "law_step", laws.Fapismc._command: "smc_command", laws.Fapismc._advance:
              "smc_advance", controller.Controller.step: "controller_cycle",
-             batch.simulate_batch: "run_batch"}
+             batch._Vehicles.step: "run_batch"}
     for fn, name in calls.items():
         assert f"kernel.{name}(" in inspect.getsource(fn), (fn.__qualname__, name)
     for row_fn, core in ((kernel.plant_cycle, "plant_core("),

@@ -132,6 +132,7 @@ def test_bench_suite_writes_its_report_with_every_section(tmp_path):
     assert all(v["objects"] > 0 for v in sim["x_realtime"].values())
     k, c = b["campaigns"]["kernel"], b["campaigns"]["campaign"]
     assert k["kernel_x_realtime_best"] >= k["x_realtime_best"] > 0
+    assert k["all_cores"]["kernel_x_realtime_best"] >= k["all_cores"]["x_realtime_best"] > 0
     assert c["runs"] == 200 and c["wall_s"] > 0 and c["peak_rss_mib"]["largest_worker"] > 0
     for k in ("native", "fmu_2.0", "fmu_3.0", "fmu_me_2.0"):       # the FMU plants, measured
         assert b["plant_cycle_us"][k]["p50"] > 0, k

@@ -28,28 +28,37 @@ speed_kmh = [30.0, 90.0]
 
 
 def kernel_throughput(vehicles: int, duration_s: float, repeats: int = 3) -> dict:
-    """fapismc-designed at 1 kHz on ISO C, `vehicles` in one batch, one process: the best and
-    median of `repeats` (roads are synthesised before the clock starts, as a campaign's
-    batches share them)."""
+    """fapismc-designed at 1 kHz on ISO C, `vehicles` in one batch, one process, stepped on one
+    thread and on one per core (sim.batch's ranges), the two interleaved: the best and median
+    of `repeats` each (roads are synthesised before the clock starts, as a campaign's batches
+    share them)."""
     points = [resolve({"run": {"duration_s": duration_s, "seed": i % 5 + 1},
                        "plant": {"road": "iso8608:C", "sprung_mass_scale": 0.8 + 0.5 * i / vehicles},
                        "controller": {"law": "fapismc-designed"}}) for i in range(vehicles)]
+    cores = os.cpu_count() or 1
     batch.batch_metrics(points[:2])                 # compile (or load the cache), roads
-    walls, kernels = [], []
+    batch.batch_metrics(points[:2], threads=2)      # and the threads' pool
+    runs: dict[int, list] = {1: [], cores: []}
     for _ in range(repeats):
-        spent: dict = {}
-        t0 = time.perf_counter()
-        batch.batch_metrics(points, timings=spent)
-        walls.append(time.perf_counter() - t0)
-        kernels.append(spent["kernel"])
-    walls.sort()
-    kernels.sort()
+        for threads in runs:
+            spent: dict = {}
+            t0 = time.perf_counter()
+            batch.batch_metrics(points, timings=spent, threads=threads)
+            runs[threads].append((time.perf_counter() - t0, spent))
     total = vehicles * duration_s
-    return {"vehicles": vehicles, "duration_s": duration_s,
-            "x_realtime_best": total / walls[0], "x_realtime_median": total / walls[len(walls) // 2],
-            "kernel_x_realtime_best": total / kernels[0],
-            "kernel_x_realtime_median": total / kernels[len(kernels) // 2],
-            "last_split_s": spent}
+
+    def figures(measured: list) -> dict:
+        walls = sorted(wall for wall, _ in measured)
+        kernels = sorted(spent["kernel"] for _, spent in measured)
+        stepping = sorted(spent["kernel"] + spent["noise"] for _, spent in measured)
+        mid = len(walls) // 2
+        return {"x_realtime_best": total / walls[0], "x_realtime_median": total / walls[mid],
+                "kernel_x_realtime_best": total / kernels[0],
+                "kernel_x_realtime_median": total / kernels[mid],
+                "stepping_x_realtime_median": total / stepping[mid],
+                "last_split_s": measured[-1][1]}
+    return {"vehicles": vehicles, "duration_s": duration_s, **figures(runs[1]),
+            "cores": cores, "all_cores": figures(runs[cores])}
 
 
 def campaign_run(samples: int, duration_s: float) -> dict:

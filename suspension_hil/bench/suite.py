@@ -355,6 +355,15 @@ def _campaigns_md(r: dict) -> list[str]:
           f" | ≥ 10 000× |",
           f"| the same batch with its setup, noise draws and metrics | "
           f"{_f(k['x_realtime_best'], '.0f')}× / {_f(k['x_realtime_median'], '.0f')}× | |",
+          *([f"| the batched kernel on {k['cores']} threads, one range of vehicles each "
+             f"(best / median of 3) | {_f(a['kernel_x_realtime_best'], '.0f')}× / "
+             f"{_f(a['kernel_x_realtime_median'], '.0f')}× | ≥ 50 000× on 2 cores |",
+             f"| the same with the noise draws, on {k['cores']} threads | "
+             f"{_f(a['stepping_x_realtime_median'], '.0f')}× (one thread "
+             f"{_f(k['stepping_x_realtime_median'], '.0f')}×) | |",
+             f"| the same with its setup and metrics, on {k['cores']} threads | "
+             f"{_f(a['x_realtime_best'], '.0f')}× / {_f(a['x_realtime_median'], '.0f')}× | |"]
+            if (a := k.get("all_cores")) else []),
           f"| a {c['runs']}-run × {c['duration_s']:g} s campaign on {c['workers']} local "
           f"processes, spec to plots | {_f(c['wall_s'])} s, {_f(c['x_realtime'], '.0f')}× | "
           f"{'≤ 120 s' if c['runs'] >= 1000 else ''} |",
@@ -364,7 +373,9 @@ def _campaigns_md(r: dict) -> list[str]:
           "Throughput is vehicle-seconds simulated per wall second; the campaign counts "
           "everything `hil campaign` does (resolving 4 controllers × Monte Carlo draws × 10 seeds, "
           "road synthesis, the runs, the table, summary and plots). The launcher's peak is the "
-          "whole bench process's so far.", ""]
+          "whole bench process's so far. The threads share one process's setup and metrics "
+          "(Python, one at a time); a campaign's workers are processes, one a core, each "
+          "stepping its batch on one thread.", ""]
     return L
 
 

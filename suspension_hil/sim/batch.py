@@ -90,12 +90,33 @@ class _Vehicles:
         for i, row in enumerate(previews):     # each row's header says where its parts are
             self.preview[i, :len(row)] = row
 
-    def noise(self, k0: int, k1: int) -> np.ndarray:
-        """Sensor noise of steps k0..k1 (a block of Sensors.BLOCK), as Sensors draws it."""
-        out = np.empty((len(self.noise_rngs), k1 - k0, 3))
-        for i, rng in enumerate(self.noise_rngs):
-            out[i] = (rng.standard_normal((Sensors.BLOCK, 3)) * self.noise_std[i])[:k1 - k0]
+    def noise(self, k0: int, k1: int, i0: int, i1: int) -> np.ndarray:
+        """Sensor noise of steps k0..k1 (a block of Sensors.BLOCK) of vehicles i0..i1, as
+        Sensors draws it (each vehicle its own generator, so ranges can draw side by side)."""
+        out = np.empty((i1 - i0, k1 - k0, 3))
+        for i in range(i0, i1):
+            draw = self.noise_rngs[i].standard_normal((Sensors.BLOCK, 3))
+            out[i - i0] = (draw * self.noise_std[i])[:k1 - k0]
         return out
+
+    def step(self, i0: int, i1: int, kept: np.ndarray, rec: np.ndarray) -> dict[str, float]:
+        """Every step of vehicles i0..i1 (rec: their records, vehicle-major), block by block;
+        the wall seconds of the noise draws and of the kernel."""
+        clock = time.perf_counter
+        spent = {"noise": 0.0, "kernel": 0.0}
+        rows = slice(i0, i1)
+        for k0 in range(0, self.steps, Sensors.BLOCK):
+            k1 = min(self.steps, k0 + Sensors.BLOCK)
+            t0 = clock()
+            noise = self.noise(k0, k1, i0, i1)
+            t1 = clock()
+            kernel.run_batch(k0, k1, noise, self.road_velocity[rows], self.plant_params[rows],
+                             self.plant_state[rows], self.ctrl_params[rows],
+                             self.ctrl_state[rows], self.preview[rows], self.ahead[rows],
+                             self.speeds[rows], kept, rec)
+            spent["noise"] += t1 - t0
+            spent["kernel"] += clock() - t1
+        return spent
 
 
 def warm() -> None:
@@ -120,30 +141,32 @@ class _Records:
 
 
 def simulate_batch(scenarios, keep=METRIC_RECORDS, timings: dict | None = None,
-                   vehicles: "_Vehicles | None" = None) -> np.ndarray:
+                   vehicles: "_Vehicles | None" = None, threads: int = 1) -> np.ndarray:
     """The runs of `scenarios` (same length, each `batchable`): the quantities `keep` (names of
-    QUANTITIES) as records (len(keep), N, steps). `timings`, if given, gathers the wall
-    seconds of the setup, the noise draws and the kernel (hil bench)."""
+    QUANTITIES) as records (len(keep), N, steps). `threads` > 1 steps that many ranges of the
+    vehicles side by side (the kernel releases the GIL; each vehicle draws its own noise, so
+    the records are the same bits). `timings`, if given, gathers the wall seconds of the
+    setup, the noise draws and the kernel (hil bench; with threads, the slowest range's)."""
     clock = time.perf_counter
     t0 = clock()
     v = vehicles or _Vehicles(scenarios)
-    n, steps = len(scenarios), v.steps
+    n = len(scenarios)
     kept = np.array([QUANTITIES.index(name) for name in keep], np.int64)
-    rec = np.empty((len(keep), n, steps))
-    spent = {"setup": clock() - t0, "noise": 0.0, "kernel": 0.0}
-    for k0 in range(0, steps, Sensors.BLOCK):
-        k1 = min(steps, k0 + Sensors.BLOCK)
-        t0 = clock()
-        noise = v.noise(k0, k1)
-        t1 = clock()
-        kernel.run_batch(k0, k1, noise, v.road_velocity, v.plant_params, v.plant_state,
-                         v.ctrl_params, v.ctrl_state, v.preview, v.ahead, v.speeds, kept, rec)
-        spent["noise"] += t1 - t0
-        spent["kernel"] += clock() - t1
+    rec = np.empty((n, len(keep), v.steps))
+    setup = clock() - t0
+    bounds = np.linspace(0, n, max(1, min(threads, n)) + 1).astype(int)
+    ranges = list(zip(bounds[:-1], bounds[1:]))
+    if len(ranges) == 1:
+        spent = v.step(0, n, kept, rec)
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(len(ranges)) as pool:
+            parts = list(pool.map(lambda r: v.step(r[0], r[1], kept, rec[r[0]:r[1]]), ranges))
+        spent = max(parts, key=lambda part: part["noise"] + part["kernel"])
     if timings is not None:
-        for name, seconds in spent.items():
+        for name, seconds in {"setup": setup, **spent}.items():
             timings[name] = timings.get(name, 0.0) + seconds
-    return rec
+    return rec.transpose(1, 0, 2)
 
 
 def simulate_one(scenario) -> Trace:
@@ -159,8 +182,9 @@ def simulate_one(scenario) -> Trace:
                  rec["sigma"], rec["k_hat"], rec["tyre_load_ratio"], {})
 
 
-def batch_metrics(scenarios, timings: dict | None = None) -> list[dict[str, float]]:
+def batch_metrics(scenarios, timings: dict | None = None,
+                  threads: int = 1) -> list[dict[str, float]]:
     """physical_metrics of every run of the batch, as `hil sim` reports them."""
-    rec = simulate_batch(scenarios, timings=timings)
+    rec = simulate_batch(scenarios, timings=timings, threads=threads)
     return [scenario_metrics(_Records(rec[:, i]), s)
             for i, s in enumerate(scenarios)]
