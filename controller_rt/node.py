@@ -24,7 +24,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
 
 from controller_rt.controller import LAWS, ControllerConfig, ControlStep, build_controller
 from suspension_hil import kernel
@@ -33,7 +32,7 @@ from suspension_hil.can.codec import Decoded
 from suspension_hil.can.link import Link
 from suspension_hil.can.settings import LinkConfig
 from suspension_hil.can.preview import PreviewQueue, SpeedReading, preview_readings
-from suspension_hil.runtime.cycle import TimingConfig, percentiles_us
+from suspension_hil.runtime.cycle import TimingConfig, percentiles_us, sampled_us
 from suspension_hil.runtime.realtime import poll_within_share, realtime_setup
 from suspension_hil.runtime.lifecycle import SENSOR_WAIT, Mode, StopReason
 from suspension_hil.runtime.record import Columns, write_json
@@ -80,6 +79,8 @@ class ControllerNode:
         self._saw_foreign = False                # ... by its own monitors (not the plant's word)
         self._run_id = link_config.run_id         # this run's identity, in every command
         self._poll_s = timing.poll_us * 1e-6
+        self._cpu_every = timing.cpu_sample_every   # frames whose CPU work is measured: 1 in N
+        self._sensor_frames = 0
         self._stop_requests: list[dict[str, Any]] = []   # the PlantStatus frames saying stopped, in a row
         self.stop_request: list[dict[str, Any]] | None = None   # those it stopped on
         self._run_base = 0               # the monitor's index of the run's first sensor frame
@@ -103,9 +104,11 @@ class ControllerNode:
     def service(self, timeout: float) -> bool:
         """Handle at most one frame (waiting up to `timeout`), then the node's own timers;
         True if a frame came. The thread CPU time from the receive that took the frame to the
-        command sent is a frame's CPU work."""
+        command sent is a frame's CPU work, measured on every `cpu_sample_every`-th sensor
+        frame (the clock is a system call; NaN on the others)."""
         timeout, poll = self._wait_plan(timeout)
-        came, frame = self.link.receive(timeout, self.clock, poll)
+        came, frame = self.link.receive(timeout, self.clock, poll,
+                                        cpu=self._sensor_frames % self._cpu_every == 0)
         now = self.clock()
         if frame is not None:
             if frame.name == "SensorFrame":
@@ -252,8 +255,9 @@ class ControllerNode:
         compute = self.clock() - now
         self.deadline_misses += compute > self.deadline_s
         self.overruns += compute > self.period
-        self._record(index, now, y, step, flags, compute, time.thread_time() - cpu_at_receive,
-                     reading)
+        cpu = time.thread_time() - cpu_at_receive if cpu_at_receive == cpu_at_receive else math.nan
+        self._sensor_frames += 1
+        self._record(index, now, y, step, flags, compute, cpu, reading)
 
     def _note_preview(self, index: int, valid: bool) -> None:
         """A preview law that loses its preview runs as its feedback law: counted, logged as an
@@ -363,9 +367,7 @@ class ControllerNode:
                 "wait_frames_answered": self.wait_frames,
                 "discarded_before_ready": self.discarded_before_ready, "realtime": self.rt_report,
                 "compute_us": percentiles_us(self.trace["compute_us"][:n]),
-                "cpu_us": {"work": {"mean": float(np.mean(self.trace["cpu_work_us"][:n]))
-                                    if n else float("nan"),
-                                    **percentiles_us(self.trace["cpu_work_us"][:n])},
+                "cpu_us": {"work": sampled_us(self.trace["cpu_work_us"][:n]),
                            "total_per_frame_mean": self._cpu_total_s * 1e6 / max(n, 1)},
                 "deadline_s": self.deadline_s, "deadline_misses": self.deadline_misses,
                 "overruns": self.overruns, "commands_clamped": self.clamped,

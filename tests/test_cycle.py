@@ -79,13 +79,50 @@ def test_statistics_are_percentiles_of_what_happened():
 
 
 @pytest.mark.unit
+@pytest.mark.parametrize("every", [1, 10])
+def test_the_cpu_clock_is_read_on_sampled_cycles_only(monkeypatch, every):
+    """The thread CPU clock (a system call) read on every `cpu_sample_every`-th cycle, and at
+    the end of the cycle before it, for the wait: those cycles' work, wait and spin figures
+    are what they spent; the others are NaN, and the summary is of the sampled ones."""
+    import numpy as np
+    from suspension_hil.runtime import cycle
+    clock, reads = Clock(), []
+
+    def cpu():                               # this world's CPU time is its wall time
+        reads.append(clock.t)
+        return clock.t
+    monkeypatch.setattr(cycle.time, "thread_time", cpu)
+    loop = PeriodicLoop(0.001, TimingConfig(spin_us=10, gc_freeze=False, cpu_sample_every=every),
+                        200, wait=clock.wait, clock=clock)
+
+    def work(k, due):
+        clock.t += 1e-4 * (1 + k % 3)
+    stats = loop.run(work)
+    sampled = np.arange(200) % every == 0
+    assert len(reads) == 1 + 3 * sampled.sum() + (every > 1) * sampled.sum()
+    np.testing.assert_allclose(stats.cpu_work_us[sampled], 100 * (1 + np.arange(200) % 3)[sampled],
+                               atol=0.01)
+    assert np.all(stats.cpu_spin_us[sampled] == pytest.approx(10, abs=0.01))
+    later = sampled & (np.arange(200) > 0)     # a period is the last work, the wait, the spin
+    np.testing.assert_allclose(stats.cpu_wait_us[later] + stats.cpu_spin_us[later]
+                               + 100 * (1 + (np.arange(200) - 1) % 3)[later], 1000, atol=0.01)
+    for a in (stats.cpu_work_us, stats.cpu_wait_us, stats.cpu_spin_us):
+        assert np.isnan(a[~sampled]).all()
+    work_summary = stats.summary()["cpu_us"]["work"]
+    assert work_summary["n"] == sampled.sum() and work_summary["cycles"] == 200
+    assert work_summary["max"] == pytest.approx(300, abs=0.01)
+
+
+@pytest.mark.unit
 @pytest.mark.parametrize("entry, field", [({"overrun": "sometimes"}, "timing.overrun"),
                                           ({"plant": {"cpus": [99]}}, "timing.plant.cpus"),
                                           ({"controller": {"rt_priority": 120}},
                                            "timing.controller.rt_priority"),
                                           ({"rt_priority": 10}, "timing.rt_priority"),
                                           ({"idle": "spin"}, "timing.idle"),
-                                          ({"spin_us": -1.0}, "timing.spin_us")])
+                                          ({"spin_us": -1.0}, "timing.spin_us"),
+                                          ({"cpu_sample_every": 0},
+                                           "timing.cpu_sample_every")])
 def test_bad_timing_is_rejected(entry, field):
     with pytest.raises(ConfigError) as err:
         build(TimingConfig, entry, "timing")

@@ -62,7 +62,9 @@ def test_each_trace_column_holds_its_own_quantity():
         assert np.max(np.abs(c[name] - p[name][idx])) <= lsb, name
     assert np.all(c["mode"] == int(Mode.ACTIVE)) and np.all(c["compute_us"] >= 0)
     np.testing.assert_allclose(c["sensor_interval_us"][1:], 1e6 * dt)     # the fake clock's
-    assert np.all(c["cpu_work_us"] >= 0) and np.all(np.isnan(c["preview"]))
+    cpu = c["cpu_work_us"]          # measured on every 10th frame (timing.cpu_sample_every)
+    assert np.all(cpu[::10] >= 0) and np.isnan(np.delete(cpu, np.s_[::10])).all()
+    assert np.all(np.isnan(c["preview"]))
     np.testing.assert_allclose(c["force_cmd"][:-1], p["force_used"][idx[:-1] + 1], atol=0.5)
 
 

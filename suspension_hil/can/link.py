@@ -20,6 +20,11 @@ log = logging.getLogger(__name__)
 # What python-can transports raise on what came off the wire (udp_multicast's msgpack unpacking
 # raises ValueError and TypeError kinds): counted as malformed frames, never fatal.
 RECEIVE_ERRORS = (can.CanError, ValueError, TypeError, KeyError)
+_NAN = float("nan")
+
+
+def _no_cpu() -> float:
+    return _NAN
 
 
 class Link:
@@ -34,7 +39,7 @@ class Link:
         self.sent: dict[str, int] = {}
         self._extended = {m.name: True for m in codec.db.messages if m.is_extended_frame}
         self.send_errors = 0
-        self.cpu_at_frame = 0.0
+        self.cpu_at_frame = float("nan")
 
     def send(self, name: str, values: dict[str, Any]) -> Encoded | None:
         """Encode and send; returns the frame sent (ID, payload, clamped signals, E2E counter),
@@ -53,27 +58,30 @@ class Link:
         self.sent[name] = self.sent.get(name, 0) + 1
         return enc
 
-    def receive(self, timeout: float, now: Callable[[], float],
-                poll_s: float = 0.0) -> tuple[bool, Decoded | None]:
+    def receive(self, timeout: float, now: Callable[[], float], poll_s: float = 0.0,
+                cpu: bool = False) -> tuple[bool, Decoded | None]:
         """One frame from the bus within `timeout`: (whether one came, the frame if usable).
 
         With `poll_s`, the bus is first polled without blocking for up to that long (wall
         time): a busy wait that keeps the thread on its CPU, so a frame due any moment is taken
-        without the cost of a wake-up. `cpu_at_frame` is the thread CPU time just before the
-        receive that returned the frame (a node's work on it counts from there)."""
+        without the cost of a wake-up. With `cpu`, `cpu_at_frame` is the thread CPU time just
+        before the receive that returned the frame (a node's work on it counts from there);
+        that clock is a system call (1.7-3 µs here, more than a poll's receive), so it is read
+        only when asked."""
         try:
             msg = None
             if poll_s > 0 and timeout > 0:
-                clock, cpu, recv = time.perf_counter, time.thread_time, self.bus.recv
+                clock, recv = time.perf_counter, self.bus.recv
+                cpu_now = time.thread_time if cpu else _no_cpu
                 end = clock() + min(poll_s, timeout)
                 while True:
-                    self.cpu_at_frame = cpu()
+                    self.cpu_at_frame = cpu_now()
                     msg = recv(0)
                     if msg is not None or clock() >= end:
                         break
                 timeout = max(timeout - poll_s, 0.0)
             if msg is None:
-                self.cpu_at_frame = time.thread_time()
+                self.cpu_at_frame = time.thread_time() if cpu else _NAN
                 msg = self.bus.recv(timeout)
         except RECEIVE_ERRORS:                 # a datagram the transport could not unpack
             self.receiver.counts["malformed"] += 1

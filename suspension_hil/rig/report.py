@@ -272,7 +272,9 @@ def windows(plant_trace: Json | None, loop: Json, count: int = 10) -> list[Json]
                   "latency_p99_us": float(np.percentile(lat, 99)) if lat.size else None}
         if "loop_cpu_work_us" in plant_trace:
             window["lateness_p99_us"] = float(np.percentile(plant_trace["loop_lateness_us"][a:b], 99))
-            window["cpu_work_p50_us"] = float(np.median(plant_trace["loop_cpu_work_us"][a:b]))
+            cpu = plant_trace["loop_cpu_work_us"][a:b]
+            cpu = cpu[np.isfinite(cpu)]               # the cycles whose CPU was sampled
+            window["cpu_work_p50_us"] = float(np.median(cpu)) if cpu.size else None
         out.append(window)
     return out
 

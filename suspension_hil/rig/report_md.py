@@ -68,6 +68,10 @@ def _timing_md(m: RigOutcome) -> list[str]:
                   "|---|---|---|---|---|"]
         lines += [f"| {label} | {_fmt(d['mean'], '.1f')} | {_fmt(d['p50'], '.1f')} | "
                   f"{_fmt(d['p99'], '.1f')} | {_fmt(d['max'], '.0f')} |" for label, d in rows]
+        sampled = [(d["n"], d["cycles"]) for _, d in rows if d.get("cycles")]
+        if sampled:
+            lines += ["", f"Sampled cycles: {sampled[0][0]} of {sampled[0][1]} "
+                          "(`timing.cpu_sample_every`: the CPU clock is a system call)."]
         lines.append("")
     return lines
 

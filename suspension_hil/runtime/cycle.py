@@ -12,7 +12,10 @@ and says why.
 Statistics go into preallocated arrays (no allocation in the loop): wake-up lateness (start of
 the cycle after its due time) and compute time, in µs, and the loop thread's CPU time per cycle
 (`time.thread_time`): in the work, in the wait before it (receiving frames) and in the spin,
-summarised as percentiles at the end.
+summarised as percentiles at the end. The CPU clock is a system call (1.7-3 µs on the VMs
+here, against 0.07 µs for perf_counter, and three a cycle), so it is read on every
+`cpu_sample_every`-th cycle (and at the end of the one before, for the wait); the other
+cycles' CPU figures are NaN, and the percentiles are those of the sampled cycles.
 """
 from __future__ import annotations
 
@@ -26,6 +29,7 @@ from suspension_hil.config import finite, require
 from suspension_hil.runtime.realtime import IDLE_MODES, NodeRealtime
 
 OVERRUN_POLICIES = ("skip", "catch_up")
+_NAN = float("nan")
 
 
 @dataclass(frozen=True)
@@ -40,6 +44,7 @@ class TimingConfig:
     mlockall: bool = True             # lock every page in memory (no page fault in the loop)
     timer_slack_ns: int = 1           # the loop thread's timer slack (Linux default 50 000)
     idle: str = "poll"                # the node's CPUs between cycles: poll | shallow | os
+    cpu_sample_every: int = 10        # read the thread CPU clock (a system call) every Nth cycle
     plant: NodeRealtime = field(default_factory=lambda: NodeRealtime(rt_priority=50))
     controller: NodeRealtime = field(default_factory=lambda: NodeRealtime(rt_priority=49))
 
@@ -53,9 +58,20 @@ class TimingConfig:
         require(self.timer_slack_ns >= 0, "timer_slack_ns", self.timer_slack_ns,
                 "must be >= 0 (0: leave it)")
         require(self.idle in IDLE_MODES, "idle", self.idle, f"must be one of {IDLE_MODES}")
+        require(isinstance(self.cpu_sample_every, int) and self.cpu_sample_every >= 1,
+                "cpu_sample_every", self.cpu_sample_every, "must be an integer >= 1 (1: every cycle)")
         finite("deadline_fraction", self.deadline_fraction, positive=True)
         require(self.deadline_fraction <= 1, "deadline_fraction", self.deadline_fraction,
                 "must be at most 1")
+
+
+def sampled_us(samples: Any) -> dict[str, float]:
+    """Mean and percentiles_us of the sampled entries (the finite ones) of a per-cycle CPU
+    figure, with how many cycles those were."""
+    samples = np.asarray(samples, float)
+    kept = samples[np.isfinite(samples)]
+    return {"mean": float(kept.mean()) if kept.size else float("nan"), **percentiles_us(kept),
+            "cycles": int(samples.size)}
 
 
 def percentiles_us(samples: Any) -> dict[str, float]:
@@ -88,10 +104,9 @@ class LoopStats:
 
     def summary(self) -> dict[str, Any]:
         n = min(self.cycles, self.capacity)
-        cpu = {name: {"mean": float(np.mean(a[:n])) if n else float("nan"),
-                      **percentiles_us(a[:n])}
-               for name, a in (("work", self.cpu_work_us), ("wait", self.cpu_wait_us),
-                               ("spin", self.cpu_spin_us))}
+        cpu = {name: sampled_us(a[:n]) for name, a in (("work", self.cpu_work_us),
+                                                      ("wait", self.cpu_wait_us),
+                                                      ("spin", self.cpu_spin_us))}
         return {"cycles": self.cycles, "overruns": self.overruns, "skipped_cycles": self.skipped,
                 "halted": self.halted, "lateness_us": percentiles_us(self.lateness_us[:n]),
                 "compute_us": percentiles_us(self.compute_us[:n]), "cpu_us": cpu}
@@ -117,6 +132,7 @@ class PeriodicLoop:
 
     def run(self, work: Callable[[int, float], None]) -> LoopStats:
         clock, period, stats, cpu = self.clock, self.period, self.stats, time.thread_time
+        every = self.config.cpu_sample_every
         due = clock() + period
         k, in_a_row = 0, 0
         self._running = True
@@ -127,20 +143,27 @@ class PeriodicLoop:
             while remaining > 0 and self._running:
                 self.wait(remaining)
                 remaining = due - clock() - self.spin
-            cpu_spin = cpu()
+            sampled = k % every == 0
+            if sampled:
+                cpu_spin = cpu()
             while clock() < due:
                 pass
-            cpu_start = cpu()
+            if sampled:
+                cpu_start = cpu()
             start = clock()
             work(k, due)
             end = clock()
-            cpu_wait, cpu_end_prev, cpu_end = cpu_spin, cpu_end, cpu()
+            if sampled or (k + 1) % every == 0:    # the next cycle's wait counts from here
+                cpu_end_prev, cpu_end = cpu_end, cpu()
             if k < stats.capacity:
                 stats.lateness_us[k] = (start - due) * 1e6
                 stats.compute_us[k] = (end - start) * 1e6
-                stats.cpu_work_us[k] = (cpu_end - cpu_start) * 1e6
-                stats.cpu_wait_us[k] = (cpu_wait - cpu_end_prev) * 1e6
-                stats.cpu_spin_us[k] = (cpu_start - cpu_spin) * 1e6
+                if sampled:
+                    stats.cpu_work_us[k] = (cpu_end - cpu_start) * 1e6
+                    stats.cpu_wait_us[k] = (cpu_spin - cpu_end_prev) * 1e6
+                    stats.cpu_spin_us[k] = (cpu_start - cpu_spin) * 1e6
+                else:
+                    stats.cpu_work_us[k] = stats.cpu_wait_us[k] = stats.cpu_spin_us[k] = _NAN
             stats.cycles = k + 1
             k += 1
             due += period
