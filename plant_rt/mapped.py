@@ -236,6 +236,7 @@ class MappedPlantNode(PlantRun):
                 "stopped_by": (self.stopped_by or StopReason.END_OF_RUN).value,
                 "stop_detail": self.stop_detail, "stopped_at": self.stopped_at,
                 "run_started_at": self.run_started_at, "run_ended_at": self.run_ended_at,
+                "host_steal_s": self.host_steal_s,
                 "start_signal": self.start_signal, "realtime": self.rt_report,
                 "discarded_before_ready": self.discarded_before_ready,
                 "loop": self.loop.stats.summary(), "fail_safe_engaged": self.fail_safe_engaged,

@@ -348,7 +348,7 @@ class PlantNode(PlantRun):
                 "discarded_before_ready": self.discarded_before_ready,
                 "wait_frames_sent": self.wait_frames_sent, "wait_answers": self.wait_answers,
                 "run_ended_at": self.run_ended_at, "stopped_at": self.stopped_at,
-                "loop": loop, "latency_us": percentiles_us(self.latency_us[:self._latencies]),
+                "host_steal_s": self.host_steal_s, "loop": loop, "latency_us": percentiles_us(self.latency_us[:self._latencies]),
                 "deadline_misses": e.deadline_misses, "fail_safe_engaged": e.fail_safe_engaged,
                 "fail_safe_released": e.fail_safe_released,
                 "commands_applied": e.commands_applied, "link_clamped": e.link_clamped,

@@ -10,6 +10,7 @@ from typing import Any, Callable
 from suspension_hil.can.faults import FaultBus
 from suspension_hil.can.link import Link
 from suspension_hil.runtime.cycle import PeriodicLoop, TimingConfig
+from suspension_hil.runtime.host import steal_s
 from suspension_hil.runtime.lifecycle import StopReason
 from suspension_hil.runtime.record import Columns
 from suspension_hil.runtime.realtime import poll_within_share, realtime_setup
@@ -41,6 +42,7 @@ class PlantRun:
     stopped_at: float | None = None          # time.monotonic(), the clock the host's nodes share
     run_started_at: float | None = None
     run_ended_at: float | None = None
+    host_steal_s: float | None = None        # CPU the hypervisor took from the VM in the run
 
     def get_ready(self) -> None:
         """The OS's real-time settings, then drop unjudged what queued on the bus while the
@@ -56,8 +58,11 @@ class PlantRun:
         if self.faults is not None:
             self.faults.start()                    # fault windows count from cycle 0
         self.run_started_at = time.monotonic()
+        stolen = steal_s()
         self.loop.run(self.cycle)
         self.run_ended_at = time.monotonic()
+        after = steal_s()
+        self.host_steal_s = None if stolen is None or after is None else after - stolen
         if self.loop.stats.halted:
             self.stop(StopReason.HALTED, self.loop.stats.halted)
         return self.finish()

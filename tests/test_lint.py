@@ -20,7 +20,7 @@ def test_mypy_strict_finds_nothing_in_the_typed_modules():
     r = subprocess.run([sys.executable, "-m", "mypy", "--no-incremental"], cwd=ROOT,
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "Success: no issues found in 63 source files" in r.stdout, r.stdout
+    assert "Success: no issues found in 64 source files" in r.stdout, r.stdout
 
 
 # A function worse than radon's C is one a newcomer cannot hold in mind: none is left (the

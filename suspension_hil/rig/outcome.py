@@ -189,6 +189,8 @@ class Timing:
     controller_deadline_misses: int | None = None
     controller_realtime: dict[str, Any] | None = None
     plant_windows: list[dict[str, Any]] | None = None
+    miss_period: dict[str, Any] | None = None     # misses at one period of the host's
+    host_steal_s: float | None = None              # CPU the hypervisor took, all CPUs
 
     @property
     def cycles(self) -> int:
@@ -201,7 +203,8 @@ class Timing:
 
     @classmethod
     def from_nodes(cls, plant: Mapping[str, Any], controller: Mapping[str, Any] | None,
-                   plant_windows: list[dict[str, Any]] | None = None) -> Timing:
+                   plant_windows: list[dict[str, Any]] | None = None,
+                   miss_period: dict[str, Any] | None = None) -> Timing:
         c = controller or {}
         return cls(plant["loop"], plant["realtime"], Spread.from_dict(plant.get("latency_us")),
                    plant.get("deadline_misses"), Spread.from_dict(c.get("compute_us")),
@@ -209,7 +212,8 @@ class Timing:
                    # (and its wait and spin), the controller's from a frame's receive to its
                    # command sent
                    {"plant": plant["loop"].get("cpu_us"), "controller": c.get("cpu_us")},
-                   c.get("deadline_misses"), c.get("realtime"), plant_windows)
+                   c.get("deadline_misses"), c.get("realtime"), plant_windows, miss_period,
+                   plant.get("host_steal_s"))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> Timing | None:
@@ -219,7 +223,8 @@ class Timing:
                    Spread.from_dict(d.get("sensor_to_command_us")),
                    d.get("plant_deadline_misses"), Spread.from_dict(d.get("controller_compute_us")),
                    d.get("cpu_us"), d.get("controller_deadline_misses"),
-                   d.get("controller_realtime"), d.get("plant_windows"))
+                   d.get("controller_realtime"), d.get("plant_windows"),
+                   d.get("miss_period"), d.get("host_steal_s"))
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from suspension_hil.rig.lives import early_stop, lives
 from suspension_hil.rig.outcome import Json, Lifecycle, Link, NodeLink, RigOutcome, Timing
 from suspension_hil.rig.report_md import report_md
 from suspension_hil.rig.verdict import INTEGRITY, link_verdict
+from suspension_hil.runtime.host import miss_period
 from suspension_hil.runtime.record import write_json, write_text
 from suspension_hil.scenario import Scenario
 from suspension_hil.sim.metrics import scenario_metrics
@@ -104,7 +105,7 @@ def write_rig_folder(out: Path, scenario: Scenario, codes: Json, failure: str, b
                    {k: str(v) for k, v in bus_kwargs.items()})
     o.bus = _bus(out, scenario, logger, plant_report, ctrl_report)
     if plant_report:
-        _node_sections(o, plant_report, ctrl_report, plant_trace)
+        _node_sections(o, plant_report, ctrl_report, plant_trace, scenario.plant.rate_hz)
         o.fail(early_stop(plant_report, ctrl_report, scenario.plant.rate_hz))
     unwritten = _physics(out, scenario, o, plant_trace, ctrl_trace, reference)
     o.memory = memory
@@ -151,10 +152,11 @@ def _bus(out: Path, scenario: Scenario, logger: Json | None, plant_report: Json 
 
 
 def _node_sections(o: RigOutcome, plant_report: Json, ctrl_report: Json | None,
-                   plant_trace: Json | None) -> None:
+                   plant_trace: Json | None, rate_hz: float) -> None:
     """timing, link, faults, lifecycle and lives, from the nodes' reports."""
-    o.timing = Timing.from_nodes(plant_report, ctrl_report,
-                                 windows(plant_trace, plant_report["loop"]))
+    o.timing = Timing.from_nodes(
+        plant_report, ctrl_report, windows(plant_trace, plant_report["loop"]),
+        None if plant_trace is None else miss_period(plant_trace["deadline_miss"], rate_hz))
     o.link = Link(NodeLink.from_dict(plant_report["link"]),
                   NodeLink.from_dict((ctrl_report or {}).get("link")))
     o.faults = plant_report["faults"]

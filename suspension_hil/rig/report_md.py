@@ -60,6 +60,17 @@ def _timing_md(m: RigOutcome) -> list[str]:
               f"({100 * misses / cycles:.3f} %); overruns "
               f"{loop.get('overruns', 0)}; controller deadline misses "
               f"{t.controller_deadline_misses}.", ""]
+    if t.miss_period:
+        mp = t.miss_period
+        lines += [f"The misses came at a period of {mp['period_s'] * 1e3:.0f} ms: "
+                  f"{mp['at_phase']} of {mp['episodes']} episodes began at one phase of it. "
+                  "That is a period of the host's, not of the rig's (a hypervisor's CPU quota "
+                  "is enforced per period): where the idle pollers keep every CPU busy "
+                  "(`timing.idle = \"poll\"`), try `timing.idle = \"os\"` "
+                  "(docs/rig.md of the project, \"The CPUs never halt\").", ""]
+    if t.host_steal_s is not None:
+        lines += [f"CPU time the host took from this machine during the run (steal, all "
+                  f"CPUs): {t.host_steal_s * 1e3:.0f} ms.", ""]
     cpu = t.cpu_us or {}
     rows = [(f"{node} {part}", d) for node in ("plant", "controller")
             for part, d in (cpu.get(node) or {}).items() if isinstance(d, dict)]
