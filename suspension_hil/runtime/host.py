@@ -4,7 +4,7 @@ In a VM the hypervisor may take a vCPU away (a CPU quota, other guests): Linux c
 time as *steal* in /proc/stat. A quota is enforced per period (100 ms is the usual one), so a
 VM that uses all its CPUs, as the idle pollers make it (`timing.idle = "poll"`), is stopped
 near the end of each period: a rig's deadline misses then come at that period, at one phase
-(`miss_period`). Seen here: 44 of 52 miss episodes 100 ms apart with the pollers, none
+(`miss_period`). Seen here: all 52 miss episodes of a run 100 ms apart with the pollers, none
 periodic and a quarter of the misses without them.
 """
 from __future__ import annotations
