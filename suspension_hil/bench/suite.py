@@ -70,8 +70,12 @@ def simulation(duration_s: float, repeats: int) -> dict:
 
 def campaigns(quick: bool) -> dict:
     from suspension_hil.bench.campaigns import campaign_run, kernel_throughput
+    # the campaign first: its launcher's peak memory is the bench process's so far, and the
+    # workers it forks count the pages they inherit, so the kernel's batches (two threads'
+    # at once) would be counted in a campaign's memory
+    campaign = campaign_run(5 if quick else 25, 2.0 if quick else 10.0)
     return {"kernel": kernel_throughput(50 if quick else 250, 2.0 if quick else 10.0),
-            "campaign": campaign_run(5 if quick else 25, 2.0 if quick else 10.0)}
+            "campaign": campaign}
 
 
 def controller_steps(steps: int) -> dict:
@@ -372,8 +376,8 @@ def _campaigns_md(r: dict) -> list[str]:
           f"≤ {_f(mem['bound_total'], '.0f')} MiB | ≤ 2048 MiB |", "",
           "Throughput is vehicle-seconds simulated per wall second; the campaign counts "
           "everything `hil campaign` does (resolving 4 controllers × Monte Carlo draws × 10 seeds, "
-          "road synthesis, the runs, the table, summary and plots). The launcher's peak is the "
-          "whole bench process's so far. The threads share one process's setup and metrics "
+          "road synthesis, the runs, the table, summary and plots), and runs before the kernel's "
+          "batches. The launcher's peak is the whole bench process's so far. The threads share one process's setup and metrics "
           "(Python, one at a time); a campaign's workers are processes, one a core, each "
           "stepping its batch on one thread.", ""]
     return L
