@@ -398,6 +398,8 @@ def test_rig_benchmark_runs_the_floor_and_both_transports_interleaved(tmp_path):
         assert m["transport"]["interface"] == interface
         assert m["timing"]["plant_loop"]["cycles"] == 2000
         assert run["plant_cpu_work_us"] > 0 and run["controller_cpu_work_us"] > 0
+        assert run["host_steal_ms"] is None or run["host_steal_ms"] >= 0    # from /proc/stat
+        assert run["miss_period_s"] == (m["timing"]["miss_period"] or {}).get("period_s")
     for mode in ("poll", "shallow", "os"):
         (run,) = b["floor"]["cyclic_by_idle"][mode]
         assert run["cycles"] == 2000 and run["realtime"]["idle"]["mode"] in (mode, "os")
@@ -418,7 +420,7 @@ def test_rig_benchmark_runs_the_floor_and_both_transports_interleaved(tmp_path):
     for needle in ("ping-pong", "hil_udp", "udp_multicast", "controller CPU work p50 <= 80 us",
                    'idle = "shallow"', "CPUs halt when idle",
                    "FMU plant: miss rate <= 2x the floor pair's",
-                   "SecOC: miss rate <= 2x the floor pair's"):
+                   "SecOC: miss rate <= 2x the floor pair's", "steal ms (runs missing at a period)"):
         assert needle in md, needle
 
 

@@ -79,6 +79,9 @@ def _rig(transport: str, rate_hz: float, duration_s: float, folder: Path, port: 
             "controller_cpu_work_us": cpu["controller"]["work"]["p50"],
             "controller_cpu_per_frame_us": cpu["controller"]["total_per_frame_mean"],
             "logger_cpu_us_per_frame": o.bus["logger"]["cpu_us_per_frame"],
+            # what the host took (steal, all CPUs) and whether the misses came at its period
+            "host_steal_ms": None if t.host_steal_s is None else t.host_steal_s * 1e3,
+            "miss_period_s": (t.miss_period or {}).get("period_s"),
             "rig_vs_sim_max": max((abs(v) for v in (o.rig_vs_sim or {}).values()),
                                   default=None)}
 
@@ -95,6 +98,12 @@ def _secoc_link(folder: Path) -> dict:
     assert ring is not None
     init_stores(ring, folder / "stores")
     return {"secoc_key_file": str(folder / "key.hex"), "secoc_store_dir": str(folder / "stores")}
+
+
+def _periodic(g: dict) -> str:
+    """'1/3': of the rounds, those whose misses came at one period of the host's."""
+    at, of = g.get("runs_at_a_period") or ("—", "—")
+    return f"{at}/{of}"
 
 
 def _median(runs: list[dict], *path: str):
@@ -167,6 +176,10 @@ def summarise(r: dict) -> dict:
         rigs[t]["latency_p99_us"] = _median(runs, "latency_us", "p99")
         rigs[t]["rig_vs_sim_max"] = _median([x for x in runs if x["rig_vs_sim_max"] is not None],
                                             "rig_vs_sim_max")
+        rigs[t]["host_steal_ms"] = _median([x for x in runs if x.get("host_steal_ms") is not None],
+                                           "host_steal_ms")
+        rigs[t]["runs_at_a_period"] = [sum(x.get("miss_period_s") is not None for x in runs),
+                                       len(runs)]
     lean, fmu, secoc = rigs["hil_udp"], rigs.get(FMU_SUBJECT), rigs.get(SECOC_SUBJECT)
     miss_floor = max(floor["pingpong_miss_rate"], 1.0 / (r["rate_hz"] * r["duration_s"]))
     targets = {
@@ -212,14 +225,16 @@ def report(r: dict) -> str:
                f"{_f(g['lateness_max_us'], '.0f')} µs |"
                for m, g in fl.get("cyclic_by_idle", {}).items()], "",
              "| rig on | misses | sensor→command p50 / p99 µs | plant CPU work / wait p50 µs | "
-             "controller CPU work p50 / per frame µs | CAN log µs/frame | max rig vs sim |",
-             "|---|---|---|---|---|---|---|"]
+             "controller CPU work p50 / per frame µs | CAN log µs/frame | max rig vs sim | "
+             "steal ms (runs missing at a period) |",
+             "|---|---|---|---|---|---|---|---|"]
     for t, g in rigs.items():
         lines.append(f"| {t} | {100 * g['miss_rate']:.3f} % | {_f(g['latency_p50_us'], '.0f')} / "
                      f"{_f(g['latency_p99_us'], '.0f')} | {_f(g['plant_cpu_work_us'])} / "
                      f"{_f(g['plant_cpu_wait_us'])} | {_f(g['controller_cpu_work_us'])} / "
                      f"{_f(g['controller_cpu_per_frame_us'])} | {_f(g['logger_cpu_us_per_frame'])} | "
-                     f"{_f(100 * g['rig_vs_sim_max'] if g['rig_vs_sim_max'] == g['rig_vs_sim_max'] else None)} % |")
+                     f"{_f(100 * g['rig_vs_sim_max'] if g['rig_vs_sim_max'] == g['rig_vs_sim_max'] else None)} % | "
+                     f"{_f(g.get('host_steal_ms'), '.0f')} ({_periodic(g)}) |")
     lines += ["", "| target (hil_udp; the FMU plant's and SecOC's beside the plain rig's) | reached |",
               "|---|---|"]
     lines += [f"| {name} | {'yes' if ok else '**no**'} |" for name, ok in s["targets"].items()]
