@@ -24,7 +24,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-
 from controller_rt.controller import LAWS, ControllerConfig, ControlStep, build_controller
 from suspension_hil import kernel
 from suspension_hil.can import e2e
@@ -255,7 +254,7 @@ class ControllerNode:
         compute = self.clock() - now
         self.deadline_misses += compute > self.deadline_s
         self.overruns += compute > self.period
-        cpu = time.thread_time() - cpu_at_receive if cpu_at_receive == cpu_at_receive else math.nan
+        cpu = math.nan if math.isnan(cpu_at_receive) else time.thread_time() - cpu_at_receive
         self._sensor_frames += 1
         self._record(index, now, y, step, flags, compute, cpu, reading)
 

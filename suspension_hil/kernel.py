@@ -1088,8 +1088,9 @@ def run_batch(k0: int, k1: int, noise: np.ndarray, road_velocity: np.ndarray,
     """Steps k0..k1 of every vehicle (row i of each array), the lockstep of sim.lockstep: the
     plant's cycle, then the controller's on what it measured, their states carried as numbers
     and stored back in the rows for the next call; QUANTITIES[kept[j]] of each step goes to
-    rec[i, j] (vehicle-major, so that a range of vehicles is one block: sim.batch steps
-    ranges on threads, this releasing the GIL) (the plant's counters of clipped samples and cycles at the limit are not kept).
+    rec[i, j]; the plant's counters of clipped samples and cycles at the limit are not kept.
+    The records are vehicle-major so that a range of vehicles is one block: sim.batch steps
+    ranges on threads, this function releasing the GIL.
     With preview rows (preview_q of a non-zero width) the laws are preview laws, fed the
     preview sensor's `ahead` heights and the `speeds` readings (NaN: none) of each step."""
     q = np.empty(len(QUANTITIES))

@@ -37,7 +37,7 @@ def kernel_throughput(vehicles: int, duration_s: float, repeats: int = 3) -> dic
                        "controller": {"law": "fapismc-designed"}}) for i in range(vehicles)]
     cores = os.cpu_count() or 1
     batch.batch_metrics(points[:2])                 # compile (or load the cache), roads
-    batch.batch_metrics(points[:2], threads=2)      # and the threads' pool
+    batch.batch_metrics(points[:2], threads=cores)  # and the threads' pool
     runs: dict[int, list] = {1: [], cores: []}
     for _ in range(repeats):
         for threads in runs:

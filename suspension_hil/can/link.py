@@ -7,6 +7,7 @@ counter), so a node never has to ask the codec what it is about to do.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from typing import Any, Callable
 
@@ -20,11 +21,10 @@ log = logging.getLogger(__name__)
 # What python-can transports raise on what came off the wire (udp_multicast's msgpack unpacking
 # raises ValueError and TypeError kinds): counted as malformed frames, never fatal.
 RECEIVE_ERRORS = (can.CanError, ValueError, TypeError, KeyError)
-_NAN = float("nan")
 
 
 def _no_cpu() -> float:
-    return _NAN
+    return math.nan
 
 
 class Link:
@@ -39,7 +39,7 @@ class Link:
         self.sent: dict[str, int] = {}
         self._extended = {m.name: True for m in codec.db.messages if m.is_extended_frame}
         self.send_errors = 0
-        self.cpu_at_frame = float("nan")
+        self.cpu_at_frame = math.nan
 
     def send(self, name: str, values: dict[str, Any]) -> Encoded | None:
         """Encode and send; returns the frame sent (ID, payload, clamped signals, E2E counter),
@@ -81,7 +81,7 @@ class Link:
                         break
                 timeout = max(timeout - poll_s, 0.0)
             if msg is None:
-                self.cpu_at_frame = time.thread_time() if cpu else _NAN
+                self.cpu_at_frame = time.thread_time() if cpu else math.nan
                 msg = self.bus.recv(timeout)
         except RECEIVE_ERRORS:                 # a datagram the transport could not unpack
             self.receiver.counts["malformed"] += 1

@@ -63,7 +63,8 @@ def _timing_md(m: RigOutcome) -> list[str]:
     if t.miss_period:
         mp = t.miss_period
         lines += [f"The misses came at a period of {mp['period_s'] * 1e3:.0f} ms: "
-                  f"{mp['at_phase']} of {mp['episodes']} episodes began at one phase of it. "
+                  f"{mp['at_phase']} of {mp['episodes']} episodes began within a cycle of one "
+                  "phase of it. "
                   "That is a period of the host's, not of the rig's (a hypervisor's CPU quota "
                   "is enforced per period): where the idle pollers keep every CPU busy "
                   "(`timing.idle = \"poll\"`), try `timing.idle = \"os\"` "

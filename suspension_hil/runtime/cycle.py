@@ -19,6 +19,7 @@ cycles' CPU figures are NaN, and the percentiles are those of the sampled cycles
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -29,7 +30,6 @@ from suspension_hil.config import finite, require
 from suspension_hil.runtime.realtime import IDLE_MODES, NodeRealtime
 
 OVERRUN_POLICIES = ("skip", "catch_up")
-_NAN = float("nan")
 
 
 @dataclass(frozen=True)
@@ -163,7 +163,7 @@ class PeriodicLoop:
                     stats.cpu_wait_us[k] = (cpu_spin - cpu_end_prev) * 1e6
                     stats.cpu_spin_us[k] = (cpu_start - cpu_spin) * 1e6
                 else:
-                    stats.cpu_work_us[k] = stats.cpu_wait_us[k] = stats.cpu_spin_us[k] = _NAN
+                    stats.cpu_work_us[k] = stats.cpu_wait_us[k] = stats.cpu_spin_us[k] = math.nan
             stats.cycles = k + 1
             k += 1
             due += period
