@@ -28,12 +28,16 @@ import numpy as np
 
 F = TypeVar("F", bound=Callable[..., Any])
 _FUNCTIONS: list[Callable[..., Any]] = []
+_WITH_RUNTIME: set[Callable[..., Any]] = set()   # compiled with numba's runtime
 _mode = "lazy"          # the first call compiles; or "compiled", or "interpreted"
 
 
 def compiled(fn: F) -> F:
     """Compiled by numba, cached on disk (no run after the first compiles), releasing the GIL,
-    with numpy's float semantics (a division by zero is inf, not an exception).
+    with numpy's float semantics (a division by zero is inf, not an exception), and without
+    numba's runtime (NRT): such a function allocates nothing and takes no slice, so no array
+    it passes on is reference-counted (two atomic operations a time, some 20 % of the
+    batched kernel's time; `compiled_with_runtime` is for those that slice or allocate).
 
     Lazily: numba (0.4 s to import, as much again to ready its compiler) loads at the first
     call of any such function, which then replaces every one of them in its module by its
@@ -51,6 +55,15 @@ def compiled(fn: F) -> F:
     return cast(F, first_call)
 
 
+def compiled_with_runtime(fn: F) -> F:
+    """`compiled` with numba's runtime, for a function that allocates an array or takes slices
+    (views) of its rows, or calls one that does: the road preview's (written with offsets
+    into the row instead of slices, its guard's sums ran 1.3-1.5x slower here) and the
+    metrics' filter."""
+    _WITH_RUNTIME.add(fn)
+    return compiled(fn)
+
+
 def compile_all() -> None:
     """Put every `compiled` function's numba form in its module's place."""
     global _mode
@@ -62,8 +75,11 @@ def compile_all() -> None:
 
 
 def _njit(fn: Callable[..., Any]) -> Any:
+    """numba's njit; `_nrt` is its (private, long-standing) switch of the runtime: numba's
+    own answer to reference counts in branching code (numba issue #2350)."""
     from numba import njit
-    return njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
+    options: dict[str, Any] = {"_nrt": fn in _WITH_RUNTIME}     # not in numba's type stubs
+    return njit(cache=True, nogil=True, error_model="numpy", inline="always", **options)(fn)
 
 
 COMPILED_FROM = 20_000       # steps from which loading numba pays (20 s at 1 kHz)
@@ -760,7 +776,7 @@ def preview_reset(q: np.ndarray) -> None:
     q[Q_MET_OK] = 0.0
 
 
-@compiled
+@compiled_with_runtime
 def preview_push(q: np.ndarray, height: float, speed_kmh: float) -> None:
     """One cycle of the buffer (controller_rt.preview.PreviewBuffer.push): the newest speed
     reading (NaN: none this cycle) and preview height (NaN: none; the last one is held),
@@ -837,7 +853,7 @@ def _ring_put(q: np.ndarray, base: int, length: int, start: int, i: int, value: 
     q[base + t] = q[base + t + length] = value
 
 
-@compiled
+@compiled_with_runtime
 def preview_velocities(q: np.ndarray) -> int:
     """w[k..k+M(v)] from q[Q_W_AT] on (centred differences over 2s + 1 steps of the heights
     the wheel meets at its coming steps); gives how many (1, a zero, without them).
@@ -933,7 +949,7 @@ def _segment(positions: np.ndarray, where: float) -> int:
     return lo
 
 
-@compiled
+@compiled_with_runtime
 def guard_correction(q: np.ndarray, x0: float, x1: float, x2: float, x3: float, u: float,
                      w: np.ndarray, n_w: int, shifted: bool, w_before: float) -> float:
     """The tyre guard's force to add to `u` for the estimate x and the previewed velocities
@@ -1004,7 +1020,7 @@ def weighted_velocity(q: np.ndarray, weights: np.ndarray, n_w: int) -> float:
     return (s0 + s1) + (s2 + s3)
 
 
-@compiled
+@compiled_with_runtime
 def feed_forward(q: np.ndarray, n_w: int, x0: float, x1: float, x2: float, x3: float,
                  u: float) -> tuple[bool, float]:
     """-Kw . w over the horizon at this speed plus the guard's correction of u + that, given
@@ -1028,7 +1044,7 @@ def feed_forward(q: np.ndarray, n_w: int, x0: float, x1: float, x2: float, x3: f
     return True, ff
 
 
-@compiled
+@compiled_with_runtime
 def preview_controller_core(p: np.ndarray, st: tuple[float, ...], q: np.ndarray, y0: float,
                             y1: float, y2: float, measured: bool, height: float,
                             speed_kmh: float) -> tuple[float, bool,
@@ -1066,7 +1082,7 @@ def preview_controller_core(p: np.ndarray, st: tuple[float, ...], q: np.ndarray,
                            u, integral, k_hat, sigma, a1x)
 
 
-@compiled
+@compiled_with_runtime
 def preview_controller_cycle(p: np.ndarray, s: np.ndarray, q: np.ndarray, y0: float,
                              y1: float, y2: float, measured: bool, height: float,
                              speed_kmh: float) -> tuple[float, bool,
@@ -1080,45 +1096,79 @@ def preview_controller_cycle(p: np.ndarray, s: np.ndarray, q: np.ndarray, y0: fl
 
 
 # --- many vehicles --------------------------------------------------------------------------
+# run_batch and run_preview_batch step k0..k1 of every vehicle (row i of each array), the
+# lockstep of sim.lockstep: the plant's cycle, then the controller's on what it measured,
+# their states carried as numbers and stored back in the rows for the next call;
+# QUANTITIES[kept[j]] of each step goes to rec[i, j]; the plant's counters of clipped samples
+# and cycles at the limit are not kept. The records are vehicle-major so that a range of
+# vehicles is one block: sim.batch steps ranges on threads, these functions releasing the
+# GIL. Two functions, as a preview law's needs numba's runtime (compiled_with_runtime) and the
+# others' runs a fifth faster without it.
+@compiled
+def _plant_rows(ps: np.ndarray) -> tuple[float, float, float, float, float]:
+    return ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3], ps[S_FORCE]
+
+
+@compiled
+def _store_plant(ps: np.ndarray, x: tuple[float, float, float, float], f: float) -> None:
+    ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3], ps[S_FORCE] = x[0], x[1], x[2], x[3], f
+
+
+@compiled
+def _keep(rec: np.ndarray, i: int, k: int, kept: np.ndarray, y_true: tuple[float, float, float],
+          x: tuple[float, float, float, float], measured: tuple[float, float, float],
+          x_post: tuple[float, float, float, float], u: float, f: float,
+          st: tuple[float, ...], ratio: float) -> None:
+    """Step k's QUANTITIES[kept[j]] in rec[i, j, k]."""
+    now = (y_true[0], y_true[1], y_true[2], x[0], x[1], x[2], x[3], measured[0], measured[1],
+           measured[2], x_post[0], x_post[1], x_post[2], x_post[3], u, f, st[SIGMA], st[K_HAT],
+           ratio)
+    for j in range(len(kept)):
+        rec[i, j, k] = now[kept[j]]
+
+
 @compiled
 def run_batch(k0: int, k1: int, noise: np.ndarray, road_velocity: np.ndarray,
               plant_p: np.ndarray, plant_s: np.ndarray, ctrl_p: np.ndarray, ctrl_s: np.ndarray,
-              preview_q: np.ndarray, ahead: np.ndarray, speeds: np.ndarray,
               kept: np.ndarray, rec: np.ndarray) -> None:
-    """Steps k0..k1 of every vehicle (row i of each array), the lockstep of sim.lockstep: the
-    plant's cycle, then the controller's on what it measured, their states carried as numbers
-    and stored back in the rows for the next call; QUANTITIES[kept[j]] of each step goes to
-    rec[i, j]; the plant's counters of clipped samples and cycles at the limit are not kept.
-    The records are vehicle-major so that a range of vehicles is one block: sim.batch steps
-    ranges on threads, this function releasing the GIL.
-    With preview rows (preview_q of a non-zero width) the laws are preview laws, fed the
-    preview sensor's `ahead` heights and the `speeds` readings (NaN: none) of each step."""
-    q = np.empty(len(QUANTITIES))
-    previews = preview_q.shape[1] > 0
+    """The lockstep of vehicles whose laws are built-in and no preview laws (above)."""
     for i in range(plant_p.shape[0]):
-        pp, ps, cp = plant_p[i], plant_s[i], ctrl_p[i]
-        x0, x1, x2, x3, f = ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3], ps[S_FORCE]
+        pp, cp = plant_p[i], ctrl_p[i]
+        x0, x1, x2, x3, f = _plant_rows(plant_s[i])
         st = _state(ctrl_s[i])
         for k in range(k0, k1):
-            w = road_velocity[i, k]
             n = k - k0
             measured, y_true, f, _flags, ratio, _sat, nxt = plant_core(
-                pp, x0, x1, x2, x3, f, st[COMMAND], w, noise[i, n, 0], noise[i, n, 1],
-                noise[i, n, 2])
-            if previews:
-                u, _clamped, x_post, st = preview_controller_core(
-                    cp, st, preview_q[i], measured[0], measured[1], measured[2], True,
-                    ahead[i, k], speeds[i, k])
-            else:
-                u, _clamped, x_post, st = controller_core(cp, st, measured[0], measured[1],
-                                                          measured[2], True)
-            q[0], q[1], q[2] = y_true
-            q[3], q[4], q[5], q[6] = x0, x1, x2, x3
-            q[7], q[8], q[9] = measured
-            q[10], q[11], q[12], q[13] = x_post
-            q[14], q[15], q[16], q[17], q[18] = u, f, st[SIGMA], st[K_HAT], ratio
-            for j in range(len(kept)):
-                rec[i, j, k] = q[kept[j]]
+                pp, x0, x1, x2, x3, f, st[COMMAND], road_velocity[i, k], noise[i, n, 0],
+                noise[i, n, 1], noise[i, n, 2])
+            u, _clamped, x_post, st = controller_core(cp, st, measured[0], measured[1],
+                                                      measured[2], True)
+            _keep(rec, i, k, kept, y_true, (x0, x1, x2, x3), measured, x_post, u, f, st, ratio)
             x0, x1, x2, x3 = nxt
-        ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3], ps[S_FORCE] = x0, x1, x2, x3, f
+        _store_plant(plant_s[i], (x0, x1, x2, x3), f)
+        _store(ctrl_s[i], st)
+
+
+@compiled_with_runtime
+def run_preview_batch(k0: int, k1: int, noise: np.ndarray, road_velocity: np.ndarray,
+                      plant_p: np.ndarray, plant_s: np.ndarray, ctrl_p: np.ndarray,
+                      ctrl_s: np.ndarray, preview_q: np.ndarray, ahead: np.ndarray,
+                      speeds: np.ndarray, kept: np.ndarray, rec: np.ndarray) -> None:
+    """The lockstep of vehicles whose laws are preview laws (above), fed the preview sensor's
+    `ahead` heights and the `speeds` readings (NaN: none) of each step."""
+    for i in range(plant_p.shape[0]):
+        pp, cp = plant_p[i], ctrl_p[i]
+        x0, x1, x2, x3, f = _plant_rows(plant_s[i])
+        st = _state(ctrl_s[i])
+        for k in range(k0, k1):
+            n = k - k0
+            measured, y_true, f, _flags, ratio, _sat, nxt = plant_core(
+                pp, x0, x1, x2, x3, f, st[COMMAND], road_velocity[i, k], noise[i, n, 0],
+                noise[i, n, 1], noise[i, n, 2])
+            u, _clamped, x_post, st = preview_controller_core(
+                cp, st, preview_q[i], measured[0], measured[1], measured[2], True, ahead[i, k],
+                speeds[i, k])
+            _keep(rec, i, k, kept, y_true, (x0, x1, x2, x3), measured, x_post, u, f, st, ratio)
+            x0, x1, x2, x3 = nxt
+        _store_plant(plant_s[i], (x0, x1, x2, x3), f)
         _store(ctrl_s[i], st)

@@ -76,11 +76,13 @@ def test_every_path_steps_the_kernels_functions():
              "law_step", laws.Fapismc._command: "smc_command", laws.Fapismc._advance:
              "smc_advance", controller.Controller.step: "controller_cycle",
              batch._Vehicles.step: "run_batch"}
-    for fn, name in calls.items():
+    for fn, name in [*calls.items(), (batch._Vehicles.step, "run_preview_batch")]:
         assert f"kernel.{name}(" in inspect.getsource(fn), (fn.__qualname__, name)
     for row_fn, core in ((kernel.plant_cycle, "plant_core("),
                          (kernel.controller_cycle, "controller_core("),
-                         (kernel.run_batch, "plant_core("), (kernel.run_batch, "controller_core(")):
+                         (kernel.run_batch, "plant_core("), (kernel.run_batch, "controller_core("),
+                         (kernel.run_preview_batch, "plant_core("),
+                         (kernel.run_preview_batch, "preview_controller_core(")):
         assert core in inspect.getsource(row_fn), (row_fn.__name__, core)
 
 

@@ -1,8 +1,8 @@
 """Many runs at once: the lockstep simulation (sim.lockstep) of N points in one compiled loop.
 
 Why: a campaign wants thousands of runs, and a step is a few hundred tiny operations, which
-Python pays for one by one. kernel.run_batch steps N vehicles' rows (suspension_hil.kernel)
-with the very compiled cycle functions the objects of plant_rt and controller_rt call, so a
+Python pays for one by one. kernel.run_batch (kernel.run_preview_batch for preview laws)
+steps N vehicles' rows (suspension_hil.kernel) with the very compiled cycle functions the objects of plant_rt and controller_rt call, so a
 run of a batch is `hil sim` of its point by construction; this module lays the vehicles out
 (the rows of each point's Plant and Controller), draws their sensor noise in Sensors' blocks
 from the same seeded generators, and keeps the records a trace or the metrics need.
@@ -110,10 +110,13 @@ class _Vehicles:
             t0 = clock()
             noise = self.noise(k0, k1, i0, i1)
             t1 = clock()
-            kernel.run_batch(k0, k1, noise, self.road_velocity[rows], self.plant_params[rows],
-                             self.plant_state[rows], self.ctrl_params[rows],
-                             self.ctrl_state[rows], self.preview[rows], self.ahead[rows],
-                             self.speeds[rows], kept, rec)
+            rows_now = (k0, k1, noise, self.road_velocity[rows], self.plant_params[rows],
+                        self.plant_state[rows], self.ctrl_params[rows], self.ctrl_state[rows])
+            if self.preview.shape[1]:
+                kernel.run_preview_batch(*rows_now, self.preview[rows], self.ahead[rows],
+                                         self.speeds[rows], kept, rec)
+            else:
+                kernel.run_batch(*rows_now, kept, rec)
             spent["noise"] += t1 - t0
             spent["kernel"] += clock() - t1
         return spent
@@ -123,10 +126,12 @@ def warm() -> None:
     """Load the compiled kernel and the design's libraries (python-control imports matplotlib,
     some 0.7 s) once, so that workers forked after it start with both."""
     none = np.zeros((0, 0))
-    kernel.run_batch(0, 0, np.zeros((0, 1, 3)), none, np.zeros((0, kernel.PLANT_PARAMS)),
-                     np.zeros((0, kernel.PLANT_STATE)), np.zeros((0, kernel.CONTROLLER_PARAMS)),
-                     np.zeros((0, kernel.CONTROLLER_STATE)), none, none, none,
-                     np.zeros(0, np.int64), np.zeros((0, 0, 0)))
+    rows = (0, 0, np.zeros((0, 1, 3)), none, np.zeros((0, kernel.PLANT_PARAMS)),
+            np.zeros((0, kernel.PLANT_STATE)), np.zeros((0, kernel.CONTROLLER_PARAMS)),
+            np.zeros((0, kernel.CONTROLLER_STATE)))
+    kept, rec = np.zeros(0, np.int64), np.zeros((0, 0, 0))
+    kernel.run_batch(*rows, kept, rec)
+    kernel.run_preview_batch(*rows, none, none, none, kept, rec)
     import control  # noqa: F401
 
 

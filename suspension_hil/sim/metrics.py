@@ -26,7 +26,7 @@ from functools import lru_cache
 import numpy as np
 
 from suspension_hil.designs import cached
-from suspension_hil.kernel import compiled
+from suspension_hil.kernel import compiled_with_runtime
 
 WK = dict(f1=0.4, f2=100.0, f3=12.5, f4=12.5, q4=0.63, f5=2.37, q5=0.91, f6=3.35, q6=0.91)
 
@@ -78,7 +78,7 @@ def wk_gain(f_hz: np.ndarray) -> np.ndarray:
     return np.abs(h)
 
 
-@compiled
+@compiled_with_runtime
 def sosfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
     """scipy.signal.sosfilt's direct form II transposed, operation for operation (so equal to
     it bit for bit), from rest: without importing scipy.signal (0.5 s of a short `hil sim`)."""
