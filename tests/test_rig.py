@@ -403,10 +403,17 @@ def test_rig_benchmark_runs_the_floor_and_both_transports_interleaved(tmp_path):
     for mode in ("poll", "shallow", "os"):
         (run,) = b["floor"]["cyclic_by_idle"][mode]
         assert run["cycles"] == 2000 and run["realtime"]["idle"]["mode"] in (mode, "os")
-    (run,) = b["rig"]["hil_udp, CPUs halt when idle"]
-    m = json.loads((Path(run["folder"]) / "metrics.json").read_text())
-    assert m["timing"]["plant_realtime"]["idle"] == {"mode": "os"}
-    assert m["timing"]["controller_realtime"]["idle"] == {"mode": "os"}
+    (pair,) = b["floor"]["pingpong_idle_os"]
+    assert pair["rtt_us"]["n"] > 1900 and pair["realtime"]["idle"] == {"mode": "os"}
+    assert pair["peer"]["realtime"]["idle"] == {"mode": "os"}
+    for t in ("hil_udp, CPUs halt when idle", "hil_udp, FMU plant, CPUs halt when idle"):
+        (run,) = b["rig"][t]
+        m = json.loads((Path(run["folder"]) / "metrics.json").read_text())
+        assert m["timing"]["plant_realtime"]["idle"] == {"mode": "os"}
+        assert m["timing"]["controller_realtime"]["idle"] == {"mode": "os"}
+    fmu_os = json.loads((Path(b["rig"]["hil_udp, FMU plant, CPUs halt when idle"][0]["folder"])
+                         / "fmu.json").read_text())
+    assert fmu_os["cycles"] == 2000
     (run,) = b["rig"]["hil_udp"]
     m = json.loads((Path(run["folder"]) / "metrics.json").read_text())
     assert m["timing"]["plant_realtime"]["idle"]["mode"] == "poll"
@@ -420,7 +427,9 @@ def test_rig_benchmark_runs_the_floor_and_both_transports_interleaved(tmp_path):
     for needle in ("ping-pong", "hil_udp", "udp_multicast", "controller CPU work p50 <= 80 us",
                    'idle = "shallow"', "CPUs halt when idle",
                    "FMU plant: miss rate <= 2x the floor pair's",
-                   "SecOC: miss rate <= 2x the floor pair's", "steal ms (runs missing at a period)"):
+                   "SecOC: miss rate <= 2x the floor pair's", "steal ms (runs missing at a period)",
+                   "FMU plant, CPUs halting: miss rate <= 2x the floor pair's",
+                   "the same pair, CPUs left to halt"):
         assert needle in md, needle
 
 

@@ -70,9 +70,9 @@ def _readable(sock, timeout: float, poll_s: float) -> bool:
     return bool(select.select([sock], [], [], max(timeout - poll_s, 0.0))[0])
 
 
-def echo(port: int, duration_s: float, period_s: float) -> dict:
+def echo(port: int, duration_s: float, period_s: float, idle: str | None = None) -> dict:
     """The controller side: answer every datagram on the plant's group on the controller's."""
-    granted = _setup("controller")
+    granted = _setup("controller", idle)
     poll = TimingConfig().poll_us * 1e-6
     index = multicast_interface()
     rx = _socket(group_of(LOOPBACK_GROUP, "plant"), port, index)
@@ -95,15 +95,15 @@ def echo(port: int, duration_s: float, period_s: float) -> dict:
     return {"answered": answered, "realtime": granted}
 
 
-def pingpong(rate_hz: float, duration_s: float, port: int) -> dict:
+def pingpong(rate_hz: float, duration_s: float, port: int, idle: str | None = None) -> dict:
     """The plant side: send at each due time, wait for the answer until the next one."""
     import subprocess
     peer = subprocess.Popen([sys.executable, "-m", "suspension_hil.bench.floor", "echo",
                              "--port", str(port), "--duration", str(duration_s),
-                             "--rate", str(rate_hz)],
+                             "--rate", str(rate_hz), *(["--idle", idle] if idle else [])],
                             stdout=subprocess.PIPE, text=True)
     assert peer.stdout.readline().strip() == "ready"
-    granted = _setup("plant")
+    granted = _setup("plant", idle)
     index = multicast_interface()
     rx = _socket(group_of(LOOPBACK_GROUP, "controller"), port, index)
     to = (group_of(LOOPBACK_GROUP, "plant"), port, 0, index)
@@ -152,14 +152,14 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--port", type=int, default=43190)
-    ap.add_argument("--idle", choices=IDLE_MODES, help="cyclic: how its CPU idles")
+    ap.add_argument("--idle", choices=IDLE_MODES, help="how its CPUs idle (timing.idle)")
     a = ap.parse_args(argv)
     if a.what == "cyclic":
         result = cyclic(a.rate, a.duration, a.idle)
     elif a.what == "pingpong":
-        result = pingpong(a.rate, a.duration, a.port)
+        result = pingpong(a.rate, a.duration, a.port, a.idle)
     else:
-        result = echo(a.port, a.duration, 1.0 / a.rate)
+        result = echo(a.port, a.duration, 1.0 / a.rate, a.idle)
     print(json.dumps(result))
     return 0
 

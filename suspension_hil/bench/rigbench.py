@@ -5,8 +5,9 @@ loop and the plain-UDP ping-pong pair (suspension_hil.bench.floor), then the rig
 `hil_udp` transport, on python-can's `udp_multicast`, and on `hil_udp` with the plant's quarter
 car as an FMU (its own export, FMI 2.0 co-simulation, built for the bench), on `hil_udp` with
 every frame a SecOC secured PDU (a key and freshness stores made for the bench), and on
-`hil_udp` with the nodes' CPUs left to halt when idle (`timing.idle = "os"`, beside the default "poll"); the
-cyclictest-like loop runs under each idle mode too. Rounds repeat (three by default), so
+`hil_udp` with the nodes' CPUs left to halt when idle (`timing.idle = "os"`, beside the default
+"poll"), the FMU plant so too; the cyclictest-like loop runs under each idle mode, and the pair
+with its CPUs left to halt as well (the like-for-like floor of the halting rigs). Rounds repeat (three by default), so
 a noisy minute of the machine hits every subject alike; the report gives the medians over the
 rounds and judges the targets against the floor measured in the same run.
 """
@@ -27,6 +28,7 @@ TRANSPORTS = ("hil_udp", "udp_multicast")
 FMU_SUBJECT = "hil_udp, FMU plant"
 SECOC_SUBJECT = "hil_udp, SecOC"
 IDLE_OS_SUBJECT = "hil_udp, CPUs halt when idle"
+FMU_IDLE_OS_SUBJECT = "hil_udp, FMU plant, CPUs halt when idle"
 TARGETS = {"miss_vs_floor": 2.0, "p99_vs_floor": 2.0, "p99_us": 500.0,
            "plant_cpu_work_us": 120.0, "controller_cpu_work_us": 80.0, "fmu_extra_cpu_us": 30.0}
 
@@ -125,10 +127,10 @@ def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, rounds: int = 3
                     "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "cores": os.cpu_count(),
                     "cpu": cpu_model(),
                     "load_average_start": _load(),
-                    "floor": {"cyclic": [], "pingpong": [],
+                    "floor": {"cyclic": [], "pingpong": [], "pingpong_idle_os": [],
                               "cyclic_by_idle": {m: [] for m in IDLE_MODES}},
                     "rig": {t: [] for t in (*TRANSPORTS, FMU_SUBJECT, SECOC_SUBJECT,
-                                            IDLE_OS_SUBJECT)}}
+                                            IDLE_OS_SUBJECT, FMU_IDLE_OS_SUBJECT)}}
     from suspension_hil.fmu.build import build_fmu, quarter_car_spec
     fmu = build_fmu(quarter_car_spec(), out / "quarter_car.fmu", "2.0")
     secoc = _secoc_link(out / "secoc")
@@ -139,6 +141,8 @@ def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, rounds: int = 3
             result["floor"]["cyclic_by_idle"][mode].append(
                 _floor("cyclic", rate_hz, duration_s, port, mode))
         result["floor"]["pingpong"].append(_floor("pingpong", rate_hz, duration_s, port + 1))
+        result["floor"]["pingpong_idle_os"].append(_floor("pingpong", rate_hz, duration_s,
+                                                          port + 1, "os"))
         for t in TRANSPORTS:
             result["rig"][t].append(_rig(t, rate_hz, duration_s, out / f"{t}-{i + 1}", port + 2))
         result["rig"][FMU_SUBJECT].append(_rig("hil_udp", rate_hz, duration_s,
@@ -148,6 +152,9 @@ def rig_bench(duration_s: float = 30.0, rate_hz: float = 1000.0, rounds: int = 3
         result["rig"][IDLE_OS_SUBJECT].append(_rig("hil_udp", rate_hz, duration_s,
                                                    out / f"idle-os-{i + 1}", port + 2,
                                                    timing={"idle": "os"}))
+        result["rig"][FMU_IDLE_OS_SUBJECT].append(_rig("hil_udp", rate_hz, duration_s,
+                                                       out / f"fmu-idle-os-{i + 1}", port + 2,
+                                                       fmu, timing={"idle": "os"}))
     result["load_average_end"] = _load()
     result["summary"] = summarise(result)
     write_json(out / "rig_bench.json", result)
@@ -163,6 +170,8 @@ def summarise(r: dict) -> dict:
              "pingpong_miss_rate": _median(pp, "miss_rate"),
              "pingpong_rtt_p50_us": _median(pp, "rtt_us", "p50"),
              "pingpong_rtt_p99_us": _median(pp, "rtt_us", "p99"),
+             "pingpong_idle_os_miss_rate": _median(r["floor"].get("pingpong_idle_os", []),
+                                                   "miss_rate"),
              "cyclic_by_idle": {m: {"late_share": _median(runs, "late_share"),
                                     "lateness_p99_us": _median(runs, "lateness_us", "p99"),
                                     "lateness_max_us": _median(runs, "lateness_us", "max")}
@@ -198,6 +207,10 @@ def summarise(r: dict) -> dict:
     if secoc:
         targets["SecOC: miss rate <= 2x the floor pair's"] = (
             secoc["miss_rate"] <= TARGETS["miss_vs_floor"] * miss_floor)
+    fmu_os = rigs.get(FMU_IDLE_OS_SUBJECT)
+    if fmu_os:
+        targets["FMU plant, CPUs halting: miss rate <= 2x the floor pair's"] = (
+            fmu_os["miss_rate"] <= TARGETS["miss_vs_floor"] * miss_floor)
     return {"floor": floor, "rig": rigs, "targets": targets}
 
 
@@ -220,6 +233,8 @@ def report(r: dict) -> str:
              f"| plain-UDP ping-pong pair, misses by the rig's rule | {100 * fl['pingpong_miss_rate']:.3f} % |",
              f"| plain-UDP ping-pong pair, round trip p50 / p99 | {_f(fl['pingpong_rtt_p50_us'])} / "
              f"{_f(fl['pingpong_rtt_p99_us'])} µs |",
+             f"| the same pair, CPUs left to halt (`idle = \"os\"`), misses | "
+             f"{_f(100 * fl.get('pingpong_idle_os_miss_rate', float('nan')), '.3f')} % |",
              *[f"| cyclictest-like loop, `idle = \"{m}\"`: > 500 µs late / p99 / max | "
                f"{100 * g['late_share']:.3f} % / {_f(g['lateness_p99_us'])} / "
                f"{_f(g['lateness_max_us'], '.0f')} µs |"
