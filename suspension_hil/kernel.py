@@ -1105,13 +1105,24 @@ def preview_controller_cycle(p: np.ndarray, s: np.ndarray, q: np.ndarray, y0: fl
 # GIL. Two functions, as a preview law's needs numba's runtime (compiled_with_runtime) and the
 # others' runs a fifth faster without it.
 @compiled
-def _plant_rows(ps: np.ndarray) -> tuple[float, float, float, float, float]:
-    return ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3], ps[S_FORCE]
+def _plant_state(ps: np.ndarray) -> tuple[tuple[float, float, float, float], float]:
+    return (ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3]), ps[S_FORCE]
 
 
 @compiled
-def _store_plant(ps: np.ndarray, x: tuple[float, float, float, float], f: float) -> None:
+def _store_plant_state(ps: np.ndarray, x: tuple[float, float, float, float], f: float) -> None:
     ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3], ps[S_FORCE] = x[0], x[1], x[2], x[3], f
+
+
+@compiled
+def _plant_at(pp: np.ndarray, x: tuple[float, float, float, float], f: float, command: float,
+              road_velocity: np.ndarray, noise: np.ndarray, i: int, k: int,
+              k0: int) -> tuple[tuple[float, float, float], tuple[float, float, float], float,
+                                int, float, bool, tuple[float, float, float, float]]:
+    """plant_core of vehicle i at step k (noise row k - k0 of the block)."""
+    n = k - k0
+    return plant_core(pp, x[0], x[1], x[2], x[3], f, command, road_velocity[i, k],
+                      noise[i, n, 0], noise[i, n, 1], noise[i, n, 2])
 
 
 @compiled
@@ -1134,18 +1145,15 @@ def run_batch(k0: int, k1: int, noise: np.ndarray, road_velocity: np.ndarray,
     """The lockstep of vehicles whose laws are built-in and no preview laws (above)."""
     for i in range(plant_p.shape[0]):
         pp, cp = plant_p[i], ctrl_p[i]
-        x0, x1, x2, x3, f = _plant_rows(plant_s[i])
-        st = _state(ctrl_s[i])
+        (x, f), st = _plant_state(plant_s[i]), _state(ctrl_s[i])
         for k in range(k0, k1):
-            n = k - k0
-            measured, y_true, f, _flags, ratio, _sat, nxt = plant_core(
-                pp, x0, x1, x2, x3, f, st[COMMAND], road_velocity[i, k], noise[i, n, 0],
-                noise[i, n, 1], noise[i, n, 2])
+            measured, y_true, f, _flags, ratio, _sat, nxt = _plant_at(
+                pp, x, f, st[COMMAND], road_velocity, noise, i, k, k0)
             u, _clamped, x_post, st = controller_core(cp, st, measured[0], measured[1],
                                                       measured[2], True)
-            _keep(rec, i, k, kept, y_true, (x0, x1, x2, x3), measured, x_post, u, f, st, ratio)
-            x0, x1, x2, x3 = nxt
-        _store_plant(plant_s[i], (x0, x1, x2, x3), f)
+            _keep(rec, i, k, kept, y_true, x, measured, x_post, u, f, st, ratio)
+            x = nxt
+        _store_plant_state(plant_s[i], x, f)
         _store(ctrl_s[i], st)
 
 
@@ -1157,18 +1165,14 @@ def run_preview_batch(k0: int, k1: int, noise: np.ndarray, road_velocity: np.nda
     """The lockstep of vehicles whose laws are preview laws (above), fed the preview sensor's
     `ahead` heights and the `speeds` readings (NaN: none) of each step."""
     for i in range(plant_p.shape[0]):
-        pp, cp = plant_p[i], ctrl_p[i]
-        x0, x1, x2, x3, f = _plant_rows(plant_s[i])
-        st = _state(ctrl_s[i])
+        pp, cp, q = plant_p[i], ctrl_p[i], preview_q[i]
+        (x, f), st = _plant_state(plant_s[i]), _state(ctrl_s[i])
         for k in range(k0, k1):
-            n = k - k0
-            measured, y_true, f, _flags, ratio, _sat, nxt = plant_core(
-                pp, x0, x1, x2, x3, f, st[COMMAND], road_velocity[i, k], noise[i, n, 0],
-                noise[i, n, 1], noise[i, n, 2])
+            measured, y_true, f, _flags, ratio, _sat, nxt = _plant_at(
+                pp, x, f, st[COMMAND], road_velocity, noise, i, k, k0)
             u, _clamped, x_post, st = preview_controller_core(
-                cp, st, preview_q[i], measured[0], measured[1], measured[2], True, ahead[i, k],
-                speeds[i, k])
-            _keep(rec, i, k, kept, y_true, (x0, x1, x2, x3), measured, x_post, u, f, st, ratio)
-            x0, x1, x2, x3 = nxt
-        _store_plant(plant_s[i], (x0, x1, x2, x3), f)
+                cp, st, q, measured[0], measured[1], measured[2], True, ahead[i, k], speeds[i, k])
+            _keep(rec, i, k, kept, y_true, x, measured, x_post, u, f, st, ratio)
+            x = nxt
+        _store_plant_state(plant_s[i], x, f)
         _store(ctrl_s[i], st)
