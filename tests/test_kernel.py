@@ -80,8 +80,9 @@ def test_every_path_steps_the_kernels_functions():
         assert f"kernel.{name}(" in inspect.getsource(fn), (fn.__qualname__, name)
     for row_fn, core in ((kernel.plant_cycle, "plant_core("),
                          (kernel.controller_cycle, "controller_core("),
-                         (kernel.run_batch, "plant_core("), (kernel.run_batch, "controller_core("),
-                         (kernel.run_preview_batch, "plant_core("),
+                         (kernel._plant_at, "plant_core("), (kernel.run_batch, "_plant_at("),
+                         (kernel.run_batch, "controller_core("),
+                         (kernel.run_preview_batch, "_plant_at("),
                          (kernel.run_preview_batch, "preview_controller_core(")):
         assert core in inspect.getsource(row_fn), (row_fn.__name__, core)
 
