@@ -2,10 +2,11 @@
 
 Why: a campaign wants thousands of runs, and a step is a few hundred tiny operations, which
 Python pays for one by one. kernel.run_batch (kernel.run_preview_batch for preview laws)
-steps N vehicles' rows (suspension_hil.kernel) with the very compiled cycle functions the objects of plant_rt and controller_rt call, so a
-run of a batch is `hil sim` of its point by construction; this module lays the vehicles out
-(the rows of each point's Plant and Controller), draws their sensor noise in Sensors' blocks
-from the same seeded generators, and keeps the records a trace or the metrics need.
+steps N vehicles' rows (suspension_hil.kernel) with the very compiled cycle functions the
+objects of plant_rt and controller_rt call, so a run of a batch is `hil sim` of its point by
+construction; this module lays the vehicles out (the rows of each point's Plant and
+Controller), draws their sensor noise in Sensors' blocks from the same seeded generators, and
+keeps the records a trace or the metrics need.
 
 What it does not do: plugin laws, a vehicle FMU and runs through the rig's link
 (`run.offline_link`); those are not `batchable` and a campaign runs them one by one with
@@ -110,13 +111,13 @@ class _Vehicles:
             t0 = clock()
             noise = self.noise(k0, k1, i0, i1)
             t1 = clock()
-            rows_now = (k0, k1, noise, self.road_velocity[rows], self.plant_params[rows],
-                        self.plant_state[rows], self.ctrl_params[rows], self.ctrl_state[rows])
+            block = (k0, k1, noise, self.road_velocity[rows], self.plant_params[rows],
+                     self.plant_state[rows], self.ctrl_params[rows], self.ctrl_state[rows])
             if self.preview.shape[1]:
-                kernel.run_preview_batch(*rows_now, self.preview[rows], self.ahead[rows],
+                kernel.run_preview_batch(*block, self.preview[rows], self.ahead[rows],
                                          self.speeds[rows], kept, rec)
             else:
-                kernel.run_batch(*rows_now, kept, rec)
+                kernel.run_batch(*block, kept, rec)
             spent["noise"] += t1 - t0
             spent["kernel"] += clock() - t1
         return spent
