@@ -497,18 +497,27 @@ def fmu_sensors(p: np.ndarray, s: np.ndarray, vout: np.ndarray, states: bool, w:
 
 
 @compiled
+def _plant_state(ps: np.ndarray) -> tuple[tuple[float, float, float, float], float]:
+    """A plant state row's x and actuator force, as numbers (plant_cycle, the batches)."""
+    return (ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3]), ps[S_FORCE]
+
+
+@compiled
+def _store_plant_state(ps: np.ndarray, x: tuple[float, float, float, float], f: float) -> None:
+    ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3], ps[S_FORCE] = x[0], x[1], x[2], x[3], f
+
+
+@compiled
 def plant_cycle(p: np.ndarray, s: np.ndarray, command: float, w: float, noise: np.ndarray,
                 j: int) -> tuple[tuple[float, float, float], tuple[float, float, float],
                                  tuple[float, float, float, float], float, int, float]:
     """plant_core on a plant's rows with noise row `j` of the block `noise`. Gives (measured,
     y_true, x before the step, force, clip flags, tyre load ratio): plant_rt.plant.PlantSample's
     first fields."""
-    x = (s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3])
+    x, f = _plant_state(s)
     measured, y_true, f, flags, ratio, saturated, nxt = plant_core(
-        p, x[0], x[1], x[2], x[3], s[S_FORCE], command, w, noise[j, 0], noise[j, 1],
-        noise[j, 2])
-    s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3] = nxt
-    s[S_FORCE] = f
+        p, x[0], x[1], x[2], x[3], f, command, w, noise[j, 0], noise[j, 1], noise[j, 2])
+    _store_plant_state(s, nxt, f)
     if saturated:
         s[S_SATURATED] += 1.0
     _count_clips(s, flags)
@@ -1104,16 +1113,6 @@ def preview_controller_cycle(p: np.ndarray, s: np.ndarray, q: np.ndarray, y0: fl
 # vehicles is one block: sim.batch steps ranges on threads, these functions releasing the
 # GIL. Two functions, as a preview law's needs numba's runtime (compiled_with_runtime) and the
 # others' runs a fifth faster without it.
-@compiled
-def _plant_state(ps: np.ndarray) -> tuple[tuple[float, float, float, float], float]:
-    return (ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3]), ps[S_FORCE]
-
-
-@compiled
-def _store_plant_state(ps: np.ndarray, x: tuple[float, float, float, float], f: float) -> None:
-    ps[S_X], ps[S_X + 1], ps[S_X + 2], ps[S_X + 3], ps[S_FORCE] = x[0], x[1], x[2], x[3], f
-
-
 @compiled
 def _plant_at(pp: np.ndarray, x: tuple[float, float, float, float], f: float, command: float,
               road_velocity: np.ndarray, noise: np.ndarray, i: int, k: int,

@@ -7,9 +7,10 @@ car as an FMU (its own export, FMI 2.0 co-simulation, built for the bench), on `
 every frame a SecOC secured PDU (a key and freshness stores made for the bench), and on
 `hil_udp` with the nodes' CPUs left to halt when idle (`timing.idle = "os"`, beside the default
 "poll"), the FMU plant so too; the cyclictest-like loop runs under each idle mode, and the pair
-with its CPUs left to halt as well (the like-for-like floor of the halting rigs). Rounds repeat (three by default), so
-a noisy minute of the machine hits every subject alike; the report gives the medians over the
-rounds and judges the targets against the floor measured in the same run.
+with its CPUs left to halt as well (the like-for-like floor of the halting rigs). Rounds repeat
+(three by default), so a noisy minute of the machine hits every subject alike; the report
+gives the medians over the rounds and judges the targets against the floor measured in the
+same run.
 """
 from __future__ import annotations
 
