@@ -156,6 +156,13 @@ class Controller:
             else None
         self.compiled = isinstance(law, BuiltinLaw) and not self.previews
         self.told_airborne = hasattr(law, "airborne")    # a law that holds still in flight
+        self._cycle: Any = None          # a built-in law's compiled cycle, bound (`_bind`)
+
+    def _bind(self, fn: Any, args: tuple[Any, ...]) -> Any:
+        """`fn` for these arguments' types (kernel.bound: the same types every cycle), bound
+        at the first step, so building a controller loads no numba."""
+        self._cycle = kernel.bound(fn, *args)
+        return self._cycle
 
     @property
     def force(self) -> float:
@@ -177,18 +184,19 @@ class Controller:
         """`preview`: the preview sensor's newest height (NaN: none), `speed`: a VehicleSpeed
         reading in km/h (NaN: none this cycle), for the preview laws."""
         if self.compiled:
-            if y is None:
-                return _new_tuple(ControlStep, kernel.controller_cycle(
-                    self.param_row, self.state_row, 0.0, 0.0, 0.0, False))
-            y0, y1, y2 = y
-            return _new_tuple(ControlStep, kernel.controller_cycle(     # a NamedTuple, C speed
-                self.param_row, self.state_row, float(y0), float(y1), float(y2), True))
+            measured = y is not None
+            y0, y1, y2 = y if measured else (0.0, 0.0, 0.0)
+            args: tuple[Any, ...] = (self.param_row, self.state_row, float(y0), float(y1),
+                                     float(y2), measured)
+            cycle = self._cycle or self._bind(kernel.controller_cycle, args)
+            return _new_tuple(ControlStep, cycle(*args))     # a NamedTuple, C speed
         if self.preview_row is not None:
             measured = y is not None
             y0, y1, y2 = y if measured else (0.0, 0.0, 0.0)
-            return _new_tuple(ControlStep, kernel.preview_controller_cycle(
-                self.param_row, self.state_row, self.preview_row, float(y0), float(y1),
-                float(y2), measured, float(preview), float(speed)))
+            args = (self.param_row, self.state_row, self.preview_row, float(y0), float(y1),
+                    float(y2), measured, float(preview), float(speed))
+            cycle = self._cycle or self._bind(kernel.preview_controller_cycle, args)
+            return _new_tuple(ControlStep, cycle(*args))
         kf, law = self.kf, self.law
         force = self.force
         x_post = kf.update(y, force)

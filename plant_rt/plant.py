@@ -152,7 +152,6 @@ class PlantSample(NamedTuple):
     speed: float = float("nan")             # VehicleSpeed's reading, km/h (NaN: no valid frame)
 
 
-_NO_PREVIEW = (float("nan"), float("nan"))
 _new_tuple = tuple.__new__
 
 
@@ -161,9 +160,9 @@ class Plant:
 
     def __init__(self, cfg: PlantConfig, seed: int, steps: int, stepped: bool = True):
         """`stepped=False`: its rows go to the batched kernel (sim.batch), which never calls
-        `cycle`, so the road and the readings stay arrays; `cycle` takes them from Python
-        lists (a float from a list is cheaper than from an array, every cycle), and a batch
-        of 250 vehicles made 2.5 M floats of them for nothing."""
+        `cycle` nor sends frames, so the preview's and the speed sensor's readings stay
+        arrays; the node slices them into frames from Python lists (cheaper per float), and a
+        batch of 250 vehicles made 2.5 M floats of them for nothing. `cycle` reads arrays."""
         self.cfg = cfg
         self.dt = 1.0 / cfg.rate_hz
         road_seed, noise_seed = seeds(seed)
@@ -192,19 +191,25 @@ class Plant:
         self.road_velocity = np.diff(self.road) / self.dt   # mean over each step (integrated)
         def listed(a: np.ndarray) -> Any:
             return a.tolist() if stepped else a
-        self._w = listed(self.road_velocity)
-        self._last = len(self._w) - 1           # the last step's road is held beyond the run
+        ahead = speeds = np.zeros(0)             # the kernel's arrays: empty, no sensor
         self.preview = None
         if cfg.preview.enabled:
-            self.preview = listed(preview_heights(cfg.preview, road, road.speed_mps, self.dt,
-                                                  steps, preview_seed(seed), self.distance_m))
+            ahead = np.ascontiguousarray(preview_heights(
+                cfg.preview, road, road.speed_mps, self.dt, steps, preview_seed(seed),
+                self.distance_m), dtype=np.float64)
+            self.preview = listed(ahead)
         self.speed_readings = None             # VehicleSpeed's, at its cycles (NaN elsewhere)
         self.speed_period = 0
         if cfg.sends_speed:
             from plant_rt.speed import speed_readings
             self.speed_period = cfg.speed_sensor.period_cycles(cfg.rate_hz)
-            self.speed_readings = listed(speed_readings(cfg.speed_sensor, self.speed_kmh,
-                                                        cfg.rate_hz, steps, speed_seed(seed)))
+            speeds = np.ascontiguousarray(speed_readings(
+                cfg.speed_sensor, self.speed_kmh, cfg.rate_hz, steps, speed_seed(seed)),
+                dtype=np.float64)
+            self.speed_readings = listed(speeds)
+        self._readings = (ahead, speeds)
+        self._fast: tuple[Any, ...] = ()          # kernel.plant_cycle bound, its rows (`_bind`)
+        self._fmu_calls: tuple[Any, ...] = ()     # an FMU's compiled calls, bound (`_bind_fmu`)
         # One pair of rows that the actuator, the car and the sensors step together
         # (suspension_hil.kernel): a native car's whole cycle is one compiled call.
         self.param_row, self.state_row = kernel.plant_rows()
@@ -222,15 +227,29 @@ class Plant:
         """Apply `command` (N), sample the sensors, advance one step."""
         k = self.k
         self.k = k + 1
-        w = self._w[k if k < self._last else self._last]
         if self._fmu:
-            sample = self._fmu_cycle(command, w, k)
-        else:
-            noise, j = self.sensors.next_noise()
-            sample = kernel.plant_cycle(self.param_row, self.state_row, float(command), w,
-                                        noise, j)
-        if self.preview is None and self.speed_readings is None:
-            return _new_tuple(PlantSample, sample + _NO_PREVIEW)    # a NamedTuple, C speed
+            return self._fmu_sample(command, k)
+        noise, j = self.sensors.next_noise()
+        p, s, road, ahead, speeds, step = self._fast or self._bind(kernel.plant_cycle, noise)
+        return _new_tuple(PlantSample, step(p, s, float(command), road, k, noise, j, ahead,
+                                            speeds))          # a NamedTuple, C speed
+
+    def _bind(self, fn: Any, noise: np.ndarray) -> tuple[Any, ...]:
+        """What a cycle passes `fn` but the command, the cycle and the noise, and `fn` itself
+        bound for the cycle's argument types (kernel.bound), in one tuple: one attribute to
+        look up after the loop's sleep, not six (3 us less of a cycle here). Bound at the first
+        cycle, not in __init__: a plant built for the batch never cycles, and `hil sim` loads
+        no numba."""
+        p, s, road = self.param_row, self.state_row, self.road_velocity
+        ahead, speeds = self._readings
+        step = kernel.bound(fn, p, s, 0.0, road, 0, noise, 0, ahead, speeds)
+        self._fast = (p, s, road, ahead, speeds, step)
+        return self._fast
+
+    def _fmu_sample(self, command: float, k: int) -> PlantSample:
+        """cycle with the FMU in the quarter car's place, the readings added here."""
+        last = len(self.road_velocity) - 1
+        sample = self._fmu_cycle(command, float(self.road_velocity[min(k, last)]), k)
         ahead = speed = float("nan")
         if self.preview is not None:
             ahead = self.preview[min(k, len(self.preview) - 1)]
@@ -242,11 +261,21 @@ class Plant:
         """plant_cycle with the FMU in the quarter car's place: two compiled calls around
         the FMU's three (set the inputs and get the outputs at this cycle, then step)."""
         car, p, s = self.car, self.param_row, self.state_row
-        force = kernel.fmu_inputs(p, s, command, w, self.road[min(k, len(self.road) - 1)],
-                                  car.vin, car.at_w, car.at_h)
+        inputs, sensors = self._fmu_calls or self._bind_fmu()
+        force = inputs(p, s, float(command), w, float(self.road[min(k, len(self.road) - 1)]),
+                       car.vin, car.at_w, car.at_h)
         car.read()
         noise, j = self.sensors.next_noise()
-        measured, y_true, x, flags, ratio = kernel.fmu_sensors(p, s, car.vout, car.states, w,
-                                                               noise, j)
+        measured, y_true, x, flags, ratio = sensors(p, s, car.vout, car.states, w, noise, j)
         car.advance()
         return measured, y_true, x, force, flags, ratio
+
+    def _bind_fmu(self) -> tuple[Any, Any]:
+        """kernel.fmu_inputs and kernel.fmu_sensors bound for the FMU cycle's argument types
+        (kernel.bound; a noise block is (BLOCK, 3) float64, as `zeros((1, 3))`)."""
+        car, p, s = self.car, self.param_row, self.state_row
+        self._fmu_calls = (
+            kernel.bound(kernel.fmu_inputs, p, s, 0.0, 0.0, 0.0, car.vin, car.at_w, car.at_h),
+            kernel.bound(kernel.fmu_sensors, p, s, car.vout, car.states, 0.0, np.zeros((1, 3)),
+                         0))
+        return self._fmu_calls

@@ -82,6 +82,23 @@ def _njit(fn: Callable[..., Any]) -> Any:
     return njit(cache=True, nogil=True, error_model="numpy", inline="always", **options)(fn)
 
 
+def bound(fn: F, *example: Any) -> F:
+    """`fn` compiled for the types of `example`, as numba's own entry to that compilation
+    (`Dispatcher.compile`): a call that skips numba's dispatch, the typing of every argument
+    and the search for its overload. In a node's cycle, after the loop's sleep, that code is
+    cold: 2-3 us of a 5-8 us call here, 0.16 us warm (docs/benchmarks.md). The caller passes
+    arguments of those very types ever after (its own rows and blocks): the entry unboxes
+    what it is given, and an array of another dimension is not caught. Interpreted, `fn`."""
+    if _mode == "lazy":
+        compile_all()
+    current = globals()[getattr(fn, "py_func", fn).__name__]     # this module's, as it is now
+    if _mode == "interpreted":
+        return cast(F, current)
+    from numba import typeof
+    signature = tuple(typeof(a) for a in example)       # type: ignore[no-untyped-call]
+    return cast(F, current.compile(signature))
+
+
 COMPILED_FROM = 20_000       # steps from which loading numba pays (20 s at 1 kHz)
 
 
@@ -191,7 +208,7 @@ def warm_plant() -> dict[str, int]:
     it) now, while a node gets ready, never inside its real-time loop. Gives cache_report()."""
     compile_all()
     p, s, noise = np.ones(PLANT_PARAMS), np.zeros(PLANT_STATE), np.zeros((1, 3))
-    plant_cycle(p, s, 0.0, 0.0, noise, 0)
+    plant_cycle(p, s, 0.0, np.zeros(1), 0, noise, 0, np.zeros(0), np.zeros(0))
     actuator_step(p, s, 0.0)                 # an FMU plant's and the native model's
     sensors_measure(p, s, 0.0, 0.0, 0.0, noise, 0)
     load_ratio(p, 0.0, 0.0, 0.0)
@@ -508,20 +525,30 @@ def _store_plant_state(ps: np.ndarray, x: tuple[float, float, float, float], f: 
 
 
 @compiled
-def plant_cycle(p: np.ndarray, s: np.ndarray, command: float, w: float, noise: np.ndarray,
-                j: int) -> tuple[tuple[float, float, float], tuple[float, float, float],
-                                 tuple[float, float, float, float], float, int, float]:
-    """plant_core on a plant's rows with noise row `j` of the block `noise`. Gives (measured,
-    y_true, x before the step, force, clip flags, tyre load ratio): plant_rt.plant.PlantSample's
-    first fields."""
+def plant_cycle(p: np.ndarray, s: np.ndarray, command: float, road_velocity: np.ndarray, k: int,
+                noise: np.ndarray, j: int, ahead: np.ndarray, speeds: np.ndarray
+                ) -> tuple[tuple[float, float, float], tuple[float, float, float],
+                           tuple[float, float, float, float], float, int, float, float, float]:
+    """plant_core on a plant's rows at cycle `k`: the road's velocity of step k (the last one
+    held beyond the run), noise row `j` of the block `noise`, and the preview sensor's and
+    the speed sensor's readings of cycle k (NaN where their arrays are empty or end; the
+    preview's last is held). Gives (measured, y_true, x before the step, force, clip flags,
+    tyre load ratio, preview, speed): plant_rt.plant.PlantSample's fields, so a cycle is this
+    one call (its readings taken from Python lists and the tuple extended there cost a
+    cycle's Python 2-7 us more after the loop's sleep: docs/benchmarks.md)."""
+    last = road_velocity.shape[0] - 1
     x, f = _plant_state(s)
     measured, y_true, f, flags, ratio, saturated, nxt = plant_core(
-        p, x[0], x[1], x[2], x[3], f, command, w, noise[j, 0], noise[j, 1], noise[j, 2])
+        p, x[0], x[1], x[2], x[3], f, command, road_velocity[k if k < last else last],
+        noise[j, 0], noise[j, 1], noise[j, 2])
     _store_plant_state(s, nxt, f)
     if saturated:
         s[S_SATURATED] += 1.0
     _count_clips(s, flags)
-    return measured, y_true, x, f, flags, ratio
+    n = ahead.shape[0]
+    reading = ahead[k if k < n else n - 1] if n > 0 else math.nan
+    speed = speeds[k] if k < speeds.shape[0] else math.nan
+    return measured, y_true, x, f, flags, ratio, reading, speed
 
 
 # --- the controller -------------------------------------------------------------------------

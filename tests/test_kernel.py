@@ -3,6 +3,7 @@ once, in suspension_hil.kernel, and every path steps it: the real-time nodes' ob
 lockstep of `hil sim` and the batched campaigns."""
 import ast
 import inspect
+import re
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +78,10 @@ def test_every_path_steps_the_kernels_functions():
              "smc_advance", controller.Controller.step: "controller_cycle",
              batch._Vehicles.step: "run_batch"}
     for fn, name in [*calls.items(), (batch._Vehicles.step, "run_preview_batch")]:
-        assert f"kernel.{name}(" in inspect.getsource(fn), (fn.__qualname__, name)
+        # called, or bound for the call (kernel.bound: numba's entry for the cycle's types)
+        assert re.search(rf"kernel\.{name}\(|kernel\.bound\(kernel\.{name},|"
+                         rf"_bind\(kernel\.{name},", inspect.getsource(fn)), (fn.__qualname__,
+                                                                              name)
     for row_fn, core in ((kernel.plant_cycle, "plant_core("),
                          (kernel.controller_cycle, "controller_core("),
                          (kernel._plant_at, "plant_core("), (kernel.run_batch, "_plant_at("),
@@ -101,6 +105,36 @@ def test_objects_share_the_rows_they_step_together():
     assert c.state_row[kernel.COMMAND] == step.force == c.force
     assert c.law.k_hat == c.state_row[kernel.K_HAT]
     assert np.array_equal(c.kf.x, c.state_row[kernel.X_HAT:kernel.X_HAT + 4])
+
+
+def test_the_nodes_steps_call_numbas_entry_for_their_types_to_the_dispatchers_bits():
+    """Plant.cycle and Controller.step bind their compiled call at the first cycle
+    (kernel.bound: numba's entry for those argument types, no dispatch); it steps the rows as
+    the dispatched call does, bit for bit (the preview sensor and a preview law included)."""
+    s = resolve({"run": {"duration_s": 0.2, "seed": 4},
+                 "plant": {"road": "iso8608:D", "preview": {"enabled": True}},
+                 "controller": {"law": "lqr-preview"}})
+    bound, called = plant.Plant(s.plant, 4, s.steps), plant.Plant(s.plant, 4, s.steps)
+    ctrl_bound, ctrl_called = (controller.build_controller(s.controller) for _ in range(2))
+    assert bound._fast == () and ctrl_bound._cycle is None       # nothing bound before a cycle
+    command = 0.0
+    for k in range(150):
+        got = bound.cycle(command)
+        noise, j = called.sensors.next_noise()
+        want = kernel.plant_cycle(called.param_row, called.state_row, command,
+                                  called.road_velocity, k, noise, j, *called._readings)
+        assert repr(tuple(got)) == repr(want), k
+        step = ctrl_bound.step(got.measured, got.preview, got.speed)
+        assert repr(tuple(step)) == repr(kernel.preview_controller_cycle(
+            ctrl_called.param_row, ctrl_called.state_row, ctrl_called.preview_row,
+            *got.measured, True, got.preview, got.speed)), k
+        command = step.force
+    np.testing.assert_array_equal(bound.state_row, called.state_row)
+    np.testing.assert_array_equal(ctrl_bound.state_row, ctrl_called.state_row)
+    for entry in (bound._fast[-1], ctrl_bound._cycle):
+        assert not hasattr(entry, "py_func")           # numba's entry, not its dispatcher
+    assert kernel.bound(kernel.plant_cycle, *bound._fast[:2], 0.0, bound.road_velocity, 0,
+                        np.zeros((1, 3)), 0, *bound._readings) is bound._fast[-1]
 
 
 def test_numba_loads_at_the_first_step_not_at_import():
