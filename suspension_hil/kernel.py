@@ -10,7 +10,8 @@ an edit anywhere in the file recompiles all of them, never a stale one.
 Layout: a plant and a controller are each two float64 rows, the parameters (written once, by
 the objects that design them) and the state (carried from cycle to cycle); the offsets below
 name their fields. A batch stacks the same rows, one per vehicle. Each function does its
-operations in the order the objects' former Python did, so results are those bits.
+operations in the order the objects' former Python did, so results are those bits. A node
+calls its cycle's function through `bound`: numba's entry for the cycle's argument types.
 """
 from __future__ import annotations
 
@@ -88,11 +89,12 @@ def bound(fn: F, *example: Any) -> F:
     and the search for its overload. In a node's cycle, after the loop's sleep, that code is
     cold: 2-3 us of a 5-8 us call here, 0.16 us warm (docs/benchmarks.md). The caller passes
     arguments of those very types ever after (its own rows and blocks): the entry unboxes
-    what it is given, and an array of another dimension is not caught. Interpreted, `fn`."""
+    what it is given, and an array of another dimension is not caught. Interpreted, or with
+    numba's JIT disabled (NUMBA_DISABLE_JIT: numba gives the Python function), `fn` as is."""
     if _mode == "lazy":
         compile_all()
     current = globals()[getattr(fn, "py_func", fn).__name__]     # this module's, as it is now
-    if _mode == "interpreted":
+    if _mode == "interpreted" or not hasattr(current, "py_func"):  # no dispatcher to skip
         return cast(F, current)
     from numba import typeof
     signature = tuple(typeof(a) for a in example)       # type: ignore[no-untyped-call]

@@ -137,6 +137,36 @@ def test_the_nodes_steps_call_numbas_entry_for_their_types_to_the_dispatchers_bi
                         np.zeros((1, 3)), 0, *bound._readings) is bound._fast[-1]
 
 
+_JIT_DISABLED = """
+from suspension_hil.scenario import resolve
+from plant_rt.plant import Plant
+from controller_rt.controller import build_controller
+from suspension_hil import kernel
+kernel.warm_plant()
+for law in ("fapismc-designed", "lqr-preview"):
+    s = resolve({"run": {"duration_s": 0.05}, "controller": {"law": law},
+                 "plant": {"preview": {"enabled": law.endswith("preview")}}})
+    p, c = Plant(s.plant, 1, s.steps), build_controller(s.controller)
+    u = 0.0
+    for _ in range(20):
+        sample = p.cycle(u)
+        u = c.step(sample.measured, sample.preview, sample.speed).force
+    assert p._fast[-1] is kernel.plant_cycle and not hasattr(kernel.plant_cycle, 'py_func')
+print("stepped", u)
+"""
+
+
+def test_with_numbas_jit_disabled_the_nodes_steps_bind_the_python_functions():
+    """NUMBA_DISABLE_JIT (the vcan VM's rigs): numba's njit gives the Python function, which
+    kernel.bound gives back as it is, so a node steps its cycle as Python."""
+    import os
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-c", _JIT_DISABLED], capture_output=True, text=True,
+                       timeout=300, cwd=ROOT, env={**os.environ, "NUMBA_DISABLE_JIT": "1"})
+    assert r.returncode == 0 and "stepped" in r.stdout, r.stderr[-2000:]
+
+
 def test_numba_loads_at_the_first_step_not_at_import():
     import subprocess
     import sys
