@@ -221,8 +221,8 @@ class PlantNode(PlantRun):
         cannot be answered: the next command is a miss whatever it echoes."""
         if self.plant.preview is not None and k % SAMPLES == 0:
             # the readings of cycles k..k+3, ahead of SensorFrame k (the DBC's PreviewFrame)
-            self.link.send("PreviewFrame", preview_values(self.plant.preview[k:k + SAMPLES],
-                                                          self._preview_range))
+            readings = self.plant.preview[k:k + SAMPLES].tolist()
+            self.link.send("PreviewFrame", preview_values(readings, self._preview_range))
         if self.plant.speed_period and k % self.plant.speed_period == 0:
             # the speed of cycle k, ahead of SensorFrame k (the DBC's VehicleSpeed)
             self.link.send("VehicleSpeed", speed_values(sample.speed))

@@ -158,11 +158,10 @@ _new_tuple = tuple.__new__
 class Plant:
     """Everything the plant node steps, with the road pre-sampled for `steps` cycles."""
 
-    def __init__(self, cfg: PlantConfig, seed: int, steps: int, stepped: bool = True):
-        """`stepped=False`: its rows go to the batched kernel (sim.batch), which never calls
-        `cycle` nor sends frames, so the preview's and the speed sensor's readings stay
-        arrays; the node slices them into frames from Python lists (cheaper per float), and a
-        batch of 250 vehicles made 2.5 M floats of them for nothing. `cycle` reads arrays."""
+    def __init__(self, cfg: PlantConfig, seed: int, steps: int):
+        """The preview's and the speed sensor's readings are arrays: the kernel's cycle reads
+        them (kernel.plant_cycle), the batch stacks them (sim.batch), the node slices a
+        PreviewFrame's four from them."""
         self.cfg = cfg
         self.dt = 1.0 / cfg.rate_hz
         road_seed, noise_seed = seeds(seed)
@@ -189,15 +188,13 @@ class Plant:
             self.speed_kmh = np.full(steps + 1, cfg.speed_kmh)
             self.road = road.heights(t)
         self.road_velocity = np.diff(self.road) / self.dt   # mean over each step (integrated)
-        def listed(a: np.ndarray) -> Any:
-            return a.tolist() if stepped else a
         ahead = speeds = np.zeros(0)             # the kernel's arrays: empty, no sensor
         self.preview = None
         if cfg.preview.enabled:
             ahead = np.ascontiguousarray(preview_heights(
                 cfg.preview, road, road.speed_mps, self.dt, steps, preview_seed(seed),
                 self.distance_m), dtype=np.float64)
-            self.preview = listed(ahead)
+            self.preview = ahead
         self.speed_readings = None             # VehicleSpeed's, at its cycles (NaN elsewhere)
         self.speed_period = 0
         if cfg.sends_speed:
@@ -206,7 +203,7 @@ class Plant:
             speeds = np.ascontiguousarray(speed_readings(
                 cfg.speed_sensor, self.speed_kmh, cfg.rate_hz, steps, speed_seed(seed)),
                 dtype=np.float64)
-            self.speed_readings = listed(speeds)
+            self.speed_readings = speeds
         self._readings = (ahead, speeds)
         self._fast: tuple[Any, ...] = ()          # kernel.plant_cycle bound, its rows (`_bind`)
         self._fmu_calls: tuple[Any, ...] = ()     # an FMU's compiled calls, bound (`_bind_fmu`)
@@ -252,9 +249,9 @@ class Plant:
         sample = self._fmu_cycle(command, float(self.road_velocity[min(k, last)]), k)
         ahead = speed = float("nan")
         if self.preview is not None:
-            ahead = self.preview[min(k, len(self.preview) - 1)]
+            ahead = float(self.preview[min(k, len(self.preview) - 1)])
         if self.speed_readings is not None and k < len(self.speed_readings):
-            speed = self.speed_readings[k]
+            speed = float(self.speed_readings[k])
         return _new_tuple(PlantSample, (*sample, ahead, speed))
 
     def _fmu_cycle(self, command: float, w: float, k: int) -> tuple[Any, ...]:

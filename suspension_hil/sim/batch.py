@@ -62,7 +62,7 @@ class _Vehicles:
         for i, s in enumerate(scenarios):
             if s.steps != steps:
                 raise ValueError("a batch's runs share their length")
-            plant = Plant(s.plant, s.run.seed, s.steps, stepped=False)
+            plant = Plant(s.plant, s.run.seed, s.steps)
             self.plant_params[i], self.plant_state[i] = plant.param_row, plant.state_row
             self.road_velocity[i] = plant.road_velocity[:s.steps]
             if keep_roads:
